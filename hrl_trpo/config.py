@@ -1,0 +1,102 @@
+"""Typed config schemas (registered in Hydra's ConfigStore) and the checks types cannot express.
+
+A wrong key, a wrong type or an unknown group option fails at composition; a wrong *value*
+(``algo.delta=-1``) fails in :func:`validate` with one line naming it.
+"""
+
+from __future__ import annotations
+
+import secrets
+from dataclasses import dataclass, field
+from typing import Any
+
+from hydra.core.config_store import ConfigStore
+from hydra.errors import CompactHydraException
+from omegaconf import MISSING, DictConfig, OmegaConf
+
+ADVANTAGE_NORMS = ("none", "center", "standardize")
+
+
+class ConfigError(CompactHydraException):
+    """A user mistake in the configuration: Hydra prints just this message and exits 1."""
+
+
+@dataclass
+class EnvConfig:
+    id: str = MISSING
+    max_episode_steps: int | None = None
+
+
+@dataclass
+class PolicyConfig:
+    hidden_units: int = 10
+    init_log_std: float = 0.0
+
+
+@dataclass
+class TRPOConfig:
+    """Alg. 1 hyperparameters (SPEC 1)."""
+
+    name: str = MISSING
+    batch_steps: int = 5000
+    delta: float = 0.01
+    gamma: float = 0.99
+    cg_iters: int = 10
+    cg_damping: float = 1e-5
+    backtrack_ratio: float = 0.8
+    max_backtracks: int = 15
+    advantage_norm: str = "none"
+
+
+@dataclass
+class Config:
+    algo: TRPOConfig = MISSING
+    env: EnvConfig = MISSING
+    policy: PolicyConfig = field(default_factory=PolicyConfig)
+    seed: int = 0
+    iterations: int = 100
+    torch_threads: int = 1
+    progress_interval_s: float = 10.0
+
+
+def register_configs() -> None:
+    cs = ConfigStore.instance()
+    cs.store(name="base_config", node=Config)
+    cs.store(group="algo", name="trpo_schema", node=TRPOConfig)
+    cs.store(group="env", name="env_schema", node=EnvConfig)
+
+
+if not OmegaConf.has_resolver("uid"):
+    # One random token per launch (cached, and copied into every job of a sweep), so two sweeps
+    # started in the same second never share an output directory.
+    OmegaConf.register_new_resolver("uid", lambda: secrets.token_hex(3), use_cache=True)
+
+register_configs()
+
+
+def _check(ok: bool, key: str, value: Any, rule: str) -> None:
+    if not ok:
+        raise ConfigError(f"{key}={value!r} is invalid: {rule}")
+
+
+def validate(cfg: DictConfig) -> None:
+    """Reject values no run can use, naming the key and the value."""
+    a = cfg.algo
+    _check(a.batch_steps > 0, "algo.batch_steps", a.batch_steps, "must be > 0")
+    _check(a.delta > 0, "algo.delta", a.delta, "must be > 0")
+    _check(0 < a.gamma <= 1, "algo.gamma", a.gamma, "must be in (0, 1]")
+    _check(a.cg_iters >= 1, "algo.cg_iters", a.cg_iters, "must be >= 1")
+    _check(a.cg_damping >= 0, "algo.cg_damping", a.cg_damping, "must be >= 0")
+    _check(
+        0 < a.backtrack_ratio < 1, "algo.backtrack_ratio", a.backtrack_ratio, "must be in (0, 1)"
+    )
+    _check(a.max_backtracks >= 1, "algo.max_backtracks", a.max_backtracks, "must be >= 1")
+    _check(
+        a.advantage_norm in ADVANTAGE_NORMS,
+        "algo.advantage_norm",
+        a.advantage_norm,
+        f"must be one of {', '.join(ADVANTAGE_NORMS)}",
+    )
+    _check(cfg.iterations >= 1, "iterations", cfg.iterations, "must be >= 1")
+    _check(cfg.torch_threads >= 1, "torch_threads", cfg.torch_threads, "must be >= 1")
+    _check(cfg.policy.hidden_units >= 1, "policy.hidden_units", cfg.policy.hidden_units, ">= 1")

@@ -1,0 +1,20 @@
+"""Environment construction with a clear error for an id gymnasium does not know."""
+
+from __future__ import annotations
+
+import warnings
+
+import gymnasium as gym
+
+from hrl_trpo.config import ConfigError, EnvConfig
+
+
+def make_env(cfg: EnvConfig) -> gym.Env:
+    """``gym.make`` without the passive checker (it costs per step); errors name ``env.id``."""
+    kwargs = {} if cfg.max_episode_steps is None else {"max_episode_steps": cfg.max_episode_steps}
+    try:
+        with warnings.catch_warnings():  # the thesis's CartPole-v0 is "out of date" to gymnasium
+            warnings.filterwarnings("ignore", message=".*is out of date.*")
+            return gym.make(cfg.id, disable_env_checker=True, **kwargs)
+    except gym.error.Error as e:
+        raise ConfigError(f"env.id={cfg.id!r} cannot be made: {e}") from None

@@ -1,0 +1,78 @@
+"""Practical vanilla TRPO (thesis Alg. 1): sample whole episodes, Monte Carlo Q, one TRPO step."""
+
+from __future__ import annotations
+
+import time
+
+import gymnasium as gym
+import numpy as np
+import torch
+from omegaconf import DictConfig
+from torch import Tensor
+
+from hrl_trpo.policies import DTYPE, Policy, PolicySpec, make_policy
+from hrl_trpo.recorder import Recorder
+from hrl_trpo.sampler import Episodes, discounted_returns
+from hrl_trpo.sampler import sample_episodes as sample
+from hrl_trpo.trust_region import TrustRegion, make_policy_batch, trpo_step
+
+
+def trust_region(algo: DictConfig) -> TrustRegion:
+    return TrustRegion(
+        algo.delta, algo.cg_iters, algo.cg_damping, algo.backtrack_ratio, algo.max_backtracks
+    )
+
+
+def normalize(adv: np.ndarray, how: str) -> np.ndarray:
+    """``none`` keeps ``A = Q`` (vanilla TRPO); ``center``, ``standardize`` are options."""
+    if how == "center":
+        return adv - adv.mean()
+    if how == "standardize":
+        return (adv - adv.mean()) / (adv.std() + 1e-8)
+    return adv
+
+
+def batch_tensors(policy: Policy, batch: Episodes) -> tuple[Tensor, Tensor]:
+    obs = torch.as_tensor(batch.obs, dtype=DTYPE)
+    actions = torch.as_tensor(batch.actions, dtype=torch.long if policy.discrete else DTYPE)
+    return obs, actions
+
+
+def train(
+    cfg: DictConfig,
+    env: gym.Env,
+    rng: np.random.Generator,
+    generator: torch.Generator,
+    recorder: Recorder,
+) -> Tensor:
+    """Run ``cfg.iterations`` TRPO iterations; returns the final flat parameters."""
+    algo = cfg.algo
+    policy = make_policy(
+        env.observation_space,
+        env.action_space,
+        PolicySpec(cfg.policy.hidden_units, cfg.policy.init_log_std),
+    )
+    theta = policy.init_params(generator)
+    tr = trust_region(algo)
+    for it in range(cfg.iterations):
+        t0 = time.perf_counter()
+        batch = sample(env, policy.actor(theta, rng), algo.batch_steps)
+        t1 = time.perf_counter()
+        q = discounted_returns(batch.rewards, batch.lengths, algo.gamma)
+        adv = normalize(q, algo.advantage_norm)
+        obs, actions = batch_tensors(policy, batch)
+        pb = make_policy_batch(policy, theta, obs, actions, torch.as_tensor(adv))
+        step = trpo_step(policy, theta, pb, tr)
+        entropy = float(policy.entropy(pb.dist_old).mean())
+        theta = step.theta
+        recorder.record(
+            it,
+            batch,
+            {
+                **step.metrics(),
+                "entropy": entropy,
+                "sample_seconds": t1 - t0,
+                "update_seconds": time.perf_counter() - t1,
+            },
+        )
+    return theta
