@@ -1,26 +1,33 @@
-"""The Hydra app behind ``python -m hrl_trpo``: compose, run, print one line per finished job."""
+"""The Hydra app behind ``python -m hrl_trpo``: compose, run, print one line per finished job.
+
+User mistakes (a bad key, type, option or value, an output directory that cannot be written)
+end in one ``hrl_trpo: error: ...`` line and exit status 2; set ``HYDRA_FULL_ERROR=1`` for the
+full traceback.
+"""
 
 from __future__ import annotations
 
 import logging
+import os
+import sys
 from pathlib import Path
 
 import hydra
 from hydra.core.hydra_config import HydraConfig
+from hydra.errors import HydraException, MissingConfigException, OverrideParseException
 from hydra.types import RunMode
 from omegaconf import DictConfig
+from omegaconf.errors import OmegaConfBaseException
 
 from hrl_trpo import config as _config  # noqa: F401 - registers schemas and resolvers
 from hrl_trpo.run import run
 
 log = logging.getLogger("hrl_trpo")
-
-
 CONF_DIR = Path(__file__).resolve().parent.parent / "conf"
 
 
 @hydra.main(version_base="1.3", config_path=str(CONF_DIR), config_name="config")
-def main(cfg: DictConfig) -> float:
+def app(cfg: DictConfig) -> float:
     hc = HydraConfig.get()
     multirun = hc.mode == RunMode.MULTIRUN
     summary = run(cfg, Path(hc.runtime.output_dir), progress=not multirun)
@@ -36,3 +43,30 @@ def main(cfg: DictConfig) -> float:
         hc.runtime.output_dir,
     )
     return summary.final_return_mean
+
+
+def one_line(ex: BaseException) -> str:
+    """The first line of a Hydra/OmegaConf error, with its cause and the valid options."""
+    text = str(ex).strip().splitlines()[0] if str(ex).strip() else type(ex).__name__
+    if isinstance(ex, OverrideParseException):
+        text = f"cannot parse override {ex.override!r}: {text}"
+    if isinstance(ex, MissingConfigException) and ex.options:
+        options = sorted(o for o in ex.options if not o.endswith("_schema"))
+        text += f" (available: {', '.join(options)})"
+    cause = ex.__cause__
+    if isinstance(cause, OmegaConfBaseException) and str(cause).strip():
+        text = f"{text.rstrip('.')}: {str(cause).strip().splitlines()[0]}"
+    return text
+
+
+def main() -> None:
+    """Run :func:`app`, turning user mistakes into one error line and exit status 2."""
+    full_error = os.environ.get("HYDRA_FULL_ERROR") == "1"
+    os.environ["HYDRA_FULL_ERROR"] = "1"  # let errors reach us instead of Hydra's report
+    try:
+        app()
+    except (HydraException, OmegaConfBaseException, OSError) as ex:
+        if full_error:
+            raise
+        print(f"hrl_trpo: error: {one_line(ex)}", file=sys.stderr)
+        sys.exit(2)

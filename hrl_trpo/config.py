@@ -6,6 +6,7 @@ A wrong key, a wrong type or an unknown group option fails at composition; a wro
 
 from __future__ import annotations
 
+import dataclasses
 import secrets
 from dataclasses import dataclass, field
 from typing import Any
@@ -25,6 +26,7 @@ class ConfigError(CompactHydraException):
 class EnvConfig:
     id: str = MISSING
     max_episode_steps: int | None = None
+    kwargs: dict[str, Any] = field(default_factory=dict)  # passed to the env's constructor
 
 
 @dataclass
@@ -79,8 +81,21 @@ def _check(ok: bool, key: str, value: Any, rule: str) -> None:
         raise ConfigError(f"{key}={value!r} is invalid: {rule}")
 
 
+def _check_keys(node: DictConfig, prefix: str) -> None:
+    """Keys forced in with ``+key=...`` bypass the schema; reject those the schema lacks."""
+    schema = OmegaConf.get_type(node)
+    if dataclasses.is_dataclass(schema):
+        known = {f.name for f in dataclasses.fields(schema)}
+        for key in node:
+            if key not in known:
+                raise ConfigError(f"{prefix}{key} is not a known key of {schema.__name__}")
+
+
 def validate(cfg: DictConfig) -> None:
-    """Reject values no run can use, naming the key and the value."""
+    """Reject keys and values no run can use, naming the key and the value."""
+    for name in ("algo", "env", "policy"):
+        _check_keys(cfg[name], f"{name}.")
+    _check_keys(cfg, "")
     a = cfg.algo
     _check(a.batch_steps > 0, "algo.batch_steps", a.batch_steps, "must be > 0")
     _check(a.delta > 0, "algo.delta", a.delta, "must be > 0")

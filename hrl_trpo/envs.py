@@ -6,15 +6,18 @@ import warnings
 
 import gymnasium as gym
 
+from hrl_trpo import puddle  # noqa: F401 - registers PuddleWorld-v0
 from hrl_trpo.config import ConfigError, EnvConfig
 
 
 def make_env(cfg: EnvConfig) -> gym.Env:
     """``gym.make`` without the passive checker (it costs per step); errors name ``env.id``."""
-    kwargs = {} if cfg.max_episode_steps is None else {"max_episode_steps": cfg.max_episode_steps}
+    kwargs = dict(cfg.kwargs)
+    if cfg.max_episode_steps is not None:
+        kwargs["max_episode_steps"] = cfg.max_episode_steps
     try:
         with warnings.catch_warnings():  # the thesis's CartPole-v0 is "out of date" to gymnasium
             warnings.filterwarnings("ignore", message=".*is out of date.*")
             return gym.make(cfg.id, disable_env_checker=True, **kwargs)
-    except gym.error.Error as e:
+    except (gym.error.Error, TypeError, ValueError) as e:
         raise ConfigError(f"env.id={cfg.id!r} cannot be made: {e}") from None

@@ -1,0 +1,255 @@
+"""Baselines: KNN against a brute-force reference (ties, duplicates, k > n, leave-one-out), the
+linear fit against numpy's least squares, the value network's fit, and the variance reduction the
+KNN baseline buys on CartPole."""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+from scipy.spatial.distance import cdist
+from scipy.special import softmax
+
+from hrl_trpo import baselines
+from hrl_trpo.baselines import (
+    KNNBaseline,
+    LinearFeatureBaseline,
+    MLPBaseline,
+    explained_variance,
+    fit_ridge,
+    knn_baseline,
+    knn_neighbours,
+    linear_features,
+    make_baseline,
+)
+from hrl_trpo.policies import DTYPE, make_policy
+from hrl_trpo.sampler import discounted_returns, sample_episodes
+from hrl_trpo.trust_region import make_policy_batch, surrogate_grad
+
+
+def brute_distances(obs: np.ndarray, leave_one_out: bool) -> np.ndarray:
+    d = cdist(obs, obs)
+    if leave_one_out:
+        np.fill_diagonal(d, np.inf)
+    return d
+
+
+def brute_knn(obs: np.ndarray, q: np.ndarray, k: int, alpha: float, leave_one_out: bool):
+    """Eq. 3.6 from the dense distance matrix; ties broken by index (stable sort)."""
+    n = len(obs)
+    m = min(k, n - 1 if leave_one_out else n)
+    d = brute_distances(obs, leave_one_out)
+    order = np.argsort(d, axis=1, kind="stable")[:, :m]
+    w = softmax(-alpha * np.take_along_axis(d, order, axis=1), axis=1)
+    return (w * q[order]).sum(axis=1)
+
+
+CASES = [(k, loo) for k in (1, 5, 50, 199, 200, 500) for loo in (False, True)]
+
+
+@pytest.mark.parametrize(("k", "leave_one_out"), CASES)
+@pytest.mark.parametrize("alpha", [0.0, 10.0, 1e4])
+def test_knn_equals_brute_force_on_random_data(k, leave_one_out, alpha):
+    rng = np.random.default_rng(k)
+    obs = rng.normal(size=(200, 4))
+    q = rng.normal(size=200) * 10
+    b = knn_baseline(obs, q, k, alpha, leave_one_out)
+    assert np.isfinite(b).all()
+    np.testing.assert_allclose(b, brute_knn(obs, q, k, alpha, leave_one_out), rtol=1e-10)
+
+
+@pytest.mark.parametrize("leave_one_out", [False, True])
+@pytest.mark.parametrize("k", [2, 4, 5, 10, 50, 300])
+def test_knn_with_duplicate_states_equals_brute_force(k, leave_one_out):
+    """Every state appears 4 times with one Q, so ties at the k-th distance are between copies
+    and any tie-breaking gives the reference's value."""
+    rng = np.random.default_rng(0)
+    states = rng.normal(size=(50, 3))
+    group = rng.permutation(np.repeat(np.arange(50), 4))
+    obs, q = states[group], rng.normal(size=50)[group]
+    b = knn_baseline(obs, q, k, 10.0, leave_one_out)
+    np.testing.assert_allclose(b, brute_knn(obs, q, k, 10.0, leave_one_out), rtol=1e-10)
+
+
+@pytest.mark.parametrize("leave_one_out", [False, True])
+@pytest.mark.parametrize("k", [1, 7, 30, 100])
+def test_knn_ties_on_a_lattice(k, leave_one_out):
+    """Integer states: exact distances, many equidistant points with different Q. The neighbour
+    distances are unique whatever the tie-breaking, and b lies between the values obtained by
+    taking the tied points with the smallest and with the largest Q."""
+    rng = np.random.default_rng(k)
+    obs = rng.integers(0, 4, size=(150, 2)).astype(float)
+    q = rng.normal(size=150)
+    alpha, n = 0.7, len(obs)
+    m = min(k, n - 1 if leave_one_out else n)
+    dist, idx = knn_neighbours(obs, k, leave_one_out)
+    d_full = brute_distances(obs, leave_one_out)
+    assert dist.shape == idx.shape == (n, m)
+    np.testing.assert_array_equal(dist, np.sort(d_full, axis=1)[:, :m])
+    np.testing.assert_array_equal(np.take_along_axis(d_full, idx, axis=1), dist)
+    assert all(len(set(row)) == m for row in idx)
+
+    b = knn_baseline(obs, q, k, alpha, leave_one_out)
+    for i in range(n):
+        d_k = dist[i, -1]
+        strict, tied = d_full[i] < d_k, d_full[i] == d_k
+        need = m - strict.sum()
+        w = np.exp(-alpha * (d_full[i] - dist[i, 0]))
+        z = w[strict].sum() + need * np.exp(-alpha * (d_k - dist[i, 0]))
+        base = (w[strict] * q[strict]).sum()
+        q_tied = np.sort(q[tied])
+        lo = (base + w[tied][0] * q_tied[:need].sum()) / z
+        hi = (base + w[tied][0] * q_tied[len(q_tied) - need :].sum()) / z
+        assert lo - 1e-12 <= b[i] <= hi + 1e-12
+
+
+def test_knn_edge_cases():
+    q = np.array([3.0])
+    np.testing.assert_array_equal(knn_baseline(np.zeros((1, 2)), q, leave_one_out=True), [0.0])
+    np.testing.assert_array_equal(knn_baseline(np.zeros((1, 2)), q), q)
+    obs2, q2 = np.array([[0.0], [1.0]]), np.array([1.0, 5.0])
+    np.testing.assert_array_equal(knn_baseline(obs2, q2, k=50, leave_one_out=True), [5.0, 1.0])
+    assert knn_baseline(np.zeros((0, 4)), np.zeros(0)).shape == (0,)
+    far = np.array([[0.0], [1e3], [3e3]])
+    np.testing.assert_array_equal(
+        knn_baseline(far, np.array([1.0, 2.0, 3.0]), k=2, alpha=10.0, leave_one_out=True),
+        [2.0, 1.0, 2.0],
+    )
+    with pytest.raises(ValueError, match="k must be"):
+        knn_baseline(obs2, q2, k=0)
+
+
+def test_knn_baseline_object_ignores_time():
+    rng = np.random.default_rng(1)
+    obs, q = rng.normal(size=(40, 2)), rng.normal(size=40)
+    b = KNNBaseline(k=5, alpha=2.0, leave_one_out=True)(obs, rng.integers(0, 9, 40), q)
+    np.testing.assert_array_equal(b, knn_baseline(obs, q, 5, 2.0, True))
+
+
+def episode_timesteps(lengths: list[int]) -> np.ndarray:
+    return np.concatenate([np.arange(n) for n in lengths])
+
+
+def test_linear_features_layout():
+    obs = np.array([[1.0, -20.0], [0.5, 30.0]])
+    x = linear_features(obs, np.array([0, 150]))
+    np.testing.assert_array_equal(
+        x,
+        [
+            [1.0, -10.0, 1.0, 100.0, 0.0, 0.0, 0.0, 1.0],
+            [0.5, 10.0, 0.25, 100.0, 1.5, 2.25, 3.375, 1.0],
+        ],
+    )
+
+
+def test_linear_fit_equals_lstsq():
+    rng = np.random.default_rng(2)
+    t = episode_timesteps([200, 57, 143, 12, 88])
+    obs = rng.normal(size=(len(t), 4)) * [1.0, 2.0, 0.2, 1.5]
+    q = (1 - 0.99 ** (200 - t)) / 0.01 + obs @ [1.0, -2.0, 0.5, 0.1] + rng.normal(size=len(t))
+    x = linear_features(obs, t)
+    exact = np.linalg.lstsq(x, q, rcond=None)[0]
+    np.testing.assert_allclose(fit_ridge(x, q, reg_coeff=0.0), exact, rtol=1e-7, atol=1e-8)
+
+    reg = 1e-2
+    augmented = np.vstack([x, np.sqrt(reg) * np.eye(x.shape[1])])
+    ridge = np.linalg.lstsq(augmented, np.concatenate([q, np.zeros(x.shape[1])]), rcond=None)[0]
+    np.testing.assert_allclose(fit_ridge(x, q, reg_coeff=reg), ridge, rtol=1e-8, atol=1e-10)
+
+    b = LinearFeatureBaseline(reg_coeff=reg)(obs, t, q)
+    np.testing.assert_allclose(b, x @ ridge, rtol=1e-8)
+    assert explained_variance(b, q) > 0.9
+
+
+def test_ridge_raises_regularisation_while_not_finite(monkeypatch):
+    x = np.random.default_rng(3).normal(size=(30, 3))
+    y = x @ [1.0, 2.0, 3.0]
+    regs: list[float] = []
+    lstsq = np.linalg.lstsq
+
+    def flaky(a, b, rcond=None):
+        regs.append(float(a[0, 0] - (x.T @ x)[0, 0]))
+        coeffs = lstsq(a, b, rcond=rcond)
+        return (np.full(3, np.nan), *coeffs[1:]) if len(regs) < 3 else coeffs
+
+    monkeypatch.setattr(baselines.np.linalg, "lstsq", flaky)
+    coeffs = fit_ridge(x, y, reg_coeff=1e-5)
+    np.testing.assert_allclose(regs, [1e-5, 1e-4, 1e-3], rtol=1e-6)
+    np.testing.assert_allclose(coeffs, [1.0, 2.0, 3.0], rtol=1e-4)
+
+
+def smooth_batch(seed: int, n: int = 5000) -> tuple[np.ndarray, np.ndarray]:
+    rng = np.random.default_rng(seed)
+    s = rng.uniform(-1, 1, size=(n, 4)) * [1.0, 3.0, 0.5, 2.0] + [0.0, 5.0, 0.0, -1.0]
+    z = (s - [0.0, 5.0, 0.0, -1.0]) / [1.0, 3.0, 0.5, 2.0]
+    f = np.sin(2 * z[:, 0]) + z[:, 1] ** 2 - z[:, 2] * z[:, 3]
+    return s, 50.0 + 20.0 * f + 2.0 * rng.normal(size=n)
+
+
+def test_mlp_fits_a_smooth_target_and_warm_starts():
+    obs, q = smooth_batch(0)
+    t = np.zeros(len(q), dtype=np.int64)
+    mlp = MLPBaseline(4, torch.Generator().manual_seed(0))
+    ev = [explained_variance(mlp(obs, t, q), q) for _ in range(3)]
+    assert ev[-1] > 0.9
+    assert ev[0] <= ev[1] + 1e-9 and ev[1] <= ev[2] + 1e-9
+    fresh_obs, fresh_q = smooth_batch(1)
+    assert explained_variance(mlp(fresh_obs, t, fresh_q), fresh_q) > 0.9
+
+
+def test_mlp_is_deterministic_given_the_generator():
+    obs, q = smooth_batch(2, n=500)
+    t = np.zeros(len(q), dtype=np.int64)
+    runs = [MLPBaseline(4, torch.Generator().manual_seed(s), hidden=(8,)) for s in (7, 7, 8)]
+    out = [[m(obs, t, q) for _ in range(2)] for m in runs]
+    np.testing.assert_array_equal(out[0], out[1])
+    assert not np.array_equal(out[0][1], out[2][1])
+
+
+def test_explained_variance():
+    rng = np.random.default_rng(4)
+    y = rng.normal(size=100)
+    assert explained_variance(y, y) == 1.0
+    assert explained_variance(np.full(100, y.mean()), y) == pytest.approx(0.0, abs=1e-12)
+    assert explained_variance(-y, y) == pytest.approx(-3.0)
+    assert np.isnan(explained_variance(y, np.ones(100)))
+
+
+def test_make_baseline():
+    gen = torch.Generator().manual_seed(0)
+    assert make_baseline("none", 4) is None
+    assert make_baseline("knn", 4, k=7, alpha=2.0, leave_one_out=True) == KNNBaseline(7, 2.0, True)
+    assert isinstance(make_baseline("linear", 4), LinearFeatureBaseline)
+    mlp = make_baseline("mlp", 6, generator=gen)
+    assert isinstance(mlp, MLPBaseline)
+    assert mlp(np.zeros((3, 6)), np.arange(3), np.arange(3.0)).shape == (3,)
+    with pytest.raises(ValueError, match="'knnn'"):
+        make_baseline("knnn", 4)
+    with pytest.raises(ValueError, match="Generator"):
+        make_baseline("mlp", 4)
+
+
+def test_knn_baseline_reduces_gradient_variance_on_cartpole():
+    """Trace of the covariance of ``g = mean[grad log pi * A]`` over 30 independent batches of
+    ~1000 steps at a fixed theta, with ``A = Q`` and with ``A = Q - b_knn`` on the same batches.
+    Measured ratios 0.263 (zero init) and 0.309 (random theta); over five seeds 0.05-0.68."""
+    env = gym.make("CartPole-v0", disable_env_checker=True)
+    env.reset(seed=0)
+    policy = make_policy(env.observation_space, env.action_space)
+    rng = np.random.default_rng(0)
+    thetas = [
+        torch.zeros(policy.num_params, dtype=DTYPE),
+        torch.as_tensor(rng.normal(size=policy.num_params) * 0.5),
+    ]
+    for theta in thetas:
+        grads: dict[str, list[np.ndarray]] = {"none": [], "knn": []}
+        for _ in range(30):
+            batch = sample_episodes(env, policy.actor(theta, rng), 1000)
+            q = discounted_returns(batch.rewards, batch.lengths, 0.99)
+            obs, actions = torch.as_tensor(batch.obs), torch.as_tensor(batch.actions)
+            for name, adv in (("none", q), ("knn", q - knn_baseline(batch.obs, q))):
+                pb = make_policy_batch(policy, theta, obs, actions, torch.as_tensor(adv))
+                grads[name].append(surrogate_grad(policy, theta, pb).numpy())
+        var = {name: np.trace(np.cov(np.stack(g), rowvar=False)) for name, g in grads.items()}
+        assert var["knn"] < 0.5 * var["none"], var
