@@ -114,7 +114,7 @@ def test_gamma_one_is_allowed() -> None:
 
 def test_unknown_env_id_is_a_config_error() -> None:
     cfg = compose("config", overrides=["env.id=NoSuchEnv-v3"])
-    with pytest.raises(ConfigError, match="env.id='NoSuchEnv-v3'"):
+    with pytest.raises(ConfigError, match=r"env\.id='NoSuchEnv-v3'"):
         make_env(cfg.env)
 
 

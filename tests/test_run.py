@@ -67,7 +67,7 @@ def test_gaussian_policy_run_is_deterministic(tmp_path) -> None:
 def test_log_holds_the_interface_fields_metadata_and_config(tmp_path) -> None:
     data = run_records(tmp_path, "r", "iterations=3", "algo.batch_steps=300", "seed=3")
     it, ep = data.iterations, data.episodes
-    assert ITERATION_FIELDS <= set(it.columns)
+    assert set(it.columns) >= ITERATION_FIELDS
     assert {"env_steps", "return", "length", "iteration"} <= set(ep.columns)
     assert list(it["iteration"]) == [0, 1, 2]
     assert (it["batch_steps"] >= 300).all()
