@@ -20,7 +20,8 @@ from typing import Any
 
 import pandas as pd
 import yaml
-from mcap.records import Attachment, Channel, Footer, Message, Metadata
+from mcap.exceptions import EndOfFile
+from mcap.records import Attachment, Channel, Footer, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 
@@ -146,7 +147,9 @@ def read_run(path: str | Path) -> RunData:
     if not data.startswith(MAGIC):
         raise McapLogError(f"{path}: not an MCAP file (bad magic bytes)")
 
+    numbers: dict[int, list[str]] = {}
     topics: dict[int, str] = {}
+    floats: dict[str, list[str]] = {}
     rows: dict[str, list[dict[str, Any]]] = defaultdict(list)
     metadata: dict[str, dict[str, str]] = {}
     attachments: dict[str, bytes] = {}
@@ -154,8 +157,11 @@ def read_run(path: str | Path) -> RunData:
     problem = None
     try:
         for record in StreamReader(io.BytesIO(data), validate_crcs=True).records:
-            if isinstance(record, Channel):
+            if isinstance(record, Schema):
+                numbers[record.id] = _number_fields(record.data)
+            elif isinstance(record, Channel):
                 topics[record.id] = record.topic
+                floats[record.topic] = numbers.get(record.schema_id, [])
             elif isinstance(record, Message):
                 rows[topics[record.channel_id]].append(json.loads(record.data))
             elif isinstance(record, Metadata):
@@ -164,18 +170,32 @@ def read_run(path: str | Path) -> RunData:
                 attachments[record.name] = bytes(record.data)
             elif isinstance(record, Footer):
                 footer = True
+    except EndOfFile:
+        problem = "no footer: the file ends early (the run was killed or is still running)"
     except Exception as e:  # any damage past the last good chunk: keep what was read before it
         problem = f"damaged after the last complete chunk ({type(e).__name__}: {e})"
     if not footer and problem is None:
         problem = "no footer (the run was killed or is still running)"
 
-    tables = {topic: pd.DataFrame(r) for topic, r in rows.items()}
+    tables = {topic: _table(r, floats.get(topic, [])) for topic, r in rows.items()}
     salvaged = problem is not None
     if salvaged:
         _trim_to_last_iteration(tables)
         n = len(tables.get(ITERATION, ()))
         warnings.warn(f"{path}: salvaged {n} iterations; {problem}", stacklevel=2)
     return RunData(path, tables, metadata, attachments, salvaged, problem)
+
+
+def _number_fields(schema_data: bytes) -> list[str]:
+    """Fields the writer declared as numbers (see :func:`_json_type`); their nulls are NaN."""
+    properties = json.loads(schema_data).get("properties", {})
+    return [k for k, p in properties.items() if p.get("type") == _json_type(0.0)]
+
+
+def _table(rows: list[dict[str, Any]], floats: list[str]) -> pd.DataFrame:
+    """Rows as a DataFrame; number columns are float64 even when every value was NaN (null)."""
+    df = pd.DataFrame(rows)
+    return df.astype({k: "float64" for k in floats if k in df})
 
 
 def _trim_to_last_iteration(tables: dict[str, pd.DataFrame]) -> None:

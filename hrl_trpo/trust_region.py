@@ -117,7 +117,8 @@ def conjugate_gradient(
 
 @dataclass(frozen=True)
 class StepResult:
-    """The new parameters and what the step did; ``theta`` is the input object when rejected."""
+    """The new parameters and what the step did; when rejected, ``theta`` is the input detached
+    (a view of the same storage, so bit-identical)."""
 
     theta: Tensor
     accepted: bool

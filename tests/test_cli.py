@@ -1,0 +1,144 @@
+"""The command line, through a subprocess: runs, sweeps on every launcher, presets, bad input."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from hrl_trpo.cli import CONF_DIR
+from hrl_trpo.mcaplog import read_run
+
+TINY = ["iterations=2", "algo.batch_steps=60", "torch_threads=1"]
+
+
+def cli(*args: str, cwd: Path | None = None, timeout: float = 240) -> subprocess.CompletedProcess:
+    env = {k: v for k, v in os.environ.items() if k != "HYDRA_FULL_ERROR"}
+    return subprocess.run(
+        [sys.executable, "-m", "hrl_trpo", *args],
+        capture_output=True,
+        text=True,
+        cwd=cwd,
+        env=env,
+        timeout=timeout,
+    )
+
+
+def done_lines(proc: subprocess.CompletedProcess) -> list[str]:
+    return [
+        ln for ln in (proc.stdout + proc.stderr).splitlines() if "][hrl_trpo][INFO] - done" in ln
+    ]
+
+
+def job_dirs(sweep: Path) -> list[Path]:
+    return sorted(p.parent for p in sweep.glob("*/metrics.mcap"))
+
+
+def test_single_run_writes_log_and_hydra_config(tmp_path) -> None:
+    proc = cli(*TINY, f"hydra.run.dir={tmp_path}")
+    assert proc.returncode == 0, proc.stderr
+    assert len(done_lines(proc)) == 1
+    assert (tmp_path / ".hydra" / "config.yaml").exists()
+    assert len(read_run(tmp_path / "metrics.mcap").iterations) == 2
+
+
+@pytest.mark.parametrize("launcher", ["basic", "joblib", "submitit_local"])
+def test_two_seed_multirun_on_each_launcher(tmp_path, launcher: str) -> None:
+    extra = [] if launcher == "basic" else [f"hydra/launcher={launcher}"]
+    proc = cli("-m", *TINY, "seed=0,1", f"hydra.sweep.dir={tmp_path}", *extra)
+    assert proc.returncode == 0, proc.stderr
+    dirs = job_dirs(tmp_path)
+    assert [d.name.split("_", 1)[0] for d in dirs] == ["0", "1"]
+    assert "seed=0" in dirs[0].name and "seed=1" in dirs[1].name
+    seeds = [read_run(d / "metrics.mcap").metadata["run"]["seed"] for d in dirs]
+    assert seeds == ["0", "1"]
+    if launcher != "submitit_local":  # submitit jobs log to .submitit/<job>/ instead
+        assert len(done_lines(proc)) == 2
+
+
+def test_sweeps_started_in_the_same_second_do_not_share_a_directory(tmp_path) -> None:
+    env = {k: v for k, v in os.environ.items() if k != "HYDRA_FULL_ERROR"}
+    cmd = [sys.executable, "-m", "hrl_trpo", "-m", *TINY, "seed=0"]
+    procs = [
+        subprocess.Popen(
+            cmd, cwd=tmp_path, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True
+        )
+        for _ in range(2)
+    ]
+    for p in procs:
+        assert p.wait(timeout=240) == 0, p.stderr.read()
+    sweeps = sorted((tmp_path / "runs" / "multirun").glob("*/*"))
+    assert len(sweeps) == 2 and all(len(job_dirs(s)) == 1 for s in sweeps)
+
+
+@pytest.mark.parametrize("name", sorted(p.stem for p in (CONF_DIR / "experiment").glob("*.yaml")))
+def test_every_experiment_preset_runs_at_tiny_scale(tmp_path, name: str) -> None:
+    proc = cli(
+        "-m",
+        f"experiment={name}",
+        *TINY,
+        "seed=0",
+        "env.max_episode_steps=30",
+        f"hydra.sweep.dir={tmp_path}",
+    )
+    assert proc.returncode == 0, proc.stderr
+    assert len(job_dirs(tmp_path)) == 1
+
+
+BAD_INPUT = [
+    ("algo=nope", "algo/nope"),
+    ("env=nope", "env/nope"),
+    ("algo.delta=0", "algo.delta=0.0"),
+    ("algo.delta=-0.5", "algo.delta=-0.5"),
+    ("algo.batch_steps=-3", "algo.batch_steps=-3"),
+    ("algo.gamma=1.5", "algo.gamma=1.5"),
+    ("algo.gamma=0", "algo.gamma=0.0"),
+    ("env.id=NoSuchEnv-v0", "NoSuchEnv-v0"),
+    ("algo.dleta=0.1", "dleta"),
+    ("algo.delta=big", "big"),
+    ("seed=[", "seed=["),
+]
+
+
+@pytest.mark.parametrize(("override", "needle"), BAD_INPUT)
+def test_bad_input_exits_with_one_clear_line(tmp_path, override: str, needle: str) -> None:
+    (tmp_path / "keep.txt").write_text("earlier work")
+    proc = cli(*TINY, override, f"hydra.run.dir={tmp_path}")
+    assert proc.returncode == 2
+    last = proc.stderr.strip().splitlines()[-1]
+    assert last.startswith("hrl_trpo: error: ") and needle in last, proc.stderr
+    assert "Traceback" not in proc.stderr
+    assert (tmp_path / "keep.txt").read_text() == "earlier work"
+    assert not (tmp_path / "metrics.mcap").exists()
+
+
+def test_unwritable_output_directory(tmp_path) -> None:
+    blocker = tmp_path / "file"
+    blocker.write_text("not a directory")
+    proc = cli(*TINY, f"hydra.run.dir={blocker}/run")
+    assert proc.returncode == 2
+    last = proc.stderr.strip().splitlines()[-1]
+    assert last.startswith("hrl_trpo: error: ") and str(blocker) in last
+    assert blocker.read_text() == "not a directory"
+
+
+def test_rerun_into_a_finished_run_directory_keeps_its_log(tmp_path) -> None:
+    assert cli(*TINY, f"hydra.run.dir={tmp_path}").returncode == 0
+    before = (tmp_path / "metrics.mcap").read_bytes()
+    proc = cli(*TINY, f"hydra.run.dir={tmp_path}")
+    assert proc.returncode == 2 and "already exists" in proc.stderr.splitlines()[-1]
+    assert (tmp_path / "metrics.mcap").read_bytes() == before
+
+
+def test_full_error_env_var_still_gives_the_traceback(tmp_path) -> None:
+    env = {**os.environ, "HYDRA_FULL_ERROR": "1"}
+    proc = subprocess.run(
+        [sys.executable, "-m", "hrl_trpo", *TINY, "algo.delta=-1", f"hydra.run.dir={tmp_path}"],
+        capture_output=True,
+        text=True,
+        env=env,
+    )
+    assert proc.returncode != 0 and "Traceback" in proc.stderr

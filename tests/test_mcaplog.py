@@ -1,0 +1,270 @@
+"""Run logs: round trip, validity for the mcap library's own reader, salvage of damaged files."""
+
+from __future__ import annotations
+
+import json
+import math
+import re
+import time
+import warnings
+from pathlib import Path
+from typing import Any
+
+import pandas as pd
+import pytest
+import yaml
+from mcap.reader import make_reader
+
+from hrl_trpo.mcaplog import EPISODE, ITERATION, McapLogError, RunLog, read_run
+
+METADATA = {"algo": "vanilla", "env": "CartPole-v0", "seed": 3}
+CONFIG_YAML = "algo:\n  name: vanilla\n  delta: 0.01\nenv:\n  id: CartPole-v0\nseed: 3\n"
+JSON_TYPES = {bool: "boolean", int: "integer", float: "number", str: "string", list: "array"}
+
+
+def iteration_record(i: int) -> dict[str, Any]:
+    """Every kind of value a record may hold; iteration 1 has a NaN KL (a rejected step)."""
+    return {
+        "iteration": i,
+        "env_steps": 1000 * (i + 1),
+        "return_mean": 20.5 + i,
+        "kl": math.nan if i == 1 else 0.01 / (i + 1),
+        "accepted": i != 1,
+        "step_status": "line_search_failed" if i == 1 else "accepted",
+        "lengths": [i, 2 * i],
+    }
+
+
+def episode_records(i: int) -> list[dict[str, Any]]:
+    return [
+        {"iteration": i, "env_steps": 1000 * i + 10 * (j + 1), "return": 10.0 + j, "length": 10}
+        for j in range(i + 2)
+    ]
+
+
+def write_iteration(log: RunLog, i: int, flush_between: bool = False) -> None:
+    for record in episode_records(i):
+        log.write(EPISODE, record)
+    if flush_between:
+        log.flush()
+    log.write(ITERATION, iteration_record(i))
+    log.flush()
+
+
+def write_run(path: Path, iterations: int, split_last: bool = False) -> None:
+    """A finished run; ``split_last`` puts the last iteration's episodes in a chunk of their own."""
+    with RunLog(path, METADATA, CONFIG_YAML) as log:
+        for i in range(iterations):
+            write_iteration(log, i, flush_between=split_last and i == iterations - 1)
+
+
+def expected_tables(iterations: int) -> tuple[pd.DataFrame, pd.DataFrame]:
+    its = pd.DataFrame([iteration_record(i) for i in range(iterations)])
+    eps = pd.DataFrame([r for i in range(iterations) for r in episode_records(i)])
+    return its, eps
+
+
+def read_clean(path: Path):
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        return read_run(path)
+
+
+def test_round_trip(tmp_path: Path) -> None:
+    path = tmp_path / "metrics.mcap"
+    write_run(path, 4)
+    run = read_clean(path)
+    its, eps = expected_tables(4)
+    pd.testing.assert_frame_equal(run.iterations, its)
+    pd.testing.assert_frame_equal(run.episodes, eps)
+    assert math.isnan(run.iterations["kl"][1]) and run.iterations["kl"].dtype == "float64"
+    assert run.iterations["accepted"].dtype == bool
+    assert run.metadata == {"run": {k: str(v) for k, v in METADATA.items()}}
+    assert run.attachments == {"config.yaml": CONFIG_YAML.encode()}
+    assert run.config == yaml.safe_load(CONFIG_YAML)
+    assert not run.salvaged and run.problem is None
+
+
+def test_non_finite_numbers_are_read_back_as_nan(tmp_path: Path) -> None:
+    path = tmp_path / "metrics.mcap"
+    with RunLog(path, METADATA, CONFIG_YAML) as log:
+        log.write(ITERATION, {"iteration": 0, "x": math.inf, "y": [1.0, -math.inf]})
+    table = read_clean(path).iterations
+    assert table["x"].dtype == "float64" and math.isnan(table["x"][0])
+    assert table["y"][0] == [1.0, None]
+
+
+def test_unloggable_value_is_refused_before_anything_is_written(tmp_path: Path) -> None:
+    path = tmp_path / "metrics.mcap"
+    with RunLog(path, METADATA, CONFIG_YAML) as log:
+        write_iteration(log, 0)
+        with pytest.raises(TypeError, match="cannot log"):
+            log.write("/other", {"value": {"nested": 1}})
+    assert len(read_clean(path).iterations) == 1
+
+
+def json_type_ok(value: Any, declared: str | list[str]) -> bool:
+    allowed = {declared} if isinstance(declared, str) else set(declared)
+    kind = "null" if value is None else JSON_TYPES[type(value)]
+    return kind in allowed or (kind == "integer" and "number" in allowed)
+
+
+def test_file_is_valid_mcap_for_the_library_reader(tmp_path: Path) -> None:
+    path = tmp_path / "metrics.mcap"
+    t0 = time.time_ns()
+    write_run(path, 3)
+    t1 = time.time_ns()
+    with path.open("rb") as f:
+        reader = make_reader(f, validate_crcs=True)
+        summary = reader.get_summary()
+        assert summary is not None
+        assert summary.statistics.message_count == 3 + sum(
+            len(episode_records(i)) for i in range(3)
+        )
+        assert {c.topic for c in summary.channels.values()} == {ITERATION, EPISODE}
+        log_times, topics = [], []
+        for schema, channel, message in reader.iter_messages(log_time_order=False):
+            assert schema is not None and schema.encoding == "jsonschema"
+            assert channel.message_encoding == "json"
+            declared = json.loads(schema.data)
+            assert declared["type"] == "object" and schema.name == channel.topic.strip("/")
+            record = json.loads(message.data)
+            assert set(record) == set(declared["properties"])
+            for key, value in record.items():
+                assert json_type_ok(value, declared["properties"][key]["type"]), key
+            assert message.publish_time == message.log_time
+            log_times.append(message.log_time)
+            topics.append(channel.topic)
+        assert t0 <= min(log_times) and max(log_times) <= t1
+        assert log_times == sorted(log_times)
+        assert topics.count(ITERATION) == 3
+        (attachment,) = reader.iter_attachments()
+        assert attachment.name == "config.yaml" and attachment.media_type == "application/yaml"
+        assert t0 <= attachment.log_time <= t1
+        (metadata,) = reader.iter_metadata()
+        assert metadata.name == "run" and metadata.metadata["seed"] == "3"
+
+
+def last_chunk_span(path: Path) -> tuple[int, int]:
+    with path.open("rb") as f:
+        chunks = make_reader(f).get_summary().chunk_indexes
+    last = max(chunks, key=lambda c: c.chunk_start_offset)
+    return last.chunk_start_offset, last.chunk_start_offset + last.chunk_length
+
+
+def truncated_copy(path: Path, at: int) -> Path:
+    copy = path.with_name(f"cut_{at}.mcap")
+    copy.write_bytes(path.read_bytes()[:at])
+    return copy
+
+
+@pytest.mark.parametrize("split_last", [False, True], ids=["one_chunk", "episodes_flushed"])
+def test_truncation_inside_the_last_chunk_keeps_the_previous_iterations(
+    tmp_path: Path, split_last: bool
+) -> None:
+    """Cut anywhere in the chunk that holds the last ``/iteration`` record: the run is salvaged
+    up to the iteration before, and no episode of the lost iteration survives (even when its
+    episodes were in an earlier, complete chunk)."""
+    path = tmp_path / "metrics.mcap"
+    write_run(path, 4, split_last=split_last)
+    start, end = last_chunk_span(path)
+    its, eps = expected_tables(3)
+    for at in sorted({start + 1, start + 9, start + 20, (start + end) // 2, end - 1}):
+        with pytest.warns(UserWarning, match=re.escape("salvaged 3 iterations")):
+            run = read_run(truncated_copy(path, at))
+        assert run.salvaged and run.problem is not None
+        pd.testing.assert_frame_equal(run.iterations, its)
+        pd.testing.assert_frame_equal(run.episodes, eps)
+        assert (
+            run.config == yaml.safe_load(CONFIG_YAML)
+            and run.metadata["run"]["env"] == "CartPole-v0"
+        )
+
+
+def test_corrupt_last_chunk_keeps_the_previous_iterations(tmp_path: Path) -> None:
+    path = tmp_path / "metrics.mcap"
+    write_run(path, 4)
+    start, end = last_chunk_span(path)
+    data = bytearray(path.read_bytes())
+    data[(start + end) // 2] ^= 0xFF
+    corrupt = tmp_path / "corrupt.mcap"
+    corrupt.write_bytes(bytes(data))
+    with pytest.warns(UserWarning, match="salvaged 3 iterations"):
+        run = read_run(corrupt)
+    assert run.salvaged and "damaged" in run.problem
+    pd.testing.assert_frame_equal(run.iterations, expected_tables(3)[0])
+
+
+def test_truncation_after_the_last_chunk_keeps_everything(tmp_path: Path) -> None:
+    path = tmp_path / "metrics.mcap"
+    write_run(path, 4)
+    _, end = last_chunk_span(path)
+    for at in (end, end + 5, path.stat().st_size - 1):
+        with pytest.warns(UserWarning, match="salvaged 4 iterations"):
+            run = read_run(truncated_copy(path, at))
+        assert run.salvaged
+        its, eps = expected_tables(4)
+        pd.testing.assert_frame_equal(run.iterations, its)
+        pd.testing.assert_frame_equal(run.episodes, eps)
+
+
+def test_killed_run_keeps_every_flushed_iteration(tmp_path: Path) -> None:
+    """A copy of a log that is still open (no footer) holds all flushed iterations, not the
+    one still buffered; closing the log afterwards gives the complete run."""
+    path = tmp_path / "metrics.mcap"
+    log = RunLog(path, METADATA, CONFIG_YAML)
+    try:
+        for i in range(3):
+            write_iteration(log, i)
+        log.write(EPISODE, episode_records(3)[0])
+        log.write(ITERATION, iteration_record(3))
+        killed = tmp_path / "killed.mcap"
+        killed.write_bytes(path.read_bytes())
+    finally:
+        log.close()
+    with pytest.warns(UserWarning, match="salvaged 3 iterations"):
+        run = read_run(killed)
+    assert run.salvaged and "footer" in run.problem
+    its, eps = expected_tables(3)
+    pd.testing.assert_frame_equal(run.iterations, its)
+    pd.testing.assert_frame_equal(run.episodes, eps)
+    assert run.config == yaml.safe_load(CONFIG_YAML)
+    complete = read_clean(path)
+    assert not complete.salvaged and len(complete.iterations) == 4
+
+
+def test_run_killed_before_its_first_iteration_keeps_metadata_and_config(tmp_path: Path) -> None:
+    path = tmp_path / "metrics.mcap"
+    with RunLog(path, METADATA, CONFIG_YAML):
+        killed = tmp_path / "killed.mcap"
+        killed.write_bytes(path.read_bytes())
+    with pytest.warns(UserWarning, match="salvaged 0 iterations"):
+        run = read_run(killed)
+    assert run.iterations.empty and run.episodes.empty
+    assert run.config == yaml.safe_load(CONFIG_YAML) and run.metadata["run"]["seed"] == "3"
+
+
+@pytest.mark.parametrize("content", [None, b"", b"this is not an mcap file\n" * 20, "dir"])
+def test_unreadable_files_raise_with_the_path(tmp_path: Path, content: bytes | str | None) -> None:
+    path = tmp_path / "metrics.mcap"
+    if content == "dir":
+        path.mkdir()
+    elif content is not None:
+        path.write_bytes(content)
+    with pytest.raises(McapLogError, match=re.escape(str(path))):
+        read_run(path)
+
+
+@pytest.mark.parametrize("existing", ["log", "other"])
+def test_run_log_never_overwrites(tmp_path: Path, existing: str) -> None:
+    path = tmp_path / "metrics.mcap"
+    if existing == "log":
+        write_run(path, 2)
+    else:
+        path.write_bytes(b"someone else's file")
+    before = path.read_bytes()
+    with pytest.raises(FileExistsError):
+        RunLog(path, METADATA, CONFIG_YAML)
+    assert path.read_bytes() == before
+    if existing == "log":
+        assert len(read_clean(path).iterations) == 2

@@ -1,0 +1,208 @@
+"""Policies against torch.distributions, Monte Carlo KL and the numpy samplers' frequencies."""
+
+from __future__ import annotations
+
+import math
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+from scipy import stats
+from torch.distributions import Categorical, Normal, kl_divergence
+
+from hrl_trpo.policies import DTYPE, GaussianMLP, LinearSoftmax, PolicySpec, make_policy
+
+N_STATES = 20
+MC_DRAWS = 4000
+Z_MAX = 5.0
+"""Each Monte Carlo comparison is a z-test: |analytic - estimate| <= 5 standard errors per state.
+Under a correct KL the chance of one state failing is 5.7e-7 (20 states: ~1e-5), and the seed is
+fixed, so the test is deterministic. The standard error of the mean over states must also be
+below 2% of the mean KL, so that the test has the power to see a wrong formula."""
+
+
+def softmax_pair(seed: int) -> tuple[LinearSoftmax, torch.Tensor, torch.Tensor, torch.Tensor]:
+    """A 3-action softmax, two random parameter vectors and random states."""
+    g = torch.Generator().manual_seed(seed)
+    policy = LinearSoftmax(obs_dim=4, n_actions=3)
+    theta_p = torch.randn(policy.num_params, generator=g, dtype=DTYPE)
+    theta_q = torch.randn(policy.num_params, generator=g, dtype=DTYPE)
+    obs = torch.randn(N_STATES, 4, generator=g, dtype=DTYPE)
+    return policy, theta_p, theta_q, obs
+
+
+def gaussian_pair(seed: int) -> tuple[GaussianMLP, torch.Tensor, torch.Tensor, torch.Tensor]:
+    """A 2-d Gaussian MLP, two random parameter vectors (log-std too) and random states."""
+    g = torch.Generator().manual_seed(seed)
+    policy = GaussianMLP(obs_dim=3, act_dim=2, hidden_units=5)
+    theta_p = 0.7 * torch.randn(policy.num_params, generator=g, dtype=DTYPE)
+    theta_q = 0.7 * torch.randn(policy.num_params, generator=g, dtype=DTYPE)
+    obs = torch.randn(N_STATES, 3, generator=g, dtype=DTYPE)
+    return policy, theta_p, theta_q, obs
+
+
+def assert_mc_agrees(analytic: torch.Tensor, log_ratio: torch.Tensor) -> None:
+    """``log_ratio`` (draws, states) holds ``log p(a) - log q(a)`` for ``a ~ p``."""
+    estimate = log_ratio.mean(0)
+    stderr = log_ratio.std(0) / math.sqrt(log_ratio.shape[0])
+    pooled_stderr = float(stderr.square().sum().sqrt()) / len(stderr)
+    assert pooled_stderr < 0.02 * float(analytic.mean()), "the Monte Carlo check has no power"
+    z = (analytic - estimate) / stderr
+    assert float(z.abs().max()) <= Z_MAX
+
+
+def test_softmax_kl_matches_monte_carlo() -> None:
+    policy, theta_p, theta_q, obs = softmax_pair(0)
+    p, q = policy.dist(theta_p, obs), policy.dist(theta_q, obs)
+    g = torch.Generator().manual_seed(1)
+    a = torch.multinomial(p.exp(), MC_DRAWS, replacement=True, generator=g)
+    log_ratio = (p.gather(-1, a) - q.gather(-1, a)).T
+    assert_mc_agrees(policy.kl(p, q), log_ratio)
+
+
+def test_gaussian_kl_matches_monte_carlo_and_torch() -> None:
+    policy, theta_p, theta_q, obs = gaussian_pair(0)
+    p, q = policy.dist(theta_p, obs), policy.dist(theta_q, obs)
+    (mp, lp), (mq, lq) = policy.split(p), policy.split(q)
+    normal_p, normal_q = Normal(mp, lp.exp()), Normal(mq, lq.exp())
+    g = torch.Generator().manual_seed(1)
+    a = mp + lp.exp() * torch.randn((MC_DRAWS, *mp.shape), generator=g, dtype=DTYPE)
+    log_ratio = (normal_p.log_prob(a) - normal_q.log_prob(a)).sum(-1)
+    analytic = policy.kl(p, q)
+    assert_mc_agrees(analytic, log_ratio)
+    torch.testing.assert_close(analytic, kl_divergence(normal_p, normal_q).sum(-1))
+
+
+@pytest.mark.parametrize("pair", [softmax_pair, gaussian_pair])
+def test_kl_is_zero_on_itself_and_asymmetric(pair) -> None:
+    policy, theta_p, theta_q, obs = pair(2)
+    p, q = policy.dist(theta_p, obs), policy.dist(theta_q, obs)
+    torch.testing.assert_close(policy.kl(p, p), torch.zeros(N_STATES, dtype=DTYPE))
+    assert bool((policy.kl(p, q) > 0).all())
+    assert not torch.allclose(policy.kl(p, q), policy.kl(q, p))
+
+
+def test_softmax_log_prob_and_entropy_match_categorical() -> None:
+    policy, theta, _, obs = softmax_pair(3)
+    dist = policy.dist(theta, obs)
+    torch.testing.assert_close(dist.logsumexp(-1), torch.zeros(N_STATES, dtype=DTYPE))
+    reference = Categorical(logits=dist)
+    actions = torch.arange(N_STATES) % 3
+    torch.testing.assert_close(policy.log_prob(dist, actions), reference.log_prob(actions))
+    torch.testing.assert_close(policy.entropy(dist), reference.entropy())
+
+
+def test_gaussian_log_prob_and_entropy_match_normal() -> None:
+    policy, theta, _, obs = gaussian_pair(3)
+    dist = policy.dist(theta, obs)
+    mean, log_std = policy.split(dist)
+    reference = Normal(mean, log_std.exp())
+    g = torch.Generator().manual_seed(4)
+    actions = torch.randn(N_STATES, 2, generator=g, dtype=DTYPE) * 2.0
+    torch.testing.assert_close(policy.log_prob(dist, actions), reference.log_prob(actions).sum(-1))
+    torch.testing.assert_close(policy.entropy(dist), reference.entropy().sum(-1))
+    torch.testing.assert_close(log_std, theta[-2:].expand(N_STATES, 2))
+
+
+def test_softmax_actor_samples_the_policy_distribution() -> None:
+    policy = LinearSoftmax(obs_dim=2, n_actions=3)
+    theta = torch.tensor([1.0, -0.5, 0.0, 0.3, 0.2, -1.0, 0.1, 0.0, -0.4], dtype=DTYPE)
+    obs = np.array([0.8, -1.2])
+    probs = policy.dist(theta, torch.as_tensor(obs)[None]).exp()[0].numpy()
+    assert probs.min() > 0.05 and probs.max() < 0.8
+    act = policy.actor(theta, np.random.default_rng(0))
+    draws = np.array([act(obs) for _ in range(20000)])
+    assert draws.dtype.kind == "i"
+    counts = np.bincount(draws, minlength=3)
+    assert len(counts) == 3
+    assert stats.chisquare(counts, 20000 * probs).pvalue > 1e-3
+    assert stats.chisquare(counts, np.full(3, 20000 / 3)).pvalue < 1e-6
+
+
+def test_softmax_actor_is_stable_for_huge_logits() -> None:
+    policy = LinearSoftmax(obs_dim=1, n_actions=3)
+    theta = torch.tensor([1000.0, 0.0, -1000.0, 0.0, 0.0, 0.0], dtype=DTYPE)
+    act = policy.actor(theta, np.random.default_rng(0))
+    assert {int(act(np.array([1.0]))) for _ in range(200)} == {0}
+    assert {int(act(np.array([-1.0]))) for _ in range(200)} == {2}
+
+
+def test_gaussian_actor_samples_the_policy_distribution() -> None:
+    policy, theta, _, _ = gaussian_pair(5)
+    obs = np.array([0.3, -0.7, 1.1])
+    mean, log_std = policy.split(policy.dist(theta, torch.as_tensor(obs)[None]))
+    mean, std = mean[0].numpy(), log_std.exp()[0].numpy()
+    act = policy.actor(theta, np.random.default_rng(0))
+    draws = np.stack([act(obs) for _ in range(20000)])
+    assert draws.shape == (20000, 2)
+    for d in range(2):
+        assert stats.kstest(draws[:, d], stats.norm(mean[d], std[d]).cdf).pvalue > 1e-3
+    np.testing.assert_allclose(draws.mean(0), mean, atol=float(5 * std.max() / math.sqrt(20000)))
+    np.testing.assert_allclose(draws.std(0), std, rtol=5 / math.sqrt(2 * 20000))
+
+
+@pytest.mark.parametrize("pair", [softmax_pair, gaussian_pair])
+def test_actor_is_deterministic_for_a_seeded_rng(pair) -> None:
+    policy, theta, _, obs = pair(6)
+    states = obs.numpy()
+
+    def play(seed: int) -> np.ndarray:
+        act = policy.actor(theta, np.random.default_rng(seed))
+        return np.stack([act(s) for _ in range(10) for s in states])
+
+    np.testing.assert_array_equal(play(7), play(7))
+    assert not np.array_equal(play(7), play(8))
+
+
+def test_softmax_init_is_zero_and_uniform() -> None:
+    policy = LinearSoftmax(obs_dim=4, n_actions=3)
+    theta = policy.init_params(torch.Generator().manual_seed(0))
+    assert policy.num_params == 4 * 3 + 3
+    assert theta.dtype == DTYPE
+    assert torch.equal(theta, torch.zeros(15, dtype=DTYPE))
+    obs = torch.randn(5, 4, dtype=DTYPE)
+    torch.testing.assert_close(
+        policy.dist(theta, obs), torch.full((5, 3), -math.log(3), dtype=DTYPE)
+    )
+
+
+def test_gaussian_init_is_glorot_with_zero_biases_and_the_given_log_std() -> None:
+    policy = GaussianMLP(obs_dim=3, act_dim=2, hidden_units=10, init_log_std=-0.5)
+    theta = policy.init_params(torch.Generator().manual_seed(0))
+    again = policy.init_params(torch.Generator().manual_seed(0))
+    assert torch.equal(theta, again)
+    w1, b1, w2, b2, log_std = policy._unflatten(theta)
+    assert policy.num_params == 3 * 10 + 10 + 10 * 2 + 2 + 2 == theta.numel()
+    assert float(w1.abs().max()) <= math.sqrt(6 / 13) and float(w2.abs().max()) <= math.sqrt(6 / 12)
+    assert float(w1.std()) > 0.1
+    assert torch.equal(b1, torch.zeros(10, dtype=DTYPE)) and torch.equal(
+        b2, torch.zeros(2, dtype=DTYPE)
+    )
+    assert torch.equal(log_std, torch.full((2,), -0.5, dtype=DTYPE))
+
+
+def test_make_policy_picks_the_kind_from_the_action_space() -> None:
+    policy = make_policy(gym.spaces.Box(-np.inf, np.inf, (4,)), gym.spaces.Discrete(2))
+    assert isinstance(policy, LinearSoftmax)
+    assert (policy.obs_dim, policy.n_actions) == (4, 2)
+    obs_space = gym.spaces.Box(-np.inf, np.inf, (8,), np.float64)
+    act_space = gym.spaces.Box(-1.0, 1.0, (2,), np.float32)
+    gaussian = make_policy(obs_space, act_space, PolicySpec(hidden_units=7, init_log_std=-1.0))
+    assert isinstance(gaussian, GaussianMLP)
+    assert (gaussian.obs_dim, gaussian.act_dim, gaussian.hidden) == (8, 2, 7)
+    assert gaussian.init_log_std == -1.0
+
+
+@pytest.mark.parametrize(
+    ("obs_space", "act_space", "message"),
+    [
+        (gym.spaces.Discrete(5), gym.spaces.Discrete(2), "observations"),
+        (gym.spaces.Box(0, 1, (4, 4)), gym.spaces.Discrete(2), "observations"),
+        (gym.spaces.Box(0, 1, (4,)), gym.spaces.MultiDiscrete([2, 3]), "action space"),
+        (gym.spaces.Box(0, 1, (4,)), gym.spaces.Box(-1, 1, (2, 2)), "action space"),
+    ],
+)
+def test_make_policy_rejects_unsupported_spaces(obs_space, act_space, message: str) -> None:
+    with pytest.raises(ValueError, match=message):
+        make_policy(obs_space, act_space)
