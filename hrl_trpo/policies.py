@@ -54,16 +54,22 @@ class LinearSoftmax:
     def entropy(self, dist: Tensor) -> Tensor:
         return -(dist.exp() * dist).sum(-1)
 
-    def actor(self, theta: Tensor, rng: np.random.Generator) -> Actor:
-        """A fast numpy sampler ``obs -> action`` for rollouts at fixed ``theta``."""
+    def actor(self, theta: Tensor, rng: np.random.Generator, block: int = 1024) -> Actor:
+        """A fast numpy sampler ``obs -> action`` for rollouts at fixed ``theta``.
+
+        Gumbel-max: ``argmax(logits + G)`` with ``G`` standard Gumbel is an exact softmax sample,
+        and drawing ``G`` in blocks keeps the per-step cost to one small matmul.
+        """
         w, b = (t.detach().numpy().copy() for t in self._unflatten(theta))
-        last = self.n_actions - 1
+        noise = np.empty((0, self.n_actions))
+        used = 0
 
         def act(obs: np.ndarray) -> np.ndarray:
-            z = obs @ w + b
-            cdf = np.cumsum(np.exp(z - z.max()))
-            a = np.searchsorted(cdf, rng.random() * cdf[-1], side="right")
-            return np.int64(min(a, last))
+            nonlocal noise, used
+            if used == len(noise):
+                noise, used = rng.gumbel(size=(block, self.n_actions)), 0
+            used += 1
+            return np.int64(np.argmax(obs @ w + b + noise[used - 1]))
 
         return act
 
