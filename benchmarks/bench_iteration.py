@@ -8,7 +8,6 @@ batch of 5000 steps. Usage: python benchmarks/bench_iteration.py [--env CartPole
 from __future__ import annotations
 
 import argparse
-import statistics
 import time
 
 import gymnasium as gym
