@@ -16,6 +16,8 @@ from hydra.errors import CompactHydraException
 from omegaconf import MISSING, DictConfig, OmegaConf
 
 ADVANTAGE_NORMS = ("none", "center", "standardize")
+BASELINES = ("none", "knn", "linear", "mlp")
+DISTANCES = ("symmetric_kl", "jensen_shannon", "total_variation", "wasserstein2")
 
 
 class ConfigError(CompactHydraException):
@@ -51,6 +53,28 @@ class TRPOConfig:
 
 
 @dataclass
+class BaselineTRPOConfig(TRPOConfig):
+    """TRPO with ``A = Q - b(s)``: the KNN baseline of thesis 3.2 or a parametric one (SPEC 3)."""
+
+    baseline: str = "knn"
+    k: int = 50
+    alpha: float = 10.0
+    leave_one_out: bool = False
+
+
+@dataclass
+class WGPPIConfig(BaselineTRPOConfig):
+    """WGPPI-TRPO (thesis 3.3, Alg. 2): gradients of the last ``memory`` batches, weighted by
+    ``softmax(-beta d)`` of their policy distance ``d`` to the current policy."""
+
+    baseline: str = "none"
+    delta: float = 0.001
+    beta: float = 500.0
+    memory: int = 50
+    distance: str = "symmetric_kl"
+
+
+@dataclass
 class Config:
     algo: TRPOConfig = MISSING
     env: EnvConfig = MISSING
@@ -65,6 +89,8 @@ def register_configs() -> None:
     cs = ConfigStore.instance()
     cs.store(name="base_config", node=Config)
     cs.store(group="algo", name="trpo_schema", node=TRPOConfig)
+    cs.store(group="algo", name="baseline_schema", node=BaselineTRPOConfig)
+    cs.store(group="algo", name="wgppi_schema", node=WGPPIConfig)
     cs.store(group="env", name="env_schema", node=EnvConfig)
 
 
@@ -112,6 +138,24 @@ def validate(cfg: DictConfig) -> None:
         a.advantage_norm,
         f"must be one of {', '.join(ADVANTAGE_NORMS)}",
     )
+    if "baseline" in a:
+        _check(
+            a.baseline in BASELINES,
+            "algo.baseline",
+            a.baseline,
+            f"must be one of {', '.join(BASELINES)}",
+        )
+        _check(a.k >= 1, "algo.k", a.k, "must be >= 1")
+        _check(a.alpha >= 0, "algo.alpha", a.alpha, "must be >= 0")
+    if "memory" in a:
+        _check(a.memory >= 1, "algo.memory", a.memory, "must be >= 1")
+        _check(a.beta >= 0, "algo.beta", a.beta, "must be >= 0 (.inf gives vanilla TRPO)")
+        _check(
+            a.distance in DISTANCES,
+            "algo.distance",
+            a.distance,
+            f"must be one of {', '.join(DISTANCES)}",
+        )
     _check(cfg.iterations >= 1, "iterations", cfg.iterations, "must be >= 1")
     _check(cfg.torch_threads >= 1, "torch_threads", cfg.torch_threads, "must be >= 1")
     _check(cfg.policy.hidden_units >= 1, "policy.hidden_units", cfg.policy.hidden_units, ">= 1")

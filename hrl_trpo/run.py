@@ -17,7 +17,12 @@ from hrl_trpo.mcaplog import RunLog
 from hrl_trpo.provenance import git_commit, package_versions
 from hrl_trpo.recorder import Recorder, RunSummary
 
-ALGORITHMS: dict[str, Callable[..., object]] = {"vanilla": trpo.train}
+ALGORITHMS: dict[str, Callable[..., object]] = {
+    "vanilla": trpo.train,
+    "knn": trpo.train,
+    "linear": trpo.train,
+    "mlp": trpo.train,
+}
 METRICS_FILE = "metrics.mcap"
 
 

@@ -1,7 +1,12 @@
-"""Practical vanilla TRPO (thesis Alg. 1): sample whole episodes, Monte Carlo Q, one TRPO step."""
+"""The flat TRPO family: vanilla TRPO (Alg. 1), TRPO with a baseline (3.2) and WGPPI (Alg. 2).
+
+Each iteration samples whole episodes, forms the Monte Carlo Q (and ``A = Q - b`` with a
+baseline), and takes one trust-region step, with the batch gradient or WGPPI's weighted one.
+"""
 
 from __future__ import annotations
 
+import math
 import time
 
 import gymnasium as gym
@@ -10,6 +15,7 @@ import torch
 from omegaconf import DictConfig
 from torch import Tensor
 
+from hrl_trpo.baselines import Baseline, explained_variance, make_baseline
 from hrl_trpo.policies import DTYPE, Policy, PolicySpec, make_policy
 from hrl_trpo.recorder import Recorder
 from hrl_trpo.sampler import Episodes, discounted_returns
@@ -38,6 +44,33 @@ def batch_tensors(policy: Policy, batch: Episodes) -> tuple[Tensor, Tensor]:
     return obs, actions
 
 
+def baseline_from(algo: DictConfig, obs_dim: int, generator: torch.Generator) -> Baseline | None:
+    """The configured baseline; ``None`` for vanilla TRPO (which has no baseline keys at all)."""
+    return make_baseline(
+        algo.get("baseline", "none"),
+        obs_dim,
+        k=algo.get("k", 50),
+        alpha=algo.get("alpha", 10.0),
+        leave_one_out=algo.get("leave_one_out", False),
+        generator=generator,
+    )
+
+
+def advantages(
+    baseline: Baseline | None, batch: Episodes, q: np.ndarray
+) -> tuple[np.ndarray, dict[str, float]]:
+    """``A = Q - b(s)`` and how much of Q's variance the baseline explains."""
+    if baseline is None:
+        return q, {"baseline_explained_variance": math.nan}
+    b = baseline(batch.obs, batch.timesteps, q)
+    adv = q - b
+    return adv, {
+        "baseline_explained_variance": explained_variance(b, q),
+        "q_variance": float(np.var(q)),
+        "advantage_variance": float(np.var(adv)),
+    }
+
+
 def train(
     cfg: DictConfig,
     env: gym.Env,
@@ -53,13 +86,15 @@ def train(
         PolicySpec(cfg.policy.hidden_units, cfg.policy.init_log_std),
     )
     theta = policy.init_params(generator)
+    baseline = baseline_from(algo, env.observation_space.shape[0], generator)
     tr = trust_region(algo)
     for it in range(cfg.iterations):
         t0 = time.perf_counter()
         batch = sample(env, policy.actor(theta, rng), algo.batch_steps)
         t1 = time.perf_counter()
         q = discounted_returns(batch.rewards, batch.lengths, algo.gamma)
-        adv = normalize(q, algo.advantage_norm)
+        adv, baseline_metrics = advantages(baseline, batch, q)
+        adv = normalize(adv, algo.advantage_norm)
         obs, actions = batch_tensors(policy, batch)
         pb = make_policy_batch(policy, theta, obs, actions, torch.as_tensor(adv))
         step = trpo_step(policy, theta, pb, tr)
@@ -70,6 +105,7 @@ def train(
             batch,
             {
                 **step.metrics(),
+                **baseline_metrics,
                 "entropy": entropy,
                 "sample_seconds": t1 - t0,
                 "update_seconds": time.perf_counter() - t1,
