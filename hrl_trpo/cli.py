@@ -11,6 +11,7 @@ import logging
 import os
 import sys
 from pathlib import Path
+from typing import NoReturn
 
 import hydra
 from hydra.core.hydra_config import HydraConfig
@@ -19,18 +20,24 @@ from hydra.types import RunMode
 from omegaconf import DictConfig
 from omegaconf.errors import OmegaConfBaseException
 
-from hrl_trpo import config as _config  # noqa: F401 - registers schemas and resolvers
+from hrl_trpo.config import ConfigError
 from hrl_trpo.run import run
 
 log = logging.getLogger("hrl_trpo")
 CONF_DIR = Path(__file__).resolve().parent.parent / "conf"
+TRACEBACK_ENV = "HRL_TRPO_TRACEBACK"  # set by main(): the user asked for HYDRA_FULL_ERROR=1
 
 
 @hydra.main(version_base="1.3", config_path=str(CONF_DIR), config_name="config")
 def app(cfg: DictConfig) -> float:
     hc = HydraConfig.get()
     multirun = hc.mode == RunMode.MULTIRUN
-    summary = run(cfg, Path(hc.runtime.output_dir), progress=not multirun)
+    try:
+        summary = run(cfg, Path(hc.runtime.output_dir), progress=not multirun)
+    except ConfigError as ex:
+        if multirun or os.environ.get(TRACEBACK_ENV) == "1":
+            raise  # a sweep names the failing job's overrides before the error line
+        fail(str(ex))
     label = hc.job.override_dirname or f"{cfg.algo.name} {cfg.env.id} seed={cfg.seed}"
     log.info(
         "done %s: %d iterations, %d steps, final return %.2f, %.1fs (%.0f steps/s) -> %s",
@@ -59,14 +66,19 @@ def one_line(ex: BaseException) -> str:
     return text
 
 
+def fail(message: str) -> NoReturn:
+    print(f"hrl_trpo: error: {message}", file=sys.stderr)
+    sys.exit(2)
+
+
 def main() -> None:
     """Run :func:`app`, turning user mistakes into one error line and exit status 2."""
     full_error = os.environ.get("HYDRA_FULL_ERROR") == "1"
+    os.environ[TRACEBACK_ENV] = "1" if full_error else "0"
     os.environ["HYDRA_FULL_ERROR"] = "1"  # let errors reach us instead of Hydra's report
     try:
         app()
     except (HydraException, OmegaConfBaseException, OSError) as ex:
         if full_error:
             raise
-        print(f"hrl_trpo: error: {one_line(ex)}", file=sys.stderr)
-        sys.exit(2)
+        fail(one_line(ex))

@@ -18,6 +18,7 @@ from omegaconf import MISSING, DictConfig, OmegaConf
 ADVANTAGE_NORMS = ("none", "center", "standardize")
 BASELINES = ("none", "knn", "linear", "mlp")
 DISTANCES = ("symmetric_kl", "jensen_shannon", "total_variation", "wasserstein2")
+OPTION_CHOICES = ("first_episode", "every_episode")
 
 
 class ConfigError(CompactHydraException):
@@ -75,6 +76,29 @@ class WGPPIConfig(BaselineTRPOConfig):
 
 
 @dataclass
+class HierConfig(TRPOConfig):
+    """Hierarchical TRPO (thesis 4.2): Alg. 3 (``hier``: ``outer_steps``, ``option_choice``) and
+    Alg. 4 (``hier_wgppi``: ``sub_buffer``, ``gate_buffer``, ``memory``, ``beta``, ``distance``).
+    ``delta`` is unused: sub-policies step within ``delta_sub``, the gating within
+    ``delta_option``. ``prune_threshold > 0`` prunes starved options (thesis ch. 5)."""
+
+    batch_steps: int = 100
+    delta: float = 0.001
+    options: int = 2
+    delta_sub: float = 0.001
+    delta_option: float = 0.001
+    outer_steps: int = 50
+    option_choice: str = "first_episode"
+    sub_buffer: int = 100
+    gate_buffer: int = 50
+    memory: int = 50
+    beta: float = 50.0
+    distance: str = "symmetric_kl"
+    prune_threshold: float = 0.0
+    prune_min_updates: int = 10
+
+
+@dataclass
 class Config:
     algo: TRPOConfig = MISSING
     env: EnvConfig = MISSING
@@ -91,6 +115,7 @@ def register_configs() -> None:
     cs.store(group="algo", name="trpo_schema", node=TRPOConfig)
     cs.store(group="algo", name="baseline_schema", node=BaselineTRPOConfig)
     cs.store(group="algo", name="wgppi_schema", node=WGPPIConfig)
+    cs.store(group="algo", name="hier_schema", node=HierConfig)
     cs.store(group="env", name="env_schema", node=EnvConfig)
 
 
@@ -155,6 +180,34 @@ def validate(cfg: DictConfig) -> None:
             "algo.distance",
             a.distance,
             f"must be one of {', '.join(DISTANCES)}",
+        )
+    if "options" in a:
+        _check(a.options >= 1, "algo.options", a.options, "must be >= 1")
+        _check(a.delta_sub > 0, "algo.delta_sub", a.delta_sub, "must be > 0")
+        _check(a.delta_option > 0, "algo.delta_option", a.delta_option, "must be > 0")
+        _check(a.outer_steps >= 1, "algo.outer_steps", a.outer_steps, "must be >= 1")
+        _check(a.sub_buffer >= 1, "algo.sub_buffer", a.sub_buffer, "must be >= 1")
+        _check(a.gate_buffer >= 1, "algo.gate_buffer", a.gate_buffer, "must be >= 1")
+        _check(
+            a.option_choice in OPTION_CHOICES,
+            "algo.option_choice",
+            a.option_choice,
+            f"must be one of {', '.join(OPTION_CHOICES)}",
+        )
+        _check(
+            0 <= a.prune_threshold < 1,
+            "algo.prune_threshold",
+            a.prune_threshold,
+            "must be in [0, 1) (0 turns pruning off)",
+        )
+        _check(
+            a.prune_min_updates >= 0, "algo.prune_min_updates", a.prune_min_updates, "must be >= 0"
+        )
+        _check(
+            a.distance != "wasserstein2",
+            "algo.distance",
+            a.distance,
+            "undefined for the categorical gating network",
         )
     _check(cfg.iterations >= 1, "iterations", cfg.iterations, "must be >= 1")
     _check(cfg.torch_threads >= 1, "torch_threads", cfg.torch_threads, "must be >= 1")

@@ -1,8 +1,11 @@
 """MCAP run logs: one JSON-schema channel per record kind, flushed after every iteration.
 
-The files open in Foxglove (``jsonschema`` schemas, ``json`` messages, ns timestamps). A killed
-run leaves a file without a footer; :func:`read_run` salvages it up to its last complete chunk
-and says so.
+The files open in Foxglove (``jsonschema`` schemas, ``json`` messages, ns timestamps). Messages
+are written unchunked, so each flush puts whole records on disk and a killed run (no footer) is
+salvaged by :func:`read_run` up to its last complete iteration, saying so. A run that finishes
+also attaches each topic's table as Parquet (``<topic>.parquet``): the messages stay the record
+Foxglove and salvage read, and the attachments let a report load a finished run in milliseconds
+instead of parsing every message in Python.
 """
 
 from __future__ import annotations
@@ -19,14 +22,18 @@ from pathlib import Path
 from typing import Any
 
 import pandas as pd
+import pyarrow as pa
+import pyarrow.parquet as pq
 import yaml
 from mcap.exceptions import EndOfFile
+from mcap.reader import SeekingReader
 from mcap.records import Attachment, Channel, Footer, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader
-from mcap.writer import CompressionType, Writer
+from mcap.writer import Writer
 
 MAGIC = b"\x89MCAP0\r\n"
 ITERATION, EPISODE = "/iteration", "/episode"
+PARQUET = "application/vnd.apache.parquet"
 
 
 class McapLogError(Exception):
@@ -62,9 +69,11 @@ class RunLog:
     def __init__(self, path: str | Path, metadata: Mapping[str, str], config_yaml: str) -> None:
         self.path = Path(path)
         self._file = open(self.path, "xb")  # noqa: SIM115 - closed in close(); never overwrite a log
-        self._writer = Writer(self._file, compression=CompressionType.ZSTD)
+        self._writer = Writer(self._file, use_chunking=False)
         self._writer.start(profile="", library="hrl_trpo")
         self._channels: dict[str, int] = {}
+        self._rows: dict[str, list[dict[str, Any]]] = defaultdict(list)
+        self._numbers: dict[str, list[str]] = {}
         now = time.time_ns()
         self._writer.add_metadata("run", {k: str(v) for k, v in metadata.items()})
         self._writer.add_attachment(
@@ -79,9 +88,11 @@ class RunLog:
                 "type": "object",
                 "properties": {k: {"type": _json_type(v)} for k, v in record.items()},
             }
+            schema_data = json.dumps(schema).encode()
             schema_id = self._writer.register_schema(
-                name=topic.strip("/"), encoding="jsonschema", data=json.dumps(schema).encode()
+                name=topic.strip("/"), encoding="jsonschema", data=schema_data
             )
+            self._numbers[topic] = _number_fields(schema_data)
             self._channels[topic] = self._writer.register_channel(
                 topic=topic, message_encoding="json", schema_id=schema_id
             )
@@ -89,18 +100,27 @@ class RunLog:
 
     def write(self, topic: str, record: Mapping[str, Any]) -> None:
         channel = self._channel(topic, record)
-        data = json.dumps({k: _clean(v) for k, v in record.items()}, allow_nan=False).encode()
+        clean = {k: _clean(v) for k, v in record.items()}
+        data = json.dumps(clean, allow_nan=False).encode()
+        self._rows[topic].append(clean)
         now = time.time_ns()
         self._writer.add_message(channel, log_time=now, data=data, publish_time=now)
 
     def flush(self) -> None:
-        """Close the current chunk and push it to disk: a kill after this loses nothing."""
+        """Push everything written so far to disk: a kill after this loses none of it."""
         self._writer.flush()
 
     def close(self) -> None:
-        if not self._file.closed:
-            self._writer.finish()
-            self._file.close()
+        """Attach every topic's table as Parquet, then write the summary and footer."""
+        if self._file.closed:
+            return
+        now = time.time_ns()
+        for topic, rows in self._rows.items():
+            buf = io.BytesIO()
+            _table(rows, self._numbers[topic]).to_parquet(buf, index=False)
+            self._writer.add_attachment(now, now, _parquet_name(topic), PARQUET, buf.getvalue())
+        self._writer.finish()
+        self._file.close()
 
     def __enter__(self) -> RunLog:
         return self
@@ -146,6 +166,45 @@ def read_run(path: str | Path) -> RunData:
         raise McapLogError(f"{path}: cannot read ({e.strerror})") from e
     if not data.startswith(MAGIC):
         raise McapLogError(f"{path}: not an MCAP file (bad magic bytes)")
+    finished = _read_finished(path, data)
+    return finished if finished is not None else _read_stream(path, data)
+
+
+def _parquet_name(topic: str) -> str:
+    return topic.strip("/").replace("/", ".") + ".parquet"
+
+
+def _read_finished(path: Path, data: bytes) -> RunData | None:
+    """A finished run through its summary: metadata and Parquet tables, no message parsing.
+
+    ``None`` for a file without an intact summary or without the tables (salvage reads those).
+    """
+    try:
+        reader = SeekingReader(io.BytesIO(data), validate_crcs=True)
+        summary = reader.get_summary()
+        if summary is None or not summary.attachment_indexes:
+            return None
+        attachments = {a.name: bytes(a.data) for a in reader.iter_attachments()}
+        metadata = {m.name: dict(m.metadata) for m in reader.iter_metadata()}
+        topics = [channel.topic for channel in summary.channels.values()]
+        if any(_parquet_name(t) not in attachments for t in topics):
+            return None
+        tables = {t: _from_parquet(attachments.pop(_parquet_name(t))) for t in topics}
+    except Exception:  # anything odd: the record-by-record reader decides what is salvageable
+        return None
+    return RunData(path, tables, metadata, attachments)
+
+
+def _from_parquet(raw: bytes) -> pd.DataFrame:
+    df = pd.read_parquet(io.BytesIO(raw))
+    for column in pq.read_schema(io.BytesIO(raw)):  # Parquet lists come back as numpy arrays
+        if pa.types.is_list(column.type) or pa.types.is_large_list(column.type):
+            df[column.name] = [None if v is None else v.tolist() for v in df[column.name]]
+    return df
+
+
+def _read_stream(path: Path, data: bytes) -> RunData:
+    """Every record in file order; stops at the first damaged one and keeps what came before."""
 
     numbers: dict[int, list[str]] = {}
     topics: dict[int, str] = {}
@@ -166,14 +225,14 @@ def read_run(path: str | Path) -> RunData:
                 rows[topics[record.channel_id]].append(json.loads(record.data))
             elif isinstance(record, Metadata):
                 metadata[record.name] = dict(record.metadata)
-            elif isinstance(record, Attachment):
+            elif isinstance(record, Attachment) and record.media_type != PARQUET:
                 attachments[record.name] = bytes(record.data)
             elif isinstance(record, Footer):
                 footer = True
     except EndOfFile:
         problem = "no footer: the file ends early (the run was killed or is still running)"
-    except Exception as e:  # any damage past the last good chunk: keep what was read before it
-        problem = f"damaged after the last complete chunk ({type(e).__name__}: {e})"
+    except Exception as e:  # any damage past the last good record: keep what was read before it
+        problem = f"damaged after the last complete record ({type(e).__name__}: {e})"
     if not footer and problem is None:
         problem = "no footer (the run was killed or is still running)"
 
@@ -193,9 +252,17 @@ def _number_fields(schema_data: bytes) -> list[str]:
 
 
 def _table(rows: list[dict[str, Any]], floats: list[str]) -> pd.DataFrame:
-    """Rows as a DataFrame; number columns are float64 even when every value was NaN (null)."""
+    """Rows as a DataFrame; number columns are float64 even when every value was NaN (null), and
+    nulls inside lists (``option_usage``) are NaN too."""
     df = pd.DataFrame(rows)
+    for column in df.columns:
+        if df[column].map(lambda v: isinstance(v, list)).any():
+            df[column] = df[column].map(_nan_list)
     return df.astype({k: "float64" for k in floats if k in df})
+
+
+def _nan_list(value: Any) -> Any:
+    return [math.nan if v is None else v for v in value] if isinstance(value, list) else value
 
 
 def _trim_to_last_iteration(tables: dict[str, pd.DataFrame]) -> None:

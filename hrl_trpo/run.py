@@ -10,7 +10,7 @@ import numpy as np
 import torch
 from omegaconf import DictConfig, OmegaConf
 
-from hrl_trpo import trpo
+from hrl_trpo import hier, trpo
 from hrl_trpo.config import ConfigError, validate
 from hrl_trpo.envs import make_env
 from hrl_trpo.mcaplog import RunLog
@@ -22,6 +22,8 @@ ALGORITHMS: dict[str, Callable[..., object]] = {
     "knn": trpo.train,
     "linear": trpo.train,
     "mlp": trpo.train,
+    "hier": hier.train_hier,
+    "hier_wgppi": hier.train_hier_wgppi,
 }
 METRICS_FILE = "metrics.mcap"
 

@@ -51,11 +51,15 @@ def write_iteration(log: RunLog, i: int, flush_between: bool = False) -> None:
     log.flush()
 
 
-def write_run(path: Path, iterations: int, split_last: bool = False) -> None:
-    """A finished run; ``split_last`` puts the last iteration's episodes in a chunk of their own."""
+def write_run(path: Path, iterations: int, split_last: bool = False) -> list[int]:
+    """A finished run; ``split_last`` flushes the last iteration's episodes before its
+    ``/iteration`` record. Returns the file size after each iteration's flush."""
+    sizes = []
     with RunLog(path, METADATA, CONFIG_YAML) as log:
         for i in range(iterations):
             write_iteration(log, i, flush_between=split_last and i == iterations - 1)
+            sizes.append(path.stat().st_size)
+    return sizes
 
 
 def expected_tables(iterations: int) -> tuple[pd.DataFrame, pd.DataFrame]:
@@ -91,7 +95,7 @@ def test_non_finite_numbers_are_read_back_as_nan(tmp_path: Path) -> None:
         log.write(ITERATION, {"iteration": 0, "x": math.inf, "y": [1.0, -math.inf]})
     table = read_clean(path).iterations
     assert table["x"].dtype == "float64" and math.isnan(table["x"][0])
-    assert table["y"][0] == [1.0, None]
+    assert table["y"][0][0] == 1.0 and math.isnan(table["y"][0][1])
 
 
 def test_unloggable_value_is_refused_before_anything_is_written(tmp_path: Path) -> None:
@@ -138,18 +142,13 @@ def test_file_is_valid_mcap_for_the_library_reader(tmp_path: Path) -> None:
         assert t0 <= min(log_times) and max(log_times) <= t1
         assert log_times == sorted(log_times)
         assert topics.count(ITERATION) == 3
-        (attachment,) = reader.iter_attachments()
-        assert attachment.name == "config.yaml" and attachment.media_type == "application/yaml"
-        assert t0 <= attachment.log_time <= t1
+        config, *tables = reader.iter_attachments()
+        assert config.name == "config.yaml" and config.media_type == "application/yaml"
+        assert t0 <= config.log_time <= t1
+        assert sorted(a.name for a in tables) == ["episode.parquet", "iteration.parquet"]
+        assert all(a.media_type == "application/vnd.apache.parquet" for a in tables)
         (metadata,) = reader.iter_metadata()
         assert metadata.name == "run" and metadata.metadata["seed"] == "3"
-
-
-def last_chunk_span(path: Path) -> tuple[int, int]:
-    with path.open("rb") as f:
-        chunks = make_reader(f).get_summary().chunk_indexes
-    last = max(chunks, key=lambda c: c.chunk_start_offset)
-    return last.chunk_start_offset, last.chunk_start_offset + last.chunk_length
 
 
 def truncated_copy(path: Path, at: int) -> Path:
@@ -158,16 +157,15 @@ def truncated_copy(path: Path, at: int) -> Path:
     return copy
 
 
-@pytest.mark.parametrize("split_last", [False, True], ids=["one_chunk", "episodes_flushed"])
-def test_truncation_inside_the_last_chunk_keeps_the_previous_iterations(
+@pytest.mark.parametrize("split_last", [False, True], ids=["one_flush", "episodes_flushed"])
+def test_truncation_inside_the_last_iteration_keeps_the_previous_iterations(
     tmp_path: Path, split_last: bool
 ) -> None:
-    """Cut anywhere in the chunk that holds the last ``/iteration`` record: the run is salvaged
-    up to the iteration before, and no episode of the lost iteration survives (even when its
-    episodes were in an earlier, complete chunk)."""
+    """Cut anywhere in the bytes of the last iteration: the run is salvaged up to the iteration
+    before, and no episode of the lost iteration survives (even when its episodes were flushed
+    to disk before its ``/iteration`` record)."""
     path = tmp_path / "metrics.mcap"
-    write_run(path, 4, split_last=split_last)
-    start, end = last_chunk_span(path)
+    *_, start, end = write_run(path, 4, split_last=split_last)
     its, eps = expected_tables(3)
     for at in sorted({start + 1, start + 9, start + 20, (start + end) // 2, end - 1}):
         with pytest.warns(UserWarning, match=re.escape("salvaged 3 iterations")):
@@ -181,24 +179,45 @@ def test_truncation_inside_the_last_chunk_keeps_the_previous_iterations(
         )
 
 
-def test_corrupt_last_chunk_keeps_the_previous_iterations(tmp_path: Path) -> None:
+def test_killed_run_with_a_damaged_last_record_keeps_the_previous_iterations(
+    tmp_path: Path,
+) -> None:
     path = tmp_path / "metrics.mcap"
-    write_run(path, 4)
-    start, end = last_chunk_span(path)
-    data = bytearray(path.read_bytes())
-    data[(start + end) // 2] ^= 0xFF
+    *_, start, end = write_run(path, 4)
+    data = bytearray(path.read_bytes()[:end])
+    data[start + 1 : start + 9] = b"\xff" * 8  # the length of the last iteration's first record
     corrupt = tmp_path / "corrupt.mcap"
     corrupt.write_bytes(bytes(data))
     with pytest.warns(UserWarning, match="salvaged 3 iterations"):
         run = read_run(corrupt)
-    assert run.salvaged and "damaged" in run.problem
+    assert run.salvaged
     pd.testing.assert_frame_equal(run.iterations, expected_tables(3)[0])
 
 
-def test_truncation_after_the_last_chunk_keeps_everything(tmp_path: Path) -> None:
+def test_finished_run_reads_from_its_tables_even_if_a_message_is_damaged(tmp_path: Path) -> None:
+    """The Parquet tables a finished run attaches are what read_run returns; they equal the
+    messages, and an unreadable Parquet attachment sends read_run back to the messages."""
     path = tmp_path / "metrics.mcap"
-    write_run(path, 4)
-    _, end = last_chunk_span(path)
+    *_, start, end = write_run(path, 4)
+    its, eps = expected_tables(4)
+    data = bytearray(path.read_bytes())
+    data[(start + end) // 2] ^= 0xFF
+    (tmp_path / "msg.mcap").write_bytes(bytes(data))
+    run = read_clean(tmp_path / "msg.mcap")
+    pd.testing.assert_frame_equal(run.iterations, its)
+    data = bytearray(path.read_bytes())
+    at = data.rindex(b"PAR1") - 10  # inside the last Parquet attachment
+    data[at] ^= 0xFF
+    (tmp_path / "att.mcap").write_bytes(bytes(data))
+    run = read_clean(tmp_path / "att.mcap")
+    assert not run.salvaged
+    pd.testing.assert_frame_equal(run.iterations, its)
+    pd.testing.assert_frame_equal(run.episodes, eps)
+
+
+def test_truncation_after_the_last_iteration_keeps_everything(tmp_path: Path) -> None:
+    path = tmp_path / "metrics.mcap"
+    *_, end = write_run(path, 4)
     for at in (end, end + 5, path.stat().st_size - 1):
         with pytest.warns(UserWarning, match="salvaged 4 iterations"):
             run = read_run(truncated_copy(path, at))

@@ -1,0 +1,92 @@
+#!/usr/bin/env bash
+# Reproduce the thesis's experiments and regenerate their figures and statistics.
+#
+#   ./reproduce.sh [PROFILE] [FIGURE ...]
+#
+# PROFILE  full   the presets as they are: the thesis's seed counts and our iteration counts
+#          quick  3 paired seeds and fewer iterations, the same code paths (~10 min on 2 cores)
+#          smoke  2 seeds, 2 iterations, tiny batches: checks the pipeline end to end (CI)
+#          demo   the small default experiment only (what `make demo` runs)
+# FIGURE   fig2_3 fig3_1 fig3_2 fig3_3 fig3_4 fig4_2 puddle (default: all of them)
+#
+# `./reproduce.sh fig3_1` runs one figure at full scale. Sweeps go to runs/reproduce/PROFILE/FIG,
+# reports to reports/PROFILE/FIG/report.md. Seeds run in parallel through Hydra's joblib
+# launcher (JOBS=N to change the number of processes). Stops at the first failure.
+set -euo pipefail
+cd "$(dirname "$0")"
+
+PY=${PYTHON:-python}
+if [[ -x .venv/bin/python && -z "${PYTHON:-}" ]]; then PY=.venv/bin/python; fi
+JOBS=${JOBS:--1}
+ALL=(fig2_3 fig3_1 fig3_2 fig3_3 fig3_4 fig4_2 puddle)
+
+profile=full
+case "${1:-}" in
+  full|quick|smoke|demo) profile=$1; shift ;;
+esac
+figures=("$@")
+if [[ ${#figures[@]} -eq 0 ]]; then
+  if [[ $profile == demo ]]; then figures=(demo); else figures=("${ALL[@]}"); fi
+fi
+for fig in "${figures[@]}"; do
+  if [[ ! -f conf/experiment/$fig.yaml ]]; then
+    echo "reproduce.sh: unknown figure '$fig' (one of: ${ALL[*]} demo)" >&2
+    exit 2
+  fi
+done
+
+# Per-profile overrides. Hydra's sweep syntax is quoted so the shell passes it through as is.
+overrides() {  # $1 = figure
+  case $profile in
+    full|demo) ;;
+    smoke) echo "seed=0,1 iterations=2 algo.batch_steps=60 env.max_episode_steps=40" ;;
+    quick)
+      case $1 in
+        fig2_3) echo "seed=0,1 iterations=15" ;;
+        fig3_1) echo "seed='range(3)' iterations=30" ;;
+        fig3_2|fig3_4) echo "seed='range(3)' iterations=150" ;;
+        fig3_3) echo "seed='range(3)' iterations=150" ;;
+        fig4_2) echo "seed='range(3)' iterations=60" ;;
+        puddle) echo "seed='range(3)' iterations=40" ;;
+      esac ;;
+  esac
+}
+
+# Relative cost of each figure at the quick profile (measured seconds on 2 cores), for the
+# estimate of what remains; the other profiles scale with the measured pace.
+cost() {
+  case $1 in
+    fig2_3) echo 90 ;; fig3_1) echo 170 ;; fig3_2) echo 50 ;; fig3_3) echo 60 ;;
+    fig3_4) echo 60 ;; fig4_2) echo 90 ;; puddle) echo 60 ;; *) echo 30 ;;
+  esac
+}
+
+total=0
+for fig in "${figures[@]}"; do total=$((total + $(cost "$fig"))); done
+done_cost=0
+start=$(date +%s)
+n=${#figures[@]}
+i=0
+for fig in "${figures[@]}"; do
+  i=$((i + 1))
+  sweep=runs/reproduce/$profile/$fig
+  if [[ -d $sweep ]]; then
+    echo "[$i/$n] $fig: $sweep exists; moving it to $sweep.old.$(date +%s)"
+    mv "$sweep" "$sweep.old.$(date +%s)"
+  fi
+  echo "[$i/$n] $fig ($profile): python -m hrl_trpo -m experiment=$fig $(overrides "$fig")"
+  t0=$(date +%s)
+  # shellcheck disable=SC2046  # the overrides are words, quoted for Hydra above
+  eval "$PY" -m hrl_trpo -m "experiment=$fig" $(overrides "$fig") \
+    hydra/launcher=joblib "hydra.launcher.n_jobs=$JOBS" "hydra.sweep.dir=$sweep" \
+    || { echo "reproduce.sh: $fig failed (exit $?); its runs so far are in $sweep" >&2; exit 1; }
+  "$PY" -m hrl_trpo.report "sweep_dirs=[$sweep]" "name=$profile/$fig" "figure=$fig" \
+    || { echo "reproduce.sh: the report of $fig failed (exit $?)" >&2; exit 1; }
+  now=$(date +%s)
+  done_cost=$((done_cost + $(cost "$fig")))
+  elapsed=$((now - start))
+  remaining=$(( elapsed * (total - done_cost) / (done_cost > 0 ? done_cost : 1) ))
+  printf '[%d/%d] %s done in %ds (total %ds); about %ds remain\n' \
+    "$i" "$n" "$fig" $((now - t0)) "$elapsed" "$remaining"
+done
+echo "reproduce.sh: $profile finished in $(( $(date +%s) - start ))s; reports in reports/$profile/"

@@ -1,0 +1,139 @@
+"""The hierarchical policy: mixture probabilities against brute force, gradients against finite
+differences, pruning masks, and the two option actors."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+from scipy.integrate import quad
+from scipy.special import softmax
+
+from hrl_trpo.hier_policy import EpisodeStartOption, GatingSoftmax, StepOption, mixture_log_prob
+from hrl_trpo.policies import DTYPE, GaussianMLP, LinearSoftmax
+from hrl_trpo.trust_region import fisher_vector_product, make_policy_batch, surrogate_grad
+
+
+def random_case(alive=None, n: int = 64, seed: int = 0):
+    """3 options over a 3-action linear softmax, random parameters and states."""
+    g = torch.Generator().manual_seed(seed)
+    gating = GatingSoftmax(obs_dim=4, n_options=3, alive=alive)
+    sub = LinearSoftmax(obs_dim=4, n_actions=3)
+    phi = torch.randn(gating.num_params, generator=g, dtype=DTYPE)
+    thetas = [torch.randn(sub.num_params, generator=g, dtype=DTYPE) for _ in range(3)]
+    obs = torch.randn(n, 4, generator=g, dtype=DTYPE)
+    return gating, sub, phi, thetas, obs
+
+
+def brute_force_mixture(phi, thetas, obs, alive) -> np.ndarray:
+    """``sum_o pi(o|s) pi(.|s,o)`` with explicit softmaxes, dead options dropped, ``(N, A)``."""
+    x = obs.numpy()
+    gate_logits = x @ phi[:12].numpy().reshape(4, 3) + phi[12:].numpy()
+    gate = softmax(np.where(alive, gate_logits, -np.inf), axis=1)
+    subs = [softmax(x @ t[:12].numpy().reshape(4, 3) + t[12:].numpy(), axis=1) for t in thetas]
+    return sum(gate[:, [o]] * subs[o] for o in range(3))
+
+
+@pytest.mark.parametrize("alive", [None, [True, False, True]])
+def test_mixture_matches_brute_force_and_sums_to_one(alive) -> None:
+    gating, sub, phi, thetas, obs = random_case(alive)
+    probs = torch.stack(
+        [
+            mixture_log_prob(gating, sub, phi, thetas, obs, torch.full((len(obs),), a)).exp()
+            for a in range(3)
+        ],
+        dim=1,
+    )
+    np.testing.assert_allclose(probs.sum(1).numpy(), 1.0, atol=1e-12)
+    expected = brute_force_mixture(phi, thetas, obs, gating.alive)
+    np.testing.assert_allclose(probs.numpy(), expected, atol=1e-12)
+
+
+def test_gaussian_mixture_density_integrates_to_one() -> None:
+    g = torch.Generator().manual_seed(1)
+    gating, sub = GatingSoftmax(2, 2), GaussianMLP(2, 1, hidden_units=3)
+    phi = torch.randn(gating.num_params, generator=g, dtype=DTYPE)
+    thetas = [sub.init_params(g) for _ in range(2)]
+    obs = torch.tensor([[0.3, -0.7]], dtype=DTYPE)
+
+    def density(a: float) -> float:
+        act = torch.tensor([[a]], dtype=DTYPE)
+        return float(mixture_log_prob(gating, sub, phi, thetas, obs, act).exp())
+
+    assert quad(density, -12, 12, limit=200)[0] == pytest.approx(1.0, abs=1e-8)
+
+
+@pytest.mark.parametrize("alive", [None, [False, True, True]])
+def test_mixture_log_prob_gradient_matches_finite_differences(alive) -> None:
+    gating, sub, phi, thetas, obs = random_case(alive, n=8)
+    actions = torch.arange(8) % 3
+
+    def f(phi_, t0, t1, t2):
+        return mixture_log_prob(gating, sub, phi_, [t0, t1, t2], obs, actions)
+
+    inputs = tuple(p.clone().requires_grad_(True) for p in (phi, *thetas))
+    assert torch.autograd.gradcheck(f, inputs, eps=1e-6, atol=1e-7)
+
+
+def test_dead_option_has_no_probability_gradient_or_curvature() -> None:
+    gating, _, phi, _, obs = random_case([True, False, True])
+    dist = gating.dist(phi, obs)
+    assert torch.isfinite(dist).all() and (dist[:, 1].exp() == 0).all()
+    assert torch.allclose(dist.exp().sum(1), torch.ones(len(obs), dtype=DTYPE))
+    options = torch.tensor([0, 2] * (len(obs) // 2))
+    batch = make_policy_batch(gating, phi, obs, options, torch.randn(len(obs), dtype=DTYPE))
+    dead = gating.param_mask() == 0
+    assert int(dead.sum()) == 4 + 1  # one weight per state dimension and one bias
+    g = surrogate_grad(gating, phi, batch)
+    assert (g[dead] == 0).all() and (g[~dead] != 0).all()
+    hv = fisher_vector_product(gating, phi, batch)(torch.ones_like(phi))
+    assert torch.isfinite(hv).all() and (hv[dead] == 0).all()
+    assert float(gating.entropy(dist).min()) >= 0
+
+
+def test_pruned_options_are_never_drawn_and_the_last_cannot_go() -> None:
+    gating, _, phi, _, _ = random_case()
+    pruned = gating.without([0, 2])
+    assert pruned.n_alive == 1 and gating.n_alive == 3  # `without` is pure
+    act = pruned.actor(phi, np.random.default_rng(0))
+    draws = {int(act(np.random.default_rng(i).normal(size=4))) for i in range(200)}
+    assert draws == {1}
+    with pytest.raises(ValueError, match="at least one"):
+        pruned.without([1])
+
+
+def test_unpruned_gating_samples_its_softmax() -> None:
+    gating, _, phi, _, _ = random_case()
+    obs = np.array([0.5, -1.0, 0.2, 0.3])
+    act = gating.actor(phi, np.random.default_rng(0))
+    freq = np.bincount([int(act(obs)) for _ in range(20000)], minlength=3) / 20000
+    expected = torch.softmax(torch.as_tensor(obs) @ phi[:12].view(4, 3) + phi[12:], 0).numpy()
+    np.testing.assert_allclose(freq, expected, atol=0.015)
+
+
+def constant(value: int):
+    return lambda obs: np.int64(value)
+
+
+def test_episode_start_option_draws_once_at_the_first_state() -> None:
+    draws = []
+
+    def choose(obs):
+        draws.append(obs.copy())
+        return np.int64(1)
+
+    actor = EpisodeStartOption(choose, [constant(10), constant(11)])
+    states = [np.array([float(i), 0.0]) for i in range(5)]
+    assert [int(actor(s)) for s in states] == [11] * 5
+    assert len(draws) == 1 and actor.option == 1
+    np.testing.assert_array_equal(actor.state, states[0])
+
+
+def test_step_option_draws_every_step_and_records_the_options() -> None:
+    sequence = iter([0, 1, 1, 0, 1])
+    actor = StepOption(lambda obs: np.int64(next(sequence)), [constant(10), constant(11)])
+    assert [int(actor(np.zeros(2))) for _ in range(3)] == [10, 11, 11]
+    np.testing.assert_array_equal(actor.take(), [0, 1, 1])
+    assert [int(actor(np.zeros(2))) for _ in range(2)] == [10, 11]
+    np.testing.assert_array_equal(actor.take(), [0, 1])
+    assert actor.take().shape == (0,)

@@ -1,0 +1,354 @@
+"""The report stage on synthetic sweeps written by RunLog with known numbers: the tidy frame,
+the statistics (against numpy/scipy by hand), damaged runs, figures and report.md."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+import pytest
+import scipy.stats
+import yaml
+
+from hrl_trpo.mcaplog import EPISODE, ITERATION, RunLog
+from hrl_trpo.report.build import make_report
+from hrl_trpo.report.config import Export, Incomplete, ReportConfig, ReportError, checked
+from hrl_trpo.report.figures import band_by_env_steps, plot_curves
+from hrl_trpo.report.load import DUPLICATE, SALVAGED, UNREADABLE, load, method_label
+
+ITERATIONS = 10
+SEEDS = range(7)
+THRESHOLD = 100.0
+RESAMPLES = 500
+
+
+def returns_of(algo: str, seed: int) -> np.ndarray:
+    """vanilla: 10 i + seed; knn: 10 i + 2 seed + 20 (better by 20 + seed on every iteration)."""
+    i = np.arange(ITERATIONS, dtype=float)
+    return 10 * i + seed if algo == "vanilla" else 10 * i + 2 * seed + 20
+
+
+def write_run(
+    run_dir: Path,
+    algo: str,
+    seed: int,
+    returns: Sequence[float],
+    env: str = "CartPole-v0",
+    iterations: int = ITERATIONS,
+    experiment: str = "fig3_1",
+    steps_per_iteration: int = 100,
+    extra: dict[str, Any] | None = None,
+) -> Path:
+    """A run dir as Hydra and hrl_trpo.run leave it: .hydra/{config,overrides}.yaml and the log."""
+    config = {
+        "algo": {"name": algo, "batch_steps": steps_per_iteration, "delta": 0.01, **(extra or {})},
+        "env": {"id": env},
+        "seed": seed,
+        "iterations": iterations,
+    }
+    overrides = [f"experiment={experiment}", f"algo={algo}", f"seed={seed}", "algo.delta=0.01"]
+    (run_dir / ".hydra").mkdir(parents=True)
+    (run_dir / ".hydra" / "config.yaml").write_text(yaml.safe_dump(config))
+    (run_dir / ".hydra" / "overrides.yaml").write_text(yaml.safe_dump(overrides))
+    metadata = {"algo": algo, "env": env, "seed": seed, "git_commit": "abc", "version.numpy": "2"}
+    with RunLog(run_dir / "metrics.mcap", metadata, yaml.safe_dump(config)) as log:
+        for i, ret in enumerate(returns):
+            for j in range(2):
+                log.write(
+                    EPISODE,
+                    {
+                        "iteration": i,
+                        "env_steps": steps_per_iteration * i + 50 * (j + 1),
+                        "return": float(ret),
+                        "length": 50,
+                        "terminated": True,
+                    },
+                )
+            log.write(
+                ITERATION,
+                {
+                    "iteration": i,
+                    "env_steps": steps_per_iteration * (i + 1),
+                    "return_mean": float(ret),
+                    "kl": math.nan if i == 0 else 0.005,
+                    "accepted": i > 0,
+                    "step_status": "accepted" if i > 0 else "line_search_failed",
+                    "option_usage": [0.25, 0.75],
+                },
+            )
+            log.flush()
+    return run_dir
+
+
+def write_sweep(root: Path, algos: Sequence[str] = ("vanilla", "knn")) -> Path:
+    root.mkdir(parents=True)
+    task = [f"algo={','.join(algos)}", "seed=range(7)", "experiment=fig3_1"]
+    (root / "multirun.yaml").write_text(
+        yaml.safe_dump({"hydra": {"overrides": {"task": task, "hydra": ["hydra.mode=MULTIRUN"]}}})
+    )
+    num = 0
+    for algo in algos:
+        for seed in SEEDS:
+            write_run(root / f"{num}_algo={algo},seed={seed}", algo, seed, returns_of(algo, seed))
+            num += 1
+    return root
+
+
+def options(*dirs: Path, **kw: Any) -> ReportConfig:
+    kw = {"thresholds": {"CartPole-v0": THRESHOLD}, "bootstrap_resamples": RESAMPLES, **kw}
+    return ReportConfig(sweep_dirs=[str(d) for d in dirs], **kw)
+
+
+@pytest.fixture(scope="module")
+def sweep_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    return write_sweep(tmp_path_factory.mktemp("sweep") / "11-00-00_ab12cd")
+
+
+def test_tidy_frame_has_one_row_per_run_and_iteration(sweep_dir: Path) -> None:
+    sweep = load([sweep_dir])
+    frame = sweep.frame
+    assert len(frame) == 2 * len(SEEDS) * ITERATIONS
+    assert list(frame.columns[:7]) == [
+        "run_dir",
+        "figure",
+        "algo",
+        "method",
+        "env",
+        "seed",
+        "status",
+    ]
+    for column in ("experiment", "algo.delta", "iteration", "env_steps", "return_mean", "kl"):
+        assert column in frame
+    assert set(frame["figure"]) == {"fig3_1"} and set(frame["status"]) == {"ok"}
+    assert frame["algo.delta"].eq(0.01).all()
+    assert {"option_usage_0", "option_usage_1"} <= set(frame.columns)
+    run = frame[(frame["method"] == "knn") & (frame["seed"] == 3)]
+    np.testing.assert_array_equal(run["iteration"], np.arange(ITERATIONS))
+    np.testing.assert_array_equal(run["return_mean"], returns_of("knn", 3))
+    np.testing.assert_array_equal(run["env_steps"], 100 * np.arange(1, ITERATIONS + 1))
+    assert math.isnan(run["kl"].iloc[0]) and run["kl"].iloc[1] == 0.005
+    assert sweep.runs["included"].all() and len(sweep.runs) == 14
+    assert sweep.experiments[0].command.startswith("python -m hrl_trpo -m algo=vanilla,knn")
+    assert "hydra.mode" not in sweep.experiments[0].command
+    pd.testing.assert_frame_equal(load([sweep_dir], workers=2).frame, frame)
+
+
+def test_statistics_match_numpy_and_scipy(sweep_dir: Path, tmp_path: Path) -> None:
+    report = make_report(options(sweep_dir, seed=7), tmp_path / "out")
+    (result,) = report.results
+    (panel,) = result.panels
+    summary = panel.summary.set_index(["method", "metric"])
+    seeds = np.array(SEEDS, dtype=float)
+    expected = {
+        # last 10% of 10 iterations = the last one; AUC = mean over the 10 iterations
+        ("vanilla", "final"): 90 + seeds,
+        ("knn", "final"): 110 + 2 * seeds,
+        ("vanilla", "auc"): 45 + seeds,
+        ("knn", "auc"): 65 + 2 * seeds,
+        # vanilla never reaches 100 in 10 iterations (censored at 10); knn: at iteration 9 for
+        # seeds 0-4 (80 + 2 s + 20 < 100 until i = 8), at 8 for seeds 5, 6 (70 + 2 s + 20 >= 100)
+        ("vanilla", "iters_to_threshold"): np.full(len(seeds), 10.0),
+        ("knn", "iters_to_threshold"): np.where(90 + 2 * seeds >= 100, 8.0, 9.0),
+    }
+    for key, x in expected.items():
+        row = summary.loc[key]
+        assert row["n"] == len(SEEDS)
+        assert row["mean"] == pytest.approx(x.mean())
+        assert row["std"] == pytest.approx(x.std(ddof=1))
+        if np.ptp(x) == 0:
+            assert (row["ci_low"], row["ci_high"]) == (x[0], x[0])
+            continue
+        ci = scipy.stats.bootstrap(
+            (x,), np.mean, n_resamples=RESAMPLES, method="BCa", rng=np.random.default_rng(7)
+        ).confidence_interval
+        assert (row["ci_low"], row["ci_high"]) == pytest.approx((ci.low, ci.high))
+    assert summary.loc[("knn", "iters_to_threshold"), "reached"] == len(SEEDS)
+    assert summary.loc[("vanilla", "iters_to_threshold"), "reached"] == 0
+
+    comparisons = {c.metric: c for c in panel.comparisons}
+    assert set(comparisons) == {"final", "auc", "iters_to_threshold"}
+    for metric in ("final", "auc"):
+        d = expected[("knn", metric)] - expected[("vanilla", metric)]
+        c = comparisons[metric]
+        assert (c.variant, c.reference, c.n) == ("knn", "vanilla", len(SEEDS))
+        assert c.p_value == pytest.approx(scipy.stats.wilcoxon(d).pvalue)
+        assert c.mean_difference == pytest.approx(d.mean())
+        assert c.prob_improvement == 1.0 and c.outcome == "better"
+    d = expected[("knn", "iters_to_threshold")] - expected[("vanilla", "iters_to_threshold")]
+    c = comparisons["iters_to_threshold"]
+    assert c.p_value == pytest.approx(scipy.stats.wilcoxon(d).pvalue)
+    assert c.prob_improvement == 1.0  # fewer iterations is better
+
+    (claim,) = result.claims
+    assert claim.text.startswith("KNN converges faster and ends better")
+    assert claim.criteria["CartPole-v0"] == {
+        "converges faster": "supported",
+        "ends better": "supported",
+    }
+    assert claim.overall == "supported"
+    text = report.markdown.read_text()
+    assert "**Claim**: KNN converges faster and ends better" in text and "**supported**" in text
+    assert "python -m hrl_trpo -m algo=vanilla,knn" in text
+    assert "None: every run found is complete and used." in text
+
+
+def test_damaged_runs_are_named_and_left_out(sweep_dir: Path, tmp_path: Path) -> None:
+    """A cut (footer-less) run and a garbage file: named with their reason, numbers unchanged."""
+    bad = tmp_path / "bad"
+    bad.mkdir()
+    huge = np.full(ITERATIONS, 1000.0)  # would move every mean if it were mixed in
+    cut = write_run(bad / "0_algo=knn,seed=7", "knn", 7, huge)
+    data = (cut / "metrics.mcap").read_bytes()
+    (cut / "metrics.mcap").write_bytes(data[: len(data) // 2])
+    garbage = write_run(bad / "1_algo=vanilla,seed=7", "vanilla", 7, huge)
+    (garbage / "metrics.mcap").write_bytes(b"not an mcap file at all" * 100)
+
+    good = make_report(options(sweep_dir), tmp_path / "good")
+    mixed = make_report(options(sweep_dir, bad), tmp_path / "mixed")
+    runs = mixed.sweep.runs.set_index("run_dir")
+    assert runs.loc[str(cut.resolve()), "status"] == SALVAGED
+    assert "no footer" in runs.loc[str(cut.resolve()), "reason"]
+    assert runs.loc[str(garbage.resolve()), "status"] == UNREADABLE
+    assert "not an MCAP file" in runs.loc[str(garbage.resolve()), "reason"]
+    assert not runs.loc[[str(cut.resolve()), str(garbage.resolve())], "included"].any()
+    pd.testing.assert_frame_equal(
+        good.results[0].panels[0].summary, mixed.results[0].panels[0].summary
+    )
+    text = mixed.markdown.read_text()
+    section = text[text.index("## Excluded or truncated runs") :]
+    assert str(cut.resolve()) in section and str(garbage.resolve()) in section
+    assert "not an MCAP file" in section and "salvaged" in section
+
+
+def test_truncate_policy_cuts_the_panel_to_its_shortest_run(
+    sweep_dir: Path, tmp_path: Path
+) -> None:
+    short = write_run(tmp_path / "short" / "0_x", "knn", 7, returns_of("knn", 7)[:4])
+    data = (short / "metrics.mcap").read_bytes()
+    (short / "metrics.mcap").write_bytes(data[:-30])  # lose the footer
+    report = make_report(
+        options(sweep_dir, short.parent, incomplete=Incomplete.truncate), tmp_path / "out"
+    )
+    runs = report.sweep.runs
+    assert runs["included"].all()
+    (panel,) = report.results[0].panels
+    assert panel.length == 4
+    per_run = panel.per_run
+    assert len(per_run) == 15
+    van = per_run[per_run["method"] == "vanilla"].sort_values("seed")
+    np.testing.assert_allclose(van["auc"], 15 + np.array(SEEDS))  # mean of 10 i + s, i < 4
+    assert (runs["truncated_to"].dropna() == 4).sum() == 14
+    assert "truncated to 4" in report.markdown.read_text()
+
+
+def test_incomplete_and_duplicate_runs_are_excluded(tmp_path: Path) -> None:
+    write_run(tmp_path / "a" / "0_s0", "vanilla", 0, returns_of("vanilla", 0))
+    write_run(tmp_path / "b" / "0_s0", "vanilla", 0, returns_of("vanilla", 0))
+    write_run(tmp_path / "a" / "1_s1", "vanilla", 1, returns_of("vanilla", 1)[:5])
+    (tmp_path / "a" / "2_crashed" / ".hydra").mkdir(parents=True)
+    (tmp_path / "a" / "2_crashed" / ".hydra" / "config.yaml").write_text("seed: 2\n")
+    runs = load([tmp_path]).runs.set_index("seed")
+    assert runs.loc[1, "status"] == "incomplete" and "5 of 10 iterations" in runs.loc[1, "reason"]
+    assert runs.loc[2, "status"] == UNREADABLE and "no metrics.mcap" in runs.loc[2, "reason"]
+    zero = runs.loc[0]
+    assert sorted(zero["status"]) == [DUPLICATE, "ok"]
+    assert zero["included"].sum() == 1
+
+
+def test_runs_of_one_method_with_different_settings_are_not_averaged(tmp_path: Path) -> None:
+    for seed in range(2):
+        for delta in (0.01, 0.001):
+            write_run(
+                tmp_path / f"d{delta}_s{seed}",
+                "vanilla",
+                seed,
+                returns_of("vanilla", seed),
+                extra={"delta": delta},
+            )
+    methods = load([tmp_path]).runs["method"]
+    assert sorted(set(methods)) == ["vanilla [algo.delta=0.001]", "vanilla [algo.delta=0.01]"]
+
+
+def test_method_label() -> None:
+    assert method_label({"algo": {"name": "vanilla"}}) == "vanilla"
+    assert method_label({"algo": {"name": "wgppi", "baseline": "none"}}) == "wgppi"
+    assert method_label({"algo": {"name": "wgppi", "baseline": "knn"}}) == "wgppi+knn"
+    assert method_label({"algo": {"name": "knn", "baseline": "knn"}}) == "knn"
+
+
+def test_figures_have_one_line_per_method_in_each_panel(sweep_dir: Path, tmp_path: Path) -> None:
+    report = make_report(options(sweep_dir), tmp_path / "out")
+    (result,) = report.results
+    for x, fig in result.figures.items():
+        (ax,) = fig.axes
+        labels = sorted(line.get_label() for line in ax.get_lines())
+        assert labels == ["knn (n=7)", "vanilla (n=7)"], x
+        assert ax.get_title() == "CartPole-v0"
+        for path in result.files[x]:
+            assert path.is_file() and path.stat().st_size > 1000
+            assert f"]({path.name})" in report.markdown.read_text()
+    curves = report.sweep.curves()
+    two = pd.concat([curves.assign(env="CartPole-v1"), curves])
+    fig = plot_curves(two, "iteration", ["CartPole-v0", "CartPole-v1"], ["knn", "vanilla"], "t")
+    assert [len(ax.get_lines()) for ax in fig.axes] == [2, 2]
+
+
+def test_env_steps_band_interpolates_each_run_onto_a_common_grid() -> None:
+    runs = pd.DataFrame(
+        {
+            "run_dir": ["a"] * 3 + ["b"] * 2,
+            "env_steps": [100.0, 200.0, 300.0, 150.0, 250.0],
+            "return_mean": [1.0, 2.0, 3.0, 10.0, 20.0],
+        }
+    )
+    band = band_by_env_steps(runs, points=5)
+    grid = np.linspace(150, 250, 5)  # covered by both runs
+    a, b = np.interp(grid, [100, 200, 300], [1, 2, 3]), np.interp(grid, [150, 250], [10, 20])
+    np.testing.assert_allclose(band["x"], grid)
+    np.testing.assert_allclose(band["mean"], (a + b) / 2)
+    np.testing.assert_allclose(band["sd"], np.std([a, b], axis=0, ddof=1))
+
+
+def test_export_and_bad_options(sweep_dir: Path, tmp_path: Path) -> None:
+    report = make_report(options(sweep_dir, export=Export.parquet), tmp_path / "out")
+    back = pd.read_parquet(tmp_path / "out" / "iterations.parquet")
+    assert len(back) == len(report.sweep.frame)
+    np.testing.assert_array_equal(back["return_mean"], report.sweep.frame["return_mean"])
+    assert len(pd.read_parquet(tmp_path / "out" / "runs.parquet")) == 14
+    make_report(options(sweep_dir, export=Export.csv), tmp_path / "csv")
+    assert len(pd.read_csv(tmp_path / "csv" / "iterations.csv")) == len(report.sweep.frame)
+
+    assert checked(ReportConfig(sweep_dirs=str(sweep_dir))).sweep_dirs == (sweep_dir,)
+    with pytest.raises(ReportError, match="no such directory"):
+        make_report(options(tmp_path / "nowhere"), tmp_path / "x")
+    with pytest.raises(ReportError, match="holds no run"):
+        make_report(options(tmp_path / "out"), tmp_path / "x")
+    with pytest.raises(ReportError, match="figure='fig9'"):
+        checked(options(sweep_dir, figure="fig9"))
+    with pytest.raises(ReportError, match=r"name='\.\./x'"):
+        checked(options(sweep_dir, name="../x"))
+    assert checked(options(sweep_dir, name="quick/fig3_1", figure="demo")).figure == "demo"
+    with pytest.raises(ReportError, match="last_fraction"):
+        checked(options(sweep_dir, last_fraction=0.0))
+
+
+def test_swimmer_figure_gives_the_best_100_episode_average(tmp_path: Path) -> None:
+    for seed in range(2):
+        returns = np.arange(60.0) + seed
+        write_run(
+            tmp_path / f"{seed}_s", "vanilla", seed, returns, "Swimmer-v5", 60, experiment="fig2_3"
+        )
+    report = make_report(options(tmp_path, bootstrap_resamples=50), tmp_path / "out")
+    (result,) = report.results
+    assert result.spec.key == "fig2_3" and result.claims == []
+    best = result.best_100_episode.set_index("seed")["best_100_episode"]
+    # two episodes per iteration, each with that iteration's return: the best window is the last
+    expected = [np.repeat(np.arange(60.0) + s, 2)[-100:].mean() for s in range(2)]
+    assert best.sort_index().tolist() == pytest.approx(expected)
+    text = report.markdown.read_text()
+    assert "Best 100-episode average return per run" in text and "211.06" in text
+    assert set(load([tmp_path], figure="fig3_2").runs["figure"]) == {"fig3_2"}

@@ -1,0 +1,72 @@
+"""``python -m hrl_trpo.report`` on a tiny real sweep of ``python -m hrl_trpo``, and its errors."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from hrl_trpo.report.build import make_report
+from hrl_trpo.report.config import ReportConfig
+
+
+def run(args: list[str], cwd: Path) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(
+        [sys.executable, "-m", *args], cwd=cwd, capture_output=True, text=True, timeout=300
+    )
+
+
+@pytest.fixture(scope="module")
+def real_sweep(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """Two seeds of vanilla TRPO on CartPole-v0, 3 iterations of >= 200 steps."""
+    root = tmp_path_factory.mktemp("real")
+    sweep = root / "sweep"
+    args = ["hrl_trpo", "-m", "seed=0,1", "iterations=3", "algo.batch_steps=200"]
+    done = run([*args, f"hydra.sweep.dir={sweep}"], root)
+    assert done.returncode == 0, done.stderr
+    return sweep
+
+
+def test_cli_writes_the_report_of_a_real_sweep(real_sweep: Path, tmp_path: Path) -> None:
+    done = run(
+        ["hrl_trpo.report", f"sweep_dirs=[{real_sweep}]", "name=tiny", "export=csv"], tmp_path
+    )
+    assert done.returncode == 0, done.stderr
+    out = tmp_path / "reports" / "tiny"
+    text = (out / "report.md").read_text()
+    for stem in ("runs_return_vs_iteration", "runs_return_vs_env_steps"):
+        for suffix in (".png", ".pdf"):
+            assert (out / (stem + suffix)).stat().st_size > 1000
+        assert f"]({stem}.png)" in text
+    assert "python -m hrl_trpo -m seed=0,1 iterations=3 algo.batch_steps=200" in text
+    assert "| torch | 2." in text and "vanilla (2 runs)" not in text
+    assert (out / "iterations.csv").is_file() and (out / "runs.csv").is_file()
+    assert not (tmp_path / "runs").exists() and not (out / ".hydra").exists()
+
+
+def test_figures_of_a_real_sweep(real_sweep: Path, tmp_path: Path) -> None:
+    report = make_report(ReportConfig(sweep_dirs=str(real_sweep)), tmp_path)
+    (result,) = report.results
+    assert result.seeds == {"vanilla": 2} and result.envs == ["CartPole-v0"]
+    for fig in result.figures.values():
+        assert [len(ax.get_lines()) for ax in fig.axes] == [1]
+    (panel,) = result.panels
+    assert panel.length == 3 and len(panel.per_run) == 2
+
+
+@pytest.mark.parametrize(
+    ("override", "message"),
+    [
+        ("sweep_dirs=[/no/such/dir]", "sweep_dirs='/no/such/dir' is invalid: no such directory"),
+        ("sweep_dir=x", "sweep_dir"),
+    ],
+)
+def test_cli_user_mistakes_give_one_line(override: str, message: str, tmp_path: Path) -> None:
+    done = run(["hrl_trpo.report", override], tmp_path)
+    assert done.returncode != 0
+    lines = done.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("hrl_trpo.report: error:"), done.stderr
+    assert message in lines[0]
+    assert not (tmp_path / "reports").exists()
