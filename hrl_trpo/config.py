@@ -174,7 +174,7 @@ def validate(cfg: DictConfig) -> None:
         _check(a.alpha >= 0, "algo.alpha", a.alpha, "must be >= 0")
     if "memory" in a:
         _check(a.memory >= 1, "algo.memory", a.memory, "must be >= 1")
-        _check(a.beta >= 0, "algo.beta", a.beta, "must be >= 0 (.inf gives vanilla TRPO)")
+        _check(a.beta >= 0, "algo.beta", a.beta, "must be >= 0 (inf gives vanilla TRPO)")
         _check(
             a.distance in DISTANCES,
             "algo.distance",

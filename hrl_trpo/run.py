@@ -8,6 +8,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from gymnasium.spaces import Box
 from omegaconf import DictConfig, OmegaConf
 
 from hrl_trpo import hier, trpo
@@ -22,6 +23,7 @@ ALGORITHMS: dict[str, Callable[..., object]] = {
     "knn": trpo.train,
     "linear": trpo.train,
     "mlp": trpo.train,
+    "wgppi": trpo.train,
     "hier": hier.train_hier,
     "hier_wgppi": hier.train_hier_wgppi,
 }
@@ -56,6 +58,11 @@ def run(cfg: DictConfig, out_dir: str | Path, progress: bool = True) -> RunSumma
     if cfg.algo.name not in ALGORITHMS:
         raise ConfigError(f"algo.name={cfg.algo.name!r} is unknown: one of {', '.join(ALGORITHMS)}")
     env = make_env(cfg.env)
+    if cfg.algo.get("distance") == "wasserstein2" and not isinstance(env.action_space, Box):
+        raise ConfigError(
+            f"algo.distance='wasserstein2' needs continuous actions; {cfg.env.id} has "
+            f"{env.action_space}"
+        )
     path = _prepare_out_dir(Path(out_dir))
     torch.set_num_threads(cfg.torch_threads)
     env_ss, act_ss, torch_ss = np.random.SeedSequence(cfg.seed).spawn(3)

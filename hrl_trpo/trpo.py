@@ -16,11 +16,20 @@ from omegaconf import DictConfig
 from torch import Tensor
 
 from hrl_trpo.baselines import Baseline, explained_variance, make_baseline
+from hrl_trpo.config import ConfigError
+from hrl_trpo.distances import Divergence, get_divergence
 from hrl_trpo.policies import DTYPE, Policy, PolicySpec, make_policy
 from hrl_trpo.recorder import Recorder
 from hrl_trpo.sampler import Episodes, discounted_returns
 from hrl_trpo.sampler import sample_episodes as sample
-from hrl_trpo.trust_region import TrustRegion, make_policy_batch, trpo_step
+from hrl_trpo.trust_region import (
+    PolicyBatch,
+    TrustRegion,
+    make_policy_batch,
+    surrogate_grad,
+    trpo_step,
+)
+from hrl_trpo.wgppi import GradientMemory, wgppi_gradient
 
 
 def trust_region(algo: DictConfig) -> TrustRegion:
@@ -71,6 +80,27 @@ def advantages(
     }
 
 
+def divergence_from(algo: DictConfig, policy: Policy) -> Divergence:
+    try:
+        return get_divergence(algo.distance, policy)
+    except ValueError as e:
+        raise ConfigError(f"algo.distance={algo.distance!r}: {e}") from None
+
+
+def weighted_gradient(
+    policy: Policy,
+    theta: Tensor,
+    batch: PolicyBatch,
+    memory: GradientMemory,
+    beta: float,
+    divergence: Divergence,
+) -> tuple[Tensor, dict[str, float | int]]:
+    """Alg. 2, lines 3-7: store this batch's raw gradient, return the proximity-weighted one."""
+    memory.append(theta, surrogate_grad(policy, theta, batch), batch.obs)
+    weighted = wgppi_gradient(policy, memory, beta, divergence)
+    return weighted.grad, weighted.metrics()
+
+
 def train(
     cfg: DictConfig,
     env: gym.Env,
@@ -87,6 +117,9 @@ def train(
     )
     theta = policy.init_params(generator)
     baseline = baseline_from(algo, env.observation_space.shape[0], generator)
+    wgppi = "memory" in algo
+    memory = GradientMemory(algo.memory) if wgppi else None
+    divergence = divergence_from(algo, policy) if wgppi else None
     tr = trust_region(algo)
     for it in range(cfg.iterations):
         t0 = time.perf_counter()
@@ -97,7 +130,12 @@ def train(
         adv = normalize(adv, algo.advantage_norm)
         obs, actions = batch_tensors(policy, batch)
         pb = make_policy_batch(policy, theta, obs, actions, torch.as_tensor(adv))
-        step = trpo_step(policy, theta, pb, tr)
+        grad, wgppi_metrics = None, {}
+        if memory is not None:
+            grad, wgppi_metrics = weighted_gradient(
+                policy, theta, pb, memory, algo.beta, divergence
+            )
+        step = trpo_step(policy, theta, pb, tr, grad=grad)
         entropy = float(policy.entropy(pb.dist_old).mean())
         theta = step.theta
         recorder.record(
@@ -106,6 +144,7 @@ def train(
             {
                 **step.metrics(),
                 **baseline_metrics,
+                **wgppi_metrics,
                 "entropy": entropy,
                 "sample_seconds": t1 - t0,
                 "update_seconds": time.perf_counter() - t1,

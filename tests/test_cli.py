@@ -85,7 +85,8 @@ def test_every_experiment_preset_runs_at_tiny_scale(tmp_path, name: str) -> None
         f"hydra.sweep.dir={tmp_path}",
     )
     assert proc.returncode == 0, proc.stderr
-    assert len(job_dirs(tmp_path)) == 1
+    launched = [ln for ln in proc.stdout.splitlines() if "\t#" in ln and " : " in ln]
+    assert launched and len(job_dirs(tmp_path)) == len(launched)
 
 
 BAD_INPUT = [

@@ -257,6 +257,30 @@ def test_a_starved_option_is_pruned_after_the_minimum_gating_updates(tmp_path, a
     assert all(u[dead] == 0 for u in it["option_usage"].iloc[when + 1 :])
 
 
+def test_gating_wgppi_step_after_pruning_leaves_the_dead_option_alone() -> None:
+    """Memory entries from before the pruning carry gradient on the dead option's parameters;
+    the masked step must not move them (the masked Fisher has no curvature there)."""
+    g = torch.Generator().manual_seed(0)
+    gating = GatingSoftmax(3, 3)
+    memory = hier.GradientMemory(5)
+    settings = hier.WGPPISettings(memory, 50.0, hier.get_divergence("symmetric_kl", gating))
+    tr = hier.TrustRegion(0.01)
+    phi = torch.zeros(gating.num_params, dtype=DTYPE)
+    obs = torch.randn(40, 3, generator=g, dtype=DTYPE).numpy()
+    q = torch.rand(40, generator=g, dtype=DTYPE).numpy()
+    opts = np.arange(40) % 3
+    step, _, _ = hier.wgppi_update(gating, phi, obs, opts, q, tr, settings)
+    pruned = gating.without([1])
+    live, mask = opts != 1, pruned.param_mask()
+    dead = mask == 0
+    assert step.accepted and (memory.entries[0].grad[dead] != 0).all()
+    step2, _, stats = hier.wgppi_update(
+        pruned, step.theta, obs[live], opts[live], q[live], tr, settings, grad_mask=mask
+    )
+    assert step2.accepted and stats["wgppi_memory"] == 2
+    assert step2.theta[dead].equal(step.theta[dead]) and not step2.theta.equal(step.theta)
+
+
 # -- config and end-to-end runs -----------------------------------------------------------------
 
 
@@ -267,6 +291,7 @@ BAD_VALUES = (
     "algo.gate_buffer=0",
     "algo.option_choice=all",
     "algo.prune_threshold=1",
+    "algo.distance=wasserstein2",
 )
 
 
@@ -293,10 +318,12 @@ ITERATION_FIELDS = {
 }
 
 
-@pytest.mark.parametrize("algo", ["hier", "hier_wgppi"])
-def test_tiny_run_logs_the_hierarchical_metrics(tmp_path, algo: str) -> None:
+@pytest.mark.parametrize(
+    ("algo", "env"), [("hier", "cartpole"), ("hier_wgppi", "cartpole"), ("hier_wgppi", "swimmer")]
+)
+def test_tiny_run_logs_the_hierarchical_metrics(tmp_path, algo: str, env: str) -> None:
     args = ("iterations=6", "algo.batch_steps=60", "env.max_episode_steps=30", "algo.outer_steps=2")
-    run(make_cfg(f"algo={algo}", "algo.options=3", *args), tmp_path, progress=False)
+    run(make_cfg(f"algo={algo}", f"env={env}", "algo.options=3", *args), tmp_path, progress=False)
     data = read_run(tmp_path / METRICS_FILE)
     it, updates = data.iterations, data.tables[hier.UPDATE]
     assert set(it.columns) >= ITERATION_FIELDS
