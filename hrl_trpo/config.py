@@ -13,7 +13,7 @@ from typing import Any
 
 from hydra.core.config_store import ConfigStore
 from hydra.errors import CompactHydraException
-from omegaconf import MISSING, DictConfig, OmegaConf
+from omegaconf import MISSING, SI, DictConfig, OmegaConf
 
 ADVANTAGE_NORMS = ("none", "center", "standardize")
 BASELINES = ("none", "knn", "linear", "mlp")
@@ -79,14 +79,15 @@ class WGPPIConfig(BaselineTRPOConfig):
 class HierConfig(TRPOConfig):
     """Hierarchical TRPO (thesis 4.2): Alg. 3 (``hier``: ``outer_steps``, ``option_choice``) and
     Alg. 4 (``hier_wgppi``: ``sub_buffer``, ``gate_buffer``, ``memory``, ``beta``, ``distance``).
-    ``delta`` is unused: sub-policies step within ``delta_sub``, the gating within
-    ``delta_option``. ``prune_threshold > 0`` prunes starved options (thesis ch. 5)."""
+    Sub-policies step within ``delta_sub``, the gating within ``delta_option``; both default to
+    ``delta``, so one ``algo.delta`` sets every method of a mixed sweep. ``prune_threshold > 0``
+    prunes starved options (thesis ch. 5)."""
 
     batch_steps: int = 100
     delta: float = 0.001
     options: int = 2
-    delta_sub: float = 0.001
-    delta_option: float = 0.001
+    delta_sub: float = SI("${.delta}")
+    delta_option: float = SI("${.delta}")
     outer_steps: int = 50
     option_choice: str = "first_episode"
     sub_buffer: int = 100

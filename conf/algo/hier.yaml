@@ -12,7 +12,8 @@ batch_steps: 100         # [reading] M counts steps; Fig. 4.2's sub-policy buffe
 outer_steps: 50          # [reading] N: the gating batch holds 50 choices (Fig. 4.2's gate buffer)
 option_choice: first_episode  # [reading] one choice per outer step: (s_0, o, first episode's Q);
                               # every_episode: each episode start of the outer step is a choice
-delta_sub: 0.001
-delta_option: 0.001
+delta: 0.001
+delta_sub: ${.delta}     # the sub-policies' trust region
+delta_option: ${.delta}  # the gating network's
 prune_threshold: 0.0     # > 0: prune options whose mean pi(o|s) falls below it (thesis ch. 5)
 prune_min_updates: 10    # ... but only after this many gating updates

@@ -11,8 +11,9 @@ name: hier_wgppi
 options: 2
 sub_buffer: 100
 gate_buffer: 50
-delta_sub: 0.001
-delta_option: 0.001
+delta: 0.001
+delta_sub: ${.delta}     # the sub-policies' trust region
+delta_option: ${.delta}  # the gating network's
 memory: 50
 beta: 50.0               # the caption's "alpha size of 50" [reading: the WGPPI beta]
 distance: symmetric_kl   # or jensen_shannon | total_variation (the gating network is categorical)

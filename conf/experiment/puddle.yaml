@@ -1,22 +1,23 @@
 # @package _global_
-# Puddle world (not in the thesis; the hierarchical task its chapter 4 motivates): vanilla TRPO
-# vs hierarchical (Alg. 3) vs WGPPI-hierarchical (Alg. 4), 2 options, 10 paired seeds.
-# Every method updates after >= 100 steps with delta 1e-3 (vanilla's delta; the hierarchical
-# ones use their delta_sub = delta_option = 1e-3), so vanilla is exactly Alg. 3 with one option.
-# Only keys every algo schema has may be set here. Iterations: measured on one seed, all three
-# curves are flat from ~80 iterations on.
+# Puddle world (not in the thesis; the hierarchical task its chapter 4 motivates): vanilla TRPO,
+# TRPO with the KNN baseline, hierarchical (Alg. 3) and WGPPI-hierarchical (Alg. 4) TRPO, 2
+# options, 10 paired seeds. One algo.delta = 0.01 sets every trust region (delta_sub and
+# delta_option default to it); each iteration has >= 1000 steps. Measured (1 seed, 60
+# iterations): knn reaches the goal in ~36 steps (return -36), vanilla settles at -200 to -270
+# (it learns to avoid the puddles but not to reach the goal: with A = Q < 0 everywhere and no
+# baseline, every sampled action is pushed down).
 #   python -m hrl_trpo -m experiment=puddle hydra/launcher=joblib
 defaults:
   - override /algo: vanilla
   - override /env: puddle
 
-iterations: 400
+iterations: 100
 algo:
-  batch_steps: 100
-  delta: 0.001
+  batch_steps: 1000
+  delta: 0.01
 
 hydra:
   sweeper:
     params:
-      algo: vanilla,hier,hier_wgppi
+      algo: vanilla,knn,hier,hier_wgppi
       seed: range(10)
