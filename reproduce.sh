@@ -9,15 +9,19 @@
 #          demo   the small default experiment only (what `make demo` runs)
 # FIGURE   fig2_3 fig3_1 fig3_2 fig3_3 fig3_4 fig4_2 puddle (default: all of them)
 #
-# `./reproduce.sh fig3_1` runs one figure at full scale. Sweeps go to runs/reproduce/PROFILE/FIG,
-# reports to reports/PROFILE/FIG/report.md. Seeds run in parallel through Hydra's joblib
-# launcher (JOBS=N to change the number of processes). Stops at the first failure.
+# `./reproduce.sh fig3_1` runs one figure at full scale. Sweeps go to $RUNS/PROFILE/FIG (RUNS
+# defaults to runs/reproduce), reports to $REPORTS/PROFILE/FIG/report.md (REPORTS defaults to
+# reports). Seeds run in parallel through Hydra's joblib launcher (JOBS=N processes, default one
+# per core). EXTRA="key=value ..." adds Hydra overrides to every sweep. Stops at the first
+# failure.
 set -euo pipefail
 cd "$(dirname "$0")"
 
 PY=${PYTHON:-python}
 if [[ -x .venv/bin/python && -z "${PYTHON:-}" ]]; then PY=.venv/bin/python; fi
 JOBS=${JOBS:--1}
+RUNS=${RUNS:-runs/reproduce}
+REPORTS=${REPORTS:-reports}
 ALL=(fig2_3 fig3_1 fig3_2 fig3_3 fig3_4 fig4_2 puddle)
 
 profile=full
@@ -69,7 +73,7 @@ n=${#figures[@]}
 i=0
 for fig in "${figures[@]}"; do
   i=$((i + 1))
-  sweep=runs/reproduce/$profile/$fig
+  sweep=$RUNS/$profile/$fig
   if [[ -d $sweep ]]; then
     echo "[$i/$n] $fig: $sweep exists; moving it to $sweep.old.$(date +%s)"
     mv "$sweep" "$sweep.old.$(date +%s)"
@@ -77,10 +81,11 @@ for fig in "${figures[@]}"; do
   echo "[$i/$n] $fig ($profile): python -m hrl_trpo -m experiment=$fig $(overrides "$fig")"
   t0=$(date +%s)
   # shellcheck disable=SC2046  # the overrides are words, quoted for Hydra above
-  eval "$PY" -m hrl_trpo -m "experiment=$fig" $(overrides "$fig") \
+  eval "$PY" -m hrl_trpo -m "experiment=$fig" $(overrides "$fig") "${EXTRA:-}" \
     hydra/launcher=joblib "hydra.launcher.n_jobs=$JOBS" "hydra.sweep.dir=$sweep" \
     || { echo "reproduce.sh: $fig failed (exit $?); its runs so far are in $sweep" >&2; exit 1; }
   "$PY" -m hrl_trpo.report "sweep_dirs=[$sweep]" "name=$profile/$fig" "figure=$fig" \
+    "out_dir=$REPORTS/$profile/$fig" \
     || { echo "reproduce.sh: the report of $fig failed (exit $?)" >&2; exit 1; }
   now=$(date +%s)
   done_cost=$((done_cost + $(cost "$fig")))
@@ -89,4 +94,4 @@ for fig in "${figures[@]}"; do
   printf '[%d/%d] %s done in %ds (total %ds); about %ds remain\n' \
     "$i" "$n" "$fig" $((now - t0)) "$elapsed" "$remaining"
 done
-echo "reproduce.sh: $profile finished in $(( $(date +%s) - start ))s; reports in reports/$profile/"
+echo "reproduce.sh: $profile finished in $(( $(date +%s) - start ))s; reports in $REPORTS/$profile/"

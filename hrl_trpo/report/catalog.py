@@ -154,12 +154,16 @@ FIGURES: dict[str, FigureSpec] = {
         ),
         FigureSpec(
             key="puddle",
-            title="Puddle world: vanilla, hierarchical and WGPPI-hierarchical TRPO",
+            title="Puddle world: vanilla, KNN, hierarchical and WGPPI-hierarchical TRPO",
             caption="Not in the thesis: the hierarchical task its chapter 4 motivates.",
-            parameters=(Parameter("options", "algo.options"),),
-            methods=("hier_wgppi", "hier", "vanilla"),
+            parameters=(
+                Parameter("batch", "algo.batch_steps"),
+                Parameter("δ", "algo.delta"),
+                Parameter("options", "algo.options"),
+            ),
+            methods=("hier_wgppi", "hier", "knn", "vanilla"),
             reference="vanilla",
-            variants=("hier", "hier_wgppi"),
+            variants=("knn", "hier", "hier_wgppi"),
         ),
         FigureSpec(
             key="demo",

@@ -1,0 +1,58 @@
+"""reproduce.sh end to end at the smoke scale: every figure's sweep and report."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parent.parent
+FIGURES = ["fig2_3", "fig3_1", "fig3_2", "fig3_3", "fig3_4", "fig4_2", "puddle"]
+
+
+def reproduce(tmp_path: Path, *args: str, **env: str) -> subprocess.CompletedProcess:
+    environ = {
+        **os.environ,
+        "RUNS": str(tmp_path / "runs"),
+        "REPORTS": str(tmp_path / "rep"),
+        "PYTHON": sys.executable,
+        "JOBS": "2",
+        **env,
+    }
+    environ.pop("HYDRA_FULL_ERROR", None)
+    return subprocess.run(
+        ["bash", str(ROOT / "reproduce.sh"), *args],
+        cwd=ROOT,
+        env=environ,
+        capture_output=True,
+        text=True,
+        timeout=1200,
+    )
+
+
+def test_smoke_profile_regenerates_every_figure(tmp_path: Path) -> None:
+    proc = reproduce(tmp_path, "smoke")
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    for i, fig in enumerate(FIGURES, 1):
+        assert f"[{i}/{len(FIGURES)}] {fig} done" in proc.stdout
+        report = tmp_path / "rep" / "smoke" / fig / "report.md"
+        assert report.is_file() and "## Thesis claims" in report.read_text()
+        assert list(report.parent.glob("*.png")) and list(report.parent.glob("*.pdf"))
+    assert "remain" in proc.stdout and "smoke finished" in proc.stdout
+
+
+def test_unknown_figure_is_refused_before_anything_runs(tmp_path: Path) -> None:
+    proc = reproduce(tmp_path, "quick", "fig9_9")
+    assert proc.returncode == 2 and "unknown figure 'fig9_9'" in proc.stderr
+    assert not (tmp_path / "runs").exists()
+
+
+@pytest.mark.parametrize("extra", ["algo.delta=-1", "algo.nonsense=1"])
+def test_first_failure_stops_the_script_with_its_message(tmp_path: Path, extra: str) -> None:
+    proc = reproduce(tmp_path, "smoke", "fig3_2", "fig4_2", EXTRA=extra)
+    assert proc.returncode == 1
+    assert "fig3_2 failed" in proc.stderr and "hrl_trpo: error:" in proc.stderr
+    assert "fig4_2" not in proc.stdout
