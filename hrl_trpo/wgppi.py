@@ -48,11 +48,8 @@ class GradientMemory:
     def __init__(self, capacity: int) -> None:
         if capacity < 1:
             raise ValueError(f"memory capacity={capacity!r} must be >= 1")
+        self.capacity = capacity
         self._entries: deque[MemoryEntry] = deque(maxlen=capacity)
-
-    @property
-    def capacity(self) -> int:
-        return self._entries.maxlen or 0
 
     def __len__(self) -> int:
         return len(self._entries)
@@ -84,6 +81,7 @@ class GradientMemory:
         self._entries.append(MemoryEntry(theta, grad, obs))
 
     def stacked(self) -> StackedMemory:
+        """The entries as (M, ...) tensors for batched distances (one copy, no per-sample work)."""
         if not self._entries:
             raise ValueError("the gradient memory is empty")
         entries = self._entries
@@ -136,10 +134,12 @@ def wgppi_gradient(
 ) -> WeightedGradient:
     """``g_WGPPI = sum_j w_j g_j``, ``w = softmax(-beta d_nj)`` over every entry (eq. 3.7-3.9).
 
-    The newest entry is the current policy n with its batch (the caller appends it first), so
-    capacity 1 or ``beta = inf`` give exactly its raw gradient. ``d_nj`` is eq. 3.7 with
-    ``divergence`` (default: KL, i.e. the symmetric KL of eq. 3.8), batched over the entries;
-    entries whose parameters equal the current ones are at distance exactly 0.
+    The newest entry is the current policy n with its batch (the caller appends it first).
+    ``d_nj`` is eq. 3.7 with ``divergence`` (default: KL, i.e. the symmetric KL of eq. 3.8),
+    batched over the entries; entries whose parameters equal the current ones are at distance
+    exactly 0. So capacity 1, or ``beta = inf`` with no earlier entry at the current parameters,
+    give exactly the current raw gradient; ``beta = inf`` after rejected steps gives the plain
+    mean of the raw gradients of all batches sampled at the current parameters.
     """
     mem = memory.stacked()
     current = len(memory) - 1
