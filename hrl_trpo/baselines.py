@@ -18,7 +18,7 @@ import numpy as np
 import torch
 from scipy.spatial import cKDTree
 
-BASELINES = ("none", "knn", "linear", "mlp")
+from hrl_trpo.config import BASELINES
 
 
 class Baseline(Protocol):

@@ -133,6 +133,10 @@ def _check(ok: bool, key: str, value: Any, rule: str) -> None:
         raise ConfigError(f"{key}={value!r} is invalid: {rule}")
 
 
+def _check_choice(value: str, key: str, choices: tuple[str, ...]) -> None:
+    _check(value in choices, key, value, f"must be one of {', '.join(choices)}")
+
+
 def _check_keys(node: DictConfig, prefix: str) -> None:
     """Keys forced in with ``+key=...`` bypass the schema; reject those the schema lacks."""
     schema = OmegaConf.get_type(node)
@@ -158,30 +162,15 @@ def validate(cfg: DictConfig) -> None:
         0 < a.backtrack_ratio < 1, "algo.backtrack_ratio", a.backtrack_ratio, "must be in (0, 1)"
     )
     _check(a.max_backtracks >= 1, "algo.max_backtracks", a.max_backtracks, "must be >= 1")
-    _check(
-        a.advantage_norm in ADVANTAGE_NORMS,
-        "algo.advantage_norm",
-        a.advantage_norm,
-        f"must be one of {', '.join(ADVANTAGE_NORMS)}",
-    )
+    _check_choice(a.advantage_norm, "algo.advantage_norm", ADVANTAGE_NORMS)
     if "baseline" in a:
-        _check(
-            a.baseline in BASELINES,
-            "algo.baseline",
-            a.baseline,
-            f"must be one of {', '.join(BASELINES)}",
-        )
+        _check_choice(a.baseline, "algo.baseline", BASELINES)
         _check(a.k >= 1, "algo.k", a.k, "must be >= 1")
         _check(a.alpha >= 0, "algo.alpha", a.alpha, "must be >= 0")
     if "memory" in a:
         _check(a.memory >= 1, "algo.memory", a.memory, "must be >= 1")
         _check(a.beta >= 0, "algo.beta", a.beta, "must be >= 0 (inf gives vanilla TRPO)")
-        _check(
-            a.distance in DISTANCES,
-            "algo.distance",
-            a.distance,
-            f"must be one of {', '.join(DISTANCES)}",
-        )
+        _check_choice(a.distance, "algo.distance", DISTANCES)
     if "options" in a:
         _check(a.options >= 1, "algo.options", a.options, "must be >= 1")
         _check(a.delta_sub > 0, "algo.delta_sub", a.delta_sub, "must be > 0")
@@ -189,12 +178,7 @@ def validate(cfg: DictConfig) -> None:
         _check(a.outer_steps >= 1, "algo.outer_steps", a.outer_steps, "must be >= 1")
         _check(a.sub_buffer >= 1, "algo.sub_buffer", a.sub_buffer, "must be >= 1")
         _check(a.gate_buffer >= 1, "algo.gate_buffer", a.gate_buffer, "must be >= 1")
-        _check(
-            a.option_choice in OPTION_CHOICES,
-            "algo.option_choice",
-            a.option_choice,
-            f"must be one of {', '.join(OPTION_CHOICES)}",
-        )
+        _check_choice(a.option_choice, "algo.option_choice", OPTION_CHOICES)
         _check(
             0 <= a.prune_threshold < 1,
             "algo.prune_threshold",

@@ -8,6 +8,7 @@ from scipy.spatial.distance import jensenshannon
 from scipy.special import xlogy
 
 from hrl_trpo import distances as D
+from hrl_trpo.config import DISTANCES
 from hrl_trpo.policies import DTYPE, GaussianMLP, LinearSoftmax
 
 SOFTMAX = LinearSoftmax(3, 4)
@@ -231,12 +232,7 @@ def test_wasserstein2_rejects_categorical_policies():
 
 
 def test_registry_lookup():
-    assert set(D.DIVERGENCES) == {
-        "symmetric_kl",
-        "jensen_shannon",
-        "total_variation",
-        "wasserstein2",
-    }
+    assert tuple(D.DIVERGENCES) == DISTANCES  # the names the config schema validates against
     assert D.get_divergence("symmetric_kl", SOFTMAX) is D.kl
     assert D.get_divergence("wasserstein2", GAUSS) is D.wasserstein2
     with pytest.raises(ValueError, match="'hellinger'"):

@@ -39,7 +39,7 @@ def test_smoke_profile_regenerates_every_figure(tmp_path: Path) -> None:
     for i, fig in enumerate(FIGURES, 1):
         assert f"[{i}/{len(FIGURES)}] {fig} done" in proc.stdout
         report = tmp_path / "rep" / "smoke" / fig / "report.md"
-        assert report.is_file() and "## Thesis claims" in report.read_text()
+        assert report.is_file() and report.read_text().startswith(f"# Report `smoke/{fig}`")
         assert list(report.parent.glob("*.png")) and list(report.parent.glob("*.pdf"))
     assert "remain" in proc.stdout and "smoke finished" in proc.stdout
 

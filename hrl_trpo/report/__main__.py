@@ -7,21 +7,19 @@ line and exit status 2; set ``HYDRA_FULL_ERROR=1`` for the full traceback.
 from __future__ import annotations
 
 import logging
-import os
 import shlex
-import sys
 from pathlib import Path
-from typing import NoReturn
 
 import hydra
 from hydra.core.hydra_config import HydraConfig
-from hydra.errors import HydraException
 from omegaconf import DictConfig, OmegaConf
 from omegaconf.errors import OmegaConfBaseException
 
+from hrl_trpo.errors import fail, one_line, run_app
 from hrl_trpo.report.config import ReportError, checked
 
 CONF_DIR = Path(__file__).resolve().parents[2] / "conf"
+PROG = "hrl_trpo.report"
 log = logging.getLogger("hrl_trpo.report")
 
 
@@ -36,7 +34,7 @@ def app(cfg: DictConfig) -> None:
 
         report = make_report(options, Path(cfg.out_dir), command)
     except (ReportError, OmegaConfBaseException) as ex:
-        fail(first_line(ex))  # exit here: past this point Hydra adds an "Error executing" line
+        fail(PROG, one_line(ex))  # exit here: past this point Hydra adds an "Error executing" line
     runs = report.sweep.runs
     log.info(
         "%d runs (%d used), %d figures -> %s",
@@ -50,30 +48,8 @@ def app(cfg: DictConfig) -> None:
             log.info("%s: %s: %s", result.spec.key, claim.text, claim.overall)
 
 
-def first_line(ex: BaseException) -> str:
-    """The first line of an error, with that of its OmegaConf cause."""
-    text = str(ex).strip().splitlines()[0] if str(ex).strip() else type(ex).__name__
-    cause = ex.__cause__
-    if isinstance(cause, OmegaConfBaseException) and str(cause).strip():
-        text = f"{text.rstrip('.')}: {str(cause).strip().splitlines()[0]}"
-    return text
-
-
-def fail(text: str) -> NoReturn:
-    print(f"hrl_trpo.report: error: {text}", file=sys.stderr)
-    sys.exit(2)
-
-
 def main() -> None:
-    """Run :func:`app`, turning user mistakes into one error line and exit status 2."""
-    full_error = os.environ.get("HYDRA_FULL_ERROR") == "1"
-    os.environ["HYDRA_FULL_ERROR"] = "1"  # let errors reach us instead of Hydra's report
-    try:
-        app()
-    except (HydraException, OmegaConfBaseException) as ex:
-        if full_error:
-            raise
-        fail(first_line(ex))
+    run_app(app, PROG)
 
 
 if __name__ == "__main__":
