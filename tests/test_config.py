@@ -118,6 +118,12 @@ def test_unknown_env_id_is_a_config_error() -> None:
         make_env(cfg.env)
 
 
+def test_env_without_a_time_limit_is_refused() -> None:
+    cfg = compose("config", overrides=["env.id=CartPole-v1", "env.max_episode_steps=-1"])
+    with pytest.raises(ConfigError, match="no time limit"):
+        make_env(cfg.env)
+
+
 def test_resolved_config_round_trips_as_yaml() -> None:
     cfg = compose("config", overrides=["experiment=fig2_3"])
     text = OmegaConf.to_yaml(cfg, resolve=True)
