@@ -4,7 +4,8 @@
 #   ./reproduce.sh [PROFILE] [FIGURE ...]
 #
 # PROFILE  full   the presets as they are: the thesis's seed counts and our iteration counts
-#          quick  3 paired seeds and fewer iterations, the same code paths (~10 min on 2 cores)
+#          quick  6 paired seeds (2 for fig2_3) and fewer iterations, the same code paths:
+#                 ~10 min on 2 cores; 6 pairs is the fewest a Wilcoxon test can call p < 0.05
 #          smoke  2 seeds, 2 iterations, tiny batches: checks the pipeline end to end (CI)
 #          demo   the small default experiment only (what `make demo` runs)
 # FIGURE   fig2_3 fig3_1 fig3_2 fig3_3 fig3_4 fig4_2 puddle (default: all of them)
@@ -47,21 +48,20 @@ overrides() {  # $1 = figure
     quick)
       case $1 in
         fig2_3) echo "seed=0,1 iterations=15" ;;
-        fig3_1) echo "seed='range(3)' iterations=30" ;;
-        fig3_2|fig3_4) echo "seed='range(3)' iterations=150" ;;
-        fig3_3) echo "seed='range(3)' iterations=150" ;;
-        fig4_2) echo "seed='range(3)' iterations=60" ;;
-        puddle) echo "seed='range(3)' iterations=40" ;;
+        fig3_1) echo "seed='range(6)' iterations=30" ;;
+        fig3_2|fig3_3|fig3_4) echo "seed='range(6)' iterations=150" ;;
+        fig4_2) echo "seed='range(6)' iterations=150" ;;
+        puddle) echo "seed='range(6)' iterations=40" ;;
       esac ;;
   esac
 }
 
-# Relative cost of each figure at the quick profile (measured seconds on 2 cores), for the
-# estimate of what remains; the other profiles scale with the measured pace.
+# Relative cost of each figure (seconds of the quick profile on 2 cores, measured), for the
+# estimate of what remains; every profile scales it by the pace measured so far.
 cost() {
   case $1 in
-    fig2_3) echo 90 ;; fig3_1) echo 170 ;; fig3_2) echo 50 ;; fig3_3) echo 60 ;;
-    fig3_4) echo 60 ;; fig4_2) echo 90 ;; puddle) echo 60 ;; *) echo 30 ;;
+    fig2_3) echo 42 ;; fig3_1) echo 254 ;; fig3_2) echo 42 ;; fig3_3) echo 54 ;;
+    fig3_4) echo 82 ;; fig4_2) echo 95 ;; puddle) echo 94 ;; *) echo 30 ;;
   esac
 }
 
