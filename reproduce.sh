@@ -73,7 +73,9 @@ n=${#figures[@]}
 i=0
 for fig in "${figures[@]}"; do
   i=$((i + 1))
-  sweep=$RUNS/$profile/$fig
+  name=$profile/$fig
+  [[ $profile == "$fig" ]] && name=$profile   # demo: runs/reproduce/demo, reports/demo
+  sweep=$RUNS/$name
   if [[ -d $sweep ]]; then
     echo "[$i/$n] $fig: $sweep exists; moving it to $sweep.old.$(date +%s)"
     mv "$sweep" "$sweep.old.$(date +%s)"
@@ -84,8 +86,8 @@ for fig in "${figures[@]}"; do
   eval "$PY" -m hrl_trpo -m "experiment=$fig" $(overrides "$fig") "${EXTRA:-}" \
     hydra/launcher=joblib "hydra.launcher.n_jobs=$JOBS" "hydra.sweep.dir=$sweep" \
     || { echo "reproduce.sh: $fig failed (exit $?); its runs so far are in $sweep" >&2; exit 1; }
-  "$PY" -m hrl_trpo.report "sweep_dirs=[$sweep]" "name=$profile/$fig" "figure=$fig" \
-    "out_dir=$REPORTS/$profile/$fig" \
+  "$PY" -m hrl_trpo.report "sweep_dirs=[$sweep]" "name=$name" "figure=$fig" \
+    "out_dir=$REPORTS/$name" \
     || { echo "reproduce.sh: the report of $fig failed (exit $?)" >&2; exit 1; }
   now=$(date +%s)
   done_cost=$((done_cost + $(cost "$fig")))
