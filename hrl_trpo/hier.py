@@ -33,10 +33,9 @@ from hrl_trpo.trust_region import (
     StepResult,
     TrustRegion,
     make_policy_batch,
-    surrogate_grad,
     trpo_step,
 )
-from hrl_trpo.wgppi import GradientMemory, wgppi_gradient
+from hrl_trpo.wgppi import GradientMemory, observe_and_weight
 
 UPDATE, EVENT = "/update", "/event"
 GATE = "gate"
@@ -167,8 +166,7 @@ def wgppi_update(
     policy's memory, step along ``g_WGPPI`` (eq. 3.9; ``grad_mask`` zeroes the coordinates of
     pruned options). Returns the step, the entropy before it and the WGPPI statistics."""
     batch = policy_batch(policy, theta, obs, actions, q, advantage_norm)
-    wgppi.memory.append(theta, surrogate_grad(policy, theta, batch), batch.obs)
-    weighted = wgppi_gradient(policy, wgppi.memory, wgppi.beta, wgppi.divergence)
+    weighted = observe_and_weight(policy, theta, batch, wgppi.memory, wgppi.beta, wgppi.divergence)
     grad = weighted.grad if grad_mask is None else weighted.grad * grad_mask
     step = trpo_step(policy, theta, batch, tr, grad=grad)
     return step, float(policy.entropy(batch.dist_old).mean()), weighted.metrics()

@@ -23,13 +23,11 @@ from hrl_trpo.recorder import Recorder
 from hrl_trpo.sampler import Episodes, discounted_returns
 from hrl_trpo.sampler import sample_episodes as sample
 from hrl_trpo.trust_region import (
-    PolicyBatch,
     TrustRegion,
     make_policy_batch,
-    surrogate_grad,
     trpo_step,
 )
-from hrl_trpo.wgppi import GradientMemory, wgppi_gradient
+from hrl_trpo.wgppi import GradientMemory, observe_and_weight
 
 
 def trust_region(algo: DictConfig) -> TrustRegion:
@@ -87,20 +85,6 @@ def divergence_from(algo: DictConfig, policy: Policy) -> Divergence:
         raise ConfigError(f"algo.distance={algo.distance!r}: {e}") from None
 
 
-def weighted_gradient(
-    policy: Policy,
-    theta: Tensor,
-    batch: PolicyBatch,
-    memory: GradientMemory,
-    beta: float,
-    divergence: Divergence,
-) -> tuple[Tensor, dict[str, float | int]]:
-    """Alg. 2, lines 3-7: store this batch's raw gradient, return the proximity-weighted one."""
-    memory.append(theta, surrogate_grad(policy, theta, batch), batch.obs)
-    weighted = wgppi_gradient(policy, memory, beta, divergence)
-    return weighted.grad, weighted.metrics()
-
-
 def train(
     cfg: DictConfig,
     env: gym.Env,
@@ -132,9 +116,8 @@ def train(
         pb = make_policy_batch(policy, theta, obs, actions, torch.as_tensor(adv))
         grad, wgppi_metrics = None, {}
         if memory is not None:
-            grad, wgppi_metrics = weighted_gradient(
-                policy, theta, pb, memory, algo.beta, divergence
-            )
+            weighted = observe_and_weight(policy, theta, pb, memory, algo.beta, divergence)
+            grad, wgppi_metrics = weighted.grad, weighted.metrics()
         step = trpo_step(policy, theta, pb, tr, grad=grad)
         entropy = float(policy.entropy(pb.dist_old).mean())
         theta = step.theta

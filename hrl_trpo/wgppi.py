@@ -19,6 +19,7 @@ from torch.nn.utils.rnn import pad_sequence
 
 from hrl_trpo.distances import Divergence, kl, policy_distances
 from hrl_trpo.policies import DTYPE, Policy
+from hrl_trpo.trust_region import PolicyBatch, surrogate_grad
 
 
 @dataclass(frozen=True)
@@ -152,3 +153,17 @@ def wgppi_gradient(
         w = proximity_weights(d, beta)
         grad = torch.where(w[:, None] > 0, w[:, None] * mem.grads, 0.0).sum(0)
     return WeightedGradient(grad, w, d)
+
+
+def observe_and_weight(
+    policy: Policy,
+    theta: Tensor,
+    batch: PolicyBatch,
+    memory: GradientMemory,
+    beta: float,
+    divergence: Divergence = kl,
+) -> WeightedGradient:
+    """Alg. 2, lines 3-7: store the batch's raw gradient at ``theta`` with its states, then
+    weight the whole memory (the batch included, at distance 0)."""
+    memory.append(theta, surrogate_grad(policy, theta, batch), batch.obs)
+    return wgppi_gradient(policy, memory, beta, divergence)
