@@ -6,6 +6,7 @@ import os
 from collections.abc import Callable
 from pathlib import Path
 
+import gymnasium as gym
 import numpy as np
 import torch
 from gymnasium.spaces import Box
@@ -58,12 +59,19 @@ def run(cfg: DictConfig, out_dir: str | Path, progress: bool = True) -> RunSumma
     if cfg.algo.name not in ALGORITHMS:
         raise ConfigError(f"algo.name={cfg.algo.name!r} is unknown: one of {', '.join(ALGORITHMS)}")
     env = make_env(cfg.env)
+    try:
+        return _run(cfg, env, Path(out_dir), progress)
+    finally:
+        env.close()
+
+
+def _run(cfg: DictConfig, env: gym.Env, out_dir: Path, progress: bool) -> RunSummary:
     if cfg.algo.get("distance") == "wasserstein2" and not isinstance(env.action_space, Box):
         raise ConfigError(
             f"algo.distance='wasserstein2' needs continuous actions; {cfg.env.id} has "
             f"{env.action_space}"
         )
-    path = _prepare_out_dir(Path(out_dir))
+    path = _prepare_out_dir(out_dir)
     torch.set_num_threads(cfg.torch_threads)
     env_ss, act_ss, torch_ss = np.random.SeedSequence(cfg.seed).spawn(3)
     env.reset(seed=int(env_ss.generate_state(1)[0]))
@@ -77,12 +85,7 @@ def run(cfg: DictConfig, out_dir: str | Path, progress: bool = True) -> RunSumma
         "git_commit": git_commit(),
         **{f"version.{k}": v for k, v in package_versions().items()},
     }
-    try:
-        with RunLog(path, metadata, OmegaConf.to_yaml(cfg, resolve=True)) as runlog:
-            recorder = Recorder(
-                runlog, cfg.iterations, cfg.progress_interval_s if progress else None
-            )
-            ALGORITHMS[cfg.algo.name](cfg, env, rng, generator, recorder)
-            return recorder.summary(cfg.iterations)
-    finally:
-        env.close()
+    with RunLog(path, metadata, OmegaConf.to_yaml(cfg, resolve=True)) as runlog:
+        recorder = Recorder(runlog, cfg.iterations, cfg.progress_interval_s if progress else None)
+        ALGORITHMS[cfg.algo.name](cfg, env, rng, generator, recorder)
+        return recorder.summary(cfg.iterations)

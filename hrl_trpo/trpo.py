@@ -53,12 +53,14 @@ def batch_tensors(policy: Policy, batch: Episodes) -> tuple[Tensor, Tensor]:
 
 def baseline_from(algo: DictConfig, obs_dim: int, generator: torch.Generator) -> Baseline | None:
     """The configured baseline; ``None`` for vanilla TRPO (which has no baseline keys at all)."""
+    if "baseline" not in algo:
+        return None
     return make_baseline(
-        algo.get("baseline", "none"),
+        algo.baseline,
         obs_dim,
-        k=algo.get("k", 50),
-        alpha=algo.get("alpha", 10.0),
-        leave_one_out=algo.get("leave_one_out", False),
+        k=algo.k,
+        alpha=algo.alpha,
+        leave_one_out=algo.leave_one_out,
         generator=generator,
     )
 
