@@ -310,3 +310,29 @@ def test_forced_failure_leaves_theta_bit_identical(name: str) -> None:
     assert result.theta.data_ptr() == theta.data_ptr()
     assert result.kl == 0.0 and result.step_size == 0.0
     assert result.surrogate_after == result.surrogate_before or math.isnan(result.surrogate_before)
+
+
+@pytest.mark.parametrize("kind", KINDS)
+def test_mean_kl_is_old_to_new_as_in_eq_2_11(kind: str) -> None:
+    """The trust region bounds KL(pi_old || pi_theta), not the reverse (they differ here)."""
+    policy, theta, batch = synthetic_case(kind)
+    new = theta + 0.3 * torch.randn(
+        theta.shape, generator=torch.Generator().manual_seed(1), dtype=DTYPE
+    )
+    new_dist = policy.dist(new, batch.obs)
+    if kind == "softmax":
+        old_d = torch.distributions.Categorical(logits=batch.dist_old)
+        new_d = torch.distributions.Categorical(logits=new_dist)
+        forward = torch.distributions.kl_divergence(old_d, new_d)
+        backward = torch.distributions.kl_divergence(new_d, old_d)
+    else:
+        (mo, lo), (mn, ln) = policy.split(batch.dist_old), policy.split(new_dist)
+        old_d, new_d = (
+            torch.distributions.Normal(mo, lo.exp()),
+            torch.distributions.Normal(mn, ln.exp()),
+        )
+        forward = torch.distributions.kl_divergence(old_d, new_d).sum(-1)
+        backward = torch.distributions.kl_divergence(new_d, old_d).sum(-1)
+    kl = mean_kl(policy, new, batch)
+    torch.testing.assert_close(kl, forward.mean())
+    assert not torch.isclose(kl, backward.mean(), rtol=1e-3)
