@@ -127,21 +127,6 @@ def policy_batch(
     return make_policy_batch(policy, theta, obs_t, act_t, adv)
 
 
-def trpo_update(
-    policy: Policy,
-    theta: Tensor,
-    obs: np.ndarray,
-    actions: np.ndarray,
-    q: np.ndarray,
-    tr: TrustRegion,
-    advantage_norm: str = "none",
-) -> tuple[StepResult, float]:
-    """One TRPO step on ``(s, a, Q)`` samples and the policy's mean entropy on them before it."""
-    batch = policy_batch(policy, theta, obs, actions, q, advantage_norm)
-    step = trpo_step(policy, theta, batch, tr)
-    return step, float(policy.entropy(batch.dist_old).mean())
-
-
 @dataclass(frozen=True)
 class WGPPISettings:
     """One policy's WGPPI: its gradient memory, ``beta`` and per-state divergence (Alg. 2)."""
@@ -151,25 +136,32 @@ class WGPPISettings:
     divergence: Divergence
 
 
-def wgppi_update(
+def policy_update(
     policy: Policy,
     theta: Tensor,
     obs: np.ndarray,
     actions: np.ndarray,
     q: np.ndarray,
     tr: TrustRegion,
-    wgppi: WGPPISettings,
+    wgppi: WGPPISettings | None = None,
     advantage_norm: str = "none",
     grad_mask: Tensor | None = None,
 ) -> tuple[StepResult, float, dict[str, Any]]:
-    """One WGPPI-TRPO step (Alg. 2 on one buffer): append ``(theta, raw g, states)`` to the
-    policy's memory, step along ``g_WGPPI`` (eq. 3.9; ``grad_mask`` zeroes the coordinates of
-    pruned options). Returns the step, the entropy before it and the WGPPI statistics."""
+    """One TRPO step on one policy's ``(s, a, Q)`` samples (eq. 4.1 / 4.2). With ``wgppi`` it is
+    Alg. 2 on that buffer: the raw gradient joins the policy's memory and the step follows
+    ``g_WGPPI`` (eq. 3.9; ``grad_mask`` zeroes the coordinates of pruned options). Returns the
+    step, the policy's mean entropy on the samples before it and the WGPPI statistics."""
     batch = policy_batch(policy, theta, obs, actions, q, advantage_norm)
-    weighted = observe_and_weight(policy, theta, batch, wgppi.memory, wgppi.beta, wgppi.divergence)
-    grad = weighted.grad if grad_mask is None else weighted.grad * grad_mask
+    grad, stats = None, {}
+    if wgppi is not None:
+        weighted = observe_and_weight(
+            policy, theta, batch, wgppi.memory, wgppi.beta, wgppi.divergence
+        )
+        grad, stats = weighted.grad, weighted.metrics()
+        if grad_mask is not None:
+            grad = grad * grad_mask
     step = trpo_step(policy, theta, batch, tr, grad=grad)
-    return step, float(policy.entropy(batch.dist_old).mean()), weighted.metrics()
+    return step, float(policy.entropy(batch.dist_old).mean()), stats
 
 
 def option_choices(
@@ -383,8 +375,8 @@ def train_hier(
         t1 = time.perf_counter()
         k, env_steps = int(actor.option), recorder.env_steps + batch.steps
         q = discounted_returns(batch.rewards, batch.lengths, algo.gamma)
-        step, entropy = trpo_update(
-            h.sub, h.thetas[k], batch.obs, batch.actions, q, sub_tr, algo.advantage_norm
+        step, entropy, _ = policy_update(
+            h.sub, h.thetas[k], batch.obs, batch.actions, q, sub_tr, None, algo.advantage_norm
         )
         h.thetas[k] = step.theta
         log.add(it, env_steps, k, step, entropy, batch.steps)
@@ -393,8 +385,8 @@ def train_hier(
             obs, opts, ret = (np.concatenate(c) for c in zip(*choices, strict=True))
             choices = []
             if h.gating.n_alive > 1:
-                step, entropy = trpo_update(
-                    h.gating, h.phi, obs, opts, ret, gate_tr, algo.advantage_norm
+                step, entropy, _ = policy_update(
+                    h.gating, h.phi, obs, opts, ret, gate_tr, None, algo.advantage_norm
                 )
                 h.phi = step.theta
                 log.add(it, env_steps, h.n_options, step, entropy, len(opts))
@@ -465,7 +457,7 @@ def train_hier_wgppi(
                     continue  # one option left: pi_phi is constant, nothing to learn
                 policy, theta = h.policy(i)
                 mask = h.gating.param_mask() if i == k_gate and h.gating.n_alive < k_gate else None
-                step, entropy, stats = wgppi_update(
+                step, entropy, stats = policy_update(
                     policy, theta, obs, actions, qs, regions[i], wgppi[i], algo.advantage_norm, mask
                 )
                 h.set_params(i, step.theta)

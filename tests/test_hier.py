@@ -269,12 +269,12 @@ def test_gating_wgppi_step_after_pruning_leaves_the_dead_option_alone() -> None:
     obs = torch.randn(40, 3, generator=g, dtype=DTYPE).numpy()
     q = torch.rand(40, generator=g, dtype=DTYPE).numpy()
     opts = np.arange(40) % 3
-    step, _, _ = hier.wgppi_update(gating, phi, obs, opts, q, tr, settings)
+    step, _, _ = hier.policy_update(gating, phi, obs, opts, q, tr, settings)
     pruned = gating.without([1])
     live, mask = opts != 1, pruned.param_mask()
     dead = mask == 0
     assert step.accepted and (memory.entries[0].grad[dead] != 0).all()
-    step2, _, stats = hier.wgppi_update(
+    step2, _, stats = hier.policy_update(
         pruned, step.theta, obs[live], opts[live], q[live], tr, settings, grad_mask=mask
     )
     assert step2.accepted and stats["wgppi_memory"] == 2
