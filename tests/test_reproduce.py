@@ -9,6 +9,8 @@ from pathlib import Path
 
 import pytest
 
+pytestmark = pytest.mark.slow  # subprocesses: `pytest -m "not slow"` skips them
+
 ROOT = Path(__file__).resolve().parent.parent
 FIGURES = ["fig2_3", "fig3_1", "fig3_2", "fig3_3", "fig3_4", "fig4_2", "puddle"]
 

@@ -68,16 +68,18 @@ def test_zero_init_softmax_batch_on_cartpole(make_cartpole) -> None:
     assert batch.steps >= 500 and batch.terminated.all()
 
 
-def test_continuous_actions_on_pendulum() -> None:
+@pytest.mark.parametrize(("min_steps", "episodes"), [(199, 1), (200, 1), (201, 2), (400, 2)])
+def test_continuous_actions_on_pendulum(min_steps: int, episodes: int) -> None:
+    """Pendulum's episodes are exactly 200 steps: a quota met exactly stops the batch."""
     env = gym.make("Pendulum-v1", disable_env_checker=True)
     env.reset(seed=0)
     policy = GaussianMLP(obs_dim=3, act_dim=1, hidden_units=4)
     theta = policy.init_params(torch.Generator().manual_seed(0))
-    batch = sample_episodes(env, policy.actor(theta, np.random.default_rng(0)), 201)
+    batch = sample_episodes(env, policy.actor(theta, np.random.default_rng(0)), min_steps)
     env.close()
-    np.testing.assert_array_equal(batch.lengths, [200, 200])
+    np.testing.assert_array_equal(batch.lengths, [200] * episodes)
     assert not batch.terminated.any()
-    assert batch.actions.shape == (400, 1) and batch.actions.dtype == np.float64
+    assert batch.actions.shape == (200 * episodes, 1) and batch.actions.dtype == np.float64
     assert (batch.rewards <= 0).all()
 
 

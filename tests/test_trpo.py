@@ -5,13 +5,29 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 import pytest
+import torch
 from hydra import compose, initialize_config_dir
 from hydra.errors import ConfigCompositionException
+from omegaconf import DictConfig
 
+from hrl_trpo import trpo
+from hrl_trpo.baselines import KNNBaseline
 from hrl_trpo.cli import CONF_DIR
-from hrl_trpo.mcaplog import read_run
+from hrl_trpo.distances import get_divergence, policy_distance
+from hrl_trpo.envs import make_env
+from hrl_trpo.mcaplog import RunLog, read_run
+from hrl_trpo.policies import DTYPE, LinearSoftmax
+from hrl_trpo.recorder import Recorder
 from hrl_trpo.run import METRICS_FILE, run
+from hrl_trpo.sampler import Episodes, discounted_returns
 from hrl_trpo.trpo import normalize
+from hrl_trpo.trust_region import (
+    StepResult,
+    TrustRegion,
+    make_policy_batch,
+    surrogate_grad,
+    trpo_step,
+)
 
 CORE = [
     "return_mean",
@@ -90,4 +106,165 @@ def test_normalize_options() -> None:
     q = np.array([1.0, 2.0, 6.0])
     assert normalize(q, "none") is q
     np.testing.assert_allclose(normalize(q, "center"), q - 3.0)
-    np.testing.assert_allclose(normalize(q, "standardize").std(), 1.0, rtol=1e-6)
+    sd = np.sqrt(((q - 3.0) ** 2).mean())
+    np.testing.assert_allclose(normalize(q, "standardize"), (q - 3.0) / sd, rtol=1e-6)
+
+
+# -- every setting reaches the maths: the loop's logged step equals a reference step ---------
+
+
+class Capture(Recorder):
+    """A recorder that also keeps every batch the loop sampled."""
+
+    def __init__(self, runlog: RunLog, iterations: int) -> None:
+        super().__init__(runlog, iterations, None)
+        self.batches: list[Episodes] = []
+
+    def record(self, iteration, batch, metrics) -> None:
+        self.batches.append(batch)
+        super().record(iteration, batch, metrics)
+
+
+def train_captured(tmp_path, *overrides: str) -> tuple[DictConfig, list[Episodes], pd.DataFrame]:
+    """The flat loop on CartPole-v0 from fixed seeds: its config, batches and ``/iteration``."""
+    with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
+        cfg = compose("config", overrides=list(overrides))
+    env = make_env(cfg.env)
+    env.reset(seed=0)
+    path = tmp_path / "captured.mcap"
+    with RunLog(path, {}, "") as runlog:
+        rec = Capture(runlog, cfg.iterations)
+        trpo.train(cfg, env, np.random.default_rng(0), torch.Generator().manual_seed(0), rec)
+    env.close()
+    return cfg, rec.batches, read_run(path).iterations
+
+
+def reference_steps(
+    batches: list[Episodes],
+    *,
+    delta: float,
+    gamma: float = 0.99,
+    baseline: KNNBaseline | None = None,
+    advantage_norm: str = "none",
+    beta: float | None = None,
+    distance: str = "symmetric_kl",
+) -> list[StepResult]:
+    """Alg. 1 (and Alg. 2 with ``beta``) written out from the primitives, on the loop's batches:
+    Q, ``A = Q - b``, the (weighted, eq. 3.9) gradient and the step, theta carried over."""
+    policy = LinearSoftmax(4, 2)
+    theta = torch.zeros(policy.num_params, dtype=DTYPE)
+    divergence = get_divergence(distance, policy)
+    memory: list[tuple[torch.Tensor, torch.Tensor, torch.Tensor]] = []
+    steps = []
+    for batch in batches:
+        q = discounted_returns(batch.rewards, batch.lengths, gamma)
+        adv = q if baseline is None else q - baseline(batch.obs, batch.timesteps, q)
+        if advantage_norm != "none":
+            adv = adv - adv.mean()
+        if advantage_norm == "standardize":
+            adv = adv / (adv.std() + 1e-8)
+        obs = torch.as_tensor(batch.obs, dtype=DTYPE)
+        pb = make_policy_batch(
+            policy, theta, obs, torch.as_tensor(batch.actions), torch.as_tensor(adv)
+        )
+        grad = None
+        if beta is not None:
+            memory.append((theta, surrogate_grad(policy, theta, pb), obs))
+            d = torch.stack(
+                [policy_distance(policy, divergence, theta, obs, t, o) for t, _, o in memory]
+            )
+            d[-1] = 0.0
+            w = torch.softmax(-beta * d, dim=0)
+            grad = sum(wj * gj for wj, (_, gj, _) in zip(w, memory, strict=True))
+        step = trpo_step(policy, theta, pb, TrustRegion(delta), grad=grad)
+        steps.append(step)
+        theta = step.theta
+    return steps
+
+
+STEP_FIELDS = ("surrogate_before", "surrogate_after", "kl", "step_size", "grad_norm")
+
+
+def assert_logged(it: pd.DataFrame, steps: list[StepResult]) -> None:
+    for i, step in enumerate(steps):
+        for name in STEP_FIELDS:
+            assert it[name].iloc[i] == pytest.approx(getattr(step, name), rel=1e-9, abs=1e-12), (
+                f"iteration {i}: {name}"
+            )
+        assert it["backtracks"].iloc[i] == step.backtracks
+        assert bool(it["accepted"].iloc[i]) == step.accepted
+
+
+def differs(it: pd.DataFrame, steps: list[StepResult]) -> bool:
+    return any(
+        it["grad_norm"].iloc[i] != pytest.approx(s.grad_norm, rel=1e-6) for i, s in enumerate(steps)
+    )
+
+
+FLAT = ("iterations=3", "algo.batch_steps=200", "algo.delta=0.01")
+
+
+def test_vanilla_loop_takes_the_reference_step_on_q(tmp_path) -> None:
+    _, batches, it = train_captured(tmp_path, "algo=vanilla", *FLAT)
+    assert_logged(it, reference_steps(batches, delta=0.01))
+
+
+@pytest.mark.parametrize(
+    ("overrides", "knn"),
+    [
+        ((), KNNBaseline()),
+        (("algo.k=5", "algo.alpha=1", "algo.leave_one_out=true"), KNNBaseline(5, 1.0, True)),
+    ],
+)
+def test_knn_loop_steps_on_q_minus_the_configured_baseline(tmp_path, overrides, knn) -> None:
+    """``A = Q - b(s)`` reaches the step with the configured k, alpha and leave-one-out: the log
+    matches the reference with those settings, not with A = Q nor with the defaults."""
+    _, batches, it = train_captured(tmp_path, "algo=knn", *FLAT, *overrides)
+    assert_logged(it, reference_steps(batches, delta=0.01, baseline=knn))
+    assert differs(it, reference_steps(batches, delta=0.01))
+    other = KNNBaseline() if overrides else KNNBaseline(5, 1.0, True)
+    assert differs(it, reference_steps(batches, delta=0.01, baseline=other))
+
+
+@pytest.mark.parametrize("norm", ["center", "standardize"])
+def test_advantage_norm_reaches_the_step(tmp_path, norm: str) -> None:
+    _, batches, it = train_captured(tmp_path, "algo=vanilla", *FLAT, f"algo.advantage_norm={norm}")
+    assert_logged(it, reference_steps(batches, delta=0.01, advantage_norm=norm))
+    assert differs(it, reference_steps(batches, delta=0.01))
+
+
+def test_gamma_reaches_the_returns(tmp_path) -> None:
+    _, batches, it = train_captured(tmp_path, "algo=vanilla", *FLAT, "algo.gamma=0.9")
+    assert_logged(it, reference_steps(batches, delta=0.01, gamma=0.9))
+    assert differs(it, reference_steps(batches, delta=0.01))
+
+
+@pytest.mark.parametrize(
+    ("overrides", "kwargs"),
+    [
+        (("algo.beta=50",), {"beta": 50.0}),
+        (
+            ("algo.beta=5", "algo.distance=jensen_shannon", "algo.baseline=knn"),
+            {"beta": 5.0, "distance": "jensen_shannon", "baseline": KNNBaseline()},
+        ),
+        (
+            ("algo.beta=20", "algo.distance=total_variation"),
+            {"beta": 20.0, "distance": "total_variation"},
+        ),
+    ],
+)
+def test_wgppi_loop_steps_along_the_weighted_gradient(tmp_path, overrides, kwargs) -> None:
+    """The step consumes eq. 3.9's ``sum_j w_j g_j`` with the configured beta, distance and
+    baseline; neither the plain gradient nor symmetric-KL weights reproduce the log."""
+    _, batches, it = train_captured(tmp_path, "algo=wgppi", *FLAT, "algo.delta=0.01", *overrides)
+    reference = reference_steps(batches, delta=0.01, **kwargs)
+    assert_logged(it, reference)
+    assert it["wgppi_current_weight"].iloc[1] < 1.0, "past batches must carry weight here"
+    plain = {k: v for k, v in kwargs.items() if k != "beta"}
+    assert differs(it, reference_steps(batches, delta=0.01, **plain))
+    if kwargs.get("distance", "symmetric_kl") != "symmetric_kl":
+        assert differs(
+            it, reference_steps(batches, delta=0.01, **{**kwargs, "distance": "symmetric_kl"})
+        )
+    else:
+        assert differs(it, reference_steps(batches, delta=0.01, **{**kwargs, "beta": 500.0}))

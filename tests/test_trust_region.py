@@ -250,6 +250,53 @@ def test_line_search_takes_the_first_acceptable_backtrack() -> None:
     assert result.kl <= tr.delta < kls[first - 1]
 
 
+@pytest.mark.parametrize("ratio", [0.8, 0.5])
+def test_line_search_tries_exactly_max_backtracks_points(ratio: float) -> None:
+    """With the first acceptable point at index ``first``, ``max_backtracks = first`` must fail
+    (points 0..first-1 only) and ``first + 1`` must take it; the ratio sets the tried points."""
+    policy, theta, batch = shrink_std_case()
+    found = trpo_step(policy, theta, batch, TrustRegion(delta=0.1, backtrack_ratio=ratio))
+    first = found.backtracks
+    assert found.accepted and first >= 1
+    short = trpo_step(
+        policy, theta, batch, TrustRegion(delta=0.1, backtrack_ratio=ratio, max_backtracks=first)
+    )
+    assert not short.accepted and short.reason == "line_search_failed"
+    assert short.backtracks == first and torch.equal(short.theta, theta)
+    exact = trpo_step(
+        policy,
+        theta,
+        batch,
+        TrustRegion(delta=0.1, backtrack_ratio=ratio, max_backtracks=first + 1),
+    )
+    assert exact.accepted and exact.backtracks == first
+    torch.testing.assert_close(exact.theta, found.theta, rtol=0, atol=0)
+    g = surrogate_grad(policy, theta, batch)
+    fvp = fisher_vector_product(policy, theta, batch, 1e-5)
+    s = conjugate_gradient(fvp, g, 10)
+    beta = math.sqrt(2 * 0.1 / float(s @ fvp(s)))
+    assert found.step_size == pytest.approx(beta * ratio**first, rel=1e-12)
+    torch.testing.assert_close(found.theta, theta + beta * ratio**first * s, rtol=1e-12, atol=1e-14)
+
+
+def test_step_settings_reach_the_step(make_cartpole) -> None:
+    """delta scales the maximal step as sqrt(delta); cg_iters and cg_damping change the
+    direction (one CG iteration is the plain gradient direction)."""
+    policy, theta, batch = cartpole_case(make_cartpole)
+    base = trpo_step(policy, theta, batch, TrustRegion(delta=0.01))
+    quarter = trpo_step(policy, theta, batch, TrustRegion(delta=0.0025))
+    assert base.backtracks == quarter.backtracks == 0
+    assert quarter.step_size == pytest.approx(base.step_size / 2, rel=1e-9)
+    one = trpo_step(policy, theta, batch, TrustRegion(delta=0.01, cg_iters=1))
+    g = surrogate_grad(policy, theta, batch)
+    direction = one.theta - theta
+    cosine = float(direction @ g / (direction.norm() * g.norm()))
+    assert cosine == pytest.approx(1.0, abs=1e-12)
+    assert float((base.theta - theta) @ g / ((base.theta - theta).norm() * g.norm())) < 0.999
+    damped = trpo_step(policy, theta, batch, TrustRegion(delta=0.01, cg_damping=10.0))
+    assert not torch.allclose(damped.theta, base.theta, rtol=1e-6, atol=0)
+
+
 def bad_advantages(value: float) -> tuple[Policy, torch.Tensor, PolicyBatch]:
     policy, theta, batch = synthetic_case("softmax")
     advantages = batch.advantages.clone()
