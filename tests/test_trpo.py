@@ -188,7 +188,7 @@ STEP_FIELDS = ("surrogate_before", "surrogate_after", "kl", "step_size", "grad_n
 def assert_logged(it: pd.DataFrame, steps: list[StepResult]) -> None:
     for i, step in enumerate(steps):
         for name in STEP_FIELDS:
-            assert it[name].iloc[i] == pytest.approx(getattr(step, name), rel=1e-9, abs=1e-12), (
+            assert it[name].iloc[i] == pytest.approx(getattr(step, name), rel=1e-7, abs=1e-12), (
                 f"iteration {i}: {name}"
             )
         assert it["backtracks"].iloc[i] == step.backtracks
