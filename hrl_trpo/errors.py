@@ -40,6 +40,33 @@ def traceback_requested() -> bool:
     return os.environ.get(TRACEBACK_ENV) == "1"
 
 
+def flags_first(argv: list[str]) -> list[str]:
+    """``argv`` with Hydra's flags (``-m``, ``--cfg job``, ...) and their values moved before the
+    overrides, so they work anywhere on the line: hydra-core 1.3's argparse takes the overrides
+    as one positional list and rejects any override written after a flag."""
+    from hydra._internal.utils import get_args_parser
+
+    actions = {s: a for a in get_args_parser()._actions for s in a.option_strings}
+    flags: list[str] = []
+    overrides: list[str] = []
+    i = 0
+    while i < len(argv):
+        token = argv[i]
+        action = actions.get(token)
+        i += 1
+        if action is None:
+            (flags if token.startswith("-") else overrides).append(token)
+            continue
+        flags.append(token)
+        takes_value = action.nargs is None or (
+            action.nargs == "?" and i < len(argv) and argv[i] in (action.choices or ())
+        )
+        if takes_value and i < len(argv):
+            flags.append(argv[i])
+            i += 1
+    return flags + overrides
+
+
 def run_app(
     app: Callable[[], object], prog: str, user_errors: tuple[type[BaseException], ...] = ()
 ) -> None:
@@ -47,6 +74,14 @@ def run_app(
     full_error = os.environ.get("HYDRA_FULL_ERROR") == "1"
     os.environ[TRACEBACK_ENV] = "1" if full_error else "0"
     os.environ["HYDRA_FULL_ERROR"] = "1"  # let errors reach us instead of Hydra's report
+    sys.argv[1:] = flags_first(sys.argv[1:])
+    modes = [
+        f
+        for f in ("-m", "--multirun", "-r", "--run", "-c", "--cfg", "-i", "--info")
+        if f in sys.argv
+    ]
+    if len(modes) > 1:
+        fail(prog, f"{' and '.join(modes)} cannot be combined: give one run mode or --cfg/--info")
     try:
         app()
     except (HydraException, OmegaConfBaseException, *user_errors) as ex:

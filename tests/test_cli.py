@@ -12,6 +12,8 @@ import pytest
 from hrl_trpo.cli import CONF_DIR
 from hrl_trpo.mcaplog import read_run
 
+pytestmark = pytest.mark.slow  # subprocesses: `pytest -m "not slow"` skips them
+
 TINY = ["iterations=2", "algo.batch_steps=60", "torch_threads=1"]
 
 
@@ -72,6 +74,24 @@ def test_sweeps_started_in_the_same_second_do_not_share_a_directory(tmp_path) ->
         assert p.wait(timeout=240) == 0, p.stderr.read()
     sweeps = sorted((tmp_path / "runs" / "multirun").glob("*/*"))
     assert len(sweeps) == 2 and all(len(job_dirs(s)) == 1 for s in sweeps)
+
+
+def test_the_card_command_as_written_with_m_after_the_overrides(tmp_path) -> None:
+    """``python -m hrl_trpo algo=wgppi env=cartpole -m 'seed=range(50)'`` (at tiny scale)."""
+    proc = cli(
+        "algo=wgppi", "env=cartpole", "-m", "seed=range(2)", "iterations=1",
+        "algo.batch_steps=100", f"hydra.sweep.dir={tmp_path}",
+    )  # fmt: skip
+    assert proc.returncode == 0, proc.stderr
+    assert len(done_lines(proc)) == 2
+    assert sorted(p.name for p in tmp_path.glob("*/metrics.mcap")) == ["metrics.mcap"] * 2
+    cfg = cli("algo=knn", "--cfg", "job", "algo.k=7")
+    assert cfg.returncode == 0 and "k: 7" in cfg.stdout and "name: knn" in cfg.stdout
+    both = cli("seed=1", "-m", "--cfg", "job")
+    assert both.returncode == 2
+    assert both.stderr.strip().splitlines() == [
+        "hrl_trpo: error: -m and --cfg cannot be combined: give one run mode or --cfg/--info"
+    ]
 
 
 @pytest.mark.parametrize("name", sorted(p.stem for p in (CONF_DIR / "experiment").glob("*.yaml")))
