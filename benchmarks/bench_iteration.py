@@ -14,11 +14,11 @@ import gymnasium as gym
 import numpy as np
 import torch
 
-from hrl_trpo.baselines import make_baseline
-from hrl_trpo.policies import make_policy
-from hrl_trpo.sampler import discounted_returns, sample_episodes
+from hrl_trpo.core.baselines import make_baseline
+from hrl_trpo.core.policies import make_policy
+from hrl_trpo.envs.sampler import discounted_returns, sample_episodes
 from hrl_trpo.trpo import batch_tensors
-from hrl_trpo.trust_region import TrustRegion, make_policy_batch, trpo_step
+from hrl_trpo.core.trust_region import TrustRegion, make_policy_batch, trpo_step
 
 
 def best_of(fn, reps: int) -> float:

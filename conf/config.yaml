@@ -5,6 +5,8 @@ defaults:
   - env: cartpole
   - _self_
   - experiment: null
+  # what a preset sets for one algorithm of its sweep only: experiment_algo/<preset>/<algo>.yaml
+  - optional experiment_algo@algo: ${experiment}/${algo}
 
 seed: 0
 iterations: 100

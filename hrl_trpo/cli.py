@@ -15,12 +15,11 @@ from hydra.core.hydra_config import HydraConfig
 from hydra.types import RunMode
 from omegaconf import DictConfig
 
-from hrl_trpo.config import ConfigError
+from hrl_trpo.config import CONF_DIR, ConfigError
 from hrl_trpo.errors import fail, run_app, traceback_requested
 from hrl_trpo.run import run
 
 log = logging.getLogger("hrl_trpo")
-CONF_DIR = Path(__file__).resolve().parent.parent / "conf"
 PROG = "hrl_trpo"
 
 

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import os
-from collections.abc import Callable
 from pathlib import Path
 
 import gymnasium as gym
@@ -12,22 +11,14 @@ import torch
 from gymnasium.spaces import Box
 from omegaconf import DictConfig, OmegaConf
 
-from hrl_trpo import hier, trpo
 from hrl_trpo.config import ConfigError, validate
-from hrl_trpo.envs import make_env
-from hrl_trpo.mcaplog import RunLog
-from hrl_trpo.provenance import git_commit, package_versions
-from hrl_trpo.recorder import Recorder, RunSummary
+from hrl_trpo.envs.make import make_env
+from hrl_trpo.learners import LEARNERS
+from hrl_trpo.logs.mcaplog import RunLog
+from hrl_trpo.logs.provenance import git_commit, package_versions
+from hrl_trpo.logs.recorder import Recorder, RunSummary
+from hrl_trpo.loop import train
 
-ALGORITHMS: dict[str, Callable[..., object]] = {
-    "vanilla": trpo.train,
-    "knn": trpo.train,
-    "linear": trpo.train,
-    "mlp": trpo.train,
-    "wgppi": trpo.train,
-    "hier": hier.train_hier,
-    "hier_wgppi": hier.train_hier_wgppi,
-}
 METRICS_FILE = "metrics.mcap"
 
 
@@ -56,8 +47,6 @@ def run(cfg: DictConfig, out_dir: str | Path, progress: bool = True) -> RunSumma
     prints a line every ``cfg.progress_interval_s`` seconds (sweeps turn it off).
     """
     validate(cfg)
-    if cfg.algo.name not in ALGORITHMS:
-        raise ConfigError(f"algo.name={cfg.algo.name!r} is unknown: one of {', '.join(ALGORITHMS)}")
     env = make_env(cfg.env)
     try:
         return _run(cfg, env, Path(out_dir), progress)
@@ -78,6 +67,7 @@ def _run(cfg: DictConfig, env: gym.Env, out_dir: Path, progress: bool) -> RunSum
     env.action_space.seed(int(env_ss.generate_state(2)[1]))
     rng = np.random.default_rng(act_ss)
     generator = torch.Generator().manual_seed(int(torch_ss.generate_state(1)[0]))
+    learner = LEARNERS[cfg.algo.name](cfg, env, rng, generator)
     metadata = {
         "algo": cfg.algo.name,
         "env": cfg.env.id,
@@ -87,5 +77,5 @@ def _run(cfg: DictConfig, env: gym.Env, out_dir: Path, progress: bool) -> RunSum
     }
     with RunLog(path, metadata, OmegaConf.to_yaml(cfg, resolve=True)) as runlog:
         recorder = Recorder(runlog, cfg.iterations, cfg.progress_interval_s if progress else None)
-        ALGORITHMS[cfg.algo.name](cfg, env, rng, generator, recorder)
+        train(learner, env, cfg.iterations, recorder)
         return recorder.summary(cfg.iterations)

@@ -11,8 +11,8 @@ import torch
 from scipy.spatial.distance import cdist
 from scipy.special import softmax
 
-from hrl_trpo import baselines
-from hrl_trpo.baselines import (
+from hrl_trpo.core import baselines
+from hrl_trpo.core.baselines import (
     KNNBaseline,
     LinearFeatureBaseline,
     MLPBaseline,
@@ -23,9 +23,9 @@ from hrl_trpo.baselines import (
     linear_features,
     make_baseline,
 )
-from hrl_trpo.policies import DTYPE, make_policy
-from hrl_trpo.sampler import discounted_returns, sample_episodes
-from hrl_trpo.trust_region import make_policy_batch, surrogate_grad
+from hrl_trpo.core.policies import DTYPE, make_policy
+from hrl_trpo.envs.sampler import discounted_returns, sample_episodes
+from hrl_trpo.core.trust_region import make_policy_batch, surrogate_grad
 
 
 def brute_distances(obs: np.ndarray, leave_one_out: bool) -> np.ndarray:

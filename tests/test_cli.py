@@ -10,7 +10,7 @@ from pathlib import Path
 import pytest
 
 from hrl_trpo.cli import CONF_DIR
-from hrl_trpo.mcaplog import read_run
+from hrl_trpo.logs.mcaplog import read_run
 
 pytestmark = pytest.mark.slow  # subprocesses: `pytest -m "not slow"` skips them
 

@@ -2,15 +2,20 @@
 
 from __future__ import annotations
 
+import re
+
+import numpy as np
 import pytest
+import torch
 from hydra import compose, initialize_config_dir
 from hydra.errors import ConfigCompositionException
 from omegaconf import OmegaConf
 from omegaconf.errors import ConfigAttributeError, ValidationError
 
 from hrl_trpo.cli import CONF_DIR
-from hrl_trpo.config import ConfigError, validate
-from hrl_trpo.envs import make_env
+from hrl_trpo.config import ALGO_SCHEMAS, ConfigError, validate
+from hrl_trpo.envs.make import make_env
+from hrl_trpo.learners import LEARNERS
 
 
 def options(group: str) -> list[str]:
@@ -128,3 +133,102 @@ def test_resolved_config_round_trips_as_yaml() -> None:
     cfg = compose("config", overrides=["experiment=fig2_3"])
     text = OmegaConf.to_yaml(cfg, resolve=True)
     assert OmegaConf.create(text) == cfg
+
+
+# -- one schema per algorithm: explicit choices, every default once --------------------------
+
+
+@pytest.mark.parametrize("algo", options("algo"))
+@pytest.mark.parametrize("env", options("env"))
+def test_every_algo_composes_with_every_env(algo: str, env: str) -> None:
+    """Each pair composes, validates and builds its learner (Wasserstein-free defaults)."""
+    cfg = compose("config", overrides=[f"algo={algo}", f"env={env}"])
+    validate(cfg)
+    assert cfg.algo.name == algo and OmegaConf.get_type(cfg.algo) is ALGO_SCHEMAS[algo]
+    made = make_env(cfg.env)
+    learner = LEARNERS[algo](cfg, made, np.random.default_rng(0), torch.Generator().manual_seed(0))
+    made.close()
+    assert learner.batch_steps >= 1
+
+
+def test_every_algo_option_is_a_schema_and_a_learner() -> None:
+    assert options("algo") == sorted(ALGO_SCHEMAS) == sorted(LEARNERS)
+
+
+@pytest.mark.parametrize(
+    "override",
+    [
+        "algo.k=5",  # vanilla has no baseline
+        "algo.memory=3",  # nor a gradient memory
+        "algo.baseline=knn",  # the baseline is a choice of algo=knn|linear|mlp|wgppi
+        "algo.options=3",
+    ],
+)
+def test_a_key_the_algorithm_does_not_have_fails_at_composition(override: str) -> None:
+    with pytest.raises(ConfigCompositionException):
+        compose("config", overrides=["algo=vanilla", override])
+
+
+@pytest.mark.parametrize(
+    ("algo", "override"),
+    [
+        ("linear", "algo.k=5"),
+        ("hier", "algo.memory=3"),
+        ("hier", "algo.sub_buffer=10"),
+        ("hier", "algo.beta=1"),
+        ("hier_wgppi", "algo.outer_steps=3"),
+        ("hier_wgppi", "algo.batch_steps=100"),
+        ("wgppi", "algo.options=2"),
+    ],
+)
+def test_keys_of_another_algorithm_fail_at_composition(algo: str, override: str) -> None:
+    with pytest.raises(ConfigCompositionException):
+        compose("config", overrides=[f"algo={algo}", override])
+
+
+@pytest.mark.parametrize(
+    ("overrides", "needle"),
+    [
+        (
+            ["algo=vanilla", "algo.name=knn"],
+            "algo.name='knn' does not match the chosen algo=vanilla",
+        ),
+        (["algo=vanilla", "algo.name=hier"], "algo.name='hier' does not match"),
+        (["algo=wgppi", "algo.k=5"], "algo.k=5 is invalid: applies to algo.baseline=knn only"),
+        (["algo=wgppi", "algo.baseline=linear", "algo.alpha=2"], "algo.alpha=2.0 is invalid"),
+        (["algo.delta=inf"], "algo.delta=inf is invalid: must be finite"),
+        (["algo.cg_damping=inf"], "algo.cg_damping=inf is invalid"),
+        (["policy.init_log_std=nan"], "policy.init_log_std=nan is invalid"),
+        (["algo=hier_wgppi", "algo.record_steps=0"], "algo.record_steps=0 is invalid"),
+    ],
+)
+def test_values_that_mean_nothing_are_refused(overrides: list[str], needle: str) -> None:
+    cfg = compose("config", overrides=overrides)
+    with pytest.raises(ConfigError, match=re.escape(needle)):
+        validate(cfg)
+
+
+def test_wgppi_takes_knn_settings_with_the_knn_baseline() -> None:
+    validate(compose("config", overrides=["algo=wgppi", "algo.baseline=knn", "algo.k=5"]))
+
+
+def test_defaults_live_in_the_schemas_only() -> None:
+    """``conf/algo/*.yaml`` only extend their schema: no value is restated there."""
+    for path in (CONF_DIR / "algo").glob("*.yaml"):
+        node = OmegaConf.load(path)
+        assert list(node) == ["defaults"], (
+            f"{path.name} restates {sorted(set(node) - {'defaults'})}"
+        )
+        assert list(node.defaults) == [f"{path.stem}_schema", "_self_"]
+
+
+def test_presets_state_only_what_differs_from_the_schemas() -> None:
+    """Every ``algo.*`` value a preset (or its per-algorithm file) sets differs from the
+    default of at least one algorithm it sweeps."""
+    for path in (CONF_DIR / "experiment").glob("*.yaml"):
+        node = OmegaConf.load(path)
+        swept = compose("config", overrides=[f"experiment={path.stem}"], return_hydra_config=True)
+        algos = str(swept.hydra.sweeper.params.get("algo", swept.algo.name)).split(",")
+        for key, value in node.get("algo", {}).items():
+            defaults = {getattr(ALGO_SCHEMAS[a], key, None) for a in algos}
+            assert defaults != {value}, f"{path.name} restates algo.{key}={value}"

@@ -7,9 +7,9 @@ from scipy import integrate, stats
 from scipy.spatial.distance import jensenshannon
 from scipy.special import xlogy
 
-from hrl_trpo import distances as D
+from hrl_trpo.core import distances as D
 from hrl_trpo.config import DISTANCES
-from hrl_trpo.policies import DTYPE, GaussianMLP, LinearSoftmax
+from hrl_trpo.core.policies import DTYPE, GaussianMLP, LinearSoftmax
 
 SOFTMAX = LinearSoftmax(3, 4)
 GAUSS = GaussianMLP(3, 2)

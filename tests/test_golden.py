@@ -28,6 +28,7 @@ TIMINGS = {"wall_time", "sample_seconds", "update_seconds"}
 SEEDS = "0,1"
 ITERATIONS = 3
 MAX_BATCH = 500
+BATCH_KEYS = ("batch_steps", "record_steps")  # Alg. 4's record_steps was its batch_steps
 
 
 def sweep_jobs(preset: str) -> list[list[str]]:
@@ -49,8 +50,8 @@ def job_records(preset: str, job: list[str], out_dir: Path) -> dict[str, list[di
     overrides = [f"experiment={preset}", *job, f"iterations={ITERATIONS}"]
     with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
         cfg = compose("config", overrides=overrides)
-        if cfg.algo.batch_steps > MAX_BATCH:
-            cfg = compose("config", overrides=[*overrides, f"algo.batch_steps={MAX_BATCH}"])
+        caps = [f"algo.{k}={MAX_BATCH}" for k in BATCH_KEYS if cfg.algo.get(k, 0) > MAX_BATCH]
+        cfg = compose("config", overrides=[*overrides, *caps])
     run(cfg, out_dir, progress=False)
     topics: dict[str, list[dict[str, Any]]] = {}
     with open(out_dir / METRICS_FILE, "rb") as f:

@@ -13,7 +13,7 @@ from hydra import compose, initialize_config_dir
 from hrl_trpo import hier
 from hrl_trpo.cli import CONF_DIR
 from hrl_trpo.config import ConfigError
-from hrl_trpo.envs import make_env
+from hrl_trpo.envs.make import make_env
 from hrl_trpo.hier import (
     Hierarchy,
     SampleBuffer,
@@ -22,12 +22,12 @@ from hrl_trpo.hier import (
     options_to_prune,
     prune,
 )
-from hrl_trpo.hier_policy import GatingSoftmax
-from hrl_trpo.mcaplog import RunData, RunLog, read_run
-from hrl_trpo.policies import DTYPE, LinearSoftmax
-from hrl_trpo.recorder import Recorder
+from hrl_trpo.core.hier_policy import GatingSoftmax
+from hrl_trpo.logs.mcaplog import RunData, RunLog, read_run
+from hrl_trpo.core.policies import DTYPE, LinearSoftmax
+from hrl_trpo.logs.recorder import Recorder
 from hrl_trpo.run import METRICS_FILE, run
-from hrl_trpo.sampler import Episodes, discounted_returns
+from hrl_trpo.envs.sampler import Episodes, discounted_returns
 
 TRAIN = {"hier": hier.train_hier, "hier_wgppi": hier.train_hier_wgppi}
 CORE = ("return_mean", "kl", "surrogate_before", "surrogate_after", "step_size", "entropy")

@@ -9,9 +9,14 @@ import torch
 from scipy.integrate import quad
 from scipy.special import softmax
 
-from hrl_trpo.hier_policy import EpisodeStartOption, GatingSoftmax, StepOption, mixture_log_prob
-from hrl_trpo.policies import DTYPE, GaussianMLP, LinearSoftmax
-from hrl_trpo.trust_region import fisher_vector_product, make_policy_batch, surrogate_grad
+from hrl_trpo.core.hier_policy import (
+    EpisodeStartOption,
+    GatingSoftmax,
+    StepOption,
+    mixture_log_prob,
+)
+from hrl_trpo.core.policies import DTYPE, GaussianMLP, LinearSoftmax
+from hrl_trpo.core.trust_region import fisher_vector_product, make_policy_batch, surrogate_grad
 
 
 def random_case(alive=None, n: int = 64, seed: int = 0):

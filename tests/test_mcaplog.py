@@ -15,7 +15,7 @@ import pytest
 import yaml
 from mcap.reader import make_reader
 
-from hrl_trpo.mcaplog import EPISODE, ITERATION, McapLogError, RunLog, read_run
+from hrl_trpo.logs.mcaplog import EPISODE, ITERATION, McapLogError, RunLog, read_run
 
 METADATA = {"algo": "vanilla", "env": "CartPole-v0", "seed": 3}
 CONFIG_YAML = "algo:\n  name: vanilla\n  delta: 0.01\nenv:\n  id: CartPole-v0\nseed: 3\n"

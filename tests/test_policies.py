@@ -11,7 +11,7 @@ import torch
 from scipy import stats
 from torch.distributions import Categorical, Normal, kl_divergence
 
-from hrl_trpo.policies import DTYPE, GaussianMLP, LinearSoftmax, PolicySpec, make_policy
+from hrl_trpo.core.policies import DTYPE, GaussianMLP, LinearSoftmax, PolicySpec, make_policy
 
 N_STATES = 20
 MC_DRAWS = 4000

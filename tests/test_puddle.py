@@ -7,8 +7,8 @@ from gymnasium.utils.env_checker import check_env
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import dijkstra
 
-from hrl_trpo import puddle
-from hrl_trpo.puddle import (
+from hrl_trpo.envs import puddle
+from hrl_trpo.envs.puddle import (
     DEFAULT_START,
     ENV_ID,
     MAX_EPISODE_STEPS,
@@ -99,7 +99,7 @@ def test_time_limit_truncates_via_gym_make():
 def test_register_is_idempotent():
     register()
     register()
-    assert gym.spec(ENV_ID).entry_point == "hrl_trpo.puddle:PuddleWorld"
+    assert gym.spec(ENV_ID).entry_point == "hrl_trpo.envs.puddle:PuddleWorld"
 
 
 @pytest.mark.parametrize(

@@ -14,7 +14,7 @@ import pytest
 import scipy.stats
 import yaml
 
-from hrl_trpo.mcaplog import EPISODE, ITERATION, RunLog
+from hrl_trpo.logs.mcaplog import EPISODE, ITERATION, RunLog
 from hrl_trpo.report.build import make_report
 from hrl_trpo.report.config import Export, Incomplete, ReportConfig, ReportError, checked
 from hrl_trpo.report.figures import band_by_env_steps, plot_curves

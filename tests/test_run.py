@@ -9,7 +9,7 @@ from hydra import compose, initialize_config_dir
 
 from hrl_trpo.cli import CONF_DIR
 from hrl_trpo.config import ConfigError
-from hrl_trpo.mcaplog import read_run
+from hrl_trpo.logs.mcaplog import read_run
 from hrl_trpo.run import METRICS_FILE, run
 
 TIMING = ("wall_time", "sample_seconds", "update_seconds")

@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 import torch
 
-from hrl_trpo.policies import Actor, GaussianMLP, LinearSoftmax
-from hrl_trpo.sampler import Episodes, discounted_returns, sample_episodes
+from hrl_trpo.core.policies import Actor, GaussianMLP, LinearSoftmax
+from hrl_trpo.envs.sampler import Episodes, discounted_returns, sample_episodes
 
 CARTPOLE_V0_LIMIT = 200
 

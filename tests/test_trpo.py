@@ -11,17 +11,17 @@ from hydra.errors import ConfigCompositionException
 from omegaconf import DictConfig
 
 from hrl_trpo import trpo
-from hrl_trpo.baselines import KNNBaseline
+from hrl_trpo.core.baselines import KNNBaseline
 from hrl_trpo.cli import CONF_DIR
-from hrl_trpo.distances import get_divergence, policy_distance
-from hrl_trpo.envs import make_env
-from hrl_trpo.mcaplog import RunLog, read_run
-from hrl_trpo.policies import DTYPE, LinearSoftmax
-from hrl_trpo.recorder import Recorder
+from hrl_trpo.core.distances import get_divergence, policy_distance
+from hrl_trpo.envs.make import make_env
+from hrl_trpo.logs.mcaplog import RunLog, read_run
+from hrl_trpo.core.policies import DTYPE, LinearSoftmax
+from hrl_trpo.logs.recorder import Recorder
 from hrl_trpo.run import METRICS_FILE, run
-from hrl_trpo.sampler import Episodes, discounted_returns
+from hrl_trpo.envs.sampler import Episodes, discounted_returns
 from hrl_trpo.trpo import normalize
-from hrl_trpo.trust_region import (
+from hrl_trpo.core.trust_region import (
     StepResult,
     TrustRegion,
     make_policy_batch,

@@ -9,9 +9,9 @@ import pytest
 import torch
 from torch.autograd.functional import hessian, jacobian
 
-from hrl_trpo.policies import DTYPE, GaussianMLP, LinearSoftmax, Policy
-from hrl_trpo.sampler import discounted_returns, sample_episodes
-from hrl_trpo.trust_region import (
+from hrl_trpo.core.policies import DTYPE, GaussianMLP, LinearSoftmax, Policy
+from hrl_trpo.envs.sampler import discounted_returns, sample_episodes
+from hrl_trpo.core.trust_region import (
     PolicyBatch,
     TrustRegion,
     conjugate_gradient,

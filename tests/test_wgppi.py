@@ -4,10 +4,10 @@ import numpy as np
 import pytest
 import torch
 
-from hrl_trpo import distances as D
-from hrl_trpo.policies import DTYPE, GaussianMLP, LinearSoftmax
-from hrl_trpo.trust_region import TrustRegion, make_policy_batch, surrogate_grad, trpo_step
-from hrl_trpo.wgppi import (
+from hrl_trpo.core import distances as D
+from hrl_trpo.core.policies import DTYPE, GaussianMLP, LinearSoftmax
+from hrl_trpo.core.trust_region import TrustRegion, make_policy_batch, surrogate_grad, trpo_step
+from hrl_trpo.core.wgppi import (
     GradientMemory,
     WeightedGradient,
     proximity_weights,

@@ -1,9 +1,4 @@
-# TRPO with a small value network (tanh 32-32, L-BFGS, warm-started) fitted on the batch's Q.
+# TRPO with a tanh 32-32 value-network baseline. Defaults: hrl_trpo/config.py (MLPConfig).
 defaults:
-  - baseline_schema
+  - mlp_schema
   - _self_
-
-name: mlp
-baseline: mlp
-batch_steps: 5000
-delta: 0.01

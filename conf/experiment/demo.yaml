@@ -5,10 +5,7 @@ defaults:
   - override /algo: vanilla
   - override /env: cartpole
 
-iterations: 30
-algo:
-  batch_steps: 5000
-  delta: 0.01
+iterations: 30  # batch 5000, delta 0.01: the vanilla defaults
 
 hydra:
   sweeper:

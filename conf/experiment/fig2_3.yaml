@@ -7,11 +7,8 @@ defaults:
   - override /env: swimmer
 
 iterations: 200
-policy:
-  hidden_units: 10
 algo:
-  batch_steps: 10000
-  delta: 0.01
+  batch_steps: 10000  # delta 0.01 and 10 hidden units are the defaults
 
 hydra:
   sweeper:

@@ -6,9 +6,7 @@ defaults:
   - override /algo: vanilla
 
 iterations: 100
-algo:
-  batch_steps: 5000
-  delta: 0.01
+# batch 5000, delta 0.01, k 50, alpha 10: the vanilla and knn defaults
 
 hydra:
   sweeper:

@@ -9,17 +9,8 @@ defaults:
   - override /algo: hier
   - override /env: cartpole
 
+# Every caption value is the hier / hier_wgppi schemas' default (hrl_trpo/config.py).
 iterations: 1000
-algo:
-  options: 2
-  batch_steps: 100
-  outer_steps: 50
-  sub_buffer: 100
-  gate_buffer: 50
-  delta_sub: 0.001
-  delta_option: 0.001
-  memory: 50
-  beta: 50.0
 
 hydra:
   sweeper:

@@ -10,9 +10,8 @@ defaults:
   - override /algo: vanilla
   - override /env: puddle
 
-iterations: 100
+iterations: 100  # >= 1000 steps per iteration: conf/experiment_algo/puddle/<algo>.yaml
 algo:
-  batch_steps: 1000
   delta: 0.01
 
 hydra:

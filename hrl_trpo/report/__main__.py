@@ -15,10 +15,10 @@ from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig, OmegaConf
 from omegaconf.errors import OmegaConfBaseException
 
+from hrl_trpo.config import CONF_DIR
 from hrl_trpo.errors import fail, one_line, run_app
 from hrl_trpo.report.config import ReportError, checked
 
-CONF_DIR = Path(__file__).resolve().parents[2] / "conf"
 PROG = "hrl_trpo.report"
 log = logging.getLogger("hrl_trpo.report")
 

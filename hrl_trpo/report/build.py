@@ -5,58 +5,20 @@ from __future__ import annotations
 import math
 import textwrap
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import pandas as pd
-from matplotlib.figure import Figure
 
 from hrl_trpo.report import figures, stats
 from hrl_trpo.report.catalog import CRITERIA, FIGURES, FigureSpec, figure_spec
 from hrl_trpo.report.config import Export, ReportConfig, ReportError, checked
 from hrl_trpo.report.load import Sweep, config_value, load
 from hrl_trpo.report.markdown import render
+from hrl_trpo.report.results import ClaimResult, FigureResult, Panel
 
 X_AXES = ("iteration", "env_steps")
-
-
-@dataclass
-class Panel:
-    """One environment of one figure: per-run metrics, their summary, paired comparisons."""
-
-    env: str
-    threshold: float
-    length: int
-    per_run: pd.DataFrame
-    summary: pd.DataFrame
-    comparisons: list[stats.Comparison]
-
-
-@dataclass
-class ClaimResult:
-    """A thesis claim for one variant/reference pair: per env and criterion, then overall."""
-
-    text: str
-    variant: str
-    reference: str
-    criteria: dict[str, dict[str, str]]  # env -> criterion -> verdict
-    per_env: dict[str, str]
-    overall: str
-
-
-@dataclass
-class FigureResult:
-    spec: FigureSpec
-    envs: list[str]
-    methods: list[str]
-    parameters: list[tuple[str, str, str]]  # label, the runs' value(s), the thesis value
-    seeds: dict[str, int]  # method -> runs
-    panels: list[Panel]
-    claims: list[ClaimResult]
-    best_100_episode: pd.DataFrame | None
-    files: dict[str, list[Path]] = field(default_factory=dict)
-    figures: dict[str, Figure] = field(default_factory=dict)
 
 
 @dataclass

@@ -23,7 +23,7 @@ import numpy as np
 import pandas as pd
 import yaml
 
-from hrl_trpo.mcaplog import McapLogError, read_run
+from hrl_trpo.logs.mcaplog import McapLogError, read_run
 from hrl_trpo.report.config import Incomplete, ReportError
 
 METRICS_FILE = "metrics.mcap"

@@ -15,8 +15,8 @@ from hrl_trpo.report import stats
 from hrl_trpo.report.load import OK, Sweep
 
 if TYPE_CHECKING:
-    from hrl_trpo.report.build import FigureResult, Panel
     from hrl_trpo.report.config import ReportConfig
+    from hrl_trpo.report.results import FigureResult, Panel
 
 VERDICT_MARK = {
     stats.SUPPORTED: "**supported**",

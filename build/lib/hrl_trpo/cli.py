@@ -1,0 +1,51 @@
+"""The Hydra app behind ``python -m hrl_trpo``: compose, run, print one line per finished job.
+
+User mistakes (a bad key, type, option or value, an output directory that cannot be written)
+end in one ``hrl_trpo: error: ...`` line and exit status 2; set ``HYDRA_FULL_ERROR=1`` for the
+full traceback.
+"""
+
+from __future__ import annotations
+
+import logging
+from pathlib import Path
+
+import hydra
+from hydra.core.hydra_config import HydraConfig
+from hydra.types import RunMode
+from omegaconf import DictConfig
+
+from hrl_trpo.config import CONF_DIR, ConfigError
+from hrl_trpo.errors import fail, run_app, traceback_requested
+from hrl_trpo.run import run
+
+log = logging.getLogger("hrl_trpo")
+PROG = "hrl_trpo"
+
+
+@hydra.main(version_base="1.3", config_path=str(CONF_DIR), config_name="config")
+def app(cfg: DictConfig) -> float:
+    hc = HydraConfig.get()
+    multirun = hc.mode == RunMode.MULTIRUN
+    try:
+        summary = run(cfg, Path(hc.runtime.output_dir), progress=not multirun)
+    except ConfigError as ex:
+        if multirun or traceback_requested():
+            raise  # a sweep names the failing job's overrides before the error line
+        fail(PROG, str(ex))
+    label = hc.job.override_dirname or f"{cfg.algo.name} {cfg.env.id} seed={cfg.seed}"
+    log.info(
+        "done %s: %d iterations, %d steps, final return %.2f, %.1fs (%.0f steps/s) -> %s",
+        label,
+        summary.iterations,
+        summary.env_steps,
+        summary.final_return_mean,
+        summary.wall_time,
+        summary.steps_per_second,
+        hc.runtime.output_dir,
+    )
+    return summary.final_return_mean
+
+
+def main() -> None:
+    run_app(app, PROG, user_errors=(OSError,))

@@ -1,0 +1,29 @@
+# Primary config. Pick options with algo=..., env=..., experiment=...; see README.md.
+defaults:
+  - base_config
+  - algo: vanilla
+  - env: cartpole
+  - _self_
+  - experiment: null
+  # what a preset sets for one algorithm of its sweep only: experiment_algo/<preset>/<algo>.yaml
+  - optional experiment_algo@algo: ${experiment}/${algo}
+
+seed: 0
+iterations: 100
+torch_threads: 1            # per job: sweeps run one job per core
+progress_interval_s: 10.0   # at most one progress line this often (single runs only)
+
+hydra:
+  job:
+    name: hrl_trpo
+    chdir: false
+    config:
+      override_dirname:
+        kv_sep: "="
+        item_sep: ","
+        exclude_keys: [experiment, hydra.launcher.n_jobs]
+  run:
+    dir: runs/${now:%Y-%m-%d}/${now:%H-%M-%S}_${uid:}
+  sweep:
+    dir: runs/multirun/${now:%Y-%m-%d}/${now:%H-%M-%S}_${uid:}
+    subdir: ${hydra.job.num}_${hydra.job.override_dirname}

@@ -1,0 +1,6 @@
+# CartPole-v1 (500-step limit)
+defaults:
+  - env_schema
+  - _self_
+
+id: CartPole-v1

@@ -1,0 +1,18 @@
+# @package _global_
+# Thesis Fig. 3.3: WGPPI vs vanilla TRPO on CartPole-v1, "updated once the collected trajectory has more
+# than 250 time steps", beta = 500, delta = 0.001, gradient memory 50; 50 paired seeds [reading].
+#   python -m hrl_trpo -m experiment=fig3_3 hydra/launcher=joblib
+defaults:
+  - override /algo: vanilla
+  - override /env: cartpole_v1
+
+iterations: 500
+algo:
+  batch_steps: 250
+  delta: 0.001
+
+hydra:
+  sweeper:
+    params:
+      algo: vanilla,wgppi
+      seed: range(50)

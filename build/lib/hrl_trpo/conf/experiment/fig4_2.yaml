@@ -1,0 +1,19 @@
+# @package _global_
+# Thesis Fig. 4.2: WGPPI-hierarchical (Alg. 4) vs vanilla hierarchical TRPO (Alg. 3), CartPole-v0,
+# 25 paired seeds. Caption: 2 options, sub-policy buffer 100, gating buffer 50, delta 1e-3 for
+# both, gradient memory 50, "alpha" (beta) 50. Alg. 3 [reading]: M = 100 steps per outer step,
+# N = 50 outer steps per gating update. Iterations: measured on 2-3 seeds, Alg. 3 is flat from
+# ~300 outer steps on, Alg. 4 from ~200 iterations (both ~100 steps per iteration).
+#   python -m hrl_trpo -m experiment=fig4_2 hydra/launcher=joblib
+defaults:
+  - override /algo: hier
+  - override /env: cartpole
+
+# Every caption value is the hier / hier_wgppi schemas' default (hrl_trpo/config.py).
+iterations: 1000
+
+hydra:
+  sweeper:
+    params:
+      algo: hier,hier_wgppi
+      seed: range(25)

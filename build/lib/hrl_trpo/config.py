@@ -1,0 +1,322 @@
+"""Typed config schemas (registered in Hydra's ConfigStore) and the checks types cannot express.
+
+A wrong key, a wrong type or an unknown group option fails at composition; a wrong *value*
+(``algo.delta=-1``) fails in :func:`validate` with one line naming it.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import secrets
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from hydra.core.config_store import ConfigStore
+from hydra.errors import CompactHydraException
+from omegaconf import MISSING, SI, DictConfig, OmegaConf
+
+ADVANTAGE_NORMS = ("none", "center", "standardize")
+BASELINES = ("none", "knn", "linear", "mlp")
+DISTANCES = ("symmetric_kl", "jensen_shannon", "total_variation", "wasserstein2")
+OPTION_CHOICES = ("first_episode", "every_episode")
+
+
+def _conf_dir() -> Path:
+    """The Hydra config directory: ``hrl_trpo/conf`` in an installed wheel, else the
+    repository's top-level ``conf/`` (a source checkout or an editable install)."""
+    here = Path(__file__).resolve().parent
+    for candidate in (here / "conf", here.parent / "conf"):
+        if (candidate / "config.yaml").is_file():
+            return candidate
+    raise FileNotFoundError(f"no conf/config.yaml next to or inside {here}")
+
+
+CONF_DIR = _conf_dir()
+
+
+class ConfigError(CompactHydraException):
+    """A user mistake in the configuration: Hydra prints just this message and exits 1."""
+
+
+@dataclass
+class EnvConfig:
+    id: str = MISSING
+    max_episode_steps: int | None = None
+    kwargs: dict[str, Any] = field(default_factory=dict)  # passed to the env's constructor
+
+
+@dataclass
+class PolicyConfig:
+    hidden_units: int = 10
+    init_log_std: float = 0.0
+
+
+@dataclass
+class StepConfig:
+    """Alg. 1's trust-region step (SPEC 1), shared by every algorithm. ``name`` is fixed by the
+    schema: the algorithm is chosen with ``algo=...``, never by editing ``algo.name``."""
+
+    name: str = MISSING
+    delta: float = 0.01
+    gamma: float = 0.99  # [reading] rllab's default; the thesis does not give gamma
+    cg_iters: int = 10
+    cg_damping: float = 1e-5
+    backtrack_ratio: float = 0.8
+    max_backtracks: int = 15
+    advantage_norm: str = "none"  # A = Q, as "vanilla TRPO without baseline"
+
+
+@dataclass
+class KNNKeys:
+    """The KNN baseline of thesis 3.2 (eq. 3.6, SPEC 3)."""
+
+    k: int = 50
+    alpha: float = 10.0
+    leave_one_out: bool = False  # [reading] the thesis includes the sample itself
+
+
+@dataclass
+class WGPPIKeys:
+    """WGPPI (thesis 3.3, Alg. 2): gradients of the last ``memory`` batches, weighted by
+    ``softmax(-beta d)`` of their policy distance ``d`` to the current policy."""
+
+    memory: int = 50
+    beta: float = 500.0
+    distance: str = "symmetric_kl"
+
+
+@dataclass
+class VanillaConfig(StepConfig):
+    """Vanilla TRPO (Alg. 1): ``A = Q``, batches of whole episodes of >= ``batch_steps``."""
+
+    name: str = "vanilla"
+    batch_steps: int = 5000
+
+
+@dataclass
+class KNNConfig(VanillaConfig, KNNKeys):
+    """TRPO with the KNN baseline ``A = Q - b(s)`` (thesis 3.2)."""
+
+    name: str = "knn"
+
+
+@dataclass
+class LinearConfig(VanillaConfig):
+    """TRPO with rllab's linear feature baseline."""
+
+    name: str = "linear"
+
+
+@dataclass
+class MLPConfig(VanillaConfig):
+    """TRPO with a fitted MLP value baseline."""
+
+    name: str = "mlp"
+
+
+@dataclass
+class WGPPIConfig(VanillaConfig, KNNKeys, WGPPIKeys):
+    """WGPPI-TRPO (Alg. 2), with any baseline (``k``, ``alpha``, ``leave_one_out`` apply to
+    ``baseline=knn`` only)."""
+
+    name: str = "wgppi"
+    batch_steps: int = 100
+    delta: float = 0.001
+    baseline: str = "none"
+
+
+@dataclass
+class CentredConfig(VanillaConfig):
+    """Advantage-centred TRPO, ``A = Q - mean(Q)``: README "Adding an algorithm"."""
+
+    name: str = "centred"
+
+
+@dataclass
+class HierKeys:
+    """Hierarchical TRPO (thesis 4.2): ``options`` sub-policies under a gating network.
+    Sub-policies step within ``delta_sub``, the gating within ``delta_option``; both default to
+    ``delta``, so one ``algo.delta`` sets every method of a mixed sweep. ``prune_threshold > 0``
+    prunes starved options (thesis ch. 5)."""
+
+    options: int = 2
+    delta_sub: float = SI("${.delta}")
+    delta_option: float = SI("${.delta}")
+    prune_threshold: float = 0.0
+    prune_min_updates: int = 10
+
+
+@dataclass
+class HierConfig(StepConfig, HierKeys):
+    """Vanilla hierarchical TRPO (Alg. 3): one option per outer step of >= ``batch_steps`` steps
+    (M, **[reading]**: counts steps), a gating update every ``outer_steps`` (N) outer steps."""
+
+    name: str = "hier"
+    delta: float = 0.001
+    batch_steps: int = 100
+    outer_steps: int = 50
+    option_choice: str = "first_episode"
+
+
+@dataclass
+class HierWGPPIConfig(StepConfig, HierKeys, WGPPIKeys):
+    """WGPPI-hierarchical TRPO (Alg. 4): sub-policy and gating buffers of ``sub_buffer`` and
+    ``gate_buffer`` samples; ``beta`` = the Fig. 4.2 caption's "alpha size of 50" **[reading]**.
+    Updates fire at episode ends; ``record_steps`` is only how often an ``/iteration`` record is
+    written (whole episodes of >= that many steps)."""
+
+    name: str = "hier_wgppi"
+    delta: float = 0.001
+    record_steps: int = 100
+    sub_buffer: int = 100
+    gate_buffer: int = 50
+    beta: float = 50.0
+
+
+ALGO_SCHEMAS: dict[str, type[StepConfig]] = {
+    schema.name: schema
+    for schema in (
+        VanillaConfig,
+        KNNConfig,
+        LinearConfig,
+        MLPConfig,
+        WGPPIConfig,
+        CentredConfig,
+        HierConfig,
+        HierWGPPIConfig,
+    )
+}
+"""``algo=<name>``'s schema; ``conf/algo/<name>.yaml`` extends ``<name>_schema``."""
+
+
+@dataclass
+class Config:
+    algo: StepConfig = MISSING
+    env: EnvConfig = MISSING
+    policy: PolicyConfig = field(default_factory=PolicyConfig)
+    seed: int = 0
+    iterations: int = 100
+    torch_threads: int = 1
+    progress_interval_s: float = 10.0
+
+
+def register_configs() -> None:
+    cs = ConfigStore.instance()
+    cs.store(name="base_config", node=Config)
+    for name, schema in ALGO_SCHEMAS.items():
+        cs.store(group="algo", name=f"{name}_schema", node=schema)
+    cs.store(group="env", name="env_schema", node=EnvConfig)
+
+
+if not OmegaConf.has_resolver("uid"):
+    # One random token per launch (cached, and copied into every job of a sweep), so two sweeps
+    # started in the same second never share an output directory.
+    OmegaConf.register_new_resolver("uid", lambda: secrets.token_hex(3), use_cache=True)
+
+register_configs()
+
+
+def _check(ok: bool, key: str, value: Any, rule: str) -> None:
+    if not ok:
+        raise ConfigError(f"{key}={value!r} is invalid: {rule}")
+
+
+def _check_choice(value: str, key: str, choices: tuple[str, ...]) -> None:
+    _check(value in choices, key, value, f"must be one of {', '.join(choices)}")
+
+
+def _check_keys(node: DictConfig, prefix: str) -> None:
+    """Keys forced in with ``+key=...`` bypass the schema; reject those the schema lacks."""
+    schema = OmegaConf.get_type(node)
+    if dataclasses.is_dataclass(schema):
+        known = {f.name for f in dataclasses.fields(schema)}
+        for key in node:
+            if key not in known:
+                raise ConfigError(f"{prefix}{key} is not a known key of {schema.__name__}")
+
+
+def _positive_int(a: DictConfig, key: str, least: int = 1) -> None:
+    _check(a[key] >= least, f"algo.{key}", a[key], f"must be >= {least}")
+
+
+def _finite_positive(a: DictConfig, key: str) -> None:
+    _check(0 < a[key] < math.inf, f"algo.{key}", a[key], "must be finite and > 0")
+
+
+def _check_algo(a: DictConfig) -> None:
+    """The algorithm's name is its schema's, and every value is one the algorithm can use."""
+    schema = OmegaConf.get_type(a)
+    expected = getattr(schema, "name", None)
+    if a.name != expected:
+        raise ConfigError(
+            f"algo.name={a.name!r} does not match the chosen algo={expected}: choose the algorithm "
+            f"with algo={a.name}, not by renaming it"
+        )
+    _finite_positive(a, "delta")
+    _check(0 < a.gamma <= 1, "algo.gamma", a.gamma, "must be in (0, 1]")
+    _positive_int(a, "cg_iters")
+    _check(0 <= a.cg_damping < math.inf, "algo.cg_damping", a.cg_damping, "must be finite, >= 0")
+    _check(
+        0 < a.backtrack_ratio < 1, "algo.backtrack_ratio", a.backtrack_ratio, "must be in (0, 1)"
+    )
+    _positive_int(a, "max_backtracks")
+    _check_choice(a.advantage_norm, "algo.advantage_norm", ADVANTAGE_NORMS)
+    for key in ("batch_steps", "record_steps", "outer_steps", "sub_buffer", "gate_buffer"):
+        if key in a:
+            _positive_int(a, key)
+    if issubclass(schema, KNNKeys):
+        _positive_int(a, "k")
+        _check(0 <= a.alpha < math.inf, "algo.alpha", a.alpha, "must be finite, >= 0")
+    if "baseline" in a:
+        _check_choice(a.baseline, "algo.baseline", BASELINES)
+        if a.baseline != "knn":
+            for f in dataclasses.fields(KNNKeys):
+                _check(
+                    a[f.name] == f.default,
+                    f"algo.{f.name}",
+                    a[f.name],
+                    f"applies to algo.baseline=knn only (algo.baseline={a.baseline})",
+                )
+    if issubclass(schema, WGPPIKeys):
+        _positive_int(a, "memory")
+        _check(a.beta >= 0, "algo.beta", a.beta, "must be >= 0 (inf gives vanilla TRPO)")
+        _check_choice(a.distance, "algo.distance", DISTANCES)
+    if issubclass(schema, HierKeys):
+        _positive_int(a, "options")
+        _finite_positive(a, "delta_sub")
+        _finite_positive(a, "delta_option")
+        _check(
+            0 <= a.prune_threshold < 1,
+            "algo.prune_threshold",
+            a.prune_threshold,
+            "must be in [0, 1) (0 turns pruning off)",
+        )
+        _positive_int(a, "prune_min_updates", 0)
+        if issubclass(schema, WGPPIKeys):
+            _check(
+                a.distance != "wasserstein2",
+                "algo.distance",
+                a.distance,
+                "undefined for the categorical gating network",
+            )
+    if "option_choice" in a:
+        _check_choice(a.option_choice, "algo.option_choice", OPTION_CHOICES)
+
+
+def validate(cfg: DictConfig) -> None:
+    """Reject keys and values no run can use, naming the key and the value."""
+    for name in ("algo", "env", "policy"):
+        _check_keys(cfg[name], f"{name}.")
+    _check_keys(cfg, "")
+    _check_algo(cfg.algo)
+    _check(cfg.iterations >= 1, "iterations", cfg.iterations, "must be >= 1")
+    _check(cfg.torch_threads >= 1, "torch_threads", cfg.torch_threads, "must be >= 1")
+    _check(cfg.policy.hidden_units >= 1, "policy.hidden_units", cfg.policy.hidden_units, ">= 1")
+    _check(
+        math.isfinite(cfg.policy.init_log_std),
+        "policy.init_log_std",
+        cfg.policy.init_log_std,
+        "must be finite",
+    )

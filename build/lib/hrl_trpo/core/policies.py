@@ -1,0 +1,171 @@
+"""Policies as pure functions of one flat parameter vector.
+
+A policy maps ``(theta, obs)`` to a tensor of distribution parameters (``dist``): normalised
+log-probabilities for the linear softmax (thesis 3.2), ``[mean, log_std]`` for the diagonal
+Gaussian (thesis 2.2.2). Log-probabilities, KL and entropy are functions of those tensors, so
+the trust-region step never needs to know which policy it optimises.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import gymnasium as gym
+import numpy as np
+import torch
+from torch import Tensor
+
+DTYPE = torch.float64
+"""All optimisation maths runs in float64: the models are tiny and CG is then well-behaved."""
+
+Actor = Callable[[np.ndarray], np.ndarray]
+
+
+class LinearSoftmax:
+    """``pi(.|s) = softmax(theta^T s + b)`` over ``n_actions`` (thesis 3.2), zero init."""
+
+    discrete = True
+
+    def __init__(self, obs_dim: int, n_actions: int) -> None:
+        self.obs_dim, self.n_actions = obs_dim, n_actions
+        self.num_params = obs_dim * n_actions + n_actions
+
+    def init_params(self, generator: torch.Generator) -> Tensor:
+        return torch.zeros(self.num_params, dtype=DTYPE)
+
+    def _unflatten(self, theta: Tensor) -> tuple[Tensor, Tensor]:
+        k = self.obs_dim * self.n_actions
+        return theta[:k].view(self.obs_dim, self.n_actions), theta[k:]
+
+    def dist(self, theta: Tensor, obs: Tensor) -> Tensor:
+        """Normalised log-probabilities, shape ``(N, n_actions)``."""
+        w, b = self._unflatten(theta)
+        return torch.log_softmax(obs @ w + b, dim=-1)
+
+    def log_prob(self, dist: Tensor, actions: Tensor) -> Tensor:
+        return dist.gather(-1, actions.long().unsqueeze(-1)).squeeze(-1)
+
+    def kl(self, p: Tensor, q: Tensor) -> Tensor:
+        """Per-state ``KL(p || q)`` of two categorical ``dist`` tensors."""
+        return (p.exp() * (p - q)).sum(-1)
+
+    def entropy(self, dist: Tensor) -> Tensor:
+        return -(dist.exp() * dist).sum(-1)
+
+    def actor(self, theta: Tensor, rng: np.random.Generator, block: int = 1024) -> Actor:
+        """A fast numpy sampler ``obs -> action`` for rollouts at fixed ``theta``.
+
+        Gumbel-max: ``argmax(logits + G)`` with ``G`` standard Gumbel is an exact softmax sample,
+        and drawing ``G`` in blocks keeps the per-step cost to one small matmul.
+        """
+        w, b = (t.detach().numpy().copy() for t in self._unflatten(theta))
+        noise = np.empty((0, self.n_actions))
+        used = 0
+
+        def act(obs: np.ndarray) -> np.ndarray:
+            nonlocal noise, used
+            if used == len(noise):
+                noise, used = rng.gumbel(size=(block, self.n_actions)), 0
+            used += 1
+            return np.int64(np.argmax(obs @ w + b + noise[used - 1]))
+
+        return act
+
+
+class GaussianMLP:
+    """Diagonal Gaussian: mean from one tanh hidden layer, state-free log-std (Fig. 2.3)."""
+
+    discrete = False
+
+    def __init__(
+        self, obs_dim: int, act_dim: int, hidden_units: int = 10, init_log_std: float = 0.0
+    ) -> None:
+        self.obs_dim, self.act_dim, self.hidden = obs_dim, act_dim, hidden_units
+        self.init_log_std = init_log_std
+        self._shapes = [
+            (obs_dim, hidden_units),
+            (hidden_units,),
+            (hidden_units, act_dim),
+            (act_dim,),
+            (act_dim,),
+        ]
+        self._sizes = [math.prod(s) for s in self._shapes]
+        self.num_params = sum(self._sizes)
+
+    def init_params(self, generator: torch.Generator) -> Tensor:
+        """Glorot-uniform weights and zero biases (rllab's init), log-std = ``init_log_std``."""
+        parts = []
+        for shape in self._shapes:
+            if len(shape) == 2:
+                bound = math.sqrt(6.0 / (shape[0] + shape[1]))
+                w = torch.rand(shape, generator=generator, dtype=DTYPE) * 2 * bound - bound
+                parts.append(w.flatten())
+            else:
+                parts.append(torch.zeros(shape, dtype=DTYPE))
+        parts[-1] = torch.full((self.act_dim,), self.init_log_std, dtype=DTYPE)
+        return torch.cat(parts)
+
+    def _unflatten(self, theta: Tensor) -> list[Tensor]:
+        return [p.view(s) for p, s in zip(theta.split(self._sizes), self._shapes, strict=True)]
+
+    def dist(self, theta: Tensor, obs: Tensor) -> Tensor:
+        """``[mean, log_std]`` per state, shape ``(N, 2 * act_dim)``."""
+        w1, b1, w2, b2, log_std = self._unflatten(theta)
+        mean = torch.tanh(obs @ w1 + b1) @ w2 + b2
+        return torch.cat([mean, log_std.expand_as(mean)], dim=-1)
+
+    def split(self, dist: Tensor) -> tuple[Tensor, Tensor]:
+        return dist[..., : self.act_dim], dist[..., self.act_dim :]
+
+    def log_prob(self, dist: Tensor, actions: Tensor) -> Tensor:
+        mean, log_std = self.split(dist)
+        z = (actions - mean) * torch.exp(-log_std)
+        return -0.5 * (z**2).sum(-1) - log_std.sum(-1) - 0.5 * self.act_dim * math.log(2 * math.pi)
+
+    def kl(self, p: Tensor, q: Tensor) -> Tensor:
+        """Analytic per-state ``KL(p || q)`` of two diagonal Gaussians."""
+        mp, lp = self.split(p)
+        mq, lq = self.split(q)
+        var_p, var_q = torch.exp(2 * lp), torch.exp(2 * lq)
+        return (lq - lp + (var_p + (mp - mq) ** 2) / (2 * var_q) - 0.5).sum(-1)
+
+    def entropy(self, dist: Tensor) -> Tensor:
+        _, log_std = self.split(dist)
+        return (log_std + 0.5 * math.log(2 * math.pi * math.e)).sum(-1)
+
+    def actor(self, theta: Tensor, rng: np.random.Generator) -> Actor:
+        w1, b1, w2, b2, log_std = (t.detach().numpy().copy() for t in self._unflatten(theta))
+        std = np.exp(log_std)
+
+        def act(obs: np.ndarray) -> np.ndarray:
+            mean = np.tanh(obs @ w1 + b1) @ w2 + b2
+            return mean + std * rng.standard_normal(mean.shape)
+
+        return act
+
+
+Policy = LinearSoftmax | GaussianMLP
+
+
+@dataclass(frozen=True)
+class PolicySpec:
+    """What the policy factory needs to know besides the spaces."""
+
+    hidden_units: int = 10
+    init_log_std: float = 0.0
+
+
+def make_policy(
+    observation_space: gym.Space, action_space: gym.Space, spec: PolicySpec = PolicySpec()
+) -> Policy:
+    """Linear softmax for discrete actions, Gaussian MLP for continuous ones (SPEC 1)."""
+    if not isinstance(observation_space, gym.spaces.Box) or len(observation_space.shape) != 1:
+        raise ValueError(f"only flat Box observations are supported, got {observation_space}")
+    obs_dim = observation_space.shape[0]
+    if isinstance(action_space, gym.spaces.Discrete):
+        return LinearSoftmax(obs_dim, int(action_space.n))
+    if isinstance(action_space, gym.spaces.Box) and len(action_space.shape) == 1:
+        return GaussianMLP(obs_dim, action_space.shape[0], spec.hidden_units, spec.init_log_std)
+    raise ValueError(f"unsupported action space {action_space}")

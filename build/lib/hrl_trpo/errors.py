@@ -1,0 +1,90 @@
+"""User mistakes in the Hydra apps end in one ``<prog>: error: ...`` line and exit status 2.
+
+Kept free of torch and pandas so that both apps can import it before their heavy work.
+``HYDRA_FULL_ERROR=1`` still gives the full traceback.
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+from collections.abc import Callable
+from typing import NoReturn
+
+from hydra.errors import HydraException, MissingConfigException, OverrideParseException
+from omegaconf.errors import OmegaConfBaseException
+
+TRACEBACK_ENV = "HRL_TRPO_TRACEBACK"  # "1" when the user asked for HYDRA_FULL_ERROR=1
+
+
+def one_line(ex: BaseException) -> str:
+    """The first line of a Hydra/OmegaConf error, with its cause and the valid options."""
+    text = str(ex).strip().splitlines()[0] if str(ex).strip() else type(ex).__name__
+    if isinstance(ex, OverrideParseException):
+        text = f"cannot parse override {ex.override!r}: {text}"
+    if isinstance(ex, MissingConfigException) and ex.options:
+        options = sorted(o for o in ex.options if not o.endswith("_schema"))
+        text += f" (available: {', '.join(options)})"
+    cause = ex.__cause__
+    if isinstance(cause, OmegaConfBaseException) and str(cause).strip():
+        text = f"{text.rstrip('.')}: {str(cause).strip().splitlines()[0]}"
+    return text
+
+
+def fail(prog: str, message: str) -> NoReturn:
+    print(f"{prog}: error: {message}", file=sys.stderr)
+    sys.exit(2)
+
+
+def traceback_requested() -> bool:
+    return os.environ.get(TRACEBACK_ENV) == "1"
+
+
+def flags_first(argv: list[str]) -> list[str]:
+    """``argv`` with Hydra's flags (``-m``, ``--cfg job``, ...) and their values moved before the
+    overrides, so they work anywhere on the line: hydra-core 1.3's argparse takes the overrides
+    as one positional list and rejects any override written after a flag."""
+    from hydra._internal.utils import get_args_parser
+
+    actions = {s: a for a in get_args_parser()._actions for s in a.option_strings}
+    flags: list[str] = []
+    overrides: list[str] = []
+    i = 0
+    while i < len(argv):
+        token = argv[i]
+        action = actions.get(token)
+        i += 1
+        if action is None:
+            (flags if token.startswith("-") else overrides).append(token)
+            continue
+        flags.append(token)
+        takes_value = action.nargs is None or (
+            action.nargs == "?" and i < len(argv) and argv[i] in (action.choices or ())
+        )
+        if takes_value and i < len(argv):
+            flags.append(argv[i])
+            i += 1
+    return flags + overrides
+
+
+def run_app(
+    app: Callable[[], object], prog: str, user_errors: tuple[type[BaseException], ...] = ()
+) -> None:
+    """Run a ``@hydra.main`` app; composition errors and ``user_errors`` become one line."""
+    full_error = os.environ.get("HYDRA_FULL_ERROR") == "1"
+    os.environ[TRACEBACK_ENV] = "1" if full_error else "0"
+    os.environ["HYDRA_FULL_ERROR"] = "1"  # let errors reach us instead of Hydra's report
+    sys.argv[1:] = flags_first(sys.argv[1:])
+    modes = [
+        f
+        for f in ("-m", "--multirun", "-r", "--run", "-c", "--cfg", "-i", "--info")
+        if f in sys.argv
+    ]
+    if len(modes) > 1:
+        fail(prog, f"{' and '.join(modes)} cannot be combined: give one run mode or --cfg/--info")
+    try:
+        app()
+    except (HydraException, OmegaConfBaseException, *user_errors) as ex:
+        if full_error:
+            raise
+        fail(prog, one_line(ex))

@@ -1,0 +1,30 @@
+"""The algorithms, each a learner plugged into :func:`hrl_trpo.loop.train`, by ``algo.name``."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import gymnasium as gym
+import numpy as np
+import torch
+from omegaconf import DictConfig
+
+from hrl_trpo.learners.base import Learner
+from hrl_trpo.learners.centred import CentredLearner
+from hrl_trpo.learners.flat import TRPOLearner
+from hrl_trpo.learners.hier import HierLearner
+from hrl_trpo.learners.hier_wgppi import HierWGPPILearner
+
+MakeLearner = Callable[[DictConfig, gym.Env, np.random.Generator, torch.Generator], Learner]
+
+LEARNERS: dict[str, MakeLearner] = {
+    "vanilla": TRPOLearner,
+    "knn": TRPOLearner,
+    "linear": TRPOLearner,
+    "mlp": TRPOLearner,
+    "wgppi": TRPOLearner,
+    "centred": CentredLearner,
+    "hier": HierLearner,
+    "hier_wgppi": HierWGPPILearner,
+}
+"""``algo.name`` -> ``(cfg, env, rng, generator) -> learner``."""

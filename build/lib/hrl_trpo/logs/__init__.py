@@ -1,0 +1,1 @@
+"""Run records: the MCAP log, the per-iteration recorder and provenance."""

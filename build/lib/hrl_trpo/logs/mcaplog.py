@@ -1,0 +1,274 @@
+"""MCAP run logs: one JSON-schema channel per record kind, flushed after every iteration.
+
+The files open in Foxglove (``jsonschema`` schemas, ``json`` messages, ns timestamps). Messages
+are written unchunked, so each flush puts whole records on disk and a killed run (no footer) is
+salvaged by :func:`read_run` up to its last complete iteration, saying so. A run that finishes
+also attaches each topic's table as Parquet (``<topic>.parquet``): the messages stay the record
+Foxglove and salvage read, and the attachments let a report load a finished run in milliseconds
+instead of parsing every message in Python.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import math
+import time
+import warnings
+from collections import defaultdict
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import pandas as pd
+import pyarrow as pa
+import pyarrow.parquet as pq
+import yaml
+from mcap.exceptions import EndOfFile
+from mcap.reader import SeekingReader
+from mcap.records import Attachment, Channel, Footer, Message, Metadata, Schema
+from mcap.stream_reader import StreamReader
+from mcap.writer import Writer
+
+MAGIC = b"\x89MCAP0\r\n"
+ITERATION, EPISODE = "/iteration", "/episode"
+PARQUET = "application/vnd.apache.parquet"
+
+
+class McapLogError(Exception):
+    """A run log that cannot be read at all."""
+
+
+def _json_type(value: Any) -> str | list[str]:
+    if isinstance(value, bool):
+        return "boolean"
+    if isinstance(value, int):
+        return "integer"
+    if isinstance(value, float):
+        return ["number", "null"]
+    if isinstance(value, str):
+        return "string"
+    if isinstance(value, list | tuple):
+        return "array"
+    raise TypeError(f"cannot log value {value!r} of type {type(value).__name__}")
+
+
+def _clean(value: Any) -> Any:
+    """JSON has no NaN/inf: non-finite floats become null (NaN again when read back)."""
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    if isinstance(value, list | tuple):
+        return [_clean(v) for v in value]
+    return value
+
+
+class RunLog:
+    """Append-only log of one run. Use as a context manager; call :meth:`flush` per iteration."""
+
+    def __init__(self, path: str | Path, metadata: Mapping[str, str], config_yaml: str) -> None:
+        self.path = Path(path)
+        self._file = open(self.path, "xb")  # noqa: SIM115 - closed in close(); never overwrite a log
+        self._writer = Writer(self._file, use_chunking=False)
+        self._writer.start(profile="", library="hrl_trpo")
+        self._channels: dict[str, int] = {}
+        self._rows: dict[str, list[dict[str, Any]]] = defaultdict(list)
+        self._numbers: dict[str, list[str]] = {}
+        now = time.time_ns()
+        self._writer.add_metadata("run", {k: str(v) for k, v in metadata.items()})
+        self._writer.add_attachment(
+            now, now, "config.yaml", "application/yaml", config_yaml.encode("utf-8")
+        )
+        self._writer.flush()
+
+    def _channel(self, topic: str, record: Mapping[str, Any]) -> int:
+        if topic not in self._channels:
+            schema = {
+                "title": topic.strip("/"),
+                "type": "object",
+                "properties": {k: {"type": _json_type(v)} for k, v in record.items()},
+            }
+            schema_data = json.dumps(schema).encode()
+            schema_id = self._writer.register_schema(
+                name=topic.strip("/"), encoding="jsonschema", data=schema_data
+            )
+            self._numbers[topic] = _number_fields(schema_data)
+            self._channels[topic] = self._writer.register_channel(
+                topic=topic, message_encoding="json", schema_id=schema_id
+            )
+        return self._channels[topic]
+
+    def write(self, topic: str, record: Mapping[str, Any]) -> None:
+        channel = self._channel(topic, record)
+        clean = {k: _clean(v) for k, v in record.items()}
+        data = json.dumps(clean, allow_nan=False).encode()
+        self._rows[topic].append(clean)
+        now = time.time_ns()
+        self._writer.add_message(channel, log_time=now, data=data, publish_time=now)
+
+    def flush(self) -> None:
+        """Push everything written so far to disk: a kill after this loses none of it."""
+        self._writer.flush()
+
+    def close(self) -> None:
+        """Attach every topic's table as Parquet, then write the summary and footer."""
+        if self._file.closed:
+            return
+        now = time.time_ns()
+        for topic, rows in self._rows.items():
+            buf = io.BytesIO()
+            _table(rows, self._numbers[topic]).to_parquet(buf, index=False)
+            self._writer.add_attachment(now, now, _parquet_name(topic), PARQUET, buf.getvalue())
+        self._writer.finish()
+        self._file.close()
+
+    def __enter__(self) -> RunLog:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+@dataclass
+class RunData:
+    """Everything one ``metrics.mcap`` holds, as pandas tables keyed by topic."""
+
+    path: Path
+    tables: dict[str, pd.DataFrame]
+    metadata: dict[str, dict[str, str]]
+    attachments: dict[str, bytes] = field(default_factory=dict)
+    salvaged: bool = False
+    problem: str | None = None
+
+    @property
+    def iterations(self) -> pd.DataFrame:
+        return self.tables.get(ITERATION, pd.DataFrame())
+
+    @property
+    def episodes(self) -> pd.DataFrame:
+        return self.tables.get(EPISODE, pd.DataFrame())
+
+    @property
+    def config(self) -> dict[str, Any]:
+        raw = self.attachments.get("config.yaml")
+        return yaml.safe_load(raw) if raw else {}
+
+
+def read_run(path: str | Path) -> RunData:
+    """Read a run log; a file with no footer is salvaged up to its last complete iteration.
+
+    Raises :class:`McapLogError` for a file that is missing or is not MCAP at all.
+    """
+    path = Path(path)
+    try:
+        data = path.read_bytes()
+    except OSError as e:
+        raise McapLogError(f"{path}: cannot read ({e.strerror})") from e
+    if not data.startswith(MAGIC):
+        raise McapLogError(f"{path}: not an MCAP file (bad magic bytes)")
+    finished = _read_finished(path, data)
+    return finished if finished is not None else _read_stream(path, data)
+
+
+def _parquet_name(topic: str) -> str:
+    return topic.strip("/").replace("/", ".") + ".parquet"
+
+
+def _read_finished(path: Path, data: bytes) -> RunData | None:
+    """A finished run through its summary: metadata and Parquet tables, no message parsing.
+
+    ``None`` for a file without an intact summary or without the tables (salvage reads those).
+    """
+    try:
+        reader = SeekingReader(io.BytesIO(data), validate_crcs=True)
+        summary = reader.get_summary()
+        if summary is None or not summary.attachment_indexes:
+            return None
+        attachments = {a.name: bytes(a.data) for a in reader.iter_attachments()}
+        metadata = {m.name: dict(m.metadata) for m in reader.iter_metadata()}
+        topics = [channel.topic for channel in summary.channels.values()]
+        if any(_parquet_name(t) not in attachments for t in topics):
+            return None
+        tables = {t: _from_parquet(attachments.pop(_parquet_name(t))) for t in topics}
+    except Exception:  # anything odd: the record-by-record reader decides what is salvageable
+        return None
+    return RunData(path, tables, metadata, attachments)
+
+
+def _from_parquet(raw: bytes) -> pd.DataFrame:
+    df = pd.read_parquet(io.BytesIO(raw))
+    for column in pq.read_schema(io.BytesIO(raw)):  # Parquet lists come back as numpy arrays
+        if pa.types.is_list(column.type) or pa.types.is_large_list(column.type):
+            df[column.name] = [None if v is None else v.tolist() for v in df[column.name]]
+    return df
+
+
+def _read_stream(path: Path, data: bytes) -> RunData:
+    """Every record in file order; stops at the first damaged one and keeps what came before."""
+
+    numbers: dict[int, list[str]] = {}
+    topics: dict[int, str] = {}
+    floats: dict[str, list[str]] = {}
+    rows: dict[str, list[dict[str, Any]]] = defaultdict(list)
+    metadata: dict[str, dict[str, str]] = {}
+    attachments: dict[str, bytes] = {}
+    footer = False
+    problem = None
+    try:
+        for record in StreamReader(io.BytesIO(data), validate_crcs=True).records:
+            if isinstance(record, Schema):
+                numbers[record.id] = _number_fields(record.data)
+            elif isinstance(record, Channel):
+                topics[record.id] = record.topic
+                floats[record.topic] = numbers.get(record.schema_id, [])
+            elif isinstance(record, Message):
+                rows[topics[record.channel_id]].append(json.loads(record.data))
+            elif isinstance(record, Metadata):
+                metadata[record.name] = dict(record.metadata)
+            elif isinstance(record, Attachment) and record.media_type != PARQUET:
+                attachments[record.name] = bytes(record.data)
+            elif isinstance(record, Footer):
+                footer = True
+    except EndOfFile:
+        problem = "no footer: the file ends early (the run was killed or is still running)"
+    except Exception as e:  # any damage past the last good record: keep what was read before it
+        problem = f"damaged after the last complete record ({type(e).__name__}: {e})"
+    if not footer and problem is None:
+        problem = "no footer (the run was killed or is still running)"
+
+    tables = {topic: _table(r, floats.get(topic, [])) for topic, r in rows.items()}
+    salvaged = problem is not None
+    if salvaged:
+        _trim_to_last_iteration(tables)
+        n = len(tables.get(ITERATION, ()))
+        warnings.warn(f"{path}: salvaged {n} iterations; {problem}", stacklevel=2)
+    return RunData(path, tables, metadata, attachments, salvaged, problem)
+
+
+def _number_fields(schema_data: bytes) -> list[str]:
+    """Fields the writer declared as numbers (see :func:`_json_type`); their nulls are NaN."""
+    properties = json.loads(schema_data).get("properties", {})
+    return [k for k, p in properties.items() if p.get("type") == _json_type(0.0)]
+
+
+def _table(rows: list[dict[str, Any]], floats: list[str]) -> pd.DataFrame:
+    """Rows as a DataFrame; number columns are float64 even when every value was NaN (null), and
+    nulls inside lists (``option_usage``) are NaN too."""
+    df = pd.DataFrame(rows)
+    for column in df.columns:
+        if df[column].map(lambda v: isinstance(v, list)).any():
+            df[column] = df[column].map(_nan_list)
+    return df.astype({k: "float64" for k in floats if k in df})
+
+
+def _nan_list(value: Any) -> Any:
+    return [math.nan if v is None else v for v in value] if isinstance(value, list) else value
+
+
+def _trim_to_last_iteration(tables: dict[str, pd.DataFrame]) -> None:
+    """Drop records of an iteration whose ``/iteration`` record did not make it to disk."""
+    it = tables.get(ITERATION)
+    last = int(it["iteration"].max()) if it is not None and len(it) else -1
+    for topic, df in tables.items():
+        if topic != ITERATION and "iteration" in df:
+            tables[topic] = df[df["iteration"] <= last].reset_index(drop=True)

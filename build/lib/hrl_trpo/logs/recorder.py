@@ -1,0 +1,105 @@
+"""Per-iteration bookkeeping shared by every algorithm: counters, MCAP records, progress lines."""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from hrl_trpo.envs.sampler import Episodes
+from hrl_trpo.logs.mcaplog import EPISODE, ITERATION, RunLog
+
+log = logging.getLogger("hrl_trpo")
+
+
+@dataclass(frozen=True)
+class RunSummary:
+    iterations: int
+    env_steps: int
+    episodes: int
+    final_return_mean: float
+    wall_time: float
+
+    @property
+    def steps_per_second(self) -> float:
+        return self.env_steps / self.wall_time if self.wall_time > 0 else float("nan")
+
+
+class Recorder:
+    """Turns each iteration's episodes and update metrics into ``/episode`` and ``/iteration``
+    records, flushes the log after every iteration and prints progress at most every
+    ``progress_interval_s`` seconds (first and last iteration always; never if ``None``)."""
+
+    def __init__(self, runlog: RunLog, iterations: int, progress_interval_s: float | None) -> None:
+        self.runlog, self.iterations = runlog, iterations
+        self.interval = progress_interval_s
+        self.env_steps = self.episodes = 0
+        self.last_return = float("nan")
+        self.start = time.perf_counter()
+        self._last_print = -float("inf")
+
+    def record(self, iteration: int, batch: Episodes, metrics: Mapping[str, Any]) -> None:
+        returns = batch.returns
+        for ret, length, term in zip(returns, batch.lengths, batch.terminated, strict=True):
+            self.env_steps += int(length)
+            self.episodes += 1
+            self.runlog.write(
+                EPISODE,
+                {
+                    "iteration": iteration,
+                    "env_steps": self.env_steps,
+                    "return": float(ret),
+                    "length": int(length),
+                    "terminated": bool(term),
+                },
+            )
+        wall = time.perf_counter() - self.start
+        self.last_return = float(returns.mean())
+        record = {
+            "iteration": iteration,
+            "env_steps": self.env_steps,
+            "episodes": self.episodes,
+            "batch_steps": batch.steps,
+            "batch_episodes": len(returns),
+            "return_mean": self.last_return,
+            "return_std": float(returns.std()),
+            "return_min": float(returns.min()),
+            "return_max": float(returns.max()),
+            **metrics,
+            "wall_time": wall,
+        }
+        self.runlog.write(ITERATION, record)
+        self.runlog.flush()
+        self._progress(iteration, record, wall)
+
+    def _progress(self, iteration: int, rec: Mapping[str, Any], wall: float) -> None:
+        last = iteration == self.iterations - 1
+        if self.interval is None or not (
+            iteration == 0 or last or wall - self._last_print >= self.interval
+        ):
+            return
+        self._last_print = wall
+        log.info(
+            "iter %d/%d  steps %d  return %.1f ± %.1f  kl %.2g  %s  %.0f steps/s",
+            iteration + 1,
+            self.iterations,
+            rec["env_steps"],
+            rec["return_mean"],
+            rec["return_std"],
+            rec.get("kl", np.nan),
+            "accepted" if rec.get("accepted") else rec.get("step_status", "-"),
+            rec["env_steps"] / wall if wall > 0 else np.nan,
+        )
+
+    def summary(self, iterations: int) -> RunSummary:
+        return RunSummary(
+            iterations,
+            self.env_steps,
+            self.episodes,
+            self.last_return,
+            time.perf_counter() - self.start,
+        )

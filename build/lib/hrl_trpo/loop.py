@@ -1,0 +1,48 @@
+"""The one iteration loop every algorithm runs in: sample whole episodes with the learner's
+actor, let the learner observe and update, time both, and record the iteration."""
+
+from __future__ import annotations
+
+import time
+
+import gymnasium as gym
+
+from hrl_trpo.envs.sampler import Episodes, concat_episodes, sample_episodes
+from hrl_trpo.learners.base import Learner, Progress
+from hrl_trpo.logs.recorder import Recorder
+
+
+def train(learner: Learner, env: gym.Env, iterations: int, recorder: Recorder) -> None:
+    """``iterations`` iterations of whole episodes until ``learner.batch_steps`` steps, each
+    followed by ``learner.update`` (Alg. 1 steps 2-5, and its hierarchical variants). Time spent
+    in ``observe`` and ``update`` counts as update time."""
+    for it in range(iterations):
+        start = time.perf_counter()
+        update_seconds = 0.0
+        act = learner.actor()
+        parts: list[Episodes] = []
+        steps = 0
+        while steps < learner.batch_steps:
+            episode = sample_episodes(env, act, 1)
+            parts.append(episode)
+            steps += episode.steps
+            t = time.perf_counter()
+            for topic, record in learner.observe(episode, Progress(it, recorder.env_steps + steps)):
+                recorder.runlog.write(topic, record)
+            update_seconds += time.perf_counter() - t
+        batch = parts[0] if len(parts) == 1 else concat_episodes(parts)
+        t = time.perf_counter()
+        update = learner.update(batch, Progress(it, recorder.env_steps + steps))
+        for topic, record in update.records:
+            recorder.runlog.write(topic, record)
+        now = time.perf_counter()
+        update_seconds += now - t
+        recorder.record(
+            it,
+            batch,
+            {
+                **update.metrics,
+                "sample_seconds": now - start - update_seconds,
+                "update_seconds": update_seconds,
+            },
+        )

@@ -1,0 +1,187 @@
+"""``make_report``: load sweeps, compute each figure's statistics, draw it, write ``report.md``."""
+
+from __future__ import annotations
+
+import math
+import textwrap
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import pandas as pd
+
+from hrl_trpo.report import figures, stats
+from hrl_trpo.report.catalog import CRITERIA, FIGURES, FigureSpec, figure_spec
+from hrl_trpo.report.config import Export, ReportConfig, ReportError, checked
+from hrl_trpo.report.load import Sweep, config_value, load
+from hrl_trpo.report.markdown import render
+from hrl_trpo.report.results import ClaimResult, FigureResult, Panel
+
+X_AXES = ("iteration", "env_steps")
+
+
+@dataclass
+class Report:
+    out_dir: Path
+    sweep: Sweep
+    results: list[FigureResult]
+    markdown: Path
+
+
+def base_method(label: str) -> str:
+    """``vanilla [algo.delta=0.01]`` -> ``vanilla``."""
+    return label.split(" [", 1)[0]
+
+
+def _ordered(present: Sequence[str], preferred: Sequence[str], key=lambda v: v) -> list[str]:
+    rank = {p: i for i, p in enumerate(preferred)}
+    return sorted(present, key=lambda v: (rank.get(key(v), len(rank)), v))
+
+
+def _pairs(spec: FigureSpec, methods: Sequence[str]) -> list[tuple[str, str]]:
+    """(variant, reference) labels to compare: every variant against every reference run."""
+    if spec.reference is None:
+        return []
+    refs = [m for m in methods if base_method(m) == spec.reference]
+    variants = [
+        m
+        for m in methods
+        if m not in refs and (not spec.variants or base_method(m) in spec.variants)
+    ]
+    return [(v, r) for v in variants for r in refs]
+
+
+def _parameters(
+    spec: FigureSpec, run_dirs: Sequence[str], configs: dict[str, dict[str, Any]]
+) -> list[tuple[str, str, str]]:
+    out = []
+    for p in spec.parameters:
+        values = {config_value(configs[r], p.key) for r in run_dirs} - {None}
+        shown = ", ".join(str(v) for v in sorted(values, key=str)) or "–"
+        out.append((p.label, shown, "–" if p.thesis is None else str(p.thesis)))
+    return out
+
+
+def _panel(
+    curves: pd.DataFrame,
+    env: str,
+    methods: Sequence[str],
+    pairs: Sequence[tuple[str, str]],
+    cfg: ReportConfig,
+) -> Panel:
+    threshold = cfg.threshold_for(env)
+    per_run = stats.run_metrics(curves, cfg.last_fraction, threshold)
+    summary = stats.summarize(per_run, cfg.bootstrap_resamples, cfg.confidence, cfg.seed)
+    rank = {m: i for i, m in enumerate(methods)}
+    summary = summary.sort_values("method", key=lambda m: m.map(rank), kind="stable")
+    comparisons = [
+        stats.compare(per_run, v, r, metric, cfg.alpha)
+        for v, r in pairs
+        for metric in stats.METRICS
+        if math.isfinite(threshold) or metric != "iters_to_threshold"
+    ]
+    length = int(curves["iteration"].max()) + 1
+    return Panel(env, threshold, length, per_run, summary, comparisons)
+
+
+def _claims(
+    spec: FigureSpec, pairs: Sequence[tuple[str, str]], panels: Sequence[Panel]
+) -> list[ClaimResult]:
+    """Each pair's verdict on the figure's claim: criteria per env, then all envs together."""
+    if spec.claim is None:
+        return []
+    out = []
+    for variant, reference in pairs:
+        criteria: dict[str, dict[str, str]] = {}
+        per_env: dict[str, str] = {}
+        for panel in panels:
+            outcomes = {
+                c.metric: c.outcome
+                for c in panel.comparisons
+                if (c.variant, c.reference) == (variant, reference)
+            }
+            criteria[panel.env] = {
+                name: stats.criterion_verdict(
+                    [outcomes[m] for m in CRITERIA[name] if m in outcomes] or [stats.TOO_FEW]
+                )
+                for name in spec.claim.criteria
+            }
+            per_env[panel.env] = stats.all_of(list(criteria[panel.env].values()))
+        out.append(
+            ClaimResult(
+                spec.claim.text,
+                variant,
+                reference,
+                criteria,
+                per_env,
+                stats.all_of(list(per_env.values())),
+            )
+        )
+    return out
+
+
+def figure_result(sweep: Sweep, key: str, curves: pd.DataFrame, cfg: ReportConfig) -> FigureResult:
+    """Statistics and figures of one figure's included runs (``curves`` = its rows)."""
+    spec = figure_spec(key)
+    envs = _ordered(curves["env"].unique().tolist(), spec.envs)
+    methods = _ordered(curves["method"].unique().tolist(), spec.methods, base_method)
+    pairs = _pairs(spec, methods)
+    panels = [_panel(curves[curves["env"] == env], env, methods, pairs, cfg) for env in envs]
+    run_dirs = curves["run_dir"].unique().tolist()
+    runs = sweep.runs[sweep.runs["run_dir"].isin(run_dirs)]
+    best = None
+    if spec.thesis_best_100_episode is not None:
+        best = runs[["run_dir", "method", "env", "seed", "best_100_episode"]]
+    result = FigureResult(
+        spec=spec,
+        envs=envs,
+        methods=methods,
+        parameters=_parameters(spec, run_dirs, sweep.configs),
+        seeds=runs.groupby("method")["run_dir"].nunique().to_dict(),
+        panels=panels,
+        claims=_claims(spec, pairs, panels),
+        best_100_episode=best,
+    )
+    shown = [f"{label} {value}" for label, value, _ in result.parameters if value != "–"]
+    subtitle = textwrap.fill("; ".join([*shown, "mean ± 1 sd over seeds"]), 55 * len(envs))
+    for x in X_AXES:
+        result.figures[x] = figures.plot_curves(curves, x, envs, methods, spec.title, subtitle)
+    return result
+
+
+def make_report(cfg: ReportConfig, out_dir: Path, command: str = "") -> Report:
+    """Build ``out_dir/report.md`` with its figures (and the tidy data if ``cfg.export``)."""
+    cfg = checked(cfg)
+    sweep = load(cfg.sweep_dirs, cfg.figure, cfg.incomplete, cfg.workers)
+    curves = sweep.curves()
+    if curves.empty:
+        reasons = "; ".join(
+            f"{Path(r.run_dir).name}: {r.reason}" for r in sweep.runs.head(3).itertuples()
+        )
+        raise ReportError(
+            f"no usable run among the {len(sweep.runs)} found under "
+            f"{', '.join(map(str, cfg.sweep_dirs))} ({reasons})"
+        )
+    out_dir.mkdir(parents=True, exist_ok=True)
+    results = []
+    for key in sorted(curves["figure"].unique(), key=lambda k: (k not in FIGURES, k)):
+        result = figure_result(sweep, key, curves[curves["figure"] == key], cfg)
+        for x, fig in result.figures.items():
+            result.files[x] = figures.save(fig, out_dir / f"{key}_return_vs_{x}")
+        results.append(result)
+    if cfg.export is not Export.none:
+        _export(sweep, out_dir, cfg.export)
+    path = out_dir / "report.md"
+    path.write_text(render(cfg, sweep, results, out_dir, command))
+    return Report(out_dir, sweep, results, path)
+
+
+def _export(sweep: Sweep, out_dir: Path, how: Export) -> None:
+    """``iterations.<ext>`` (the tidy frame) and ``runs.<ext>`` (one row per run, with status)."""
+    if how is Export.parquet:
+        sweep.frame.to_parquet(out_dir / "iterations.parquet", index=False)
+        sweep.runs.to_parquet(out_dir / "runs.parquet", index=False)
+    else:
+        sweep.frame.to_csv(out_dir / "iterations.csv", index=False)
+        sweep.runs.to_csv(out_dir / "runs.csv", index=False)

@@ -1,0 +1,193 @@
+"""The thesis figures the report regenerates: title, caption, caption parameters, and the claim.
+
+Each entry says which method is the variant and which the reference of its paired comparison,
+and which criteria its claim needs (see :mod:`hrl_trpo.report.stats` for how they are decided).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+FASTER = "converges faster"
+ENDS_BETTER = "ends better"
+PERFORMS_BETTER = "performs better"
+
+CRITERIA: dict[str, tuple[str, ...]] = {
+    FASTER: ("auc", "iters_to_threshold"),
+    ENDS_BETTER: ("final",),
+    PERFORMS_BETTER: ("final", "auc"),
+}
+"""Each criterion holds if any of its metrics is significantly better (and none worse)."""
+
+
+@dataclass(frozen=True)
+class Parameter:
+    """One caption parameter: its label, the config key it is read from, the thesis value."""
+
+    label: str
+    key: str
+    thesis: float | int | None = None
+
+
+@dataclass(frozen=True)
+class Claim:
+    text: str
+    criteria: tuple[str, ...]
+
+
+@dataclass(frozen=True)
+class FigureSpec:
+    key: str
+    title: str
+    caption: str = ""
+    parameters: tuple[Parameter, ...] = ()
+    envs: tuple[str, ...] = ()
+    methods: tuple[str, ...] = ()
+    reference: str | None = None
+    variants: tuple[str, ...] = ()
+    thesis_seeds: int | None = None
+    claim: Claim | None = None
+    thesis_best_100_episode: float | None = None
+    notes: tuple[str, ...] = field(default=())
+
+
+_WGPPI_PARAMETERS = (
+    Parameter("δ", "algo.delta", 0.001),
+    Parameter("β", "algo.beta", 500),
+    Parameter("memory", "algo.memory", 50),
+)
+_WGPPI_CLAIM = Claim("WGPPI converges faster than vanilla TRPO", (FASTER,))
+
+
+def _wgppi(key: str, number: str, env: str, batch: int) -> FigureSpec:
+    return FigureSpec(
+        key=key,
+        title=f"Fig. {number}: WGPPI vs vanilla TRPO on {env}",
+        caption=(
+            f"{env}, the policy parameters are updated once the collected trajectory has more "
+            f"than {batch} time steps (β = 500, δ = 0.001)."
+        ),
+        parameters=(Parameter("batch", "algo.batch_steps", batch), *_WGPPI_PARAMETERS),
+        envs=(env,),
+        methods=("wgppi", "vanilla"),
+        reference="vanilla",
+        variants=("wgppi",),
+        thesis_seeds=50,
+        claim=_WGPPI_CLAIM,
+    )
+
+
+FIGURES: dict[str, FigureSpec] = {
+    spec.key: spec
+    for spec in (
+        FigureSpec(
+            key="fig2_3",
+            title="Fig. 2.3: vanilla TRPO on Swimmer",
+            caption=(
+                "The above learning is obtained with δ = 0.01 and the parameters are updated "
+                "after every 10000 time steps, the hidden nodes is set to be 10."
+            ),
+            parameters=(
+                Parameter("batch", "algo.batch_steps", 10000),
+                Parameter("δ", "algo.delta", 0.01),
+                Parameter("hidden", "policy.hidden_units", 10),
+            ),
+            envs=("Swimmer-v5",),
+            methods=("vanilla",),
+            thesis_seeds=10,
+            thesis_best_100_episode=211.06,
+            notes=(
+                "The thesis ran gym's Swimmer-v1; this is gymnasium's Swimmer-v5. The thesis "
+                "reports one run's best 100-episode average reward, 211.06 ± 0.62.",
+            ),
+        ),
+        FigureSpec(
+            key="fig3_1",
+            title="Fig. 3.1: KNN baseline vs vanilla TRPO",
+            caption=(
+                "The policy update is performed after every 5000 time steps, the number of "
+                "nearest neighbor is chosen to be 50, α = 10, δ = 0.01."
+            ),
+            parameters=(
+                Parameter("batch", "algo.batch_steps", 5000),
+                Parameter("k", "algo.k", 50),
+                Parameter("α", "algo.alpha", 10),
+                Parameter("δ", "algo.delta", 0.01),
+            ),
+            envs=("CartPole-v0", "CartPole-v1", "Acrobot-v1"),
+            methods=("knn", "vanilla"),
+            reference="vanilla",
+            variants=("knn",),
+            thesis_seeds=50,
+            claim=Claim(
+                "KNN converges faster and ends better than vanilla TRPO", (FASTER, ENDS_BETTER)
+            ),
+        ),
+        _wgppi("fig3_2", "3.2", "CartPole-v0", 100),
+        _wgppi("fig3_3", "3.3", "CartPole-v1", 250),
+        _wgppi("fig3_4", "3.4", "Acrobot-v1", 200),
+        FigureSpec(
+            key="fig4_2",
+            title="Fig. 4.2: WGPPI-hierarchical vs vanilla hierarchical TRPO on CartPole-v0",
+            caption=(
+                "The number of options is initialized to be 2, the sub-policy updates itself "
+                "once the length of the buffer memory hits 100; option selection policy updates "
+                "its parameters when the buffer memory hits 50 samples, δ for both sub-policy "
+                "and option policy is 10^-3. The memory size for storing previous gradients is "
+                "fixed to be 50 as before with the same alpha size of 50."
+            ),
+            parameters=(
+                Parameter("options", "algo.options", 2),
+                Parameter("sub buffer", "algo.sub_buffer", 100),
+                Parameter("gate buffer", "algo.gate_buffer", 50),
+                Parameter("δ sub", "algo.delta_sub", 0.001),
+                Parameter("δ option", "algo.delta_option", 0.001),
+                Parameter("memory", "algo.memory", 50),
+                Parameter("β", "algo.beta", 50),
+            ),
+            envs=("CartPole-v0",),
+            methods=("hier_wgppi", "hier"),
+            reference="hier",
+            variants=("hier_wgppi",),
+            thesis_seeds=25,
+            claim=Claim("WGPPI helps hierarchical TRPO", (PERFORMS_BETTER,)),
+        ),
+        FigureSpec(
+            key="puddle",
+            title="Puddle world: vanilla, KNN, hierarchical and WGPPI-hierarchical TRPO",
+            caption="Not in the thesis: the hierarchical task its chapter 4 motivates.",
+            parameters=(
+                Parameter("batch", "algo.batch_steps"),
+                Parameter("δ", "algo.delta"),
+                Parameter("options", "algo.options"),
+            ),
+            methods=("hier_wgppi", "hier", "knn", "vanilla"),
+            reference="vanilla",
+            variants=("knn", "hier", "hier_wgppi"),
+        ),
+        FigureSpec(
+            key="demo",
+            title="Demo: the small default experiment",
+            caption="Not in the thesis: a few seeds of the default config, end to end.",
+            parameters=(
+                Parameter("batch", "algo.batch_steps"),
+                Parameter("δ", "algo.delta"),
+            ),
+            methods=("vanilla",),
+            reference="vanilla",
+        ),
+    )
+}
+
+
+def descriptive(key: str) -> FigureSpec:
+    """A figure for runs of no thesis figure: every method against ``vanilla``, no claim."""
+    return FigureSpec(
+        key=key,
+        title=f"Experiment {key}" if key != "runs" else "Runs without an experiment preset",
+        reference="vanilla",
+    )
+
+
+def figure_spec(key: str) -> FigureSpec:
+    return FIGURES.get(key) or descriptive(key)

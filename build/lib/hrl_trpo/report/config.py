@@ -1,0 +1,111 @@
+"""Typed schema of ``conf/report.yaml`` (registered as ``report_schema``) and its value checks."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, replace
+from enum import Enum
+from pathlib import Path
+from typing import Any
+
+from hydra.core.config_store import ConfigStore
+from omegaconf import MISSING
+
+from hrl_trpo.config import ConfigError
+from hrl_trpo.report.catalog import FIGURES
+
+
+class ReportError(ConfigError):
+    """A user mistake (a missing sweep dir, no runs, a bad option): one line, exit != 0."""
+
+
+class Export(Enum):
+    none = "none"
+    csv = "csv"
+    parquet = "parquet"
+
+
+class Incomplete(Enum):
+    """What curves and statistics do with salvaged or incomplete runs (always listed)."""
+
+    exclude = "exclude"
+    truncate = "truncate"
+
+
+@dataclass
+class ReportConfig:
+    """The report's options (``conf/report.yaml`` documents each). ``out_dir`` is where the CLI
+    writes; :func:`hrl_trpo.report.build.make_report` takes its output directory as argument."""
+
+    sweep_dirs: Any = MISSING
+    name: str = "report"
+    out_dir: str = "reports/${name}"
+    figure: str = "auto"
+    export: Export = Export.none
+    incomplete: Incomplete = Incomplete.exclude
+    threshold: float | None = None
+    thresholds: dict[str, float] = field(default_factory=dict)
+    last_fraction: float = 0.1
+    bootstrap_resamples: int = 2000
+    confidence: float = 0.95
+    alpha: float = 0.05
+    seed: int = 0
+    workers: int = 1
+
+    def threshold_for(self, env: str) -> float:
+        """``threshold`` if set, else the per-env default, else NaN (no threshold metric)."""
+        if self.threshold is not None:
+            return float(self.threshold)
+        return float(self.thresholds.get(env, math.nan))
+
+
+def register_configs() -> None:
+    ConfigStore.instance().store(name="report_schema", node=ReportConfig)
+
+
+def _check(ok: bool, key: str, value: Any, rule: str) -> None:
+    if not ok:
+        raise ReportError(f"{key}={value!r} is invalid: {rule}")
+
+
+def checked(cfg: ReportConfig) -> ReportConfig:
+    """Check the options no type can express; ``sweep_dirs`` becomes a tuple of paths."""
+    dirs = cfg.sweep_dirs
+    if isinstance(dirs, str | Path):
+        dirs = [dirs]
+    _check(
+        isinstance(dirs, list | tuple)
+        and len(dirs) > 0
+        and all(isinstance(d, str | Path) for d in dirs),
+        "sweep_dirs",
+        dirs,
+        "give one path or a list of paths, e.g. sweep_dirs=[runs/multirun/...]",
+    )
+    for d in dirs:
+        _check(Path(d).is_dir(), "sweep_dirs", str(d), "no such directory")
+    name = Path(cfg.name)
+    _check(
+        bool(cfg.name) and not name.is_absolute() and ".." not in name.parts,
+        "name",
+        cfg.name,
+        "must be a relative path without '..' (the report goes to reports/<name>)",
+    )
+    _check(
+        cfg.figure == "auto" or cfg.figure in FIGURES,
+        "figure",
+        cfg.figure,
+        f"must be auto or one of {', '.join(FIGURES)}",
+    )
+    _check(0 < cfg.last_fraction <= 1, "last_fraction", cfg.last_fraction, "must be in (0, 1]")
+    _check(cfg.bootstrap_resamples >= 1, "bootstrap_resamples", cfg.bootstrap_resamples, ">= 1")
+    _check(0 < cfg.confidence < 1, "confidence", cfg.confidence, "must be in (0, 1)")
+    _check(0 < cfg.alpha < 1, "alpha", cfg.alpha, "must be in (0, 1)")
+    _check(cfg.workers >= 0, "workers", cfg.workers, "must be >= 0 (0 = one per core)")
+    return replace(
+        cfg,
+        sweep_dirs=tuple(Path(d) for d in dirs),
+        thresholds={str(k): float(v) for k, v in cfg.thresholds.items()},
+    )
+
+
+register_configs()

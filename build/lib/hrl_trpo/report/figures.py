@@ -1,0 +1,88 @@
+"""Thesis-style learning curves: one panel per env, one line per method, mean ± 1 sd band.
+
+Figures are built as ``matplotlib.figure.Figure`` objects (no pyplot, so no global state and
+no display backend; PNG is rendered by Agg). Against env steps, each run is first linearly
+interpolated onto a common grid, since runs differ in steps per iteration.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import seaborn as sns
+from matplotlib.figure import Figure
+from matplotlib.ticker import EngFormatter, MaxNLocator
+
+GRID_POINTS = 200
+X_LABELS = {"iteration": "iteration", "env_steps": "env steps"}
+
+
+def band_by_iteration(runs: pd.DataFrame) -> pd.DataFrame:
+    """Mean, sd (ddof 1) and n of ``return_mean`` per iteration over the runs of one method."""
+    band = runs.groupby("iteration")["return_mean"].agg(mean="mean", sd="std", n="count")
+    return band.rename_axis("x").reset_index()
+
+
+def band_by_env_steps(runs: pd.DataFrame, points: int = GRID_POINTS) -> pd.DataFrame:
+    """Mean and sd over runs of ``return_mean`` interpolated onto a grid of env steps that
+    every run covers (from the latest first point to the earliest last point)."""
+    curves = [g.sort_values("env_steps") for _, g in runs.groupby("run_dir", sort=False)]
+    start = max(float(c["env_steps"].iloc[0]) for c in curves)
+    stop = min(float(c["env_steps"].iloc[-1]) for c in curves)
+    grid = np.linspace(start, stop, points) if stop > start else np.array([stop])
+    y = np.stack([np.interp(grid, c["env_steps"], c["return_mean"]) for c in curves])
+    sd = y.std(axis=0, ddof=1) if len(curves) > 1 else np.full(len(grid), np.nan)
+    return pd.DataFrame({"x": grid, "mean": y.mean(axis=0), "sd": sd, "n": len(curves)})
+
+
+def plot_curves(
+    curves: pd.DataFrame,
+    x: str,
+    envs: Sequence[str],
+    methods: Sequence[str],
+    title: str,
+    subtitle: str = "",
+) -> Figure:
+    """One panel per env (in ``envs`` order), one line per method present, mean ± 1 sd.
+
+    ``curves`` holds rows ``run_dir, env, method, iteration, env_steps, return_mean``. The legend
+    gives each method's number of seeds.
+    """
+    fig = Figure(figsize=(5.0 * len(envs), 4.0), layout="constrained")
+    axes = fig.subplots(1, len(envs), squeeze=False)[0]
+    colors = dict(zip(methods, sns.color_palette("colorblind", len(methods)), strict=True))
+    band = band_by_iteration if x == "iteration" else band_by_env_steps
+    for ax, env in zip(axes, envs, strict=True):
+        panel = curves[curves["env"] == env]
+        for method in methods:
+            runs = panel[panel["method"] == method]
+            if runs.empty:
+                continue
+            b = band(runs)
+            n = runs["run_dir"].nunique()
+            ax.plot(b["x"], b["mean"], color=colors[method], label=f"{method} (n={n})")
+            ax.fill_between(
+                b["x"], b["mean"] - b["sd"], b["mean"] + b["sd"], color=colors[method], alpha=0.2
+            )
+        ax.set_title(env)
+        ax.set_xlabel(X_LABELS[x])
+        if x == "env_steps":
+            ax.xaxis.set_major_formatter(EngFormatter(sep=""))
+        else:
+            ax.xaxis.set_major_locator(MaxNLocator(integer=True))
+        ax.set_ylabel("batch mean return")
+        ax.grid(alpha=0.3)
+        ax.legend(loc="best", fontsize="small")
+    fig.suptitle(f"{title}\n{subtitle}" if subtitle else title, fontsize="medium")
+    return fig
+
+
+def save(fig: Figure, stem: Path) -> list[Path]:
+    """Write ``stem.png`` (150 dpi) and ``stem.pdf``; returns the two paths."""
+    paths = [stem.with_suffix(".png"), stem.with_suffix(".pdf")]
+    for path in paths:
+        fig.savefig(path, dpi=150)
+    return paths

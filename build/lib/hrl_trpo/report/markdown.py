@@ -1,0 +1,325 @@
+"""``report.md``: claims, per-figure tables and figures, the experiments' commands and configs,
+package versions, and every run left out of (or cut in) the curves with its reason."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable, Sequence
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import pandas as pd
+import yaml
+
+from hrl_trpo.report import stats
+from hrl_trpo.report.load import OK, Sweep
+
+if TYPE_CHECKING:
+    from hrl_trpo.report.config import ReportConfig
+    from hrl_trpo.report.results import FigureResult, Panel
+
+VERDICT_MARK = {
+    stats.SUPPORTED: "**supported**",
+    stats.NOT_SUPPORTED: "**not supported**",
+    stats.INCONCLUSIVE: "**inconclusive**",
+}
+
+
+def num(x: Any, digits: int = 1) -> str:
+    """``x`` with ``digits`` decimals; a dash for None/NaN."""
+    if x is None or (isinstance(x, float) and not math.isfinite(x)):
+        return "–"
+    return f"{x:.{digits}f}"
+
+
+def pval(p: float) -> str:
+    return "–" if not math.isfinite(p) else f"{p:.3g}"
+
+
+def table(header: Sequence[str], rows: Iterable[Sequence[Any]]) -> str:
+    """A GitHub-flavoured Markdown table (``|`` in cells escaped)."""
+
+    def cell(v: Any) -> str:
+        return str(v).replace("|", "\\|").replace("\n", " ")
+
+    lines = ["| " + " | ".join(map(cell, header)) + " |", "|" + "---|" * len(header)]
+    lines += ["| " + " | ".join(map(cell, row)) + " |" for row in rows]
+    return "\n".join(lines)
+
+
+def seed_ranges(seeds: Iterable[Any]) -> str:
+    """``0-4, 7`` for seeds 0, 1, 2, 3, 4, 7."""
+    values = sorted({int(s) for s in seeds if s is not None and not pd.isna(s)})
+    parts, start = [], None
+    for i, s in enumerate(values):
+        if start is None:
+            start = s
+        if i + 1 == len(values) or values[i + 1] != s + 1:
+            parts.append(str(s) if s == start else f"{start}-{s}")
+            start = None
+    return ", ".join(parts) or "–"
+
+
+def definitions(cfg: ReportConfig) -> str:
+    pct = f"{100 * cfg.last_fraction:g}%"
+    conf = f"{100 * cfg.confidence:g}%"
+    return f"""## Definitions
+
+- **final**: mean batch return over the last {pct} of a run's iterations (at least one).
+- **AUC**: mean batch return over all iterations of the run (area under the return-vs-iteration
+  curve divided by its length), in return units.
+- **iterations to threshold**: iterations until the batch mean return first reaches the
+  env's threshold. A run that never reaches it is censored and counts as its length (a lower
+  bound); *reached* gives how many runs did.
+- Tables give mean ± sd over runs and a {conf} bootstrap CI of the mean
+  (`scipy.stats.bootstrap`, BCa, {cfg.bootstrap_resamples} resamples, seed {cfg.seed}).
+- **Paired comparison** over the seeds both methods ran: Wilcoxon signed-rank test of the
+  per-seed differences (two-sided) and P(improvement), the fraction of seeds on which the
+  variant is better (ties count 1/2). *better*/*worse*: p < {cfg.alpha} in that direction (the
+  side with the larger signed-rank sum); *too few*: fewer than {stats.min_pairs(cfg.alpha)} pairs,
+  where no outcome can reach p < {cfg.alpha}.
+- **Claims**: "converges faster" holds if AUC or iterations to threshold is *better* and neither
+  is *worse*; "ends better" if final is *better*; "performs better" if final or AUC is *better*
+  and neither is *worse*. A criterion is *inconclusive* when none of its metrics has enough
+  pairs, and *not supported* otherwise. A claim needs all its criteria in every environment.
+"""
+
+
+def _estimate(r: pd.Series) -> str:
+    """``mean ± sd [ci_low, ci_high]`` of one summary row."""
+    if r["n"] == 0:
+        return "–"
+    return f"{num(r['mean'])} ± {num(r['std'])} [{num(r['ci_low'])}, {num(r['ci_high'])}]"
+
+
+def _summary_table(panel: Panel) -> str:
+    s = panel.summary.set_index(["method", "metric"])
+    rows = []
+    for method in dict.fromkeys(panel.summary["method"]):
+        thr = s.loc[(method, "iters_to_threshold")]
+        reached = "–" if thr["n"] == 0 else f"{int(thr['reached'])}/{int(thr['n'])}"
+        cells = [_estimate(s.loc[(method, m)]) for m in stats.METRICS]
+        rows.append([method, int(s.loc[(method, "final"), "n"]), *cells, reached])
+    return table(["method", "runs", "final", "AUC", "iterations to threshold", "reached"], rows)
+
+
+def _comparison_table(panel: Panel) -> str:
+    rows = [
+        [
+            f"{c.variant} vs {c.reference}",
+            stats.METRICS[c.metric],
+            c.n,
+            num(c.mean_difference, 2),
+            pval(c.p_value),
+            num(c.prob_improvement, 2),
+            c.outcome,
+        ]
+        for c in panel.comparisons
+    ]
+    return table(
+        ["pair", "metric", "pairs", "mean difference", "Wilcoxon p", "P(improvement)", "outcome"],
+        rows,
+    )
+
+
+def _figure_section(result: FigureResult, out_dir: Path) -> str:
+    spec = result.spec
+    lines = [f"## {spec.title}", ""]
+    if spec.caption:
+        lines += [f"Thesis caption: *{spec.caption}*", ""]
+    seeds = ", ".join(f"{m}: {n}" for m, n in result.seeds.items())
+    thesis = f" (thesis: {spec.thesis_seeds} per method)" if spec.thesis_seeds else ""
+    lines += [f"Runs per method: {seeds}{thesis}.", ""]
+    if result.parameters:
+        lines += [
+            table(["parameter", "these runs", "thesis"], result.parameters),
+            "",
+        ]
+    lines += list(spec.notes) + ([""] if spec.notes else [])
+    for x, paths in result.files.items():
+        png, pdf = (p.relative_to(out_dir).as_posix() for p in paths)
+        lines += [f"![{spec.title}, return vs {x}]({png}) ([PDF]({pdf}))", ""]
+    for claim in result.claims:
+        lines += [
+            f"**Claim**: {claim.text} ({claim.variant} vs {claim.reference}): "
+            f"{VERDICT_MARK[claim.overall]}.",
+            "",
+        ]
+        rows = [[env, *(claim.criteria[env].values()), claim.per_env[env]] for env in claim.per_env]
+        first = next(iter(claim.criteria.values()))
+        lines += [table(["env", *first, "verdict"], rows), ""]
+    if result.best_100_episode is not None:
+        lines += _best_100(result)
+    for panel in result.panels:
+        thr = num(panel.threshold, 0) if math.isfinite(panel.threshold) else "none set"
+        lines += [
+            f"### {panel.env}",
+            "",
+            f"{panel.length} iterations per run; threshold {thr}.",
+            "",
+            _summary_table(panel),
+            "",
+        ]
+        if panel.comparisons:
+            lines += [_comparison_table(panel), ""]
+    return "\n".join(lines)
+
+
+def _best_100(result: FigureResult) -> list[str]:
+    best = result.best_100_episode
+    values = best["best_100_episode"].dropna()
+    thesis = result.spec.thesis_best_100_episode
+    rows = [
+        [
+            method,
+            len(g["best_100_episode"].dropna()),
+            num(g["best_100_episode"].mean(), 2),
+            num(g["best_100_episode"].std(), 2),
+            num(g["best_100_episode"].max(), 2),
+            num(thesis, 2),
+        ]
+        for method, g in best.groupby("method")
+    ]
+    note = "" if len(values) else " (no run has 100 episodes yet)"
+    return [
+        f"Best 100-episode average return per run{note}:",
+        "",
+        table(["method", "runs", "mean", "sd", "best run", "thesis (one run)"], rows),
+        "",
+    ]
+
+
+def _experiments(sweep: Sweep) -> str:
+    lines = ["## Experiments", ""]
+    runs = sweep.runs.set_index("run_dir")
+    for exp in sweep.experiments:
+        here = runs.loc[list(exp.run_dirs)]
+        lines += [
+            f"### `{exp.root}`",
+            "",
+            f"{len(here)} run{'s' if len(here) != 1 else ''}; command:",
+            "",
+            "```sh",
+            exp.command,
+            "```",
+            "",
+        ]
+        if exp.sweeper_params:
+            lines += [
+                "Sweeper parameters: "
+                + ", ".join(f"`{k}={v}`" for k, v in exp.sweeper_params.items()),
+                "",
+            ]
+        if exp.launcher:
+            lines += [f"Launcher: `{exp.launcher}`.", ""]
+        for (env, method), group in here.groupby(["env", "method"], dropna=False):
+            config = sweep.configs.get(group.index[0]) or {}
+            shown = {k: v for k, v in config.items() if k != "seed"}
+            lines += [
+                "<details>",
+                f"<summary>{method} on {env}: seeds {seed_ranges(group['seed'])} "
+                "(resolved config of the first run, seed aside)</summary>",
+                "",
+                "```yaml",
+                yaml.safe_dump(shown, sort_keys=False).rstrip(),
+                "```",
+                "",
+                "</details>",
+                "",
+            ]
+    return "\n".join(lines)
+
+
+def _versions(sweep: Sweep) -> str:
+    used = sweep.runs.loc[sweep.runs["included"], "run_dir"]
+    meta = pd.DataFrame([sweep.metadata.get(r, {}) for r in used])
+    rows = []
+    for key in sorted(c for c in meta if c.startswith("version.") or c == "git_commit"):
+        counts = meta[key].value_counts()
+        rows.append(
+            [
+                key.removeprefix("version."),
+                ", ".join(
+                    f"{v} ({n} runs)" if len(counts) > 1 else str(v) for v, n in counts.items()
+                ),
+            ]
+        )
+    return "\n".join(
+        ["## Versions (from the runs' MCAP metadata)", "", table(["package", "version"], rows), ""]
+    )
+
+
+def _use(included: bool, truncated_to: float) -> str:
+    if not included:
+        return "excluded"
+    return "used" if pd.isna(truncated_to) else f"truncated to {int(truncated_to)} iterations"
+
+
+def _problems(sweep: Sweep) -> str:
+    bad = sweep.problems
+    lines = ["## Excluded or truncated runs", ""]
+    if bad.empty:
+        return "\n".join([*lines, "None: every run found is complete and used.", ""])
+    rows = [
+        [
+            r.run_dir,
+            r.status,
+            _use(r.included, r.truncated_to),
+            r.reason,
+        ]
+        for r in bad.itertuples()
+    ]
+    return "\n".join([*lines, table(["run", "status", "use", "reason"], rows), ""])
+
+
+def _claims_summary(results: Sequence[FigureResult]) -> str:
+    rows = []
+    for result in results:
+        for claim in result.claims:
+            per_env = "; ".join(f"{env}: {v}" for env, v in claim.per_env.items())
+            rows.append(
+                [
+                    result.spec.title,
+                    claim.text,
+                    f"{claim.variant} vs {claim.reference}",
+                    per_env,
+                    VERDICT_MARK[claim.overall],
+                ]
+            )
+    if not rows:
+        return ""
+    return "\n".join(
+        ["## Thesis claims", "", table(["figure", "claim", "pair", "per env", "verdict"], rows), ""]
+    )
+
+
+def render(
+    cfg: ReportConfig,
+    sweep: Sweep,
+    results: Sequence[FigureResult],
+    out_dir: Path,
+    command: str = "",
+) -> str:
+    """The whole ``report.md``."""
+    runs = sweep.runs
+    used = int(runs["included"].sum())
+    header = [
+        f"# Report `{cfg.name}`",
+        "",
+        *([f"Made by `{command}`.", ""] if command else []),
+        f"{len(runs)} runs found under {', '.join(f'`{d}`' for d in cfg.sweep_dirs)}; "
+        f"{used} used in the curves and statistics, "
+        f"{int((runs['status'] != OK).sum())} left out "
+        "(see [Excluded or truncated runs](#excluded-or-truncated-runs)).",
+        "",
+    ]
+    parts = [
+        "\n".join(header),
+        _claims_summary(results),
+        definitions(cfg),
+        *(_figure_section(r, out_dir) for r in results),
+        _experiments(sweep),
+        _versions(sweep),
+        _problems(sweep),
+    ]
+    return "\n".join(p for p in parts if p)

@@ -1,0 +1,121 @@
+"""The hierarchical policy of thesis 4.2: a gating network ``pi_phi(o|s)`` over K sub-policies.
+
+``pi(a|s) = sum_o pi_phi(o|s) pi_theta_o(a|s)``. The gating network is a linear softmax over the
+options that are still alive (pruning masks the others out); each sub-policy is a
+:func:`hrl_trpo.policies.make_policy` policy with its own flat parameter vector. Options last one
+step (Alg. 4) or a whole outer step of episodes (Alg. 3); the actors here implement both.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+import torch
+from torch import Tensor
+
+from hrl_trpo.core.policies import Actor, LinearSoftmax, Policy
+
+DEAD_LOGIT = -1e30
+"""Logit of a pruned option: its probability underflows to exactly 0, its log-prob stays finite,
+so KL and entropy terms ``p (log p - log q)`` of dead options are ``0 * finite = 0``."""
+
+
+class GatingSoftmax(LinearSoftmax):
+    """``pi_phi(o|s) = softmax(phi^T s + b)`` over the ``alive`` options, zero init (uniform).
+
+    A dead option's logit is replaced by :data:`DEAD_LOGIT`, so its parameters get zero gradient
+    and zero Fisher curvature and it is never drawn.
+    """
+
+    def __init__(self, obs_dim: int, n_options: int, alive: Sequence[bool] | None = None) -> None:
+        super().__init__(obs_dim, n_options)
+        mask = np.ones(n_options, bool) if alive is None else np.array(alive, dtype=bool)
+        if mask.shape != (n_options,) or not mask.any():
+            raise ValueError(f"alive={alive!r}: expected {n_options} flags, at least one True")
+        self.alive = mask
+        self._dead = torch.as_tensor(~mask)
+
+    @property
+    def n_options(self) -> int:
+        return self.n_actions
+
+    @property
+    def n_alive(self) -> int:
+        return int(self.alive.sum())
+
+    def without(self, options: Sequence[int]) -> GatingSoftmax:
+        """The same network with ``options`` pruned (thesis ch. 5, future work)."""
+        alive = self.alive.copy()
+        alive[list(options)] = False
+        return GatingSoftmax(self.obs_dim, self.n_options, alive)
+
+    def dist(self, theta: Tensor, obs: Tensor) -> Tensor:
+        if self.alive.all():
+            return super().dist(theta, obs)
+        w, b = self._unflatten(theta)
+        return torch.log_softmax((obs @ w + b).masked_fill(self._dead, DEAD_LOGIT), dim=-1)
+
+    def param_mask(self) -> Tensor:
+        """1 for the parameters of alive options, 0 for those of pruned ones (the weights are
+        stored ``(obs_dim, n_options)`` row-major, then the biases)."""
+        alive = torch.as_tensor(self.alive, dtype=torch.float64)
+        return torch.cat([alive.repeat(self.obs_dim), alive])
+
+    def actor(self, theta: Tensor, rng: np.random.Generator, block: int = 1024) -> Actor:
+        """Gumbel-max option sampler; dead options get bias ``-inf`` and are never drawn."""
+        if self.alive.all():
+            return super().actor(theta, rng, block)
+        masked = theta.detach().clone()
+        masked[self.obs_dim * self.n_options :][self._dead] = -torch.inf
+        return super().actor(masked, rng, block)
+
+
+def mixture_log_prob(
+    gating: GatingSoftmax,
+    sub: Policy,
+    phi: Tensor,
+    thetas: Sequence[Tensor],
+    obs: Tensor,
+    actions: Tensor,
+) -> Tensor:
+    """``log pi(a|s) = logsumexp_o [log pi_phi(o|s) + log pi_theta_o(a|s)]`` (thesis 4.2), per
+    sample; the hierarchical policy as one flat policy, for evaluation."""
+    log_gate = gating.dist(phi, obs)
+    log_sub = torch.stack([sub.log_prob(sub.dist(theta, obs), actions) for theta in thetas], -1)
+    return torch.logsumexp(log_gate + log_sub, dim=-1)
+
+
+class EpisodeStartOption:
+    """Alg. 3's actor: draws ``o ~ pi_phi(o|s_0)`` at the first state it sees, then plays
+    ``pi_theta_o`` on every later step, across episode resets. ``option`` and ``state`` record
+    the choice."""
+
+    def __init__(self, choose: Actor, subs: Sequence[Actor]) -> None:
+        self.choose, self.subs = choose, subs
+        self.option: int | None = None
+        self.state: np.ndarray | None = None
+
+    def __call__(self, obs: np.ndarray) -> np.ndarray:
+        if self.option is None:
+            self.option, self.state = int(self.choose(obs)), obs.copy()
+        return self.subs[self.option](obs)
+
+
+class StepOption:
+    """Alg. 4's actor: ``o ~ pi_phi(o|s)`` then ``a ~ pi_theta_o(a|s)`` on every step; the drawn
+    options accumulate in ``options`` until :meth:`take`."""
+
+    def __init__(self, choose: Actor, subs: Sequence[Actor]) -> None:
+        self.choose, self.subs = choose, list(subs)
+        self.options: list[int] = []
+
+    def __call__(self, obs: np.ndarray) -> np.ndarray:
+        option = int(self.choose(obs))
+        self.options.append(option)
+        return self.subs[option](obs)
+
+    def take(self) -> np.ndarray:
+        """The options drawn since the last call, in step order."""
+        options, self.options = np.asarray(self.options, dtype=np.int64), []
+        return options

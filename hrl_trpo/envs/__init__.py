@@ -1,0 +1,1 @@
+"""Environments: construction from the config, puddle world, and whole-episode sampling."""

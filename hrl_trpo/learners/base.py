@@ -1,0 +1,66 @@
+"""What a learner is: the part of an algorithm the one iteration loop (:mod:`hrl_trpo.loop`)
+does not own. The loop samples whole episodes with the learner's actor, hands each finished
+episode to :meth:`Learner.observe` and the iteration's batch to :meth:`Learner.update`, and
+records what they return."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any, Protocol
+
+from omegaconf import DictConfig
+
+from hrl_trpo.core.policies import Actor
+from hrl_trpo.core.trust_region import TrustRegion
+from hrl_trpo.envs.sampler import Episodes
+
+Record = tuple[str, dict[str, Any]]
+"""An extra log record: its topic (e.g. ``/update``) and its fields."""
+
+
+@dataclass(frozen=True)
+class Progress:
+    """Where the loop is: the iteration, and the env steps played so far in the whole run
+    (the episode just observed included)."""
+
+    iteration: int
+    env_steps: int
+
+
+@dataclass
+class Update:
+    """What a learner did with a batch: the fields of the iteration's ``/iteration`` record and
+    any extra records (``/update``, ``/event``) to log with it."""
+
+    metrics: dict[str, Any]
+    records: list[Record] = field(default_factory=list)
+
+
+class Learner(Protocol):
+    """An algorithm as the loop sees it. ``batch_steps``: the loop plays whole episodes until
+    the iteration holds at least this many steps."""
+
+    batch_steps: int
+
+    def actor(self) -> Actor:
+        """The behaviour policy for this iteration's episodes."""
+        ...
+
+    def observe(self, episode: Episodes, progress: Progress) -> list[Record]:
+        """A finished episode, before the next one is played (Alg. 4 updates here)."""
+        ...
+
+    def update(self, batch: Episodes, progress: Progress) -> Update:
+        """The iteration's whole batch: take the step(s), return what to record."""
+        ...
+
+
+def trust_region(algo: DictConfig, delta: float | None = None) -> TrustRegion:
+    """The step constants of ``algo`` (SPEC 1), with ``delta`` (default ``algo.delta``)."""
+    return TrustRegion(
+        algo.delta if delta is None else delta,
+        algo.cg_iters,
+        algo.cg_damping,
+        algo.backtrack_ratio,
+        algo.max_backtracks,
+    )

@@ -1,0 +1,54 @@
+"""What the report computes for each figure, as plain data: what :mod:`build` produces and
+:mod:`markdown` renders (so neither imports the other)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+import pandas as pd
+
+from hrl_trpo.report import stats
+from hrl_trpo.report.catalog import FigureSpec
+
+if TYPE_CHECKING:
+    from matplotlib.figure import Figure
+
+
+@dataclass
+class Panel:
+    """One environment of one figure: per-run metrics, their summary, paired comparisons."""
+
+    env: str
+    threshold: float
+    length: int
+    per_run: pd.DataFrame
+    summary: pd.DataFrame
+    comparisons: list[stats.Comparison]
+
+
+@dataclass
+class ClaimResult:
+    """A thesis claim for one variant/reference pair: per env and criterion, then overall."""
+
+    text: str
+    variant: str
+    reference: str
+    criteria: dict[str, dict[str, str]]  # env -> criterion -> verdict
+    per_env: dict[str, str]
+    overall: str
+
+
+@dataclass
+class FigureResult:
+    spec: FigureSpec
+    envs: list[str]
+    methods: list[str]
+    parameters: list[tuple[str, str, str]]  # label, the runs' value(s), the thesis value
+    seeds: dict[str, int]  # method -> runs
+    panels: list[Panel]
+    claims: list[ClaimResult]
+    best_100_episode: pd.DataFrame | None
+    files: dict[str, list[Path]] = field(default_factory=dict)
+    figures: dict[str, Figure] = field(default_factory=dict)

@@ -1,0 +1,49 @@
+"""A wheel built from the repository carries its configs: installed (not editable) and run from
+another directory, ``python -m hrl_trpo iterations=1`` works."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+pytestmark = pytest.mark.slow  # builds a wheel: `pytest -m "not slow"` skips it
+
+
+def pip(*args: str, cwd: Path) -> None:
+    proc = subprocess.run(
+        [sys.executable, "-m", "pip", *args, "--quiet", "--disable-pip-version-check"],
+        cwd=cwd, capture_output=True, text=True, timeout=300,
+    )  # fmt: skip
+    assert proc.returncode == 0, proc.stderr
+
+
+def test_a_built_wheel_runs_from_another_directory(tmp_path: Path) -> None:
+    pip("wheel", "--no-deps", "-w", str(tmp_path / "dist"), str(ROOT),
+        cwd=tmp_path)  # fmt: skip
+    (wheel,) = (tmp_path / "dist").glob("hrl_trpo-*.whl")
+    target = tmp_path / "site"
+    pip("install", "--no-deps", "--target", str(target), str(wheel), cwd=tmp_path)
+    assert (target / "hrl_trpo" / "conf" / "experiment" / "fig3_1.yaml").is_file()
+    elsewhere = tmp_path / "elsewhere"
+    elsewhere.mkdir()
+    env = {**os.environ, "PYTHONPATH": str(target)}  # the installed copy before the checkout
+    env.pop("HYDRA_FULL_ERROR", None)
+    where = subprocess.run(
+        [sys.executable, "-c", "import hrl_trpo.config as c; print(c.__file__, c.CONF_DIR)"],
+        cwd=elsewhere, env=env, capture_output=True, text=True, check=True,
+    )  # fmt: skip
+    assert where.stdout.split() == [
+        str(target / "hrl_trpo" / "config.py"),
+        str(target / "hrl_trpo" / "conf"),
+    ]
+    proc = subprocess.run(
+        [sys.executable, "-m", "hrl_trpo", "iterations=1", "algo.batch_steps=200"],
+        cwd=elsewhere, env=env, capture_output=True, text=True, timeout=120,
+    )  # fmt: skip
+    assert proc.returncode == 0, proc.stderr
+    assert len(list(elsewhere.glob("runs/*/*/metrics.mcap"))) == 1
