@@ -134,11 +134,11 @@ def jensen_shannon(policy: Policy, p: Tensor, q: Tensor, n_points: int = QMC_POI
     """
     if isinstance(policy, GaussianMLP):
         return _gaussian_two_sided(policy, p, q, _js_integrand, n_points).clamp(0.0, LOG2)
-    pp, qp = torch.broadcast_tensors(p.exp(), q.exp())
-    total = pp + qp
-    t = torch.where(total > 0, (pp - qp) / total, 0.0)
-    from_p = torch.where(pp > 0, pp * torch.log1p(t), 0.0).sum(-1)
-    from_q = torch.where(qp > 0, qp * torch.log1p(-t), 0.0).sum(-1)
+    p, q = torch.broadcast_tensors(p, q)
+    log_m2 = torch.logaddexp(p, q)  # log(p + q) = log 2m, in log space: no underflow to -inf
+    pp, qp = p.exp(), q.exp()
+    from_p = torch.where(pp > 0, pp * (LOG2 + p - log_m2), 0.0).sum(-1)
+    from_q = torch.where(qp > 0, qp * (LOG2 + q - log_m2), 0.0).sum(-1)
     return (0.5 * (from_p + from_q)).clamp(0.0, LOG2)
 
 

@@ -187,6 +187,39 @@ def smooth_batch(seed: int, n: int = 5000) -> tuple[np.ndarray, np.ndarray]:
     return s, 50.0 + 20.0 * f + 2.0 * rng.normal(size=n)
 
 
+def test_ridge_gives_up_after_the_given_attempts(monkeypatch):
+    x = np.random.default_rng(3).normal(size=(30, 3))
+    calls: list[int] = []
+
+    def never(a, b, rcond=None):
+        calls.append(1)
+        return np.full(3, np.nan), None, 3, None
+
+    monkeypatch.setattr(baselines.np.linalg, "lstsq", never)
+    assert np.isnan(fit_ridge(x, x[:, 0], attempts=2)).all() and len(calls) == 2
+    calls.clear()
+    fit_ridge(x, x[:, 0])
+    assert len(calls) == 5
+
+
+def test_default_baseline_settings():
+    """rllab's ridge coefficient 1e-5; the value network's 32-32 tanh layers, Glorot-uniform
+    weights, zero biases and 25 L-BFGS steps per call."""
+    assert LinearFeatureBaseline().reg_coeff == 1e-5
+    assert make_baseline("linear", 4) == LinearFeatureBaseline(1e-5)
+    mlp = make_baseline("mlp", 6, generator=torch.Generator().manual_seed(0))
+    assert isinstance(mlp, MLPBaseline) and mlp.iterations == 25
+    layers = [m for m in mlp.net if isinstance(m, torch.nn.Linear)]
+    assert [tuple(m.weight.shape) for m in layers] == [(32, 6), (32, 32), (1, 32)]
+    assert [type(m) for m in mlp.net].count(torch.nn.Tanh) == 2
+    for i, m in enumerate(layers):
+        bound = np.sqrt(6.0 / sum(m.weight.shape))
+        w = m.weight.detach().abs()
+        assert float(w.max()) <= bound and not m.bias.detach().any()
+        if i < 2:  # 192 and 1024 weights: some lie near the bound
+            assert float(w.max()) > 0.9 * bound
+
+
 def test_mlp_fits_a_smooth_target_and_warm_starts():
     obs, q = smooth_batch(0)
     t = np.zeros(len(q), dtype=np.int64)
@@ -198,6 +231,20 @@ def test_mlp_fits_a_smooth_target_and_warm_starts():
     assert explained_variance(mlp(fresh_obs, t, fresh_q), fresh_q) > 0.9
 
 
+def test_mlp_standardises_each_input_feature():
+    """A target that depends on a feature a million times smaller than the other: fitted
+    only if every feature is scaled by its own spread. The fit is on Q's scale and level, not
+    just correlated with it (explained variance ignores an offset)."""
+    rng = np.random.default_rng(6)
+    z = rng.uniform(-1, 1, size=(300, 2))
+    obs = z * [1e-3, 1e3]
+    q = 50.0 + 20.0 * np.sin(2 * z[:, 0]) + 0.1 * rng.normal(size=300)
+    mlp = MLPBaseline(2, torch.Generator().manual_seed(0), hidden=(8,))
+    b = mlp(obs, np.zeros(300, dtype=np.int64), q)
+    assert explained_variance(b, q) > 0.95
+    assert np.mean((q - b) ** 2) < 0.05 * np.var(q)
+
+
 def test_mlp_is_deterministic_given_the_generator():
     obs, q = smooth_batch(2, n=500)
     t = np.zeros(len(q), dtype=np.int64)
@@ -207,13 +254,65 @@ def test_mlp_is_deterministic_given_the_generator():
     assert not np.array_equal(out[0][1], out[2][1])
 
 
-def test_explained_variance():
+def test_explained_variance_by_hand():
+    """``1 - Var(q - b) / Var(q)``: Var(q) = 1.25 for q = 1, 2, 3, 4."""
+    q = np.array([1.0, 2.0, 3.0, 4.0])
+    cases = [
+        (q, 1.0),  # b = q
+        (q + 5.0, 1.0),  # an offset: Var, not the mean square, of q - b
+        (np.full(4, q.mean()), 0.0),  # b = mean
+        (np.zeros(4), 0.0),  # no baseline
+        (np.array([1.0, 1.0, 3.0, 3.0]), 0.8),  # Var(q - b) = Var(0, 1, 0, 1) = 0.25
+        (np.array([2.0, 1.0, 4.0, 3.0]), 0.2),  # Var(-1, 1, -1, 1) = 1
+        (2 * q, 0.0),  # Var(-q) = Var(q)
+        (-q, -3.0),  # worse than no baseline: Var(2q) = 4 Var(q)
+        (np.array([4.0, 3.0, 2.0, 1.0]), -3.0),  # Var(-3, -1, 1, 3) = 5
+    ]
+    for b, expected in cases:
+        assert explained_variance(b, q) == pytest.approx(expected, abs=1e-12), b
     rng = np.random.default_rng(4)
-    y = rng.normal(size=100)
-    assert explained_variance(y, y) == 1.0
-    assert explained_variance(np.full(100, y.mean()), y) == pytest.approx(0.0, abs=1e-12)
-    assert explained_variance(-y, y) == pytest.approx(-3.0)
+    y, b = rng.normal(size=100), rng.normal(size=100)
+    assert explained_variance(b, y) == pytest.approx(1 - np.var(y - b) / np.var(y), rel=1e-12)
     assert np.isnan(explained_variance(y, np.ones(100)))
+
+
+def test_knn_defaults_are_the_thesis_values():
+    """k = 50 and alpha = 10 (Fig. 3.1), the sample itself included."""
+    rng = np.random.default_rng(5)
+    obs, q = rng.normal(size=(300, 2)), rng.normal(size=300)
+    expected = brute_knn(obs, q, 50, 10.0, False)
+    np.testing.assert_allclose(knn_baseline(obs, q), expected, rtol=1e-10)
+    assert KNNBaseline() == KNNBaseline(50, 10.0, False)
+    assert make_baseline("knn", 2) == KNNBaseline(50, 10.0, False)
+    other = knn_baseline(obs, q, 50, 1.0, False)
+    assert np.abs(other - expected).max() > 1e-3  # alpha matters on these data
+
+
+def test_mlp_settings_are_passed_through():
+    obs, q = smooth_batch(3, n=400)
+    t = np.zeros(len(q), dtype=np.int64)
+    net = MLPBaseline(4, torch.Generator().manual_seed(0), hidden=(8, 3)).net
+    shapes = [tuple(m.weight.shape) for m in net if isinstance(m, torch.nn.Linear)]
+    assert shapes == [(8, 4), (3, 8), (1, 3)]
+    one, many = (
+        MLPBaseline(4, torch.Generator().manual_seed(0), hidden=(8,), iterations=n) for n in (1, 25)
+    )
+    ev_one, ev_many = explained_variance(one(obs, t, q), q), explained_variance(many(obs, t, q), q)
+    assert ev_one < ev_many - 0.05, (ev_one, ev_many)
+
+
+def test_mlp_fit_with_non_finite_targets_is_undone():
+    obs, q = smooth_batch(4, n=200)
+    t = np.zeros(len(q), dtype=np.int64)
+    mlp = MLPBaseline(4, torch.Generator().manual_seed(0), hidden=(8,))
+    mlp(obs, t, q)
+    before = {k: v.clone() for k, v in mlp.net.state_dict().items()}
+    bad = q.copy()
+    bad[7] = np.inf
+    with np.errstate(invalid="ignore"):  # inf - inf in the standardisation: NaN targets
+        mlp(obs, t, bad)
+    after = mlp.net.state_dict()
+    assert all(torch.equal(before[k], after[k]) for k in before)
 
 
 def test_make_baseline():
@@ -234,8 +333,9 @@ def test_knn_baseline_reduces_gradient_variance_on_cartpole():
     """Trace of the covariance of ``g = mean[grad log pi * A]`` over 30 independent batches of
     ~1000 steps at a fixed theta, with ``A = Q`` and with ``A = Q - b_knn`` on the same batches.
     Measured ratios (knn / none) at seed 0: 0.526 (zero init) and 0.493 (random theta); over
-    seeds 0-3: 0.07-0.53. The bound 0.75 leaves that margin and still fails for a baseline that
-    does not reduce variance."""
+    seeds 0-3: 0.07-0.53. The upper bound 0.75 fails for a baseline that does not reduce the
+    variance (b = 0 gives 1, b = mean(Q) 1.09 and 0.88); the lower bound 0.25 fails for one that
+    reproduces Q itself (b = Q zeroes every advantage and the gradient: ratio 0)."""
     env = gym.make("CartPole-v0", disable_env_checker=True)
     env.reset(seed=0)
     policy = make_policy(env.observation_space, env.action_space)
@@ -254,4 +354,4 @@ def test_knn_baseline_reduces_gradient_variance_on_cartpole():
                 pb = make_policy_batch(policy, theta, obs, actions, torch.as_tensor(adv))
                 grads[name].append(surrogate_grad(policy, theta, pb).numpy())
         var = {name: np.trace(np.cov(np.stack(g), rowvar=False)) for name, g in grads.items()}
-        assert var["knn"] < 0.75 * var["none"], var
+        assert 0.25 * var["none"] < var["knn"] < 0.75 * var["none"], var

@@ -5,7 +5,7 @@ import pytest
 import torch
 from scipy import integrate, stats
 from scipy.spatial.distance import jensenshannon
-from scipy.special import xlogy
+from scipy.special import rel_entr, xlogy
 
 from hrl_trpo import distances as D
 from hrl_trpo.config import DISTANCES
@@ -76,27 +76,112 @@ def test_per_state_divergence_is_symmetric(case):
         assert torch.equal(div(policy, p, q), div(policy, q, p))
 
 
-@pytest.mark.parametrize("case", VALID, ids=ids)
-def test_divergences_are_non_negative_and_bounded(case):
-    policy, name = case
-    div = D.get_divergence(name, policy)
-    pairs = [dist_pair(policy, s, seed=3) for s in (1e-3, 0.3, 3.0, 10.0)]
-    if policy.discrete and name != "symmetric_kl":  # KL is unbounded: inf on disjoint supports
-        pairs.append(extreme_categorical())
-    for p, q in pairs:
-        d = div(policy, p, q)
-        assert torch.isfinite(d).all() and (d >= 0).all()
-        if name == "total_variation":
-            assert (d <= 1.0).all()
-        if name == "jensen_shannon":
-            assert (d <= math.log(2)).all()
+SCALES = (1e-3, 0.3, 3.0, 10.0)  # parameter scales: near-identical to far-apart policies
 
 
-def test_categorical_extremes_hit_the_bounds():
-    p, q = extreme_categorical()
-    assert D.total_variation(SOFTMAX, p, q)[0] == 1.0
-    assert D.jensen_shannon(SOFTMAX, p, q)[0] == pytest.approx(math.log(2), rel=1e-15)
-    assert D.jensen_shannon(SOFTMAX, p, q)[1] == 0.0
+def gaussian_references(policy, p, q):
+    """Closed forms for diagonal Gaussians, in numpy: KL(p||q), W2^2, and the Bhattacharyya
+    coefficient BC, which bounds TV (1 - BC <= TV <= sqrt(1 - BC^2))."""
+    (mp, lp), (mq, lq) = (tuple(t.numpy() for t in policy.split(d)) for d in (p, q))
+    vp, vq = np.exp(2 * lp), np.exp(2 * lq)
+    kl = (np.log(np.sqrt(vq / vp)) + (vp + (mp - mq) ** 2) / (2 * vq) - 0.5).sum(-1)
+    w2 = ((mp - mq) ** 2 + (np.sqrt(vp) - np.sqrt(vq)) ** 2).sum(-1)
+    v = (vp + vq) / 2
+    db = ((mp - mq) ** 2 / (8 * v) + 0.5 * np.log(v / np.sqrt(vp * vq))).sum(-1)
+    return kl, w2, np.exp(-db)
+
+
+@pytest.mark.parametrize("scale", SCALES)
+def test_categorical_tv_and_kl_equal_references_at_every_scale(scale):
+    """TV against ``sum |p - q| / 2``, KL(p || q) against ``scipy.special.rel_entr``."""
+    p, q = dist_pair(SOFTMAX, scale, seed=3)
+    pn, qn = p.exp().numpy(), q.exp().numpy()
+    tv = D.total_variation(SOFTMAX, p, q).numpy()
+    np.testing.assert_allclose(tv, 0.5 * np.abs(pn - qn).sum(1), rtol=1e-12, atol=1e-15)
+    kl = D.kl(SOFTMAX, p, q).numpy()
+    np.testing.assert_allclose(kl, rel_entr(pn, qn).sum(1), rtol=1e-9, atol=1e-15)
+
+
+@pytest.mark.parametrize(
+    "scale",
+    [1e-3, 0.3, 3.0, 10.0],
+)
+def test_categorical_js_equals_scipy_at_every_scale(scale):
+    """Against ``scipy.spatial.distance.jensenshannon`` squared (natural log, as ours)."""
+    p, q = dist_pair(SOFTMAX, scale, seed=3)
+    js_ref = jensenshannon(p.exp().numpy(), q.exp().numpy(), axis=1) ** 2
+    js = D.jensen_shannon(SOFTMAX, p, q).numpy()
+    np.testing.assert_allclose(js, js_ref, rtol=1e-6, atol=1e-15)
+
+
+def test_categorical_js_of_nearly_disjoint_distributions_is_near_log_2():
+    p = torch.log(torch.tensor([[1.0, 1e-30]], dtype=DTYPE))
+    q = torch.log(torch.tensor([[1e-30, 1.0]], dtype=DTYPE))
+    assert float(D.jensen_shannon(SOFTMAX, p, q)) == pytest.approx(math.log(2), rel=1e-12)
+
+
+@pytest.mark.parametrize("scale", SCALES)
+def test_gaussian_divergences_against_closed_forms_at_every_scale(scale):
+    """KL and W2 exactly; JS and TV between bounds computed independently from the
+    Bhattacharyya coefficient: 1 - BC <= TV <= sqrt(1 - BC^2), TV^2 / 2 <= JS <= TV log 2."""
+    p, q = dist_pair(GAUSS, scale, seed=3)
+    kl, w2, bc = gaussian_references(GAUSS, p, q)
+    np.testing.assert_allclose(D.kl(GAUSS, p, q).numpy(), kl, rtol=1e-9)
+    np.testing.assert_allclose(D.wasserstein2(GAUSS, p, q).numpy(), w2, rtol=1e-9)
+    tv = D.total_variation(GAUSS, p, q).numpy()
+    js = D.jensen_shannon(GAUSS, p, q).numpy()
+    assert np.isfinite(tv).all() and np.isfinite(js).all()
+    tv_low, tv_high = 1 - bc, np.sqrt(1 - bc**2)
+    assert (tv >= tv_low * (1 - 1e-2) - 1e-12).all() and (tv <= tv_high * (1 + 1e-2) + 1e-12).all()
+    assert (js >= tv_low**2 / 2 * (1 - 2e-2) - 1e-12).all()
+    assert (js <= tv_high * math.log(2) * (1 + 2e-2) + 1e-12).all()
+    if scale == 0.3:  # mid-range: the bounds are away from the clamps at 1 and log 2
+        assert tv_high.max() < 0.9 and tv_low.min() > 0
+
+
+@pytest.mark.parametrize("delta", [0.01, 0.3, 1.0, 3.0, 8.0, 20.0])
+def test_equal_spread_gaussians_have_the_one_dimensional_js_and_tv(delta):
+    """Two 2-D Gaussians with one covariance, Mahalanobis distance ``delta`` apart: TV is
+    ``2 Phi(delta / 2) - 1`` and JS is that of N(0, 1) and N(delta, 1) (scipy quadrature)."""
+    policy = GaussianMLP(1, 2)
+    log_std = np.array([0.4, -0.7])
+    direction = np.array([0.6, 0.8]) * delta * np.exp(log_std)  # |direction / std| = delta
+    p = torch.tensor([[0.2, -0.1, *log_std]], dtype=DTYPE)
+    q = torch.tensor([[0.2 + direction[0], -0.1 + direction[1], *log_std]], dtype=DTYPE)
+    tv_ref = 2 * stats.norm.cdf(delta / 2) - 1
+    _, js_ref, _ = gaussian_1d_reference(0.0, 1.0, delta, 1.0)
+    assert float(D.total_variation(policy, p, q)[0]) == pytest.approx(tv_ref, rel=1e-2)
+    assert float(D.jensen_shannon(policy, p, q)[0]) == pytest.approx(js_ref, rel=2e-2, abs=1e-12)
+
+
+def test_categorical_exact_values_inside_and_at_the_bounds():
+    """Hand distributions whose TV and JS are known exactly; only the last two reach a bound."""
+    rows = [  # p, q, TV, JS (nats)
+        ([1, 0, 0, 0], [0.5, 0.5, 0, 0], 0.5, 0.75 * math.log(4 / 3)),
+        ([0.5, 0.5, 0, 0], [0, 0.5, 0.5, 0], 0.5, 0.5 * math.log(2)),
+        (
+            [0.25] * 4,
+            [1, 0, 0, 0],
+            0.75,
+            0.5 * (0.25 * math.log(0.4) + 0.75 * math.log(2) + math.log(1.6)),
+        ),
+        ([0.5, 0.25, 0.25, 0], [0.25, 0.25, 0.25, 0.25], 0.25, None),
+        ([1, 0, 0, 0], [0, 1, 0, 0], 1.0, math.log(2)),
+        ([0, 1, 0, 0], [0, 1, 0, 0], 0.0, 0.0),
+    ]
+    p = torch.log(torch.tensor([r[0] for r in rows], dtype=DTYPE))
+    q = torch.log(torch.tensor([r[1] for r in rows], dtype=DTYPE))
+    tv = D.total_variation(SOFTMAX, p, q).tolist()
+    js = D.jensen_shannon(SOFTMAX, p, q).tolist()
+    assert tv == pytest.approx([r[2] for r in rows], abs=1e-15)
+    m = 0.5 * (np.array(rows[3][0]) + np.array(rows[3][1]))
+    js_row3 = 0.5 * (rel_entr(rows[3][0], m).sum() + rel_entr(rows[3][1], m).sum())
+    expected = [r[3] if r[3] is not None else js_row3 for r in rows]
+    assert js == pytest.approx(expected, rel=1e-12, abs=1e-15)
+    # the one-hot q of softmax([800, -800, 0, 1]) (exp(-800) underflows to 0): row 3 again
+    near = torch.log_softmax(torch.tensor([[800.0, -800.0, 0.0, 1.0]], dtype=DTYPE), -1)
+    assert float(D.total_variation(SOFTMAX, p[2:3], near)) == pytest.approx(0.75, abs=1e-15)
+    assert float(D.jensen_shannon(SOFTMAX, p[2:3], near)) == pytest.approx(expected[2], rel=1e-12)
 
 
 def test_categorical_js_and_tv_match_references():
@@ -190,6 +275,51 @@ def test_diagonal_gaussian_js_and_tv_match_a_2d_grid():
         js = 0.5 * (xlogy(dp, dp) - xlogy(dp, m) + xlogy(dq, dq) - xlogy(dq, m)).sum() * cell
         assert float(D.total_variation(policy, p[row], q[row])) == pytest.approx(tv, rel=1e-2)
         assert float(D.jensen_shannon(policy, p[row], q[row])) == pytest.approx(js, rel=1e-2)
+
+
+def rule_reference(z, w, m1, s1, m2, s2):
+    """JS and TV of two 1-D Gaussians by the rule's nodes and weights, from scipy densities."""
+
+    def side(ma, sa, mb, sb):
+        x = ma + sa * z
+        la, lb = stats.norm.logpdf(x, ma, sa), stats.norm.logpdf(x, mb, sb)
+        js = math.log(2) + la - np.logaddexp(la, lb)
+        return w @ js, w @ np.clip(1 - np.exp(lb - la), 0, None)
+
+    (js_p, tv_p), (js_q, tv_q) = side(m1, s1, m2, s2), side(m2, s2, m1, s1)
+    return 0.5 * (js_p + js_q), 0.5 * (tv_p + tv_q)
+
+
+@pytest.mark.parametrize("n_points", [64, 256])
+def test_the_number_of_nodes_is_passed_through(n_points):
+    pairs = GAUSS_1D_PAIRS[2:]
+    p = torch.tensor([a for a, _ in pairs], dtype=DTYPE)
+    q = torch.tensor([b for _, b in pairs], dtype=DTYPE)
+    z, w = D.gaussian_rule(1, n_points)
+    z, w = z.numpy()[:, 0], w.numpy()
+    ref = np.array(
+        [rule_reference(z, w, m1, math.exp(l1), m2, math.exp(l2)) for (m1, l1), (m2, l2) in pairs]
+    )
+    js = D.jensen_shannon(GAUSS_1D, p, q, n_points=n_points).numpy()
+    tv = D.total_variation(GAUSS_1D, p, q, n_points=n_points).numpy()
+    np.testing.assert_allclose(js, ref[:, 0], rtol=1e-9)
+    np.testing.assert_allclose(tv, ref[:, 1], rtol=1e-9)
+    assert (np.abs(js - D.jensen_shannon(GAUSS_1D, p, q).numpy()) > 1e-9).all()
+    assert (np.abs(tv - D.total_variation(GAUSS_1D, p, q).numpy()) > 1e-9).all()
+
+
+def test_many_states_are_evaluated_in_chunks_that_agree():
+    """One state more than a chunk of the rule holds (2^22 / 1024 = 4096): the same values
+    as computing each state alone."""
+    n = (1 << 22) // D.QMC_POINTS + 1  # the last chunk holds one state
+    g = torch.Generator().manual_seed(21)
+    p = 0.5 * torch.randn(n, 2, generator=g, dtype=DTYPE)
+    q = p + 0.3 * torch.randn(n, 2, generator=g, dtype=DTYPE)
+    picks = [0, 1, 4095, 4096]
+    whole = D.jensen_shannon(GAUSS_1D, p, q)  # TV shares the chunked path
+    alone = torch.stack([D.jensen_shannon(GAUSS_1D, p[i], q[i]) for i in picks])
+    torch.testing.assert_close(whole[picks], alone, rtol=1e-12, atol=0)
+    torch.testing.assert_close(whole[100:110], D.jensen_shannon(GAUSS_1D, p[100:110], q[100:110]))
 
 
 def test_gaussian_rule_matches_moments_up_to_degree_four():

@@ -13,12 +13,24 @@ import pandas as pd
 import pytest
 import scipy.stats
 import yaml
+from hydra import compose, initialize_config_dir
+from omegaconf import OmegaConf
 
+from hrl_trpo.cli import CONF_DIR
 from hrl_trpo.mcaplog import EPISODE, ITERATION, RunLog
 from hrl_trpo.report.build import make_report
 from hrl_trpo.report.config import Export, Incomplete, ReportConfig, ReportError, checked
 from hrl_trpo.report.figures import band_by_env_steps, plot_curves
-from hrl_trpo.report.load import DUPLICATE, SALVAGED, UNREADABLE, load, method_label
+from hrl_trpo.report.load import (
+    DUPLICATE,
+    SALVAGED,
+    UNREADABLE,
+    discover,
+    experiment,
+    load,
+    method_label,
+)
+from hrl_trpo.run import run
 
 ITERATIONS = 10
 SEEDS = range(7)
@@ -42,6 +54,7 @@ def write_run(
     experiment: str = "fig3_1",
     steps_per_iteration: int = 100,
     extra: dict[str, Any] | None = None,
+    top: dict[str, Any] | None = None,
 ) -> Path:
     """A run dir as Hydra and hrl_trpo.run leave it: .hydra/{config,overrides}.yaml and the log."""
     config = {
@@ -49,6 +62,7 @@ def write_run(
         "env": {"id": env},
         "seed": seed,
         "iterations": iterations,
+        **(top or {}),
     }
     overrides = [f"experiment={experiment}", f"algo={algo}", f"seed={seed}", "algo.delta=0.01"]
     (run_dir / ".hydra").mkdir(parents=True)
@@ -259,6 +273,19 @@ def test_incomplete_and_duplicate_runs_are_excluded(tmp_path: Path) -> None:
     assert zero["included"].sum() == 1
 
 
+def test_a_log_with_missing_iteration_numbers_is_incomplete(tmp_path: Path) -> None:
+    run_dir = write_run(tmp_path / "0_s", "vanilla", 0, returns_of("vanilla", 0)[:4], iterations=4)
+    (run_dir / "metrics.mcap").unlink()
+    config = yaml.safe_dump(yaml.safe_load((run_dir / ".hydra" / "config.yaml").read_text()))
+    with RunLog(run_dir / "metrics.mcap", {"seed": "0"}, config) as log:
+        for i in (0, 1, 3, 4):
+            log.write(ITERATION, {"iteration": i, "env_steps": 100 * (i + 1), "return_mean": 1.0})
+            log.flush()
+    (row,) = load([tmp_path]).runs.itertuples()
+    assert row.status == "incomplete" and "not 0, 1, ..., n-1" in row.reason
+    assert not row.included
+
+
 def test_runs_of_one_method_with_different_settings_are_not_averaged(tmp_path: Path) -> None:
     for seed in range(2):
         for delta in (0.01, 0.001):
@@ -271,6 +298,13 @@ def test_runs_of_one_method_with_different_settings_are_not_averaged(tmp_path: P
             )
     methods = load([tmp_path]).runs["method"]
     assert sorted(set(methods)) == ["vanilla [algo.delta=0.001]", "vanilla [algo.delta=0.01]"]
+
+
+def test_threads_and_progress_interval_do_not_make_another_method(tmp_path: Path) -> None:
+    for seed in range(3):
+        top = {"torch_threads": seed + 1, "progress_interval_s": 10.0 * seed}
+        write_run(tmp_path / f"{seed}_s", "vanilla", seed, returns_of("vanilla", seed), top=top)
+    assert set(load([tmp_path]).runs["method"]) == {"vanilla"}
 
 
 def test_method_label() -> None:
@@ -352,3 +386,129 @@ def test_swimmer_figure_gives_the_best_100_episode_average(tmp_path: Path) -> No
     text = report.markdown.read_text()
     assert "Best 100-episode average return per run" in text and "211.06" in text
     assert set(load([tmp_path], figure="fig3_2").runs["figure"]) == {"fig3_2"}
+
+
+def test_the_config_logged_in_the_mcap_file_wins_over_hydra_files(tmp_path: Path) -> None:
+    """A real run of ``hrl_trpo.run`` whose ``.hydra/config.yaml`` is then edited to claim
+    another algo, seed and batch size: the report reads the resolved config of the MCAP log."""
+    with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
+        cfg = compose("config", ["seed=3", "iterations=2", "algo.batch_steps=100"])
+    run_dir = tmp_path / "0_seed=3"
+    run(cfg, run_dir, progress=False)
+    wrong = OmegaConf.to_container(cfg)
+    wrong["algo"] |= {"name": "knn", "baseline": "knn", "batch_steps": 5000}
+    wrong["seed"] = 99
+    (run_dir / ".hydra").mkdir()
+    (run_dir / ".hydra" / "config.yaml").write_text(yaml.safe_dump(wrong))
+    overrides = ["seed=3", "iterations=2", "algo.batch_steps=100"]
+    (run_dir / ".hydra" / "overrides.yaml").write_text(yaml.safe_dump(overrides))
+
+    sweep = load([tmp_path])
+    frame = sweep.frame
+    assert len(frame) == 2 and set(frame["status"]) == {"ok"}
+    assert set(frame["algo"]) == {"vanilla"} and set(frame["method"]) == {"vanilla"}
+    assert set(frame["seed"]) == {3} and frame["algo.batch_steps"].eq(100).all()
+    assert (frame["env_steps"] >= 100).all() and (frame["env_steps"] < 5000).all()
+    config = sweep.configs[str(run_dir.resolve())]
+    assert config["algo"]["batch_steps"] == 100 and config["seed"] == 3
+
+
+def test_hydra_config_is_used_when_the_log_holds_none(tmp_path: Path) -> None:
+    run_dir = write_run(tmp_path / "0_s", "knn", 4, returns_of("knn", 4))
+    (run_dir / "metrics.mcap").unlink()
+    with RunLog(run_dir / "metrics.mcap", {"algo": "?", "seed": "0"}, "") as log:
+        for i, ret in enumerate(returns_of("knn", 4)):
+            log.write(ITERATION, {"iteration": i, "env_steps": 100 * (i + 1), "return_mean": ret})
+            log.flush()
+    (row,) = load([tmp_path]).runs.itertuples()
+    assert (row.status, row.method, row.seed, row.env) == ("ok", "knn", 4, "CartPole-v0")
+
+
+def test_best_100_episode_average_is_the_best_full_window(tmp_path: Path) -> None:
+    """Two episodes per iteration. 50 iterations: exactly one window of 100, whose mean is
+    the answer even though the first episodes are higher. 60 iterations peaking at iteration
+    30: the best window is not the last one."""
+    exact = 50 - np.arange(50.0)
+    peaked = 100 - np.abs(np.arange(60.0) - 30)
+    write_run(tmp_path / "0_a", "vanilla", 0, exact, "Swimmer-v5", 50, "fig2_3")
+    write_run(tmp_path / "1_b", "vanilla", 1, peaked, "Swimmer-v5", 60, "fig2_3")
+    write_run(tmp_path / "2_c", "vanilla", 2, exact[:49], "Swimmer-v5", 49, "fig2_3")
+    best = load([tmp_path]).runs.set_index("seed")["best_100_episode"]
+    assert best[0] == pytest.approx(exact.mean())
+    episodes = np.repeat(peaked, 2)
+    windows = np.convolve(episodes, np.full(100, 0.01), mode="valid")
+    assert len(windows) == 21 and windows.argmax() not in (0, 20)
+    assert best[1] == pytest.approx(windows.max())
+    assert math.isnan(best[2])  # 98 episodes: no full window
+
+
+def test_override_columns_take_the_resolved_config_value(tmp_path: Path) -> None:
+    """``algo.delta=1e-2`` is the string '1e-2' to YAML; the column holds the config's 0.01.
+    ``+experiment=`` (an appended override) still names the figure."""
+    run_dir = write_run(tmp_path / "0_s", "vanilla", 0, returns_of("vanilla", 0))
+    overrides = ["+experiment=fig3_2", "algo.delta=1e-2", "seed=0", "note=hello", "hydra.x=1"]
+    (run_dir / ".hydra" / "overrides.yaml").write_text(yaml.safe_dump(overrides))
+    frame = load([tmp_path]).frame
+    assert frame["algo.delta"].map(type).eq(float).all() and frame["algo.delta"].eq(0.01).all()
+    assert set(frame["figure"]) == {"fig3_2"} and set(frame["experiment"]) == {"fig3_2"}
+    assert set(frame["note"]) == {"hello"} and "hydra.x" not in frame
+
+
+def test_panels_are_per_figure_and_env(tmp_path: Path) -> None:
+    """One method on two envs and two figures, with different lengths and settings per panel:
+    neither split into labelled methods, nor marked duplicates, nor cut to another's length."""
+    panels = [("fig3_1", "CartPole-v0", 10, 200), ("fig3_1", "Acrobot-v1", 6, 200)]
+    panels.append(("fig3_2", "CartPole-v0", 8, 100))
+    for f, env, iterations, steps in panels:
+        for seed in range(2):
+            write_run(
+                tmp_path / f"{f}_{env}_{seed}",
+                "vanilla",
+                seed,
+                returns_of("vanilla", seed)[:iterations],
+                env,
+                iterations,
+                f,
+                steps_per_iteration=steps,
+            )
+    sweep = load([tmp_path])
+    runs = sweep.runs
+    assert runs["included"].all() and set(runs["status"]) == {"ok"}
+    assert set(runs["method"]) == {"vanilla"}
+    assert runs["truncated_to"].isna().all()
+    lengths = runs.groupby(["figure", "env"])["length"].unique()
+    assert {k: v.tolist() for k, v in lengths.items()} == {
+        (f, env): [iterations] for f, env, iterations, _ in panels
+    }
+    assert len(sweep.curves()) == 2 * (10 + 6 + 8)
+
+
+def test_duplicates_keep_the_first_run_in_natural_order(tmp_path: Path) -> None:
+    for num in (10, 9, 100):
+        write_run(tmp_path / f"{num}_seed=0", "vanilla", 0, returns_of("vanilla", 0))
+    found = discover([tmp_path])
+    assert [d.name for d in found] == ["9_seed=0", "10_seed=0", "100_seed=0"]
+    runs = load([tmp_path]).runs.set_index("run_dir")
+    first = str((tmp_path / "9_seed=0").resolve())
+    assert runs.loc[first, "status"] == "ok" and runs["included"].sum() == 1
+    for num in (10, 100):
+        row = runs.loc[str((tmp_path / f"{num}_seed=0").resolve())]
+        assert row["status"] == DUPLICATE and row["reason"].endswith(first)
+
+
+def test_experiment_reads_sweeper_parameters_and_launcher(tmp_path: Path) -> None:
+    hydra = {
+        "overrides": {
+            "task": ["seed=0,1"],
+            "hydra": ["hydra.mode=MULTIRUN", "hydra/launcher=x", "hydra.sweep.dir=/s"],
+        },
+        "sweeper": {"params": {"seed": "range(2)"}},
+        "launcher": {"_target_": "hydra_plugins.joblib.JoblibLauncher"},
+    }
+    (tmp_path / "multirun.yaml").write_text(yaml.safe_dump({"hydra": hydra}))
+    exp = experiment(tmp_path, ["a", "b"], [])
+    assert exp.command == "python -m hrl_trpo -m seed=0,1 hydra/launcher=x hydra.sweep.dir=/s"
+    assert exp.sweeper_params == {"seed": "range(2)"} and exp.run_dirs == ("a", "b")
+    assert exp.launcher == "hydra_plugins.joblib.JoblibLauncher"
+    single = experiment(tmp_path / "run", ["r"], ["seed=3", "algo=knn"])
+    assert single.command == "python -m hrl_trpo seed=3 algo=knn" and not single.sweeper_params

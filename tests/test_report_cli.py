@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -41,7 +42,15 @@ def test_cli_writes_the_report_of_a_real_sweep(real_sweep: Path, tmp_path: Path)
             assert (out / (stem + suffix)).stat().st_size > 1000
         assert f"]({stem}.png)" in text
     assert "python -m hrl_trpo -m seed=0,1 iterations=3 algo.batch_steps=200" in text
-    assert "| torch | 2." in text and "vanilla (2 runs)" not in text
+    # run counts as the report gives them: per method, per config, over the whole report
+    assert "Runs per method: vanilla: 2." in text
+    assert "<summary>vanilla on CartPole-v0: seeds 0-1 (resolved config" in text
+    assert re.search(
+        r"^2 runs found under `[^`]+`; 2 used in the curves and statistics, 0 left", text, re.M
+    )
+    assert re.search(r"^\| vanilla \| 2 \| ", text, re.M)  # the summary table's runs column
+    # both runs ran one torch: one version, not split into "<version> (<n> runs)"
+    assert re.search(r"^\| torch \| 2\.[^|()]* \|$", text, re.M), text
     assert (out / "iterations.csv").is_file() and (out / "runs.csv").is_file()
     assert not (tmp_path / "runs").exists() and not (out / ".hydra").exists()
 
