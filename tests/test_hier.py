@@ -13,6 +13,7 @@ from hydra import compose, initialize_config_dir
 from hrl_trpo import hier
 from hrl_trpo.cli import CONF_DIR
 from hrl_trpo.config import ConfigError
+from hrl_trpo.distances import get_divergence, policy_distance
 from hrl_trpo.envs import make_env
 from hrl_trpo.hier import (
     Hierarchy,
@@ -28,6 +29,8 @@ from hrl_trpo.policies import DTYPE, LinearSoftmax
 from hrl_trpo.recorder import Recorder
 from hrl_trpo.run import METRICS_FILE, run
 from hrl_trpo.sampler import Episodes, discounted_returns
+from hrl_trpo.trpo import normalize
+from hrl_trpo.trust_region import surrogate_grad, trpo_step
 
 TRAIN = {"hier": hier.train_hier, "hier_wgppi": hier.train_hier_wgppi}
 CORE = ("return_mean", "kl", "surrogate_before", "surrogate_after", "step_size", "entropy")
@@ -74,6 +77,68 @@ def mean_kl(policy, old: torch.Tensor, new: torch.Tensor, obs: np.ndarray) -> fl
     return float(policy.kl(policy.dist(old, x), policy.dist(new, x)).mean())
 
 
+def spy_sub_actors(monkeypatch) -> tuple[list[torch.Tensor], list[int]]:
+    """Tags every sub-policy actor the learner builds: ``built[v]`` is the ``theta`` of actor
+    ``v`` (in build order), ``used`` the actor of every step played."""
+    built: list[torch.Tensor] = []
+    used: list[int] = []
+    make_policy = hier.make_policy
+
+    def spy(*args, **kwargs):
+        policy = make_policy(*args, **kwargs)
+        actor = policy.actor
+
+        def tagged_actor(theta, rng, *rest):
+            version = len(built)
+            built.append(theta.detach().clone())
+            act = actor(theta, rng, *rest)
+
+            def tagged(obs):
+                used.append(version)
+                return act(obs)
+
+            return tagged
+
+        policy.actor = tagged_actor
+        return policy
+
+    monkeypatch.setattr(hier, "make_policy", spy)
+    return built, used
+
+
+def recorded_memories(monkeypatch) -> list[hier.GradientMemory]:
+    """The gradient memories the learner creates, in creation order (sub0, ..., gate)."""
+    memories: list[hier.GradientMemory] = []
+    memory = hier.GradientMemory
+
+    def make(capacity: int) -> hier.GradientMemory:
+        memories.append(memory(capacity))
+        return memories[-1]
+
+    monkeypatch.setattr(hier, "GradientMemory", make)
+    return memories
+
+
+def gate_windows(updates) -> list[tuple[int, int]]:
+    """Alg. 4's gating buffer takes every step: update k holds the global steps since update k-1."""
+    ends = updates.query("policy == 'gate'")["env_steps"].tolist()
+    return list(zip([0, *ends[:-1]], ends, strict=True))
+
+
+def test_sub_policies_start_from_successive_draws_of_the_generator() -> None:
+    """Sub-policy 0 starts where a flat policy of the same seed would, the others from the next
+    draws (distinct Gaussian MLPs); the gating network starts uniform."""
+    cfg = make_cfg("algo=hier", "env=swimmer", "algo.options=3")
+    env = make_env(cfg.env)
+    h = hier.make_hierarchy(cfg, env, torch.Generator().manual_seed(5))
+    env.close()
+    flat = torch.Generator().manual_seed(5)
+    expected = [h.sub.init_params(flat) for _ in range(3)]
+    assert all(a.equal(b) for a, b in zip(h.thetas, expected, strict=True))
+    assert not h.thetas[0].equal(h.thetas[1]) and not h.thetas[1].equal(h.thetas[2])
+    assert h.phi.equal(torch.zeros(h.gating.num_params, dtype=DTYPE)) and h.n_options == 3
+
+
 # -- Alg. 3 -------------------------------------------------------------------------------------
 
 
@@ -102,6 +167,8 @@ def test_hier_updates_move_only_the_named_policy_within_its_trust_region(tmp_pat
                 assert u["samples"] == 2 and kl <= 0.003
             assert kl == pytest.approx(u["kl"], rel=1e-9)
     assert moved == {0, 1, 2}
+    # each policy's own region is the binding one: a swap would show on either side
+    assert (updates.loc[updates["policy"] == "gate", "kl"] > 0.002).any()
 
 
 def test_option_choices_carry_the_discounted_return_from_the_choice() -> None:
@@ -150,6 +217,26 @@ def test_hier_with_one_option_is_vanilla_trpo(tmp_path) -> None:
     assert h["update_counts"].iloc[-1] == [8, 0]
 
 
+@pytest.mark.parametrize("how", ["none", "standardize"])
+def test_hier_updates_use_the_discounted_returns_of_their_samples(tmp_path, how: str) -> None:
+    """At ``pi_old`` the surrogate is the mean advantage: a sub-policy update's is that of its
+    outer step's batch, a gating update's that of the option choices' returns (``algo.gamma``,
+    ``algo.advantage_norm``). Each update is logged at the env steps after its outer step."""
+    args = ("algo.outer_steps=2", "algo.gamma=0.9", f"algo.advantage_norm={how}")
+    _, batches, data = train(tmp_path / "q.mcap", "hier", 4, *args)
+    updates = data.tables[hier.UPDATE]
+    q = [discounted_returns(b.rewards, b.lengths, 0.9) for b in batches]
+    env_steps = np.cumsum([b.steps for b in batches])
+    assert list(updates["policy"] == "gate") == [False, False, True, False, False, True]
+    for _, u in updates.iterrows():
+        n = int(u["iteration"])
+        adv = normalize(np.array([q[n - 1][0], q[n][0]]) if u["policy"] == "gate" else q[n], how)
+        assert u["surrogate_before"] == pytest.approx(adv.mean(), rel=1e-12, abs=1e-12)
+        assert u["env_steps"] == env_steps[n]
+    if how == "none":
+        assert (updates["surrogate_before"] > 1).all()
+
+
 # -- Alg. 4 buffers -----------------------------------------------------------------------------
 
 
@@ -178,6 +265,8 @@ def test_buffers_fire_exactly_at_their_thresholds_and_are_emptied() -> None:
     np.testing.assert_array_equal(s_act, [10, 12, 11, 10])
     np.testing.assert_array_equal(s_q, [0.0, 0.2, 100.1, 200.0])
     assert [b.size for b in buffers] == [0, 2, 1]
+    obs4, act4, opts4, q4 = episode([0, 0, 0, 0, 1, 1], 300.0)
+    assert fill_buffers(buffers, obs4, act4, opts4, q4) == [0, 1, 2]  # sub-policies first
 
 
 def test_hier_wgppi_updates_move_only_the_updated_policies(tmp_path) -> None:
@@ -196,6 +285,27 @@ def test_hier_wgppi_updates_move_only_the_updated_policies(tmp_path) -> None:
     assert (updates.loc[updates["accepted"], "kl"] <= 0.001).all()
 
 
+def test_hier_wgppi_iterations_without_an_update_log_no_update(tmp_path) -> None:
+    """An iteration in which no buffer filled logs ``NO_WGPPI_UPDATE`` and unchanged counts, even
+    right after one with updates; one with updates logs its last update's metrics."""
+    args = ("algo.batch_steps=50", "algo.sub_buffer=150", "algo.gate_buffer=120")
+    _, _, data = train(tmp_path / "n.mcap", "hier_wgppi", 6, *args)
+    it, updates = data.iterations, data.tables[hier.UPDATE]
+    none = (it["updated_policy"] == "none").to_numpy()
+    assert none.sum() >= 2 and (~none).sum() >= 2 and none[-1] and not none[-2]
+    nothing = {name: np.nan for name in hier.NO_WGPPI_UPDATE}
+    nothing.update(accepted=False, step_status="none")
+    assert len(nothing) == 15 and set(updates.columns) >= set(nothing)
+    for _, row in it.iterrows():
+        mine = updates[updates["iteration"] == row["iteration"]]
+        expected = nothing if mine.empty else mine.iloc[-1]
+        for name in nothing:
+            got, want = row[name], expected[name]
+            assert got == want or (got != got and want != want), name  # NaN == NaN
+    counts = it["update_counts"].tolist()
+    assert all(a == b for a, b, idle in zip(counts[:-1], counts[1:], none[1:], strict=True) if idle)
+
+
 def test_hier_wgppi_buffers_hold_every_sample_once(tmp_path) -> None:
     """Each update takes >= threshold samples; what is left at the end is below the threshold,
     so every buffer fired at the first episode end at which it was full."""
@@ -203,6 +313,8 @@ def test_hier_wgppi_buffers_hold_every_sample_once(tmp_path) -> None:
     _, batches, data = train(tmp_path / "b.mcap", "hier_wgppi", 8, *args)
     it, updates = data.iterations, data.tables[hier.UPDATE]
     steps = np.array([b.steps for b in batches])
+    # an iteration is whole episodes until at least batch_steps steps, and no more
+    assert ((steps >= 50) & (steps - [b.lengths[-1] for b in batches] < 50)).all()
     per_option = (np.array(it["option_usage"].tolist()) * steps[:, None]).round().sum(0)
     taken = updates.groupby("policy_index")["samples"].sum().reindex(range(3), fill_value=0)
     left = np.append(per_option, steps.sum()) - taken.to_numpy()
@@ -211,8 +323,188 @@ def test_hier_wgppi_buffers_hold_every_sample_once(tmp_path) -> None:
     assert (updates["samples"] >= thresholds).all()
     for _, mine in updates.groupby("policy_index"):
         assert list(mine["wgppi_memory"]) == [min(i + 1, 3) for i in range(len(mine))]
-    assert updates["wgppi_current_weight"].iloc[0] == 1.0
-    assert it["wgppi_ess"].notna().any() and (updates["wgppi_ess"] >= 1).all()
+    alone = updates["wgppi_memory"] == 1
+    assert (updates.loc[alone, ["wgppi_current_weight", "wgppi_ess"]] == 1.0).all().all()
+    more = updates[~alone & (updates["wgppi_min_distance"] > 0)]
+    assert len(more) >= 5  # beta = 50 > 0 and earlier entries elsewhere: ESS below the memory
+    assert (more["wgppi_ess"] < more["wgppi_memory"]).all()
+    assert (more["wgppi_current_weight"] > 1 / more["wgppi_memory"]).all()
+    assert it["wgppi_ess"].notna().any()
+
+
+@pytest.mark.parametrize("distance", ["symmetric_kl", "total_variation"])
+def test_hier_wgppi_statistics_follow_the_configured_distance_and_beta(
+    tmp_path, monkeypatch, distance: str
+) -> None:
+    """Every /update's WGPPI statistics, recomputed from its policy's memory with
+    ``algo.distance`` and ``algo.beta``: ``d`` (eq. 3.7) to each earlier entry, the current one at
+    0, ``w = softmax(-beta d)``, ESS = ``1 / sum w^2`` (eq. 3.9's weights)."""
+    memories = recorded_memories(monkeypatch)
+    beta = 300.0
+    args = (
+        f"algo.distance={distance}",
+        f"algo.beta={beta}",
+        "algo.memory=20",
+        "algo.sub_buffer=60",
+        "algo.gate_buffer=80",
+    )
+    h, _, data = train(tmp_path / "w.mcap", "hier_wgppi", 4, *args)
+    updates = data.tables[hier.UPDATE]
+    assert len(memories) == h.n_options + 1
+    ess_below_memory = 0
+    for i, memory in enumerate(memories):
+        policy = h.gating if i == h.n_options else h.sub
+        divergence = get_divergence(distance, policy)
+        mine = updates[updates["policy_index"] == i]
+        entries = memory.entries
+        assert 3 <= len(entries) == len(mine) < memory.capacity
+        for n, (_, u) in enumerate(mine.iterrows()):
+            now = entries[n]
+            d = [
+                policy_distance(policy, divergence, now.theta, now.obs, e.theta, e.obs)
+                for e in entries[:n]
+            ]
+            d = torch.stack([*d, torch.zeros((), dtype=DTYPE)]).clamp(min=0)
+            w = torch.softmax(-beta * d, 0)
+            assert u["wgppi_memory"] == n + 1 and u["samples"] == len(now.obs)
+            assert u["wgppi_current_weight"] == pytest.approx(float(w[-1]), rel=1e-9)
+            assert u["wgppi_ess"] == pytest.approx(float(1 / (w**2).sum()), rel=1e-9)
+            if n:
+                assert u["wgppi_min_distance"] == pytest.approx(float(d[:-1].min()), rel=1e-9)
+                assert u["wgppi_mean_distance"] == pytest.approx(float(d[:-1].mean()), rel=1e-9)
+                ess_below_memory += u["wgppi_ess"] < n + 1 - 0.1
+    assert ess_below_memory >= 3  # beta * d is not negligible: the weights are far from uniform
+
+
+@pytest.mark.parametrize("how", ["none", "center"])
+def test_hier_wgppi_updates_use_the_discounted_returns_of_their_samples(tmp_path, how) -> None:
+    """The gating buffer takes every step, so its update k holds the steps since update k-1 with
+    ``Q`` their discounted returns (``algo.gamma``) and the surrogate at ``pi_old`` is their mean
+    advantage (``algo.advantage_norm``); the sub-policies' advantages are normalised too."""
+    args = ("algo.gamma=0.9", f"algo.advantage_norm={how}", "algo.gate_buffer=60")
+    _, batches, data = train(tmp_path / "q.mcap", "hier_wgppi", 3, *args)
+    updates = data.tables[hier.UPDATE]
+    played = hier.concat_episodes(batches)
+    q = discounted_returns(played.rewards, played.lengths, 0.9)
+    gate, subs = updates.query("policy == 'gate'"), updates.query("policy != 'gate'")
+    windows = gate_windows(updates)
+    assert len(windows) >= 3 and len(subs) >= 2
+    assert list(gate["samples"]) == [end - start for start, end in windows]
+    assert {end for _, end in windows} <= set(np.cumsum(played.lengths))  # at episode ends
+    for (start, end), surrogate in zip(windows, gate["surrogate_before"], strict=True):
+        expected = normalize(q[start:end], how).mean()
+        assert surrogate == pytest.approx(expected, rel=1e-12, abs=1e-12)
+    if how == "center":
+        np.testing.assert_allclose(subs["surrogate_before"], 0.0, atol=1e-12)
+    else:
+        assert (subs["surrogate_before"] >= 1).all()  # every Q_t >= r_t = 1
+
+
+def test_hier_wgppi_each_policy_steps_within_its_own_trust_region(tmp_path) -> None:
+    """``delta_sub`` bounds the sub-policies' steps, ``delta_option`` the gating network's: with
+    0.001 and 0.02 the gating steps, landing near their bound, exceed the sub-policies'."""
+    args = ("algo.delta_sub=0.001", "algo.delta_option=0.02", "algo.gate_buffer=60")
+    _, _, data = train(tmp_path / "d.mcap", "hier_wgppi", 3, *args)
+    accepted = data.tables[hier.UPDATE].query("accepted")
+    gate = (accepted["policy"] == "gate").to_numpy()
+    sub_kl, gate_kl = accepted["kl"][~gate], accepted["kl"][gate]
+    assert len(sub_kl) >= 2 and len(gate_kl) >= 2
+    assert (sub_kl <= 0.001).all() and sub_kl.max() > 0.0005
+    assert (gate_kl <= 0.02).all() and gate_kl.max() > 0.01
+
+
+@pytest.mark.parametrize(
+    "args",
+    [
+        ("env=cartpole", "algo.sub_buffer=60"),
+        ("env=swimmer", "env.max_episode_steps=30", "algo.batch_steps=60", "algo.sub_buffer=40"),
+    ],
+    ids=["cartpole", "swimmer"],
+)
+def test_hier_wgppi_samples_every_step_with_the_current_sub_policy(
+    tmp_path, monkeypatch, args: tuple[str, ...]
+) -> None:
+    """Each action comes from the actor of its option built after the last update of that option
+    that fired before the step: the samples that follow an update are drawn from the updated
+    policy (its new ``pi_old``), and every actor holds its option's parameters of the time (the
+    initial ones first: distinct Gaussian MLPs on Swimmer)."""
+    cfg = make_cfg("algo=hier_wgppi", *args)
+    env = make_env(cfg.env)
+    initial = hier.make_hierarchy(cfg, env, torch.Generator().manual_seed(0)).thetas
+    env.close()
+    built, used = spy_sub_actors(monkeypatch)
+    h, batches, data = train(tmp_path / "a.mcap", "hier_wgppi", 4, "algo.delta_sub=0.01", *args)
+    updates = data.tables[hier.UPDATE]
+    k = h.n_options
+    subs = updates[updates["policy_index"] < k]
+    owner = np.array([*range(k), *subs["policy_index"]])  # actor v plays option owner[v]
+    since = np.array([0] * k + list(subs["env_steps"]))  # ... from global step since[v] on
+    used_ = np.array(used)
+    assert len(used_) == sum(b.steps for b in batches) and len(built) == len(owner)
+    current = [np.flatnonzero((owner == owner[v]) & (since <= t)).max() for t, v in enumerate(used)]
+    np.testing.assert_array_equal(used_, current)
+    assert all(built[o].equal(initial[o]) for o in range(k))
+    for option in range(k):
+        assert built[np.flatnonzero(owner == option).max()].equal(h.thetas[option])
+    assert subs["accepted"].sum() >= 3 and (used_ >= k).mean() > 0.5
+
+
+def test_hier_wgppi_batch_steps_only_groups_the_episode_stream(tmp_path) -> None:
+    """An iteration ends at the first episode end with at least ``batch_steps`` steps (here
+    exactly at it); the episodes played and the updates are the same for any ``batch_steps``."""
+    _, batches, data = train(tmp_path / "a.mcap", "hier_wgppi", 2, "algo.batch_steps=100")
+    lengths = np.concatenate([b.lengths for b in batches])
+    exact = int(lengths[:3].sum())
+    _, batches2, data2 = train(tmp_path / "b.mcap", "hier_wgppi", 2, f"algo.batch_steps={exact}")
+    assert [len(b.lengths) for b in batches2][:1] == [3] and batches2[0].steps == exact
+    lengths2 = np.concatenate([b.lengths for b in batches2])
+    assert len(lengths2) < len(lengths)
+    np.testing.assert_array_equal(lengths2, lengths[: len(lengths2)])
+    cols = ["env_steps", "policy", "kl", "grad_norm"]
+    updates, updates2 = data.tables[hier.UPDATE][cols], data2.tables[hier.UPDATE][cols]
+    assert len(updates2) >= 2
+    np.testing.assert_array_equal(updates2.to_numpy(), updates.iloc[: len(updates2)].to_numpy())
+
+
+@pytest.mark.parametrize("distance", ["symmetric_kl", "total_variation"])
+def test_wgppi_policy_update_steps_along_the_weighted_memory_gradient(distance: str) -> None:
+    """Two updates of one policy: the first, alone in memory, is the plain TRPO step; the second
+    is ``trpo_step`` with ``g = w_0 g_0 + w_1 g_1``, ``w = softmax(-beta [d(1, 0), 0])`` (eq. 3.9),
+    each ``g_j`` the raw gradient at the parameters batch j was sampled with."""
+    g = torch.Generator().manual_seed(3)
+    policy, beta, tr = LinearSoftmax(4, 2), 20.0, hier.TrustRegion(0.01)
+    divergence = get_divergence(distance, policy)
+    settings = hier.WGPPISettings(hier.GradientMemory(5), beta, divergence)
+
+    def samples(n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        obs = torch.randn(n, 4, generator=g, dtype=DTYPE).numpy()
+        return obs, (obs[:, 0] + obs[:, 1] > 0).astype(np.int64), 1 + obs[:, 2] ** 2
+
+    theta0 = torch.zeros(policy.num_params, dtype=DTYPE)
+    data0, data1 = samples(50), samples(60)
+    batch0 = hier.policy_batch(policy, theta0, *data0)
+    step0, _, stats0 = hier.policy_update(policy, theta0, *data0, tr, settings)
+    assert stats0["wgppi_memory"] == 1 and step0.accepted
+    assert step0.theta.equal(trpo_step(policy, theta0, batch0, tr).theta)
+    theta1 = step0.theta
+    batch1 = hier.policy_batch(policy, theta1, *data1)
+    step1, entropy, stats = hier.policy_update(policy, theta1, *data1, tr, settings)
+    d = policy_distance(policy, divergence, theta1, batch1.obs, theta0, batch0.obs)
+    w = torch.softmax(torch.stack([-beta * d, torch.zeros((), dtype=DTYPE)]), 0)
+    weighted = w[0] * surrogate_grad(policy, theta0, batch0) + w[1] * surrogate_grad(
+        policy, theta1, batch1
+    )
+    expected, plain = (trpo_step(policy, theta1, batch1, tr, grad=x) for x in (weighted, None))
+    assert 0.2 < float(w[0]) < 0.5 and expected.accepted and step1.accepted
+    torch.testing.assert_close(step1.theta, expected.theta, rtol=0, atol=1e-12)
+    assert step1.grad_norm == pytest.approx(float(weighted.norm()), rel=1e-12)
+    assert step1.grad_norm != pytest.approx(plain.grad_norm, rel=1e-2)
+    assert float((step1.theta - plain.theta).norm()) > 0.05 * float((plain.theta - theta1).norm())
+    assert stats["wgppi_memory"] == 2
+    assert stats["wgppi_current_weight"] == pytest.approx(float(w[1]), rel=1e-12)
+    assert stats["wgppi_ess"] == pytest.approx(float(1 / (w**2).sum()), rel=1e-12)
+    assert stats["wgppi_min_distance"] == pytest.approx(float(d), rel=1e-12)
+    assert entropy == pytest.approx(float(policy.entropy(batch1.dist_old).mean()), rel=1e-12)
 
 
 # -- pruning ------------------------------------------------------------------------------------
@@ -224,6 +516,7 @@ def test_options_to_prune_never_takes_the_last_option() -> None:
     assert options_to_prune(np.array([0.3, 0.4, 0.0, 0.3]), alive, 0.5) == [0, 3]
     assert options_to_prune(np.array([0.5, 0.5, 0.0, 0.0]), alive, 0.1) == [3]
     assert options_to_prune(np.array([0.0, 1.0, 0.0, 0.0]), np.array([0, 1, 0, 0], bool), 1) == []
+    assert options_to_prune(np.array([0.25, 0.5, 0.0, 0.25]), alive, 0.25) == []  # not below
 
 
 def test_prune_waits_for_the_minimum_number_of_gating_updates() -> None:
@@ -246,15 +539,27 @@ def test_a_starved_option_is_pruned_after_the_minimum_gating_updates(tmp_path, a
     """Threshold 0.5 with two options: exactly one goes, at the second gating update, and the
     gating network is not updated again."""
     args = ("algo.outer_steps=2", "algo.prune_threshold=0.5", "algo.prune_min_updates=2")
-    _, _, data = train(tmp_path / "p.mcap", algo, 10, *args)
-    events, it = data.tables[hier.EVENT], data.iterations
-    gate = data.tables[hier.UPDATE].query("policy == 'gate'")
+    h, batches, data = train(tmp_path / "p.mcap", algo, 10, *args)
+    events, it, updates = data.tables[hier.EVENT], data.iterations, data.tables[hier.UPDATE]
+    gate = updates.query("policy == 'gate'")
     assert len(events) == 1 and len(gate) == 2
     assert events["iteration"].iloc[0] == gate["iteration"].iloc[1]
     assert events["gating_updates"].iloc[0] == 2 and events["mean_probability"].iloc[0] < 0.5
     dead, when = int(events["option"].iloc[0]), int(events["iteration"].iloc[0])
     assert list(it["options_alive"]) == [2] * when + [1] * (10 - when)
     assert all(u[dead] == 0 for u in it["option_usage"].iloc[when + 1 :])
+    # the mean probability is over the states of the gating batch just updated on, under the
+    # updated phi (never changed again): Alg. 3's option-choice states, Alg. 4's buffered steps
+    if algo == "hier":
+        states = np.stack([b.obs[0] for b in batches[when - 1 : when + 1]])
+    else:
+        start, end = gate_windows(updates)[1]
+        states = hier.concat_episodes(batches).obs[start:end]
+    probs = GatingSoftmax(h.sub.obs_dim, 2).dist(h.phi, torch.as_tensor(states)).exp().mean(0)
+    assert events["mean_probability"].iloc[0] == pytest.approx(float(probs[dead]), rel=1e-12)
+    # the surviving sub-policy keeps learning
+    later = updates[updates["iteration"] > when]
+    assert set(later["policy"]) == {f"sub{1 - dead}"} and len(later) >= 10 - when - 1
 
 
 def test_gating_wgppi_step_after_pruning_leaves_the_dead_option_alone() -> None:
@@ -279,6 +584,21 @@ def test_gating_wgppi_step_after_pruning_leaves_the_dead_option_alone() -> None:
     )
     assert step2.accepted and stats["wgppi_memory"] == 2
     assert step2.theta[dead].equal(step.theta[dead]) and not step2.theta.equal(step.theta)
+
+
+def test_hier_wgppi_gating_steps_after_a_pruning_leave_the_dead_option_alone(tmp_path) -> None:
+    """K = 3 with one option pruned at the first gating update: the later gating WGPPI steps,
+    whose memory holds gradient on the dead option's parameters, move only the alive ones."""
+    args = ("algo.options=3", "algo.prune_threshold=0.33", "algo.prune_min_updates=1")
+    first, _, _ = train(tmp_path / "1.mcap", "hier_wgppi", 1, *args)
+    h, _, data = train(tmp_path / "6.mcap", "hier_wgppi", 6, *args)
+    events = data.tables[hier.EVENT]
+    gate = data.tables[hier.UPDATE].query("policy == 'gate'")
+    assert list(events["iteration"]) == [0] and list(h.gating.alive) == list(first.gating.alive)
+    assert h.gating.n_alive == 2 and (gate["iteration"] > 0).sum() >= 5
+    assert gate.loc[gate["iteration"] > 0, "accepted"].sum() >= 4
+    dead = first.gating.param_mask() == 0
+    assert h.phi[dead].equal(first.phi[dead]) and not h.phi[~dead].equal(first.phi[~dead])
 
 
 # -- config and end-to-end runs -----------------------------------------------------------------
@@ -338,6 +658,8 @@ def test_tiny_run_logs_the_hierarchical_metrics(tmp_path, algo: str, env: str) -
         named = ",".join(dict.fromkeys(mine["policy"])) or "none"
         assert row["updated_policy"] == named
         if len(mine):
-            assert row["kl"] == mine["kl"].iloc[-1] or np.isnan(row["kl"])
+            assert row["kl"] == mine["kl"].iloc[-1]
+        else:
+            assert np.isnan(row["kl"]) and np.isnan(row["grad_norm"])
     assert ((it["gating_entropy"] > 0) & (it["gating_entropy"] <= np.log(3) + 1e-12)).all()
     assert (updates.loc[updates["accepted"], "kl"] <= 0.001 + 1e-12).all()

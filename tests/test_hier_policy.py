@@ -126,7 +126,9 @@ def test_episode_start_option_draws_once_at_the_first_state() -> None:
     states = [np.array([float(i), 0.0]) for i in range(5)]
     assert [int(actor(s)) for s in states] == [11] * 5
     assert len(draws) == 1 and actor.option == 1
-    np.testing.assert_array_equal(actor.state, states[0])
+    np.testing.assert_array_equal(actor.state, [0.0, 0.0])
+    states[0][:] = 7.0  # a caller reusing its observation buffer does not rewrite the choice
+    np.testing.assert_array_equal(actor.state, [0.0, 0.0])
 
 
 def test_step_option_draws_every_step_and_records_the_options() -> None:
@@ -137,3 +139,14 @@ def test_step_option_draws_every_step_and_records_the_options() -> None:
     assert [int(actor(np.zeros(2))) for _ in range(2)] == [10, 11]
     np.testing.assert_array_equal(actor.take(), [0, 1])
     assert actor.take().shape == (0,)
+
+
+def test_step_option_plays_a_replaced_sub_policy_from_the_next_step() -> None:
+    """Alg. 4 swaps in an updated sub-policy's actor mid-run; the actor keeps its own list."""
+    subs = (constant(10), constant(11))
+    actor = StepOption(constant(1), subs)
+    assert int(actor(np.zeros(2))) == 11
+    actor.subs[1] = constant(12)
+    assert [int(actor(np.zeros(2))) for _ in range(2)] == [12, 12]
+    assert int(subs[1](np.zeros(2))) == 11
+    np.testing.assert_array_equal(actor.take(), [1, 1, 1])
