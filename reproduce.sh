@@ -44,7 +44,11 @@ done
 overrides() {  # $1 = figure
   case $profile in
     full|demo) ;;
-    smoke) echo "seed=0,1 iterations=2 algo.batch_steps=60 env.max_episode_steps=40" ;;
+    smoke)  # Alg. 4 has no algo.batch_steps (its record_steps): those figures keep their batches
+      case $1 in
+        fig4_2|puddle) echo "seed=0,1 iterations=2 env.max_episode_steps=40" ;;
+        *) echo "seed=0,1 iterations=2 algo.batch_steps=60 env.max_episode_steps=40" ;;
+      esac ;;
     quick)
       case $1 in
         fig2_3) echo "seed=0,1 iterations=15" ;;

@@ -16,9 +16,10 @@ import torch
 
 from hrl_trpo.core.baselines import make_baseline
 from hrl_trpo.core.policies import make_policy
-from hrl_trpo.envs.sampler import discounted_returns, sample_episodes
-from hrl_trpo.trpo import batch_tensors
-from hrl_trpo.core.trust_region import TrustRegion, make_policy_batch, trpo_step
+from hrl_trpo.core.returns import discounted_returns
+from hrl_trpo.core.trust_region import TrustRegion, trpo_step
+from hrl_trpo.core.update import policy_batch
+from hrl_trpo.envs.sampler import sample_episodes
 
 
 def best_of(fn, reps: int) -> float:
@@ -55,12 +56,10 @@ def main() -> None:
     batch = sample_episodes(env, policy.actor(theta, rng), args.batch)
     sample = best_of(lambda: sample_episodes(env, policy.actor(theta, rng), args.batch), args.reps)
     q = discounted_returns(batch.rewards, batch.lengths, 0.99)
-    obs, actions = batch_tensors(policy, batch)
     tr = TrustRegion(delta=0.01)
 
     def update(adv: np.ndarray) -> None:
-        pb = make_policy_batch(policy, theta, obs, actions, torch.as_tensor(adv))
-        trpo_step(policy, theta, pb, tr)
+        trpo_step(policy, theta, policy_batch(policy, theta, batch.obs, batch.actions, adv), tr)
 
     print(
         f"{args.env}, batch {batch.steps} steps ({len(batch.lengths)} episodes), best of "
@@ -74,7 +73,7 @@ def main() -> None:
     )
     generator = torch.Generator().manual_seed(0)
     for name in ("none", "knn", "linear", "mlp"):
-        base = make_baseline(name, obs.shape[1], generator=generator)
+        base = make_baseline(name, batch.obs.shape[1], generator=generator)
         fit = 0.0
         adv = q
         if base is not None:

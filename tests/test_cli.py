@@ -96,10 +96,14 @@ def test_the_card_command_as_written_with_m_after_the_overrides(tmp_path) -> Non
 
 @pytest.mark.parametrize("name", sorted(p.stem for p in (CONF_DIR / "experiment").glob("*.yaml")))
 def test_every_experiment_preset_runs_at_tiny_scale(tmp_path, name: str) -> None:
+    """``algo.batch_steps`` is not a key of Alg. 4 (``record_steps``): presets sweeping it keep
+    their batches (at most 1000 steps)."""
+    mixed = "hier_wgppi" in (CONF_DIR / "experiment" / f"{name}.yaml").read_text()
+    tiny = [a for a in TINY if not (mixed and a.startswith("algo.batch_steps"))]
     proc = cli(
         "-m",
         f"experiment={name}",
-        *TINY,
+        *tiny,
         "seed=0",
         "env.max_episode_steps=30",
         f"hydra.sweep.dir={tmp_path}",

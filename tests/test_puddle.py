@@ -7,7 +7,7 @@ from gymnasium.utils.env_checker import check_env
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import dijkstra
 
-from hrl_trpo.envs import puddle
+from hrl_trpo.envs.make import puddle
 from hrl_trpo.envs.puddle import (
     DEFAULT_START,
     ENV_ID,

@@ -1,4 +1,4 @@
-"""Whole-episode batches (checked by replaying the env) and Monte Carlo Q against brute force."""
+"""Whole-episode batches, checked by replaying the env."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ import pytest
 import torch
 
 from hrl_trpo.core.policies import Actor, GaussianMLP, LinearSoftmax
-from hrl_trpo.envs.sampler import Episodes, discounted_returns, sample_episodes
+from hrl_trpo.envs.sampler import Episodes, sample_episodes
 
 CARTPOLE_V0_LIMIT = 200
 
@@ -93,31 +93,6 @@ def test_seeded_env_and_rng_give_identical_batches(make_cartpole) -> None:
         np.testing.assert_array_equal(getattr(first, field), getattr(second, field))
     assert not np.array_equal(first.obs, batch(5, 7).obs)
     assert not np.array_equal(first.obs, batch(8, 6).obs)
-
-
-def brute_force_q(rewards: np.ndarray, lengths: np.ndarray, gamma: float) -> np.ndarray:
-    q = np.zeros(len(rewards))
-    start = 0
-    for n in lengths:
-        for t in range(start, start + n):
-            for u in range(t, start + n):
-                q[t] += gamma ** (u - t) * rewards[u]
-        start += n
-    return q
-
-
-@pytest.mark.parametrize("gamma", [0.5, 0.99, 1.0])
-def test_discounted_returns_match_brute_force(gamma: float) -> None:
-    rng = np.random.default_rng(0)
-    lengths = np.array([1, 5, 17, 3, 40, 2])
-    rewards = rng.normal(size=lengths.sum())
-    q = discounted_returns(rewards, lengths, gamma)
-    np.testing.assert_allclose(q, brute_force_q(rewards, lengths, gamma), rtol=1e-12, atol=1e-12)
-    starts = np.cumsum(lengths) - lengths
-    ends = np.cumsum(lengths) - 1
-    np.testing.assert_allclose(q[ends], rewards[ends], rtol=0, atol=0)
-    if gamma == 1.0:
-        np.testing.assert_allclose(q[starts], np.add.reduceat(rewards, starts), rtol=1e-12)
 
 
 def test_episode_returns_and_timesteps() -> None:

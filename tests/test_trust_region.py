@@ -10,7 +10,7 @@ import torch
 from torch.autograd.functional import hessian, jacobian
 
 from hrl_trpo.core.policies import DTYPE, GaussianMLP, LinearSoftmax, Policy
-from hrl_trpo.envs.sampler import discounted_returns, sample_episodes
+from hrl_trpo.core.returns import discounted_returns
 from hrl_trpo.core.trust_region import (
     PolicyBatch,
     TrustRegion,
@@ -22,6 +22,7 @@ from hrl_trpo.core.trust_region import (
     surrogate_grad,
     trpo_step,
 )
+from hrl_trpo.envs.sampler import sample_episodes
 
 KINDS = ["softmax", "gaussian"]
 

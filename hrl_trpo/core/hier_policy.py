@@ -2,8 +2,9 @@
 
 ``pi(a|s) = sum_o pi_phi(o|s) pi_theta_o(a|s)``. The gating network is a linear softmax over the
 options that are still alive (pruning masks the others out); each sub-policy is a
-:func:`hrl_trpo.policies.make_policy` policy with its own flat parameter vector. Options last one
-step (Alg. 4) or a whole outer step of episodes (Alg. 3); the actors here implement both.
+:func:`hrl_trpo.core.policies.make_policy` policy with its own flat parameter vector. Options
+last one step (Alg. 4) or a whole outer step of episodes (Alg. 3); the actors here implement
+both.
 """
 
 from __future__ import annotations

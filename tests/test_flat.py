@@ -1,4 +1,4 @@
-"""The flat TRPO loop: baselines and WGPPI plug into vanilla TRPO without changing it."""
+"""The flat TRPO learner: baselines and WGPPI plug into vanilla TRPO without changing it."""
 
 from __future__ import annotations
 
@@ -10,17 +10,11 @@ from hydra import compose, initialize_config_dir
 from hydra.errors import ConfigCompositionException
 from omegaconf import DictConfig
 
-from hrl_trpo import trpo
-from hrl_trpo.core.baselines import KNNBaseline
 from hrl_trpo.cli import CONF_DIR
+from hrl_trpo.core.baselines import KNNBaseline
 from hrl_trpo.core.distances import get_divergence, policy_distance
-from hrl_trpo.envs.make import make_env
-from hrl_trpo.logs.mcaplog import RunLog, read_run
 from hrl_trpo.core.policies import DTYPE, LinearSoftmax
-from hrl_trpo.logs.recorder import Recorder
-from hrl_trpo.run import METRICS_FILE, run
-from hrl_trpo.envs.sampler import Episodes, discounted_returns
-from hrl_trpo.trpo import normalize
+from hrl_trpo.core.returns import discounted_returns
 from hrl_trpo.core.trust_region import (
     StepResult,
     TrustRegion,
@@ -28,6 +22,13 @@ from hrl_trpo.core.trust_region import (
     surrogate_grad,
     trpo_step,
 )
+from hrl_trpo.envs.make import make_env
+from hrl_trpo.envs.sampler import Episodes
+from hrl_trpo.learners.flat import TRPOLearner
+from hrl_trpo.logs.mcaplog import RunLog, read_run
+from hrl_trpo.logs.recorder import Recorder
+from hrl_trpo.loop import train
+from hrl_trpo.run import METRICS_FILE, run
 
 CORE = [
     "return_mean",
@@ -102,14 +103,6 @@ def test_wgppi_composes_with_a_baseline(tmp_path) -> None:
     assert it["baseline_explained_variance"].notna().all() and it["wgppi_memory"].iloc[-1] == 6
 
 
-def test_normalize_options() -> None:
-    q = np.array([1.0, 2.0, 6.0])
-    assert normalize(q, "none") is q
-    np.testing.assert_allclose(normalize(q, "center"), q - 3.0)
-    sd = np.sqrt(((q - 3.0) ** 2).mean())
-    np.testing.assert_allclose(normalize(q, "standardize"), (q - 3.0) / sd, rtol=1e-6)
-
-
 # -- every setting reaches the maths: the loop's logged step equals a reference step ---------
 
 
@@ -134,7 +127,8 @@ def train_captured(tmp_path, *overrides: str) -> tuple[DictConfig, list[Episodes
     path = tmp_path / "captured.mcap"
     with RunLog(path, {}, "") as runlog:
         rec = Capture(runlog, cfg.iterations)
-        trpo.train(cfg, env, np.random.default_rng(0), torch.Generator().manual_seed(0), rec)
+        learner = TRPOLearner(cfg, env, np.random.default_rng(0), torch.Generator().manual_seed(0))
+        train(learner, env, cfg.iterations, rec)
     env.close()
     return cfg, rec.batches, read_run(path).iterations
 

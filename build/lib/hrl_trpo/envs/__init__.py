@@ -1,1 +1,0 @@
-"""Environments: construction from the config, puddle world, and whole-episode sampling."""

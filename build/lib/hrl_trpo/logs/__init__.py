@@ -1,1 +1,0 @@
-"""Run records: the MCAP log, the per-iteration recorder and provenance."""

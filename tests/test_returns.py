@@ -1,0 +1,41 @@
+"""Monte Carlo Q against brute force, and the advantage normalisations."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from hrl_trpo.core.returns import discounted_returns, normalize
+
+
+def brute_force_q(rewards: np.ndarray, lengths: np.ndarray, gamma: float) -> np.ndarray:
+    q = np.zeros(len(rewards))
+    start = 0
+    for n in lengths:
+        for t in range(start, start + n):
+            for u in range(t, start + n):
+                q[t] += gamma ** (u - t) * rewards[u]
+        start += n
+    return q
+
+
+@pytest.mark.parametrize("gamma", [0.5, 0.99, 1.0])
+def test_discounted_returns_match_brute_force(gamma: float) -> None:
+    rng = np.random.default_rng(0)
+    lengths = np.array([1, 5, 17, 3, 40, 2])
+    rewards = rng.normal(size=lengths.sum())
+    q = discounted_returns(rewards, lengths, gamma)
+    np.testing.assert_allclose(q, brute_force_q(rewards, lengths, gamma), rtol=1e-12, atol=1e-12)
+    starts = np.cumsum(lengths) - lengths
+    ends = np.cumsum(lengths) - 1
+    np.testing.assert_allclose(q[ends], rewards[ends], rtol=0, atol=0)
+    if gamma == 1.0:
+        np.testing.assert_allclose(q[starts], np.add.reduceat(rewards, starts), rtol=1e-12)
+
+
+def test_normalize_options() -> None:
+    q = np.array([1.0, 2.0, 6.0])
+    assert normalize(q, "none") is q
+    np.testing.assert_allclose(normalize(q, "center"), q - 3.0)
+    sd = np.sqrt(((q - 3.0) ** 2).mean())
+    np.testing.assert_allclose(normalize(q, "standardize"), (q - 3.0) / sd, rtol=1e-6)
