@@ -1,12 +1,15 @@
 # Two commands do everything on a fresh machine (both idempotent):
 #   make demo   set up .venv, run the default 3-seed experiment, write its report
 #   make test   set up .venv, lint, run the whole test suite
+# On demand:
+#   make mutate [MODULES="hrl_trpo/wgppi.py ..."]   mutation testing (mutmut) of the core
+#               modules with the fast tests; prints the mutation score per module
 PYTHON ?= python3
 VENV   ?= .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 
-.PHONY: setup test demo lint bench clean
+.PHONY: setup test demo lint bench mutate clean
 
 $(STAMP): pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -28,5 +31,19 @@ demo: setup
 bench: setup
 	$(PY) benchmarks/bench_iteration.py
 
+# mutmut's mutant names are module.function__mutmut_N, so a module path is the glob module.*
+MODULES      ?=
+MUTATE_JOBS  ?= 2
+MUTATE_STAMP := $(VENV)/.installed-mutate
+MUTANT_GLOBS := $(foreach m,$(MODULES),'$(subst /,.,$(m:.py=)).*')
+
+$(MUTATE_STAMP): $(STAMP)
+	$(PY) -m pip install --quiet --disable-pip-version-check -e ".[dev,mutate]"
+	touch $(MUTATE_STAMP)
+
+mutate: setup $(MUTATE_STAMP)
+	$(VENV)/bin/mutmut run --max-children $(MUTATE_JOBS) $(MUTANT_GLOBS)
+	$(PY) tools/mutation_score.py $(MODULES)
+
 clean:
-	rm -rf runs reports
+	rm -rf runs reports mutants
