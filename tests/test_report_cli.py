@@ -12,6 +12,8 @@ import pytest
 from hrl_trpo.report.build import make_report
 from hrl_trpo.report.config import ReportConfig
 
+pytestmark = pytest.mark.slow  # subprocesses: `pytest -m "not slow"` skips them
+
 
 def run(args: list[str], cwd: Path) -> subprocess.CompletedProcess[str]:
     return subprocess.run(
