@@ -1,15 +1,16 @@
 # Two commands do everything on a fresh machine (both idempotent):
 #   make demo   set up .venv, run the default 3-seed experiment, write its report
 #   make test   set up .venv, lint, run the whole test suite
+#   make test-fast   everyday work: the tests not marked slow (about 30 s on 2 cores)
 # On demand:
-#   make mutate [MODULES="hrl_trpo/wgppi.py ..."]   mutation testing (mutmut) of the core
+#   make mutate [MODULES="hrl_trpo/core/wgppi.py ..."]   mutation testing (mutmut) of the core
 #               modules with the fast tests; prints the mutation score per module
 PYTHON ?= python3
 VENV   ?= .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 
-.PHONY: setup test demo lint bench mutate clean
+.PHONY: setup test test-fast demo lint bench mutate clean
 
 $(STAMP): pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -24,6 +25,9 @@ lint: setup
 
 test: lint
 	$(PY) -m pytest -n 2 -q
+
+test-fast: setup
+	$(PY) -m pytest -n 2 -q -m "not slow"
 
 demo: setup
 	./reproduce.sh demo
