@@ -14,12 +14,14 @@ import gymnasium as gym
 import numpy as np
 import torch
 
-from hrl_trpo.core.baselines import make_baseline
+from hrl_trpo.config import KNNConfig
+from hrl_trpo.core.baselines import KNNBaseline, make_baseline
 from hrl_trpo.core.policies import make_policy
 from hrl_trpo.core.returns import discounted_returns
-from hrl_trpo.core.trust_region import TrustRegion, trpo_step
+from hrl_trpo.core.trust_region import trpo_step
 from hrl_trpo.core.update import policy_batch
 from hrl_trpo.envs.sampler import sample_episodes
+from hrl_trpo.learners.base import default_trust_region as region
 
 
 def best_of(fn, reps: int) -> float:
@@ -56,7 +58,7 @@ def main() -> None:
     batch = sample_episodes(env, policy.actor(theta, rng), args.batch)
     sample = best_of(lambda: sample_episodes(env, policy.actor(theta, rng), args.batch), args.reps)
     q = discounted_returns(batch.rewards, batch.lengths, 0.99)
-    tr = TrustRegion(delta=0.01)
+    tr = region(0.01)
 
     def update(adv: np.ndarray) -> None:
         trpo_step(policy, theta, policy_batch(policy, theta, batch.obs, batch.actions, adv), tr)
@@ -72,8 +74,9 @@ def main() -> None:
         f"{'steps/s':>12}"
     )
     generator = torch.Generator().manual_seed(0)
+    knn = KNNBaseline(KNNConfig.k, KNNConfig.alpha, KNNConfig.leave_one_out)  # the schema's
     for name in ("none", "knn", "linear", "mlp"):
-        base = make_baseline(name, batch.obs.shape[1], generator=generator)
+        base = make_baseline(name, batch.obs.shape[1], knn=knn, generator=generator)
         fit = 0.0
         adv = q
         if base is not None:

@@ -8,9 +8,11 @@ import gymnasium as gym
 import numpy as np
 import pytest
 import torch
+from omegaconf import OmegaConf
 from scipy.spatial.distance import cdist
 from scipy.special import softmax
 
+from hrl_trpo.config import Config, EnvConfig, KNNConfig
 from hrl_trpo.core import baselines
 from hrl_trpo.core.baselines import (
     KNNBaseline,
@@ -27,6 +29,7 @@ from hrl_trpo.core.policies import DTYPE, make_policy
 from hrl_trpo.core.returns import discounted_returns
 from hrl_trpo.core.trust_region import make_policy_batch, surrogate_grad
 from hrl_trpo.envs.sampler import sample_episodes
+from hrl_trpo.learners.flat import TRPOLearner
 
 
 def brute_distances(obs: np.ndarray, leave_one_out: bool) -> np.ndarray:
@@ -107,18 +110,18 @@ def test_knn_ties_on_a_lattice(k, leave_one_out):
 
 def test_knn_edge_cases():
     q = np.array([3.0])
-    np.testing.assert_array_equal(knn_baseline(np.zeros((1, 2)), q, leave_one_out=True), [0.0])
-    np.testing.assert_array_equal(knn_baseline(np.zeros((1, 2)), q), q)
+    np.testing.assert_array_equal(knn_baseline(np.zeros((1, 2)), q, 50, 10.0, True), [0.0])
+    np.testing.assert_array_equal(knn_baseline(np.zeros((1, 2)), q, 50, 10.0, False), q)
     obs2, q2 = np.array([[0.0], [1.0]]), np.array([1.0, 5.0])
-    np.testing.assert_array_equal(knn_baseline(obs2, q2, k=50, leave_one_out=True), [5.0, 1.0])
-    assert knn_baseline(np.zeros((0, 4)), np.zeros(0)).shape == (0,)
+    np.testing.assert_array_equal(knn_baseline(obs2, q2, 50, 10.0, True), [5.0, 1.0])
+    assert knn_baseline(np.zeros((0, 4)), np.zeros(0), 50, 10.0, False).shape == (0,)
     far = np.array([[0.0], [1e3], [3e3]])
     np.testing.assert_array_equal(
         knn_baseline(far, np.array([1.0, 2.0, 3.0]), k=2, alpha=10.0, leave_one_out=True),
         [2.0, 1.0, 2.0],
     )
     with pytest.raises(ValueError, match="k must be"):
-        knn_baseline(obs2, q2, k=0)
+        knn_baseline(obs2, q2, 0, 10.0, False)
 
 
 def test_knn_baseline_object_ignores_time():
@@ -278,13 +281,17 @@ def test_explained_variance_by_hand():
 
 
 def test_knn_defaults_are_the_thesis_values():
-    """k = 50 and alpha = 10 (Fig. 3.1), the sample itself included."""
+    """k = 50 and alpha = 10 (Fig. 3.1), the sample itself included: the schema's defaults (the
+    only place they live) reach the learner's baseline."""
     rng = np.random.default_rng(5)
     obs, q = rng.normal(size=(300, 2)), rng.normal(size=300)
     expected = brute_knn(obs, q, 50, 10.0, False)
-    np.testing.assert_allclose(knn_baseline(obs, q), expected, rtol=1e-10)
-    assert KNNBaseline() == KNNBaseline(50, 10.0, False)
-    assert make_baseline("knn", 2) == KNNBaseline(50, 10.0, False)
+    np.testing.assert_allclose(knn_baseline(obs, q, 50, 10.0, False), expected, rtol=1e-10)
+    cfg = OmegaConf.structured(Config(algo=KNNConfig(), env=EnvConfig(id="CartPole-v0")))
+    env = gym.make("CartPole-v0", disable_env_checker=True)
+    learner = TRPOLearner(cfg, env, np.random.default_rng(0), torch.Generator().manual_seed(0))
+    env.close()
+    assert learner.baseline == KNNBaseline(50, 10.0, False)
     other = knn_baseline(obs, q, 50, 1.0, False)
     assert np.abs(other - expected).max() > 1e-3  # alpha matters on these data
 
@@ -319,7 +326,7 @@ def test_mlp_fit_with_non_finite_targets_is_undone():
 def test_make_baseline():
     gen = torch.Generator().manual_seed(0)
     assert make_baseline("none", 4) is None
-    assert make_baseline("knn", 4, k=7, alpha=2.0, leave_one_out=True) == KNNBaseline(7, 2.0, True)
+    assert make_baseline("knn", 4, knn=KNNBaseline(7, 2.0, True)) == KNNBaseline(7, 2.0, True)
     assert isinstance(make_baseline("linear", 4), LinearFeatureBaseline)
     mlp = make_baseline("mlp", 6, generator=gen)
     assert isinstance(mlp, MLPBaseline)
@@ -351,7 +358,10 @@ def test_knn_baseline_reduces_gradient_variance_on_cartpole():
             batch = sample_episodes(env, policy.actor(theta, rng), 1000)
             q = discounted_returns(batch.rewards, batch.lengths, 0.99)
             obs, actions = torch.as_tensor(batch.obs), torch.as_tensor(batch.actions)
-            for name, adv in (("none", q), ("knn", q - knn_baseline(batch.obs, q))):
+            for name, adv in (
+                ("none", q),
+                ("knn", q - knn_baseline(batch.obs, q, 50, 10.0, False)),
+            ):
                 pb = make_policy_batch(policy, theta, obs, actions, torch.as_tensor(adv))
                 grads[name].append(surrogate_grad(policy, theta, pb).numpy())
         var = {name: np.trace(np.cov(np.stack(g), rowvar=False)) for name, g in grads.items()}

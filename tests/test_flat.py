@@ -17,13 +17,13 @@ from hrl_trpo.core.policies import DTYPE, LinearSoftmax
 from hrl_trpo.core.returns import discounted_returns
 from hrl_trpo.core.trust_region import (
     StepResult,
-    TrustRegion,
     make_policy_batch,
     surrogate_grad,
     trpo_step,
 )
 from hrl_trpo.envs.make import make_env
 from hrl_trpo.envs.sampler import Episodes
+from hrl_trpo.learners.base import default_trust_region as region
 from hrl_trpo.learners.flat import TRPOLearner
 from hrl_trpo.logs.mcaplog import RunLog, read_run
 from hrl_trpo.logs.recorder import Recorder
@@ -170,7 +170,7 @@ def reference_steps(
             d[-1] = 0.0
             w = torch.softmax(-beta * d, dim=0)
             grad = sum(wj * gj for wj, (_, gj, _) in zip(w, memory, strict=True))
-        step = trpo_step(policy, theta, pb, TrustRegion(delta), grad=grad)
+        step = trpo_step(policy, theta, pb, region(delta), grad=grad)
         steps.append(step)
         theta = step.theta
     return steps
@@ -195,6 +195,8 @@ def differs(it: pd.DataFrame, steps: list[StepResult]) -> bool:
     )
 
 
+THESIS_KNN = KNNBaseline(k=50, alpha=10.0, leave_one_out=False)  # thesis 3.2, Fig. 3.1
+
 FLAT = ("iterations=3", "algo.batch_steps=200", "algo.delta=0.01")
 
 
@@ -206,7 +208,7 @@ def test_vanilla_loop_takes_the_reference_step_on_q(tmp_path) -> None:
 @pytest.mark.parametrize(
     ("overrides", "knn"),
     [
-        ((), KNNBaseline()),
+        ((), THESIS_KNN),
         (("algo.k=5", "algo.alpha=1", "algo.leave_one_out=true"), KNNBaseline(5, 1.0, True)),
     ],
 )
@@ -216,7 +218,7 @@ def test_knn_loop_steps_on_q_minus_the_configured_baseline(tmp_path, overrides, 
     _, batches, it = train_captured(tmp_path, "algo=knn", *FLAT, *overrides)
     assert_logged(it, reference_steps(batches, delta=0.01, baseline=knn))
     assert differs(it, reference_steps(batches, delta=0.01))
-    other = KNNBaseline() if overrides else KNNBaseline(5, 1.0, True)
+    other = THESIS_KNN if overrides else KNNBaseline(5, 1.0, True)
     assert differs(it, reference_steps(batches, delta=0.01, baseline=other))
 
 
@@ -239,7 +241,7 @@ def test_gamma_reaches_the_returns(tmp_path) -> None:
         (("algo.beta=50",), {"beta": 50.0}),
         (
             ("algo.beta=5", "algo.distance=jensen_shannon", "algo.baseline=knn"),
-            {"beta": 5.0, "distance": "jensen_shannon", "baseline": KNNBaseline()},
+            {"beta": 5.0, "distance": "jensen_shannon", "baseline": THESIS_KNN},
         ),
         (
             ("algo.beta=20", "algo.distance=total_variation"),

@@ -27,7 +27,7 @@ from hrl_trpo.core.hierarchy import (
 )
 from hrl_trpo.core.policies import DTYPE, LinearSoftmax
 from hrl_trpo.core.returns import discounted_returns, normalize
-from hrl_trpo.core.trust_region import TrustRegion, surrogate_grad, trpo_step
+from hrl_trpo.core.trust_region import surrogate_grad, trpo_step
 from hrl_trpo.core.update import WGPPISettings, policy_batch, policy_update
 from hrl_trpo.core.wgppi import GradientMemory
 from hrl_trpo.envs.make import make_env
@@ -35,6 +35,7 @@ from hrl_trpo.envs.sampler import Episodes, concat_episodes
 from hrl_trpo.learners import LEARNERS
 from hrl_trpo.learners import hier as alg3
 from hrl_trpo.learners import hier_wgppi as alg4
+from hrl_trpo.learners.base import default_trust_region as region
 from hrl_trpo.logs.mcaplog import RunData, RunLog, read_run
 from hrl_trpo.logs.recorder import Recorder
 from hrl_trpo.loop import train as loop_train
@@ -492,7 +493,7 @@ def test_wgppi_policy_update_steps_along_the_weighted_memory_gradient(distance: 
     is ``trpo_step`` with ``g = w_0 g_0 + w_1 g_1``, ``w = softmax(-beta [d(1, 0), 0])`` (eq. 3.9),
     each ``g_j`` the raw gradient at the parameters batch j was sampled with."""
     g = torch.Generator().manual_seed(3)
-    policy, beta, tr = LinearSoftmax(4, 2), 20.0, TrustRegion(0.01)
+    policy, beta, tr = LinearSoftmax(4, 2), 20.0, region(0.01)
     divergence = get_divergence(distance, policy)
     settings = WGPPISettings(GradientMemory(5), beta, divergence)
 
@@ -590,7 +591,7 @@ def test_gating_wgppi_step_after_pruning_leaves_the_dead_option_alone() -> None:
     gating = GatingSoftmax(3, 3)
     memory = GradientMemory(5)
     settings = WGPPISettings(memory, 50.0, get_divergence("symmetric_kl", gating))
-    tr = TrustRegion(0.01)
+    tr = region(0.01)
     phi = torch.zeros(gating.num_params, dtype=DTYPE)
     obs = torch.randn(40, 3, generator=g, dtype=DTYPE).numpy()
     q = torch.rand(40, generator=g, dtype=DTYPE).numpy()

@@ -23,6 +23,7 @@ from hrl_trpo.core.trust_region import (
     trpo_step,
 )
 from hrl_trpo.envs.sampler import sample_episodes
+from hrl_trpo.learners.base import default_trust_region as region
 
 KINDS = ["softmax", "gaussian"]
 
@@ -160,7 +161,7 @@ ACCEPTED = ["cartpole", *KINDS]
 def test_accepted_step_respects_the_trust_region_and_improves(make_cartpole, case: str) -> None:
     policy, theta, batch = accepted_case(make_cartpole, case)
     theta_before = theta.clone()
-    tr = TrustRegion(delta=0.01)
+    tr = region(0.01)
     result = trpo_step(policy, theta, batch, tr)
     assert result.accepted and result.reason == "accepted"
     assert torch.equal(theta, theta_before)
@@ -184,7 +185,7 @@ def test_accepted_step_respects_the_trust_region_and_improves(make_cartpole, cas
 def test_maximal_step_has_quadratic_kl_delta(make_cartpole, case: str) -> None:
     """``0.5 beta^2 s^T F s = delta`` for the full step ``beta s`` (F: exact Hessian + damping)."""
     policy, theta, batch = accepted_case(make_cartpole, case)
-    tr = TrustRegion(delta=0.01, cg_damping=1e-3)
+    tr = region(0.01, cg_damping=1e-3)
     result = trpo_step(policy, theta, batch, tr)
     assert result.accepted
     full_step = (result.theta - theta) / tr.backtrack_ratio**result.backtracks
@@ -201,7 +202,7 @@ def test_maximal_step_has_quadratic_kl_delta(make_cartpole, case: str) -> None:
 def test_cartpole_step_follows_the_natural_gradient(make_cartpole) -> None:
     """With 10 parameters and 10 CG iterations the direction is ``(F + damping I)^-1 g``."""
     policy, theta, batch = cartpole_case(make_cartpole)
-    tr = TrustRegion(delta=0.01)
+    tr = region(0.01)
     result = trpo_step(policy, theta, batch, tr)
     f = exact_kl_hessian(policy, theta, batch) + tr.cg_damping * torch.eye(10, dtype=DTYPE)
     natural = torch.linalg.solve(f, surrogate_grad(policy, theta, batch))
@@ -229,7 +230,7 @@ def shrink_std_case() -> tuple[GaussianMLP, torch.Tensor, PolicyBatch]:
 
 def test_line_search_takes_the_first_acceptable_backtrack() -> None:
     policy, theta, batch = shrink_std_case()
-    tr = TrustRegion(delta=0.1)
+    tr = region(0.1)
     g = surrogate_grad(policy, theta, batch)
     fvp = fisher_vector_product(policy, theta, batch, tr.cg_damping)
     s = conjugate_gradient(fvp, g, tr.cg_iters)
@@ -256,11 +257,11 @@ def test_line_search_tries_exactly_max_backtracks_points(ratio: float) -> None:
     """With the first acceptable point at index ``first``, ``max_backtracks = first`` must fail
     (points 0..first-1 only) and ``first + 1`` must take it; the ratio sets the tried points."""
     policy, theta, batch = shrink_std_case()
-    found = trpo_step(policy, theta, batch, TrustRegion(delta=0.1, backtrack_ratio=ratio))
+    found = trpo_step(policy, theta, batch, region(0.1, backtrack_ratio=ratio))
     first = found.backtracks
     assert found.accepted and first >= 1
     short = trpo_step(
-        policy, theta, batch, TrustRegion(delta=0.1, backtrack_ratio=ratio, max_backtracks=first)
+        policy, theta, batch, region(0.1, backtrack_ratio=ratio, max_backtracks=first)
     )
     assert not short.accepted and short.reason == "line_search_failed"
     assert short.backtracks == first and torch.equal(short.theta, theta)
@@ -268,7 +269,7 @@ def test_line_search_tries_exactly_max_backtracks_points(ratio: float) -> None:
         policy,
         theta,
         batch,
-        TrustRegion(delta=0.1, backtrack_ratio=ratio, max_backtracks=first + 1),
+        region(0.1, backtrack_ratio=ratio, max_backtracks=first + 1),
     )
     assert exact.accepted and exact.backtracks == first
     torch.testing.assert_close(exact.theta, found.theta, rtol=0, atol=0)
@@ -284,17 +285,17 @@ def test_step_settings_reach_the_step(make_cartpole) -> None:
     """delta scales the maximal step as sqrt(delta); cg_iters and cg_damping change the
     direction (one CG iteration is the plain gradient direction)."""
     policy, theta, batch = cartpole_case(make_cartpole)
-    base = trpo_step(policy, theta, batch, TrustRegion(delta=0.01))
-    quarter = trpo_step(policy, theta, batch, TrustRegion(delta=0.0025))
+    base = trpo_step(policy, theta, batch, region(0.01))
+    quarter = trpo_step(policy, theta, batch, region(0.0025))
     assert base.backtracks == quarter.backtracks == 0
     assert quarter.step_size == pytest.approx(base.step_size / 2, rel=1e-9)
-    one = trpo_step(policy, theta, batch, TrustRegion(delta=0.01, cg_iters=1))
+    one = trpo_step(policy, theta, batch, region(0.01, cg_iters=1))
     g = surrogate_grad(policy, theta, batch)
     direction = one.theta - theta
     cosine = float(direction @ g / (direction.norm() * g.norm()))
     assert cosine == pytest.approx(1.0, abs=1e-12)
     assert float((base.theta - theta) @ g / ((base.theta - theta).norm() * g.norm())) < 0.999
-    damped = trpo_step(policy, theta, batch, TrustRegion(delta=0.01, cg_damping=10.0))
+    damped = trpo_step(policy, theta, batch, region(0.01, cg_damping=10.0))
     assert not torch.allclose(damped.theta, base.theta, rtol=1e-6, atol=0)
 
 
@@ -310,7 +311,7 @@ def bad_advantages(value: float) -> tuple[Policy, torch.Tensor, PolicyBatch]:
 def forced_failure(
     name: str,
 ) -> tuple[Policy, torch.Tensor, PolicyBatch, TrustRegion, torch.Tensor | None]:
-    tr = TrustRegion(delta=0.01)
+    tr = region(0.01)
     if name == "zero_advantages":
         return (*bad_advantages(0.0), tr, None)
     if name == "nan_advantage":
@@ -328,9 +329,9 @@ def forced_failure(
     if name == "descent_grad":
         return policy, theta, batch, tr, -g
     if name == "tiny_delta":
-        return policy, theta, batch, TrustRegion(delta=1e-300), None
+        return policy, theta, batch, region(1e-300), None
     if name == "negative_curvature":
-        return policy, theta, batch, TrustRegion(delta=0.01, cg_damping=-1e6), None
+        return policy, theta, batch, region(0.01, cg_damping=-1e6), None
     raise ValueError(name)
 
 

@@ -6,13 +6,14 @@ import torch
 
 from hrl_trpo.core import distances as D
 from hrl_trpo.core.policies import DTYPE, GaussianMLP, LinearSoftmax
-from hrl_trpo.core.trust_region import TrustRegion, make_policy_batch, surrogate_grad, trpo_step
+from hrl_trpo.core.trust_region import make_policy_batch, surrogate_grad, trpo_step
 from hrl_trpo.core.wgppi import (
     GradientMemory,
     WeightedGradient,
     proximity_weights,
     wgppi_gradient,
 )
+from hrl_trpo.learners.base import default_trust_region as region
 
 POLICIES = [LinearSoftmax(4, 2), GaussianMLP(3, 2)]
 
@@ -95,7 +96,7 @@ def test_infinite_beta_gives_exactly_the_vanilla_trpo_update():
     actions = torch.randint(0, 2, (40,), generator=torch.Generator().manual_seed(6))
     batch = make_policy_batch(policy, theta, obs, actions, randn(40, seed=7).abs())
     memory.append(theta, surrogate_grad(policy, theta, batch), obs)
-    tr = TrustRegion(delta=0.01)
+    tr = region(0.01)
     vanilla = trpo_step(policy, theta, batch, tr)
     weighted = trpo_step(
         policy, theta, batch, tr, grad=wgppi_gradient(policy, memory, math.inf).grad

@@ -18,8 +18,6 @@ import numpy as np
 import torch
 from scipy.spatial import cKDTree
 
-from hrl_trpo.config import BASELINES
-
 
 class Baseline(Protocol):
     """``b`` per sample of the current batch; the caller forms ``A = Q - b``."""
@@ -57,9 +55,9 @@ def knn_neighbours(
 def knn_baseline(
     obs: np.ndarray,
     q: np.ndarray,
-    k: int = 50,
-    alpha: float = 10.0,
-    leave_one_out: bool = False,
+    k: int,
+    alpha: float,
+    leave_one_out: bool,
 ) -> np.ndarray:
     """``b(s_t) = sum_i softmax_i(-alpha d_i) Q_i`` over the k nearest neighbours (eq. 3.6).
 
@@ -80,11 +78,12 @@ def knn_baseline(
 
 @dataclass(frozen=True)
 class KNNBaseline:
-    """Eq. 3.6 on the current batch; the time index is not used."""
+    """Eq. 3.6 on the current batch; the time index is not used. Settings (no defaults here):
+    ``hrl_trpo.config.KNNKeys``."""
 
-    k: int = 50
-    alpha: float = 10.0
-    leave_one_out: bool = False
+    k: int
+    alpha: float
+    leave_one_out: bool
 
     def __call__(self, obs: np.ndarray, timesteps: np.ndarray, q: np.ndarray) -> np.ndarray:
         return knn_baseline(obs, q, self.k, self.alpha, self.leave_one_out)
@@ -197,23 +196,24 @@ def make_baseline(
     name: str,
     obs_dim: int,
     *,
-    k: int = 50,
-    alpha: float = 10.0,
-    leave_one_out: bool = False,
+    knn: KNNBaseline | None = None,
     generator: torch.Generator | None = None,
 ) -> Baseline | None:
-    """The baseline named by ``algo.baseline`` (none|knn|linear|mlp); ``none`` gives ``None``."""
+    """The baseline named by ``algo.baseline`` (none|knn|linear|mlp); ``none`` gives ``None``.
+    ``knn`` is the configured KNN baseline (``name="knn"`` needs it)."""
     if name == "none":
         return None
     if name == "knn":
-        return KNNBaseline(k, alpha, leave_one_out)
+        if knn is None:
+            raise ValueError("baseline='knn' needs its settings: knn=KNNBaseline(k, alpha, ...)")
+        return knn
     if name == "linear":
         return LinearFeatureBaseline()
     if name == "mlp":
         if generator is None:
             raise ValueError("baseline='mlp' needs a torch.Generator to initialise its network")
         return MLPBaseline(obs_dim, generator)
-    raise ValueError(f"baseline={name!r} is unknown: must be one of {', '.join(BASELINES)}")
+    raise ValueError(f"baseline={name!r} is unknown: must be one of none, knn, linear, mlp")
 
 
 def explained_variance(pred: np.ndarray, target: np.ndarray) -> float:

@@ -19,13 +19,14 @@ from hrl_trpo.core.policies import DTYPE, Policy
 
 @dataclass(frozen=True)
 class TrustRegion:
-    """Step hyperparameters (SPEC 1; rllab's defaults for CG and the line search)."""
+    """Step hyperparameters (SPEC 1). No defaults here: they live once, in the config schema
+    (``hrl_trpo.config.StepConfig``); :func:`hrl_trpo.learners.base.trust_region` builds one."""
 
     delta: float
-    cg_iters: int = 10
-    cg_damping: float = 1e-5
-    backtrack_ratio: float = 0.8
-    max_backtracks: int = 15
+    cg_iters: int
+    cg_damping: float
+    backtrack_ratio: float
+    max_backtracks: int
 
 
 @dataclass(frozen=True)

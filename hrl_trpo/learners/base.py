@@ -10,6 +10,7 @@ from typing import Any, Protocol
 
 from omegaconf import DictConfig
 
+from hrl_trpo.config import StepConfig, VanillaConfig
 from hrl_trpo.core.policies import Actor
 from hrl_trpo.core.trust_region import TrustRegion
 from hrl_trpo.envs.sampler import Episodes
@@ -55,7 +56,7 @@ class Learner(Protocol):
         ...
 
 
-def trust_region(algo: DictConfig, delta: float | None = None) -> TrustRegion:
+def trust_region(algo: DictConfig | StepConfig, delta: float | None = None) -> TrustRegion:
     """The step constants of ``algo`` (SPEC 1), with ``delta`` (default ``algo.delta``)."""
     return TrustRegion(
         algo.delta if delta is None else delta,
@@ -64,3 +65,9 @@ def trust_region(algo: DictConfig, delta: float | None = None) -> TrustRegion:
         algo.backtrack_ratio,
         algo.max_backtracks,
     )
+
+
+def default_trust_region(delta: float, **settings: Any) -> TrustRegion:
+    """The schema's step settings (``VanillaConfig``) with ``delta`` and any of ``settings``:
+    a trust region for code outside a run (tests, benchmarks)."""
+    return trust_region(VanillaConfig(delta=delta, **settings))

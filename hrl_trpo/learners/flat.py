@@ -15,7 +15,7 @@ import torch
 from omegaconf import DictConfig
 
 from hrl_trpo.config import ConfigError
-from hrl_trpo.core.baselines import Baseline, explained_variance, make_baseline
+from hrl_trpo.core.baselines import Baseline, KNNBaseline, explained_variance, make_baseline
 from hrl_trpo.core.distances import get_divergence
 from hrl_trpo.core.policies import Actor, PolicySpec, make_policy
 from hrl_trpo.core.returns import discounted_returns, normalize
@@ -64,9 +64,9 @@ class TRPOLearner:
         )
         self.theta = self.policy.init_params(generator)
         baseline = BASELINE_OF.get(algo.name) or algo.baseline
-        knn = {key: algo[key] for key in ("k", "alpha", "leave_one_out") if baseline == "knn"}
+        knn = KNNBaseline(algo.k, algo.alpha, algo.leave_one_out) if baseline == "knn" else None
         self.baseline = make_baseline(
-            baseline, env.observation_space.shape[0], **knn, generator=generator
+            baseline, env.observation_space.shape[0], knn=knn, generator=generator
         )
         self.wgppi = None
         if algo.name == "wgppi":
