@@ -8,10 +8,11 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
+import gymnasium as gym
 from omegaconf import DictConfig
 
 from hrl_trpo.config import StepConfig, VanillaConfig
-from hrl_trpo.core.policies import Actor
+from hrl_trpo.core.policies import Actor, Policy, PolicySpec, make_policy
 from hrl_trpo.core.trust_region import TrustRegion
 from hrl_trpo.envs.sampler import Episodes
 
@@ -71,3 +72,9 @@ def default_trust_region(delta: float, **settings: Any) -> TrustRegion:
     """The schema's step settings (``VanillaConfig``) with ``delta`` and any of ``settings``:
     a trust region for code outside a run (tests, benchmarks)."""
     return trust_region(VanillaConfig(delta=delta, **settings))
+
+
+def env_policy(cfg: DictConfig, env: gym.Env) -> Policy:
+    """The run's policy for ``env``'s spaces (``policy.*``): linear softmax or Gaussian MLP."""
+    spec = PolicySpec(cfg.policy.hidden_units, cfg.policy.init_log_std)
+    return make_policy(env.observation_space, env.action_space, spec)

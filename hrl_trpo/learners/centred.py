@@ -9,11 +9,11 @@ import numpy as np
 import torch
 from omegaconf import DictConfig
 
-from hrl_trpo.core.policies import Actor, PolicySpec, make_policy
+from hrl_trpo.core.policies import Actor
 from hrl_trpo.core.returns import discounted_returns
 from hrl_trpo.core.update import policy_update
 from hrl_trpo.envs.sampler import Episodes
-from hrl_trpo.learners.base import Progress, Record, Update, trust_region
+from hrl_trpo.learners.base import Progress, Record, Update, env_policy, trust_region
 
 
 class CentredLearner:
@@ -22,8 +22,7 @@ class CentredLearner:
     def __init__(
         self, cfg: DictConfig, env: gym.Env, rng: np.random.Generator, generator: torch.Generator
     ) -> None:
-        spec = PolicySpec(cfg.policy.hidden_units, cfg.policy.init_log_std)
-        self.policy = make_policy(env.observation_space, env.action_space, spec)
+        self.policy = env_policy(cfg, env)
         self.theta = self.policy.init_params(generator)
         self.rng, self.gamma = rng, cfg.algo.gamma
         self.batch_steps = cfg.algo.batch_steps

@@ -17,12 +17,12 @@ from omegaconf import DictConfig
 from hrl_trpo.config import ConfigError
 from hrl_trpo.core.baselines import Baseline, KNNBaseline, explained_variance, make_baseline
 from hrl_trpo.core.distances import get_divergence
-from hrl_trpo.core.policies import Actor, PolicySpec, make_policy
+from hrl_trpo.core.policies import Actor
 from hrl_trpo.core.returns import discounted_returns, normalize
 from hrl_trpo.core.update import WGPPISettings, policy_update
 from hrl_trpo.core.wgppi import GradientMemory
 from hrl_trpo.envs.sampler import Episodes
-from hrl_trpo.learners.base import Progress, Record, Update, trust_region
+from hrl_trpo.learners.base import Progress, Record, Update, env_policy, trust_region
 
 
 def advantages(
@@ -57,11 +57,7 @@ class TRPOLearner:
         algo = cfg.algo
         self.algo, self.rng = algo, rng
         self.batch_steps = algo.batch_steps
-        self.policy = make_policy(
-            env.observation_space,
-            env.action_space,
-            PolicySpec(cfg.policy.hidden_units, cfg.policy.init_log_std),
-        )
+        self.policy = env_policy(cfg, env)
         self.theta = self.policy.init_params(generator)
         baseline = BASELINE_OF.get(algo.name) or algo.baseline
         knn = KNNBaseline(algo.k, algo.alpha, algo.leave_one_out) if baseline == "knn" else None

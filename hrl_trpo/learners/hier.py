@@ -22,11 +22,11 @@ from hrl_trpo.core.hierarchy import (
     option_choices,
     prune,
 )
-from hrl_trpo.core.policies import Actor, PolicySpec, make_policy
+from hrl_trpo.core.policies import Actor
 from hrl_trpo.core.returns import discounted_returns, normalize
 from hrl_trpo.core.update import policy_update
 from hrl_trpo.envs.sampler import Episodes
-from hrl_trpo.learners.base import Progress, Record, Update, trust_region
+from hrl_trpo.learners.base import Progress, Record, Update, env_policy, trust_region
 
 
 class HierLearner:
@@ -38,11 +38,7 @@ class HierLearner:
     ) -> None:
         algo = self.algo = cfg.algo
         self.batch_steps = algo.batch_steps
-        sub = make_policy(
-            env.observation_space,
-            env.action_space,
-            PolicySpec(cfg.policy.hidden_units, cfg.policy.init_log_std),
-        )
+        sub = env_policy(cfg, env)
         self.h = make_hierarchy(sub, algo.options, generator)
         self.rng, self.option_rng = rng, rng.spawn(1)[0]
         self.sub_tr = trust_region(algo, algo.delta_sub)

@@ -26,12 +26,12 @@ from hrl_trpo.core.hierarchy import (
     make_hierarchy,
     prune,
 )
-from hrl_trpo.core.policies import Actor, PolicySpec, make_policy
+from hrl_trpo.core.policies import Actor
 from hrl_trpo.core.returns import discounted_returns, normalize
 from hrl_trpo.core.update import WGPPISettings, policy_update
 from hrl_trpo.core.wgppi import GradientMemory
 from hrl_trpo.envs.sampler import Episodes
-from hrl_trpo.learners.base import Progress, Record, Update, trust_region
+from hrl_trpo.learners.base import Progress, Record, Update, env_policy, trust_region
 
 
 class HierWGPPILearner:
@@ -42,11 +42,7 @@ class HierWGPPILearner:
     ) -> None:
         algo = self.algo = cfg.algo
         self.batch_steps = algo.record_steps
-        sub = make_policy(
-            env.observation_space,
-            env.action_space,
-            PolicySpec(cfg.policy.hidden_units, cfg.policy.init_log_std),
-        )
+        sub = env_policy(cfg, env)
         h = self.h = make_hierarchy(sub, algo.options, generator)
         self.rng, option_rng = rng, rng.spawn(1)[0]
         self.option_rng = option_rng
