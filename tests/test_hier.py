@@ -33,7 +33,7 @@ from hrl_trpo.core.wgppi import GradientMemory
 from hrl_trpo.envs.make import make_env
 from hrl_trpo.envs.sampler import Episodes, concat_episodes
 from hrl_trpo.learners import LEARNERS
-from hrl_trpo.learners import hier as alg3
+from hrl_trpo.learners import base as learner_base
 from hrl_trpo.learners import hier_wgppi as alg4
 from hrl_trpo.learners.base import default_trust_region as region
 from hrl_trpo.logs.mcaplog import RunData, RunLog, read_run
@@ -100,7 +100,7 @@ def spy_sub_actors(monkeypatch) -> tuple[list[torch.Tensor], list[int]]:
     ``v`` (in build order), ``used`` the actor of every step played."""
     built: list[torch.Tensor] = []
     used: list[int] = []
-    make_policy = alg4.make_policy
+    make_policy = learner_base.make_policy
 
     def spy(*args, **kwargs):
         policy = make_policy(*args, **kwargs)
@@ -120,8 +120,7 @@ def spy_sub_actors(monkeypatch) -> tuple[list[torch.Tensor], list[int]]:
         policy.actor = tagged_actor
         return policy
 
-    monkeypatch.setattr(alg3, "make_policy", spy)
-    monkeypatch.setattr(alg4, "make_policy", spy)
+    monkeypatch.setattr(learner_base, "make_policy", spy)
     return built, used
 
 
