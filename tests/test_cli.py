@@ -125,6 +125,8 @@ BAD_INPUT = [
     ("algo.dleta=0.1", "dleta"),
     ("algo.delta=big", "big"),
     ("seed=[", "seed=["),
+    ("algo.k=5", "Could not override 'algo.k'"),  # vanilla has no baseline
+    ("algo.name=knn", "algo.name='knn' does not match the chosen algo=vanilla"),
 ]
 
 
