@@ -4,6 +4,9 @@ KNN baseline buys on CartPole."""
 
 from __future__ import annotations
 
+import copy
+import re
+
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -366,3 +369,147 @@ def test_knn_baseline_reduces_gradient_variance_on_cartpole():
                 grads[name].append(surrogate_grad(policy, theta, pb).numpy())
         var = {name: np.trace(np.cov(np.stack(g), rowvar=False)) for name, g in grads.items()}
         assert 0.25 * var["none"] < var["knn"] < 0.75 * var["none"], var
+
+
+def test_knn_neighbours_include_the_sample_itself_by_default():
+    rng = np.random.default_rng(7)
+    obs = rng.normal(size=(60, 3))
+    dist, idx = knn_neighbours(obs, 4)
+    d_full = cdist(obs, obs)
+    np.testing.assert_array_equal(idx[:, 0], np.arange(60))
+    np.testing.assert_array_equal(dist[:, 0], 0.0)
+    np.testing.assert_allclose(dist, np.sort(d_full, axis=1)[:, :4], rtol=1e-12, atol=1e-15)
+
+
+@pytest.mark.parametrize(("n", "k"), [(1, 50), (0, 5)])
+def test_knn_neighbours_without_any_neighbour_are_empty_and_index_arrays(n, k):
+    """Leave-one-out with at most one sample: ``(n, 0)`` distances and integer indices that
+    index Q like any neighbour set."""
+    dist, idx = knn_neighbours(np.zeros((n, 2)), k, leave_one_out=True)
+    assert dist.shape == idx.shape == (n, 0)
+    assert dist.dtype == np.float64 and idx.dtype == np.int64
+    assert np.arange(3.0)[idx].shape == (n, 0)
+
+
+@pytest.mark.parametrize("dtype", [np.int64, np.float32])
+def test_knn_baseline_is_float64_whatever_the_dtype_of_q(dtype):
+    """With and without neighbours (the one-sample leave-one-out batch gets b = 0)."""
+    obs = np.array([[0.0], [1.0], [3.0]])
+    q = np.array([1, 2, 4], dtype=dtype)
+    for o, qq, loo in ((obs, q, False), (obs, q, True), (obs[:1], q[:1], True)):
+        b = knn_baseline(o, qq, 2, 1.0, loo)
+        assert b.dtype == np.float64, (len(o), loo)
+        expected = brute_knn(o, qq.astype(np.float64), 2, 1.0, loo) if len(o) > 1 else [0.0]
+        np.testing.assert_allclose(b, expected, rtol=1e-12)
+
+
+def test_linear_features_of_float32_inputs_are_computed_in_float64():
+    """CartPole's states are float32: the squares and powers of t are those of the float64
+    values, not float32 products rounded again."""
+    rng = np.random.default_rng(8)
+    obs = rng.normal(size=(50, 4)).astype(np.float32) * 3
+    t = rng.integers(0, 200, size=50).astype(np.float32)
+    x = linear_features(obs, t)
+    s, tt = np.clip(obs.astype(np.float64), -10, 10), t.astype(np.float64)[:, None] / 100
+    expected = np.concatenate([s, s**2, tt, tt**2, tt**3, np.ones((50, 1))], axis=1)
+    assert x.dtype == np.float64
+    np.testing.assert_array_equal(x, expected)
+
+
+def test_fit_ridge_default_regularisation_is_rllab_1e_5():
+    """On few, nearly collinear samples the ridge term decides the fit: the default must be
+    the 1e-5 solve, not one with a larger coefficient."""
+    rng = np.random.default_rng(9)
+    base = rng.normal(size=(8, 1))
+    x = np.hstack([base, base + 1e-3 * rng.normal(size=(8, 1)), np.ones((8, 1))])
+    y = rng.normal(size=8)
+    reg = 1e-5
+    augmented = np.vstack([x, np.sqrt(reg) * np.eye(3)])
+    ridge = np.linalg.lstsq(augmented, np.concatenate([y, np.zeros(3)]), rcond=None)[0]
+    np.testing.assert_allclose(fit_ridge(x, y), ridge, rtol=1e-6)
+    assert np.abs(fit_ridge(x, y, reg_coeff=1e-2) - ridge).max() > 1e-2  # reg matters here
+
+
+def test_mlp_input_with_a_spread_at_the_standardisation_floor_stays_finite():
+    """A feature whose spread is exactly 1e-8 (the floor added to every std) is scaled to
+    about +-1/2, not divided by zero."""
+    rng = np.random.default_rng(10)
+    z = rng.uniform(-1, 1, size=300)
+    tiny = np.tile([1e-8, -1e-8], 150)
+    assert np.std(tiny) == 1e-8
+    obs = np.stack([z, tiny], axis=1)
+    q = 3.0 + np.sin(2 * z)
+    b = MLPBaseline(2, torch.Generator().manual_seed(0), hidden=(8,))(obs, np.zeros(300), q)
+    assert np.isfinite(b).all()
+    assert explained_variance(b, q) > 0.95
+
+
+def test_mlp_result_does_not_depend_on_the_input_dtypes():
+    """float32 states (CartPole's) and Q give exactly the fit of the same values in float64:
+    the standardisation statistics are float64."""
+    obs, q = smooth_batch(11, n=300)
+    obs32, q32 = obs.astype(np.float32), q.astype(np.float32)
+    t = np.zeros(300, dtype=np.int64)
+    runs = [MLPBaseline(4, torch.Generator().manual_seed(3), hidden=(8,)) for _ in range(2)]
+    np.testing.assert_array_equal(
+        runs[0](obs32, t, q32), runs[1](obs32.astype(np.float64), t, q32.astype(np.float64))
+    )
+
+
+def test_mlp_fits_states_far_from_the_origin():
+    """States offset by a thousand of their spreads: centred before the network sees them."""
+    obs, q = smooth_batch(12, n=1000)
+    t = np.zeros(len(q), dtype=np.int64)
+    b = MLPBaseline(4, torch.Generator().manual_seed(0))(obs + 1e3 * np.array([1, 3, 0.5, 2]), t, q)
+    assert explained_variance(b, q) > 0.9
+
+
+def reference_value_fit(net, obs, q, iterations):
+    """The value-network baseline written out from its description: standardise states and Q
+    by the batch (std + 1e-8), fit the float32 network by full-batch L-BFGS (lr 1, history 20,
+    strong-Wolfe line search) on the mean squared error, undo the target standardisation."""
+    x_mean, x_std = obs.mean(axis=0), obs.std(axis=0) + 1e-8
+    q_mean, q_std = q.mean(), q.std() + 1e-8
+    x = torch.tensor((obs - x_mean) / x_std, dtype=torch.float32)
+    y = torch.tensor((q - q_mean) / q_std, dtype=torch.float32)
+    opt = torch.optim.LBFGS(
+        net.parameters(),
+        lr=1.0,
+        max_iter=iterations,
+        history_size=20,
+        line_search_fn="strong_wolfe",
+    )
+
+    def closure():
+        opt.zero_grad()
+        loss = torch.mean((net(x)[:, 0] - y) ** 2)
+        loss.backward()
+        return loss
+
+    opt.step(closure)
+    with torch.no_grad():
+        return net(x)[:, 0].double().numpy() * q_std + q_mean
+
+
+def test_mlp_equals_a_reference_lbfgs_fit_and_warm_starts():
+    obs, q = smooth_batch(13, n=400)
+    t = np.zeros(len(q), dtype=np.int64)
+    mlp = MLPBaseline(4, torch.Generator().manual_seed(0), hidden=(16,), iterations=40)
+    net = copy.deepcopy(mlp.net)
+    for _ in range(2):  # the second call continues from the first fit
+        np.testing.assert_allclose(mlp(obs, t, q), reference_value_fit(net, obs, q, 40), rtol=1e-9)
+
+
+def test_make_baseline_mlp_is_initialised_by_the_given_generator():
+    """The network's initial weights are drawn from the caller's generator (reproducible
+    runs), exactly as constructing the baseline directly."""
+    made = make_baseline("mlp", 3, generator=torch.Generator().manual_seed(4))
+    direct = MLPBaseline(3, torch.Generator().manual_seed(4))
+    for a, b in zip(made.net.parameters(), direct.net.parameters(), strict=True):
+        assert torch.equal(a, b)
+
+
+def test_make_baseline_mlp_without_generator_error_wording():
+    msg = "baseline='mlp' needs a torch.Generator to initialise its network"
+    with pytest.raises(ValueError, match=f"^{re.escape(msg)}$"):
+        make_baseline("mlp", 4)

@@ -1,4 +1,5 @@
 import math
+import re
 
 import numpy as np
 import pytest
@@ -416,3 +417,81 @@ def test_batched_distances_over_ragged_batches_equal_pairwise(case):
         ]
     )
     torch.testing.assert_close(got, expected, rtol=1e-12, atol=1e-15)
+
+
+def test_wasserstein2_error_names_the_policy_kind():
+    """The one-line error a user sees for ``distance=wasserstein2`` with discrete actions."""
+    p, q = dist_pair(SOFTMAX, 0.5, seed=6)
+    msg = "distance 'wasserstein2' needs a Gaussian (continuous-action) policy, got LinearSoftmax"
+    with pytest.raises(ValueError, match=f"^{re.escape(msg)}$"):
+        D.wasserstein2(SOFTMAX, p, q)
+    with pytest.raises(ValueError, match=f"^{re.escape(msg)}$"):
+        D.get_divergence("wasserstein2", SOFTMAX)
+
+
+def disjoint_categorical(n, actions, seed):
+    """``n`` random pairs of categorical distributions on disjoint sets of actions."""
+    g = torch.Generator().manual_seed(seed)
+    on_p = torch.rand(n, actions, generator=g) < 0.5
+    on_p[:, 0], on_p[:, 1] = True, False
+    logits = 2 * torch.randn(2, n, actions, generator=g, dtype=DTYPE)
+    p = torch.log_softmax(logits[0].masked_fill(~on_p, -math.inf), -1)
+    return p, torch.log_softmax(logits[1].masked_fill(on_p, -math.inf), -1)
+
+
+def test_divergences_stay_inside_their_bounds_where_rounding_would_leave_them():
+    """JS in [0, log 2] and TV in [0, 1] exactly, also where the unclamped sums round past a
+    bound: near-identical distributions (JS a few ulp below 0), disjoint categorical ones
+    (TV and JS an ulp above 1 and log 2), Gaussians 40 std apart (JS above
+    log 2) and a small
+    rule whose corrected weights are negative (TV above 1 by ~1e-1)."""
+    g = torch.Generator().manual_seed(30)
+    p = torch.log_softmax(3 * torch.randn(500, 4, generator=g, dtype=DTYPE), -1)
+    q = torch.log_softmax(p + 1e-9 * torch.randn(500, 4, generator=g, dtype=DTYPE), -1)
+    js = D.jensen_shannon(SOFTMAX, p, q)
+    assert (js >= 0).all() and (js < 1e-15).all()
+
+    p, q = disjoint_categorical(2000, 6, seed=31)
+    js, tv = D.jensen_shannon(SOFTMAX, p, q), D.total_variation(SOFTMAX, p, q)
+    assert (js <= D.LOG2).all() and (tv <= 1.0).all()
+    np.testing.assert_allclose(js.numpy(), math.log(2), rtol=1e-15)
+    np.testing.assert_allclose(tv.numpy(), 1.0, rtol=1e-15)
+
+    p = torch.randn(2000, 2, generator=g, dtype=DTYPE)
+    near = p.clone()
+    near[:, 0] += 1e-9 * torch.randn(2000, generator=g, dtype=DTYPE)
+    js = D.jensen_shannon(GAUSS_1D, p, near)
+    assert (js >= 0).all() and (js < 1e-15).all()
+    far = p.clone()
+    far[:, 0] += 40 * p[:, 1].exp() * torch.where(p[:, 0] > 0, 1.0, -1.0)
+    for n_points in (64, D.QMC_POINTS):  # the weights' sum rounds above 1 (BLAS order)
+        js = D.jensen_shannon(GAUSS_1D, p, far, n_points=n_points)
+        assert (js <= D.LOG2).all()
+        np.testing.assert_allclose(js.numpy(), math.log(2), rtol=1e-6)
+
+    policy = GaussianMLP(1, 2)
+    _, w = D.gaussian_rule(2, 28)
+    assert float(w.min()) < 0
+    p = torch.zeros(5000, 4, dtype=DTYPE)
+    q = torch.cat(
+        [
+            3
+            * torch.rand(5000, 1, generator=g, dtype=DTYPE)
+            * torch.randn(5000, 2, generator=g, dtype=DTYPE),
+            4
+            * torch.rand(5000, 1, generator=g, dtype=DTYPE)
+            * torch.randn(5000, 2, generator=g, dtype=DTYPE),
+        ],
+        dim=1,
+    )
+    tv = D.total_variation(policy, p, q, n_points=28)
+    assert (tv >= 0).all() and (tv <= 1.0).all() and float(tv.max()) == 1.0
+
+
+def test_unknown_distance_error_lists_the_choices():
+    msg = (
+        "unknown distance 'hellinger': choose one of "
+        "symmetric_kl, jensen_shannon, total_variation, wasserstein2"
+    )
+    with pytest.raises(ValueError, match=f"^{re.escape(msg)}$"):
+        D.get_divergence("hellinger", GAUSS)

@@ -11,6 +11,7 @@ from hydra.errors import ConfigCompositionException
 from omegaconf import DictConfig
 
 from hrl_trpo.cli import CONF_DIR
+from hrl_trpo.config import ConfigError
 from hrl_trpo.core.baselines import KNNBaseline
 from hrl_trpo.core.distances import get_divergence, policy_distance
 from hrl_trpo.core.policies import DTYPE, LinearSoftmax
@@ -264,3 +265,27 @@ def test_wgppi_loop_steps_along_the_weighted_gradient(tmp_path, overrides, kwarg
         )
     else:
         assert differs(it, reference_steps(batches, delta=0.01, **{**kwargs, "beta": 500.0}))
+
+
+def learner_for(*overrides: str) -> TRPOLearner:
+    with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
+        cfg = compose("config", overrides=list(overrides))
+    env = make_env(cfg.env)
+    try:
+        return TRPOLearner(cfg, env, np.random.default_rng(0), torch.Generator().manual_seed(0))
+    finally:
+        env.close()
+
+
+def test_wasserstein2_weights_a_gaussian_policy_and_is_refused_for_softmax() -> None:
+    gauss = learner_for("algo=wgppi", "env=swimmer", "algo.distance=wasserstein2")
+    assert gauss.wgppi is not None and gauss.wgppi.divergence.__name__ == "wasserstein2"
+    with pytest.raises(ConfigError, match=r"algo\.distance='wasserstein2': distance"):
+        learner_for("algo=wgppi", "algo.distance=wasserstein2")
+
+
+def test_policy_settings_reach_the_policy() -> None:
+    learner = learner_for("env=swimmer", "policy.hidden_units=3", "policy.init_log_std=-0.5")
+    obs_dim, act_dim = 8, 2
+    assert learner.theta.numel() == obs_dim * 3 + 3 + 3 * act_dim + act_dim + act_dim
+    torch.testing.assert_close(learner.theta[-act_dim:], torch.full((act_dim,), -0.5, dtype=DTYPE))

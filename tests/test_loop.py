@@ -3,8 +3,10 @@ the learner's records logged, and the iteration recorded with its timings."""
 
 from __future__ import annotations
 
+import time
 from pathlib import Path
 
+import gymnasium as gym
 import numpy as np
 import pytest
 
@@ -64,3 +66,51 @@ def test_iterations_are_whole_episodes_past_the_quota(
     )
     assert list(data.tables["/seen"]["length"]) == list(episodes["length"])
     assert list(data.tables["/update"]["n"]) == list(it["batch_steps"])
+
+
+class OneStep(gym.Env):
+    """Every episode is one step long: the loop must still hand over one episode at a time."""
+
+    observation_space = gym.spaces.Box(-1.0, 1.0, (2,))
+    action_space = gym.spaces.Discrete(2)
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        return np.zeros(2, dtype=np.float32), {}
+
+    def step(self, action):
+        return np.zeros(2, dtype=np.float32), 1.0, True, False, {}
+
+
+class Sleepy(Scripted):
+    """Observing costs 5 ms per episode and updating 30 ms: the loop counts both as update time."""
+
+    def observe(self, episode: Episodes, progress: Progress) -> list[Record]:
+        time.sleep(0.005)
+        return super().observe(episode, progress)
+
+    def update(self, batch: Episodes, progress: Progress) -> Update:
+        time.sleep(0.03)
+        return super().update(batch, progress)
+
+
+def test_one_step_episodes_are_observed_one_by_one(tmp_path: Path) -> None:
+    learner = Scripted(5)
+    with RunLog(tmp_path / "m.mcap", {}, "") as runlog:
+        train(learner, OneStep(), 2, Recorder(runlog, 2, None))
+    assert [n for _, _, n in learner.observed] == [1] * 10
+    assert [e for _, e, _ in learner.observed] == list(range(1, 11))
+
+
+def test_timings_split_each_iteration_into_sampling_and_updating(tmp_path: Path) -> None:
+    learner = Sleepy(3)
+    path = tmp_path / "m.mcap"
+    with RunLog(path, {}, "") as runlog:
+        train(learner, OneStep(), 3, Recorder(runlog, 3, None))
+    it = read_run(path).iterations
+    episodes = it["batch_episodes"].to_numpy()
+    assert (it["update_seconds"] >= 0.03 + 0.005 * episodes).all()
+    assert (it["sample_seconds"] >= 0).all()
+    assert (it["sample_seconds"] < 0.025).all(), "three one-step episodes take microseconds"
+    wall = np.diff(np.concatenate([[0.0], it["wall_time"].to_numpy()]))
+    assert (it["sample_seconds"] + it["update_seconds"] <= wall + 1e-6).all()

@@ -39,3 +39,22 @@ def test_normalize_options() -> None:
     np.testing.assert_allclose(normalize(q, "center"), q - 3.0)
     sd = np.sqrt(((q - 3.0) ** 2).mean())
     np.testing.assert_allclose(normalize(q, "standardize"), (q - 3.0) / sd, rtol=1e-6)
+
+
+def test_standardize_floor_keeps_a_tiny_spread_finite() -> None:
+    """Advantages whose spread is exactly the 1e-8 floor are halved, not divided by zero."""
+    adv = np.tile([1e-8, -1e-8], 5)
+    assert adv.std() == 1e-8
+    np.testing.assert_allclose(normalize(adv, "standardize"), adv / 2e-8, rtol=1e-12)
+
+
+@pytest.mark.parametrize("dtype", [np.int64, np.float32])
+def test_discounted_returns_are_float64_for_any_reward_dtype(dtype) -> None:
+    """Integer or float32 rewards: Q is the float64 discounted sum, not truncated or rounded
+    to the rewards' dtype."""
+    rewards = np.array([1, 2, 3, 4, 5], dtype=dtype)
+    lengths = np.array([2, 3])
+    q = discounted_returns(rewards, lengths, 0.9)
+    assert q.dtype == np.float64
+    expected = brute_force_q(rewards.astype(np.float64), lengths, 0.9)
+    np.testing.assert_allclose(q, expected, rtol=1e-15)

@@ -143,11 +143,27 @@ def test_conjugate_gradient_is_exact_after_n_iterations() -> None:
 
 def test_conjugate_gradient_stops_on_nonpositive_curvature() -> None:
     b = torch.ones(4, dtype=DTYPE)
-    x = conjugate_gradient(lambda v: -v, b)
+    x = conjugate_gradient(lambda v: -v, b, 10)
     assert torch.equal(x, torch.zeros(4, dtype=DTYPE))
     assert torch.equal(
-        conjugate_gradient(lambda v: v, torch.zeros(4, dtype=DTYPE)), torch.zeros(4, dtype=DTYPE)
+        conjugate_gradient(lambda v: v, torch.zeros(4, dtype=DTYPE), 10),
+        torch.zeros(4, dtype=DTYPE),
     )
+    flat = conjugate_gradient(torch.zeros_like, b, 10)  # zero curvature: stop, never divide by 0
+    assert torch.equal(flat, torch.zeros(4, dtype=DTYPE))
+
+
+def test_float32_gradients_and_advantages_are_taken_in_float64() -> None:
+    """A float32 WGPPI gradient or advantage gives the float64 step."""
+    policy, theta, batch = synthetic_case("softmax")
+    tr = region(0.01)
+    g = surrogate_grad(policy, theta, batch)
+    reference = trpo_step(policy, theta, batch, tr, grad=g)
+    single = trpo_step(policy, theta, batch, tr, grad=g.float())
+    assert single.accepted and single.grad_norm == pytest.approx(reference.grad_norm, rel=1e-6)
+    torch.testing.assert_close(single.theta, reference.theta, rtol=1e-5, atol=1e-7)
+    low = make_policy_batch(policy, theta, batch.obs, batch.actions, batch.advantages.float())
+    assert low.advantages.dtype == DTYPE
 
 
 def accepted_case(make_cartpole, name: str) -> tuple[Policy, torch.Tensor, PolicyBatch]:
@@ -265,6 +281,10 @@ def test_line_search_tries_exactly_max_backtracks_points(ratio: float) -> None:
     )
     assert not short.accepted and short.reason == "line_search_failed"
     assert short.backtracks == first and torch.equal(short.theta, theta)
+    # a failed search still reports the full step's expected improvement g . (beta s)
+    assert short.expected_improvement == pytest.approx(
+        found.expected_improvement / ratio**first, rel=1e-12
+    )
     exact = trpo_step(
         policy,
         theta,
@@ -359,6 +379,8 @@ def test_forced_failure_leaves_theta_bit_identical(name: str) -> None:
     assert result.theta.data_ptr() == theta.data_ptr()
     assert result.kl == 0.0 and result.step_size == 0.0
     assert result.surrogate_after == result.surrogate_before or math.isnan(result.surrogate_before)
+    if result.reason != "line_search_failed":  # rejected before any step was tried
+        assert result.backtracks == 0 and result.expected_improvement == 0.0
 
 
 @pytest.mark.parametrize("kind", KINDS)

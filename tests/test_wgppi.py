@@ -221,3 +221,20 @@ def test_a_diverged_entry_gets_no_weight():
 def test_bad_beta_is_rejected(beta):
     with pytest.raises(ValueError, match="beta"):
         proximity_weights(torch.zeros(2, dtype=DTYPE), beta)
+
+
+def test_memory_stores_float64_whatever_it_is_given():
+    """float32 parameters, gradient and states are stored, and stacked, as the policies'
+    float64, with their values."""
+    memory = GradientMemory(2)
+    theta32, grad32 = torch.tensor([0.1, -0.2]), torch.tensor([1.3, 0.7])
+    memory.append(theta32, grad32, torch.tensor([[0.3], [0.9]]))
+    entry = memory.entries[-1]
+    assert entry.theta.dtype == entry.grad.dtype == entry.obs.dtype == DTYPE
+    assert torch.equal(entry.grad, grad32.double()) and torch.equal(entry.theta, theta32.double())
+    assert memory.stacked().grads.dtype == DTYPE
+
+
+def test_empty_memory_error_wording():
+    with pytest.raises(ValueError, match=r"^the gradient memory is empty$"):
+        GradientMemory(1).stacked()

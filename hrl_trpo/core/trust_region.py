@@ -93,7 +93,7 @@ def fisher_vector_product(
 
 
 def conjugate_gradient(
-    avp: Callable[[Tensor], Tensor], b: Tensor, iters: int = 10, residual_tol: float = 1e-10
+    avp: Callable[[Tensor], Tensor], b: Tensor, iters: int, residual_tol: float = 1e-10
 ) -> Tensor:
     """Approximately solve ``A x = b`` for symmetric positive-definite ``A`` given ``v -> A v``."""
     x = torch.zeros_like(b)
