@@ -20,7 +20,9 @@ from hrl_trpo.core.hierarchy import (
     UPDATE,
     Hierarchy,
     SampleBuffer,
+    UpdateLog,
     fill_buffers,
+    hier_metrics,
     option_choices,
     options_to_prune,
     prune,
@@ -420,8 +422,10 @@ def test_hier_wgppi_updates_use_the_discounted_returns_of_their_samples(tmp_path
 
 def test_hier_wgppi_each_policy_steps_within_its_own_trust_region(tmp_path) -> None:
     """``delta_sub`` bounds the sub-policies' steps, ``delta_option`` the gating network's: with
-    0.001 and 0.02 the gating steps, landing near their bound, exceed the sub-policies'."""
-    args = ("algo.delta_sub=0.001", "algo.delta_option=0.02", "algo.gate_buffer=60")
+    0.001 and 0.02 the gating steps, landing near their bound, exceed the sub-policies'. Neither
+    is ``algo.delta`` (0.05 here)."""
+    args = ("algo.delta=0.05", "algo.delta_sub=0.001", "algo.delta_option=0.02")
+    args += ("algo.gate_buffer=60",)
     _, _, data = train(tmp_path / "d.mcap", "hier_wgppi", 3, *args)
     accepted = data.tables[UPDATE].query("accepted")
     gate = (accepted["policy"] == "gate").to_numpy()
@@ -429,6 +433,17 @@ def test_hier_wgppi_each_policy_steps_within_its_own_trust_region(tmp_path) -> N
     assert len(sub_kl) >= 2 and len(gate_kl) >= 2
     assert (sub_kl <= 0.001).all() and sub_kl.max() > 0.0005
     assert (gate_kl <= 0.02).all() and gate_kl.max() > 0.01
+
+
+def test_hier_wgppi_checks_the_distance_against_each_policy() -> None:
+    """Built directly (no config validation), ``wasserstein2`` on Swimmer suits the Gaussian
+    sub-policies but not the gating softmax: the gating network's check names it."""
+    cfg = make_cfg("algo=hier_wgppi", "env=swimmer", "algo.distance=wasserstein2")
+    env = make_env(cfg.env)
+    rng, generator = np.random.default_rng(0), torch.Generator().manual_seed(0)
+    with pytest.raises(ValueError, match=r"needs a Gaussian .* got GatingSoftmax"):
+        LEARNERS["hier_wgppi"](cfg, env, rng, generator)
+    env.close()
 
 
 @pytest.mark.parametrize(
@@ -581,6 +596,52 @@ def test_a_starved_option_is_pruned_after_the_minimum_gating_updates(tmp_path, a
     # the surviving sub-policy keeps learning
     later = updates[updates["iteration"] > when]
     assert set(later["policy"]) == {f"sub{1 - dead}"} and len(later) >= 10 - when - 1
+
+
+def test_prune_takes_raw_float32_states() -> None:
+    """Env observations are float32: ``prune`` casts them to the parameters' float64."""
+    gating = GatingSoftmax(2, 3)
+    phi = torch.zeros(gating.num_params, dtype=DTYPE)
+    phi[-3:] = torch.tensor([3.0, 0.0, -3.0], dtype=DTYPE)
+    states = np.random.default_rng(1).normal(size=(10, 2))
+    got = prune(
+        Hierarchy(gating, LinearSoftmax(2, 2), phi, []), states.astype(np.float32), 0.01, 1, 1
+    )
+    assert list(got) == [2] and got[2] == pytest.approx(np.exp(-3) / (np.exp(3) + 1 + np.exp(-3)))
+
+
+def test_hier_metrics_of_a_one_step_batch_of_float32_states() -> None:
+    """Usage is the fraction of the batch's steps per option (here 1 of 1); the gating entropy
+    is that of ``softmax(phi^T s + b)`` at the (float32) state."""
+    gating = GatingSoftmax(2, 3)
+    phi = torch.tensor([0.5, -1.0, 0.0, 0.2, 0.3, -0.4, 1.0, 0.0, -1.0], dtype=DTYPE)
+    h = Hierarchy(gating, LinearSoftmax(2, 2), phi, [])
+    state = np.array([[0.7, -1.3]], dtype=np.float32)
+    batch = Episodes(state, np.zeros(1, np.int64), np.ones(1), np.array([1]), np.array([True]))
+    metrics = hier_metrics(h, batch, np.array([2]))
+    logits = state[0].astype(np.float64) @ phi[:6].numpy().reshape(2, 3) + phi[6:].numpy()
+    p = np.exp(logits - logits.max()) / np.exp(logits - logits.max()).sum()
+    assert metrics["option_usage"] == [0.0, 0.0, 1.0] and metrics["options_alive"] == 3
+    assert metrics["gating_entropy"] == pytest.approx(float(-(p * np.log(p)).sum()), rel=1e-12)
+
+
+def test_update_log_makes_one_prune_event_per_option() -> None:
+    gating = GatingSoftmax(2, 3)
+    phi = torch.zeros(gating.num_params, dtype=DTYPE)
+    obs = np.random.default_rng(0).normal(size=(12, 2))
+    done = policy_update(gating, phi, obs, np.arange(12) % 3, 1.0 + obs[:, 0], region(0.01))
+    log = UpdateLog(3)
+    log.add(3, 90, 3, done, 12)
+    log.add(4, 120, 3, done, 12)
+    assert [r[0] for r in log.records()] == [UPDATE, UPDATE]
+    log.pruned(4, 120, {2: 0.01, 0: 0.03}, 1)
+    common = {"iteration": 4, "env_steps": 120, "event": "prune", "gating_updates": 2}
+    assert log.records() == [
+        (EVENT, {**common, "option": 2, "mean_probability": 0.01, "options_alive": 1}),
+        (EVENT, {**common, "option": 0, "mean_probability": 0.03, "options_alive": 1}),
+    ]
+    log.pruned(5, 150, {}, 1)
+    assert log.records() == []
 
 
 def test_gating_wgppi_step_after_pruning_leaves_the_dead_option_alone() -> None:

@@ -155,3 +155,57 @@ def test_step_option_plays_a_replaced_sub_policy_from_the_next_step() -> None:
     assert [int(actor(np.zeros(2))) for _ in range(2)] == [12, 12]
     assert int(subs[1](np.zeros(2))) == 11
     np.testing.assert_array_equal(actor.take(), [1, 1, 1])
+
+
+def test_param_mask_is_a_float_mask_in_the_parameter_layout() -> None:
+    """Weights ``(obs_dim, n_options)`` row-major, then the biases: 1.0 alive, 0.0 pruned."""
+    mask = GatingSoftmax(obs_dim=2, n_options=3, alive=[True, False, True]).param_mask()
+    expected = torch.tensor([1, 0, 1, 1, 0, 1, 1, 0, 1], dtype=torch.float64)
+    torch.testing.assert_close(mask, expected, rtol=0, atol=0)  # dtype checked too
+    full = GatingSoftmax(obs_dim=2, n_options=3).param_mask()
+    torch.testing.assert_close(full, torch.ones(9, dtype=torch.float64), rtol=0, atol=0)
+
+
+@pytest.mark.parametrize("alive", [None, [True, False, True]])
+def test_mixture_log_prob_of_one_unbatched_state_is_the_batched_row(alive) -> None:
+    gating, sub, phi, thetas, obs = random_case(alive, n=5)
+    actions = torch.tensor([2, 0, 1, 1, 0])
+    batched = mixture_log_prob(gating, sub, phi, thetas, obs, actions)
+    for i in range(5):
+        one = mixture_log_prob(gating, sub, phi, thetas, obs[i], actions[i])
+        assert one.shape == () and float(one) == pytest.approx(float(batched[i]), rel=1e-12)
+
+
+def test_option_actors_have_no_choice_before_their_first_step() -> None:
+    episode_start = EpisodeStartOption(constant(0), [constant(10)])
+    assert episode_start.option is None and episode_start.state is None
+    step = StepOption(constant(0), [constant(10)])
+    empty = step.take()
+    assert empty.shape == (0,) and empty.dtype == np.int64  # concatenates with drawn options
+    assert np.concatenate([empty, np.array([1, 0], dtype=np.int64)]).dtype == np.int64
+
+
+@pytest.mark.parametrize("alive", [None, [True, False, True]])
+def test_gating_actor_draws_its_noise_in_blocks_of_the_given_size(alive) -> None:
+    """One step of an actor with ``block=2`` takes exactly two rows of Gumbel noise from the
+    generator (a rebuilt actor on the same generator continues after that block)."""
+    gating, _, phi, _, obs = random_case(alive)
+    rng, reference = np.random.default_rng(4), np.random.default_rng(4)
+    act = gating.actor(phi, rng, block=2)
+    logits = obs[0].numpy() @ phi[:12].numpy().reshape(4, 3) + phi[12:].numpy()
+    logits = np.where(gating.alive, logits, -np.inf)
+    noise = reference.gumbel(size=(2, 3))
+    assert int(act(obs[0].numpy())) == int(np.argmax(logits + noise[0]))
+    assert rng.random() == reference.random()
+
+
+def test_gating_alive_flags_may_be_zeros_and_ones() -> None:
+    """``alive=[1, 0, 1]`` (e.g. a saved 0/1 array) is the same network as the booleans."""
+    _, _, phi, _, obs = random_case()
+    flags = GatingSoftmax(4, 3, alive=[True, False, True])
+    ints = GatingSoftmax(4, 3, alive=np.array([1, 0, 1]))
+    assert ints.alive.dtype == bool and ints.n_alive == 2
+    torch.testing.assert_close(ints.dist(phi, obs), flags.dist(phi, obs), rtol=0, atol=0)
+    torch.testing.assert_close(ints.param_mask(), flags.param_mask(), rtol=0, atol=0)
+    act = ints.actor(phi, np.random.default_rng(0))
+    assert {int(act(s)) for s in obs.numpy()} <= {0, 2}

@@ -11,6 +11,7 @@ import torch
 from scipy import stats
 from torch.distributions import Categorical, Normal, kl_divergence
 
+from hrl_trpo.config import PolicyConfig
 from hrl_trpo.core.policies import DTYPE, GaussianMLP, LinearSoftmax, PolicySpec, make_policy
 
 N_STATES = 20
@@ -206,3 +207,70 @@ def test_make_policy_picks_the_kind_from_the_action_space() -> None:
 def test_make_policy_rejects_unsupported_spaces(obs_space, act_space, message: str) -> None:
     with pytest.raises(ValueError, match=message):
         make_policy(obs_space, act_space)
+
+
+def test_gaussian_init_params_are_float64_glorot_draws_in_layer_order() -> None:
+    """The weights are ``U(-b, b)`` draws of the generator in float64, first layer first; the
+    log-std is ``init_log_std`` to the last bit (0.1 is not a float32 number)."""
+    policy = GaussianMLP(obs_dim=3, act_dim=2, hidden_units=4, init_log_std=0.1)
+    theta = policy.init_params(torch.Generator().manual_seed(0))
+    g = torch.Generator().manual_seed(0)
+    b1, b2 = math.sqrt(6 / (3 + 4)), math.sqrt(6 / (4 + 2))
+    w1 = torch.rand((3, 4), generator=g, dtype=torch.float64) * 2 * b1 - b1
+    w2 = torch.rand((4, 2), generator=g, dtype=torch.float64) * 2 * b2 - b2
+    zero_b1, zero_b2 = torch.zeros(4, dtype=DTYPE), torch.zeros(2, dtype=DTYPE)
+    log_std = torch.tensor([0.1, 0.1], dtype=torch.float64)
+    expected = torch.cat([w1.flatten(), zero_b1, w2.flatten(), zero_b2, log_std])
+    torch.testing.assert_close(theta, expected, rtol=0, atol=0)
+
+
+def test_gaussian_defaults_are_the_configs() -> None:
+    """A policy built in code without a spec gets the run's defaults (``policy.*``)."""
+    defaults = PolicyConfig()
+    policy = GaussianMLP(obs_dim=3, act_dim=2)
+    assert (policy.hidden, policy.init_log_std) == (defaults.hidden_units, defaults.init_log_std)
+    assert policy.num_params == 3 * 10 + 10 + 10 * 2 + 2 + 2
+    spec = PolicySpec()
+    assert (spec.hidden_units, spec.init_log_std) == (defaults.hidden_units, defaults.init_log_std)
+
+
+@pytest.mark.parametrize("pair", [softmax_pair, gaussian_pair])
+def test_one_unbatched_state_gives_the_batched_row(pair) -> None:
+    """``dist``, ``log_prob``, ``entropy`` and ``kl`` reduce over the last axis only, so one state
+    without a batch axis gives row 0 of the batched call."""
+    policy, theta_p, theta_q, obs = pair(7)
+    batched_p, batched_q = policy.dist(theta_p, obs), policy.dist(theta_q, obs)
+    p, q = policy.dist(theta_p, obs[0]), policy.dist(theta_q, obs[0])
+    torch.testing.assert_close(p, batched_p[0])
+    actions = torch.zeros(N_STATES, dtype=torch.long) if policy.discrete else 0.5 * obs[:, :2]
+    torch.testing.assert_close(
+        policy.log_prob(p, actions[0]), policy.log_prob(batched_p, actions)[0]
+    )
+    torch.testing.assert_close(policy.entropy(p), policy.entropy(batched_p)[0])
+    torch.testing.assert_close(policy.kl(p, q), policy.kl(batched_p, batched_q)[0])
+
+
+def test_gaussian_actor_adds_independent_scaled_noise_to_the_mean() -> None:
+    """``a = mean(s) + std * z`` with ``z = rng.standard_normal(act_dim)`` drawn afresh every step:
+    the exact stream of a seeded generator, and action dimensions uncorrelated."""
+    policy, theta, _, obs = gaussian_pair(8)
+    mean, log_std = policy.split(policy.dist(theta, obs))
+    act = policy.actor(theta, np.random.default_rng(3))
+    reference = np.random.default_rng(3)
+    for s, m, ls in zip(obs.numpy(), mean.numpy(), log_std.numpy(), strict=True):
+        expected = m + np.exp(ls) * reference.standard_normal(2)
+        np.testing.assert_allclose(act(s), expected, rtol=1e-12, atol=1e-12)
+    draws = np.stack([act(obs[0].numpy()) for _ in range(4000)])
+    assert abs(np.corrcoef(draws.T)[0, 1]) < 5 / math.sqrt(4000)
+
+
+def test_softmax_actor_takes_one_row_of_gumbel_noise_per_step_in_blocks() -> None:
+    """Step ``i`` plays ``argmax(logits + G_i)``, ``G`` the generator's ``gumbel`` rows drawn
+    ``block`` at a time: with ``block=3``, seven steps use rows 0-2, 3-5 and 6 of three blocks."""
+    policy, theta, _, obs = softmax_pair(9)
+    act = policy.actor(theta, np.random.default_rng(5), block=3)
+    reference = np.random.default_rng(5)
+    noise = np.concatenate([reference.gumbel(size=(3, 3)) for _ in range(3)])
+    logits = policy.dist(theta, obs).numpy()  # log-softmax: logits up to a per-state constant
+    draws = [int(act(s)) for s in obs.numpy()[:7]]
+    assert draws == [int(np.argmax(logits[i] + noise[i])) for i in range(7)]
