@@ -14,6 +14,7 @@ import pandas as pd
 import pytest
 import yaml
 from mcap.reader import make_reader
+from mcap.writer import Writer
 
 from hrl_trpo.logs.mcaplog import EPISODE, ITERATION, McapLogError, RunLog, read_run
 
@@ -87,6 +88,7 @@ def test_round_trip(tmp_path: Path) -> None:
     assert run.attachments == {"config.yaml": CONFIG_YAML.encode()}
     assert run.config == yaml.safe_load(CONFIG_YAML)
     assert not run.salvaged and run.problem is None
+    assert run.path == path and type(run.iterations.index) is pd.RangeIndex
 
 
 def test_non_finite_numbers_are_read_back_as_nan(tmp_path: Path) -> None:
@@ -102,7 +104,7 @@ def test_unloggable_value_is_refused_before_anything_is_written(tmp_path: Path) 
     path = tmp_path / "metrics.mcap"
     with RunLog(path, METADATA, CONFIG_YAML) as log:
         write_iteration(log, 0)
-        with pytest.raises(TypeError, match="cannot log"):
+        with pytest.raises(TypeError, match=r"^cannot log value \{'nested': 1\} of type dict$"):
             log.write("/other", {"value": {"nested": 1}})
     assert len(read_clean(path).iterations) == 1
 
@@ -120,6 +122,8 @@ def test_file_is_valid_mcap_for_the_library_reader(tmp_path: Path) -> None:
     t1 = time.time_ns()
     with path.open("rb") as f:
         reader = make_reader(f, validate_crcs=True)
+        header = reader.get_header()
+        assert (header.profile, header.library) == ("", "hrl_trpo")
         summary = reader.get_summary()
         assert summary is not None
         assert summary.statistics.message_count == 3 + sum(
@@ -132,6 +136,7 @@ def test_file_is_valid_mcap_for_the_library_reader(tmp_path: Path) -> None:
             assert channel.message_encoding == "json"
             declared = json.loads(schema.data)
             assert declared["type"] == "object" and schema.name == channel.topic.strip("/")
+            assert declared["title"] == schema.name
             record = json.loads(message.data)
             assert set(record) == set(declared["properties"])
             for key, value in record.items():
@@ -287,3 +292,123 @@ def test_run_log_never_overwrites(tmp_path: Path, existing: str) -> None:
     assert path.read_bytes() == before
     if existing == "log":
         assert len(read_clean(path).iterations) == 2
+
+
+def test_salvage_says_why_and_keeps_the_path(tmp_path: Path) -> None:
+    """A cut at a record boundary is "no footer: the file ends early"; a damaged record names
+    the error it raised. Both are the reason a report shows for the run."""
+    path = tmp_path / "metrics.mcap"
+    *_, start, end = write_run(path, 4)
+    cut = truncated_copy(path, end)
+    with pytest.warns(UserWarning, match="salvaged 4 iterations"):
+        run = read_run(cut)
+    assert run.path == cut
+    assert run.problem == "no footer: the file ends early (the run was killed or is still running)"
+    data = bytearray(path.read_bytes()[:end])
+    data[start + 1 : start + 9] = b"\xff" * 8
+    corrupt = tmp_path / "corrupt.mcap"
+    corrupt.write_bytes(bytes(data))
+    with pytest.warns(UserWarning, match="salvaged 3 iterations"):
+        run = read_run(corrupt)
+    assert run.path == corrupt
+    assert run.problem.startswith(
+        "damaged after the last complete record (RecordLengthLimitExceeded: MESSAGE record"
+    )
+
+
+def test_salvaged_number_columns_stay_float_when_every_value_is_null(tmp_path: Path) -> None:
+    """A killed run whose KL was NaN on every iteration (JSON null): still a float column."""
+    path = tmp_path / "metrics.mcap"
+    log = RunLog(path, METADATA, CONFIG_YAML)
+    try:
+        for i in range(2):
+            log.write(ITERATION, {"iteration": i, "kl": math.nan, "lengths": [1.0, math.nan]})
+            log.flush()
+        killed = tmp_path / "killed.mcap"
+        killed.write_bytes(path.read_bytes())
+    finally:
+        log.close()
+    with pytest.warns(UserWarning, match="salvaged 2 iterations"):
+        table = read_run(killed).iterations
+    assert table["kl"].dtype == "float64" and table["kl"].isna().all()
+    assert table["lengths"][1][0] == 1.0 and math.isnan(table["lengths"][1][1])
+
+
+def test_run_killed_in_its_first_iteration_keeps_no_episode(tmp_path: Path) -> None:
+    """Episodes of iteration 0 were flushed, its /iteration record was not: none survive.
+    A topic without an ``iteration`` column is kept whole."""
+    path = tmp_path / "metrics.mcap"
+    log = RunLog(path, METADATA, CONFIG_YAML)
+    try:
+        log.write("/setup", {"obs_dim": 4})
+        for record in episode_records(0):
+            log.write(EPISODE, record)
+        log.flush()
+        killed = tmp_path / "killed.mcap"
+        killed.write_bytes(path.read_bytes())
+    finally:
+        log.close()
+    with pytest.warns(UserWarning, match="salvaged 0 iterations"):
+        run = read_run(killed)
+    assert run.iterations.empty and run.episodes.empty
+    pd.testing.assert_frame_equal(run.tables["/setup"], pd.DataFrame({"obs_dim": [4]}))
+
+
+def test_a_foreign_log_with_a_bad_data_crc_is_flagged(tmp_path: Path) -> None:
+    """An MCAP file from another writer, with data-section CRCs and a schemaless channel: read
+    record by record; a flipped byte fails the CRC and the run is marked salvaged, not used
+    as if it were intact."""
+    path = tmp_path / "foreign.mcap"
+    with path.open("wb") as f:
+        writer = Writer(f, use_chunking=False, enable_data_crcs=True)
+        writer.start()
+        channel = writer.register_channel(topic=ITERATION, message_encoding="json", schema_id=0)
+        for i in range(3):
+            data = json.dumps({"iteration": i, "return_mean": 10.0 + i}).encode()
+            writer.add_message(channel, log_time=i, data=data, publish_time=i)
+        bare = writer.register_schema("bare", "jsonschema", b'{"type": "object"}')  # no properties
+        other = writer.register_channel(topic="/other", message_encoding="json", schema_id=bare)
+        writer.add_message(other, log_time=3, data=b'{"v": 1}', publish_time=3)
+        writer.finish()
+    run = read_clean(path)
+    assert not run.salvaged and run.iterations["return_mean"].tolist() == [10.0, 11.0, 12.0]
+    pd.testing.assert_frame_equal(run.tables["/other"], pd.DataFrame({"v": [1]}))
+    data = path.read_bytes()
+    damaged = tmp_path / "damaged.mcap"
+    damaged.write_bytes(data.replace(b"11.0", b"91.0"))
+    with pytest.warns(UserWarning, match="salvaged"):
+        run = read_run(damaged)
+    assert run.salvaged and "CRCValidationError" in run.problem
+
+
+def test_finished_run_with_a_missing_list_reads_from_its_tables(tmp_path: Path) -> None:
+    """An iteration without its list metric is a null in the Parquet table; the finished run
+    is still read from its tables (a damaged message shows it: the messages are not read)."""
+    path = tmp_path / "metrics.mcap"
+    sizes = []
+    with RunLog(path, METADATA, CONFIG_YAML) as log:
+        for i in range(3):
+            lengths = {"lengths": [i, None]} if i != 1 else {}
+            log.write(ITERATION, {"iteration": i, "x": 1.0 * i} | lengths)
+            log.flush()
+            sizes.append(path.stat().st_size)
+    data = bytearray(path.read_bytes())
+    data[(sizes[1] + sizes[2]) // 2] ^= 0xFF  # inside the last iteration's message
+    damaged = tmp_path / "damaged.mcap"
+    damaged.write_bytes(bytes(data))
+    table = read_clean(damaged).iterations
+    assert table["x"].tolist() == [0.0, 1.0, 2.0] and table["lengths"][2][0] == 2.0
+    assert math.isnan(table["lengths"][0][1]) and table["lengths"][1] is None
+
+
+def test_schema_and_table_names_are_the_topic_without_slashes(tmp_path: Path) -> None:
+    path = tmp_path / "metrics.mcap"
+    with RunLog(path, METADATA, CONFIG_YAML) as log:
+        log.write("/X/maxX", {"value": 1})
+    with path.open("rb") as f:
+        reader = make_reader(f)
+        (schema,) = reader.get_summary().schemas.values()
+        names = sorted(a.name for a in reader.iter_attachments())
+    assert schema.name == "X/maxX" and json.loads(schema.data)["title"] == "X/maxX"
+    assert names == ["X.maxX.parquet", "config.yaml"]
+    pd.testing.assert_frame_equal(read_clean(path).tables["/X/maxX"], pd.DataFrame({"value": [1]}))

@@ -25,10 +25,15 @@ from hrl_trpo.report.load import (
     DUPLICATE,
     SALVAGED,
     UNREADABLE,
+    Experiment,
+    _figure,
+    _override_values,
     discover,
     experiment,
     load,
     method_label,
+    read_all,
+    read_one,
 )
 from hrl_trpo.run import run
 
@@ -282,7 +287,7 @@ def test_a_log_with_missing_iteration_numbers_is_incomplete(tmp_path: Path) -> N
             log.write(ITERATION, {"iteration": i, "env_steps": 100 * (i + 1), "return_mean": 1.0})
             log.flush()
     (row,) = load([tmp_path]).runs.itertuples()
-    assert row.status == "incomplete" and "not 0, 1, ..., n-1" in row.reason
+    assert row.status == "incomplete" and row.reason == "iteration numbers are not 0, 1, ..., n-1"
     assert not row.included
 
 
@@ -312,6 +317,7 @@ def test_method_label() -> None:
     assert method_label({"algo": {"name": "wgppi", "baseline": "none"}}) == "wgppi"
     assert method_label({"algo": {"name": "wgppi", "baseline": "knn"}}) == "wgppi+knn"
     assert method_label({"algo": {"name": "knn", "baseline": "knn"}}) == "knn"
+    assert method_label({}) == "?" and method_label({"algo": {"baseline": "knn"}}) == "?+knn"
 
 
 def test_figures_have_one_line_per_method_in_each_panel(sweep_dir: Path, tmp_path: Path) -> None:
@@ -422,6 +428,7 @@ def test_hydra_config_is_used_when_the_log_holds_none(tmp_path: Path) -> None:
             log.flush()
     (row,) = load([tmp_path]).runs.itertuples()
     assert (row.status, row.method, row.seed, row.env) == ("ok", "knn", 4, "CartPole-v0")
+    assert row.algo == "knn"  # the Hydra config wins over the metadata's "?"
 
 
 def test_best_100_episode_average_is_the_best_full_window(tmp_path: Path) -> None:
@@ -512,3 +519,246 @@ def test_experiment_reads_sweeper_parameters_and_launcher(tmp_path: Path) -> Non
     assert exp.launcher == "hydra_plugins.joblib.JoblibLauncher"
     single = experiment(tmp_path / "run", ["r"], ["seed=3", "algo=knn"])
     assert single.command == "python -m hrl_trpo seed=3 algo=knn" and not single.sweeper_params
+    assert single == Experiment(tmp_path / "run", single.command, {}, "", ("r",))
+    assert exp.root == tmp_path
+    odd = tmp_path / "odd"  # a multirun.yaml without the hydra section
+    odd.mkdir()
+    (odd / "multirun.yaml").write_text("other: 1\n")
+    assert experiment(odd, ["a"], ["seed=1"]) == Experiment(
+        odd, "python -m hrl_trpo -m", {}, "", ("a",)
+    )
+
+
+def test_discover_errors_name_the_sweep_dir(tmp_path: Path) -> None:
+    missing = tmp_path / "nowhere"
+    with pytest.raises(ReportError) as e:
+        discover([missing])
+    assert str(e.value) == f"sweep dir {str(missing)!r} does not exist or is not a directory"
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(ReportError) as e:
+        discover([tmp_path / "empty"])
+    assert str(e.value) == (
+        f"sweep dir {str(tmp_path / 'empty')!r} holds no run (metrics.mcap or .hydra/config.yaml)"
+    )
+
+
+def test_discover_orders_runs_by_sweep_then_job_number(tmp_path: Path) -> None:
+    """Job numbers sort numerically even when the override part holds underscores, and each
+    sweep's runs stay together (``b/0`` after ``a/10``). A run with only a log is found too."""
+    names = ["a/10_algo.batch_steps=1", "a/9_algo.batch_steps=1", "b/0_torch_threads=1", "b/x"]
+    for name in names:
+        (tmp_path / name / ".hydra").mkdir(parents=True)
+        (tmp_path / name / ".hydra" / "config.yaml").write_text("seed: 0\n")
+    (tmp_path / "b" / "log_only").mkdir()
+    (tmp_path / "b" / "log_only" / "metrics.mcap").write_bytes(b"")
+    found = [str(p.relative_to(tmp_path.resolve())) for p in discover([tmp_path])]
+    assert found == [
+        "a/9_algo.batch_steps=1",
+        "a/10_algo.batch_steps=1",
+        "b/0_torch_threads=1",
+        "b/log_only",
+        "b/x",
+    ]
+
+
+def test_runs_that_cannot_be_used_say_why(tmp_path: Path) -> None:
+    """Bad Hydra YAML, no config anywhere, a log cut right after its header (no metadata),
+    a log that is not MCAP: each a row with the reason, nothing raised."""
+    bad_yaml = write_run(tmp_path / "0_bad_yaml", "vanilla", 0, returns_of("vanilla", 0))
+    (bad_yaml / ".hydra" / "config.yaml").write_text("algo: [unclosed\n")
+    no_config = tmp_path / "1_no_config"
+    no_config.mkdir()
+    with RunLog(no_config / "metrics.mcap", {"algo": "knn", "seed": "5"}, "") as log:
+        log.write(ITERATION, {"iteration": 0, "env_steps": 100, "return_mean": 1.0})
+    header_only = write_run(tmp_path / "2_header_only", "knn", 2, returns_of("knn", 2))
+    log_bytes = (header_only / "metrics.mcap").read_bytes()
+    (header_only / "metrics.mcap").write_bytes(log_bytes[:33])  # magic + header record
+    not_mcap = write_run(tmp_path / "3_not_mcap", "knn", 3, returns_of("knn", 3))
+    (not_mcap / "metrics.mcap").write_bytes(b"garbage" * 10)
+    runs = load([tmp_path]).runs.set_index("run_dir")
+    reason = {Path(d).name: r for d, r in runs["reason"].items()}
+    assert set(runs["status"]) == {UNREADABLE} and not runs["included"].any()
+    assert reason["0_bad_yaml"].startswith("bad .hydra files (ParserError: ")
+    assert reason["1_no_config"] == "no config (.hydra/config.yaml nor MCAP attachment)"
+    assert reason["2_header_only"] == (
+        "no /iteration record; "
+        "no footer: the file ends early (the run was killed or is still running)"
+    )
+    assert reason["3_not_mcap"] == "not an MCAP file (bad magic bytes)"
+    row = runs.loc[str(header_only.resolve())]
+    assert (row["method"], row["seed"], row["git_commit"]) == ("knn", 2, None)
+    # no config at all: the method is the log's algo, else "?"
+    assert runs.loc[str(no_config.resolve()), "method"] == "knn"
+    assert runs.loc[str(bad_yaml.resolve()), "method"] == "?"
+
+
+def test_run_rows_take_the_log_metadata(tmp_path: Path) -> None:
+    run_dir = write_run(tmp_path / "0_s", "knn", 4, returns_of("knn", 4))
+    (row,) = load([tmp_path]).runs.itertuples()
+    assert row.git_commit == "abc" and row.sweep == str(run_dir.resolve())
+    assert read_one(run_dir).figure == "fig3_1"
+    assert read_all([run_dir])[0].figure == "fig3_1"
+
+
+def test_curves_keep_the_frame_columns(sweep_dir: Path) -> None:
+    sweep = load([sweep_dir])
+    curves = sweep.curves()
+    assert list(curves.columns) == list(sweep.frame.columns)
+    pd.testing.assert_index_equal(curves.index, pd.RangeIndex(len(curves)))
+
+
+def test_list_valued_settings_split_methods(tmp_path: Path) -> None:
+    for seed in range(2):
+        for hidden in ([32], [64, 64]):
+            write_run(
+                tmp_path / f"h{len(hidden)}_s{seed}",
+                "vanilla",
+                seed,
+                returns_of("vanilla", seed),
+                extra={"hidden_sizes": hidden},
+            )
+    methods = load([tmp_path]).runs["method"]
+    assert sorted(set(methods)) == [
+        "vanilla [algo.hidden_sizes=(32,)]",
+        "vanilla [algo.hidden_sizes=(64, 64)]",
+    ]
+
+
+def test_a_finished_log_without_iterations_is_unreadable(tmp_path: Path) -> None:
+    write_run(tmp_path / "0_s", "knn", 1, [])
+    (row,) = load([tmp_path]).runs.itertuples()
+    assert (row.status, row.reason) == (UNREADABLE, "no /iteration record")
+
+
+def test_algo_falls_back_to_the_log_metadata(tmp_path: Path) -> None:
+    run_dir = tmp_path / "0_s"
+    run_dir.mkdir()
+    metadata = {"algo": "knn", "env": "E", "seed": "5"}
+    with RunLog(run_dir / "metrics.mcap", metadata, "x: 1\n") as log:
+        log.write(ITERATION, {"iteration": 0, "env_steps": 100, "return_mean": 1.0})
+    (row,) = load([tmp_path]).runs.itertuples()
+    assert (row.algo, row.env, row.seed, row.figure) == ("knn", "E", 5, "runs")
+
+
+def test_metric_columns_keep_strings_and_make_lists_float(tmp_path: Path) -> None:
+    """A string metric stays one column; list entries are float columns even when the lists
+    hold ints, and an iteration without the list gets NaN entries."""
+    run_dir = write_run(tmp_path / "0_s", "vanilla", 0, [], iterations=3)
+    (run_dir / "metrics.mcap").unlink()
+    config = (run_dir / ".hydra" / "config.yaml").read_text()
+    with RunLog(run_dir / "metrics.mcap", {"seed": "0"}, config) as log:
+        for i in range(3):
+            record = {"iteration": i, "env_steps": 10 * i, "return_mean": 1.0, "status": "ok"}
+            record |= {"pair": [i, i + 1]} | ({"counts": [i, 2 * i], "flag": i > 1} if i else {})
+            log.write(ITERATION, record)
+    frame = load([tmp_path]).frame
+    assert frame["status"].tolist() == ["ok"] * 3
+    assert frame["counts_0"].dtype == "float64" and frame["counts_1"].dtype == "float64"
+    np.testing.assert_array_equal(frame["counts_0"], [math.nan, 1.0, 2.0])
+    np.testing.assert_array_equal(frame["counts_1"], [math.nan, 2.0, 4.0])
+    assert frame["pair_0"].dtype == "float64" and frame["pair_1"].tolist() == [1.0, 2.0, 3.0]
+    assert frame["flag"].tolist() == [None, False, True]
+
+
+def test_worker_processes_read_the_same_runs(tmp_path: Path) -> None:
+    """16 runs in 2 processes (chunks of 2) and in one per core: the same frame as one
+    process, with the figure given to every worker."""
+    for seed in range(16):
+        write_run(tmp_path / f"{seed}_s", "vanilla", seed, [1.0 * seed, 2.0], iterations=2)
+    serial = load([tmp_path], figure="fig3_2")
+    assert set(serial.frame["figure"]) == {"fig3_2"} and len(serial.frame) == 32
+    pd.testing.assert_frame_equal(load([tmp_path], figure="fig3_2", workers=2).frame, serial.frame)
+    pd.testing.assert_frame_equal(load([tmp_path], figure="fig3_2", workers=0).frame, serial.frame)
+
+
+def test_override_values_and_figure_by_hand() -> None:
+    config = {"algo": {"delta": 0.01, "sub": {"a": 1}}, "seed": 3}
+    overrides = [
+        "algo.delta=1e-2",  # the config's value, not YAML's string '1e-2'
+        "note=a=b",
+        "bad=[unclosed",  # not YAML: the text
+        "layers=[1,2]",
+        "opts={a: 1}",
+        "Xtra=1",
+        "~gone",
+        "hydra.job.chdir=true",
+        "seed=3",
+        "algo.sub=x",  # a config group: the text
+        "+new=2",
+    ]
+    assert _override_values(overrides, config) == {
+        "algo.delta": 0.01,
+        "note": "a=b",
+        "bad": "[unclosed",
+        "layers": "[1, 2]",
+        "opts": "{'a': 1}",
+        "Xtra": 1,
+        "algo.sub": "x",
+        "new": 2,
+    }
+    assert _figure(["algo=knn", "seed=1", "+experiment=fig3_2"], "auto") == "fig3_2"
+    assert _figure(["experiment=a=b"], "auto") == "a=b"
+    assert _figure(["Xexperiment=fig3_1", "experiment="], "auto") == "runs"
+    assert _figure(["experiment=fig3_1"], "demo") == "demo"
+
+
+def test_runs_table_and_frame_layout_by_hand(tmp_path: Path) -> None:
+    """An unreadable run sorted before two good ones: the good runs' rows are all in the
+    frame, whose columns are the run columns, the sorted overrides, then the metrics in
+    first-seen order (``iteration``, ``env_steps`` first); the runs table takes the last
+    ``env_steps`` and ``wall_time`` and the configured iterations."""
+    bad = tmp_path / "0_bad"
+    (bad / ".hydra").mkdir(parents=True)
+    (bad / ".hydra" / "config.yaml").write_text("algo: [unclosed\n")
+    good = []
+    for seed in (1, 2):
+        run_dir = tmp_path / f"{seed}_good"
+        config = {"algo": {"name": "knn"}, "env": {"id": "E"}, "seed": seed, "iterations": 3}
+        (run_dir / ".hydra").mkdir(parents=True)
+        overrides = [f"seed={seed}", "experiment=fig3_1", "algo.k=5", "+note=x"]
+        (run_dir / ".hydra" / "overrides.yaml").write_text(yaml.safe_dump(overrides))
+        with RunLog(run_dir / "metrics.mcap", {"git_commit": "abc"}, yaml.safe_dump(config)) as log:
+            for i in range(3):
+                record = {"return_mean": float(i), "env_steps": 100 * (i + 1), "iteration": i}
+                log.write(ITERATION, record | {"wall_time": 1.5 * (i + 1), "kl": 0.1})
+        good.append(str(run_dir.resolve()))
+    sweep = load([tmp_path])
+    runs = sweep.runs.set_index("run_dir")
+    row = runs.loc[good[0]]
+    assert (row["iterations"], row["logged"]) == (3, 3)
+    assert (row["env_steps"], row["wall_time"]) == (300, 4.5)
+    row = runs.loc[str(bad.resolve())]
+    assert row["logged"] == 0 and math.isnan(row["env_steps"]) and math.isnan(row["wall_time"])
+    assert pd.isna(row["iterations"])
+    frame = sweep.frame
+    assert list(frame.columns) == [
+        *("run_dir", "figure", "algo", "method", "env", "seed", "status"),
+        *("algo.k", "experiment", "note"),
+        *("iteration", "env_steps", "return_mean", "wall_time", "kl"),
+    ]
+    assert frame["run_dir"].tolist() == [good[0]] * 3 + [good[1]] * 3
+    pd.testing.assert_index_equal(frame.index, pd.RangeIndex(6))
+    assert frame["iteration"].tolist() == [0, 1, 2, 0, 1, 2]
+    assert sweep.metadata[good[1]] == {"git_commit": "abc"}
+
+
+def test_labels_of_a_method_split_by_two_settings(tmp_path: Path) -> None:
+    """The split method's runs are not the first rows: each gets its own label."""
+    write_run(tmp_path / "0_knn", "knn", 0, returns_of("knn", 0))
+    for seed, (delta, k) in enumerate([(0.01, 1), (0.02, 2)]):
+        extra = {"delta": delta, "k": k}
+        returns = returns_of("vanilla", seed)
+        write_run(tmp_path / f"{seed + 1}_v", "vanilla", seed, returns, extra=extra)
+    assert load([tmp_path]).runs["method"].tolist() == [
+        "knn",
+        "vanilla [algo.delta=0.01, algo.k=1]",
+        "vanilla [algo.delta=0.02, algo.k=2]",
+    ]
+
+
+def test_truncate_keeps_an_incomplete_run_of_one_iteration(tmp_path: Path) -> None:
+    write_run(tmp_path / "0_a", "vanilla", 0, returns_of("vanilla", 0))
+    write_run(tmp_path / "1_b", "vanilla", 1, returns_of("vanilla", 1)[:1])
+    runs = load([tmp_path], incomplete=Incomplete.truncate).runs.set_index("seed")
+    assert runs.loc[1, "status"] == "incomplete" and runs["included"].all()
+    assert runs["length"].tolist() == [1, 1] and runs.loc[0, "truncated_to"] == 1

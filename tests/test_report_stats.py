@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import warnings
 
 import numpy as np
 import pandas as pd
@@ -225,3 +226,90 @@ def test_tied_seeds_do_not_sway_the_direction() -> None:
     assert c.p_value == pytest.approx(scipy.stats.wilcoxon(d).pvalue) and c.p_value < 0.05
     assert c.outcome == stats.BETTER
     assert c.prob_improvement == pytest.approx((14 + 0.5 * 100) / 130)
+
+
+def test_differences_of_one_or_less_keep_their_direction() -> None:
+    """Every seed better by exactly one (or by a fraction of one): significant and better,
+    with the exact p of n equal signs, 2 / 2^n. For iterations to threshold one iteration
+    fewer on every seed is better."""
+    ref = list(np.arange(8.0) * 3)
+    exact_p = 2 / 2**8
+    for metric, step in (("final", 1.0), ("final", 0.5), ("iters_to_threshold", -1.0)):
+        variant = [r + step for r in ref]
+        c = stats.compare(per_run(variant, ref, metric), "v", "r", metric, 0.05)
+        assert c.p_value == pytest.approx(exact_p), (metric, step)
+        assert (c.outcome, c.prob_improvement) == (stats.BETTER, 1.0), (metric, step)
+    assert stats.wilcoxon_p(np.ones(8)) == pytest.approx(exact_p)
+    worse = stats.compare(per_run(ref, [r + 0.25 for r in ref]), "v", "r", "final", 0.05)
+    assert worse.outcome == stats.WORSE
+
+
+def test_compare_without_common_seeds_is_too_few_and_quiet() -> None:
+    frame = gapped({0: 1.0, 1: 2.0}, {2: 1.0, 3: 2.0})
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        c = stats.compare(frame, "v", "r", "final", 0.05)
+    assert (c.n, c.outcome) == (0, stats.TOO_FEW)
+    assert math.isnan(c.mean_difference) and math.isnan(c.p_value)
+    assert math.isnan(c.prob_improvement)
+
+
+def test_bootstrap_ci_falls_back_to_percentile_where_bca_is_undefined() -> None:
+    """Five resamples of five values: BCa's bias correction is infinite (no resample mean
+    below the sample mean), so the CI is scipy's percentile interval of the same resamples."""
+    x = np.array([3.0, 1.0, 4.0, 1.0, 5.0])
+
+    def scipy_ci(method: str) -> tuple[float, float]:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            ci = scipy.stats.bootstrap(
+                (x,), np.mean, n_resamples=5, method=method, rng=np.random.default_rng(1)
+            ).confidence_interval
+        return ci.low, ci.high
+
+    assert all(math.isnan(v) for v in scipy_ci("BCa"))
+    low, high = stats.bootstrap_ci(x, 5, 0.95, 1)
+    assert (low, high) == pytest.approx(scipy_ci("percentile"))
+    assert math.isfinite(low) and low < high
+
+
+def test_run_metrics_is_indexed_by_run_dir() -> None:
+    r = {("b", 1): [1.0, 2.0], ("a", 2): [0.0, 4.0], ("a", 0): [3.0, 3.0]}
+    out = stats.run_metrics(curves(r), last_fraction=0.5, threshold=math.inf)
+    assert out.index.name == "run_dir" and out.index.tolist() == ["a0", "a2", "b1"]
+    assert out[["method", "seed"]].values.tolist() == [["a", 0], ["a", 2], ["b", 1]]
+    assert out["final"].tolist() == [3.0, 4.0, 2.0] and out["auc"].tolist() == [3.0, 2.0, 1.5]
+
+
+def test_summarize_with_fewer_than_three_runs_by_hand() -> None:
+    """Two runs have a standard deviation, one has none (NaN), none has no mean either; none of
+    these warns."""
+    frame = pd.DataFrame(
+        {
+            "method": "a",
+            "seed": [0, 1],
+            "final": [1.0, 4.0],
+            "auc": [2.0, math.nan],
+            "iters_to_threshold": math.nan,
+            "reached": False,
+        }
+    )
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        out = stats.summarize(frame, 99, 0.95, 0).set_index("metric")
+    assert out.loc["final", "n"] == 2 and out.loc["final", "mean"] == 2.5
+    assert out.loc["final", "std"] == pytest.approx(np.std([1.0, 4.0], ddof=1))
+    assert out.loc["auc", "n"] == 1 and out.loc["auc", "mean"] == 2.0
+    assert math.isnan(out.loc["auc", "std"]) and math.isnan(out.loc["auc", "ci_low"])
+    assert out.loc["iters_to_threshold", "n"] == 0
+    assert math.isnan(out.loc["iters_to_threshold", "mean"])
+    assert math.isnan(out.loc["iters_to_threshold", "std"])
+
+
+def test_probability_of_improvement_of_a_single_pair() -> None:
+    assert stats.prob_improvement(np.array([2.0])) == 1.0
+    assert stats.prob_improvement(np.array([2.0]), higher_is_better=False) == 0.0
+    assert stats.prob_improvement(np.array([0.0])) == 0.5
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        assert math.isnan(stats.prob_improvement(np.array([])))
