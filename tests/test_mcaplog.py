@@ -300,8 +300,9 @@ def test_salvage_says_why_and_keeps_the_path(tmp_path: Path) -> None:
     path = tmp_path / "metrics.mcap"
     *_, start, end = write_run(path, 4)
     cut = truncated_copy(path, end)
-    with pytest.warns(UserWarning, match="salvaged 4 iterations"):
+    with pytest.warns(UserWarning, match="salvaged 4 iterations") as caught:
         run = read_run(cut)
+    assert caught[0].filename == __file__, "the warning points at read_run's caller"
     assert run.path == cut
     assert run.problem == "no footer: the file ends early (the run was killed or is still running)"
     data = bytearray(path.read_bytes()[:end])

@@ -241,7 +241,8 @@ def _read_stream(path: Path, data: bytes) -> RunData:
     if salvaged:
         _trim_to_last_iteration(tables)
         n = len(tables.get(ITERATION, ()))
-        warnings.warn(f"{path}: salvaged {n} iterations; {problem}", stacklevel=2)
+        # stacklevel 3: the warning points at read_run's caller
+        warnings.warn(f"{path}: salvaged {n} iterations; {problem}", stacklevel=3)
     return RunData(path, tables, metadata, attachments, salvaged, problem)
 
 
