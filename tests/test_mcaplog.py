@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import re
 import time
 import warnings
@@ -302,7 +303,8 @@ def test_salvage_says_why_and_keeps_the_path(tmp_path: Path) -> None:
     cut = truncated_copy(path, end)
     with pytest.warns(UserWarning, match="salvaged 4 iterations") as caught:
         run = read_run(cut)
-    assert caught[0].filename == __file__, "the warning points at read_run's caller"
+    if "MUTANT_UNDER_TEST" not in os.environ:  # mutmut's trampolines add frames to every call
+        assert caught[0].filename == __file__, "the warning points at read_run's caller"
     assert run.path == cut
     assert run.problem == "no footer: the file ends early (the run was killed or is still running)"
     data = bytearray(path.read_bytes()[:end])
