@@ -45,6 +45,7 @@ class EnvConfig:
     id: str = MISSING
     max_episode_steps: int | None = None
     kwargs: dict[str, Any] = field(default_factory=dict)  # passed to the env's constructor
+    num_envs: int = 1  # sub-envs stepped together in one run; 1 is one env played in turn
 
 
 @dataclass
@@ -305,6 +306,11 @@ def _check_algo(a: DictConfig) -> None:
         _check_choice(a.option_choice, "algo.option_choice", OPTION_CHOICES)
 
 
+EPISODEWISE = ("hier", "hier_wgppi")
+"""Algorithms whose actor keeps state across an episode (Alg. 3's option for the outer step,
+Alg. 4's option per step and its updates between episodes): one sub-env only."""
+
+
 def validate(cfg: DictConfig) -> None:
     """Reject keys and values no run can use, naming the key and the value."""
     for name in ("algo", "env", "policy"):
@@ -313,6 +319,13 @@ def validate(cfg: DictConfig) -> None:
     _check_algo(cfg.algo)
     _check(cfg.iterations >= 1, "iterations", cfg.iterations, "must be >= 1")
     _check(cfg.torch_threads >= 1, "torch_threads", cfg.torch_threads, "must be >= 1")
+    _check(cfg.env.num_envs >= 1, "env.num_envs", cfg.env.num_envs, "must be >= 1")
+    _check(
+        cfg.env.num_envs == 1 or cfg.algo.name not in EPISODEWISE,
+        "env.num_envs",
+        cfg.env.num_envs,
+        f"must be 1 for algo={cfg.algo.name} (its actor follows one episode at a time)",
+    )
     _check(cfg.policy.hidden_units >= 1, "policy.hidden_units", cfg.policy.hidden_units, ">= 1")
     _check(
         math.isfinite(cfg.policy.init_log_std),

@@ -5,25 +5,22 @@ from __future__ import annotations
 
 import time
 
-import gymnasium as gym
-
-from hrl_trpo.envs.sampler import Episodes, concat_episodes, sample_episodes
+from hrl_trpo.envs.sampler import Episodes, concat_episodes, play_episodes
+from hrl_trpo.envs.vector import VectorEnv
 from hrl_trpo.learners.base import Learner, Progress
 from hrl_trpo.logs.recorder import Recorder
 
 
-def train(learner: Learner, env: gym.Env, iterations: int, recorder: Recorder) -> None:
+def train(learner: Learner, venv: VectorEnv, iterations: int, recorder: Recorder) -> None:
     """``iterations`` iterations of whole episodes until ``learner.batch_steps`` steps, each
     followed by ``learner.update`` (Alg. 1 steps 2-5, and its hierarchical variants). Time spent
     in ``observe`` and ``update`` counts as update time."""
     for it in range(iterations):
         start = time.perf_counter()
         update_seconds = 0.0
-        act = learner.actor()
         parts: list[Episodes] = []
         steps = 0
-        while steps < learner.batch_steps:
-            episode = sample_episodes(env, act, 1)
+        for episode in play_episodes(venv, learner.actor(), learner.batch_steps):
             parts.append(episode)
             steps += episode.steps
             t = time.perf_counter()

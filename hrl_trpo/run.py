@@ -5,14 +5,13 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
-import gymnasium as gym
 import numpy as np
 import torch
 from gymnasium.spaces import Box
 from omegaconf import DictConfig, OmegaConf
 
 from hrl_trpo.config import ConfigError, validate
-from hrl_trpo.envs.make import make_env
+from hrl_trpo.envs.vector import VectorEnv, make_vector_env
 from hrl_trpo.learners import LEARNERS
 from hrl_trpo.logs.mcaplog import RunLog
 from hrl_trpo.logs.provenance import git_commit, package_versions
@@ -47,14 +46,29 @@ def run(cfg: DictConfig, out_dir: str | Path, progress: bool = True) -> RunSumma
     prints a line every ``cfg.progress_interval_s`` seconds (sweeps turn it off).
     """
     validate(cfg)
-    env = make_env(cfg.env)
+    env_ss, act_ss, torch_ss = np.random.SeedSequence(cfg.seed).spawn(3)
+    env = make_vector_env(cfg.env, env_seeds(env_ss, cfg.env.num_envs))
     try:
-        return _run(cfg, env, Path(out_dir), progress)
+        return _run(cfg, env, Path(out_dir), progress, act_ss, torch_ss)
     finally:
         env.close()
 
 
-def _run(cfg: DictConfig, env: gym.Env, out_dir: Path, progress: bool) -> RunSummary:
+def env_seeds(env_ss: np.random.SeedSequence, n: int) -> list[int]:
+    """One seed per sub-env: the first is the one a single env always had, the others come from
+    ``env_ss``'s children, so adding sub-envs never changes the first one's stream."""
+    first = int(env_ss.generate_state(1)[0])
+    return [first] + [int(child.generate_state(1)[0]) for child in env_ss.spawn(n - 1)]
+
+
+def _run(
+    cfg: DictConfig,
+    env: VectorEnv,
+    out_dir: Path,
+    progress: bool,
+    act_ss: np.random.SeedSequence,
+    torch_ss: np.random.SeedSequence,
+) -> RunSummary:
     if cfg.algo.get("distance") == "wasserstein2" and not isinstance(env.action_space, Box):
         raise ConfigError(
             f"algo.distance='wasserstein2' needs continuous actions; {cfg.env.id} has "
@@ -62,9 +76,6 @@ def _run(cfg: DictConfig, env: gym.Env, out_dir: Path, progress: bool) -> RunSum
         )
     path = _prepare_out_dir(out_dir)
     torch.set_num_threads(cfg.torch_threads)
-    env_ss, act_ss, torch_ss = np.random.SeedSequence(cfg.seed).spawn(3)
-    env.reset(seed=int(env_ss.generate_state(1)[0]))
-    env.action_space.seed(int(env_ss.generate_state(2)[1]))
     rng = np.random.default_rng(act_ss)
     generator = torch.Generator().manual_seed(int(torch_ss.generate_state(1)[0]))
     learner = LEARNERS[cfg.algo.name](cfg, env, rng, generator)

@@ -200,6 +200,9 @@ def test_keys_of_another_algorithm_fail_at_composition(algo: str, override: str)
         (["algo.cg_damping=inf"], "algo.cg_damping=inf is invalid"),
         (["policy.init_log_std=nan"], "policy.init_log_std=nan is invalid"),
         (["algo=hier_wgppi", "algo.record_steps=0"], "algo.record_steps=0 is invalid"),
+        (["env.num_envs=0"], "env.num_envs=0 is invalid: must be >= 1"),
+        (["algo=hier", "env.num_envs=2"], "env.num_envs=2 is invalid: must be 1 for algo=hier"),
+        (["algo=hier_wgppi", "env.num_envs=4"], "must be 1 for algo=hier_wgppi"),
     ],
 )
 def test_values_that_mean_nothing_are_refused(overrides: list[str], needle: str) -> None:

@@ -24,6 +24,7 @@ from hrl_trpo.core.trust_region import (
 )
 from hrl_trpo.envs.make import make_env
 from hrl_trpo.envs.sampler import Episodes
+from hrl_trpo.envs.vector import GymVector
 from hrl_trpo.learners.base import default_trust_region as region
 from hrl_trpo.learners.flat import TRPOLearner
 from hrl_trpo.logs.mcaplog import RunLog, read_run
@@ -123,8 +124,7 @@ def train_captured(tmp_path, *overrides: str) -> tuple[DictConfig, list[Episodes
     """The flat loop on CartPole-v0 from fixed seeds: its config, batches and ``/iteration``."""
     with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
         cfg = compose("config", overrides=list(overrides))
-    env = make_env(cfg.env)
-    env.reset(seed=0)
+    env = GymVector.make(cfg.env, [0])
     path = tmp_path / "captured.mcap"
     with RunLog(path, {}, "") as runlog:
         rec = Capture(runlog, cfg.iterations)

@@ -34,6 +34,7 @@ from hrl_trpo.core.update import WGPPISettings, policy_batch, policy_update
 from hrl_trpo.core.wgppi import GradientMemory
 from hrl_trpo.envs.make import make_env
 from hrl_trpo.envs.sampler import Episodes, concat_episodes
+from hrl_trpo.envs.vector import GymVector
 from hrl_trpo.learners import LEARNERS
 from hrl_trpo.learners import base as learner_base
 from hrl_trpo.learners import hier_wgppi as alg4
@@ -75,8 +76,7 @@ def train(
     """``algo`` for ``iterations`` on CartPole-v0 from fixed seeds: the learner, the batches and
     the log."""
     cfg = make_cfg(f"algo={algo}", f"iterations={iterations}", *overrides)
-    env = make_env(cfg.env)
-    env.reset(seed=0)
+    env = GymVector.make(cfg.env, [0])
     with RunLog(path, {}, "") as runlog:
         rec = Capture(runlog, iterations)
         learner = LEARNERS[algo](

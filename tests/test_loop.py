@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 from hrl_trpo.envs.sampler import Episodes
+from hrl_trpo.envs.vector import GymVector
 from hrl_trpo.learners.base import Progress, Record, Update
 from hrl_trpo.logs.mcaplog import RunLog, read_run
 from hrl_trpo.logs.recorder import Recorder
@@ -29,7 +30,7 @@ class Scripted:
 
     def actor(self):
         self.actors += 1
-        return lambda obs: np.int64(self.rng.integers(2))
+        return lambda obs: self.rng.integers(2, size=len(obs))
 
     def observe(self, episode: Episodes, progress: Progress) -> list[Record]:
         self.observed.append((progress.iteration, progress.env_steps, episode.steps))
@@ -48,7 +49,7 @@ def test_iterations_are_whole_episodes_past_the_quota(
     path = tmp_path / "m.mcap"
     with RunLog(path, {}, "") as runlog:
         recorder = Recorder(runlog, 4, None)
-        train(learner, make_cartpole(0), 4, recorder)
+        train(learner, GymVector([make_cartpole(0)]), 4, recorder)
     data = read_run(path)
     it, episodes = data.iterations, data.episodes
     assert learner.actors == 4, "one actor per iteration"
@@ -97,7 +98,7 @@ class Sleepy(Scripted):
 def test_one_step_episodes_are_observed_one_by_one(tmp_path: Path) -> None:
     learner = Scripted(5)
     with RunLog(tmp_path / "m.mcap", {}, "") as runlog:
-        train(learner, OneStep(), 2, Recorder(runlog, 2, None))
+        train(learner, GymVector([OneStep()]), 2, Recorder(runlog, 2, None))
     assert [n for _, _, n in learner.observed] == [1] * 10
     assert [e for _, e, _ in learner.observed] == list(range(1, 11))
 
@@ -106,7 +107,7 @@ def test_timings_split_each_iteration_into_sampling_and_updating(tmp_path: Path)
     learner = Sleepy(3)
     path = tmp_path / "m.mcap"
     with RunLog(path, {}, "") as runlog:
-        train(learner, OneStep(), 3, Recorder(runlog, 3, None))
+        train(learner, GymVector([OneStep()]), 3, Recorder(runlog, 3, None))
     it = read_run(path).iterations
     episodes = it["batch_episodes"].to_numpy()
     assert (it["update_seconds"] >= 0.03 + 0.005 * episodes).all()

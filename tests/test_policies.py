@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import math
 
 import gymnasium as gym
@@ -12,7 +13,14 @@ from scipy import stats
 from torch.distributions import Categorical, Normal, kl_divergence
 
 from hrl_trpo.config import PolicyConfig
-from hrl_trpo.core.policies import DTYPE, GaussianMLP, LinearSoftmax, PolicySpec, make_policy
+from hrl_trpo.core.policies import (
+    DTYPE,
+    GaussianMLP,
+    LinearSoftmax,
+    PolicySpec,
+    make_policy,
+    weighted_sum,
+)
 
 N_STATES = 20
 MC_DRAWS = 4000
@@ -274,3 +282,31 @@ def test_softmax_actor_takes_one_row_of_gumbel_noise_per_step_in_blocks() -> Non
     logits = policy.dist(theta, obs).numpy()  # log-softmax: logits up to a per-state constant
     draws = [int(act(s)) for s in obs.numpy()[:7]]
     assert draws == [int(np.argmax(logits[i] + noise[i])) for i in range(7)]
+
+
+@pytest.mark.parametrize("pair", [softmax_pair, gaussian_pair])
+def test_batch_actor_plays_each_state_as_the_one_state_actor(pair) -> None:
+    """The batch actor's actions for 20 states, in calls of 1, 3, 7 and 9 rows, equal the one-state
+    actor's step by step, bit for bit: sub-envs and seeds sampled together change no action,
+    and the noise is used row by row in order whatever the calls' sizes (blocks of 4 rows)."""
+    policy, theta, _, obs = pair(11)
+    states = obs.numpy() * 3.0
+    kwargs = {"block": 4} if policy.discrete else {}
+    one = policy.actor(theta, np.random.default_rng(2), **kwargs)
+    expected = np.stack([one(s) for s in states])
+    batch = policy.batch_actor(theta, np.random.default_rng(2), **kwargs)
+    cuts = [0, 1, 4, 11, 20]
+    got = np.concatenate([batch(states[a:b]) for a, b in itertools.pairwise(cuts)])
+    assert np.array_equal(got, expected)
+
+
+def test_weighted_sum_of_a_row_does_not_depend_on_the_other_rows() -> None:
+    """Each row of ``weighted_sum`` equals that row alone, bit for bit, for batch sizes where
+    BLAS's ``x @ w`` does not (its kernels block rows), and it equals ``x @ w`` to rounding."""
+    rng = np.random.default_rng(0)
+    for d, m in [(4, 2), (6, 3), (8, 10), (11, 4)]:
+        w, x = rng.normal(size=(d, m)), rng.normal(size=(300, d))
+        alone = np.concatenate([weighted_sum(x[i : i + 1], w) for i in range(len(x))])
+        for n in (2, 3, 8, 17, 300):
+            assert np.array_equal(weighted_sum(x[:n], w), alone[:n]), (d, m, n)
+        np.testing.assert_allclose(weighted_sum(x, w), x @ w, rtol=1e-12, atol=1e-14)

@@ -58,3 +58,19 @@ def test_discounted_returns_are_float64_for_any_reward_dtype(dtype) -> None:
     assert q.dtype == np.float64
     expected = brute_force_q(rewards.astype(np.float64), lengths, 0.9)
     np.testing.assert_allclose(q, expected, rtol=1e-15)
+
+
+def test_an_episode_q_does_not_depend_on_the_rest_of_the_batch() -> None:
+    """Bit for bit: each episode's Q alone equals its Q inside a batch of longer and shorter
+    episodes (the padded backward pass adds exact zeros past an episode's end)."""
+    rng = np.random.default_rng(3)
+    lengths = np.array([7, 1, 300, 12, 55])
+    rewards = rng.normal(size=lengths.sum()) * 100
+    q = discounted_returns(rewards, lengths, 0.99)
+    ends = np.cumsum(lengths)
+    alone = [
+        discounted_returns(rewards[e - n : e], np.array([n]), 0.99)
+        for n, e in zip(lengths, ends, strict=True)
+    ]
+    assert np.array_equal(q, np.concatenate(alone))
+    assert discounted_returns(np.zeros(0), np.zeros(0, dtype=np.int64), 0.99).shape == (0,)

@@ -10,7 +10,7 @@ from hydra import compose, initialize_config_dir
 from hrl_trpo.cli import CONF_DIR
 from hrl_trpo.config import ConfigError
 from hrl_trpo.logs.mcaplog import read_run
-from hrl_trpo.run import METRICS_FILE, run
+from hrl_trpo.run import METRICS_FILE, env_seeds, run
 
 TIMING = ("wall_time", "sample_seconds", "update_seconds")
 ITERATION_FIELDS = {
@@ -53,6 +53,33 @@ def test_same_seed_logs_identical_records_and_seeds_differ(tmp_path) -> None:
     )
     pd.testing.assert_frame_equal(a.episodes, b.episodes)
     assert not a.episodes["return"].equals(c.episodes["return"])
+
+
+@pytest.mark.parametrize("env", ["acrobot", "cartpole_v1"])
+def test_sub_envs_are_seeded_from_the_run_seed(tmp_path, env: str) -> None:
+    """``env.num_envs=4`` (the array backend): the same seed logs the same records, another seed
+    others; the batches keep the quota with whole episodes, and differ from one env's."""
+    args = ("iterations=3", "algo.batch_steps=600", f"env={env}")
+    a = run_records(tmp_path, "a", "seed=3", "env.num_envs=4", *args)
+    b = run_records(tmp_path, "b", "seed=3", "env.num_envs=4", *args)
+    c = run_records(tmp_path, "c", "seed=4", "env.num_envs=4", *args)
+    one = run_records(tmp_path, "one", "seed=3", *args)
+    pd.testing.assert_frame_equal(
+        a.iterations.drop(columns=list(TIMING)), b.iterations.drop(columns=list(TIMING))
+    )
+    pd.testing.assert_frame_equal(a.episodes, b.episodes)
+    for other in (c, one):  # Acrobot's first returns are all -500: compare the gradients
+        assert not a.iterations["grad_norm"].equals(other.iterations["grad_norm"])
+    for _, it in a.iterations.iterrows():
+        lengths = a.episodes.loc[a.episodes["iteration"] == it["iteration"], "length"]
+        assert it["batch_steps"] == lengths.sum() >= 600 > lengths.sum() - lengths.iloc[-1]
+
+
+def test_sub_env_seeds_keep_the_first_one() -> None:
+    """Sub-env 0 keeps the seed a one-env run has; the others are distinct."""
+    first = env_seeds(np.random.SeedSequence(5).spawn(3)[0], 1)
+    many = env_seeds(np.random.SeedSequence(5).spawn(3)[0], 8)
+    assert many[0] == first[0] and len(set(many)) == 8
 
 
 def test_gaussian_policy_run_is_deterministic(tmp_path) -> None:

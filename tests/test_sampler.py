@@ -7,8 +7,16 @@ import numpy as np
 import pytest
 import torch
 
+from hrl_trpo.config import EnvConfig
 from hrl_trpo.core.policies import Actor, GaussianMLP, LinearSoftmax
-from hrl_trpo.envs.sampler import Episodes, sample_episodes
+from hrl_trpo.envs.sampler import (
+    Episodes,
+    concat_episodes,
+    play_episodes,
+    play_together,
+    sample_episodes,
+)
+from hrl_trpo.envs.vector import GymVector, make_vector_env
 
 CARTPOLE_V0_LIMIT = 200
 
@@ -123,3 +131,92 @@ def test_empty_episodes_have_empty_summaries() -> None:
     )
     assert empty.steps == 0
     assert empty.returns.shape == (0,) and empty.timesteps.shape == (0,)
+
+
+def batch_of(venv, act, min_steps: int, play=play_episodes) -> Episodes:
+    return concat_episodes(list(play(venv, act, min_steps)))
+
+
+@pytest.mark.parametrize("env_id", ["CartPole-v0", "Pendulum-v1"])
+def test_one_sub_env_plays_what_one_env_plays(make_cartpole, env_id: str) -> None:
+    """``play_together`` on one sub-env with the batch actor gives the batch ``sample_episodes``
+    gives on the same seeded env with the one-state actor (which ``play_episodes`` then uses):
+    the same numbers, bit for bit."""
+    env = make_cartpole(4) if env_id == "CartPole-v0" else gym.make(env_id)
+    if env_id != "CartPole-v0":
+        env.reset(seed=4)
+    policy = LinearSoftmax(4, 2) if env_id == "CartPole-v0" else GaussianMLP(3, 1)
+    theta = policy.init_params(torch.Generator().manual_seed(0)) + 0.3
+    one = sample_episodes(env, policy.actor(theta, np.random.default_rng(9)), 1000)
+    for play in (play_together, play_episodes):
+        venv = GymVector.make(EnvConfig(id=env_id), [4])
+        many = batch_of(venv, policy.batch_actor(theta, np.random.default_rng(9)), 1000, play)
+        for field in ("obs", "actions", "rewards", "lengths", "terminated"):
+            np.testing.assert_array_equal(getattr(many, field), getattr(one, field))
+
+
+class ScriptedLengths:
+    """A vector env whose k-th episode started (over all sub-envs) lasts ``lengths[k]`` steps and
+    then terminates; the observation is ``[k, t]``. Counts every step it is asked for."""
+
+    def __init__(self, num_envs: int, lengths: list[int]) -> None:
+        self.num_envs, self.lengths = num_envs, lengths
+        self.observation_space = gym.spaces.Box(-np.inf, np.inf, (2,))
+        self.action_space = gym.spaces.Discrete(2)
+        self.episode = np.full(num_envs, -1)
+        self.t = np.zeros(num_envs, dtype=np.int64)
+        self.started = self.steps = 0
+
+    def reset(self, i: int) -> np.ndarray:
+        self.episode[i], self.t[i] = self.started, 0
+        self.started += 1
+        return np.array([self.episode[i], 0.0])
+
+    def step(self, idx: np.ndarray, actions: np.ndarray):
+        self.steps += len(idx)
+        self.t[idx] += 1
+        ends = self.t[idx] >= np.array(self.lengths)[self.episode[idx]]
+        obs = np.stack([self.episode[idx], self.t[idx]], 1).astype(float)
+        return obs, np.ones(len(idx)), ends, np.zeros(len(idx), bool)
+
+
+@pytest.mark.parametrize("num_envs", [1, 3, 8])
+def test_the_batch_is_the_first_episodes_by_start_order(num_envs: int) -> None:
+    """Whatever order the sub-envs finish in, the batch is episodes 0..E-1 in start order, E the
+    first count that reaches the quota, each whole: the batch one env playing in turn gives."""
+    rng = np.random.default_rng(num_envs)
+    lengths = [int(n) for n in rng.integers(1, 60, size=200)]
+    min_steps = 700
+    venv = ScriptedLengths(num_envs, lengths)
+    episodes = list(play_episodes(venv, lambda obs: np.zeros(len(obs), np.int64), min_steps))
+    e = int(np.searchsorted(np.cumsum(lengths), min_steps)) + 1
+    assert [ep.steps for ep in episodes] == lengths[:e]
+    assert [int(ep.obs[0, 0]) for ep in episodes] == list(range(e))  # start order
+    for ep in episodes:
+        np.testing.assert_array_equal(ep.obs[:, 1], np.arange(ep.steps))  # from its first step
+        assert ep.terminated.all()
+    wasted = venv.steps - sum(lengths[:e])
+    assert 0 <= wasted <= (num_envs - 1) * max(lengths)
+    if num_envs == 1:
+        assert wasted == 0
+
+
+def test_sub_envs_fill_the_batch_with_whole_episodes() -> None:
+    """Eight CartPole-v0 sub-envs: at least the quota, every episode ends where the env ended it
+    (terminated, or the 200-step limit), and the same seeds give the same batch."""
+    cfg = EnvConfig(id="CartPole-v0")
+
+    def batch(seed: int) -> Episodes:
+        venv = make_vector_env(cfg, list(range(seed, seed + 8)))
+        policy = LinearSoftmax(4, 2)
+        theta = torch.tensor([0.0, 0.0, 0.0, 0.0, -4.0, 4.0, -4.0, 4.0, 0.0, 0.0]).double()
+        return batch_of(venv, policy.batch_actor(theta, np.random.default_rng(seed)), 3000)
+
+    first = batch(0)
+    assert 3000 <= first.steps < 3000 + first.lengths[-1]
+    ends = np.cumsum(first.lengths) - 1
+    assert (first.terminated | (first.lengths == CARTPOLE_V0_LIMIT)).all()
+    assert (np.abs(first.obs[ends, 2]) < 0.21).all()  # the last observed state is inside
+    assert first.terminated.any() and (first.lengths == CARTPOLE_V0_LIMIT).any()
+    np.testing.assert_array_equal(batch(0).obs, first.obs)
+    assert not np.array_equal(batch(1).obs[:10], first.obs[:10])

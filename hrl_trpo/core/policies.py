@@ -21,6 +21,36 @@ DTYPE = torch.float64
 """All optimisation maths runs in float64: the models are tiny and CG is then well-behaved."""
 
 Actor = Callable[[np.ndarray], np.ndarray]
+"""``obs -> action`` for one state (a hierarchical policy's sub-policies, Alg. 3 and 4)."""
+
+BatchActor = Callable[[np.ndarray], np.ndarray]
+"""``obs (n, obs_dim) -> actions (n, ...)``: one row per sub-env, stepped together."""
+
+
+def weighted_sum(x: np.ndarray, w: np.ndarray) -> np.ndarray:
+    """``x @ w`` for ``x (n, d)``, ``w (d, m)``, each row on its own.
+
+    BLAS's result for a row depends on how many rows come with it (its kernels block rows);
+    numpy's own einsum loop (no BLAS) does not, so a state's action is the same whether it is
+    sampled alone or with other sub-envs and seeds (tests/test_policies.py checks it).
+    """
+    return np.einsum("nd,dm->nm", x, w)
+
+
+def one_by_one(batch: BatchActor) -> Actor:
+    """The single-state actor of a batch actor (same numbers: a batch of one)."""
+    return lambda obs: batch(np.asarray(obs)[None])[0]
+
+
+def single_env(actor: Actor) -> BatchActor:
+    """A one-state actor as a batch actor over exactly one sub-env (``env.num_envs=1``)."""
+
+    def act(obs: np.ndarray) -> np.ndarray:
+        if len(obs) != 1:
+            raise ValueError(f"this actor steps one sub-env at a time, got {len(obs)} states")
+        return np.asarray(actor(obs[0]))[None]
+
+    return act
 
 
 class LinearSoftmax:
@@ -54,11 +84,12 @@ class LinearSoftmax:
     def entropy(self, dist: Tensor) -> Tensor:
         return -(dist.exp() * dist).sum(-1)
 
-    def actor(self, theta: Tensor, rng: np.random.Generator, block: int = 1024) -> Actor:
-        """A fast numpy sampler ``obs -> action`` for rollouts at fixed ``theta``.
+    def batch_actor(self, theta: Tensor, rng: np.random.Generator, block: int = 1024) -> BatchActor:
+        """A fast numpy sampler ``obs (n, d) -> actions (n,)`` for rollouts at fixed ``theta``.
 
-        Gumbel-max: ``argmax(logits + G)`` with ``G`` standard Gumbel is an exact softmax sample,
-        and drawing ``G`` in blocks keeps the per-step cost to one small matmul.
+        Gumbel-max: ``argmax(logits + G)`` with ``G`` standard Gumbel is an exact softmax sample.
+        ``G`` is drawn in blocks of ``block`` rows and used row by row, one per state, so the
+        actions do not depend on how the states are split into calls.
         """
         w, b = (t.detach().numpy().copy() for t in self._unflatten(theta))
         noise = np.empty((0, self.n_actions))
@@ -66,12 +97,19 @@ class LinearSoftmax:
 
         def act(obs: np.ndarray) -> np.ndarray:
             nonlocal noise, used
-            if used == len(noise):
-                noise, used = rng.gumbel(size=(block, self.n_actions)), 0
-            used += 1
-            return np.int64(np.argmax(obs @ w + b + noise[used - 1]))
+            n = len(obs)
+            while len(noise) - used < n:
+                fresh = rng.gumbel(size=(block, self.n_actions))
+                noise, used = np.concatenate([noise[used:], fresh]), 0
+            g = noise[used : used + n]
+            used += n
+            return np.argmax(weighted_sum(obs, w) + b + g, axis=1)
 
         return act
+
+    def actor(self, theta: Tensor, rng: np.random.Generator, block: int = 1024) -> Actor:
+        """:meth:`batch_actor` for one state at a time."""
+        return one_by_one(self.batch_actor(theta, rng, block))
 
 
 class GaussianMLP:
@@ -135,15 +173,20 @@ class GaussianMLP:
         _, log_std = self.split(dist)
         return (log_std + 0.5 * math.log(2 * math.pi * math.e)).sum(-1)
 
-    def actor(self, theta: Tensor, rng: np.random.Generator) -> Actor:
+    def batch_actor(self, theta: Tensor, rng: np.random.Generator) -> BatchActor:
+        """``obs (n, d) -> actions (n, act_dim)``, ``mean + std * N(0, I)`` with numpy."""
         w1, b1, w2, b2, log_std = (t.detach().numpy().copy() for t in self._unflatten(theta))
         std = np.exp(log_std)
 
         def act(obs: np.ndarray) -> np.ndarray:
-            mean = np.tanh(obs @ w1 + b1) @ w2 + b2
+            mean = weighted_sum(np.tanh(weighted_sum(obs, w1) + b1), w2) + b2
             return mean + std * rng.standard_normal(mean.shape)
 
         return act
+
+    def actor(self, theta: Tensor, rng: np.random.Generator) -> Actor:
+        """:meth:`batch_actor` for one state at a time."""
+        return one_by_one(self.batch_actor(theta, rng))
 
 
 Policy = LinearSoftmax | GaussianMLP

@@ -3,18 +3,29 @@
 from __future__ import annotations
 
 import numpy as np
-from scipy.signal import lfilter
 
 
 def discounted_returns(rewards: np.ndarray, lengths: np.ndarray, gamma: float) -> np.ndarray:
-    """``Q_t = sum_l gamma^l r_{t+l}`` to the end of each episode (SPEC 1), one IIR filter each."""
-    out = np.empty_like(rewards, dtype=np.float64)
-    start = 0
-    for n in lengths:
-        seg = rewards[start : start + n][::-1]
-        out[start : start + n] = lfilter([1.0], [1.0, -gamma], seg)[::-1]
-        start += n
-    return out
+    """``Q_t = sum_l gamma^l r_{t+l}`` to the end of each episode (SPEC 1).
+
+    The recursion ``Q_t = r_t + gamma Q_{t+1}`` runs backwards over time for every episode at
+    once (episodes as rows, zero-padded), in the order of a per-episode IIR filter, so the result
+    does not depend on how the batch is split into episodes.
+    """
+    rewards = np.asarray(rewards, dtype=np.float64)
+    lengths = np.asarray(lengths, dtype=np.int64)
+    if len(lengths) == 0:
+        return np.empty(0)
+    longest = int(lengths.max())
+    inside = np.arange(longest) < lengths[:, None]
+    padded = np.zeros(inside.shape)
+    padded[inside] = rewards
+    q = np.empty_like(padded)
+    acc = np.zeros(len(lengths))
+    for t in range(longest - 1, -1, -1):
+        acc = padded[:, t] + gamma * acc
+        q[:, t] = acc
+    return q[inside]
 
 
 def normalize(adv: np.ndarray, how: str) -> np.ndarray:

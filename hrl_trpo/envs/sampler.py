@@ -1,13 +1,15 @@
-"""Single-path sampling of whole episodes (Alg. 1, step 2)."""
+"""Single-path sampling of whole episodes (Alg. 1, step 2), one env or many stepped together."""
 
 from __future__ import annotations
 
+from collections.abc import Iterator
 from dataclasses import dataclass
 
 import gymnasium as gym
 import numpy as np
 
-from hrl_trpo.core.policies import Actor
+from hrl_trpo.core.policies import Actor, BatchActor, one_by_one
+from hrl_trpo.envs.vector import GymVector, VectorEnv
 
 
 @dataclass(frozen=True)
@@ -81,3 +83,89 @@ def sample_episodes(env: gym.Env, act: Actor, min_steps: int) -> Episodes:
         lengths=np.asarray(lengths, dtype=np.int64),
         terminated=np.asarray(terminated),
     )
+
+
+def play_episodes(venv: VectorEnv, act: BatchActor, min_steps: int) -> Iterator[Episodes]:
+    """Whole episodes until they hold at least ``min_steps`` steps, yielded one by one: one
+    gymnasium env plays them in turn (:func:`sample_episodes`, the fastest for one), several
+    sub-envs together (:func:`play_together`, which gives the same batch for one)."""
+    if isinstance(venv, GymVector) and venv.num_envs == 1:
+        return _play_in_turn(venv.envs[0], one_by_one(act), min_steps)
+    return play_together(venv, act, min_steps)
+
+
+def _play_in_turn(env: gym.Env, act: Actor, min_steps: int) -> Iterator[Episodes]:
+    steps = 0
+    while steps < min_steps:
+        episode = sample_episodes(env, act, 1)
+        steps += episode.steps
+        yield episode
+
+
+def play_together(venv: VectorEnv, act: BatchActor, min_steps: int) -> Iterator[Episodes]:
+    """Whole episodes on ``venv``'s sub-envs with one ``act`` call per step for all of them,
+    yielded one by one until they hold at least ``min_steps`` steps.
+
+    Episodes are numbered in the order they start, and the batch is episodes ``0..E-1`` with
+    ``E`` the first count whose lengths reach ``min_steps``: what one env playing them in turn
+    gives (with one sub-env, exactly that). Whether episode ``e`` belongs to the batch depends
+    only on the lengths of the episodes before it, never on its own, so the batch is unbiased;
+    an episode that is started while it may still be needed and turns out not to be is dropped
+    whole, never cut. Episode ``e`` is yielded once it and every episode before it are finished.
+    """
+    n_envs, shape = venv.num_envs, venv.observation_space.shape
+    obs_now = np.zeros((n_envs, *shape))
+    obs_buf, act_buf, rew_buf = np.zeros((n_envs, 0, *shape)), None, np.zeros((n_envs, 0))
+    pos = np.zeros(n_envs, dtype=np.int64)  # steps of the episode running in each sub-env
+    running = np.full(n_envs, -1)  # its number, -1 when the sub-env is idle
+    lengths: list[int] = []  # of every episode started, so far (final once it has finished)
+    finished: dict[int, Episodes] = {}
+    played = kept = 0  # steps played by episodes not dropped; steps yielded
+    yielded = 0
+    while kept < min_steps:
+        for i in np.flatnonzero(running < 0):
+            if played >= min_steps:
+                break
+            obs_now[i], running[i], pos[i] = venv.reset(int(i)), len(lengths), 0
+            lengths.append(0)
+        idx = np.flatnonzero(running >= 0)
+        actions = act(obs_now[idx])
+        if act_buf is None:
+            act_buf = np.zeros((n_envs, 0, *actions.shape[1:]), dtype=actions.dtype)
+        t = pos[idx]
+        if t.max() >= rew_buf.shape[1]:  # episodes longer than any so far: double the buffers
+            obs_buf, act_buf, rew_buf = (_longer(b) for b in (obs_buf, act_buf, rew_buf))
+        obs, reward, terminated, truncated = venv.step(idx, actions)
+        obs_buf[idx, t], act_buf[idx, t], rew_buf[idx, t] = obs_now[idx], actions, reward
+        pos[idx] += 1
+        played += len(idx)
+        obs_now[idx] = obs
+        for j in np.flatnonzero(terminated | truncated):
+            i, n = idx[j], int(pos[idx[j]])
+            lengths[running[i]] = n
+            finished[int(running[i])] = Episodes(
+                obs=obs_buf[i, :n].copy(),
+                actions=act_buf[i, :n].copy(),
+                rewards=rew_buf[i, :n].copy(),
+                lengths=np.array([n]),
+                terminated=np.array([bool(terminated[j])]),
+            )
+            running[i] = -1
+        if played >= min_steps:  # drop running episodes the batch can no longer need
+            current = np.array(lengths)
+            current[running[idx]] = pos[idx]
+            before = np.cumsum(current) - current
+            for i in idx[(running[idx] >= 0) & (before[np.maximum(running[idx], 0)] >= min_steps)]:
+                played -= int(pos[i])
+                running[i] = -1
+        while yielded in finished and kept < min_steps:
+            episode = finished.pop(yielded)
+            kept += episode.steps
+            yielded += 1
+            yield episode
+
+
+def _longer(buf: np.ndarray) -> np.ndarray:
+    """``buf`` with room for twice as many steps per sub-env (at least 64)."""
+    extra = np.zeros((buf.shape[0], max(buf.shape[1], 64), *buf.shape[2:]), dtype=buf.dtype)
+    return np.concatenate([buf, extra], axis=1)

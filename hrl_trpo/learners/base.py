@@ -12,7 +12,7 @@ import gymnasium as gym
 from omegaconf import DictConfig
 
 from hrl_trpo.config import StepConfig, VanillaConfig
-from hrl_trpo.core.policies import Actor, Policy, PolicySpec, make_policy
+from hrl_trpo.core.policies import BatchActor, Policy, PolicySpec, make_policy
 from hrl_trpo.core.trust_region import TrustRegion
 from hrl_trpo.envs.sampler import Episodes
 
@@ -44,8 +44,9 @@ class Learner(Protocol):
 
     batch_steps: int
 
-    def actor(self) -> Actor:
-        """The behaviour policy for this iteration's episodes."""
+    def actor(self) -> BatchActor:
+        """The behaviour policy for this iteration's episodes, over a batch of states (one per
+        sub-env, :func:`hrl_trpo.envs.sampler.play_episodes`)."""
         ...
 
     def observe(self, episode: Episodes, progress: Progress) -> list[Record]:

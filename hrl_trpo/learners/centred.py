@@ -9,7 +9,7 @@ import numpy as np
 import torch
 from omegaconf import DictConfig
 
-from hrl_trpo.core.policies import Actor
+from hrl_trpo.core.policies import BatchActor
 from hrl_trpo.core.returns import discounted_returns
 from hrl_trpo.core.update import policy_update
 from hrl_trpo.envs.sampler import Episodes
@@ -28,8 +28,8 @@ class CentredLearner:
         self.batch_steps = cfg.algo.batch_steps
         self.tr = trust_region(cfg.algo)
 
-    def actor(self) -> Actor:
-        return self.policy.actor(self.theta, self.rng)
+    def actor(self) -> BatchActor:
+        return self.policy.batch_actor(self.theta, self.rng)
 
     def observe(self, episode: Episodes, progress: Progress) -> list[Record]:
         return []

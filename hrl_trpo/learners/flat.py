@@ -17,7 +17,7 @@ from omegaconf import DictConfig
 from hrl_trpo.config import ConfigError
 from hrl_trpo.core.baselines import Baseline, KNNBaseline, explained_variance, make_baseline
 from hrl_trpo.core.distances import get_divergence
-from hrl_trpo.core.policies import Actor
+from hrl_trpo.core.policies import BatchActor
 from hrl_trpo.core.returns import discounted_returns, normalize
 from hrl_trpo.core.update import WGPPISettings, policy_update
 from hrl_trpo.core.wgppi import GradientMemory
@@ -73,8 +73,8 @@ class TRPOLearner:
             self.wgppi = WGPPISettings(GradientMemory(algo.memory), algo.beta, divergence)
         self.tr = trust_region(algo)
 
-    def actor(self) -> Actor:
-        return self.policy.actor(self.theta, self.rng)
+    def actor(self) -> BatchActor:
+        return self.policy.batch_actor(self.theta, self.rng)
 
     def observe(self, episode: Episodes, progress: Progress) -> list[Record]:
         return []

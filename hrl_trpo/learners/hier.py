@@ -22,7 +22,7 @@ from hrl_trpo.core.hierarchy import (
     option_choices,
     prune,
 )
-from hrl_trpo.core.policies import Actor
+from hrl_trpo.core.policies import BatchActor, single_env
 from hrl_trpo.core.returns import discounted_returns, normalize
 from hrl_trpo.core.update import policy_update
 from hrl_trpo.envs.sampler import Episodes
@@ -48,10 +48,10 @@ class HierLearner:
         self.choices: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
         self._actor: EpisodeStartOption | None = None
 
-    def actor(self) -> Actor:
+    def actor(self) -> BatchActor:
         h = self.h
         self._actor = EpisodeStartOption(self.choose, [h.sub.actor(t, self.rng) for t in h.thetas])
-        return self._actor
+        return single_env(self._actor)
 
     def observe(self, episode: Episodes, progress: Progress) -> list[Record]:
         return []

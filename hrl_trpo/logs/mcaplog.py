@@ -19,17 +19,18 @@ from collections import defaultdict
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-import pandas as pd
 import pyarrow as pa
 import pyarrow.parquet as pq
-import yaml
 from mcap.exceptions import EndOfFile
 from mcap.reader import SeekingReader
 from mcap.records import Attachment, Channel, Footer, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader
 from mcap.writer import Writer
+
+if TYPE_CHECKING:  # pandas is the reader's: a run writes its tables with pyarrow alone
+    import pandas as pd
 
 MAGIC = b"\x89MCAP0\r\n"
 ITERATION, EPISODE = "/iteration", "/episode"
@@ -117,7 +118,7 @@ class RunLog:
         now = time.time_ns()
         for topic, rows in self._rows.items():
             buf = io.BytesIO()
-            _table(rows, self._numbers[topic]).to_parquet(buf, index=False)
+            pq.write_table(_arrow_table(rows, self._numbers[topic]), buf)
             self._writer.add_attachment(now, now, _parquet_name(topic), PARQUET, buf.getvalue())
         self._writer.finish()
         self._file.close()
@@ -142,14 +143,21 @@ class RunData:
 
     @property
     def iterations(self) -> pd.DataFrame:
-        return self.tables.get(ITERATION, pd.DataFrame())
+        return self._table(ITERATION)
 
     @property
     def episodes(self) -> pd.DataFrame:
-        return self.tables.get(EPISODE, pd.DataFrame())
+        return self._table(EPISODE)
+
+    def _table(self, topic: str) -> pd.DataFrame:
+        import pandas as pd
+
+        return self.tables.get(topic, pd.DataFrame())
 
     @property
     def config(self) -> dict[str, Any]:
+        import yaml
+
         raw = self.attachments.get("config.yaml")
         return yaml.safe_load(raw) if raw else {}
 
@@ -196,6 +204,8 @@ def _read_finished(path: Path, data: bytes) -> RunData | None:
 
 
 def _from_parquet(raw: bytes) -> pd.DataFrame:
+    import pandas as pd
+
     df = pd.read_parquet(io.BytesIO(raw))
     for column in pq.read_schema(io.BytesIO(raw)):  # Parquet lists come back as numpy arrays
         if pa.types.is_list(column.type) or pa.types.is_large_list(column.type):
@@ -252,9 +262,23 @@ def _number_fields(schema_data: bytes) -> list[str]:
     return [k for k, p in properties.items() if p.get("type") == _json_type(0.0)]
 
 
+def _arrow_table(rows: list[dict[str, Any]], floats: list[str]) -> pa.Table:
+    """Rows as an Arrow table, columns in order of first appearance; number columns are float64
+    even when every value was NaN (null), as :func:`_table` reads them back."""
+    columns = list(dict.fromkeys(k for row in rows for k in row))
+    return pa.table(
+        {
+            k: pa.array([row.get(k) for row in rows], type=pa.float64() if k in floats else None)
+            for k in columns
+        }
+    )
+
+
 def _table(rows: list[dict[str, Any]], floats: list[str]) -> pd.DataFrame:
     """Rows as a DataFrame; number columns are float64 even when every value was NaN (null), and
     nulls inside lists (``option_usage``) are NaN too."""
+    import pandas as pd
+
     df = pd.DataFrame(rows)
     for column in df.columns:
         if df[column].map(lambda v: isinstance(v, list)).any():

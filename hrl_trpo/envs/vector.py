@@ -1,0 +1,257 @@
+"""Many sub-environments stepped together, each with its own random stream and time limit.
+
+A :class:`VectorEnv` never resets on its own: the sampler resets a sub-env when it starts an
+episode there, and steps only the sub-envs it names. Two backends:
+
+- :class:`CartPoleVector` and :class:`AcrobotVector`: gymnasium's classic-control dynamics
+  written over arrays, operation for operation as gymnasium computes them for one env and seeded
+  like it. CartPole steps bit for bit like ``gym.make(id)``; Acrobot squares with ``x * x``
+  (exact) where gymnasium's scalar ``x ** 2`` calls libm's ``pow``, which is one ulp off for
+  about 1 in 1000 arguments, so its states agree to ~1e-16 per step (tests/test_vector.py
+  compares both on thousands of states and actions).
+- :class:`GymVector`: a list of ``gym.make`` envs, stepped one by one (any env, e.g. Swimmer).
+
+:func:`make_vector_env` picks the array backend when one has the env's exact dynamics.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from typing import Protocol
+
+import gymnasium as gym
+import numpy as np
+from gymnasium.utils.seeding import np_random
+
+from hrl_trpo.config import EnvConfig
+from hrl_trpo.envs.make import make_env
+
+Step = tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]
+"""``(obs, reward, terminated, truncated)`` of the stepped sub-envs, in the order named."""
+
+
+class VectorEnv(Protocol):
+    """``num_envs`` independent copies of one env. ``reset(i)`` starts an episode in sub-env
+    ``i``; ``step(idx, actions)`` advances sub-envs ``idx`` (each mid-episode) by one step."""
+
+    num_envs: int
+    observation_space: gym.Space
+    action_space: gym.Space
+
+    def reset(self, i: int) -> np.ndarray: ...
+
+    def step(self, idx: np.ndarray, actions: np.ndarray) -> Step: ...
+
+    def close(self) -> None: ...
+
+
+class GymVector:
+    """gymnasium envs as sub-envs, each already seeded (:meth:`make` seeds them)."""
+
+    def __init__(self, envs: Sequence[gym.Env]) -> None:
+        self.envs = list(envs)
+        self.num_envs = len(self.envs)
+        self.observation_space = self.envs[0].observation_space
+        self.action_space = self.envs[0].action_space
+
+    @classmethod
+    def make(cls, cfg: EnvConfig, seeds: Sequence[int]) -> GymVector:
+        """Sub-env ``i`` is ``make_env(cfg)`` seeded once with ``seeds[i]``; that first reset's
+        state is discarded, as a single run always did."""
+        envs: list[gym.Env] = []
+        try:
+            for seed in seeds:
+                envs.append(make_env(cfg))
+                envs[-1].reset(seed=int(seed))
+        except BaseException:
+            for env in envs:
+                env.close()
+            raise
+        return cls(envs)
+
+    def reset(self, i: int) -> np.ndarray:
+        return np.asarray(self.envs[i].reset()[0], dtype=np.float64)
+
+    def step(self, idx: np.ndarray, actions: np.ndarray) -> Step:
+        n = len(idx)
+        obs = np.empty((n, *self.observation_space.shape))
+        reward, terminated, truncated = np.empty(n), np.empty(n, bool), np.empty(n, bool)
+        for j, i in enumerate(idx):
+            obs[j], reward[j], terminated[j], truncated[j], _ = self.envs[i].step(actions[j])
+        return obs, reward, terminated, truncated
+
+    def close(self) -> None:
+        for env in self.envs:
+            env.close()
+
+
+class _ArrayVector:
+    """Shared bookkeeping of the array backends: one ``np_random`` per sub-env (gymnasium's
+    seeding), one step counter per sub-env for the time limit."""
+
+    state_dim: int
+    reset_bound: float
+
+    def __init__(self, template: gym.Env, seeds: Sequence[int]) -> None:
+        self.num_envs = len(seeds)
+        self.observation_space = template.observation_space
+        self.action_space = template.action_space
+        self.max_episode_steps = int(template.spec.max_episode_steps)
+        self.rngs = [np_random(int(seed))[0] for seed in seeds]
+        self.state = np.zeros((self.num_envs, self.state_dim))
+        self.elapsed = np.zeros(self.num_envs, dtype=np.int64)
+        for i in range(self.num_envs):  # the discarded first reset of a seeded gymnasium env
+            self._draw(i)
+
+    def _draw(self, i: int) -> None:
+        b = self.reset_bound
+        self.state[i] = self.rngs[i].uniform(low=-b, high=b, size=(self.state_dim,))
+
+    def reset(self, i: int) -> np.ndarray:
+        self._draw(i)
+        self.elapsed[i] = 0
+        return self._obs(self.state[i : i + 1])[0]
+
+    def step(self, idx: np.ndarray, actions: np.ndarray) -> Step:
+        state, reward, terminated = self._dynamics(self.state[idx], np.asarray(actions))
+        self.state[idx] = state
+        self.elapsed[idx] += 1
+        truncated = self.elapsed[idx] >= self.max_episode_steps
+        return self._obs(state), reward, terminated, truncated
+
+    def _obs(self, state: np.ndarray) -> np.ndarray:
+        return state.astype(np.float32).astype(np.float64)
+
+    def _dynamics(self, s: np.ndarray, a: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        raise NotImplementedError
+
+    def close(self) -> None:
+        pass
+
+
+class CartPoleVector(_ArrayVector):
+    """gymnasium's ``CartPoleEnv`` (Euler integrator, reward 1 per step, v0 and v1)."""
+
+    state_dim, reset_bound = 4, 0.05
+    gravity, masspole, total_mass, length = 9.8, 0.1, 1.1, 0.5
+    polemass_length, force_mag, tau = 0.05, 10.0, 0.02
+    theta_threshold, x_threshold = 12 * 2 * math.pi / 360, 2.4
+
+    def _dynamics(self, s: np.ndarray, a: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        x, x_dot, theta, theta_dot = s.T
+        force = np.where(a == 1, self.force_mag, -self.force_mag)
+        costheta, sintheta = np.cos(theta), np.sin(theta)
+        temp = (force + self.polemass_length * np.square(theta_dot) * sintheta) / self.total_mass
+        thetaacc = (self.gravity * sintheta - costheta * temp) / (
+            self.length * (4.0 / 3.0 - self.masspole * np.square(costheta) / self.total_mass)
+        )
+        xacc = temp - self.polemass_length * thetaacc * costheta / self.total_mass
+        x = x + self.tau * x_dot
+        x_dot = x_dot + self.tau * xacc
+        theta = theta + self.tau * theta_dot
+        theta_dot = theta_dot + self.tau * thetaacc
+        terminated = (
+            (x < -self.x_threshold)
+            | (x > self.x_threshold)
+            | (theta < -self.theta_threshold)
+            | (theta > self.theta_threshold)
+        )
+        return np.stack([x, x_dot, theta, theta_dot], 1), np.ones(len(s)), terminated
+
+
+class AcrobotVector(_ArrayVector):
+    """gymnasium's ``AcrobotEnv`` ("book" dynamics, one RK4 step of 0.2 s, no torque noise);
+    ``x**2`` of an array is numpy's exact square (see the module docstring)."""
+
+    state_dim, reset_bound = 4, 0.1
+    dt, torques = 0.2, np.array([-1.0, 0.0, 1.0])
+    max_vel_1, max_vel_2 = 4 * math.pi, 9 * math.pi
+
+    def _draw(self, i: int) -> None:  # gymnasium keeps the reset state in float32
+        super()._draw(i)
+        self.state[i] = self.state[i].astype(np.float32)
+
+    def _obs(self, state: np.ndarray) -> np.ndarray:
+        s0, s1, s2, s3 = state.T
+        obs = np.stack([np.cos(s0), np.sin(s0), np.cos(s1), np.sin(s1), s2, s3], 1)
+        return obs.astype(np.float32).astype(np.float64)
+
+    def reset(self, i: int) -> np.ndarray:
+        self._draw(i)
+        self.elapsed[i] = 0
+        s = self.state[i].astype(np.float32)  # gymnasium's reset observation is float32 maths
+        obs = np.array([np.cos(s[0]), np.sin(s[0]), np.cos(s[1]), np.sin(s[1]), s[2], s[3]])
+        return obs.astype(np.float32).astype(np.float64)
+
+    @staticmethod
+    def _dsdt(y: list[np.ndarray]) -> list[np.ndarray]:
+        m1 = m2 = l1 = 1.0
+        lc1 = lc2 = 0.5
+        i1 = i2 = 1.0
+        g = 9.8
+        theta1, theta2, dtheta1, dtheta2, a = y
+        pi = np.pi
+        d1 = m1 * lc1**2 + m2 * (l1**2 + lc2**2 + 2 * l1 * lc2 * np.cos(theta2)) + i1 + i2
+        d2 = m2 * (lc2**2 + l1 * lc2 * np.cos(theta2)) + i2
+        phi2 = m2 * lc2 * g * np.cos(theta1 + theta2 - pi / 2.0)
+        phi1 = (
+            -m2 * l1 * lc2 * dtheta2**2 * np.sin(theta2)
+            - 2 * m2 * l1 * lc2 * dtheta2 * dtheta1 * np.sin(theta2)
+            + (m1 * lc1 + m2 * l1) * g * np.cos(theta1 - pi / 2)
+            + phi2
+        )
+        ddtheta2 = (a + d2 / d1 * phi1 - m2 * l1 * lc2 * dtheta1**2 * np.sin(theta2) - phi2) / (
+            m2 * lc2**2 + i2 - d2**2 / d1
+        )
+        ddtheta1 = -(d2 * ddtheta2 + phi1) / d1
+        return [dtheta1, dtheta2, ddtheta1, ddtheta2, np.zeros_like(a)]
+
+    def _dynamics(self, s: np.ndarray, a: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        y0 = [*s.T, self.torques[a]]
+        dt = self.dt
+        dt2 = dt / 2.0
+        k1 = self._dsdt(y0)
+        k2 = self._dsdt([y + dt2 * k for y, k in zip(y0, k1, strict=True)])
+        k3 = self._dsdt([y + dt2 * k for y, k in zip(y0, k2, strict=True)])
+        k4 = self._dsdt([y + dt * k for y, k in zip(y0, k3, strict=True)])
+        ns = [
+            y + dt / 6.0 * (p + 2 * q + 2 * r + w)
+            for y, p, q, r, w in zip(y0, k1, k2, k3, k4, strict=True)
+        ][:4]
+        ns[0], ns[1] = _wrap(ns[0]), _wrap(ns[1])
+        ns[2] = np.minimum(np.maximum(ns[2], -self.max_vel_1), self.max_vel_1)
+        ns[3] = np.minimum(np.maximum(ns[3], -self.max_vel_2), self.max_vel_2)
+        terminated = -np.cos(ns[0]) - np.cos(ns[1] + ns[0]) > 1.0
+        return np.stack(ns, 1), np.where(terminated, 0.0, -1.0), terminated
+
+
+def _wrap(x: np.ndarray) -> np.ndarray:
+    """gymnasium's ``wrap(x, -pi, pi)``: add or subtract 2 pi until inside."""
+    diff = np.pi - -np.pi
+    while (x > np.pi).any():
+        x = np.where(x > np.pi, x - diff, x)
+    while (x < -np.pi).any():
+        x = np.where(x < -np.pi, x + diff, x)
+    return x
+
+
+ARRAY_BACKENDS: dict[str, type[_ArrayVector]] = {
+    "CartPole-v0": CartPoleVector,
+    "CartPole-v1": CartPoleVector,
+    "Acrobot-v1": AcrobotVector,
+}
+"""Env ids with an array backend (used with the env's default constructor arguments only)."""
+
+
+def make_vector_env(cfg: EnvConfig, seeds: Sequence[int]) -> VectorEnv:
+    """``len(seeds)`` sub-envs of ``cfg``: the array backend for several sub-envs of an env it
+    covers, else :class:`GymVector` (one env is always gymnasium's own, the fastest for one)."""
+    backend = ARRAY_BACKENDS.get(cfg.id)
+    if backend is None or len(seeds) == 1 or cfg.kwargs:
+        return GymVector.make(cfg, seeds)
+    template = make_env(cfg)
+    try:
+        return backend(template, seeds)
+    finally:
+        template.close()

@@ -1,0 +1,128 @@
+"""The array backends step like gymnasium's own envs and seed like them: CartPole bit for bit,
+Acrobot to 1e-15 (gymnasium squares with libm's ``pow``, one ulp off now and then)."""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+from hrl_trpo.config import EnvConfig
+from hrl_trpo.envs.make import make_env
+from hrl_trpo.envs.vector import (
+    AcrobotVector,
+    CartPoleVector,
+    GymVector,
+    make_vector_env,
+)
+
+BACKENDS = {
+    "CartPole-v0": CartPoleVector,
+    "CartPole-v1": CartPoleVector,
+    "Acrobot-v1": AcrobotVector,
+}
+STATE_ATOL = {"CartPole-v0": 0.0, "CartPole-v1": 0.0, "Acrobot-v1": 1e-15}
+"""How far a stepped state may be from gymnasium's (CartPole: not at all)."""
+
+
+def visited_states(env_id: str, n: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """``n`` (state, action) pairs gymnasium visits under random actions (states in float64),
+    plus states pushed towards the termination thresholds and the velocity bounds."""
+    env = gym.make(env_id)
+    rng = np.random.default_rng(seed)
+    env.reset(seed=seed)
+    states, actions = [], []
+    while len(states) < n:
+        a = int(rng.integers(env.action_space.n))
+        states.append(np.array(env.unwrapped.state, dtype=np.float64))
+        actions.append(a)
+        _, _, term, trunc, _ = env.step(a)
+        if term or trunc:
+            env.reset()
+    env.close()
+    states = np.array(states)
+    scale = 1.0 + 3.0 * rng.random((n // 4, 1))  # beyond the thresholds and velocity bounds
+    return np.concatenate([states, states[: n // 4] * scale]), np.array(actions + actions[: n // 4])
+
+
+@pytest.mark.parametrize("env_id", sorted(BACKENDS))
+def test_array_backend_steps_like_gymnasium(env_id: str) -> None:
+    """Thousands of (state, action) pairs, all stepped at once by the array backend and one by
+    one by gymnasium's env set to the same state: next observation, reward, termination equal."""
+    states, actions = visited_states(env_id, 4000, seed=0)
+    template = make_env(EnvConfig(id=env_id))
+    vec = BACKENDS[env_id](template, seeds=range(len(states)))
+    vec.state[:] = states
+    obs, reward, terminated, truncated = vec.step(np.arange(len(states)), actions)
+    env = gym.make(env_id).unwrapped
+    env.reset(seed=0)
+    atol, exact = STATE_ATOL[env_id], 0
+    for i, (s, a) in enumerate(zip(states, actions, strict=True)):
+        env.state, env.steps_beyond_terminated = s.copy(), None  # a fresh step from s
+        want_obs, want_reward, want_term, _, _ = env.step(int(a))
+        want_state = np.asarray(env.state, dtype=np.float64)
+        np.testing.assert_allclose(vec.state[i], want_state, rtol=0, atol=atol, err_msg=f"{s} {a}")
+        np.testing.assert_allclose(obs[i], want_obs, rtol=1e-6 if atol else 0, err_msg=f"{s} {a}")
+        assert reward[i] == want_reward and terminated[i] == want_term, (i, s, a)
+        exact += np.array_equal(vec.state[i], want_state)
+    assert exact >= 0.99 * len(states), f"only {exact} of {len(states)} states bit-identical"
+    assert terminated.any() and not terminated.all()
+    assert not truncated.any()
+
+
+@pytest.mark.parametrize("env_id", sorted(BACKENDS))
+def test_array_backend_plays_seeded_episodes_like_gymnasium(env_id: str) -> None:
+    """Seeded sub-envs reset, terminate and truncate (a short time limit) like ``gym.make`` envs
+    seeded the same way, step for step under the same actions: random ones for CartPole, for
+    Acrobot torque along the second joint's velocity (it swings up) 80% of the time."""
+    cfg = EnvConfig(id=env_id, max_episode_steps=30 if "CartPole" in env_id else 120)
+    seeds = [11, 12, 13]
+    array, gym_envs = make_vector_env(cfg, seeds), GymVector.make(cfg, seeds)
+    assert isinstance(array, BACKENDS[env_id])
+    rng = np.random.default_rng(1)
+    idx = np.arange(len(seeds))
+    ends = {"terminated": 0, "truncated": 0}
+    close = 1e-6 if STATE_ATOL[env_id] else 0.0  # observations are float32
+    obs = np.stack([gym_envs.reset(i) for i in idx])
+    assert np.array_equal(np.stack([array.reset(i) for i in idx]), obs)
+    for _ in range(1000):
+        actions = rng.integers(array.action_space.n, size=len(seeds))
+        if env_id == "Acrobot-v1":
+            actions = np.where(rng.random(len(seeds)) < 0.8, 2 * (obs[:, 5] > 0), actions)
+        obs, *flags = array.step(idx, actions)
+        want_obs, *want_flags = gym_envs.step(idx, actions)
+        np.testing.assert_allclose(obs, want_obs, rtol=close)
+        for got, want in zip(flags, want_flags, strict=True):
+            assert np.array_equal(got, want)
+        _, terminated, truncated = flags
+        ends["terminated"] += int(terminated.sum())
+        ends["truncated"] += int((truncated & ~terminated).sum())
+        for i in np.flatnonzero(terminated | truncated):
+            obs[i] = gym_envs.reset(i)
+            assert np.array_equal(array.reset(i), obs[i])
+    assert min(ends.values()) > 0, ends
+
+
+def test_make_vector_env_picks_the_backend() -> None:
+    """Several CartPole/Acrobot sub-envs get the array backend; one sub-env, an env without one
+    (Pendulum) or constructor arguments keep gymnasium's envs. Every sub-env has the time limit."""
+    assert isinstance(make_vector_env(EnvConfig(id="CartPole-v1"), [1, 2]), CartPoleVector)
+    assert isinstance(make_vector_env(EnvConfig(id="CartPole-v1"), [1]), GymVector)
+    assert isinstance(make_vector_env(EnvConfig(id="Pendulum-v1"), [1, 2]), GymVector)
+    kwargs = EnvConfig(id="CartPole-v1", kwargs={"sutton_barto_reward": True})
+    assert isinstance(make_vector_env(kwargs, [1, 2]), GymVector)
+    for cfg, limit in [(EnvConfig(id="CartPole-v0"), 200), (EnvConfig(id="Acrobot-v1"), 500)]:
+        assert make_vector_env(cfg, [1, 2]).max_episode_steps == limit
+        assert make_vector_env(cfg, [1]).envs[0].spec.max_episode_steps == limit
+    capped = EnvConfig(id="CartPole-v1", max_episode_steps=7)
+    assert make_vector_env(capped, [1, 2]).max_episode_steps == 7
+
+
+def test_sub_envs_only_step_when_named() -> None:
+    """Stepping sub-env 1 leaves sub-env 0's state and step count alone."""
+    vec = make_vector_env(EnvConfig(id="CartPole-v1"), [5, 6])
+    vec.reset(0), vec.reset(1)
+    before = vec.state.copy()
+    vec.step(np.array([1]), np.array([1]))
+    assert np.array_equal(vec.state[0], before[0]) and not np.array_equal(vec.state[1], before[1])
+    assert list(vec.elapsed) == [0, 1]
