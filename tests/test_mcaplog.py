@@ -415,3 +415,30 @@ def test_schema_and_table_names_are_the_topic_without_slashes(tmp_path: Path) ->
     assert schema.name == "X/maxX" and json.loads(schema.data)["title"] == "X/maxX"
     assert names == ["X.maxX.parquet", "config.yaml"]
     pd.testing.assert_frame_equal(read_clean(path).tables["/X/maxX"], pd.DataFrame({"value": [1]}))
+
+
+def test_tables_take_the_type_of_every_row(tmp_path: Path) -> None:
+    """Arrow tabulates each topic in one pass over all its messages: an integer field that later
+    holds a float, a list that starts all-null and a float field first logged as NaN read back
+    from the Parquet tables as the messages hold them."""
+    path = tmp_path / "metrics.mcap"
+    rows = 5000  # more than one default 1 MB block of JSON
+    with RunLog(path, METADATA, CONFIG_YAML) as log:
+        for i in range(rows):
+            last = i == rows - 1
+            log.write(
+                ITERATION,
+                {
+                    "iteration": i,
+                    "kl": math.nan if i == 0 else 0.1 * i,
+                    "count": 0.5 if last else 1,
+                    "usage": [0.25] if last else [None],
+                    "pad": "x" * 300,
+                },
+            )
+    run = read_clean(path)
+    it = run.iterations
+    assert list(it["count"].iloc[[0, -1]]) == [1.0, 0.5]
+    assert math.isnan(it["kl"].iloc[0]) and it["kl"].iloc[-1] == pytest.approx(0.1 * (rows - 1))
+    assert it["usage"].iloc[-1] == [0.25] and math.isnan(it["usage"].iloc[0][0])
+    assert list(it.columns) == ["iteration", "kl", "count", "usage", "pad"]

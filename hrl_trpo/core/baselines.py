@@ -16,7 +16,6 @@ from typing import Protocol
 
 import numpy as np
 import torch
-from scipy.spatial import cKDTree
 
 
 class Baseline(Protocol):
@@ -41,6 +40,8 @@ def knn_neighbours(
     m = max(min(k, n - 1 if leave_one_out else n), 0)
     if m == 0:
         return np.zeros((n, 0)), np.zeros((n, 0), dtype=np.int64)
+    from scipy.spatial import cKDTree  # 0.2 s to import: only runs with a KNN baseline pay it
+
     queried = m + 1 if leave_one_out else m
     dist, idx = cKDTree(obs).query(obs, k=queried)
     dist, idx = dist.reshape(n, queried), idx.reshape(n, queried)

@@ -22,6 +22,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import pyarrow as pa
+import pyarrow.json as pa_json
 import pyarrow.parquet as pq
 from mcap.exceptions import EndOfFile
 from mcap.reader import SeekingReader
@@ -73,7 +74,8 @@ class RunLog:
         self._writer = Writer(self._file, use_chunking=False)
         self._writer.start(profile="", library="hrl_trpo")
         self._channels: dict[str, int] = {}
-        self._rows: dict[str, list[dict[str, Any]]] = defaultdict(list)
+        self._rows: dict[str, list[bytes]] = defaultdict(list)  # each message's JSON
+        self._keys: dict[str, dict[str, None]] = defaultdict(dict)  # fields in order of appearance
         self._numbers: dict[str, list[str]] = {}
         now = time.time_ns()
         self._writer.add_metadata("run", {k: str(v) for k, v in metadata.items()})
@@ -103,7 +105,8 @@ class RunLog:
         channel = self._channel(topic, record)
         clean = {k: _clean(v) for k, v in record.items()}
         data = json.dumps(clean, allow_nan=False).encode()
-        self._rows[topic].append(clean)
+        self._rows[topic].append(data)
+        self._keys[topic].update(dict.fromkeys(clean))
         now = time.time_ns()
         self._writer.add_message(channel, log_time=now, data=data, publish_time=now)
 
@@ -117,8 +120,9 @@ class RunLog:
             return
         now = time.time_ns()
         for topic, rows in self._rows.items():
+            table = _arrow_table(rows, self._numbers[topic]).select(list(self._keys[topic]))
             buf = io.BytesIO()
-            pq.write_table(_arrow_table(rows, self._numbers[topic]), buf)
+            pq.write_table(table, buf)
             self._writer.add_attachment(now, now, _parquet_name(topic), PARQUET, buf.getvalue())
         self._writer.finish()
         self._file.close()
@@ -262,15 +266,17 @@ def _number_fields(schema_data: bytes) -> list[str]:
     return [k for k, p in properties.items() if p.get("type") == _json_type(0.0)]
 
 
-def _arrow_table(rows: list[dict[str, Any]], floats: list[str]) -> pa.Table:
-    """Rows as an Arrow table, columns in order of first appearance; number columns are float64
-    even when every value was NaN (null), as :func:`_table` reads them back."""
-    columns = list(dict.fromkeys(k for row in rows for k in row))
-    return pa.table(
-        {
-            k: pa.array([row.get(k) for row in rows], type=pa.float64() if k in floats else None)
-            for k in columns
-        }
+def _arrow_table(messages: list[bytes], floats: list[str]) -> pa.Table:
+    """A topic's JSON messages as an Arrow table (Arrow's JSON reader: no pandas at run time),
+    columns in order of first appearance; number columns are float64 even when every value was
+    NaN (null), as :func:`_table` reads them back."""
+    data = b"\n".join(messages)
+    return pa_json.read_json(
+        io.BytesIO(data),
+        read_options=pa_json.ReadOptions(block_size=len(data) + 1),  # one block: types of all rows
+        parse_options=pa_json.ParseOptions(
+            explicit_schema=pa.schema([(k, pa.float64()) for k in floats])
+        ),
     )
 
 
