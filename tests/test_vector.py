@@ -1,5 +1,4 @@
-"""The array backends step like gymnasium's own envs and seed like them: CartPole bit for bit,
-Acrobot to 1e-15 (gymnasium squares with libm's ``pow``, one ulp off now and then)."""
+"""The array backends step like gymnasium's own envs and seed like them, bit for bit."""
 
 from __future__ import annotations
 
@@ -21,8 +20,6 @@ BACKENDS = {
     "CartPole-v1": CartPoleVector,
     "Acrobot-v1": AcrobotVector,
 }
-STATE_ATOL = {"CartPole-v0": 0.0, "CartPole-v1": 0.0, "Acrobot-v1": 1e-15}
-"""How far a stepped state may be from gymnasium's (CartPole: not at all)."""
 
 
 def visited_states(env_id: str, n: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
@@ -56,16 +53,13 @@ def test_array_backend_steps_like_gymnasium(env_id: str) -> None:
     obs, reward, terminated, truncated = vec.step(np.arange(len(states)), actions)
     env = gym.make(env_id).unwrapped
     env.reset(seed=0)
-    atol, exact = STATE_ATOL[env_id], 0
     for i, (s, a) in enumerate(zip(states, actions, strict=True)):
         env.state, env.steps_beyond_terminated = s.copy(), None  # a fresh step from s
         want_obs, want_reward, want_term, _, _ = env.step(int(a))
         want_state = np.asarray(env.state, dtype=np.float64)
-        np.testing.assert_allclose(vec.state[i], want_state, rtol=0, atol=atol, err_msg=f"{s} {a}")
-        np.testing.assert_allclose(obs[i], want_obs, rtol=1e-6 if atol else 0, err_msg=f"{s} {a}")
+        assert np.array_equal(vec.state[i], want_state), (i, s, a)
+        assert np.array_equal(obs[i], np.asarray(want_obs, dtype=np.float64)), (i, s, a)
         assert reward[i] == want_reward and terminated[i] == want_term, (i, s, a)
-        exact += np.array_equal(vec.state[i], want_state)
-    assert exact >= 0.99 * len(states), f"only {exact} of {len(states)} states bit-identical"
     assert terminated.any() and not terminated.all()
     assert not truncated.any()
 
@@ -82,7 +76,6 @@ def test_array_backend_plays_seeded_episodes_like_gymnasium(env_id: str) -> None
     rng = np.random.default_rng(1)
     idx = np.arange(len(seeds))
     ends = {"terminated": 0, "truncated": 0}
-    close = 1e-6 if STATE_ATOL[env_id] else 0.0  # observations are float32
     obs = np.stack([gym_envs.reset(i) for i in idx])
     assert np.array_equal(np.stack([array.reset(i) for i in idx]), obs)
     for _ in range(1000):
@@ -91,7 +84,7 @@ def test_array_backend_plays_seeded_episodes_like_gymnasium(env_id: str) -> None
             actions = np.where(rng.random(len(seeds)) < 0.8, 2 * (obs[:, 5] > 0), actions)
         obs, *flags = array.step(idx, actions)
         want_obs, *want_flags = gym_envs.step(idx, actions)
-        np.testing.assert_allclose(obs, want_obs, rtol=close)
+        assert np.array_equal(obs, want_obs)
         for got, want in zip(flags, want_flags, strict=True):
             assert np.array_equal(got, want)
         _, terminated, truncated = flags

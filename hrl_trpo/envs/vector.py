@@ -5,10 +5,8 @@ episode there, and steps only the sub-envs it names. Two backends:
 
 - :class:`CartPoleVector` and :class:`AcrobotVector`: gymnasium's classic-control dynamics
   written over arrays, operation for operation as gymnasium computes them for one env and seeded
-  like it. CartPole steps bit for bit like ``gym.make(id)``; Acrobot squares with ``x * x``
-  (exact) where gymnasium's scalar ``x ** 2`` calls libm's ``pow``, which is one ulp off for
-  about 1 in 1000 arguments, so its states agree to ~1e-16 per step (tests/test_vector.py
-  compares both on thousands of states and actions).
+  like it, so each sub-env steps bit for bit like ``gym.make(id)`` (tests/test_vector.py
+  compares them on thousands of states and actions).
 - :class:`GymVector`: a list of ``gym.make`` envs, stepped one by one (any env, e.g. Swimmer).
 
 :func:`make_vector_env` picks the array backend when one has the env's exact dynamics.
@@ -161,8 +159,7 @@ class CartPoleVector(_ArrayVector):
 
 
 class AcrobotVector(_ArrayVector):
-    """gymnasium's ``AcrobotEnv`` ("book" dynamics, one RK4 step of 0.2 s, no torque noise);
-    ``x**2`` of an array is numpy's exact square (see the module docstring)."""
+    """gymnasium's ``AcrobotEnv`` ("book" dynamics, one RK4 step of 0.2 s, no torque noise)."""
 
     state_dim, reset_bound = 4, 0.1
     dt, torques = 0.2, np.array([-1.0, 0.0, 1.0])
@@ -196,14 +193,14 @@ class AcrobotVector(_ArrayVector):
         d2 = m2 * (lc2**2 + l1 * lc2 * np.cos(theta2)) + i2
         phi2 = m2 * lc2 * g * np.cos(theta1 + theta2 - pi / 2.0)
         phi1 = (
-            -m2 * l1 * lc2 * dtheta2**2 * np.sin(theta2)
+            -m2 * l1 * lc2 * _squared(dtheta2) * np.sin(theta2)
             - 2 * m2 * l1 * lc2 * dtheta2 * dtheta1 * np.sin(theta2)
             + (m1 * lc1 + m2 * l1) * g * np.cos(theta1 - pi / 2)
             + phi2
         )
-        ddtheta2 = (a + d2 / d1 * phi1 - m2 * l1 * lc2 * dtheta1**2 * np.sin(theta2) - phi2) / (
-            m2 * lc2**2 + i2 - d2**2 / d1
-        )
+        ddtheta2 = (
+            a + d2 / d1 * phi1 - m2 * l1 * lc2 * _squared(dtheta1) * np.sin(theta2) - phi2
+        ) / (m2 * lc2**2 + i2 - _squared(d2) / d1)
         ddtheta1 = -(d2 * ddtheta2 + phi1) / d1
         return [dtheta1, dtheta2, ddtheta1, ddtheta2, np.zeros_like(a)]
 
@@ -224,6 +221,12 @@ class AcrobotVector(_ArrayVector):
         ns[3] = np.minimum(np.maximum(ns[3], -self.max_vel_2), self.max_vel_2)
         terminated = -np.cos(ns[0]) - np.cos(ns[1] + ns[0]) > 1.0
         return np.stack(ns, 1), np.where(terminated, 0.0, -1.0), terminated
+
+
+def _squared(x: np.ndarray) -> np.ndarray:
+    """``x ** 2`` as gymnasium's scalar maths computes it (libm's ``pow``, which is one ulp off
+    the exact square ``x * x`` for about 1 argument in 1000)."""
+    return np.array([v**2 for v in x.tolist()])
 
 
 def _wrap(x: np.ndarray) -> np.ndarray:
