@@ -1,45 +1,70 @@
-"""The one iteration loop every algorithm runs in: sample whole episodes with the learner's
-actor, let the learner observe and update, time both, and record the iteration."""
+"""The one iteration loop every algorithm runs in: sample whole episodes with each learner's
+actor, let the learner observe and update, time both, and record the iteration. Several runs
+(seeds) can go through it together, sharing one vector env."""
 
 from __future__ import annotations
 
 import time
+from collections.abc import Sequence
 
-from hrl_trpo.envs.sampler import Episodes, concat_episodes, play_episodes
+import numpy as np
+
+from hrl_trpo.envs.sampler import Episodes, concat_episodes, play_episodes, play_group
 from hrl_trpo.envs.vector import VectorEnv
 from hrl_trpo.learners.base import Learner, Progress
 from hrl_trpo.logs.recorder import Recorder
 
 
 def train(learner: Learner, venv: VectorEnv, iterations: int, recorder: Recorder) -> None:
-    """``iterations`` iterations of whole episodes until ``learner.batch_steps`` steps, each
-    followed by ``learner.update`` (Alg. 1 steps 2-5, and its hierarchical variants). Time spent
-    in ``observe`` and ``update`` counts as update time."""
+    """One run: :func:`train_group` with one learner on all of ``venv``'s sub-envs."""
+    train_group([learner], [recorder], venv, np.zeros(venv.num_envs, dtype=np.int64), iterations)
+
+
+def train_group(
+    learners: Sequence[Learner],
+    recorders: Sequence[Recorder],
+    venv: VectorEnv,
+    owner: np.ndarray,
+    iterations: int,
+) -> None:
+    """``iterations`` iterations of whole episodes until ``batch_steps`` steps for every run,
+    each followed by ``update`` (Alg. 1 steps 2-5, and its hierarchical variants). Run ``r``
+    plays on the sub-envs with ``owner == r`` and sees only its own episodes, so it logs what
+    it logs alone. Time in ``observe`` and ``update`` counts as the run's update time; the
+    group's sampling time is shared equally among its runs."""
+    batch_steps = {learner.batch_steps for learner in learners}
+    if len(batch_steps) != 1:
+        raise ValueError(f"runs played together need one batch size, got {sorted(batch_steps)}")
+    (quota,) = batch_steps
     for it in range(iterations):
         start = time.perf_counter()
-        update_seconds = 0.0
-        parts: list[Episodes] = []
-        steps = 0
-        for episode in play_episodes(venv, learner.actor(), learner.batch_steps):
-            parts.append(episode)
-            steps += episode.steps
+        update_seconds = np.zeros(len(learners))
+        parts: list[list[Episodes]] = [[] for _ in learners]
+        steps = np.zeros(len(learners), dtype=np.int64)
+        acts = [learner.actor() for learner in learners]
+        if len(learners) == 1:
+            played = ((0, e) for e in play_episodes(venv, acts[0], quota))
+        else:
+            played = play_group(venv, acts, owner, quota)
+        for r, episode in played:
+            parts[r].append(episode)
+            steps[r] += episode.steps
             t = time.perf_counter()
-            for topic, record in learner.observe(episode, Progress(it, recorder.env_steps + steps)):
+            progress = Progress(it, recorders[r].env_steps + int(steps[r]))
+            for topic, record in learners[r].observe(episode, progress):
+                recorders[r].runlog.write(topic, record)
+            update_seconds[r] += time.perf_counter() - t
+        sample_seconds = (time.perf_counter() - start - update_seconds.sum()) / len(learners)
+        for r, (learner, recorder) in enumerate(zip(learners, recorders, strict=True)):
+            batch = parts[r][0] if len(parts[r]) == 1 else concat_episodes(parts[r])
+            t = time.perf_counter()
+            update = learner.update(batch, Progress(it, recorder.env_steps + int(steps[r])))
+            for topic, record in update.records:
                 recorder.runlog.write(topic, record)
-            update_seconds += time.perf_counter() - t
-        batch = parts[0] if len(parts) == 1 else concat_episodes(parts)
-        t = time.perf_counter()
-        update = learner.update(batch, Progress(it, recorder.env_steps + steps))
-        for topic, record in update.records:
-            recorder.runlog.write(topic, record)
-        now = time.perf_counter()
-        update_seconds += now - t
-        recorder.record(
-            it,
-            batch,
-            {
+            update_seconds[r] += time.perf_counter() - t
+            metrics = {
                 **update.metrics,
-                "sample_seconds": now - start - update_seconds,
-                "update_seconds": update_seconds,
-            },
-        )
+                "sample_seconds": sample_seconds,
+                "update_seconds": float(update_seconds[r]),
+            }
+            recorder.record(it, batch, metrics)

@@ -1,22 +1,27 @@
-"""``run(cfg, out_dir)``: one seeded run of one algorithm, logged to ``out_dir/metrics.mcap``."""
+"""``run(cfg, out_dir)``: one seeded run of one algorithm, logged to ``out_dir/metrics.mcap``;
+``run_group``: several seeds of it trained together in one process."""
 
 from __future__ import annotations
 
 import os
+from collections.abc import Sequence
 from pathlib import Path
 
+import gymnasium as gym
 import numpy as np
 import torch
 from gymnasium.spaces import Box
 from omegaconf import DictConfig, OmegaConf
 
 from hrl_trpo.config import ConfigError, validate
-from hrl_trpo.envs.vector import VectorEnv, make_vector_env
+from hrl_trpo.envs.make import make_env
+from hrl_trpo.envs.vector import make_vector_env
 from hrl_trpo.learners import LEARNERS
+from hrl_trpo.learners.base import Learner
 from hrl_trpo.logs.mcaplog import RunLog
 from hrl_trpo.logs.provenance import git_commit, package_versions
 from hrl_trpo.logs.recorder import Recorder, RunSummary
-from hrl_trpo.loop import train
+from hrl_trpo.loop import train_group
 
 METRICS_FILE = "metrics.mcap"
 
@@ -45,13 +50,42 @@ def run(cfg: DictConfig, out_dir: str | Path, progress: bool = True) -> RunSumma
     so a seed reproduces a run bit for bit and paired seeds pair across algorithms. ``progress``
     prints a line every ``cfg.progress_interval_s`` seconds (sweeps turn it off).
     """
-    validate(cfg)
-    env_ss, act_ss, torch_ss = np.random.SeedSequence(cfg.seed).spawn(3)
-    env = make_vector_env(cfg.env, env_seeds(env_ss, cfg.env.num_envs))
-    try:
-        return _run(cfg, env, Path(out_dir), progress, act_ss, torch_ss)
-    finally:
-        env.close()
+    (result,) = run_group([cfg], [out_dir], progress)
+    if isinstance(result, BaseException):
+        raise result
+    return result
+
+
+def run_group(
+    cfgs: Sequence[DictConfig], out_dirs: Sequence[str | Path], progress: bool = False
+) -> list[RunSummary | BaseException]:
+    """Runs that differ only in ``seed``, trained together in one process: their sub-envs step
+    as one vector env and each run logs to its own ``out_dir/metrics.mcap`` exactly what it
+    logs alone (:func:`run`). A run that cannot start (an invalid value, a directory that holds
+    a log) gets its error and the others go on."""
+    if len(cfgs) != len(out_dirs) or not cfgs:
+        raise ValueError(f"{len(cfgs)} configs for {len(out_dirs)} output directories")
+    shared = {_without_seed(cfg) for cfg in cfgs}
+    if len(shared) != 1:
+        raise ValueError("runs trained together may differ only in seed")
+    results: list[RunSummary | BaseException | None] = [None] * len(cfgs)
+    members: list[int] = []
+    for r, cfg in enumerate(cfgs):
+        try:
+            validate(cfg)
+            members.append(r)
+        except ConfigError as e:
+            results[r] = e
+    if members:
+        _train_members(cfgs, [Path(d) for d in out_dirs], members, results, progress)
+    return [r for r in results if r is not None]  # every run has one by now
+
+
+def _without_seed(cfg: DictConfig) -> str:
+    plain = OmegaConf.to_container(cfg, resolve=True)
+    assert isinstance(plain, dict)
+    plain.pop("seed", None)
+    return OmegaConf.to_yaml(plain)
 
 
 def env_seeds(env_ss: np.random.SeedSequence, n: int) -> list[int]:
@@ -61,14 +95,57 @@ def env_seeds(env_ss: np.random.SeedSequence, n: int) -> list[int]:
     return [first] + [int(child.generate_state(1)[0]) for child in env_ss.spawn(n - 1)]
 
 
-def _run(
-    cfg: DictConfig,
-    env: VectorEnv,
-    out_dir: Path,
+def _train_members(
+    cfgs: Sequence[DictConfig],
+    out_dirs: Sequence[Path],
+    members: list[int],
+    results: list[RunSummary | BaseException | None],
     progress: bool,
+) -> None:
+    cfg0 = cfgs[members[0]]
+    template = make_env(cfg0.env)  # the spaces every learner is built for
+    started, learners, recorders = [], [], []
+    streams = {r: np.random.SeedSequence(cfgs[r].seed).spawn(3) for r in members}
+    try:
+        for r in members:
+            try:
+                learner, runlog = _start(cfgs[r], template, out_dirs[r], *streams[r][1:])
+            except ConfigError as e:
+                results[r] = e
+                continue
+            started.append(r)
+            learners.append(learner)
+            interval = cfgs[r].progress_interval_s if progress else None
+            recorders.append(Recorder(runlog, cfgs[r].iterations, interval))
+    finally:
+        template.close()
+    if not started:
+        return
+    per_run = cfg0.env.num_envs
+    seeds = [s for r in started for s in env_seeds(streams[r][0], per_run)]
+    try:
+        venv = make_vector_env(cfg0.env, seeds)
+        try:
+            owner = np.repeat(np.arange(len(started)), per_run)
+            train_group(learners, recorders, venv, owner, cfg0.iterations)
+        finally:
+            venv.close()
+    finally:
+        for recorder in recorders:
+            recorder.runlog.close()
+    for r, recorder in zip(started, recorders, strict=True):
+        results[r] = recorder.summary(cfg0.iterations)
+
+
+def _start(
+    cfg: DictConfig,
+    env: gym.Env,
+    out_dir: Path,
     act_ss: np.random.SeedSequence,
     torch_ss: np.random.SeedSequence,
-) -> RunSummary:
+) -> tuple[Learner, RunLog]:
+    """The run's learner and open log (the learner first: one that cannot be built leaves no
+    empty log behind)."""
     if cfg.algo.get("distance") == "wasserstein2" and not isinstance(env.action_space, Box):
         raise ConfigError(
             f"algo.distance='wasserstein2' needs continuous actions; {cfg.env.id} has "
@@ -86,7 +163,4 @@ def _run(
         "git_commit": git_commit(),
         **{f"version.{k}": v for k, v in package_versions().items()},
     }
-    with RunLog(path, metadata, OmegaConf.to_yaml(cfg, resolve=True)) as runlog:
-        recorder = Recorder(runlog, cfg.iterations, cfg.progress_interval_s if progress else None)
-        train(learner, env, cfg.iterations, recorder)
-        return recorder.summary(cfg.iterations)
+    return learner, RunLog(path, metadata, OmegaConf.to_yaml(cfg, resolve=True))

@@ -10,7 +10,7 @@ from hydra import compose, initialize_config_dir
 from hrl_trpo.cli import CONF_DIR
 from hrl_trpo.config import ConfigError
 from hrl_trpo.logs.mcaplog import read_run
-from hrl_trpo.run import METRICS_FILE, env_seeds, run
+from hrl_trpo.run import METRICS_FILE, env_seeds, run, run_group
 
 TIMING = ("wall_time", "sample_seconds", "update_seconds")
 ITERATION_FIELDS = {
@@ -140,3 +140,49 @@ def test_vanilla_trpo_learns_cartpole_v0(tmp_path) -> None:
         assert hits.size, f"seed {seed} never reached 190: best {it['return_mean'].max():.1f}"
         first_hit.append(int(hits[0]))
     assert max(first_hit) < 30
+
+
+GROUPED = [
+    ("algo=vanilla", "env=cartpole", "algo.batch_steps=300"),
+    ("algo=wgppi", "env=cartpole_v1", "algo.memory=3"),
+    ("algo=knn", "env=acrobot", "algo.batch_steps=400"),
+    ("algo=hier", "env=cartpole", "algo.outer_steps=2"),
+    ("algo=hier_wgppi", "env=cartpole", "algo.record_steps=150"),
+    ("algo=vanilla", "env=swimmer", "env.max_episode_steps=50", "algo.batch_steps=120"),
+    ("algo=vanilla", "env=cartpole", "env.num_envs=3", "algo.batch_steps=400"),
+]
+
+
+@pytest.mark.parametrize("overrides", GROUPED, ids=lambda o: " ".join(o))
+def test_seeds_trained_together_log_what_they_log_alone(tmp_path, overrides) -> None:
+    """Four seeds in one group (one vector env: the array backend for CartPole and Acrobot)
+    log, seed by seed, every record they log alone (timings aside), bit for bit."""
+    args = ("iterations=4", *overrides)
+    seeds = [3, 0, 7, 1]
+    cfgs = [make_cfg(f"seed={s}", *args) for s in seeds]
+    results = run_group(cfgs, [tmp_path / f"g{s}" for s in seeds])
+    assert all(not isinstance(r, BaseException) for r in results), results
+    for s in seeds:
+        alone = run_records(tmp_path, f"a{s}", f"seed={s}", *args)
+        grouped = read_run(tmp_path / f"g{s}" / METRICS_FILE)
+        for topic, table in alone.tables.items():
+            drop = [c for c in TIMING if c in table]
+            pd.testing.assert_frame_equal(
+                grouped.tables[topic].drop(columns=drop), table.drop(columns=drop), obj=topic
+            )
+        assert grouped.config["seed"] == s
+
+
+def test_a_run_that_cannot_start_leaves_the_group_going(tmp_path) -> None:
+    """A seed whose directory already holds a log gets its error, the others train; runs that
+    differ in more than the seed are refused together."""
+    args = ("iterations=2", "algo.batch_steps=200")
+    (tmp_path / "b").mkdir()
+    (tmp_path / "b" / METRICS_FILE).write_bytes(b"someone's log")
+    cfgs = [make_cfg(f"seed={s}", *args) for s in (0, 1, 2)]
+    results = run_group(cfgs, [tmp_path / d for d in "abc"])
+    assert isinstance(results[1], ConfigError) and "already exists" in str(results[1])
+    assert [r.iterations for r in (results[0], results[2])] == [2, 2]
+    assert (tmp_path / "b" / METRICS_FILE).read_bytes() == b"someone's log"
+    with pytest.raises(ValueError, match="differ only in seed"):
+        run_group([make_cfg("seed=0"), make_cfg("seed=1", "algo.delta=0.02")], ["x", "y"])

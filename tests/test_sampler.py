@@ -13,6 +13,7 @@ from hrl_trpo.envs.sampler import (
     Episodes,
     concat_episodes,
     play_episodes,
+    play_group,
     play_together,
     sample_episodes,
 )
@@ -220,3 +221,41 @@ def test_sub_envs_fill_the_batch_with_whole_episodes() -> None:
     assert first.terminated.any() and (first.lengths == CARTPOLE_V0_LIMIT).any()
     np.testing.assert_array_equal(batch(0).obs, first.obs)
     assert not np.array_equal(batch(1).obs[:10], first.obs[:10])
+
+
+@pytest.mark.parametrize(
+    ("env_id", "per_run"), [("CartPole-v1", 1), ("Acrobot-v1", 1), ("CartPole-v0", 3)]
+)
+def test_runs_played_together_play_what_they_play_alone(env_id: str, per_run: int) -> None:
+    """Five runs (own seeds, own policies, own noise) in one vector env give, run by run, the
+    batches each gives alone, bit for bit: a run whose batch is complete waits without
+    playing. Three iterations, so the waiting shows in the next batch."""
+    cfg = EnvConfig(id=env_id)
+    obs_dim, n_actions = (4, 2) if env_id.startswith("CartPole") else (6, 3)
+    policy = LinearSoftmax(obs_dim, n_actions)
+    thetas = [
+        torch.randn(policy.num_params, generator=torch.Generator().manual_seed(r)).double()
+        for r in range(5)
+    ]
+    seeds = [[10 * r + i for i in range(per_run)] for r in range(5)]
+
+    def alone(r: int) -> list[Episodes]:
+        venv, rng = make_vector_env(cfg, seeds[r]), np.random.default_rng(r)
+        return [batch_of(venv, policy.batch_actor(thetas[r], rng), 700) for _ in range(3)]
+
+    venv = make_vector_env(cfg, [s for run in seeds for s in run])
+    owner = np.repeat(np.arange(5), per_run)
+    rngs = [np.random.default_rng(r) for r in range(5)]
+    together: list[list[Episodes]] = [[] for _ in range(5)]
+    for _ in range(3):
+        acts = [policy.batch_actor(thetas[r], rngs[r]) for r in range(5)]
+        parts: list[list[Episodes]] = [[] for _ in range(5)]
+        for r, episode in play_group(venv, acts, owner, 700):
+            parts[r].append(episode)
+        for r in range(5):
+            together[r].append(concat_episodes(parts[r]))
+    for r in range(5):
+        for got, want in zip(together[r], alone(r), strict=True):
+            for name in ("obs", "actions", "rewards", "lengths", "terminated"):
+                np.testing.assert_array_equal(getattr(got, name), getattr(want, name))
+    assert len({len(b.lengths) for run in together for b in run}) > 1  # batches differ in size

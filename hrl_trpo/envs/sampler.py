@@ -2,8 +2,8 @@
 
 from __future__ import annotations
 
-from collections.abc import Iterator
-from dataclasses import dataclass
+from collections.abc import Iterator, Sequence
+from dataclasses import dataclass, field
 
 import gymnasium as gym
 import numpy as np
@@ -103,33 +103,63 @@ def _play_in_turn(env: gym.Env, act: Actor, min_steps: int) -> Iterator[Episodes
 
 
 def play_together(venv: VectorEnv, act: BatchActor, min_steps: int) -> Iterator[Episodes]:
-    """Whole episodes on ``venv``'s sub-envs with one ``act`` call per step for all of them,
-    yielded one by one until they hold at least ``min_steps`` steps.
+    """Whole episodes on all of ``venv``'s sub-envs for one run: :func:`play_group` with one
+    member."""
+    owner = np.zeros(venv.num_envs, dtype=np.int64)
+    return (episode for _, episode in play_group(venv, [act], owner, min_steps))
 
-    Episodes are numbered in the order they start, and the batch is episodes ``0..E-1`` with
-    ``E`` the first count whose lengths reach ``min_steps``: what one env playing them in turn
-    gives (with one sub-env, exactly that). Whether episode ``e`` belongs to the batch depends
-    only on the lengths of the episodes before it, never on its own, so the batch is unbiased;
-    an episode that is started while it may still be needed and turns out not to be is dropped
-    whole, never cut. Episode ``e`` is yielded once it and every episode before it are finished.
+
+@dataclass
+class _Batch:
+    """One member's batch in the making: every episode it started (number -> length so far,
+    final once finished), the finished ones not yet yielded, and step counts."""
+
+    lengths: list[int] = field(default_factory=list)
+    finished: dict[int, Episodes] = field(default_factory=dict)
+    played: int = 0  # steps of its episodes not dropped
+    kept: int = 0  # steps yielded
+    yielded: int = 0
+
+
+def play_group(
+    venv: VectorEnv, acts: Sequence[BatchActor], owner: np.ndarray, min_steps: int
+) -> Iterator[tuple[int, Episodes]]:
+    """Whole episodes for several runs at once: sub-env ``i`` belongs to run ``owner[i]`` (each
+    run's sub-envs contiguous), every step calls each run's actor on its own sub-envs and steps
+    all sub-envs together, and each run's episodes are yielded as ``(run, episode)`` until they
+    hold at least ``min_steps`` steps. A run whose batch is complete waits for the others
+    without playing, so each run plays exactly what it plays alone.
+
+    A run's episodes are numbered in the order they start, and its batch is episodes ``0..E-1``
+    with ``E`` the first count whose lengths reach ``min_steps``: what one env playing them in
+    turn gives (with one sub-env, exactly that). Whether episode ``e`` belongs to the batch
+    depends only on the lengths of the episodes before it, never on its own, so the batch is
+    unbiased; an episode that is started while it may still be needed and turns out not to be
+    is dropped whole, never cut. Episode ``e`` is yielded once it and every episode before it
+    are finished.
     """
     n_envs, shape = venv.num_envs, venv.observation_space.shape
+    batches = [_Batch() for _ in acts]
     obs_now = np.zeros((n_envs, *shape))
     obs_buf, act_buf, rew_buf = np.zeros((n_envs, 0, *shape)), None, np.zeros((n_envs, 0))
     pos = np.zeros(n_envs, dtype=np.int64)  # steps of the episode running in each sub-env
-    running = np.full(n_envs, -1)  # its number, -1 when the sub-env is idle
-    lengths: list[int] = []  # of every episode started, so far (final once it has finished)
-    finished: dict[int, Episodes] = {}
-    played = kept = 0  # steps played by episodes not dropped; steps yielded
-    yielded = 0
-    while kept < min_steps:
+    running = np.full(n_envs, -1)  # its number in its run, -1 when the sub-env is idle
+    while any(b.kept < min_steps for b in batches):
         for i in np.flatnonzero(running < 0):
-            if played >= min_steps:
-                break
-            obs_now[i], running[i], pos[i] = venv.reset(int(i)), len(lengths), 0
-            lengths.append(0)
+            b = batches[owner[i]]
+            if b.played < min_steps:
+                obs_now[i], running[i], pos[i] = venv.reset(int(i)), len(b.lengths), 0
+                b.lengths.append(0)
         idx = np.flatnonzero(running >= 0)
-        actions = act(obs_now[idx])
+        runs = owner[idx]
+        bounds = np.searchsorted(runs, np.arange(len(acts) + 1))
+        actions = np.concatenate(
+            [
+                np.asarray(acts[m](obs_now[idx[bounds[m] : bounds[m + 1]]]))
+                for m in range(len(acts))
+                if bounds[m] < bounds[m + 1]
+            ]
+        )
         if act_buf is None:
             act_buf = np.zeros((n_envs, 0, *actions.shape[1:]), dtype=actions.dtype)
         t = pos[idx]
@@ -138,12 +168,14 @@ def play_together(venv: VectorEnv, act: BatchActor, min_steps: int) -> Iterator[
         obs, reward, terminated, truncated = venv.step(idx, actions)
         obs_buf[idx, t], act_buf[idx, t], rew_buf[idx, t] = obs_now[idx], actions, reward
         pos[idx] += 1
-        played += len(idx)
         obs_now[idx] = obs
+        for m, n in enumerate(np.diff(bounds)):
+            batches[m].played += int(n)
         for j in np.flatnonzero(terminated | truncated):
             i, n = idx[j], int(pos[idx[j]])
-            lengths[running[i]] = n
-            finished[int(running[i])] = Episodes(
+            b = batches[owner[i]]
+            b.lengths[running[i]] = n
+            b.finished[int(running[i])] = Episodes(
                 obs=obs_buf[i, :n].copy(),
                 actions=act_buf[i, :n].copy(),
                 rewards=rew_buf[i, :n].copy(),
@@ -151,18 +183,29 @@ def play_together(venv: VectorEnv, act: BatchActor, min_steps: int) -> Iterator[
                 terminated=np.array([bool(terminated[j])]),
             )
             running[i] = -1
-        if played >= min_steps:  # drop running episodes the batch can no longer need
-            current = np.array(lengths)
-            current[running[idx]] = pos[idx]
-            before = np.cumsum(current) - current
-            for i in idx[(running[idx] >= 0) & (before[np.maximum(running[idx], 0)] >= min_steps)]:
-                played -= int(pos[i])
-                running[i] = -1
-        while yielded in finished and kept < min_steps:
-            episode = finished.pop(yielded)
-            kept += episode.steps
-            yielded += 1
-            yield episode
+        for m in np.unique(runs):
+            b = batches[m]
+            if b.played >= min_steps:
+                _drop_unneeded(b, idx[runs == m], running, pos, min_steps)
+            while b.yielded in b.finished and b.kept < min_steps:
+                episode = b.finished.pop(b.yielded)
+                b.kept += episode.steps
+                b.yielded += 1
+                yield int(m), episode
+
+
+def _drop_unneeded(
+    b: _Batch, envs: np.ndarray, running: np.ndarray, pos: np.ndarray, min_steps: int
+) -> None:
+    """Stop the run's running episodes whose predecessors already hold ``min_steps`` steps
+    (counting running ones at their length so far): the batch can no longer need them."""
+    envs = envs[running[envs] >= 0]
+    current = np.array(b.lengths)
+    current[running[envs]] = pos[envs]
+    before = np.cumsum(current) - current
+    for i in envs[before[running[envs]] >= min_steps]:
+        b.played -= int(pos[i])
+        running[i] = -1
 
 
 def _longer(buf: np.ndarray) -> np.ndarray:
