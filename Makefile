@@ -12,9 +12,13 @@ STAMP  := $(VENV)/.installed
 
 .PHONY: setup test test-fast demo lint bench mutate clean
 
+# editable_mode=compat: Hydra finds our launchers (hydra_plugins/) by listing the hydra_plugins
+# package, which setuptools' default editable install hides behind an import hook.
+EDITABLE := --config-settings editable_mode=compat
+
 $(STAMP): pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
-	$(PY) -m pip install --quiet --disable-pip-version-check -e ".[dev]"
+	$(PY) -m pip install --quiet --disable-pip-version-check $(EDITABLE) -e ".[dev]"
 	touch $(STAMP)
 
 setup: $(STAMP)
@@ -43,7 +47,7 @@ MUTATE_STAMP := $(VENV)/.installed-mutate
 MUTANT_GLOBS := $(foreach m,$(MODULES),'$(subst /,.,$(m:.py=)).*')
 
 $(MUTATE_STAMP): $(STAMP)
-	$(PY) -m pip install --quiet --disable-pip-version-check -e ".[dev,mutate]"
+	$(PY) -m pip install --quiet --disable-pip-version-check $(EDITABLE) -e ".[dev,mutate]"
 	touch $(MUTATE_STAMP)
 
 mutate: setup $(MUTATE_STAMP)

@@ -12,9 +12,9 @@
 #
 # `./reproduce.sh fig3_1` runs one figure at full scale. Sweeps go to $RUNS/PROFILE/FIG (RUNS
 # defaults to runs/reproduce), reports to $REPORTS/PROFILE/FIG/report.md (REPORTS defaults to
-# reports). Seeds run in parallel through Hydra's joblib launcher (JOBS=N processes, default one
-# per core). EXTRA="key=value ..." adds Hydra overrides to every sweep. Stops at the first
-# failure.
+# reports). Seeds run as seed groups (hydra/launcher=groups: the seeds of a configuration trained
+# together, JOBS=N processes, default one per core). EXTRA="key=value ..." adds Hydra overrides
+# to every sweep. Stops at the first failure.
 set -euo pipefail
 cd "$(dirname "$0")"
 
@@ -88,7 +88,7 @@ for fig in "${figures[@]}"; do
   t0=$(date +%s)
   # shellcheck disable=SC2046  # the overrides are words, quoted for Hydra above
   eval "$PY" -m hrl_trpo -m "experiment=$fig" $(overrides "$fig") "${EXTRA:-}" \
-    hydra/launcher=joblib "hydra.launcher.n_jobs=$JOBS" "hydra.sweep.dir=$sweep" \
+    hydra/launcher=groups "hydra.launcher.n_jobs=$JOBS" "hydra.sweep.dir=$sweep" \
     || { echo "reproduce.sh: $fig failed (exit $?); its runs so far are in $sweep" >&2; exit 1; }
   "$PY" -m hrl_trpo.report "sweep_dirs=[$sweep]" "name=$name" "figure=$fig" \
     "out_dir=$REPORTS/$name" \

@@ -15,6 +15,7 @@ from typing import Any
 
 from hydra.core.config_store import ConfigStore
 from hydra.errors import CompactHydraException
+from hydra_plugins.hydra_submitit_launcher.config import LocalQueueConf, SlurmQueueConf
 from omegaconf import MISSING, SI, DictConfig, OmegaConf
 
 ADVANTAGE_NORMS = ("none", "center", "standardize")
@@ -203,12 +204,49 @@ class Config:
     progress_interval_s: float = 10.0
 
 
+_LAUNCHERS = "hydra_plugins.hrl_trpo_launcher.groups_launcher"
+
+
+@dataclass
+class GroupsLauncherConf:
+    """``hydra/launcher=groups`` (the default of ``-m``): seed groups as joblib tasks."""
+
+    _target_: str = f"{_LAUNCHERS}.GroupsLauncher"
+    n_jobs: int = -1  # worker processes; -1: one per core
+    group_size: int | None = None  # seeds per group; default: the jobs over 2 n_jobs
+
+
+@dataclass
+class GroupsLocalConf(LocalQueueConf):
+    """``hydra/launcher=groups_submitit_local``: a seed group per submitit task, here."""
+
+    _target_: str = f"{_LAUNCHERS}.GroupsLocalLauncher"
+    group_size: int | None = None  # seeds per task; default: the jobs over 2
+
+
+@dataclass
+class GroupsSlurmConf(SlurmQueueConf):
+    """``hydra/launcher=groups_slurm``: a seed group per Slurm array task."""
+
+    _target_: str = f"{_LAUNCHERS}.GroupsSlurmLauncher"
+    group_size: int | None = None  # seeds per task; default: the jobs over 2 array_parallelism
+
+
 def register_configs() -> None:
+    """The schemas above, in Hydra's ConfigStore. The launchers' are registered here rather
+    than by their plugin module, so the configs compose even where an editable install hides
+    the plugin from Hydra's discovery."""
     cs = ConfigStore.instance()
     cs.store(name="base_config", node=Config)
     for name, schema in ALGO_SCHEMAS.items():
         cs.store(group="algo", name=f"{name}_schema", node=schema)
     cs.store(group="env", name="env_schema", node=EnvConfig)
+    cs.store(group="hydra/launcher", name="groups", node=GroupsLauncherConf, provider="hrl_trpo")
+    for name, node in (
+        ("groups_submitit_local", GroupsLocalConf),
+        ("groups_slurm", GroupsSlurmConf),
+    ):
+        cs.store(group="hydra/launcher", name=name, node=node, provider="hrl_trpo")
 
 
 if not OmegaConf.has_resolver("uid"):

@@ -338,6 +338,11 @@ def test_make_baseline():
         make_baseline("knnn", 4)
     with pytest.raises(ValueError, match="Generator"):
         make_baseline("mlp", 4)
+    with pytest.raises(ValueError) as missing:
+        make_baseline("knn", 4)
+    assert str(missing.value) == (
+        "baseline='knn' needs its settings: knn=KNNBaseline(k, alpha, ...)"
+    )
 
 
 def test_knn_baseline_reduces_gradient_variance_on_cartpole():

@@ -47,9 +47,13 @@ def test_single_run_writes_log_and_hydra_config(tmp_path) -> None:
     assert len(read_run(tmp_path / "metrics.mcap").iterations) == 2
 
 
-@pytest.mark.parametrize("launcher", ["basic", "joblib", "submitit_local"])
+LAUNCHERS = ["groups", "basic", "joblib", "submitit_local", "groups_submitit_local"]
+
+
+@pytest.mark.parametrize("launcher", LAUNCHERS)
 def test_two_seed_multirun_on_each_launcher(tmp_path, launcher: str) -> None:
-    extra = [] if launcher == "basic" else [f"hydra/launcher={launcher}"]
+    """``groups`` is the default of ``-m``; every launcher gives each seed its own directory."""
+    extra = [] if launcher == "groups" else [f"hydra/launcher={launcher}"]
     proc = cli("-m", *TINY, "seed=0,1", f"hydra.sweep.dir={tmp_path}", *extra)
     assert proc.returncode == 0, proc.stderr
     dirs = job_dirs(tmp_path)
@@ -57,8 +61,25 @@ def test_two_seed_multirun_on_each_launcher(tmp_path, launcher: str) -> None:
     assert "seed=0" in dirs[0].name and "seed=1" in dirs[1].name
     seeds = [read_run(d / "metrics.mcap").metadata["run"]["seed"] for d in dirs]
     assert seeds == ["0", "1"]
-    if launcher != "submitit_local":  # submitit jobs log to .submitit/<job>/ instead
+    assert (dirs[0] / ".hydra" / "overrides.yaml").read_text().count("seed=0") == 1
+    if "submitit" not in launcher:  # submitit jobs log to .submitit/<job>/ instead
         assert len(done_lines(proc)) == 2
+
+
+def test_seed_groups_log_what_the_one_by_one_launcher_logs(tmp_path) -> None:
+    """Three seeds as one group (``hydra.launcher.group_size=3``) and one by one (``basic``):
+    the same records, seed by seed, timings aside."""
+    args = ("-m", "iterations=3", "algo.batch_steps=300", "seed=0,1,2")
+    grouped = cli(*args, "hydra.launcher.group_size=3", f"hydra.sweep.dir={tmp_path / 'g'}")
+    single = cli(*args, "hydra/launcher=basic", f"hydra.sweep.dir={tmp_path / 'b'}")
+    assert grouped.returncode == 0 and single.returncode == 0, grouped.stderr + single.stderr
+    assert "as 1 seed groups" in grouped.stderr + grouped.stdout
+    timing = ["wall_time", "sample_seconds", "update_seconds"]
+    for g, b in zip(job_dirs(tmp_path / "g"), job_dirs(tmp_path / "b"), strict=True):
+        assert g.name == b.name
+        ours, theirs = read_run(g / "metrics.mcap"), read_run(b / "metrics.mcap")
+        assert ours.iterations.drop(columns=timing).equals(theirs.iterations.drop(columns=timing))
+        assert ours.episodes.equals(theirs.episodes)
 
 
 def test_sweeps_started_in_the_same_second_do_not_share_a_directory(tmp_path) -> None:

@@ -59,7 +59,10 @@ def test_every_experiment_preset_composes(name: str) -> None:
     validate(compose("config", overrides=[f"experiment={name}"]))
 
 
-@pytest.mark.parametrize("launcher", ["joblib", "submitit_local", "submitit_slurm", "slurm"])
+@pytest.mark.parametrize(
+    "launcher",
+    ["joblib", "submitit_local", "submitit_slurm", "slurm", "groups", "groups_submitit_local"],
+)
 def test_launcher_presets_compose(launcher: str) -> None:
     cfg = compose("config", overrides=[f"hydra/launcher={launcher}"], return_hydra_config=True)
     assert "_target_" in cfg.hydra.launcher
@@ -68,6 +71,12 @@ def test_launcher_presets_compose(launcher: str) -> None:
 def test_slurm_preset_asks_for_one_cpu_and_no_gpu() -> None:
     cfg = compose("config", overrides=["hydra/launcher=slurm"], return_hydra_config=True)
     assert cfg.hydra.launcher.cpus_per_task == 1 and not cfg.hydra.launcher.gpus_per_node
+    assert cfg.hydra.launcher._target_.endswith("GroupsSlurmLauncher")  # a seed group per task
+
+
+def test_multirun_defaults_to_seed_groups() -> None:
+    cfg = compose("config", return_hydra_config=True)
+    assert cfg.hydra.launcher._target_.endswith(".GroupsLauncher")
 
 
 @pytest.mark.parametrize(

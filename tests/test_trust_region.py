@@ -141,6 +141,24 @@ def test_conjugate_gradient_is_exact_after_n_iterations() -> None:
     assert float(torch.linalg.vector_norm(short - exact)) > 1e-8
 
 
+def test_conjugate_gradient_stops_at_a_residual_at_the_tolerance() -> None:
+    """``r.r <= residual_tol`` stops CG before any product: a residual exactly at the tolerance
+    leaves x = 0; just above it, CG takes its steps."""
+    a = spd_matrix(4, 5)
+    b = torch.tensor([3e-6, 4e-6, 0.0, 0.0], dtype=DTYPE)
+    at = float(b @ b)
+    calls: list[torch.Tensor] = []
+
+    def avp(v: torch.Tensor) -> torch.Tensor:
+        calls.append(v)
+        return a @ v
+
+    assert torch.equal(conjugate_gradient(avp, b, iters=5, residual_tol=at), torch.zeros(4))
+    assert calls == []
+    assert bool(conjugate_gradient(avp, b, iters=5, residual_tol=at * 0.999).abs().sum() > 0)
+    assert len(calls) >= 1
+
+
 def test_conjugate_gradient_stops_on_nonpositive_curvature() -> None:
     b = torch.ones(4, dtype=DTYPE)
     x = conjugate_gradient(lambda v: -v, b, 10)

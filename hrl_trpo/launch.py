@@ -1,0 +1,107 @@
+"""What the seed-group launchers (``hydra/launcher=groups``, ``groups_slurm``, ...) run: a sweep's
+jobs split into groups of jobs that differ only in ``seed``, and a group trained in one process
+(:func:`hrl_trpo.run.run_group`). The launcher classes themselves are in
+``hydra_plugins/hrl_trpo_launcher``; they hand the groups to joblib or submitit.
+"""
+
+from __future__ import annotations
+
+import itertools
+import logging
+import math
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+from hydra.core.hydra_config import HydraConfig
+from hydra.core.singleton import Singleton
+from hydra.core.utils import JobReturn, JobStatus, configure_log, run_job, setup_globals
+from hydra.types import HydraContext
+from omegaconf import DictConfig, OmegaConf, open_dict
+
+log = logging.getLogger("hrl_trpo")
+
+Job = tuple[int, list[str]]
+"""A sweep job: its number and its overrides."""
+
+
+def _without_seed(overrides: Sequence[str]) -> tuple[str, ...]:
+    return tuple(o for o in overrides if o.split("=", 1)[0].lstrip("+~") != "seed")
+
+
+def seed_groups(
+    job_overrides: Sequence[Sequence[str]], first: int, workers: int, group_size: int | None
+) -> list[list[Job]]:
+    """The jobs as groups of jobs whose overrides differ only in ``seed``, in sweep order.
+
+    Each family of such jobs is cut into groups of at most ``group_size`` jobs (default: the
+    sweep's jobs over twice the ``workers``, so every worker gets about two groups and a slower
+    family does not hold the last worker alone), as evenly as the family's size allows."""
+    families: dict[tuple[str, ...], list[Job]] = {}
+    for i, overrides in enumerate(job_overrides):
+        families.setdefault(_without_seed(overrides), []).append((first + i, list(overrides)))
+    size = group_size or max(1, math.ceil(len(job_overrides) / (2 * max(workers, 1))))
+    groups = []
+    for jobs in families.values():
+        n = math.ceil(len(jobs) / size)
+        cuts = [round(k * len(jobs) / n) for k in range(n + 1)]
+        groups += [jobs[a:b] for a, b in itertools.pairwise(cuts)]
+    return groups
+
+
+def run_jobs_together(
+    hydra_context: HydraContext,
+    config: DictConfig,
+    jobs: Sequence[Job],
+    singleton_state: dict[Any, Any],
+    job_id: str | None = None,
+) -> list[JobReturn]:
+    """Each job's directory, ``.hydra/`` files and :class:`JobReturn` as Hydra's ``run_job``
+    makes them, then the jobs trained together; a job that fails carries its error."""
+    from hrl_trpo.run import run_group
+
+    setup_globals()
+    Singleton.set_state(singleton_state)
+    prepared: list[tuple[JobReturn, DictConfig, Path]] = []
+    logging_of: list[DictConfig] = []  # each job's logging config, for its "done" line
+    for num, overrides in jobs:
+        sweep_config = hydra_context.config_loader.load_sweep_config(config, list(overrides))
+        with open_dict(sweep_config):
+            sweep_config.hydra.job.id = job_id or f"{sweep_config.hydra.job.name}_{num}"
+            sweep_config.hydra.job.num = num
+        seen: dict[str, Any] = {}
+
+        def collect(cfg: DictConfig, seen: dict[str, Any] = seen) -> None:
+            seen["cfg"], seen["dir"] = cfg, Path(HydraConfig.get().runtime.output_dir)
+
+        ret = run_job(
+            hydra_context=hydra_context,
+            task_function=collect,
+            config=sweep_config,
+            job_dir_key="hydra.sweep.dir",
+            job_subdir_key="hydra.sweep.subdir",
+            configure_logging=False,
+        )
+        prepared.append((ret, seen["cfg"], seen["dir"]))
+        logging_of.append(sweep_config.hydra)
+    try:
+        results = run_group([c for _, c, _ in prepared], [d for _, _, d in prepared])
+    except Exception as e:  # the group's training failed: every job of it did
+        results = [e] * len(prepared)
+    for (ret, cfg, out_dir), hydra, result in zip(prepared, logging_of, results, strict=True):
+        if isinstance(result, BaseException):
+            ret.status, ret.return_value = JobStatus.FAILED, result
+            continue
+        ret.return_value = result.final_return_mean
+        HydraConfig.instance().set_config(OmegaConf.create({"hydra": hydra}))
+        configure_log(hydra.job_logging, hydra.verbose)  # console and the job's own .log file
+        log.info(
+            "done %s: %d iterations, %d steps, final return %.2f, %.1fs -> %s",
+            hydra.job.override_dirname or f"{cfg.algo.name} {cfg.env.id} seed={cfg.seed}",
+            result.iterations,
+            result.env_steps,
+            result.final_return_mean,
+            result.wall_time,
+            out_dir,
+        )
+    return [ret for ret, _, _ in prepared]

@@ -1,0 +1,135 @@
+"""Seed-group launchers: a sweep's jobs that differ only in ``seed`` are trained together in one
+process (``hrl_trpo.run.run_group``), the groups handed to joblib (``hydra/launcher=groups``, the
+default of ``-m``) or to submitit, one array task per group (``groups_submitit_local``,
+``groups_slurm``). Every job keeps its own directory, ``.hydra/`` files and ``metrics.mcap``.
+Their config schemas are registered by ``hrl_trpo.config`` (``GroupsLauncherConf``, ...).
+
+Imports of hrl_trpo, joblib and submitit are deferred: Hydra imports every plugin module at
+start-up.
+"""
+
+import logging
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+from hydra.core.singleton import Singleton
+from hydra.core.utils import JobReturn, configure_log, filter_overrides, setup_globals
+from hydra.plugins.launcher import Launcher
+from hydra.types import HydraContext, TaskFunction
+from hydra_plugins.hydra_submitit_launcher.submitit_launcher import BaseSubmititLauncher
+from omegaconf import DictConfig
+
+log = logging.getLogger(__name__)
+
+
+def _announce(config: DictConfig, groups: Sequence[Sequence[tuple[int, list[str]]]]) -> None:
+    jobs = sum(len(g) for g in groups)
+    log.info(f"Launching {jobs} jobs as {len(groups)} seed groups : {config.hydra.sweep.dir}")
+    for k, group in enumerate(groups):
+        for num, overrides in group:
+            log.info(f"\t#{num} : {' '.join(filter_overrides(overrides))} (group {k})")
+
+
+class GroupsLauncher(Launcher):
+    """Seed groups as joblib tasks, one process per core (loky, as Hydra's joblib launcher)."""
+
+    def __init__(self, n_jobs: int = -1, group_size: int | None = None) -> None:
+        self.n_jobs, self.group_size = n_jobs, group_size
+        self.config: DictConfig | None = None
+        self.hydra_context: HydraContext | None = None
+
+    def setup(
+        self, *, hydra_context: HydraContext, task_function: TaskFunction, config: DictConfig
+    ) -> None:
+        self.config, self.hydra_context = config, hydra_context
+
+    def launch(
+        self, job_overrides: Sequence[Sequence[str]], initial_job_idx: int
+    ) -> Sequence[JobReturn]:
+        import joblib
+
+        from hrl_trpo.launch import run_jobs_together, seed_groups
+
+        assert self.config is not None and self.hydra_context is not None
+        setup_globals()
+        configure_log(self.config.hydra.hydra_logging, self.config.hydra.verbose)
+        Path(str(self.config.hydra.sweep.dir)).mkdir(parents=True, exist_ok=True)
+        workers = joblib.cpu_count() if self.n_jobs < 0 else self.n_jobs
+        groups = seed_groups(job_overrides, initial_job_idx, workers, self.group_size)
+        _announce(self.config, groups)
+        state = Singleton.get_state()
+        done = joblib.Parallel(n_jobs=min(workers, len(groups)), backend="loky")(
+            joblib.delayed(run_jobs_together)(self.hydra_context, self.config, g, state)
+            for g in groups
+        )
+        return _in_sweep_order(groups, done)
+
+
+def _in_sweep_order(
+    groups: Sequence[Sequence[tuple[int, list[str]]]], done: Any
+) -> list[JobReturn]:
+    by_num = {
+        num: ret
+        for g, rets in zip(groups, done, strict=True)
+        for (num, _), ret in zip(g, rets, strict=True)
+    }
+    return [by_num[num] for num in sorted(by_num)]
+
+
+class _GroupsSubmitit(BaseSubmititLauncher):
+    """Seed groups as one submitit array task each; the queue parameters are the submitit
+    plugin's (``hydra.launcher.partition``, ``timeout_min``, ...)."""
+
+    def __init__(self, group_size: int | None = None, **params: Any) -> None:
+        super().__init__(**params)
+        self.group_size = group_size
+
+    def __call__(  # type: ignore[override]
+        self, jobs: list[tuple[int, list[str]]], singleton_state: dict[Any, Any]
+    ) -> list[JobReturn]:
+        import submitit
+
+        from hrl_trpo.launch import run_jobs_together
+
+        assert self.hydra_context is not None and self.config is not None
+        job_id = str(submitit.JobEnvironment().job_id)
+        return run_jobs_together(self.hydra_context, self.config, jobs, singleton_state, job_id)
+
+    def launch(
+        self, job_overrides: Sequence[Sequence[str]], initial_job_idx: int
+    ) -> Sequence[JobReturn]:
+        import submitit
+        from hydra_plugins.hydra_submitit_launcher.config import BaseQueueConf
+        from omegaconf import OmegaConf
+
+        from hrl_trpo.launch import seed_groups
+
+        assert self.config is not None
+        workers = int(self.params.get("array_parallelism", 1))
+        groups = seed_groups(job_overrides, initial_job_idx, workers, self.group_size)
+        init = {"folder": self.params["submitit_folder"]}
+        if "max_num_timeout" in self.params:
+            init[f"{self._EXECUTOR}_max_num_timeout"] = self.params["max_num_timeout"]
+        executor = submitit.AutoExecutor(cluster=self._EXECUTOR, **init)
+        base = set(OmegaConf.structured(BaseQueueConf).keys())
+        executor.update_parameters(
+            **{
+                k if k in base else f"{self._EXECUTOR}_{k}": v
+                for k, v in self.params.items()
+                if k not in {"submitit_folder", "max_num_timeout"}
+            }
+        )
+        Path(str(self.config.hydra.sweep.dir)).mkdir(parents=True, exist_ok=True)
+        _announce(self.config, groups)
+        state = Singleton.get_state()
+        tasks = executor.map_array(self, groups, [state] * len(groups))
+        return _in_sweep_order(groups, [t.results()[0] for t in tasks])
+
+
+class GroupsLocalLauncher(_GroupsSubmitit):
+    _EXECUTOR = "local"
+
+
+class GroupsSlurmLauncher(_GroupsSubmitit):
+    _EXECUTOR = "slurm"
