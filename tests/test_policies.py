@@ -18,6 +18,7 @@ from hrl_trpo.core.policies import (
     GaussianMLP,
     LinearSoftmax,
     PolicySpec,
+    StackedGumbelActors,
     make_policy,
     weighted_sum,
 )
@@ -310,3 +311,34 @@ def test_weighted_sum_of_a_row_does_not_depend_on_the_other_rows() -> None:
         for n in (2, 3, 8, 17, 300):
             assert np.array_equal(weighted_sum(x[:n], w), alone[:n]), (d, m, n)
         np.testing.assert_allclose(weighted_sum(x, w), x @ w, rtol=1e-12, atol=1e-14)
+
+
+def test_stacked_actors_play_each_run_as_its_own_actor() -> None:
+    """Four runs' softmax actors stacked: calls with 0-3 rows per run (crossing 3-row noise
+    blocks) give each run exactly the actions of its own actor on its own rows; a used actor or
+    a Gaussian one is not stacked."""
+    policy, _, _, obs = softmax_pair(12)
+    thetas = [
+        torch.randn(policy.num_params, generator=torch.Generator().manual_seed(r)).double()
+        for r in range(4)
+    ]
+    own = [policy.batch_actor(t, np.random.default_rng(r), block=3) for r, t in enumerate(thetas)]
+    stacked = StackedGumbelActors.of(
+        [policy.batch_actor(t, np.random.default_rng(r), block=3) for r, t in enumerate(thetas)]
+    )
+    assert stacked is not None
+    states = obs.numpy() * 2.0
+    rng = np.random.default_rng(0)
+    for _ in range(25):
+        counts = rng.integers(0, 4, size=4)
+        runs = np.repeat(np.arange(4), counts)
+        rows = states[rng.integers(len(states), size=len(runs))]
+        bounds = np.searchsorted(runs, np.arange(5))
+        got = stacked(rows, runs, bounds)
+        want = [own[m](rows[bounds[m] : bounds[m + 1]]) for m in range(4)]
+        assert np.array_equal(got, np.concatenate(want))
+    used = policy.batch_actor(thetas[0], np.random.default_rng(0))
+    used(states[:1])
+    assert StackedGumbelActors.of([used, own[1]]) is None
+    gauss, theta, _, _ = gaussian_pair(1)
+    assert StackedGumbelActors.of([gauss.batch_actor(theta, np.random.default_rng(0))]) is None

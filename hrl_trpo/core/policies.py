@@ -9,7 +9,7 @@ the trust-region step never needs to know which policy it optimises.
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import gymnasium as gym
@@ -92,24 +92,82 @@ class LinearSoftmax:
         actions do not depend on how the states are split into calls.
         """
         w, b = (t.detach().numpy().copy() for t in self._unflatten(theta))
-        noise = np.empty((0, self.n_actions))
-        used = 0
-
-        def act(obs: np.ndarray) -> np.ndarray:
-            nonlocal noise, used
-            n = len(obs)
-            while len(noise) - used < n:
-                fresh = rng.gumbel(size=(block, self.n_actions))
-                noise, used = np.concatenate([noise[used:], fresh]), 0
-            g = noise[used : used + n]
-            used += n
-            return np.argmax(weighted_sum(obs, w) + b + g, axis=1)
-
-        return act
+        return GumbelActor(w, b, rng, block)
 
     def actor(self, theta: Tensor, rng: np.random.Generator, block: int = 1024) -> Actor:
         """:meth:`batch_actor` for one state at a time."""
         return one_by_one(self.batch_actor(theta, rng, block))
+
+
+class GumbelActor:
+    """Gumbel-max sampling of a linear softmax with weights ``w (d, A)`` and biases ``b (A,)``:
+    ``argmax(s w + b + G)``, the noise rows ``G`` drawn from ``rng`` ``block`` at a time and used
+    one per state, in order."""
+
+    def __init__(self, w: np.ndarray, b: np.ndarray, rng: np.random.Generator, block: int) -> None:
+        self.w, self.b, self.rng, self.block = w, b, rng, block
+        self.noise = np.empty((0, w.shape[1]))
+        self.used = 0
+
+    def take(self, n: int) -> np.ndarray:
+        """The next ``n`` noise rows."""
+        while len(self.noise) - self.used < n:
+            fresh = self.rng.gumbel(size=(self.block, self.w.shape[1]))
+            self.noise, self.used = np.concatenate([self.noise[self.used :], fresh]), 0
+        self.used += n
+        return self.noise[self.used - n : self.used]
+
+    def __call__(self, obs: np.ndarray) -> np.ndarray:
+        return np.argmax(weighted_sum(obs, self.w) + self.b + self.take(len(obs)), axis=1)
+
+
+class StackedGumbelActors:
+    """Several runs' fresh :class:`GumbelActor` as one call: row ``j`` plays run ``runs[j]``'s
+    policy with that run's next noise row, drawn from its generator block by block exactly as
+    its own actor would, so each run gets the actions its own actor gives (numpy's einsum, like
+    :func:`weighted_sum`, computes each row on its own)."""
+
+    def __init__(self, actors: Sequence[GumbelActor]) -> None:
+        self.rngs = [a.rng for a in actors]
+        self.block = actors[0].block
+        self.w = np.stack([a.w for a in actors])
+        self.b = np.stack([a.b for a in actors])
+        self.noise = np.zeros((len(actors), self.block, self.w.shape[2]))
+        self.left = np.zeros(len(actors), dtype=np.int64)  # rows not yet used, at the end
+
+    @classmethod
+    def of(cls, actors: Sequence[object]) -> StackedGumbelActors | None:
+        """The stack of ``actors`` if they are all unused :class:`GumbelActor` of one shape."""
+        gumbel = [a for a in actors if isinstance(a, GumbelActor) and a.used == len(a.noise) == 0]
+        if not actors or len(gumbel) < len(actors):
+            return None
+        same = len({(a.w.shape, a.block) for a in gumbel}) == 1
+        return cls(gumbel) if same else None
+
+    def __call__(self, obs: np.ndarray, runs: np.ndarray, bounds: np.ndarray) -> np.ndarray:
+        """Actions for ``obs``, whose rows belong to ``runs`` (sorted; run ``m``'s rows are
+        ``bounds[m]:bounds[m + 1]``)."""
+        counts = np.diff(bounds)
+        short = counts > self.left  # these runs draw a fresh block first
+        row = self.block - self.left[runs] + np.arange(len(runs)) - bounds[runs]
+        noise = self.noise[runs, np.minimum(row, self.block - 1)]
+        self.left -= np.where(short, 0, counts)
+        for m in np.flatnonzero(short):
+            noise[bounds[m] : bounds[m + 1]] = self._refill(m, int(counts[m]))
+        logits = np.einsum("nd,nda->na", obs, self.w[runs]) + self.b[runs] + noise
+        return np.argmax(logits, axis=1)
+
+    def _refill(self, m: int, n: int) -> np.ndarray:
+        """Run ``m``'s next ``n`` rows when its block has fewer left: the rest of the block, then
+        fresh blocks (:meth:`GumbelActor.take`); the last fresh block becomes its block."""
+        rows = [self.noise[m, self.block - self.left[m] :]]
+        have = int(self.left[m])
+        while have < n:
+            rows.append(self.rngs[m].gumbel(size=(self.block, self.w.shape[2])))
+            have += self.block
+        taken = np.concatenate(rows)[:n]  # before the block is overwritten: rows[0] is a view
+        self.noise[m], self.left[m] = rows[-1], have - n
+        return taken
 
 
 class GaussianMLP:

@@ -8,7 +8,7 @@ from dataclasses import dataclass, field
 import gymnasium as gym
 import numpy as np
 
-from hrl_trpo.core.policies import Actor, BatchActor, one_by_one
+from hrl_trpo.core.policies import Actor, BatchActor, StackedGumbelActors, one_by_one
 from hrl_trpo.envs.vector import GymVector, VectorEnv
 
 
@@ -111,13 +111,11 @@ def play_together(venv: VectorEnv, act: BatchActor, min_steps: int) -> Iterator[
 
 @dataclass
 class _Batch:
-    """One member's batch in the making: every episode it started (number -> length so far,
-    final once finished), the finished ones not yet yielded, and step counts."""
+    """One run's batch in the making: every episode it started (number -> length so far, final
+    once finished) and the finished ones not yet yielded."""
 
     lengths: list[int] = field(default_factory=list)
     finished: dict[int, Episodes] = field(default_factory=dict)
-    played: int = 0  # steps of its episodes not dropped
-    kept: int = 0  # steps yielded
     yielded: int = 0
 
 
@@ -125,10 +123,11 @@ def play_group(
     venv: VectorEnv, acts: Sequence[BatchActor], owner: np.ndarray, min_steps: int
 ) -> Iterator[tuple[int, Episodes]]:
     """Whole episodes for several runs at once: sub-env ``i`` belongs to run ``owner[i]`` (each
-    run's sub-envs contiguous), every step calls each run's actor on its own sub-envs and steps
-    all sub-envs together, and each run's episodes are yielded as ``(run, episode)`` until they
-    hold at least ``min_steps`` steps. A run whose batch is complete waits for the others
-    without playing, so each run plays exactly what it plays alone.
+    run's sub-envs contiguous), every step calls each run's actor on its own sub-envs (one call
+    for all when they stack, :class:`StackedGumbelActors`) and steps all sub-envs together, and
+    each run's episodes are yielded as ``(run, episode)`` until they hold at least ``min_steps``
+    steps. A run whose batch is complete waits for the others without playing, so each run
+    plays exactly what it plays alone.
 
     A run's episodes are numbered in the order they start, and its batch is episodes ``0..E-1``
     with ``E`` the first count whose lengths reach ``min_steps``: what one env playing them in
@@ -138,28 +137,33 @@ def play_group(
     is dropped whole, never cut. Episode ``e`` is yielded once it and every episode before it
     are finished.
     """
-    n_envs, shape = venv.num_envs, venv.observation_space.shape
+    n_envs, shape, n_runs = venv.num_envs, venv.observation_space.shape, len(acts)
     batches = [_Batch() for _ in acts]
+    played = np.zeros(n_runs, dtype=np.int64)  # steps of each run's episodes not dropped
+    kept = np.zeros(n_runs, dtype=np.int64)  # steps yielded
+    stacked = StackedGumbelActors.of(acts) if n_runs > 1 else None  # one call for all runs
     obs_now = np.zeros((n_envs, *shape))
     obs_buf, act_buf, rew_buf = np.zeros((n_envs, 0, *shape)), None, np.zeros((n_envs, 0))
     pos = np.zeros(n_envs, dtype=np.int64)  # steps of the episode running in each sub-env
     running = np.full(n_envs, -1)  # its number in its run, -1 when the sub-env is idle
-    while any(b.kept < min_steps for b in batches):
-        for i in np.flatnonzero(running < 0):
+    while (kept < min_steps).any():
+        for i in np.flatnonzero((running < 0) & (played[owner] < min_steps)):
             b = batches[owner[i]]
-            if b.played < min_steps:
-                obs_now[i], running[i], pos[i] = venv.reset(int(i)), len(b.lengths), 0
-                b.lengths.append(0)
+            obs_now[i], running[i], pos[i] = venv.reset(int(i)), len(b.lengths), 0
+            b.lengths.append(0)
         idx = np.flatnonzero(running >= 0)
         runs = owner[idx]
-        bounds = np.searchsorted(runs, np.arange(len(acts) + 1))
-        actions = np.concatenate(
-            [
-                np.asarray(acts[m](obs_now[idx[bounds[m] : bounds[m + 1]]]))
-                for m in range(len(acts))
-                if bounds[m] < bounds[m + 1]
-            ]
-        )
+        bounds = np.searchsorted(runs, np.arange(n_runs + 1))
+        if stacked is not None:
+            actions = stacked(obs_now[idx], runs, bounds)
+        else:
+            actions = np.concatenate(
+                [
+                    np.asarray(acts[m](obs_now[idx[bounds[m] : bounds[m + 1]]]))
+                    for m in range(n_runs)
+                    if bounds[m] < bounds[m + 1]
+                ]
+            )
         if act_buf is None:
             act_buf = np.zeros((n_envs, 0, *actions.shape[1:]), dtype=actions.dtype)
         t = pos[idx]
@@ -169,9 +173,9 @@ def play_group(
         obs_buf[idx, t], act_buf[idx, t], rew_buf[idx, t] = obs_now[idx], actions, reward
         pos[idx] += 1
         obs_now[idx] = obs
-        for m, n in enumerate(np.diff(bounds)):
-            batches[m].played += int(n)
-        for j in np.flatnonzero(terminated | truncated):
+        played += np.diff(bounds)
+        ended = np.flatnonzero(terminated | truncated)
+        for j in ended:
             i, n = idx[j], int(pos[idx[j]])
             b = batches[owner[i]]
             b.lengths[running[i]] = n
@@ -183,29 +187,31 @@ def play_group(
                 terminated=np.array([bool(terminated[j])]),
             )
             running[i] = -1
-        for m in np.unique(runs):
+        full = runs[played[runs] >= min_steps]  # may have episodes to drop
+        for m in np.unique(np.concatenate([runs[ended], full])):
             b = batches[m]
-            if b.played >= min_steps:
-                _drop_unneeded(b, idx[runs == m], running, pos, min_steps)
-            while b.yielded in b.finished and b.kept < min_steps:
+            if played[m] >= min_steps:
+                envs = idx[runs == m]
+                played[m] -= _drop_unneeded(b, envs[running[envs] >= 0], running, pos, min_steps)
+            while b.yielded in b.finished and kept[m] < min_steps:
                 episode = b.finished.pop(b.yielded)
-                b.kept += episode.steps
+                kept[m] += episode.steps
                 b.yielded += 1
                 yield int(m), episode
 
 
 def _drop_unneeded(
     b: _Batch, envs: np.ndarray, running: np.ndarray, pos: np.ndarray, min_steps: int
-) -> None:
-    """Stop the run's running episodes whose predecessors already hold ``min_steps`` steps
-    (counting running ones at their length so far): the batch can no longer need them."""
-    envs = envs[running[envs] >= 0]
+) -> int:
+    """Stop the run's running episodes (on ``envs``) whose predecessors already hold
+    ``min_steps`` steps, counting running ones at their length so far: the batch can no longer
+    need them. Returns the steps they had played."""
     current = np.array(b.lengths)
     current[running[envs]] = pos[envs]
     before = np.cumsum(current) - current
-    for i in envs[before[running[envs]] >= min_steps]:
-        b.played -= int(pos[i])
-        running[i] = -1
+    drop = envs[before[running[envs]] >= min_steps]
+    running[drop] = -1
+    return int(pos[drop].sum())
 
 
 def _longer(buf: np.ndarray) -> np.ndarray:
