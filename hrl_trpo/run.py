@@ -7,15 +7,13 @@ import os
 from collections.abc import Sequence
 from pathlib import Path
 
-import gymnasium as gym
 import numpy as np
 import torch
 from gymnasium.spaces import Box
 from omegaconf import DictConfig, OmegaConf
 
 from hrl_trpo.config import ConfigError, validate
-from hrl_trpo.envs.make import make_env
-from hrl_trpo.envs.vector import make_vector_env
+from hrl_trpo.envs.vector import VectorEnv, make_vector_env
 from hrl_trpo.learners import LEARNERS
 from hrl_trpo.learners.base import Learner
 from hrl_trpo.logs.mcaplog import RunLog
@@ -102,14 +100,22 @@ def _train_members(
     results: list[RunSummary | BaseException | None],
     progress: bool,
 ) -> None:
-    cfg0 = cfgs[members[0]]
-    template = make_env(cfg0.env)  # the spaces every learner is built for
-    started, learners, recorders = [], [], []
+    cfg0, per_run = cfgs[members[0]], cfgs[members[0]].env.num_envs
     streams = {r: np.random.SeedSequence(cfgs[r].seed).spawn(3) for r in members}
+
+    def vector_env(runs: list[int]) -> VectorEnv:
+        return make_vector_env(
+            cfg0.env, [s for r in runs for s in env_seeds(streams[r][0], per_run)]
+        )
+
+    venv = vector_env(members)
+    started: list[int] = []
+    learners: list[Learner] = []
+    recorders: list[Recorder] = []
     try:
         for r in members:
             try:
-                learner, runlog = _start(cfgs[r], template, out_dirs[r], *streams[r][1:])
+                learner, runlog = _start(cfgs[r], venv, out_dirs[r], *streams[r][1:])
             except ConfigError as e:
                 results[r] = e
                 continue
@@ -117,20 +123,14 @@ def _train_members(
             learners.append(learner)
             interval = cfgs[r].progress_interval_s if progress else None
             recorders.append(Recorder(runlog, cfgs[r].iterations, interval))
-    finally:
-        template.close()
-    if not started:
-        return
-    per_run = cfg0.env.num_envs
-    seeds = [s for r in started for s in env_seeds(streams[r][0], per_run)]
-    try:
-        venv = make_vector_env(cfg0.env, seeds)
-        try:
+        if started and len(started) < len(members):  # only the runs that started play
+            venv.close()
+            venv = vector_env(started)
+        if started:
             owner = np.repeat(np.arange(len(started)), per_run)
             train_group(learners, recorders, venv, owner, cfg0.iterations)
-        finally:
-            venv.close()
     finally:
+        venv.close()
         for recorder in recorders:
             recorder.runlog.close()
     for r, recorder in zip(started, recorders, strict=True):
@@ -139,7 +139,7 @@ def _train_members(
 
 def _start(
     cfg: DictConfig,
-    env: gym.Env,
+    env: VectorEnv,
     out_dir: Path,
     act_ss: np.random.SeedSequence,
     torch_ss: np.random.SeedSequence,
