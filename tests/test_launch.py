@@ -1,0 +1,49 @@
+"""How the seed-group launchers cut a sweep into groups (the launchers themselves run through the
+CLI in tests/test_cli.py)."""
+
+from __future__ import annotations
+
+from hrl_trpo.launch import seed_groups
+
+
+def sweep(algos: list[str], seeds: int) -> list[list[str]]:
+    """Hydra's job order for ``algo=... seed=range(seeds)``: seed varies fastest."""
+    return [[f"algo={a}", f"seed={s}", "iterations=5"] for a in algos for s in range(seeds)]
+
+
+def test_jobs_differing_only_in_seed_share_a_group_in_sweep_order() -> None:
+    """8 jobs on 1 worker: groups of 4 (jobs / 2 per worker), one per algorithm, numbered from
+    the sweep's first job, each in seed order."""
+    groups = seed_groups(sweep(["vanilla", "wgppi"], 4), first=10, workers=1, group_size=None)
+    assert [[num for num, _ in g] for g in groups] == [[10, 11, 12, 13], [14, 15, 16, 17]]
+    for g, algo in zip(groups, ["vanilla", "wgppi"], strict=True):
+        assert [o for _, o in g] == [
+            [f"algo={algo}", f"seed={s}", "iterations=5"] for s in range(4)
+        ]
+
+
+def test_default_size_gives_each_worker_about_two_groups() -> None:
+    """100 jobs of 2 configurations on 2 workers: groups of 25 (jobs / 2 workers / 2)."""
+    groups = seed_groups(sweep(["vanilla", "wgppi"], 50), first=0, workers=2, group_size=None)
+    assert [len(g) for g in groups] == [25, 25, 25, 25]
+    nums = sorted(num for g in groups for num, _ in g)
+    assert nums == list(range(100))
+
+
+def test_group_size_cuts_each_configuration_evenly() -> None:
+    """7 seeds in groups of at most 3: 3 groups of 2-3 seeds, never 3 + 3 + 1."""
+    groups = seed_groups(sweep(["knn"], 7), first=0, workers=4, group_size=3)
+    assert sorted(len(g) for g in groups) == [2, 2, 3]
+    one = seed_groups(sweep(["knn"], 7), first=0, workers=4, group_size=100)
+    assert [len(g) for g in one] == [7]
+
+
+def test_other_overrides_split_groups_and_seed_forms_are_recognised() -> None:
+    jobs = [
+        ["algo=knn", "seed=0"],
+        ["algo=knn", "+seed=1"],
+        ["algo=knn", "algo.k=5", "seed=2"],
+        ["algo=knn", "seed=3"],
+    ]
+    groups = seed_groups(jobs, first=0, workers=1, group_size=10)
+    assert [[num for num, _ in g] for g in groups] == [[0, 1, 3], [2]]
