@@ -20,6 +20,7 @@ from hrl_trpo.core.policies import (
     PolicySpec,
     StackedGumbelActors,
     make_policy,
+    single_env,
     weighted_sum,
 )
 
@@ -314,31 +315,46 @@ def test_weighted_sum_of_a_row_does_not_depend_on_the_other_rows() -> None:
 
 
 def test_stacked_actors_play_each_run_as_its_own_actor() -> None:
-    """Four runs' softmax actors stacked: calls with 0-3 rows per run (crossing 3-row noise
-    blocks) give each run exactly the actions of its own actor on its own rows; a used actor or
-    a Gaussian one is not stacked."""
+    """Four runs' softmax actors stacked: calls with 0-7 rows per run (crossing one or two 3-row
+    noise blocks) give each run exactly the actions of its own actor on its own rows, drawing
+    exactly the blocks it draws; a used actor, a Gaussian one or another shape is not
+    stacked."""
     policy, _, _, obs = softmax_pair(12)
     thetas = [
         torch.randn(policy.num_params, generator=torch.Generator().manual_seed(r)).double()
         for r in range(4)
     ]
     own = [policy.batch_actor(t, np.random.default_rng(r), block=3) for r, t in enumerate(thetas)]
-    stacked = StackedGumbelActors.of(
-        [policy.batch_actor(t, np.random.default_rng(r), block=3) for r, t in enumerate(thetas)]
-    )
+    fresh = [policy.batch_actor(t, np.random.default_rng(r), block=3) for r, t in enumerate(thetas)]
+    stacked = StackedGumbelActors.of(fresh)
     assert stacked is not None
     states = obs.numpy() * 2.0
     rng = np.random.default_rng(0)
     for _ in range(25):
-        counts = rng.integers(0, 4, size=4)
+        counts = rng.integers(0, 8, size=4)
         runs = np.repeat(np.arange(4), counts)
         rows = states[rng.integers(len(states), size=len(runs))]
         bounds = np.searchsorted(runs, np.arange(5))
         got = stacked(rows, runs, bounds)
         want = [own[m](rows[bounds[m] : bounds[m + 1]]) for m in range(4)]
         assert np.array_equal(got, np.concatenate(want))
+    for a, b in zip(own, fresh, strict=True):
+        assert a.rng.bit_generator.state == b.rng.bit_generator.state
     used = policy.batch_actor(thetas[0], np.random.default_rng(0))
     used(states[:1])
-    assert StackedGumbelActors.of([used, own[1]]) is None
+    unused = policy.batch_actor(thetas[1], np.random.default_rng(1))
+    assert StackedGumbelActors.of([used, unused]) is None
     gauss, theta, _, _ = gaussian_pair(1)
-    assert StackedGumbelActors.of([gauss.batch_actor(theta, np.random.default_rng(0))]) is None
+    assert (
+        StackedGumbelActors.of([gauss.batch_actor(theta, np.random.default_rng(0)), unused]) is None
+    )
+    other = LinearSoftmax(2, 3).batch_actor(torch.zeros(9).double(), np.random.default_rng(0))
+    assert StackedGumbelActors.of([unused, other]) is None
+
+
+def test_one_env_actor_refuses_several_states() -> None:
+    act = single_env(lambda obs: np.int64(1))
+    assert act(np.zeros((1, 4))).tolist() == [1]
+    with pytest.raises(ValueError) as many:
+        act(np.zeros((3, 4)))
+    assert str(many.value) == "this actor steps one sub-env at a time, got 3 states"

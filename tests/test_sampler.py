@@ -214,6 +214,7 @@ def test_sub_envs_fill_the_batch_with_whole_episodes() -> None:
         return batch_of(venv, policy.batch_actor(theta, np.random.default_rng(seed)), 3000)
 
     first = batch(0)
+    assert first.actions.dtype == np.int64 and first.obs.dtype == np.float64
     assert 3000 <= first.steps < 3000 + first.lengths[-1]
     ends = np.cumsum(first.lengths) - 1
     assert (first.terminated | (first.lengths == CARTPOLE_V0_LIMIT)).all()
@@ -259,3 +260,22 @@ def test_runs_played_together_play_what_they_play_alone(env_id: str, per_run: in
             for name in ("obs", "actions", "rewards", "lengths", "terminated"):
                 np.testing.assert_array_equal(getattr(got, name), getattr(want, name))
     assert len({len(b.lengths) for run in together for b in run}) > 1  # batches differ in size
+
+
+@pytest.mark.parametrize(
+    ("lengths", "batch", "steps"),
+    [
+        # ep3 becomes unneeded when ep0 + ep1 (running, at 5) + ep2 reach 10: dropped then, with
+        # 3 steps played (and ep4, started at 9 steps, after 1): 21 env steps in all
+        ([2, 12, 3, 20, 20], [2, 12], 21),
+        # the quota is hit exactly by ep0 + ep1: ep2, finished earlier, is not in the batch
+        ([5, 5, 1, 30, 30], [5, 5], 15),
+    ],
+)
+def test_unneeded_episodes_stop_as_soon_as_they_are(lengths, batch, steps) -> None:
+    """Three sub-envs, quota 10, scripted episode lengths: the batch and the exact number of
+    steps played (a dropped episode plays no step after the one that made it unneeded)."""
+    venv = ScriptedLengths(3, lengths)
+    episodes = list(play_episodes(venv, lambda obs: np.zeros(len(obs), np.int64), 10))
+    assert [e.steps for e in episodes] == batch
+    assert venv.steps == steps

@@ -119,3 +119,14 @@ def test_sub_envs_only_step_when_named() -> None:
     vec.step(np.array([1]), np.array([1]))
     assert np.array_equal(vec.state[0], before[0]) and not np.array_equal(vec.state[1], before[1])
     assert list(vec.elapsed) == [0, 1]
+
+
+@pytest.mark.parametrize("env_id", sorted(BACKENDS))
+def test_first_observations_are_gymnasiums(env_id: str) -> None:
+    """The reset observation of 300 seeds equals gymnasium's (Acrobot's is float32 maths)."""
+    seeds = list(range(300))
+    vec = make_vector_env(EnvConfig(id=env_id), seeds)
+    for i, seed in enumerate(seeds):
+        env = gym.make(env_id)
+        env.reset(seed=seed)  # the discarded first reset of a seeded run
+        assert np.array_equal(vec.reset(i), np.asarray(env.reset()[0], dtype=np.float64)), seed
