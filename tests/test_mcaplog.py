@@ -442,3 +442,17 @@ def test_tables_take_the_type_of_every_row(tmp_path: Path) -> None:
     assert math.isnan(it["kl"].iloc[0]) and it["kl"].iloc[-1] == pytest.approx(0.1 * (rows - 1))
     assert it["usage"].iloc[-1] == [0.25] and math.isnan(it["usage"].iloc[0][0])
     assert list(it.columns) == ["iteration", "kl", "count", "usage", "pad"]
+
+
+def test_a_list_field_missing_from_some_records_is_nan_there(tmp_path: Path) -> None:
+    """Salvage parses the messages: a list field some records lack (an option's usage) reads
+    back as the list where present, with its nulls as NaN, and as NaN where absent."""
+    path = tmp_path / "metrics.mcap"
+    log = RunLog(path, METADATA, CONFIG_YAML)
+    log.write(ITERATION, {"iteration": 0, "usage": [0.5, None]})
+    log.write(ITERATION, {"iteration": 1})
+    log.flush()  # killed here: no footer, no tables
+    with pytest.warns(UserWarning, match="salvaged 2 iterations"):
+        it = read_run(path).iterations
+    assert it["usage"].iloc[0][0] == 0.5 and math.isnan(it["usage"].iloc[0][1])
+    assert math.isnan(it["usage"].iloc[1])
