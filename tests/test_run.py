@@ -2,13 +2,20 @@
 
 from __future__ import annotations
 
+import logging
+import os
+
+import gymnasium as gym
 import numpy as np
 import pandas as pd
 import pytest
+import torch
 from hydra import compose, initialize_config_dir
 
 from hrl_trpo.cli import CONF_DIR
 from hrl_trpo.config import ConfigError
+from hrl_trpo.core.policies import LinearSoftmax
+from hrl_trpo.envs.sampler import sample_episodes
 from hrl_trpo.logs.mcaplog import read_run
 from hrl_trpo.run import METRICS_FILE, env_seeds, run, run_group
 
@@ -186,3 +193,81 @@ def test_a_run_that_cannot_start_leaves_the_group_going(tmp_path) -> None:
     assert (tmp_path / "b" / METRICS_FILE).read_bytes() == b"someone's log"
     with pytest.raises(ValueError, match="differ only in seed"):
         run_group([make_cfg("seed=0"), make_cfg("seed=1", "algo.delta=0.02")], ["x", "y"])
+    none = run_group([cfgs[1], cfgs[1]], [tmp_path / "b", tmp_path / "b"])  # none can start
+    assert all(isinstance(r, ConfigError) for r in none)
+
+
+def test_output_directory_errors_name_the_directory(tmp_path) -> None:
+    """A nested new directory is made; an existing log, a path through a file and a read-only
+    directory each give one error naming the path, and nothing is written."""
+    cfg = make_cfg("iterations=1", "algo.batch_steps=50")
+    nested = tmp_path / "a" / "b" / "c"
+    run(cfg, nested, progress=False)
+    assert (nested / METRICS_FILE).exists()
+    with pytest.raises(ConfigError) as exists:
+        run(cfg, nested, progress=False)
+    assert str(exists.value) == (
+        f"{str(nested / METRICS_FILE)!r} already exists: pick a new hydra.run.dir, nothing was "
+        "overwritten"
+    )
+    (tmp_path / "file").write_text("x")
+    with pytest.raises(ConfigError) as through_file:
+        run(cfg, tmp_path / "file" / "run", progress=False)
+    assert str(through_file.value).startswith(
+        f"output directory {str(tmp_path / 'file' / 'run')!r} cannot be created: "
+    )
+    locked = tmp_path / "locked"
+    locked.mkdir()
+    locked.chmod(0o500)
+    try:
+        if not os.access(locked, os.W_OK):  # root can write anyway
+            with pytest.raises(ConfigError) as read_only:
+                run(cfg, locked, progress=False)
+            assert str(read_only.value) == f"output directory {str(locked)!r} is not writable"
+    finally:
+        locked.chmod(0o700)
+
+
+def test_wasserstein_needs_continuous_actions(tmp_path) -> None:
+    cfg = make_cfg("algo=wgppi", "algo.distance=wasserstein2", "iterations=1")
+    with pytest.raises(ConfigError) as discrete:
+        run(cfg, tmp_path / "w", progress=False)
+    assert str(discrete.value) == (
+        "algo.distance='wasserstein2' needs continuous actions; CartPole-v0 has Discrete(2)"
+    )
+    assert not (tmp_path / "w" / METRICS_FILE).exists()
+    gaussian = ("algo=wgppi", "algo.distance=wasserstein2", "env=swimmer", "iterations=1")
+    run(make_cfg(*gaussian, "env.max_episode_steps=20", "algo.batch_steps=20"), tmp_path / "s")
+
+
+def test_a_run_is_seeded_as_documented(tmp_path) -> None:
+    """The first batch of a zero-init vanilla run is what gymnasium's CartPole, seeded with the
+    first word of the run's env stream (``SeedSequence(seed).spawn(3)[0]``) and reset once,
+    plays with the softmax actor on the action stream (``spawn(3)[1]``)."""
+    records = run_records(tmp_path, "r", "seed=11", "iterations=1", "algo.batch_steps=300")
+    env_ss, act_ss, _ = np.random.SeedSequence(11).spawn(3)
+    env = gym.make("CartPole-v0")
+    env.reset(seed=env_seeds(env_ss, 1)[0])
+    policy = LinearSoftmax(4, 2)
+    theta = policy.init_params(torch.Generator())
+    batch = sample_episodes(env, policy.actor(theta, np.random.default_rng(act_ss)), 300)
+    assert list(records.episodes["length"]) == list(batch.lengths)
+
+
+def test_progress_lines_for_a_single_run_only(tmp_path, caplog) -> None:
+    """``run`` prints progress (first and last iteration at least); ``run_group`` does not by
+    default (sweeps)."""
+    args = ("iterations=2", "algo.batch_steps=50")
+    with caplog.at_level(logging.INFO, logger="hrl_trpo"):
+        run(make_cfg(*args), tmp_path / "one")
+    assert [r.getMessage()[:9] for r in caplog.records] == ["iter 1/2 ", "iter 2/2 "]
+    caplog.clear()
+    with caplog.at_level(logging.INFO, logger="hrl_trpo"):
+        run_group([make_cfg(*args, "seed=1")], [tmp_path / "group"])
+    assert caplog.records == []
+
+
+def test_logged_config_is_resolved(tmp_path) -> None:
+    """The run log holds the resolved config: Alg. 3's ``delta_sub: ${delta}`` as a number."""
+    records = run_records(tmp_path, "h", "algo=hier", "iterations=1", "algo.delta=0.003")
+    assert records.config["algo"]["delta_sub"] == 0.003
