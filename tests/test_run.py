@@ -191,8 +191,13 @@ def test_a_run_that_cannot_start_leaves_the_group_going(tmp_path) -> None:
     assert isinstance(results[1], ConfigError) and "already exists" in str(results[1])
     assert [r.iterations for r in (results[0], results[2])] == [2, 2]
     assert (tmp_path / "b" / METRICS_FILE).read_bytes() == b"someone's log"
-    with pytest.raises(ValueError, match="differ only in seed"):
+    with pytest.raises(ValueError) as differ:
         run_group([make_cfg("seed=0"), make_cfg("seed=1", "algo.delta=0.02")], ["x", "y"])
+    assert str(differ.value) == "runs trained together may differ only in seed"
+    for configs, dirs in (([cfgs[0]], []), ([], [])):
+        with pytest.raises(ValueError) as mismatch:
+            run_group(configs, dirs)
+        assert str(mismatch.value) == f"{len(configs)} configs for {len(dirs)} output directories"
     none = run_group([cfgs[1], cfgs[1]], [tmp_path / "b", tmp_path / "b"])  # none can start
     assert all(isinstance(r, ConfigError) for r in none)
 
