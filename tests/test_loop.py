@@ -15,7 +15,7 @@ from hrl_trpo.envs.vector import GymVector
 from hrl_trpo.learners.base import Progress, Record, Update
 from hrl_trpo.logs.mcaplog import RunLog, read_run
 from hrl_trpo.logs.recorder import Recorder
-from hrl_trpo.loop import train
+from hrl_trpo.loop import train, train_group
 
 
 class Scripted:
@@ -115,3 +115,35 @@ def test_timings_split_each_iteration_into_sampling_and_updating(tmp_path: Path)
     assert (it["sample_seconds"] < 0.025).all(), "three one-step episodes take microseconds"
     wall = np.diff(np.concatenate([[0.0], it["wall_time"].to_numpy()]))
     assert (it["sample_seconds"] + it["update_seconds"] <= wall + 1e-6).all()
+
+
+class SlowActor(Scripted):
+    """Every actor call takes 2 ms: sampling dominates an iteration."""
+
+    def actor(self):
+        act = super().actor()
+
+        def slow(obs):
+            time.sleep(0.002)
+            return act(obs)
+
+        return slow
+
+
+def test_runs_of_a_group_share_its_sampling_time(tmp_path: Path, make_cartpole) -> None:
+    """Two runs sampled together: each logs half the group's sampling time, so their shares add
+    up to no more than the iteration's wall time; runs with other batch sizes are refused."""
+    learners = [SlowActor(40), SlowActor(40)]
+    paths = [tmp_path / "a.mcap", tmp_path / "b.mcap"]
+    venv = GymVector([make_cartpole(0), make_cartpole(1)])
+    with RunLog(paths[0], {}, "") as a, RunLog(paths[1], {}, "") as b:
+        recorders = [Recorder(a, 1, None), Recorder(b, 1, None)]
+        train_group(learners, recorders, venv, np.array([0, 1]), 1)
+    first, second = (read_run(p).iterations.iloc[0] for p in paths)
+    assert first["sample_seconds"] == second["sample_seconds"] > 0.02  # >= 10 calls of 2 ms
+    assert first["sample_seconds"] + second["sample_seconds"] <= min(
+        first["wall_time"], second["wall_time"]
+    )
+    with pytest.raises(ValueError) as sizes:
+        train_group([Scripted(60), Scripted(250)], recorders, venv, np.array([0, 1]), 1)
+    assert str(sizes.value) == "runs played together need one batch size, got [60, 250]"
