@@ -279,3 +279,19 @@ def test_unneeded_episodes_stop_as_soon_as_they_are(lengths, batch, steps) -> No
     episodes = list(play_episodes(venv, lambda obs: np.zeros(len(obs), np.int64), 10))
     assert [e.steps for e in episodes] == batch
     assert venv.steps == steps
+
+
+def test_gymnasium_sub_envs_all_play() -> None:
+    """Two gymnasium sub-envs (Pendulum has no array backend) both play: the batch's first two
+    episodes start where the two seeded envs start."""
+    venv = GymVector.make(EnvConfig(id="Pendulum-v1"), [3, 4])
+    starts = [gym.make("Pendulum-v1") for _ in range(2)]
+    for env, seed in zip(starts, [3, 4], strict=True):
+        env.reset(seed=seed)
+    first = [np.asarray(env.reset()[0], dtype=np.float64) for env in starts]
+    policy = GaussianMLP(3, 1)
+    theta = policy.init_params(torch.Generator().manual_seed(0))
+    episodes = list(play_episodes(venv, policy.batch_actor(theta, np.random.default_rng(0)), 300))
+    assert [e.steps for e in episodes] == [200, 200]
+    for episode, start in zip(episodes, first, strict=True):
+        np.testing.assert_array_equal(episode.obs[0], start)
