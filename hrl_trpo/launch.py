@@ -19,6 +19,8 @@ from hydra.core.utils import JobReturn, JobStatus, configure_log, run_job, setup
 from hydra.types import HydraContext
 from omegaconf import DictConfig, OmegaConf, open_dict
 
+from hrl_trpo.config import ConfigError
+
 log = logging.getLogger("hrl_trpo")
 
 Job = tuple[int, list[str]]
@@ -37,6 +39,8 @@ def seed_groups(
     Each family of such jobs is cut into groups of at most ``group_size`` jobs (default: the
     sweep's jobs over twice the ``workers``, so every worker gets about two groups and a slower
     family does not hold the last worker alone), as evenly as the family's size allows."""
+    if group_size is not None and group_size < 1:
+        raise ConfigError(f"hydra.launcher.group_size={group_size} is invalid: must be >= 1")
     families: dict[tuple[str, ...], list[Job]] = {}
     for i, overrides in enumerate(job_overrides):
         families.setdefault(_without_seed(overrides), []).append((first + i, list(overrides)))

@@ -3,6 +3,9 @@ CLI in tests/test_cli.py)."""
 
 from __future__ import annotations
 
+import pytest
+
+from hrl_trpo.config import ConfigError
 from hrl_trpo.launch import seed_groups
 
 
@@ -47,3 +50,9 @@ def test_other_overrides_split_groups_and_seed_forms_are_recognised() -> None:
     ]
     groups = seed_groups(jobs, first=0, workers=1, group_size=10)
     assert [[num for num, _ in g] for g in groups] == [[0, 1, 3], [2]]
+
+
+def test_a_group_size_below_one_is_refused() -> None:
+    with pytest.raises(ConfigError) as bad:
+        seed_groups(sweep(["knn"], 3), first=0, workers=2, group_size=0)
+    assert str(bad.value) == "hydra.launcher.group_size=0 is invalid: must be >= 1"

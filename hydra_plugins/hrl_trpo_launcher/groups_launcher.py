@@ -54,9 +54,9 @@ class GroupsLauncher(Launcher):
         assert self.config is not None and self.hydra_context is not None
         setup_globals()
         configure_log(self.config.hydra.hydra_logging, self.config.hydra.verbose)
-        Path(str(self.config.hydra.sweep.dir)).mkdir(parents=True, exist_ok=True)
         workers = joblib.cpu_count() if self.n_jobs < 0 else self.n_jobs
         groups = seed_groups(job_overrides, initial_job_idx, workers, self.group_size)
+        Path(str(self.config.hydra.sweep.dir)).mkdir(parents=True, exist_ok=True)
         _announce(self.config, groups)
         state = Singleton.get_state()
         done = joblib.Parallel(n_jobs=min(workers, len(groups)), backend="loky")(
