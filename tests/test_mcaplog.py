@@ -319,18 +319,29 @@ def test_salvage_says_why_and_keeps_the_path(tmp_path: Path) -> None:
     )
 
 
-def test_salvaged_number_columns_stay_float_when_every_value_is_null(tmp_path: Path) -> None:
-    """A killed run whose KL was NaN on every iteration (JSON null): still a float column."""
-    path = tmp_path / "metrics.mcap"
+def killed_copy(path: Path, write) -> Path:
+    """The log as it stands on disk after ``write(log)`` and a flush, had the run been killed
+    there (no footer, no tables); the original is then closed."""
     log = RunLog(path, METADATA, CONFIG_YAML)
     try:
-        for i in range(2):
-            log.write(ITERATION, {"iteration": i, "kl": math.nan, "lengths": [1.0, math.nan]})
-            log.flush()
-        killed = tmp_path / "killed.mcap"
+        write(log)
+        log.flush()
+        killed = path.with_name("killed.mcap")
         killed.write_bytes(path.read_bytes())
     finally:
         log.close()
+    return killed
+
+
+def test_salvaged_number_columns_stay_float_when_every_value_is_null(tmp_path: Path) -> None:
+    """A killed run whose KL was NaN on every iteration (JSON null): still a float column."""
+
+    def write(log: RunLog) -> None:
+        for i in range(2):
+            log.write(ITERATION, {"iteration": i, "kl": math.nan, "lengths": [1.0, math.nan]})
+            log.flush()
+
+    killed = killed_copy(tmp_path / "metrics.mcap", write)
     with pytest.warns(UserWarning, match="salvaged 2 iterations"):
         table = read_run(killed).iterations
     assert table["kl"].dtype == "float64" and table["kl"].isna().all()
@@ -340,17 +351,13 @@ def test_salvaged_number_columns_stay_float_when_every_value_is_null(tmp_path: P
 def test_run_killed_in_its_first_iteration_keeps_no_episode(tmp_path: Path) -> None:
     """Episodes of iteration 0 were flushed, its /iteration record was not: none survive.
     A topic without an ``iteration`` column is kept whole."""
-    path = tmp_path / "metrics.mcap"
-    log = RunLog(path, METADATA, CONFIG_YAML)
-    try:
+
+    def write(log: RunLog) -> None:
         log.write("/setup", {"obs_dim": 4})
         for record in episode_records(0):
             log.write(EPISODE, record)
-        log.flush()
-        killed = tmp_path / "killed.mcap"
-        killed.write_bytes(path.read_bytes())
-    finally:
-        log.close()
+
+    killed = killed_copy(tmp_path / "metrics.mcap", write)
     with pytest.warns(UserWarning, match="salvaged 0 iterations"):
         run = read_run(killed)
     assert run.iterations.empty and run.episodes.empty
@@ -447,12 +454,13 @@ def test_tables_take_the_type_of_every_row(tmp_path: Path) -> None:
 def test_a_list_field_missing_from_some_records_is_nan_there(tmp_path: Path) -> None:
     """Salvage parses the messages: a list field some records lack (an option's usage) reads
     back as the list where present, with its nulls as NaN, and as NaN where absent."""
-    path = tmp_path / "metrics.mcap"
-    log = RunLog(path, METADATA, CONFIG_YAML)
-    log.write(ITERATION, {"iteration": 0, "usage": [0.5, None]})
-    log.write(ITERATION, {"iteration": 1})
-    log.flush()  # killed here: no footer, no tables
+
+    def write(log: RunLog) -> None:
+        log.write(ITERATION, {"iteration": 0, "usage": [0.5, None]})
+        log.write(ITERATION, {"iteration": 1})
+
+    killed = killed_copy(tmp_path / "metrics.mcap", write)
     with pytest.warns(UserWarning, match="salvaged 2 iterations"):
-        it = read_run(path).iterations
+        it = read_run(killed).iterations
     assert it["usage"].iloc[0][0] == 0.5 and math.isnan(it["usage"].iloc[0][1])
     assert math.isnan(it["usage"].iloc[1])
