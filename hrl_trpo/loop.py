@@ -11,7 +11,7 @@ import numpy as np
 
 from hrl_trpo.envs.sampler import Episodes, concat_episodes, play_episodes, play_group
 from hrl_trpo.envs.vector import VectorEnv
-from hrl_trpo.learners.base import Learner, Progress
+from hrl_trpo.learners.base import Learner, Progress, Update
 from hrl_trpo.logs.recorder import Recorder
 
 
@@ -31,7 +31,8 @@ def train_group(
     each followed by ``update`` (Alg. 1 steps 2-5, and its hierarchical variants). Run ``r``
     plays on the sub-envs with ``owner == r`` and sees only its own episodes, so it logs what
     it logs alone. Time in ``observe`` and ``update`` counts as the run's update time; the
-    group's sampling time is shared equally among its runs."""
+    group's sampling time, and the time of updates taken together, are shared equally among its
+    runs."""
     batch_steps = {learner.batch_steps for learner in learners}
     if len(batch_steps) != 1:
         raise ValueError(f"runs played together need one batch size, got {sorted(batch_steps)}")
@@ -55,10 +56,14 @@ def train_group(
                 recorders[r].runlog.write(topic, record)
             update_seconds[r] += time.perf_counter() - t
         sample_seconds = (time.perf_counter() - start - update_seconds.sum()) / len(learners)
-        for r, (learner, recorder) in enumerate(zip(learners, recorders, strict=True)):
-            batch = parts[r][0] if len(parts[r]) == 1 else concat_episodes(parts[r])
+        batches = [p[0] if len(p) == 1 else concat_episodes(p) for p in parts]
+        done = zip(recorders, steps, strict=True)
+        progress = [Progress(it, rec.env_steps + int(n)) for rec, n in done]
+        t = time.perf_counter()
+        updates = _update_all(learners, batches, progress)
+        update_seconds += (time.perf_counter() - t) / len(learners)
+        for r, (update, recorder) in enumerate(zip(updates, recorders, strict=True)):
             t = time.perf_counter()
-            update = learner.update(batch, Progress(it, recorder.env_steps + int(steps[r])))
             for topic, record in update.records:
                 recorder.runlog.write(topic, record)
             update_seconds[r] += time.perf_counter() - t
@@ -67,4 +72,16 @@ def train_group(
                 "sample_seconds": sample_seconds,
                 "update_seconds": float(update_seconds[r]),
             }
-            recorder.record(it, batch, metrics)
+            recorder.record(it, batches[r], metrics)
+
+
+def _update_all(
+    learners: Sequence[Learner], batches: Sequence[Episodes], progress: Sequence[Progress]
+) -> list[Update]:
+    """Each learner's update of its batch: in one call when they are of one kind that updates
+    together (:meth:`hrl_trpo.learners.base.Learner.update` notes how), else one by one."""
+    kinds = {type(learner) for learner in learners}
+    together = getattr(next(iter(kinds)), "update_together", None) if len(kinds) == 1 else None
+    if together is not None and len(learners) > 1:
+        return together(learners, batches, progress)
+    return [learner.update(b, p) for learner, b, p in zip(learners, batches, progress, strict=True)]

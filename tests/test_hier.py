@@ -29,7 +29,8 @@ from hrl_trpo.core.hierarchy import (
 )
 from hrl_trpo.core.policies import DTYPE, LinearSoftmax
 from hrl_trpo.core.returns import discounted_returns, normalize
-from hrl_trpo.core.trust_region import surrogate_grad, trpo_step
+from hrl_trpo.core.softmax_trpo import softmax_step
+from hrl_trpo.core.trust_region import surrogate_grad
 from hrl_trpo.core.update import WGPPISettings, policy_batch, policy_update
 from hrl_trpo.core.wgppi import GradientMemory
 from hrl_trpo.envs.make import make_env
@@ -504,7 +505,7 @@ def test_hier_wgppi_record_steps_only_groups_the_episode_stream(tmp_path) -> Non
 @pytest.mark.parametrize("distance", ["symmetric_kl", "total_variation"])
 def test_wgppi_policy_update_steps_along_the_weighted_memory_gradient(distance: str) -> None:
     """Two updates of one policy: the first, alone in memory, is the plain TRPO step; the second
-    is ``trpo_step`` with ``g = w_0 g_0 + w_1 g_1``, ``w = softmax(-beta [d(1, 0), 0])`` (eq. 3.9),
+    is the step with ``g = w_0 g_0 + w_1 g_1``, ``w = softmax(-beta [d(1, 0), 0])`` (eq. 3.9),
     each ``g_j`` the raw gradient at the parameters batch j was sampled with."""
     g = torch.Generator().manual_seed(3)
     policy, beta, tr = LinearSoftmax(4, 2), 20.0, region(0.01)
@@ -520,7 +521,8 @@ def test_wgppi_policy_update_steps_along_the_weighted_memory_gradient(distance: 
     batch0 = policy_batch(policy, theta0, *data0)
     step0, _, stats0 = update(policy, theta0, *data0, tr, settings)
     assert stats0["wgppi_memory"] == 1 and step0.accepted
-    assert step0.theta.equal(trpo_step(policy, theta0, batch0, tr).theta)
+    plain0 = softmax_step(theta0, *data0, tr)[0].theta  # the autograd gradient, to rounding
+    torch.testing.assert_close(step0.theta, plain0, rtol=0, atol=1e-12)
     theta1 = step0.theta
     batch1 = policy_batch(policy, theta1, *data1)
     step1, entropy, stats = update(policy, theta1, *data1, tr, settings)
@@ -529,7 +531,7 @@ def test_wgppi_policy_update_steps_along_the_weighted_memory_gradient(distance: 
     weighted = w[0] * surrogate_grad(policy, theta0, batch0) + w[1] * surrogate_grad(
         policy, theta1, batch1
     )
-    expected, plain = (trpo_step(policy, theta1, batch1, tr, grad=x) for x in (weighted, None))
+    expected, plain = (softmax_step(theta1, *data1, tr, grad=x)[0] for x in (weighted, None))
     assert 0.2 < float(w[0]) < 0.5 and expected.accepted and step1.accepted
     torch.testing.assert_close(step1.theta, expected.theta, rtol=0, atol=1e-12)
     assert step1.grad_norm == pytest.approx(float(weighted.norm()), rel=1e-12)

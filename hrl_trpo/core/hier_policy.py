@@ -38,6 +38,11 @@ class GatingSoftmax(LinearSoftmax):
         self._dead = torch.as_tensor(~mask)
 
     @property
+    def closed_form(self) -> bool:  # type: ignore[override]
+        """The closed-form step knows no dead options: a pruned gate steps by autograd."""
+        return bool(self.alive.all())
+
+    @property
     def n_options(self) -> int:
         return self.n_actions
 

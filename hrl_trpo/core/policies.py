@@ -57,6 +57,8 @@ class LinearSoftmax:
     """``pi(.|s) = softmax(theta^T s + b)`` over ``n_actions`` (thesis 3.2), zero init."""
 
     discrete = True
+    closed_form = True
+    """Steps in closed form (:mod:`hrl_trpo.core.softmax_trpo`) rather than by autograd."""
 
     def __init__(self, obs_dim: int, n_actions: int) -> None:
         self.obs_dim, self.n_actions = obs_dim, n_actions
@@ -174,6 +176,7 @@ class GaussianMLP:
     """Diagonal Gaussian: mean from one tanh hidden layer, state-free log-std (Fig. 2.3)."""
 
     discrete = False
+    closed_form = False
 
     def __init__(
         self, obs_dim: int, act_dim: int, hidden_units: int = 10, init_log_std: float = 0.0

@@ -13,6 +13,7 @@ from torch import Tensor
 
 from hrl_trpo.core.distances import Divergence
 from hrl_trpo.core.policies import DTYPE, Policy
+from hrl_trpo.core.softmax_trpo import softmax_step
 from hrl_trpo.core.trust_region import (
     PolicyBatch,
     StepResult,
@@ -65,7 +66,8 @@ def policy_update(
 ) -> PolicyUpdate:
     """One trust-region step on ``L = mean[pi/pi_old * A]`` (eq. 2.11). With ``wgppi`` it is
     Alg. 2: the raw gradient joins the policy's memory and the step follows ``g_WGPPI``
-    (eq. 3.9); ``grad_mask`` zeroes the coordinates of pruned options."""
+    (eq. 3.9); ``grad_mask`` zeroes the coordinates of pruned options. A linear softmax steps
+    in closed form (:mod:`hrl_trpo.core.softmax_trpo`), as in a seed group."""
     batch = policy_batch(policy, theta, obs, actions, advantages)
     grad, stats = None, {}
     if wgppi is not None:
@@ -75,5 +77,8 @@ def policy_update(
         grad, stats = weighted.grad, weighted.metrics()
         if grad_mask is not None:
             grad = grad * grad_mask
+    if policy.closed_form:  # every softmax policy without pruned options
+        step, entropy = softmax_step(theta, obs, actions, advantages, tr, grad)
+        return PolicyUpdate(step, entropy, stats)
     step = trpo_step(policy, theta, batch, tr, grad=grad)
     return PolicyUpdate(step, float(policy.entropy(batch.dist_old).mean()), stats)

@@ -187,10 +187,11 @@ def play_group(
                 terminated=np.array([bool(terminated[j])]),
             )
             running[i] = -1
-        full = runs[played[runs] >= min_steps]  # may have episodes to drop
-        for m in np.unique(np.concatenate([runs[ended], full])):
+        several = np.diff(bounds) > 1  # runs with episodes that may turn out unneeded
+        full = runs[several[runs] & (played[runs] >= min_steps)]
+        for m in np.unique(np.concatenate([runs[ended], full])) if len(ended) or len(full) else ():
             b = batches[m]
-            if played[m] >= min_steps:
+            if played[m] >= min_steps and several[m]:
                 envs = idx[runs == m]
                 played[m] -= _drop_unneeded(b, envs[running[envs] >= 0], running, pos, min_steps)
             while b.yielded in b.finished and kept[m] < min_steps:

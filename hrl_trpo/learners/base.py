@@ -54,7 +54,11 @@ class Learner(Protocol):
         ...
 
     def update(self, batch: Episodes, progress: Progress) -> Update:
-        """The iteration's whole batch: take the step(s), return what to record."""
+        """The iteration's whole batch: take the step(s), return what to record.
+
+        A learner class may also offer ``update_together(learners, batches, progress) ->
+        list[Update]``: the updates of a seed group's runs in one call, each giving what its
+        ``update`` would (:class:`hrl_trpo.learners.flat.TRPOLearner` does)."""
         ...
 
 

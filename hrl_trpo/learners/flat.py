@@ -7,6 +7,7 @@ one trust-region step, along the batch gradient or WGPPI's weighted one (eq. 3.9
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from typing import Any
 
 import gymnasium as gym
@@ -15,10 +16,12 @@ import torch
 from omegaconf import DictConfig
 
 from hrl_trpo.config import ConfigError
+from hrl_trpo.core import softmax_trpo
 from hrl_trpo.core.baselines import Baseline, KNNBaseline, explained_variance, make_baseline
 from hrl_trpo.core.distances import get_divergence
 from hrl_trpo.core.policies import BatchActor
 from hrl_trpo.core.returns import discounted_returns, normalize
+from hrl_trpo.core.softmax_trpo import SoftmaxBatches, SoftmaxMemory
 from hrl_trpo.core.update import WGPPISettings, policy_update
 from hrl_trpo.core.wgppi import GradientMemory
 from hrl_trpo.envs.sampler import Episodes
@@ -45,7 +48,13 @@ BASELINE_OF = {"vanilla": "none", "knn": "knn", "linear": "linear", "mlp": "mlp"
 
 
 class TRPOLearner:
-    """Alg. 1 with an optional baseline, and Alg. 2 when ``algo.name == "wgppi"``."""
+    """Alg. 1 with an optional baseline, and Alg. 2 when ``algo.name == "wgppi"``.
+
+    A linear-softmax policy (with WGPPI's default symmetric KL) takes the lean closed-form step
+    of :mod:`hrl_trpo.core.softmax_trpo`, alone or with its seed group
+    (:meth:`update_together`); other policies and distances take the autograd step of
+    :func:`hrl_trpo.core.update.policy_update`, one run at a time.
+    """
 
     def __init__(
         self,
@@ -64,13 +73,19 @@ class TRPOLearner:
         self.baseline = make_baseline(
             baseline, env.observation_space.shape[0], knn=knn, generator=generator
         )
-        self.wgppi = None
+        self.wgppi: WGPPISettings | None = None  # the autograd path's WGPPI
+        self.lean_memory: SoftmaxMemory | None = None  # the lean path's
+        self.lean = self.policy.closed_form
         if algo.name == "wgppi":
             try:
                 divergence = get_divergence(algo.distance, self.policy)
             except ValueError as e:
                 raise ConfigError(f"algo.distance={algo.distance!r}: {e}") from None
-            self.wgppi = WGPPISettings(GradientMemory(algo.memory), algo.beta, divergence)
+            self.lean &= algo.distance == "symmetric_kl"
+            if self.lean:
+                self.lean_memory = SoftmaxMemory(algo.memory)
+            else:
+                self.wgppi = WGPPISettings(GradientMemory(algo.memory), algo.beta, divergence)
         self.tr = trust_region(algo)
 
     def actor(self) -> BatchActor:
@@ -80,9 +95,30 @@ class TRPOLearner:
         return []
 
     def update(self, batch: Episodes, progress: Progress) -> Update:
-        q = discounted_returns(batch.rewards, batch.lengths, self.algo.gamma)
-        adv, baseline_metrics = advantages(self.baseline, batch, q)
-        adv = normalize(adv, self.algo.advantage_norm)
+        return self.update_together([self], [batch], [progress])[0]
+
+    @staticmethod
+    def update_together(
+        learners: Sequence[TRPOLearner], batches: Sequence[Episodes], progress: Sequence[Progress]
+    ) -> list[Update]:
+        """Every run's update of its own batch; runs on the lean path step together, each as it
+        would alone."""
+        advs, metrics = [], []
+        for learner, batch in zip(learners, batches, strict=True):
+            q = discounted_returns(batch.rewards, batch.lengths, learner.algo.gamma)
+            adv, baseline_metrics = advantages(learner.baseline, batch, q)
+            advs.append(normalize(adv, learner.algo.advantage_norm))
+            metrics.append(baseline_metrics)
+        if not learners[0].lean:
+            return [
+                learner._autograd_update(batch, adv, m)
+                for learner, batch, adv, m in zip(learners, batches, advs, metrics, strict=True)
+            ]
+        return _lean_updates(learners, batches, advs, metrics)
+
+    def _autograd_update(
+        self, batch: Episodes, adv: np.ndarray, baseline_metrics: dict[str, float]
+    ) -> Update:
         done = policy_update(
             self.policy, self.theta, batch.obs, batch.actions, adv, self.tr, self.wgppi
         )
@@ -90,3 +126,29 @@ class TRPOLearner:
         metrics: dict[str, Any] = {**done.step.metrics(), **baseline_metrics, **done.wgppi}
         metrics["entropy"] = done.entropy
         return Update(metrics)
+
+
+def _lean_updates(
+    learners: Sequence[TRPOLearner],
+    batches: Sequence[Episodes],
+    advs: Sequence[np.ndarray],
+    baseline_metrics: Sequence[dict[str, float]],
+) -> list[Update]:
+    """The closed-form steps of linear-softmax runs that share their settings, taken together."""
+    thetas = np.stack([learner.theta.numpy() for learner in learners])
+    b = SoftmaxBatches.of(thetas, [x.obs for x in batches], [x.actions for x in batches], advs)
+    grads = softmax_trpo.raw_gradients(thetas, b)
+    stats: list[dict[str, Any]] = [{} for _ in learners]
+    memories = [learner.lean_memory for learner in learners]
+    if all(m is not None for m in memories):
+        beta = learners[0].algo.beta
+        grads, stats = softmax_trpo.wgppi_gradients(thetas, b, grads, memories, beta)
+    steps = softmax_trpo.trpo_steps(thetas, b, learners[0].tr, grads)
+    entropy = softmax_trpo.entropies(b)
+    updates = []
+    for r, (learner, step) in enumerate(zip(learners, steps, strict=True)):
+        learner.theta = step.theta
+        metrics: dict[str, Any] = {**step.metrics(), **baseline_metrics[r], **stats[r]}
+        metrics["entropy"] = float(entropy[r])
+        updates.append(Update(metrics))
+    return updates

@@ -1,0 +1,386 @@
+"""TRPO steps of many linear-softmax policies at once, in closed form (thesis 2.2.2, Alg. 1,
+eq. 2.11; WGPPI's eq. 3.7-3.9 for Alg. 2): the lean path a seed group takes.
+
+A seed group's runs update together: their batches are padded to the longest, and one numpy
+call does each piece of maths for every run. The Fisher-vector product is closed form, ``F v =
+mean_s s~ (p * dz - p (p . dz))`` with ``s~ = [s, 1]`` and ``dz`` the logit change along ``v``,
+the line search's candidates are evaluated together and each run accepts its own. What a run
+computes depends on its own data only, whoever it is grouped with and however much padding it
+gets: sums over states are prefix sums (numpy's cumsum adds in order, so the padding after a
+run's last state never enters), sums over features, actions and parameters are cumsums too, and
+numpy's exp and log treat each element alone. So a run logs the same bits alone as in a group.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from hrl_trpo.core.trust_region import StepResult, TrustRegion
+from hrl_trpo.core.wgppi import WGPPI_METRICS
+
+RESIDUAL_TOL = 1e-10
+"""CG stops for a run once its residual's squared norm is at most this
+(:func:`hrl_trpo.core.trust_region.conjugate_gradient`'s default)."""
+
+
+def _sum(x: np.ndarray, axis: int = -1) -> np.ndarray:
+    """The sum along ``axis``, added strictly in order (the last entry of a cumsum)."""
+    return np.take(np.cumsum(x, axis=axis), -1, axis=axis)
+
+
+def _plane_sum(planes: np.ndarray) -> np.ndarray:
+    """The sum over the leading axis (actions), added plane by plane in order."""
+    total = planes[0].copy()
+    for plane in planes[1:]:
+        total += plane
+    return total
+
+
+def _prefix_mean(x: np.ndarray, lengths: np.ndarray) -> np.ndarray:
+    """Mean over the last axis (states) of its first ``lengths`` entries (``lengths`` shaped
+    like ``x.shape[:-1]`` or broadcastable to it), added in order: padding never enters."""
+    lengths = np.broadcast_to(lengths, x.shape[:-1])
+    last = np.take_along_axis(np.cumsum(x, axis=-1), (lengths - 1)[..., None], axis=-1)
+    return last[..., 0] / lengths
+
+
+def _logits(weights: np.ndarray, feats: np.ndarray) -> np.ndarray:
+    """Logit planes ``(A, ...)`` of features ``(D+1, ...)`` under weights ``(..., D+1, A)``,
+    whose leading axes broadcast against each feature plane; the products are added feature
+    by feature in order, the last feature being the bias's constant 1."""
+    dims, actions = weights.shape[-2:]
+    planes = []
+    for a in range(actions):
+        z = feats[0] * weights[..., 0, a]
+        for d in range(1, dims):
+            z += feats[d] * weights[..., d, a]
+        planes.append(z)
+    return np.stack(planes)
+
+
+def _log_softmax(z: np.ndarray) -> np.ndarray:
+    """Normalised log-probabilities of logit planes ``(A, ...)``."""
+    top = z[0].copy()
+    for plane in z[1:]:
+        np.maximum(top, plane, out=top)
+    shifted = z - top
+    return shifted - np.log(_plane_sum(np.exp(shifted)))
+
+
+def _kl(p: np.ndarray, q: np.ndarray, p_prob: np.ndarray | None = None) -> np.ndarray:
+    """Per-state ``KL(p || q)`` of log-probability planes ``(A, ...)`` (``p_prob = exp(p)``
+    if known)."""
+    return _plane_sum((np.exp(p) if p_prob is None else p_prob) * (p - q))
+
+
+@dataclass(frozen=True)
+class SoftmaxBatches:
+    """Several runs' samples, padded to the longest batch, with ``pi_old`` frozen: feature
+    planes ``[s, 1]`` (D+1, R, N), actions (R, N), advantages (R, N), true sizes (R,),
+    ``pi_old``'s log-probability planes (A, R, N), its probabilities, and the log-probabilities
+    of the actions taken (R, N)."""
+
+    feats: np.ndarray
+    actions: np.ndarray
+    advantages: np.ndarray
+    lengths: np.ndarray
+    dist_old: np.ndarray
+    prob_old: np.ndarray
+    logp_old: np.ndarray
+
+    @classmethod
+    def of(
+        cls,
+        thetas: np.ndarray,
+        obs: Sequence[np.ndarray],
+        actions: Sequence[np.ndarray],
+        advantages: Sequence[np.ndarray],
+    ) -> SoftmaxBatches:
+        """The batches of runs with parameters ``thetas`` (R, P), ``pi_old`` = those policies."""
+        lengths = np.array([len(o) for o in obs])
+        runs, n, dim = len(obs), int(lengths.max()), obs[0].shape[1]
+        feats = np.zeros((dim + 1, runs, n))
+        feats[dim] = 1.0
+        acts = np.zeros((runs, n), dtype=np.int64)
+        adv = np.zeros((runs, n))
+        for r, length in enumerate(lengths):
+            feats[:dim, r, :length] = obs[r].T
+            acts[r, :length] = actions[r]
+            adv[r, :length] = advantages[r]
+        dist = _log_softmax(_logits(weights(thetas, dim)[:, None], feats))
+        logp = np.take_along_axis(dist, acts[None], axis=0)[0]
+        return cls(feats, acts, adv, lengths, dist, np.exp(dist), logp)
+
+    @property
+    def obs_dim(self) -> int:
+        return self.feats.shape[0] - 1
+
+
+def weights(thetas: np.ndarray, obs_dim: int) -> np.ndarray:
+    """Flat parameters ``(..., P)`` as ``W~ (..., D+1, A)``: the weight rows, then the biases
+    (:class:`hrl_trpo.core.policies.LinearSoftmax`'s layout)."""
+    return thetas.reshape((*thetas.shape[:-1], obs_dim + 1, -1))
+
+
+def _outer_mean(b: SoftmaxBatches, dz: np.ndarray) -> np.ndarray:
+    """``mean_s s~ dz(s)^T`` per run for logit-space planes ``dz (A, R, N)``: (R, P)."""
+    outer = b.feats[:, None] * dz[None]  # (D+1, A, R, N)
+    means = _prefix_mean(outer, b.lengths)  # (D+1, A, R)
+    return np.moveaxis(means, -1, 0).reshape(len(b.lengths), -1)
+
+
+def raw_gradients(thetas: np.ndarray, b: SoftmaxBatches) -> np.ndarray:
+    """``g = mean[grad log pi(a|s) A]`` at ``pi_old`` per run (eq. 3.1), (R, P): the logit
+    gradient of ``log pi(a|s)`` is ``onehot(a) - p``."""
+    onehot = np.arange(len(b.prob_old))[:, None, None] == b.actions[None]
+    return _outer_mean(b, (onehot - b.prob_old) * b.advantages)
+
+
+def fisher_vector_products(b: SoftmaxBatches, v: np.ndarray, damping: float) -> np.ndarray:
+    """``(F + damping I) v`` per run, ``F`` the Hessian of the mean KL at ``pi_old`` in closed
+    form: ``mean_s s~ (p * dz - p (p . dz))``, ``dz = s~ V`` (v (R, P))."""
+    p = b.prob_old
+    pdz = p * _logits(weights(v, b.obs_dim)[:, None], b.feats)
+    return _outer_mean(b, pdz - p * _plane_sum(pdz)) + damping * v
+
+
+def conjugate_gradients(b: SoftmaxBatches, g: np.ndarray, iters: int, damping: float) -> np.ndarray:
+    """``(F + damping I)^-1 g`` per run by CG, each run stopping on its own (residual at most
+    :data:`RESIDUAL_TOL`, or a curvature ``p^T F p`` that is not positive and finite)."""
+    with np.errstate(all="ignore"):  # a stopped run's quotients are computed, then discarded
+        return _conjugate_gradients(b, g, iters, damping)
+
+
+def _conjugate_gradients(
+    b: SoftmaxBatches, g: np.ndarray, iters: int, damping: float
+) -> np.ndarray:
+    x = np.zeros_like(g)
+    r, p = g.copy(), g.copy()
+    rdotr = _sum(r * r)
+    active = np.ones(len(g), dtype=bool)
+    for _ in range(iters):
+        active &= ~(rdotr <= RESIDUAL_TOL)
+        if not active.any():
+            break
+        z = fisher_vector_products(b, p, damping)
+        pz = _sum(p * z)
+        active &= np.isfinite(pz) & (pz > 0)
+        alpha = (rdotr / pz)[:, None]
+        x = np.where(active[:, None], x + alpha * p, x)
+        r_next = r - alpha * z
+        new_rdotr = _sum(r_next * r_next)
+        p = np.where(active[:, None], r_next + (new_rdotr / rdotr)[:, None] * p, p)
+        r = np.where(active[:, None], r_next, r)
+        rdotr = np.where(active, new_rdotr, rdotr)
+    return x
+
+
+def trpo_steps(
+    thetas: np.ndarray, b: SoftmaxBatches, tr: TrustRegion, grads: np.ndarray | None = None
+) -> list[StepResult]:
+    """:func:`hrl_trpo.core.trust_region.trpo_step` for every run at once: the natural-gradient
+    step along ``grads`` (default: each batch's own gradient), ``beta = sqrt(2 delta / s^T F
+    s)``, and the first of ``theta + r^k beta s`` with a better surrogate and mean KL <= delta;
+    a run with no such point, or any non-finite quantity, keeps its parameters."""
+    with np.errstate(all="ignore"):
+        return _trpo_steps(thetas, b, tr, raw_gradients(thetas, b) if grads is None else grads)
+
+
+def _trpo_steps(
+    thetas: np.ndarray, b: SoftmaxBatches, tr: TrustRegion, g: np.ndarray
+) -> list[StepResult]:
+    before = _prefix_mean(b.advantages, b.lengths)  # the ratio is exactly 1 at pi_old
+    grad_norm = np.sqrt(_sum(g * g))
+    reason = np.full(len(g), "", dtype=object)
+    reason[grad_norm == 0.0] = "zero_gradient"
+    reason[~np.isfinite(g).all(axis=1)] = "nonfinite_gradient"
+    reason[~np.isfinite(before)] = "nonfinite_surrogate"
+
+    s = conjugate_gradients(b, g, tr.cg_iters, tr.cg_damping)
+    sfs = _sum(s * fisher_vector_products(b, s, tr.cg_damping))
+    curved = np.isfinite(s).all(axis=1) & np.isfinite(sfs) & (sfs > 0)
+    reason[(reason == "") & ~curved] = "nonpositive_curvature"
+    beta = np.sqrt(2.0 * tr.delta / sfs)
+    full_step = beta[:, None] * s
+    expected = _sum(g * full_step)
+
+    fracs = np.array([tr.backtrack_ratio**k for k in range(tr.max_backtracks)])
+    candidates = thetas[:, None] + fracs[None, :, None] * full_step[:, None]  # (R, K, P)
+    dist = _log_softmax(
+        _logits(weights(candidates, b.obs_dim)[..., None, :, :], b.feats[:, :, None])
+    )
+    logp = np.take_along_axis(dist, b.actions[None, :, None], axis=0)[0]  # (R, K, N)
+    gain = np.exp(logp - b.logp_old[:, None]) * b.advantages[:, None]
+    runs = b.lengths[:, None]
+    after = _prefix_mean(gain, runs)  # (R, K)
+    kl = _prefix_mean(_kl(b.dist_old[:, :, None], dist, b.prob_old[:, :, None]), runs)
+    ok = np.isfinite(after) & np.isfinite(kl) & (after > before[:, None]) & (kl <= tr.delta)
+    ok &= (reason == "")[:, None]
+    reason[(reason == "") & ~ok.any(axis=1)] = "line_search_failed"
+
+    results = []
+    for r, why in enumerate(reason):
+        l0, norm = float(before[r]), float(grad_norm[r])
+        if why == "":
+            k = int(np.argmax(ok[r]))
+            frac = float(fracs[k])
+            results.append(
+                StepResult(
+                    torch.from_numpy(candidates[r, k].copy()),
+                    True,
+                    l0,
+                    float(after[r, k]),
+                    float(kl[r, k]),
+                    float(beta[r]) * frac,
+                    k,
+                    norm,
+                    float(expected[r]) * frac,
+                    "accepted",
+                )
+            )
+            continue
+        searched = why == "line_search_failed"
+        results.append(
+            StepResult(
+                torch.from_numpy(thetas[r].copy()),
+                False,
+                l0,
+                l0,
+                0.0,
+                0.0,
+                tr.max_backtracks if searched else 0,
+                norm,
+                float(expected[r]) if searched else 0.0,
+                why,
+            )
+        )
+    return results
+
+
+def softmax_step(
+    theta: torch.Tensor,
+    obs: np.ndarray,
+    actions: np.ndarray,
+    advantages: np.ndarray,
+    tr: TrustRegion,
+    grad: torch.Tensor | None = None,
+) -> tuple[StepResult, float]:
+    """One policy's closed-form step (:func:`trpo_steps` of one run) along ``grad`` (default:
+    the batch's own gradient), and ``pi_old``'s mean entropy on the states."""
+    thetas = theta.detach().numpy()[None]
+    b = SoftmaxBatches.of(thetas, [obs], [actions], [advantages])
+    grads = None if grad is None else grad.detach().numpy()[None]
+    (step,) = trpo_steps(thetas, b, tr, grads)
+    return step, float(entropies(b)[0])
+
+
+def entropies(b: SoftmaxBatches) -> np.ndarray:
+    """Mean entropy of ``pi_old`` on each run's states, (R,)."""
+    return _prefix_mean(-_plane_sum(b.prob_old * b.dist_old), b.lengths)
+
+
+@dataclass(frozen=True)
+class _Entry:
+    theta: np.ndarray
+    grad: np.ndarray
+    feats: np.ndarray  # (D+1, n)
+    dist: np.ndarray  # (A, n): pi_theta on its own batch, fixed once stored
+    prob: np.ndarray
+
+
+class SoftmaxMemory:
+    """One run's WGPPI memory for the lean path (Alg. 2's M): FIFO of the last ``capacity``
+    batches, each with its parameters, raw gradient, features and own log-probabilities."""
+
+    def __init__(self, capacity: int) -> None:
+        if capacity < 1:
+            raise ValueError(f"memory capacity={capacity!r} must be >= 1")
+        self._entries: deque[_Entry] = deque(maxlen=capacity)
+
+    def __len__(self) -> int:
+        return len(self._entries)
+
+    def append(
+        self, theta: np.ndarray, grad: np.ndarray, feats: np.ndarray, dist: np.ndarray
+    ) -> None:
+        """Store a batch: ``theta`` and its raw gradient (P,), feature planes (D+1, n) and the
+        policy's log-probability planes on them (A, n)."""
+        self._entries.append(_Entry(theta, grad, feats, dist, np.exp(dist)))
+
+    @property
+    def entries(self) -> tuple[_Entry, ...]:
+        """Oldest first; the last one is the newest."""
+        return tuple(self._entries)
+
+
+def wgppi_gradients(
+    thetas: np.ndarray,
+    b: SoftmaxBatches,
+    grads: np.ndarray,
+    memories: Sequence[SoftmaxMemory],
+    beta: float,
+) -> tuple[np.ndarray, list[dict[str, float | int]]]:
+    """Alg. 2 lines 3-7 for every run: store each batch with its raw gradient, then ``g_WGPPI =
+    sum_j w_j g_j``, ``w = softmax(-beta d(n, j))`` with ``d`` the symmetric KL of eq. 3.8 over
+    both batches' states (:func:`hrl_trpo.core.wgppi.wgppi_gradient`). The memories advance in
+    lockstep, so they hold equally many entries."""
+    for r, memory in enumerate(memories):
+        n = b.lengths[r]
+        memory.append(thetas[r].copy(), grads[r], b.feats[:, r, :n].copy(), b.dist_old[:, r, :n])
+    with np.errstate(all="ignore"):
+        return _wgppi_gradients(thetas, b, [m.entries for m in memories], beta)
+
+
+def _wgppi_gradients(
+    thetas: np.ndarray, b: SoftmaxBatches, stores: list[tuple[_Entry, ...]], beta: float
+) -> tuple[np.ndarray, list[dict[str, float | int]]]:
+    runs, size = len(stores), len(stores[0])
+    if any(len(s) != size for s in stores):
+        raise ValueError("memories trained together must hold equally many entries")
+    lengths = np.array([[e.feats.shape[1] for e in s] for s in stores])
+    n, dims, actions = int(lengths.max()), b.feats.shape[0], b.dist_old.shape[0]
+    feats = np.zeros((dims, runs, size, n))
+    own = np.zeros((actions, runs, size, n))
+    own_prob = np.zeros((actions, runs, size, n))
+    for r, store in enumerate(stores):
+        for j, e in enumerate(store):
+            k = e.feats.shape[1]
+            feats[:, r, j, :k], own[:, r, j, :k], own_prob[:, r, j, :k] = e.feats, e.dist, e.prob
+    mem_thetas = np.stack([np.stack([e.theta for e in s]) for s in stores])  # (R, M, P)
+    mem_grads = np.stack([np.stack([e.grad for e in s]) for s in stores])
+
+    w_all = weights(mem_thetas, dims - 1)[:, :, None]  # (R, M, 1, D+1, A)
+    j_on_n = _log_softmax(_logits(w_all, b.feats[:, :, None]))  # (A, R, M, N)
+    on_n = b.dist_old[:, :, None]
+    term_n = _prefix_mean(_kl(on_n, j_on_n, b.prob_old[:, :, None]), b.lengths[:, None])
+    n_on_j = _log_softmax(_logits(weights(thetas, dims - 1)[:, None, None], feats))
+    term_j = _prefix_mean(_kl(own, n_on_j, own_prob), lengths)  # (R, M)
+    d = 0.5 * (term_n + term_j)
+    same = (mem_thetas == thetas[:, None]).all(axis=2)
+    d = np.where(same, 0.0, np.maximum(d, 0.0))
+
+    logits = np.where(d == 0, 0.0, -beta * d)
+    logits = np.where(np.isfinite(d), logits, -math.inf)
+    e = np.exp(logits - logits.max(axis=1, keepdims=True))
+    w = e / _sum(e)[:, None]
+    grad = _sum(np.where(w[..., None] > 0, w[..., None] * mem_grads, 0.0), axis=1)
+
+    ess = 1.0 / _sum(w * w)
+    stats = []
+    for r in range(runs):
+        others = d[r, :-1]
+        values = (
+            float(ess[r]),
+            float(w[r, -1]),
+            float(others.min()) if size > 1 else math.nan,
+            float(_sum(others) / (size - 1)) if size > 1 else math.nan,
+            size,
+        )
+        stats.append(dict(zip(WGPPI_METRICS, values, strict=True)))
+    return grad, stats

@@ -1,0 +1,235 @@
+"""The lean closed-form step of linear-softmax runs against the autograd step it replaces, and
+each run's numbers independent of the runs it is grouped with."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import torch
+from torch.autograd.functional import hessian
+
+from hrl_trpo.core import softmax_trpo as lean
+from hrl_trpo.core.policies import LinearSoftmax
+from hrl_trpo.core.trust_region import (
+    fisher_vector_product,
+    make_policy_batch,
+    mean_kl,
+    surrogate_grad,
+    trpo_step,
+)
+from hrl_trpo.core.wgppi import GradientMemory, wgppi_gradient
+from hrl_trpo.learners.base import default_trust_region as region
+
+
+def case(seed: int, n: int, obs_dim: int = 4, n_actions: int = 3, scale: float = 0.5):
+    """A random softmax policy, its states, actions drawn from it and random advantages."""
+    rng = np.random.default_rng(seed)
+    policy = LinearSoftmax(obs_dim, n_actions)
+    theta = scale * rng.standard_normal(policy.num_params)
+    obs = rng.standard_normal((n, obs_dim))
+    logits = obs @ theta[: obs_dim * n_actions].reshape(obs_dim, n_actions)
+    p = np.exp(logits + theta[obs_dim * n_actions :])
+    p /= p.sum(1, keepdims=True)
+    actions = (rng.random(n)[:, None] > np.cumsum(p, 1)).sum(1)
+    return policy, theta, obs, actions, rng.standard_normal(n)
+
+
+def batches(cases):
+    thetas = np.stack([c[1] for c in cases])
+    return thetas, lean.SoftmaxBatches.of(
+        thetas, [c[2] for c in cases], [c[3] for c in cases], [c[4] for c in cases]
+    )
+
+
+def torch_batch(policy, theta, obs, actions, adv):
+    return make_policy_batch(
+        policy,
+        torch.as_tensor(theta),
+        torch.as_tensor(obs),
+        torch.as_tensor(actions),
+        torch.as_tensor(adv),
+    )
+
+
+CASES = [case(0, 37), case(1, 250), case(2, 5), case(3, 120)]
+
+
+def test_gradient_and_fisher_products_equal_autograd_and_the_exact_hessian() -> None:
+    thetas, b = batches(CASES)
+    v = np.random.default_rng(9).standard_normal(thetas.shape)
+    grads = lean.raw_gradients(thetas, b)
+    fv = lean.fisher_vector_products(b, v, damping=0.1)
+    for r, (policy, theta, *data) in enumerate(CASES):
+        tb = torch_batch(policy, theta, *data)
+        t = torch.as_tensor(theta)
+        np.testing.assert_allclose(grads[r], surrogate_grad(policy, t, tb).numpy(), atol=1e-13)
+        auto = fisher_vector_product(policy, t, tb, damping=0.1)(torch.as_tensor(v[r]))
+        np.testing.assert_allclose(fv[r], auto.numpy(), atol=1e-13)
+        h = hessian(lambda th: mean_kl(policy, th, tb), t).numpy()  # noqa: B023
+        np.testing.assert_allclose(fv[r], h @ v[r] + 0.1 * v[r], atol=1e-13)
+
+
+@pytest.mark.parametrize("delta", [0.01, 1e-3, 1e-9])
+def test_steps_equal_the_autograd_step(delta: float) -> None:
+    """To 1e-6 relative: CG stops after 10 iterations, short of convergence on these
+    ill-conditioned Fisher matrices, so rounding-level differences in the products grow."""
+    tr = region(delta)
+    thetas, b = batches(CASES)
+    for r, (step, (policy, theta, *data)) in enumerate(
+        zip(lean.trpo_steps(thetas, b, tr), CASES, strict=True)
+    ):
+        ref = trpo_step(policy, torch.as_tensor(theta), torch_batch(policy, theta, *data), tr)
+        assert (step.accepted, step.reason, step.backtracks) == (
+            ref.accepted,
+            ref.reason,
+            ref.backtracks,
+        ), r
+        np.testing.assert_allclose(step.theta.numpy(), ref.theta.numpy(), rtol=1e-6)
+        for name, value in step.metrics().items():
+            other = ref.metrics()[name]
+            if isinstance(value, float):
+                assert math.isclose(value, other, rel_tol=1e-6, abs_tol=1e-13), (r, name)
+            else:
+                assert value == other, (r, name)
+        if step.accepted:
+            assert step.kl <= delta
+
+
+def test_rejections_match_the_autograd_step() -> None:
+    policy, theta, obs, actions, adv = case(4, 30)
+    tr = region(0.01)
+    runs = [
+        (theta, adv * 0.0, "zero_gradient"),
+        (theta, np.where(np.arange(30) == 3, np.nan, adv), "nonfinite_surrogate"),
+        (theta, adv, "accepted"),
+    ]
+    thetas = np.stack([r[0] for r in runs])
+    b = lean.SoftmaxBatches.of(thetas, [obs] * 3, [actions] * 3, [r[1] for r in runs])
+    grads = lean.raw_gradients(thetas, b)
+    grads[2] = np.nan  # a non-finite gradient handed in (WGPPI's)
+    steps = lean.trpo_steps(thetas, b, tr, grads)
+    assert [s.reason for s in steps] == [
+        "zero_gradient",
+        "nonfinite_surrogate",
+        "nonfinite_gradient",
+    ]
+    for step in steps:
+        assert not step.accepted
+        assert np.array_equal(step.theta.numpy(), theta)
+    tb = torch_batch(policy, theta, obs, actions, adv)
+    ref = trpo_step(policy, torch.as_tensor(theta), tb, tr, grad=torch.full((15,), math.nan))
+    assert ref.reason == "nonfinite_gradient"
+
+
+def test_a_failed_line_search_keeps_theta_and_counts_every_backtrack() -> None:
+    policy, theta, obs, actions, adv = case(5, 40)
+    tr = region(0.01, max_backtracks=3)
+    thetas, b = batches([(policy, theta, obs, actions, adv)])
+    grads = -lean.raw_gradients(thetas, b)  # uphill on -L: no candidate improves L
+    (step,) = lean.trpo_steps(thetas, b, tr, grads)
+    ref = trpo_step(
+        policy, torch.as_tensor(theta), torch_batch(policy, theta, obs, actions, adv), tr,
+        grad=torch.as_tensor(grads[0]),
+    )  # fmt: skip
+    assert (step.reason, step.backtracks, ref.reason) == ("line_search_failed", 3, ref.reason)
+    assert np.array_equal(step.theta.numpy(), theta)
+    assert math.isclose(step.expected_improvement, ref.expected_improvement, rel_tol=1e-9)
+
+
+def test_a_run_computes_the_same_bits_alone_and_in_any_group() -> None:
+    """Padding and company never enter a run's numbers: step, gradient, entropy."""
+    tr = region(0.01)
+    thetas, b = batches(CASES)
+    together = lean.trpo_steps(thetas, b, tr)
+    for r, c in enumerate(CASES):
+        for group in ([c], [c, CASES[1]], [CASES[(r + 1) % 4], c, CASES[1], CASES[0]]):
+            th, bb = batches(group)
+            k = next(i for i, g in enumerate(group) if g is c)
+            alone = lean.trpo_steps(th, bb, tr)[k]
+            assert alone.metrics() == together[r].metrics()
+            assert np.array_equal(alone.theta.numpy(), together[r].theta.numpy())
+            assert lean.entropies(bb)[k] == lean.entropies(b)[r]
+
+
+@pytest.mark.parametrize("beta", [0.0, 50.0, 500.0, math.inf])
+def test_wgppi_gradients_equal_the_autograd_weighting(beta: float) -> None:
+    capacity, steps = 4, 7
+    for seed in (0, 1):
+        memory, ref = lean.SoftmaxMemory(capacity), GradientMemory(capacity)
+        rng = np.random.default_rng(seed)
+        policy, theta, *_ = case(seed, 10)
+        for i in range(steps):
+            if i % 3 != 2:
+                theta = theta + 0.05 * rng.standard_normal(theta.shape)
+            _, _, obs, actions, adv = case(100 * seed + i, int(rng.integers(5, 60)))
+            thetas, b = batches([(policy, theta, obs, actions, adv)])
+            g = lean.raw_gradients(thetas, b)
+            grad, (stats,) = lean.wgppi_gradients(thetas, b, g, [memory], beta)
+            t = torch.as_tensor(theta)
+            tb = torch_batch(policy, theta, obs, actions, adv)
+            ref.append(t, surrogate_grad(policy, t, tb), tb.obs)
+            expect = wgppi_gradient(policy, ref, beta)
+            np.testing.assert_allclose(grad[0], expect.grad.numpy(), rtol=1e-9, atol=1e-14)
+            for name, value in expect.metrics().items():
+                assert math.isclose(stats[name], value, rel_tol=1e-9, abs_tol=1e-14) or (
+                    math.isnan(stats[name]) and math.isnan(value)
+                ), (i, name)
+            assert stats["wgppi_memory"] == min(i + 1, capacity)
+
+
+def test_wgppi_gradients_are_the_same_bits_alone_and_grouped() -> None:
+    def feed(seeds: list[int]) -> list[tuple[np.ndarray, dict]]:
+        memories = [lean.SoftmaxMemory(3) for _ in seeds]
+        out = []
+        thetas = np.stack([case(s, 10)[1] for s in seeds])
+        for i in range(5):
+            data = [case(100 * s + i, 7 + 13 * ((s + i) % 4)) for s in seeds]
+            thetas = thetas + 0.05 * (i % 2)
+            b = lean.SoftmaxBatches.of(
+                thetas, [d[2] for d in data], [d[3] for d in data], [d[4] for d in data]
+            )
+            grad, stats = lean.wgppi_gradients(
+                thetas, b, lean.raw_gradients(thetas, b), memories, 500.0
+            )
+            out.append((grad[0], stats[0]))
+        return out
+
+    alone, grouped = feed([0]), feed([0, 1, 2])
+    for (g1, s1), (g2, s2) in zip(alone, grouped, strict=True):
+        assert np.array_equal(g1, g2)
+        assert s1.keys() == s2.keys()
+        assert all(s1[k] == s2[k] or (math.isnan(s1[k]) and math.isnan(s2[k])) for k in s1)
+
+
+def test_memories_out_of_step_are_refused() -> None:
+    thetas, b = batches(CASES[:2])
+    memories = [lean.SoftmaxMemory(3), lean.SoftmaxMemory(3)]
+    memories[0].append(thetas[0], thetas[0], b.feats[:, 0], b.dist_old[:, 0])
+    with pytest.raises(ValueError, match="equally many entries"):
+        lean.wgppi_gradients(thetas, b, lean.raw_gradients(thetas, b), memories, 1.0)
+
+
+def test_the_memory_keeps_the_last_capacity_batches() -> None:
+    memory = lean.SoftmaxMemory(2)
+    for i in range(3):
+        memory.append(np.full(2, float(i)), np.zeros(2), np.zeros((1, 2)), np.zeros((1, 2)))
+    assert len(memory) == 2
+    assert [e.theta[0] for e in memory.entries] == [1.0, 2.0]
+    with pytest.raises(ValueError, match="capacity=0"):
+        lean.SoftmaxMemory(0)
+
+
+def test_cg_stops_each_run_on_its_own() -> None:
+    """A run whose CG stops at once (a zero right-hand side) does not stop or disturb a run
+    that needs many iterations, which solves its system."""
+    thetas, b = batches([CASES[0], CASES[1]])
+    rhs = np.random.default_rng(3).standard_normal(thetas.shape)
+    rhs[0] = 0.0
+    x = lean.conjugate_gradients(b, rhs, iters=50, damping=0.1)
+    assert np.array_equal(x[0], np.zeros(15))  # residual 0: CG stops at once
+    fx = lean.fisher_vector_products(b, x, 0.1)[1]  # CG stops at |r|^2 <= 1e-10
+    assert 1e-12 < np.sum((fx - rhs[1]) ** 2) <= lean.RESIDUAL_TOL
+    alone = lean.conjugate_gradients(batches([CASES[1]])[1], rhs[1:], 50, 0.1)
+    assert np.array_equal(x[1], alone[0])
