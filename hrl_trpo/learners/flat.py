@@ -104,8 +104,13 @@ class TRPOLearner:
         """Every run's update of its own batch; runs on the lean path step together, each as it
         would alone."""
         advs, metrics = [], []
-        for learner, batch in zip(learners, batches, strict=True):
-            q = discounted_returns(batch.rewards, batch.lengths, learner.algo.gamma)
+        rewards = np.concatenate([batch.rewards for batch in batches])
+        lengths = np.concatenate([batch.lengths for batch in batches])
+        qs = np.split(
+            discounted_returns(rewards, lengths, learners[0].algo.gamma),  # per episode: exact
+            np.cumsum([batch.steps for batch in batches])[:-1],
+        )
+        for learner, batch, q in zip(learners, batches, qs, strict=True):
             adv, baseline_metrics = advantages(learner.baseline, batch, q)
             advs.append(normalize(adv, learner.algo.advantage_norm))
             metrics.append(baseline_metrics)

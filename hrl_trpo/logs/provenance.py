@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import platform
 import subprocess
 from importlib.metadata import PackageNotFoundError, version
@@ -22,7 +23,9 @@ PACKAGES = (
 )
 
 
+@functools.cache
 def package_versions() -> dict[str, str]:
+    """The versions of :data:`PACKAGES` (once per process: a seed group's runs share them)."""
     out = {"python": platform.python_version()}
     for name in PACKAGES:
         try:
@@ -32,8 +35,10 @@ def package_versions() -> dict[str, str]:
     return out
 
 
+@functools.cache
 def git_commit() -> str:
-    """``HEAD`` of the source checkout, with ``-dirty`` if it has uncommitted changes."""
+    """``HEAD`` of the source checkout, with ``-dirty`` if it has uncommitted changes (looked up
+    once per process, when its first run starts: the code it runs was imported by then)."""
     here = Path(__file__).resolve().parent
     try:
         head = subprocess.run(
