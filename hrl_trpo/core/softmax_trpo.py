@@ -53,30 +53,39 @@ def _prefix_mean(x: np.ndarray, lengths: np.ndarray) -> np.ndarray:
 def _logits(weights: np.ndarray, feats: np.ndarray) -> np.ndarray:
     """Logit planes ``(A, ...)`` of features ``(D+1, ...)`` under weights ``(..., D+1, A)``,
     whose leading axes broadcast against each feature plane; the products are added feature
-    by feature in order, the last feature being the bias's constant 1."""
+    by feature in order, the last feature being the bias's constant 1 (in place: the planes
+    can be large, and fresh temporaries cost page faults)."""
     dims, actions = weights.shape[-2:]
-    planes = []
+    shape = np.broadcast_shapes(feats.shape[1:], weights.shape[:-2])
+    z = np.empty((actions, *shape))
+    term = np.empty(shape)
     for a in range(actions):
-        z = feats[0] * weights[..., 0, a]
+        np.multiply(feats[0], weights[..., 0, a], out=z[a])
         for d in range(1, dims):
-            z += feats[d] * weights[..., d, a]
-        planes.append(z)
-    return np.stack(planes)
+            np.multiply(feats[d], weights[..., d, a], out=term)
+            z[a] += term
+    return z
 
 
 def _log_softmax(z: np.ndarray) -> np.ndarray:
-    """Normalised log-probabilities of logit planes ``(A, ...)``."""
+    """Normalised log-probabilities of logit planes ``(A, ...)``, computed over ``z``."""
     top = z[0].copy()
     for plane in z[1:]:
         np.maximum(top, plane, out=top)
-    shifted = z - top
-    return shifted - np.log(_plane_sum(np.exp(shifted)))
+    z -= top
+    total = np.exp(z[0])
+    for plane in z[1:]:
+        total += np.exp(plane)
+    z -= np.log(total, out=total)
+    return z
 
 
-def _kl(p: np.ndarray, q: np.ndarray, p_prob: np.ndarray | None = None) -> np.ndarray:
-    """Per-state ``KL(p || q)`` of log-probability planes ``(A, ...)`` (``p_prob = exp(p)``
-    if known)."""
-    return _plane_sum((np.exp(p) if p_prob is None else p_prob) * (p - q))
+def _kl(p: np.ndarray, q: np.ndarray, p_prob: np.ndarray) -> np.ndarray:
+    """Per-state ``KL(p || q)`` of log-probability planes ``(A, ...)``, ``p_prob = exp(p)``."""
+    total = p_prob[0] * (p[0] - q[0])
+    for a in range(1, len(q)):
+        total += p_prob[a] * (p[a] - q[a])
+    return total
 
 
 @dataclass(frozen=True)

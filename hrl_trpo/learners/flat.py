@@ -50,10 +50,11 @@ BASELINE_OF = {"vanilla": "none", "knn": "knn", "linear": "linear", "mlp": "mlp"
 class TRPOLearner:
     """Alg. 1 with an optional baseline, and Alg. 2 when ``algo.name == "wgppi"``.
 
-    A linear-softmax policy (with WGPPI's default symmetric KL) takes the lean closed-form step
-    of :mod:`hrl_trpo.core.softmax_trpo`, alone or with its seed group
-    (:meth:`update_together`); other policies and distances take the autograd step of
-    :func:`hrl_trpo.core.update.policy_update`, one run at a time.
+    A linear-softmax policy takes the closed-form step of :mod:`hrl_trpo.core.softmax_trpo`
+    (``lean``): a seed group's runs update in one call (:meth:`update_together`), WGPPI's default
+    symmetric KL included. WGPPI's other distances weight the memory by autograd, and the
+    Gaussian MLP steps by autograd, one run at a time
+    (:func:`hrl_trpo.core.update.policy_update`).
     """
 
     def __init__(
