@@ -1,8 +1,9 @@
 """The Hydra app behind ``python -m hrl_trpo``: compose, run, print one line per finished job.
 
 User mistakes (a bad key, type, option or value, an output directory that cannot be written)
-end in one ``hrl_trpo: error: ...`` line and exit status 2; set ``HYDRA_FULL_ERROR=1`` for the
-full traceback.
+end in one ``hrl_trpo: error: ...`` line and exit status 2, a run stopped by a faulty episode
+(:class:`hrl_trpo.loop.RunFault`) in one such line and exit status 1; set ``HYDRA_FULL_ERROR=1``
+for the full traceback.
 """
 
 from __future__ import annotations
@@ -17,6 +18,7 @@ from omegaconf import DictConfig
 
 from hrl_trpo.config import CONF_DIR, ConfigError
 from hrl_trpo.errors import fail, run_app, traceback_requested
+from hrl_trpo.loop import RunFault
 from hrl_trpo.run import run
 
 log = logging.getLogger("hrl_trpo")
@@ -33,6 +35,10 @@ def app(cfg: DictConfig) -> float:
         if multirun or traceback_requested():
             raise  # a sweep names the failing job's overrides before the error line
         fail(PROG, str(ex))
+    except RunFault as ex:
+        if multirun or traceback_requested():
+            raise
+        fail(PROG, f"the run failed at {ex} (its records so far are kept)", status=1)
     label = hc.job.override_dirname or f"{cfg.algo.name} {cfg.env.id} seed={cfg.seed}"
     log.info(
         "done %s: %d iterations, %d steps, final return %.2f, %.1fs (%.0f steps/s) -> %s",

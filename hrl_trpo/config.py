@@ -22,6 +22,7 @@ ADVANTAGE_NORMS = ("none", "center", "standardize")
 BASELINES = ("none", "knn", "linear", "mlp")
 DISTANCES = ("symmetric_kl", "jensen_shannon", "total_variation", "wasserstein2")
 OPTION_CHOICES = ("first_episode", "every_episode")
+ON_FAULT = ("fail", "drop")  # env.on_fault (hrl_trpo.loop)
 
 
 def _conf_dir() -> Path:
@@ -47,6 +48,7 @@ class EnvConfig:
     max_episode_steps: int | None = None
     kwargs: dict[str, Any] = field(default_factory=dict)  # passed to the env's constructor
     num_envs: int = 1  # sub-envs stepped together in one run; 1 is one env played in turn
+    on_fault: str = "fail"  # an episode with a non-finite or huge value: fail the run, or drop it
 
 
 @dataclass
@@ -358,6 +360,7 @@ def validate(cfg: DictConfig) -> None:
     _check(cfg.iterations >= 1, "iterations", cfg.iterations, "must be >= 1")
     _check(cfg.torch_threads >= 1, "torch_threads", cfg.torch_threads, "must be >= 1")
     _check(cfg.env.num_envs >= 1, "env.num_envs", cfg.env.num_envs, "must be >= 1")
+    _check_choice(cfg.env.on_fault, "env.on_fault", ON_FAULT)
     _check(
         cfg.env.num_envs == 1 or cfg.algo.name not in EPISODEWISE,
         "env.num_envs",

@@ -31,9 +31,9 @@ def one_line(ex: BaseException) -> str:
     return text
 
 
-def fail(prog: str, message: str) -> NoReturn:
+def fail(prog: str, message: str, status: int = 2) -> NoReturn:
     print(f"{prog}: error: {message}", file=sys.stderr)
-    sys.exit(2)
+    sys.exit(status)
 
 
 def traceback_requested() -> bool:

@@ -93,15 +93,17 @@ def run_jobs_together(
     except Exception as e:  # the group's training failed: every job of it did
         results = [e] * len(prepared)
     for (ret, cfg, out_dir), hydra, result in zip(prepared, logging_of, results, strict=True):
-        if isinstance(result, BaseException):
-            ret.status, ret.return_value = JobStatus.FAILED, result
-            continue
-        ret.return_value = result.final_return_mean
         HydraConfig.instance().set_config(OmegaConf.create({"hydra": hydra}))
         configure_log(hydra.job_logging, hydra.verbose)  # console and the job's own .log file
+        label = hydra.job.override_dirname or f"{cfg.algo.name} {cfg.env.id} seed={cfg.seed}"
+        if isinstance(result, BaseException):
+            ret.status, ret.return_value = JobStatus.FAILED, result
+            log.error("failed %s: %s", label, result)
+            continue
+        ret.return_value = result.final_return_mean
         log.info(
             "done %s: %d iterations, %d steps, final return %.2f, %.1fs -> %s",
-            hydra.job.override_dirname or f"{cfg.algo.name} {cfg.env.id} seed={cfg.seed}",
+            label,
             result.iterations,
             result.env_steps,
             result.final_return_mean,

@@ -9,15 +9,32 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from hrl_trpo.envs.sampler import Episodes, concat_episodes, play_episodes, play_group
+from hrl_trpo.config import ON_FAULT
+from hrl_trpo.envs.sampler import Episodes, concat_episodes, fault, play_episodes, play_group
 from hrl_trpo.envs.vector import VectorEnv
 from hrl_trpo.learners.base import Learner, Progress, Update
 from hrl_trpo.logs.recorder import Recorder
 
+FAULT = "/fault"
+"""Topic of one record per episode with a non-finite or overflowing value."""
 
-def train(learner: Learner, venv: VectorEnv, iterations: int, recorder: Recorder) -> None:
-    """One run: :func:`train_group` with one learner on all of ``venv``'s sub-envs."""
-    train_group([learner], [recorder], venv, np.zeros(venv.num_envs, dtype=np.int64), iterations)
+MAX_DROPPED = 100
+"""With ``drop``, a run that drops more episodes than this in one iteration fails."""
+
+
+class RunFault(RuntimeError):
+    """A run stopped by a faulty episode (``env.on_fault=fail``, or too many dropped)."""
+
+
+def train(
+    learner: Learner, venv: VectorEnv, iterations: int, recorder: Recorder, on_fault: str = "fail"
+) -> None:
+    """One run: :func:`train_group` with one learner on all of ``venv``'s sub-envs; a fault
+    raises :class:`RunFault`."""
+    owner = np.zeros(venv.num_envs, dtype=np.int64)
+    failed = train_group([learner], [recorder], venv, owner, iterations, on_fault)
+    if failed:
+        raise failed[0]
 
 
 def train_group(
@@ -26,28 +43,55 @@ def train_group(
     venv: VectorEnv,
     owner: np.ndarray,
     iterations: int,
-) -> None:
+    on_fault: str = "fail",
+) -> dict[int, RunFault]:
     """``iterations`` iterations of whole episodes until ``batch_steps`` steps for every run,
     each followed by ``update`` (Alg. 1 steps 2-5, and its hierarchical variants). Run ``r``
     plays on the sub-envs with ``owner == r`` and sees only its own episodes, so it logs what
     it logs alone. Time in ``observe`` and ``update`` counts as the run's update time; the
     group's sampling time, and the time of updates taken together, are shared equally among its
-    runs."""
+    runs.
+
+    An episode with a non-finite or overflowing reward or observation (:func:`fault`) never
+    reaches a learner: it is logged to ``/fault`` and, as ``on_fault`` says, fails its run
+    (which stops playing; the others go on) or is dropped, counted in the iteration's
+    ``dropped_episodes``, and replaced. Returns the runs that failed, with why."""
+    if on_fault not in ON_FAULT:
+        raise ValueError(f"on_fault={on_fault!r}: choose one of {', '.join(ON_FAULT)}")
     batch_steps = {learner.batch_steps for learner in learners}
     if len(batch_steps) != 1:
         raise ValueError(f"runs played together need one batch size, got {sorted(batch_steps)}")
     (quota,) = batch_steps
+    failed: dict[int, RunFault] = {}
     for it in range(iterations):
+        if len(failed) == len(learners):
+            break
         start = time.perf_counter()
         update_seconds = np.zeros(len(learners))
         parts: list[list[Episodes]] = [[] for _ in learners]
         steps = np.zeros(len(learners), dtype=np.int64)
+        dropped = np.zeros(len(learners), dtype=np.int64)
+        quotas = np.array([0 if r in failed else quota for r in range(len(learners))])
         acts = [learner.actor() for learner in learners]
         if len(learners) == 1:
             played = ((0, e) for e in play_episodes(venv, acts[0], quota))
         else:
-            played = play_group(venv, acts, owner, quota)
+            played = play_group(venv, acts, owner, quotas)  # reads quotas at every step
         for r, episode in played:
+            if r in failed:
+                continue
+            why = fault(episode)
+            if why is not None:
+                dropped[r] += 1
+                progress = recorders[r].env_steps + int(steps[r])
+                error = _fault(recorders[r], it, progress, episode, why, on_fault, dropped[r])
+                if error is not None:
+                    failed[r], quotas[r] = error, 0
+                    if len(learners) == 1:
+                        break
+                elif (discard := getattr(learners[r], "discard", None)) is not None:
+                    discard(episode)
+                continue
             parts[r].append(episode)
             steps[r] += episode.steps
             t = time.perf_counter()
@@ -55,24 +99,65 @@ def train_group(
             for topic, record in learners[r].observe(episode, progress):
                 recorders[r].runlog.write(topic, record)
             update_seconds[r] += time.perf_counter() - t
-        sample_seconds = (time.perf_counter() - start - update_seconds.sum()) / len(learners)
-        batches = [p[0] if len(p) == 1 else concat_episodes(p) for p in parts]
-        done = zip(recorders, steps, strict=True)
-        progress = [Progress(it, rec.env_steps + int(n)) for rec, n in done]
+        alive = [r for r in range(len(learners)) if r not in failed]
+        if not alive:
+            break
+        sample_seconds = (time.perf_counter() - start - update_seconds.sum()) / len(alive)
+        batches = {
+            r: parts[r][0] if len(parts[r]) == 1 else concat_episodes(parts[r]) for r in alive
+        }
+        progress = [Progress(it, recorders[r].env_steps + int(steps[r])) for r in alive]
         t = time.perf_counter()
-        updates = _update_all(learners, batches, progress)
-        update_seconds += (time.perf_counter() - t) / len(learners)
-        for r, (update, recorder) in enumerate(zip(updates, recorders, strict=True)):
+        updates = _update_all([learners[r] for r in alive], list(batches.values()), progress)
+        update_seconds[alive] += (time.perf_counter() - t) / len(alive)
+        for r, update in zip(alive, updates, strict=True):
             t = time.perf_counter()
             for topic, record in update.records:
-                recorder.runlog.write(topic, record)
+                recorders[r].runlog.write(topic, record)
             update_seconds[r] += time.perf_counter() - t
             metrics = {
                 **update.metrics,
+                **({"dropped_episodes": int(dropped[r])} if on_fault == "drop" else {}),
                 "sample_seconds": sample_seconds,
                 "update_seconds": float(update_seconds[r]),
             }
-            recorder.record(it, batches[r], metrics)
+            recorders[r].record(it, batches[r], metrics)
+    return failed
+
+
+def _fault(
+    recorder: Recorder,
+    iteration: int,
+    env_steps: int,
+    episode: Episodes,
+    why: str,
+    on_fault: str,
+    dropped: int,
+) -> RunFault | None:
+    """Log a faulty episode; the run's failure if ``on_fault`` (or too many drops) says so."""
+    fails = on_fault == "fail" or dropped > MAX_DROPPED
+    recorder.runlog.write(
+        FAULT,
+        {
+            "iteration": iteration,
+            "env_steps": env_steps,
+            "length": episode.steps,
+            "detail": why,
+            "action": "failed" if fails else "dropped",
+        },
+    )
+    if not fails:
+        return None
+    recorder.runlog.flush()
+    if on_fault == "fail":
+        return RunFault(
+            f"iteration {iteration}: bad value in an episode: {why} (env.on_fault=drop drops "
+            "such episodes and plays others in their place)"
+        )
+    return RunFault(
+        f"iteration {iteration}: {dropped} episodes dropped in one iteration, the last for "
+        f"{why}: the env gives no usable episodes"
+    )
 
 
 def _update_all(

@@ -19,7 +19,7 @@ from hrl_trpo.learners.base import Learner
 from hrl_trpo.logs.mcaplog import RunLog
 from hrl_trpo.logs.provenance import git_commit, package_versions
 from hrl_trpo.logs.recorder import Recorder, RunSummary
-from hrl_trpo.loop import train_group
+from hrl_trpo.loop import RunFault, train_group
 
 METRICS_FILE = "metrics.mcap"
 
@@ -60,7 +60,7 @@ def run_group(
     """Runs that differ only in ``seed``, trained together in one process: their sub-envs step
     as one vector env and each run logs to its own ``out_dir/metrics.mcap`` exactly what it
     logs alone (:func:`run`). A run that cannot start (an invalid value, a directory that holds
-    a log) gets its error and the others go on."""
+    a log) or fails (:class:`hrl_trpo.loop.RunFault`) gets its error and the others go on."""
     if len(cfgs) != len(out_dirs) or not cfgs:
         raise ValueError(f"{len(cfgs)} configs for {len(out_dirs)} output directories")
     shared = {_without_seed(cfg) for cfg in cfgs}
@@ -126,15 +126,18 @@ def _train_members(
         if started and len(started) < len(members):  # only the runs that started play
             venv.close()
             venv = vector_env(started)
+        failed: dict[int, RunFault] = {}
         if started:
             owner = np.repeat(np.arange(len(started)), per_run)
-            train_group(learners, recorders, venv, owner, cfg0.iterations)
+            failed = train_group(
+                learners, recorders, venv, owner, cfg0.iterations, cfg0.env.on_fault
+            )
     finally:
         venv.close()
         for recorder in recorders:
             recorder.runlog.close()
-    for r, recorder in zip(started, recorders, strict=True):
-        results[r] = recorder.summary(cfg0.iterations)
+    for k, (r, recorder) in enumerate(zip(started, recorders, strict=True)):
+        results[r] = failed[k] if k in failed else recorder.summary(cfg0.iterations)
 
 
 def _start(

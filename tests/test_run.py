@@ -4,6 +4,9 @@ from __future__ import annotations
 
 import logging
 import os
+import re
+import subprocess
+import sys
 
 import gymnasium as gym
 import numpy as np
@@ -17,6 +20,7 @@ from hrl_trpo.config import ConfigError
 from hrl_trpo.core.policies import LinearSoftmax
 from hrl_trpo.envs.sampler import sample_episodes
 from hrl_trpo.logs.mcaplog import read_run
+from hrl_trpo.loop import RunFault
 from hrl_trpo.run import METRICS_FILE, env_seeds, run, run_group
 
 TIMING = ("wall_time", "sample_seconds", "update_seconds")
@@ -276,3 +280,97 @@ def test_logged_config_is_resolved(tmp_path) -> None:
     """The run log holds the resolved config: Alg. 3's ``delta_sub: ${delta}`` as a number."""
     records = run_records(tmp_path, "h", "algo=hier", "iterations=1", "algo.delta=0.003")
     assert records.config["algo"]["delta_sub"] == 0.003
+
+
+# -- numerical faults: an env that sometimes gives NaN or huge values -----------------------------
+
+FAULT_ALGOS = ["vanilla", "knn", "linear", "mlp", "wgppi", "centred", "hier", "hier_wgppi"]
+
+
+def faulty(algo: str, p: float, *more: str, where: str = "reward", value: str = "nan"):
+    """Overrides for ``algo`` on FaultyCartPole-v1 at a small scale."""
+    batch = () if algo == "hier_wgppi" else ("algo.batch_steps=150",)
+    return (
+        f"algo={algo}",
+        "env.id=FaultyCartPole-v1",
+        "env.max_episode_steps=60",
+        f"+env.kwargs={{p: {p}, where: {where}, value: {value}}}",
+        "iterations=3",
+        *batch,
+        *more,
+    )
+
+
+@pytest.mark.parametrize("algo", FAULT_ALGOS)
+def test_a_faulty_episode_fails_the_run_in_one_line_and_keeps_its_records(tmp_path, algo) -> None:
+    expect = r"^iteration \d: bad value in an episode: reward nan at step 2 "
+    with pytest.raises(RunFault, match=expect):
+        run(make_cfg(*faulty(algo, 0.2)), tmp_path / "r", progress=False)
+    data = read_run(tmp_path / "r" / METRICS_FILE)
+    (fault,) = data.tables["/fault"].to_dict("records")
+    assert fault["action"] == "failed" and fault["detail"] == "reward nan at step 2"
+    assert len(data.iterations) == fault["iteration"]  # every iteration before it, none after
+
+
+@pytest.mark.parametrize("algo", FAULT_ALGOS)
+def test_drop_replays_faulty_episodes_and_counts_them(tmp_path, algo) -> None:
+    data = run_records(tmp_path, "r", *faulty(algo, 0.3, "env.on_fault=drop"))
+    faults = data.tables["/fault"]
+    assert len(faults) > 0 and (faults["action"] == "dropped").all()
+    assert data.iterations["dropped_episodes"].sum() == len(faults)
+    assert np.isfinite(data.tables["/episode"]["return"]).all()
+    numbers = data.iterations.select_dtypes("number").drop(columns=["wgppi_min_distance",
+        "wgppi_mean_distance", "baseline_explained_variance"], errors="ignore")  # fmt: skip
+    assert np.isfinite(numbers.to_numpy()).all()
+    assert (data.iterations["batch_steps"] >= 100).all()  # the quota, with good episodes only
+
+
+@pytest.mark.parametrize("where,value", [("observation", "inf"), ("reward", "1e300")])
+def test_infinite_observations_and_huge_rewards_are_faults_too(tmp_path, where, value) -> None:
+    step = 3 if where == "observation" else 2  # the state after step 3 / step 3's reward
+    expect = re.escape(f"an episode: {where} {float(value)!r} at step {step}")
+    with pytest.raises(RunFault, match=expect):
+        run(make_cfg(*faulty("knn", 0.5, where=where, value=value)), tmp_path / "r", False)
+    data = run_records(tmp_path, "d", *faulty("knn", 0.5, "env.on_fault=drop", where=where,
+                                              value=value))  # fmt: skip
+    assert data.iterations["dropped_episodes"].sum() > 0
+
+
+def test_an_env_that_gives_no_usable_episode_fails_under_drop_too(tmp_path) -> None:
+    with pytest.raises(RunFault, match="101 episodes dropped in one iteration"):
+        run(make_cfg(*faulty("vanilla", 1.0, "env.on_fault=drop")), tmp_path / "r", False)
+
+
+def test_a_failing_seed_stops_alone_in_its_group(tmp_path) -> None:
+    """Seeds that fail alone fail in the group at the same point; the others log what they log
+    alone."""
+    args = faulty("wgppi", 0.03, "iterations=4")
+    cfgs = [make_cfg(*args, f"seed={s}") for s in range(5)]
+    grouped = run_group(cfgs, [tmp_path / f"g{s}" for s in range(5)])
+    failures = 0
+    for s, result in enumerate(grouped):
+        try:
+            run(cfgs[s], tmp_path / f"a{s}", progress=False)
+        except RunFault as alone:
+            assert isinstance(result, RunFault) and str(result) == str(alone)
+            failures += 1
+        else:
+            assert not isinstance(result, BaseException)
+        g, a = (read_run(tmp_path / f"{k}{s}" / METRICS_FILE) for k in "ga")
+        for topic in ("/episode", "/fault"):
+            if topic in a.tables:
+                pd.testing.assert_frame_equal(g.tables[topic], a.tables[topic])
+        pd.testing.assert_frame_equal(*(x.iterations.drop(columns=list(TIMING)) for x in (g, a)))
+    assert 0 < failures < 5
+
+
+def test_the_cli_names_the_fault_in_one_line_with_exit_status_1(tmp_path) -> None:
+    args = [f"hydra.run.dir={tmp_path / 'r'}", *faulty("vanilla", 1.0)]
+    done = subprocess.run([sys.executable, "-m", "hrl_trpo", *args], capture_output=True,
+                          text=True, timeout=120)  # fmt: skip
+    assert done.returncode == 1
+    assert done.stderr.strip().splitlines() == [
+        "hrl_trpo: error: the run failed at iteration 0: bad value in an episode: reward nan at "
+        "step 2 (env.on_fault=drop drops such episodes and plays others in their place) (its "
+        "records so far are kept)"
+    ]

@@ -10,8 +10,10 @@ import torch
 from hrl_trpo.config import EnvConfig
 from hrl_trpo.core.policies import Actor, GaussianMLP, LinearSoftmax
 from hrl_trpo.envs.sampler import (
+    VALUE_LIMIT,
     Episodes,
     concat_episodes,
+    fault,
     play_episodes,
     play_group,
     play_together,
@@ -160,8 +162,10 @@ class ScriptedLengths:
     """A vector env whose k-th episode started (over all sub-envs) lasts ``lengths[k]`` steps and
     then terminates; the observation is ``[k, t]``. Counts every step it is asked for."""
 
-    def __init__(self, num_envs: int, lengths: list[int]) -> None:
-        self.num_envs, self.lengths = num_envs, lengths
+    def __init__(
+        self, num_envs: int, lengths: list[int], bad: frozenset[int] = frozenset()
+    ) -> None:
+        self.num_envs, self.lengths, self.bad = num_envs, lengths, bad
         self.observation_space = gym.spaces.Box(-np.inf, np.inf, (2,))
         self.action_space = gym.spaces.Discrete(2)
         self.episode = np.full(num_envs, -1)
@@ -178,7 +182,8 @@ class ScriptedLengths:
         self.t[idx] += 1
         ends = self.t[idx] >= np.array(self.lengths)[self.episode[idx]]
         obs = np.stack([self.episode[idx], self.t[idx]], 1).astype(float)
-        return obs, np.ones(len(idx)), ends, np.zeros(len(idx), bool)
+        reward = np.where(np.isin(self.episode[idx], list(self.bad)), np.nan, 1.0)
+        return obs, reward, ends, np.zeros(len(idx), bool)
 
 
 @pytest.mark.parametrize("num_envs", [1, 3, 8])
@@ -295,3 +300,51 @@ def test_gymnasium_sub_envs_all_play() -> None:
     assert [e.steps for e in episodes] == [200, 200]
     for episode, start in zip(episodes, first, strict=True):
         np.testing.assert_array_equal(episode.obs[0], start)
+
+
+def test_fault_names_the_first_bad_value_and_its_step() -> None:
+    def episode(rewards, obs) -> Episodes:
+        n = len(rewards)
+        return Episodes(np.asarray(obs, float), np.zeros(n), np.asarray(rewards, float),
+                        np.array([n]), np.array([True]))  # fmt: skip
+
+    ok = [[0.0, 1.0]] * 3
+    assert fault(episode([1.0, -VALUE_LIMIT, VALUE_LIMIT], ok)) is None
+    assert fault(episode([1.0, np.nan, np.inf], ok)) == "reward nan at step 1"
+    assert fault(episode([1.0, 1.0, -1e101], ok)) == "reward -1e+101 at step 2"
+    obs = [[0.0, 1.0], [0.0, 2.0], [np.inf, np.nan]]
+    assert fault(episode([1.0, 1.0, 1.0], obs)) == "observation inf at step 2"
+    assert fault(episode([np.nan, 1.0, 1.0], obs)) == "reward nan at step 0"  # rewards first
+
+
+@pytest.mark.parametrize("num_envs", [1, 3, 8])
+def test_faulty_episodes_are_yielded_but_fill_no_part_of_the_batch(num_envs: int) -> None:
+    """The good episodes, in start order, reach the quota and would not without the last; with
+    one env they are the first good episodes. (Sub-envs may skip a good episode they stopped as
+    unneeded before one of its predecessors turned out faulty.)"""
+    rng = np.random.default_rng(num_envs)
+    lengths = [int(n) for n in rng.integers(1, 60, size=200)]
+    bad = frozenset(int(k) for k in rng.choice(40, size=8, replace=False))
+    venv = ScriptedLengths(num_envs, lengths, bad)
+    episodes = list(play_episodes(venv, lambda obs: np.zeros(len(obs), np.int64), 700))
+    numbers = [int(ep.obs[0, 0]) for ep in episodes]
+    good = [k for k in range(200) if k not in bad]
+    e = int(np.searchsorted(np.cumsum([lengths[k] for k in good]), 700)) + 1
+    kept = [k for k in numbers if k not in bad]
+    assert numbers == sorted(numbers) and len(kept) < len(numbers)
+    assert sum(lengths[k] for k in kept) >= 700 > sum(lengths[k] for k in kept[:-1])
+    if num_envs == 1:
+        assert kept == good[:e] and numbers == list(range(numbers[-1] + 1))
+    assert all(fault(ep) is not None for ep in episodes if int(ep.obs[0, 0]) in bad)
+
+
+def test_a_quota_set_to_zero_stops_its_run_at_once() -> None:
+    venv = ScriptedLengths(4, [7] * 100)
+    quotas = np.array([50, 50], dtype=np.int64)
+    owner = np.array([0, 0, 1, 1])
+    act = lambda obs: np.zeros(len(obs), np.int64)  # noqa: E731
+    seen = {0: 0, 1: 0}
+    for r, episode in play_group(venv, [act, act], owner, quotas):
+        seen[r] += episode.steps
+        quotas[0] = 0  # run 0 fails after its first episode
+    assert seen == {0: 7, 1: 56}

@@ -7,7 +7,7 @@ import warnings
 import gymnasium as gym
 
 from hrl_trpo.config import ConfigError, EnvConfig
-from hrl_trpo.envs import puddle  # noqa: F401 - registers PuddleWorld-v0
+from hrl_trpo.envs import faulty, puddle  # noqa: F401 - register their envs
 
 
 def make_env(cfg: EnvConfig) -> gym.Env:

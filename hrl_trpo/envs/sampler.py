@@ -39,6 +39,23 @@ class Episodes:
         return np.arange(self.steps) - np.repeat(ends - self.lengths, self.lengths)
 
 
+VALUE_LIMIT = 1e100
+"""Largest magnitude a reward or observation may have: beyond it, the returns, the gradient's
+products and the squares in variances and KL terms come too near float64's overflow."""
+
+
+def fault(episode: Episodes) -> str | None:
+    """Why an episode cannot be learned from: its first non-finite or overflowing (beyond
+    :data:`VALUE_LIMIT`) reward or observation, or ``None`` if it has none."""
+    for name, values in (("reward", episode.rewards), ("observation", episode.obs)):
+        bad = ~(np.abs(values) <= VALUE_LIMIT)  # NaN compares False
+        if bad.any():
+            flat = np.flatnonzero(bad.reshape(len(values), -1).any(axis=1))[0]
+            value = values[flat] if values.ndim == 1 else values[flat][bad[flat]][0]
+            return f"{name} {float(value)!r} at step {int(flat)}"
+    return None
+
+
 def concat_episodes(parts: list[Episodes]) -> Episodes:
     """Episodes played one after another, as one batch."""
     return Episodes(
@@ -88,7 +105,8 @@ def sample_episodes(env: gym.Env, act: Actor, min_steps: int) -> Episodes:
 def play_episodes(venv: VectorEnv, act: BatchActor, min_steps: int) -> Iterator[Episodes]:
     """Whole episodes until they hold at least ``min_steps`` steps, yielded one by one: one
     gymnasium env plays them in turn (:func:`sample_episodes`, the fastest for one), several
-    sub-envs together (:func:`play_together`, which gives the same batch for one)."""
+    sub-envs together (:func:`play_together`, which gives the same batch for one). An episode
+    with a :func:`fault` is yielded too but does not count: another is played in its place."""
     if isinstance(venv, GymVector) and venv.num_envs == 1:
         return _play_in_turn(venv.envs[0], one_by_one(act), min_steps)
     return play_together(venv, act, min_steps)
@@ -98,7 +116,8 @@ def _play_in_turn(env: gym.Env, act: Actor, min_steps: int) -> Iterator[Episodes
     steps = 0
     while steps < min_steps:
         episode = sample_episodes(env, act, 1)
-        steps += episode.steps
+        if fault(episode) is None:
+            steps += episode.steps
         yield episode
 
 
@@ -115,12 +134,16 @@ class _Batch:
     once finished) and the finished ones not yet yielded."""
 
     lengths: list[int] = field(default_factory=list)
-    finished: dict[int, Episodes] = field(default_factory=dict)
+    finished: dict[int, Episodes | None] = field(default_factory=dict)  # None: dropped unneeded
+    faulty: set[int] = field(default_factory=set)
     yielded: int = 0
 
 
 def play_group(
-    venv: VectorEnv, acts: Sequence[BatchActor], owner: np.ndarray, min_steps: int
+    venv: VectorEnv,
+    acts: Sequence[BatchActor],
+    owner: np.ndarray,
+    min_steps: int | np.ndarray,
 ) -> Iterator[tuple[int, Episodes]]:
     """Whole episodes for several runs at once: sub-env ``i`` belongs to run ``owner[i]`` (each
     run's sub-envs contiguous), every step calls each run's actor on its own sub-envs (one call
@@ -135,9 +158,14 @@ def play_group(
     depends only on the lengths of the episodes before it, never on its own, so the batch is
     unbiased; an episode that is started while it may still be needed and turns out not to be
     is dropped whole, never cut. Episode ``e`` is yielded once it and every episode before it
-    are finished.
+    are finished. An episode with a :func:`fault` is yielded but counts as no steps, so the
+    batch plays on in its place. ``min_steps`` may differ per run: an int64 array is read at
+    every step, so setting a run's entry to 0 stops it at once (the loop does so for a run that
+    fails), its running episodes unfinished and unyielded.
     """
     n_envs, shape, n_runs = venv.num_envs, venv.observation_space.shape, len(acts)
+    if not isinstance(min_steps, np.ndarray):
+        min_steps = np.full(n_runs, min_steps, dtype=np.int64)
     batches = [_Batch() for _ in acts]
     played = np.zeros(n_runs, dtype=np.int64)  # steps of each run's episodes not dropped
     kept = np.zeros(n_runs, dtype=np.int64)  # steps yielded
@@ -147,7 +175,8 @@ def play_group(
     pos = np.zeros(n_envs, dtype=np.int64)  # steps of the episode running in each sub-env
     running = np.full(n_envs, -1)  # its number in its run, -1 when the sub-env is idle
     while (kept < min_steps).any():
-        for i in np.flatnonzero((running < 0) & (played[owner] < min_steps)):
+        running[(running >= 0) & (min_steps[owner] == 0)] = -1  # stopped runs
+        for i in np.flatnonzero((running < 0) & (played[owner] < min_steps[owner])):
             b = batches[owner[i]]
             obs_now[i], running[i], pos[i] = venv.reset(int(i)), len(b.lengths), 0
             b.lengths.append(0)
@@ -177,28 +206,35 @@ def play_group(
         ended = np.flatnonzero(terminated | truncated)
         for j in ended:
             i, n = idx[j], int(pos[idx[j]])
-            b = batches[owner[i]]
-            b.lengths[running[i]] = n
-            b.finished[int(running[i])] = Episodes(
+            b, e = batches[owner[i]], int(running[i])
+            episode = Episodes(
                 obs=obs_buf[i, :n].copy(),
                 actions=act_buf[i, :n].copy(),
                 rewards=rew_buf[i, :n].copy(),
                 lengths=np.array([n]),
                 terminated=np.array([bool(terminated[j])]),
             )
+            b.finished[e] = episode
+            if fault(episode) is None:
+                b.lengths[e] = n
+            else:  # it fills no part of the batch: another one is played in its place
+                b.lengths[e] = 0
+                b.faulty.add(e)
+                played[owner[i]] -= n
             running[i] = -1
         several = np.diff(bounds) > 1  # runs with episodes that may turn out unneeded
-        full = runs[several[runs] & (played[runs] >= min_steps)]
+        full = runs[several[runs] & (played[runs] >= min_steps[runs])]
         for m in np.unique(np.concatenate([runs[ended], full])) if len(ended) or len(full) else ():
-            b = batches[m]
-            if played[m] >= min_steps and several[m]:
+            b, quota = batches[m], int(min_steps[m])
+            if played[m] >= quota and several[m]:
                 envs = idx[runs == m]
-                played[m] -= _drop_unneeded(b, envs[running[envs] >= 0], running, pos, min_steps)
-            while b.yielded in b.finished and kept[m] < min_steps:
+                played[m] -= _drop_unneeded(b, envs[running[envs] >= 0], running, pos, quota)
+            while b.yielded in b.finished and kept[m] < min_steps[m]:  # read live
                 episode = b.finished.pop(b.yielded)
-                kept[m] += episode.steps
+                kept[m] += 0 if episode is None or b.yielded in b.faulty else episode.steps
                 b.yielded += 1
-                yield int(m), episode
+                if episode is not None:
+                    yield int(m), episode
 
 
 def _drop_unneeded(
@@ -206,11 +242,15 @@ def _drop_unneeded(
 ) -> int:
     """Stop the run's running episodes (on ``envs``) whose predecessors already hold
     ``min_steps`` steps, counting running ones at their length so far: the batch can no longer
-    need them. Returns the steps they had played."""
+    need them, unless a predecessor turns out faulty; then the batch goes on with episodes
+    started later (whether an episode is in it still never depends on its own length). Returns
+    the steps they had played."""
     current = np.array(b.lengths)
     current[running[envs]] = pos[envs]
     before = np.cumsum(current) - current
     drop = envs[before[running[envs]] >= min_steps]
+    for e in running[drop]:  # skipped when yielding: a faulty predecessor may yet make them due
+        b.finished[int(e)] = None
     running[drop] = -1
     return int(pos[drop].sum())
 

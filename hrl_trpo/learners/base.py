@@ -53,6 +53,9 @@ class Learner(Protocol):
         """A finished episode, before the next one is played (Alg. 4 updates here)."""
         ...
 
+    # A learner whose actor keeps state across episodes may also offer ``discard(episode)``: an
+    # episode the loop dropped for a fault (``env.on_fault=drop``), called instead of observe.
+
     def update(self, batch: Episodes, progress: Progress) -> Update:
         """The iteration's whole batch: take the step(s), return what to record.
 

@@ -47,14 +47,23 @@ class HierLearner:
         self.choose = self.h.gating.actor(self.h.phi, self.option_rng)
         self.choices: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
         self._actor: EpisodeStartOption | None = None
+        self._kept = 0
 
     def actor(self) -> BatchActor:
         h = self.h
         self._actor = EpisodeStartOption(self.choose, [h.sub.actor(t, self.rng) for t in h.thetas])
+        self._kept = 0  # episodes of this outer step observed so far
         return single_env(self._actor)
 
     def observe(self, episode: Episodes, progress: Progress) -> list[Record]:
+        self._kept += 1
         return []
+
+    def discard(self, episode: Episodes) -> None:
+        """A dropped first episode takes its option choice with it: the outer step's option is
+        drawn again at the first state of the next episode."""
+        if self._kept == 0 and self._actor is not None:
+            self._actor.option = self._actor.state = None
 
     def update(self, batch: Episodes, progress: Progress) -> Update:
         algo, h, log = self.algo, self.h, self.log

@@ -91,6 +91,10 @@ class HierWGPPILearner:
             actor.choose = h.gating.actor(h.phi, self.option_rng)
         return log.records()
 
+    def discard(self, episode: Episodes) -> None:
+        """A dropped episode's option draws go with it."""
+        self._actor.take()
+
     def update(self, batch: Episodes, progress: Progress) -> Update:
         options, self.options = np.concatenate(self.options), []
         return Update({**self.log.take(NO_WGPPI_UPDATE), **hier_metrics(self.h, batch, options)})
