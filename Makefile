@@ -39,6 +39,7 @@ demo: setup
 bench: setup
 	$(PY) benchmarks/bench_iteration.py
 	$(PY) benchmarks/bench_sampling.py
+	$(PY) benchmarks/bench_groups.py
 	$(PY) benchmarks/bench_sweep.py
 
 # mutmut's mutant names are module.function__mutmut_N, so a module path is the glob module.*

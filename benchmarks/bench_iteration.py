@@ -2,7 +2,9 @@
 
 Prints steps/s of gymnasium alone (random actions, the ceiling), of our sampler with the policy
 in the loop, and the per-iteration cost of each TRPO phase for every baseline, on the thesis's
-batch of 5000 steps. Usage: python benchmarks/bench_iteration.py [--env CartPole-v1] [--reps 5]
+batch of 5000 steps: the closed-form step runs take, beside the autograd step it replaced.
+
+Usage: python benchmarks/bench_iteration.py [--env CartPole-v1] [--reps 5]
 """
 
 from __future__ import annotations
@@ -18,6 +20,7 @@ from hrl_trpo.config import KNNConfig
 from hrl_trpo.core.baselines import KNNBaseline, make_baseline
 from hrl_trpo.core.policies import make_policy
 from hrl_trpo.core.returns import discounted_returns
+from hrl_trpo.core.softmax_trpo import softmax_step
 from hrl_trpo.core.trust_region import trpo_step
 from hrl_trpo.core.update import policy_batch
 from hrl_trpo.envs.sampler import sample_episodes
@@ -61,6 +64,9 @@ def main() -> None:
     tr = region(0.01)
 
     def update(adv: np.ndarray) -> None:
+        softmax_step(theta, batch.obs, batch.actions, adv, tr)
+
+    def autograd_update(adv: np.ndarray) -> None:
         trpo_step(policy, theta, policy_batch(policy, theta, batch.obs, batch.actions, adv), tr)
 
     print(
@@ -70,8 +76,8 @@ def main() -> None:
     print(f"{'gymnasium alone (random actions)':<38}{args.batch / raw:>12,.0f} steps/s")
     print(f"{'sample_episodes (policy in the loop)':<38}{batch.steps / sample:>12,.0f} steps/s")
     print(
-        f"\n{'baseline':<10}{'baseline ms':>14}{'TRPO step ms':>14}{'iteration ms':>14}"
-        f"{'steps/s':>12}"
+        f"\n{'baseline':<10}{'baseline ms':>14}{'TRPO step ms':>14}{'autograd ms':>13}"
+        f"{'iteration ms':>14}{'steps/s':>12}"
     )
     generator = torch.Generator().manual_seed(0)
     knn = KNNBaseline(KNNConfig.k, KNNConfig.alpha, KNNConfig.leave_one_out)  # the schema's
@@ -84,10 +90,11 @@ def main() -> None:
             fit = best_of(lambda b=base: b(batch.obs, batch.timesteps, q), args.reps)
             adv = q - base(batch.obs, batch.timesteps, q)
         step = best_of(lambda a=adv: update(a), args.reps)
+        autograd = best_of(lambda a=adv: autograd_update(a), args.reps)
         total = sample + fit + step
         print(
-            f"{name:<10}{fit * 1e3:>14.1f}{step * 1e3:>14.1f}{total * 1e3:>14.1f}"
-            f"{batch.steps / total:>12,.0f}"
+            f"{name:<10}{fit * 1e3:>14.1f}{step * 1e3:>14.1f}{autograd * 1e3:>13.1f}"
+            f"{total * 1e3:>14.1f}{batch.steps / total:>12,.0f}"
         )
 
 

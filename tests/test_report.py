@@ -762,3 +762,17 @@ def test_truncate_keeps_an_incomplete_run_of_one_iteration(tmp_path: Path) -> No
     runs = load([tmp_path], incomplete=Incomplete.truncate).runs.set_index("seed")
     assert runs.loc[1, "status"] == "incomplete" and runs["included"].all()
     assert runs["length"].tolist() == [1, 1] and runs.loc[0, "truncated_to"] == 1
+
+
+def test_a_run_failed_at_a_bad_value_is_named_with_it(tmp_path: Path) -> None:
+    run_dir = write_run(tmp_path / "0_s", "vanilla", 0, returns_of("vanilla", 0)[:4], iterations=4)
+    (run_dir / "metrics.mcap").unlink()
+    config = (run_dir / ".hydra" / "config.yaml").read_text()
+    with RunLog(run_dir / "metrics.mcap", {"seed": "0"}, config) as log:
+        for i in range(3):
+            log.write(ITERATION, {"iteration": i, "env_steps": 100 * (i + 1), "return_mean": 1.0})
+        log.write("/fault", {"iteration": 3, "env_steps": 320, "length": 20,
+                             "detail": "reward nan at step 2", "action": "failed"})  # fmt: skip
+    (row,) = load([tmp_path]).runs.itertuples()
+    assert row.status == "incomplete" and not row.included
+    assert row.reason == "3 of 4 iterations (failed at a bad value: reward nan at step 2)"

@@ -203,12 +203,48 @@ def test_wgppi_gradients_are_the_same_bits_alone_and_grouped() -> None:
         assert all(s1[k] == s2[k] or (math.isnan(s1[k]) and math.isnan(s2[k])) for k in s1)
 
 
-def test_memories_out_of_step_are_refused() -> None:
-    thetas, b = batches(CASES[:2])
-    memories = [lean.SoftmaxMemory(3), lean.SoftmaxMemory(3)]
-    memories[0].append(thetas[0], thetas[0], b.feats[:, 0], b.dist_old[:, 0])
-    with pytest.raises(ValueError, match="equally many entries"):
-        lean.wgppi_gradients(thetas, b, lean.raw_gradients(thetas, b), memories, 1.0)
+def test_a_non_finite_raw_gradient_is_never_stored() -> None:
+    """Its run gets the raw gradient back (so its step is rejected) and NaN statistics; the
+    other run, and the same run's later weightings, are what they are without that batch."""
+    feed = [case(100 + i, 20 + 7 * i) for i in range(4)]
+    thetas = np.stack([case(0, 10)[1], case(1, 10)[1]])
+
+    def weigh(memories, i, spoil):
+        data = [feed[i], feed[(i + 1) % 4]]
+        b = lean.SoftmaxBatches.of(thetas, [d[2] for d in data], [d[3] for d in data],
+                                   [d[4] for d in data])  # fmt: skip
+        raw = lean.raw_gradients(thetas, b)
+        if spoil:
+            raw[0, 3] = np.nan
+        return raw, lean.wgppi_gradients(thetas, b, raw, memories, 50.0)
+
+    spoilt, clean = (
+        [lean.SoftmaxMemory(5) for _ in range(2)],
+        [lean.SoftmaxMemory(5) for _ in range(2)],
+    )
+    raw, (grad, stats) = weigh(spoilt, 0, spoil=True)
+    assert len(spoilt[0]) == 0 and len(spoilt[1]) == 1
+    assert np.array_equal(grad[0], raw[0], equal_nan=True)
+    assert all(math.isnan(stats[0][k]) for k in stats[0] if k != "wgppi_memory")
+    assert stats[0]["wgppi_memory"] == 0
+    (steps,) = [lean.trpo_steps(thetas, lean.SoftmaxBatches.of(
+        thetas, [feed[0][2], feed[1][2]], [feed[0][3], feed[1][3]], [feed[0][4], feed[1][4]]
+    ), region(0.01), grad)]  # fmt: skip
+    assert steps[0].reason == "nonfinite_gradient" and steps[1].accepted
+    weigh(clean, 0, spoil=False)
+    clean[0] = lean.SoftmaxMemory(5)  # run 0 as if batch 0 had never been stored
+    for i in (1, 2):  # memories of sizes 1 and 2 side by side, padded: the same bits as alone
+        _, (g_spoilt, s_spoilt) = weigh(spoilt, i, spoil=False)
+        _, (g_clean, s_clean) = weigh(clean, i, spoil=False)
+        assert np.array_equal(g_spoilt, g_clean) and s_spoilt == s_clean
+        alone = lean.SoftmaxMemory(5)
+        for e in spoilt[0].entries[:-1]:
+            alone.append(e.theta, e.grad, e.feats, e.dist)
+        data = feed[i]
+        b1 = lean.SoftmaxBatches.of(thetas[:1], [data[2]], [data[3]], [data[4]])
+        g1, (st1,) = lean.wgppi_gradients(thetas[:1], b1, lean.raw_gradients(thetas[:1], b1),
+                                          [alone], 50.0)  # fmt: skip
+        assert np.array_equal(g1[0], g_spoilt[0]) and st1 == s_spoilt[0]
 
 
 def test_the_memory_keeps_the_last_capacity_batches() -> None:

@@ -10,6 +10,7 @@ from hrl_trpo.core.trust_region import make_policy_batch, surrogate_grad, trpo_s
 from hrl_trpo.core.wgppi import (
     GradientMemory,
     WeightedGradient,
+    observe_and_weight,
     proximity_weights,
     wgppi_gradient,
 )
@@ -238,3 +239,25 @@ def test_memory_stores_float64_whatever_it_is_given():
 def test_empty_memory_error_wording():
     with pytest.raises(ValueError, match=r"^the gradient memory is empty$"):
         GradientMemory(1).stacked()
+
+
+def test_a_non_finite_raw_gradient_is_never_stored():
+    """The batch's gradient comes back as is (so the step rejects it), with NaN statistics, and
+    the memory is left as it was."""
+    policy = LinearSoftmax(4, 2)
+    memory = filled_memory(policy, 3)
+    before = memory.entries
+    theta = memory.entries[-1].theta + 0.05 * randn(10, seed=4)
+    obs = randn(30, 4, seed=5)
+    actions = torch.randint(0, 2, (30,), generator=torch.Generator().manual_seed(6))
+    adv = randn(30, seed=7)
+    adv[4] = math.inf
+    batch = make_policy_batch(policy, theta, obs, actions, adv)
+    weighted = observe_and_weight(policy, theta, batch, memory, 50.0)
+    assert memory.entries == before
+    assert not torch.isfinite(weighted.grad).all()
+    stats = weighted.metrics()
+    assert stats["wgppi_memory"] == 3
+    assert all(math.isnan(v) for k, v in stats.items() if k != "wgppi_memory")
+    step = trpo_step(policy, theta, batch, region(0.01), grad=weighted.grad)
+    assert step.reason in ("nonfinite_surrogate", "nonfinite_gradient") and not step.accepted

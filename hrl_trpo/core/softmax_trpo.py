@@ -337,32 +337,51 @@ def wgppi_gradients(
 ) -> tuple[np.ndarray, list[dict[str, float | int]]]:
     """Alg. 2 lines 3-7 for every run: store each batch with its raw gradient, then ``g_WGPPI =
     sum_j w_j g_j``, ``w = softmax(-beta d(n, j))`` with ``d`` the symmetric KL of eq. 3.8 over
-    both batches' states (:func:`hrl_trpo.core.wgppi.wgppi_gradient`). The memories advance in
-    lockstep, so they hold equally many entries."""
-    for r, memory in enumerate(memories):
+    both batches' states (:func:`hrl_trpo.core.wgppi.wgppi_gradient`).
+
+    A non-finite raw gradient is never stored: that run's result is its raw gradient (so its
+    step is rejected) with NaN statistics. Memories may therefore hold different numbers of
+    entries; the shorter ones are padded on the oldest side with entries of weight 0."""
+    stored = np.isfinite(grads).all(axis=1)
+    for r in np.flatnonzero(stored):
         n = b.lengths[r]
-        memory.append(thetas[r].copy(), grads[r], b.feats[:, r, :n].copy(), b.dist_old[:, r, :n])
+        memories[r].append(
+            thetas[r].copy(), grads[r], b.feats[:, r, :n].copy(), b.dist_old[:, r, :n]
+        )
+    if not stored.any():
+        return grads, [_no_weighting(len(m)) for m in memories]
     with np.errstate(all="ignore"):
-        return _wgppi_gradients(thetas, b, [m.entries for m in memories], beta)
+        grad, stats = _wgppi_gradients(thetas, b, [m.entries for m in memories], beta)
+    for r in np.flatnonzero(~stored):
+        grad[r], stats[r] = grads[r], _no_weighting(len(memories[r]))
+    return grad, stats
+
+
+def _no_weighting(size: int) -> dict[str, float | int]:
+    """The statistics of a weighting that did not happen (a non-finite raw gradient)."""
+    return dict(zip(WGPPI_METRICS, (math.nan,) * 4 + (size,), strict=True))
 
 
 def _wgppi_gradients(
     thetas: np.ndarray, b: SoftmaxBatches, stores: list[tuple[_Entry, ...]], beta: float
 ) -> tuple[np.ndarray, list[dict[str, float | int]]]:
-    runs, size = len(stores), len(stores[0])
-    if any(len(s) != size for s in stores):
-        raise ValueError("memories trained together must hold equally many entries")
-    lengths = np.array([[e.feats.shape[1] for e in s] for s in stores])
+    runs, size = len(stores), max(len(s) for s in stores)
+    first = [size - len(s) for s in stores]  # the slot of each run's oldest entry
+    valid = np.arange(size) >= np.array(first)[:, None]  # (R, M)
+    lengths = np.ones((runs, size), dtype=np.int64)  # padding: one zero state
+    for r, store in enumerate(stores):
+        lengths[r, first[r] :] = [e.feats.shape[1] for e in store]
     n, dims, actions = int(lengths.max()), b.feats.shape[0], b.dist_old.shape[0]
     feats = np.zeros((dims, runs, size, n))
     own = np.zeros((actions, runs, size, n))
     own_prob = np.zeros((actions, runs, size, n))
+    mem_thetas = np.zeros((runs, size, thetas.shape[1]))
+    mem_grads = np.zeros((runs, size, thetas.shape[1]))
     for r, store in enumerate(stores):
-        for j, e in enumerate(store):
+        for j, e in enumerate(store, start=first[r]):
             k = e.feats.shape[1]
             feats[:, r, j, :k], own[:, r, j, :k], own_prob[:, r, j, :k] = e.feats, e.dist, e.prob
-    mem_thetas = np.stack([np.stack([e.theta for e in s]) for s in stores])  # (R, M, P)
-    mem_grads = np.stack([np.stack([e.grad for e in s]) for s in stores])
+            mem_thetas[r, j], mem_grads[r, j] = e.theta, e.grad
 
     w_all = weights(mem_thetas, dims - 1)[:, :, None]  # (R, M, 1, D+1, A)
     j_on_n = _log_softmax(_logits(w_all, b.feats[:, :, None]))  # (A, R, M, N)
@@ -375,21 +394,22 @@ def _wgppi_gradients(
     d = np.where(same, 0.0, np.maximum(d, 0.0))
 
     logits = np.where(d == 0, 0.0, -beta * d)
-    logits = np.where(np.isfinite(d), logits, -math.inf)
+    logits = np.where(np.isfinite(d) & valid, logits, -math.inf)
     e = np.exp(logits - logits.max(axis=1, keepdims=True))
     w = e / _sum(e)[:, None]
     grad = _sum(np.where(w[..., None] > 0, w[..., None] * mem_grads, 0.0), axis=1)
 
     ess = 1.0 / _sum(w * w)
+    others = np.where(valid, d, 0.0)[:, :-1]
     stats = []
-    for r in range(runs):
-        others = d[r, :-1]
+    for r, store in enumerate(stores):
+        count = max(len(store) - 1, 0)
         values = (
             float(ess[r]),
             float(w[r, -1]),
-            float(others.min()) if size > 1 else math.nan,
-            float(_sum(others) / (size - 1)) if size > 1 else math.nan,
-            size,
+            float(others[r, first[r] :].min()) if count else math.nan,
+            float(_sum(others[r]) / count) if count else math.nan,
+            len(store),
         )
         stats.append(dict(zip(WGPPI_METRICS, values, strict=True)))
     return grad, stats

@@ -102,9 +102,13 @@ class WeightedGradient:
     grad: Tensor
     weights: Tensor
     distances: Tensor
+    stored: bool = True  # False: a non-finite raw gradient, not stored and not weighted
+    size: int | None = None  # the memory's size when not stored
 
     def metrics(self) -> dict[str, float | int]:
         """Per-iteration log fields; min/mean distance exclude the current entry (NaN if alone)."""
+        if not self.stored:
+            return dict(zip(WGPPI_METRICS, (math.nan,) * 4 + (self.size,), strict=True))
         others = self.distances[:-1]
         values = (
             float(1.0 / (self.weights**2).sum()),
@@ -176,6 +180,11 @@ def observe_and_weight(
     divergence: Divergence = kl,
 ) -> WeightedGradient:
     """Alg. 2, lines 3-7: store the batch's raw gradient at ``theta`` with its states, then
-    weight the whole memory (the batch included, at distance 0)."""
-    memory.append(theta, surrogate_grad(policy, theta, batch), batch.obs)
+    weight the whole memory (the batch included, at distance 0). A non-finite raw gradient is
+    never stored: it comes back as is (its step is then rejected), with NaN weights."""
+    grad = surrogate_grad(policy, theta, batch)
+    if not bool(torch.isfinite(grad).all()):
+        nan = torch.full((max(len(memory), 1),), math.nan, dtype=DTYPE)
+        return WeightedGradient(grad, nan, nan, stored=False, size=len(memory))
+    memory.append(theta, grad, batch.obs)
     return wgppi_gradient(policy, memory, beta, divergence)

@@ -169,6 +169,10 @@ def read_one(run_dir: Path, figure: str = "auto") -> RunFile:
     elif configured is not None and logged < configured:
         run.status = INCOMPLETE
         run.reason = f"{logged} of {configured} iterations (the run stopped early)"
+        faults = data.tables.get("/fault")
+        if faults is not None and "action" in faults and (faults["action"] == "failed").any():
+            detail = faults.loc[faults["action"] == "failed", "detail"].iloc[0]
+            run.reason = f"{logged} of {configured} iterations (failed at a bad value: {detail})"
     return run
 
 
