@@ -37,6 +37,8 @@ demo: setup
 	./reproduce.sh demo
 
 bench: setup
+	$(PY) -m pip install --quiet --disable-pip-version-check $(EDITABLE) -e ".[dev,bench]"
+	$(PY) benchmarks/bench_peer.py
 	$(PY) benchmarks/bench_iteration.py
 	$(PY) benchmarks/bench_sampling.py
 	$(PY) benchmarks/bench_groups.py

@@ -16,6 +16,9 @@ torch_threads: 1            # per job: sweeps run one job per core
 progress_interval_s: 10.0   # at most one progress line this often (single runs only)
 
 hydra:
+  callbacks:
+    guard:  # checks every value and claims the run or sweep directory before Hydra writes
+      _target_: hrl_trpo.callbacks.RunGuard
   job:
     name: hrl_trpo
     chdir: false

@@ -61,18 +61,29 @@ def run_jobs_together(
     job_id: str | None = None,
 ) -> list[JobReturn]:
     """Each job's directory, ``.hydra/`` files and :class:`JobReturn` as Hydra's ``run_job``
-    makes them, then the jobs trained together; a job that fails carries its error."""
-    from hrl_trpo.run import run_group
+    makes them, then the jobs trained together; a job that fails carries its error. A job with
+    an invalid value fails before anything of it is written (:func:`hrl_trpo.run.preflight`)."""
+    from hrl_trpo.run import preflight, run_group
 
     setup_globals()
     Singleton.set_state(singleton_state)
     prepared: list[tuple[JobReturn, DictConfig, Path]] = []
     logging_of: list[DictConfig] = []  # each job's logging config, for its "done" line
-    for num, overrides in jobs:
+    refused: dict[int, JobReturn] = {}  # position in jobs -> the failed return of an invalid job
+    for position, (num, overrides) in enumerate(jobs):
         sweep_config = hydra_context.config_loader.load_sweep_config(config, list(overrides))
         with open_dict(sweep_config):
             sweep_config.hydra.job.id = job_id or f"{sweep_config.hydra.job.name}_{num}"
             sweep_config.hydra.job.num = num
+        task = OmegaConf.masked_copy(sweep_config, [k for k in sweep_config if k != "hydra"])
+        try:
+            preflight(task)
+        except ConfigError as e:
+            refused[position] = JobReturn(
+                overrides=list(overrides), cfg=task, status=JobStatus.FAILED, _return_value=e
+            )
+            log.error("failed %s: %s", ",".join(overrides), e)
+            continue
         seen: dict[str, Any] = {}
 
         def collect(cfg: DictConfig, seen: dict[str, Any] = seen) -> None:
@@ -88,6 +99,8 @@ def run_jobs_together(
         )
         prepared.append((ret, seen["cfg"], seen["dir"]))
         logging_of.append(sweep_config.hydra)
+    if not prepared:
+        return [refused[i] for i in range(len(jobs))]
     try:
         results = run_group([c for _, c, _ in prepared], [d for _, _, d in prepared])
     except Exception as e:  # the group's training failed: every job of it did
@@ -110,4 +123,5 @@ def run_jobs_together(
             result.wall_time,
             out_dir,
         )
-    return [ret for ret, _, _ in prepared]
+    done = iter(ret for ret, _, _ in prepared)
+    return [refused[i] if i in refused else next(done) for i in range(len(jobs))]

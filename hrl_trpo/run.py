@@ -9,10 +9,11 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from gymnasium.spaces import Box
+from gymnasium.spaces import Box, Space
 from omegaconf import DictConfig, OmegaConf
 
 from hrl_trpo.config import ConfigError, validate
+from hrl_trpo.envs.make import make_env
 from hrl_trpo.envs.vector import VectorEnv, make_vector_env
 from hrl_trpo.learners import LEARNERS
 from hrl_trpo.learners.base import Learner
@@ -77,6 +78,25 @@ def run_group(
     if members:
         _train_members(cfgs, [Path(d) for d in out_dirs], members, results, progress)
     return [r for r in results if r is not None]  # every run has one by now
+
+
+def preflight(cfg: DictConfig) -> None:
+    """Every check a run makes before it writes anything: the values (:func:`validate`), an env
+    that can be made, and a WGPPI distance its action space has. Raises :class:`ConfigError`."""
+    validate(cfg)
+    env = make_env(cfg.env)
+    try:
+        _check_distance(cfg, env.action_space)
+    finally:
+        env.close()
+
+
+def _check_distance(cfg: DictConfig, action_space: Space) -> None:
+    if cfg.algo.get("distance") == "wasserstein2" and not isinstance(action_space, Box):
+        raise ConfigError(
+            f"algo.distance='wasserstein2' needs continuous actions; {cfg.env.id} has "
+            f"{action_space}"
+        )
 
 
 def _without_seed(cfg: DictConfig) -> str:
@@ -149,11 +169,7 @@ def _start(
 ) -> tuple[Learner, RunLog]:
     """The run's learner and open log (the learner first: one that cannot be built leaves no
     empty log behind)."""
-    if cfg.algo.get("distance") == "wasserstein2" and not isinstance(env.action_space, Box):
-        raise ConfigError(
-            f"algo.distance='wasserstein2' needs continuous actions; {cfg.env.id} has "
-            f"{env.action_space}"
-        )
+    _check_distance(cfg, env.action_space)
     path = _prepare_out_dir(out_dir)
     torch.set_num_threads(cfg.torch_threads)
     rng = np.random.default_rng(act_ss)

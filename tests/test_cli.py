@@ -173,12 +173,64 @@ def test_unwritable_output_directory(tmp_path) -> None:
     assert blocker.read_text() == "not a directory"
 
 
-def test_rerun_into_a_finished_run_directory_keeps_its_log(tmp_path) -> None:
+def files_of(directory: Path) -> dict[str, bytes]:
+    return {
+        str(p.relative_to(directory)): p.read_bytes() for p in directory.rglob("*") if p.is_file()
+    }
+
+
+def test_rerun_into_a_finished_run_directory_touches_none_of_its_files(tmp_path) -> None:
     assert cli(*TINY, f"hydra.run.dir={tmp_path}").returncode == 0
-    before = (tmp_path / "metrics.mcap").read_bytes()
-    proc = cli(*TINY, f"hydra.run.dir={tmp_path}")
-    assert proc.returncode == 2 and "already exists" in proc.stderr.splitlines()[-1]
-    assert (tmp_path / "metrics.mcap").read_bytes() == before
+    before = files_of(tmp_path)
+    assert {"metrics.mcap", ".hydra/config.yaml", ".hydra/overrides.yaml"} <= set(before)
+    proc = cli(*TINY, "seed=5", f"hydra.run.dir={tmp_path}")
+    assert proc.returncode == 2
+    assert proc.stderr.splitlines() == [
+        f"hrl_trpo: error: hydra.run.dir={str(tmp_path)!r} already holds a run: pick a new "
+        "hydra.run.dir; nothing in it was touched"
+    ]
+    assert files_of(tmp_path) == before
+
+
+def test_two_runs_started_together_into_one_directory_leave_the_winners_files(tmp_path) -> None:
+    def start(seed: int) -> subprocess.Popen:
+        args = [
+            sys.executable,
+            "-m",
+            "hrl_trpo",
+            *TINY,
+            f"seed={seed}",
+            f"hydra.run.dir={tmp_path}",
+        ]
+        return subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+    procs = [start(1), start(2)]
+    results = [(p.wait(timeout=240), p.stderr.read()) for p in procs]
+    codes = sorted(code for code, _ in results)
+    assert codes == [0, 2]
+    (loser,) = [err for code, err in results if code == 2]
+    assert "nothing in it was touched" in loser.splitlines()[-1]
+    (winner,) = [s for s, (code, _) in zip((1, 2), results, strict=True) if code == 0]
+    assert f"seed={winner}" in (tmp_path / ".hydra" / "overrides.yaml").read_text()
+    assert read_run(tmp_path / "metrics.mcap").metadata["run"]["seed"] == str(winner)
+
+
+def test_an_invalid_value_writes_nothing(tmp_path) -> None:
+    run_dir, sweep_dir = tmp_path / "run", tmp_path / "sweep"
+    assert cli(*TINY, "algo.delta=-1", f"hydra.run.dir={run_dir}").returncode == 2
+    assert not run_dir.exists()
+    proc = cli("-m", *TINY, "algo.delta=0.01,-1", f"hydra.sweep.dir={sweep_dir}")
+    assert proc.returncode == 2 and "algo.delta=-1.0 is invalid" in proc.stderr.splitlines()[-1]
+    (job,) = [p.name for p in sweep_dir.iterdir() if p.is_dir() and p.name != ".submitit"]
+    assert job.startswith("0_") and "algo.delta=0.01" in job  # the invalid job left nothing
+
+
+def test_a_second_sweep_into_one_sweep_directory_is_refused(tmp_path) -> None:
+    assert cli("-m", *TINY, "seed=0", f"hydra.sweep.dir={tmp_path}").returncode == 0
+    before = files_of(tmp_path)
+    proc = cli("-m", *TINY, "seed=1", f"hydra.sweep.dir={tmp_path}")
+    assert proc.returncode == 2 and "already holds a sweep" in proc.stderr.splitlines()[-1]
+    assert files_of(tmp_path) == before
 
 
 def test_full_error_env_var_still_gives_the_traceback(tmp_path) -> None:
