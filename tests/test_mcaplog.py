@@ -17,7 +17,14 @@ import yaml
 from mcap.reader import make_reader
 from mcap.writer import Writer
 
-from hrl_trpo.logs.mcaplog import EPISODE, ITERATION, McapLogError, RunLog, read_run
+from hrl_trpo.logs.mcaplog import (
+    EPISODE,
+    ITERATION,
+    McapLogError,
+    RunLog,
+    _read_finished,
+    read_run,
+)
 
 METADATA = {"algo": "vanilla", "env": "CartPole-v0", "seed": 3}
 CONFIG_YAML = "algo:\n  name: vanilla\n  delta: 0.01\nenv:\n  id: CartPole-v0\nseed: 3\n"
@@ -148,13 +155,26 @@ def test_file_is_valid_mcap_for_the_library_reader(tmp_path: Path) -> None:
         assert t0 <= min(log_times) and max(log_times) <= t1
         assert log_times == sorted(log_times)
         assert topics.count(ITERATION) == 3
-        config, *tables = reader.iter_attachments()
+        copy, config, *tables = reader.iter_attachments()
         assert config.name == "config.yaml" and config.media_type == "application/yaml"
         assert t0 <= config.log_time <= t1
+        assert copy.name == "metadata.json" and json.loads(copy.data)["run"]["seed"] == "3"
         assert sorted(a.name for a in tables) == ["episode.parquet", "iteration.parquet"]
         assert all(a.media_type == "application/vnd.apache.parquet" for a in tables)
         (metadata,) = reader.iter_metadata()
         assert metadata.name == "run" and metadata.metadata["seed"] == "3"
+
+
+def chunk_ends(data: bytes, start: int, end: int) -> list[int]:
+    """Where each chunk record between ``start`` and ``end`` ends (an iteration's bytes are its
+    chunk, then the chunk's message indexes)."""
+    ends, pos = [], start
+    while pos < end:
+        length = int.from_bytes(data[pos + 1 : pos + 9], "little")
+        if data[pos] == 0x06:
+            ends.append(pos + 9 + length)
+        pos += 9 + length
+    return ends
 
 
 def truncated_copy(path: Path, at: int) -> Path:
@@ -172,8 +192,9 @@ def test_truncation_inside_the_last_iteration_keeps_the_previous_iterations(
     to disk before its ``/iteration`` record)."""
     path = tmp_path / "metrics.mcap"
     *_, start, end = write_run(path, 4, split_last=split_last)
+    last = chunk_ends(path.read_bytes(), start, end)[-1]  # the /iteration record's chunk
     its, eps = expected_tables(3)
-    for at in sorted({start + 1, start + 9, start + 20, (start + end) // 2, end - 1}):
+    for at in sorted({start + 1, start + 9, start + 20, (start + last) // 2, last - 1}):
         with pytest.warns(UserWarning, match=re.escape("salvaged 3 iterations")):
             run = read_run(truncated_copy(path, at))
         assert run.salvaged and run.problem is not None
@@ -200,25 +221,71 @@ def test_killed_run_with_a_damaged_last_record_keeps_the_previous_iterations(
     pd.testing.assert_frame_equal(run.iterations, expected_tables(3)[0])
 
 
-def test_finished_run_reads_from_its_tables_even_if_a_message_is_damaged(tmp_path: Path) -> None:
-    """The Parquet tables a finished run attaches are what read_run returns; they equal the
-    messages, and an unreadable Parquet attachment sends read_run back to the messages."""
+def test_a_damaged_finished_run_is_salvaged_from_its_verified_chunks(tmp_path: Path) -> None:
+    """A flipped byte in a finished run's last message fails the data section's CRC and that
+    chunk's: the run is salvaged to the iteration before. One in a Parquet table fails its own
+    CRC too: the run is read from its messages, all of them, and says so."""
     path = tmp_path / "metrics.mcap"
     *_, start, end = write_run(path, 4)
     its, eps = expected_tables(4)
     data = bytearray(path.read_bytes())
-    data[(start + end) // 2] ^= 0xFF
+    data[(start + chunk_ends(data, start, end)[-1]) // 2] ^= 0xFF
     (tmp_path / "msg.mcap").write_bytes(bytes(data))
-    run = read_clean(tmp_path / "msg.mcap")
-    pd.testing.assert_frame_equal(run.iterations, its)
+    with pytest.warns(UserWarning, match="salvaged 3 iterations"):
+        run = read_run(tmp_path / "msg.mcap")
+    assert run.salvaged and run.problem.startswith(
+        "damaged after the last complete record (CRCValidationError: crc validation failed in Chunk"
+    )
+    pd.testing.assert_frame_equal(run.iterations, expected_tables(3)[0])
     data = bytearray(path.read_bytes())
     at = data.rindex(b"PAR1") - 10  # inside the last Parquet attachment
     data[at] ^= 0xFF
     (tmp_path / "att.mcap").write_bytes(bytes(data))
-    run = read_clean(tmp_path / "att.mcap")
-    assert not run.salvaged
+    with pytest.warns(UserWarning, match="salvaged 4 iterations"):
+        run = read_run(tmp_path / "att.mcap")
+    assert run.salvaged
+    assert run.problem == "iteration.parquet fails its CRC; the data section fails its CRC"
     pd.testing.assert_frame_equal(run.iterations, its)
     pd.testing.assert_frame_equal(run.episodes, eps)
+
+
+@pytest.mark.slow  # one read per byte of the file
+@pytest.mark.parametrize("finished", [True, False], ids=["finished", "killed"])
+def test_every_flipped_byte_is_detected(tmp_path: Path, finished: bool) -> None:
+    """Flip each byte of a small run file in turn (every bit position in turn): a finished
+    file is never read as clean; a killed one is read as salvaged, never with a changed
+    number: each table it returns is a prefix of the true one."""
+    path = tmp_path / "metrics.mcap"
+    if finished:
+        write_run(path, 3)
+    else:
+        path = killed_copy(path, lambda log: [write_iteration(log, i) for i in range(3)])
+    clean = path.read_bytes()
+    meta = {"run": {k: str(v) for k, v in METADATA.items()}}
+    its, eps = expected_tables(3)
+    undetected = []
+    for at in range(len(clean)):
+        data = bytearray(clean)
+        data[at] ^= 1 << (at % 8)
+        flipped = tmp_path / "flipped.mcap"
+        flipped.write_bytes(bytes(data))
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            try:
+                run = read_run(flipped)
+            except McapLogError:
+                continue
+        if finished and not run.salvaged:
+            undetected.append(at)
+            continue
+        for got, want in ((run.iterations, its), (run.episodes, eps)):
+            if len(got):
+                pd.testing.assert_frame_equal(got, want.iloc[: len(got)])
+        if run.metadata not in ({}, meta):
+            assert "metadata" in run.problem, at
+        if run.config not in ({}, yaml.safe_load(CONFIG_YAML)):
+            assert "config.yaml" in run.problem, at
+    assert undetected == []
 
 
 def test_truncation_after_the_last_iteration_keeps_everything(tmp_path: Path) -> None:
@@ -315,7 +382,7 @@ def test_salvage_says_why_and_keeps_the_path(tmp_path: Path) -> None:
         run = read_run(corrupt)
     assert run.path == corrupt
     assert run.problem.startswith(
-        "damaged after the last complete record (RecordLengthLimitExceeded: MESSAGE record"
+        "damaged after the last complete record (RecordLengthLimitExceeded: CHUNK record"
     )
 
 
@@ -388,12 +455,12 @@ def test_a_foreign_log_with_a_bad_data_crc_is_flagged(tmp_path: Path) -> None:
     damaged.write_bytes(data.replace(b"11.0", b"91.0"))
     with pytest.warns(UserWarning, match="salvaged"):
         run = read_run(damaged)
-    assert run.salvaged and "CRCValidationError" in run.problem
+    assert run.salvaged and run.problem == "the data section fails its CRC"
 
 
 def test_finished_run_with_a_missing_list_reads_from_its_tables(tmp_path: Path) -> None:
     """An iteration without its list metric is a null in the Parquet table; the finished run
-    is still read from its tables (a damaged message shows it: the messages are not read)."""
+    is still read from its tables."""
     path = tmp_path / "metrics.mcap"
     sizes = []
     with RunLog(path, METADATA, CONFIG_YAML) as log:
@@ -402,11 +469,8 @@ def test_finished_run_with_a_missing_list_reads_from_its_tables(tmp_path: Path) 
             log.write(ITERATION, {"iteration": i, "x": 1.0 * i} | lengths)
             log.flush()
             sizes.append(path.stat().st_size)
-    data = bytearray(path.read_bytes())
-    data[(sizes[1] + sizes[2]) // 2] ^= 0xFF  # inside the last iteration's message
-    damaged = tmp_path / "damaged.mcap"
-    damaged.write_bytes(bytes(data))
-    table = read_clean(damaged).iterations
+    assert _read_finished(path, path.read_bytes()) is not None  # read from its tables
+    table = read_clean(path).iterations
     assert table["x"].tolist() == [0.0, 1.0, 2.0] and table["lengths"][2][0] == 2.0
     assert math.isnan(table["lengths"][0][1]) and table["lengths"][1] is None
 
@@ -420,7 +484,7 @@ def test_schema_and_table_names_are_the_topic_without_slashes(tmp_path: Path) ->
         (schema,) = reader.get_summary().schemas.values()
         names = sorted(a.name for a in reader.iter_attachments())
     assert schema.name == "X/maxX" and json.loads(schema.data)["title"] == "X/maxX"
-    assert names == ["X.maxX.parquet", "config.yaml"]
+    assert names == ["X.maxX.parquet", "config.yaml", "metadata.json"]
     pd.testing.assert_frame_equal(read_clean(path).tables["/X/maxX"], pd.DataFrame({"value": [1]}))
 
 

@@ -1,11 +1,17 @@
 """MCAP run logs: one JSON-schema channel per record kind, flushed after every iteration.
 
-The files open in Foxglove (``jsonschema`` schemas, ``json`` messages, ns timestamps). Messages
-are written unchunked, so each flush puts whole records on disk and a killed run (no footer) is
-salvaged by :func:`read_run` up to its last complete iteration, saying so. A run that finishes
-also attaches each topic's table as Parquet (``<topic>.parquet``): the messages stay the record
-Foxglove and salvage read, and the attachments let a report load a finished run in milliseconds
-instead of parsing every message in Python.
+The files open in Foxglove (``jsonschema`` schemas, ``json`` messages, ns timestamps). Every
+iteration's records go to disk as one chunk with its CRC, so a killed run (no footer) is
+salvaged by :func:`read_run` up to its last complete iteration, saying so, and a damaged chunk
+is found by its checksum. A run that finishes also attaches each topic's table as Parquet
+(``<topic>.parquet``): the messages stay the record Foxglove and salvage read, and the
+attachments let a report load a finished run in milliseconds instead of parsing every message.
+
+Every byte is verifiable. A finished file carries the CRC of its data section (every record
+before the summary) and of its summary and footer; every attachment (the config, the run's
+metadata again as ``metadata.json``, the tables) carries its own CRC, which :func:`read_run`
+checks (the mcap library does not), and the metadata record, which has none, must equal its
+copy. Any mismatch makes the run ``salvaged`` with the reason, never silently read.
 """
 
 from __future__ import annotations
@@ -13,8 +19,10 @@ from __future__ import annotations
 import io
 import json
 import math
+import struct
 import time
 import warnings
+import zlib
 from collections import defaultdict
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -26,9 +34,9 @@ import pyarrow.json as pa_json
 import pyarrow.parquet as pq
 from mcap.exceptions import EndOfFile
 from mcap.reader import SeekingReader
-from mcap.records import Attachment, Channel, Footer, Message, Metadata, Schema
-from mcap.stream_reader import StreamReader
-from mcap.writer import Writer
+from mcap.records import Attachment, Channel, DataEnd, Footer, Message, Metadata, Schema
+from mcap.stream_reader import CRCValidationError, StreamReader
+from mcap.writer import CompressionType, Writer
 
 if TYPE_CHECKING:  # pandas is the reader's: a run writes its tables with pyarrow alone
     import pandas as pd
@@ -36,6 +44,11 @@ if TYPE_CHECKING:  # pandas is the reader's: a run writes its tables with pyarro
 MAGIC = b"\x89MCAP0\r\n"
 ITERATION, EPISODE = "/iteration", "/episode"
 PARQUET = "application/vnd.apache.parquet"
+METADATA_COPY = "metadata.json"
+"""The run's metadata as an attachment: the metadata record has no CRC, its copy does."""
+ATTACHMENT_OPCODE, FOOTER_OPCODE, DATA_END_OPCODE = 0x09, 0x02, 0x0F
+FOOTER_LENGTH = 1 + 8 + 8 + 8 + 4  # opcode, record length, summary start, offsets start, CRC
+DATA_END_HEAD = bytes([DATA_END_OPCODE]) + (4).to_bytes(8, "little")
 
 
 class McapLogError(Exception):
@@ -71,14 +84,24 @@ class RunLog:
     def __init__(self, path: str | Path, metadata: Mapping[str, str], config_yaml: str) -> None:
         self.path = Path(path)
         self._file = open(self.path, "xb")  # noqa: SIM115 - closed in close(); never overwrite a log
-        self._writer = Writer(self._file, use_chunking=False)
+        self._writer = Writer(
+            self._file,
+            use_chunking=True,  # flush() closes a chunk: one CRC-checked chunk per iteration
+            compression=CompressionType.NONE,
+            enable_crcs=True,
+            enable_data_crcs=True,
+        )
         self._writer.start(profile="", library="hrl_trpo")
         self._channels: dict[str, int] = {}
         self._rows: dict[str, list[bytes]] = defaultdict(list)  # each message's JSON
         self._keys: dict[str, dict[str, None]] = defaultdict(dict)  # fields in order of appearance
         self._numbers: dict[str, list[str]] = {}
         now = time.time_ns()
-        self._writer.add_metadata("run", {k: str(v) for k, v in metadata.items()})
+        run = {k: str(v) for k, v in metadata.items()}
+        self._writer.add_metadata("run", run)
+        self._writer.add_attachment(
+            now, now, METADATA_COPY, "application/json", json.dumps({"run": run}).encode()
+        )
         self._writer.add_attachment(
             now, now, "config.yaml", "application/yaml", config_yaml.encode("utf-8")
         )
@@ -167,7 +190,9 @@ class RunData:
 
 
 def read_run(path: str | Path) -> RunData:
-    """Read a run log; a file with no footer is salvaged up to its last complete iteration.
+    """Read a run log. A finished file whose checksums all pass is read from its tables; any
+    other (killed: no footer; or failing a check: a CRC, a record that cannot be what it says)
+    is salvaged record by record up to its last complete iteration, with the reason.
 
     Raises :class:`McapLogError` for a file that is missing or is not MCAP at all.
     """
@@ -178,8 +203,97 @@ def read_run(path: str | Path) -> RunData:
         raise McapLogError(f"{path}: cannot read ({e.strerror})") from e
     if not data.startswith(MAGIC):
         raise McapLogError(f"{path}: not an MCAP file (bad magic bytes)")
-    finished = _read_finished(path, data)
-    return finished if finished is not None else _read_stream(path, data)
+    problem = None
+    intact = data.endswith(MAGIC) and (problem := checksum_problem(data)) is None
+    finished = _read_finished(path, data) if intact else None
+    return finished if finished is not None else _read_stream(path, data, problem)
+
+
+def checksum_problem(data: bytes) -> str | None:
+    """Why a file with a footer fails its checksums (the summary and footer's CRC, the data
+    section's CRC, each attachment's CRC), or ``None`` if it passes them all."""
+    end = len(data) - len(MAGIC)
+    footer = end - FOOTER_LENGTH
+    if footer < len(MAGIC) or data[footer] != FOOTER_OPCODE:
+        return "damaged footer"
+    if data[footer + 1 : footer + 9] != (FOOTER_LENGTH - 9).to_bytes(8, "little"):
+        return "damaged footer"
+    summary_start, _, summary_crc = struct.unpack_from("<QQI", data, footer + 9)
+    start = summary_start or footer
+    if not len(MAGIC) <= start <= footer:
+        return "damaged footer"
+    if summary_crc and zlib.crc32(data[start : footer + FOOTER_LENGTH - 4]) != summary_crc:
+        return "the summary or the footer fails its CRC"
+    data_end = start - 13  # opcode, length 4, CRC: covered by no CRC, so checked as bytes
+    if data_end < len(MAGIC) or data[data_end : data_end + 9] != DATA_END_HEAD:
+        return "damaged data-section end"
+    (data_crc,) = struct.unpack_from("<I", data, data_end + 9)
+    if data_crc and zlib.crc32(data[:data_end]) != data_crc:
+        return "the data section fails its CRC"
+    return None
+
+
+DATA_OPCODES = frozenset({0x01, 0x03, 0x04, 0x05, 0x06, 0x07, 0x09, 0x0C, 0x0F})
+"""The records an MCAP data section may hold (header, schemas, channels, messages, chunks and
+their message indexes, attachments, metadata, data end). MCAP readers skip records of unknown
+type and stop at a footer, so a flipped opcode could silently drop a whole chunk, or all that
+follows it: :func:`scan_records` calls such a record damage."""
+
+MESSAGE_INDEX_OPCODE = 0x07
+
+
+@dataclass(frozen=True)
+class Scan:
+    """What a walk over the data section's records found: the offset of the first record that
+    cannot be what it says it is (``None`` if none), and the attachments failing their CRC."""
+
+    bad_record: int | None
+    damaged: list[str]
+
+
+def scan_records(data: bytes) -> Scan:
+    """Walk the data section record by record, stopping quietly at a record cut short (a killed
+    run's end): a record of a type the data section never holds, a footer before the file's
+    end, a data end or message index whose length does not fit its layout, and attachments
+    whose CRC does not match their bytes (the mcap library skips that check)."""
+    damaged, pos = [], len(MAGIC)
+    while pos + 9 <= len(data):
+        opcode, length = data[pos], int.from_bytes(data[pos + 1 : pos + 9], "little")
+        end = pos + 9 + length
+        if opcode == FOOTER_OPCODE and pos == len(data) - len(MAGIC) - FOOTER_LENGTH:
+            break
+        if end > len(data):
+            break
+        if opcode not in DATA_OPCODES or not _fits(data, pos, opcode, length):
+            return Scan(pos, damaged)
+        if opcode == DATA_END_OPCODE:
+            break
+        if opcode == ATTACHMENT_OPCODE:
+            (stored,) = struct.unpack_from("<I", data, end - 4)
+            if stored and zlib.crc32(data[pos + 9 : end - 4]) != stored:
+                damaged.append(_attachment_name(data, pos))
+        pos = end
+    return Scan(None, damaged)
+
+
+def _fits(data: bytes, pos: int, opcode: int, length: int) -> bool:
+    """Whether a record's length fits its type's layout (for the types where it is fixed)."""
+    if opcode == DATA_END_OPCODE:
+        return length == 4
+    if opcode == MESSAGE_INDEX_OPCODE:  # channel id u16, then an array of (u64, u64) pairs
+        return length >= 6 and length == 6 + int.from_bytes(data[pos + 11 : pos + 15], "little")
+    if opcode == ATTACHMENT_OPCODE:
+        return length >= 4
+    return True
+
+
+def _attachment_name(data: bytes, pos: int) -> str:
+    """An attachment record's name, or its offset if the name itself is unreadable."""
+    try:
+        (size,) = struct.unpack_from("<I", data, pos + 9 + 16)
+        return data[pos + 29 : pos + 29 + size].decode()
+    except (struct.error, UnicodeDecodeError):
+        return f"the attachment at byte {pos}"
 
 
 def _parquet_name(topic: str) -> str:
@@ -197,6 +311,7 @@ def _read_finished(path: Path, data: bytes) -> RunData | None:
         if summary is None or not summary.attachment_indexes:
             return None
         attachments = {a.name: bytes(a.data) for a in reader.iter_attachments()}
+        attachments.pop(METADATA_COPY, None)  # the data section's CRC covered the metadata
         metadata = {m.name: dict(m.metadata) for m in reader.iter_metadata()}
         topics = [channel.topic for channel in summary.channels.values()]
         if any(_parquet_name(t) not in attachments for t in topics):
@@ -217,8 +332,9 @@ def _from_parquet(raw: bytes) -> pd.DataFrame:
     return df
 
 
-def _read_stream(path: Path, data: bytes) -> RunData:
-    """Every record in file order; stops at the first damaged one and keeps what came before."""
+def _read_stream(path: Path, data: bytes, problem: str | None = None) -> RunData:
+    """Every record in file order; stops at the first damaged one and keeps what came before.
+    ``problem``: what made the summary unusable (a failed checksum), if anything."""
 
     numbers: dict[int, list[str]] = {}
     topics: dict[int, str] = {}
@@ -227,7 +343,11 @@ def _read_stream(path: Path, data: bytes) -> RunData:
     metadata: dict[str, dict[str, str]] = {}
     attachments: dict[str, bytes] = {}
     footer = False
-    problem = None
+    found = scan_records(data)
+    damaged = found.damaged
+    if found.bad_record is not None:  # read up to it; it is the damage
+        data = data[: found.bad_record]
+        problem = f"a record of unknown type at byte {found.bad_record}"
     try:
         for record in StreamReader(io.BytesIO(data), validate_crcs=True).records:
             if isinstance(record, Schema):
@@ -240,15 +360,27 @@ def _read_stream(path: Path, data: bytes) -> RunData:
             elif isinstance(record, Metadata):
                 metadata[record.name] = dict(record.metadata)
             elif isinstance(record, Attachment) and record.media_type != PARQUET:
-                attachments[record.name] = bytes(record.data)
+                if record.name not in damaged:
+                    attachments[record.name] = bytes(record.data)
             elif isinstance(record, Footer):
                 footer = True
     except EndOfFile:
-        problem = "no footer: the file ends early (the run was killed or is still running)"
+        problem = (
+            problem or "no footer: the file ends early (the run was killed or is still running)"
+        )
+    except CRCValidationError as e:
+        if not (problem and isinstance(e.record, DataEnd)):  # else the summary's check said it
+            problem = f"damaged after the last complete record ({type(e).__name__}: {e})"
     except Exception as e:  # any damage past the last good record: keep what was read before it
         problem = f"damaged after the last complete record ({type(e).__name__}: {e})"
     if not footer and problem is None:
         problem = "no footer (the run was killed or is still running)"
+    if footer and problem is None and not data.endswith(MAGIC):
+        problem = "damaged end of file (its magic bytes)"
+    if damaged:
+        problem = f"{', '.join(damaged)} fails its CRC" + (f"; {problem}" if problem else "")
+    if METADATA_COPY in attachments and json.loads(attachments.pop(METADATA_COPY)) != metadata:
+        problem = "the metadata record differs from its copy" + (f"; {problem}" if problem else "")
 
     tables = {topic: _table(r, floats.get(topic, [])) for topic, r in rows.items()}
     salvaged = problem is not None
