@@ -43,6 +43,7 @@ bench: setup
 	$(PY) benchmarks/bench_sampling.py
 	$(PY) benchmarks/bench_groups.py
 	$(PY) benchmarks/bench_sweep.py
+	$(PY) benchmarks/bench_log.py
 
 # mutmut's mutant names are module.function__mutmut_N, so a module path is the glob module.*
 MODULES      ?=
