@@ -9,6 +9,7 @@ defaults:
   - optional experiment_algo@algo: ${experiment}/${algo}
   # -m trains the seeds of each configuration together, one process per core (README: Sweeps)
   - override hydra/launcher: groups
+  - override hydra/help: hrl_trpo
 
 seed: 0
 iterations: 100

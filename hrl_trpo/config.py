@@ -358,6 +358,7 @@ def validate(cfg: DictConfig) -> None:
     _check_keys(cfg, "")
     _check_algo(cfg.algo)
     _check(cfg.iterations >= 1, "iterations", cfg.iterations, "must be >= 1")
+    _check(cfg.seed >= 0, "seed", cfg.seed, "must be >= 0 (numpy's seed sequences take no sign)")
     _check(cfg.torch_threads >= 1, "torch_threads", cfg.torch_threads, "must be >= 1")
     _check(cfg.env.num_envs >= 1, "env.num_envs", cfg.env.num_envs, "must be >= 1")
     _check_choice(cfg.env.on_fault, "env.on_fault", ON_FAULT)

@@ -242,3 +242,11 @@ def test_full_error_env_var_still_gives_the_traceback(tmp_path) -> None:
         env=env,
     )
     assert proc.returncode != 0 and "Traceback" in proc.stderr
+
+
+def test_help_shows_the_real_choices_sweeps_and_the_report() -> None:
+    proc = cli("algo=wgppi", "--help")
+    assert proc.returncode == 0 and "_schema" not in proc.stdout
+    for text in ("python -m hrl_trpo -m seed='range(50)'", "python -m hrl_trpo.report",
+                 "groups (the default of -m)", "name: wgppi", "on_fault: fail"):  # fmt: skip
+        assert text in proc.stdout, text

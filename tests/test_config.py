@@ -7,8 +7,11 @@ import re
 import numpy as np
 import pytest
 import torch
+import yaml
 from hydra import compose, initialize_config_dir
 from hydra.errors import ConfigCompositionException
+from hypothesis import HealthCheck, event, given, settings
+from hypothesis import strategies as st
 from omegaconf import OmegaConf
 from omegaconf.errors import ConfigAttributeError, ValidationError
 
@@ -244,3 +247,87 @@ def test_presets_state_only_what_differs_from_the_schemas() -> None:
         for key, value in node.get("algo", {}).items():
             defaults = {getattr(ALGO_SCHEMAS[a], key, None) for a in algos}
             assert defaults != {value}, f"{path.name} restates algo.{key}={value}"
+
+
+def test_help_lists_every_choice_there_is() -> None:
+    """``--help`` writes its choices out (Hydra's own list shows the internal ``*_schema``
+    entries): they must be exactly the options Hydra can compose, so none can go missing."""
+    from hydra.core.global_hydra import GlobalHydra
+
+    template = yaml.safe_load((CONF_DIR / "hydra" / "help" / "hrl_trpo.yaml").read_text())
+    lines = template["template"].split("Choices (group=option):")[1].split("\n\n")[0]
+    listed: dict[str, set[str]] = {}
+    group = ""
+    for line in lines.strip().splitlines():
+        head, _, rest = line.partition(":  ")
+        if rest:
+            group = head.strip()
+        options = re.sub(r"\([^)]*\)", "", rest or head)  # drop the remarks in brackets
+        listed.setdefault(group, set()).update(o.strip() for o in options.split(",") if o.strip())
+    loader = GlobalHydra.instance().config_loader()  # the module's hydra_conf fixture
+    for name, options in listed.items():
+        real = {o for o in loader.get_group_options(name) if not o.endswith("_schema")}
+        assert options == real, name
+    assert set(listed) == {"algo", "env", "experiment", "hydra/launcher"}
+
+
+FIXTURE_CHECK = HealthCheck.function_scoped_fixture  # tmp_path is shared: each run gets its own dir
+NUMBERS = st.one_of(
+    st.integers(-3, 300),
+    st.floats(allow_nan=True, allow_infinity=True),
+    st.sampled_from([0, 1, -1, 0.5, 1e-300, 1e300]),
+)
+VALUES = st.one_of(NUMBERS, st.sampled_from(["abc", "true", "null", "''", "[1,2]", "{a: 1}"]))
+KEYS = [
+    "algo.delta", "algo.gamma", "algo.cg_iters", "algo.cg_damping", "algo.backtrack_ratio",
+    "algo.max_backtracks", "algo.batch_steps", "algo.advantage_norm", "algo.k", "algo.alpha",
+    "algo.beta", "algo.memory", "algo.distance", "algo.baseline", "algo.options",
+    "algo.delta_sub", "algo.record_steps", "algo.prune_threshold", "iterations", "seed",
+    "torch_threads", "env.num_envs", "env.on_fault", "env.max_episode_steps",
+    "policy.hidden_units", "policy.init_log_std", "+algo.no_such_key", "env.id",
+]  # fmt: skip
+OVERRIDES = st.lists(
+    st.tuples(st.sampled_from(KEYS), VALUES).map(lambda kv: f"{kv[0]}={kv[1]}"), max_size=4
+)
+
+
+@pytest.mark.slow
+@settings(
+    max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture]
+)
+@given(
+    algo=st.sampled_from(sorted(LEARNERS)),
+    env=st.sampled_from(["cartpole", "acrobot", "puddle"]),
+    overrides=OVERRIDES,
+)
+def test_random_overrides_run_or_are_refused_in_one_line(tmp_path, algo, env, overrides) -> None:
+    """Whatever the values, a run either runs (one short iteration here) or is refused with one
+    line naming the problem: never a traceback."""
+    from hydra.errors import HydraException
+    from omegaconf.errors import OmegaConfBaseException
+
+    from hrl_trpo.errors import one_line
+    from hrl_trpo.loop import RunFault
+    from hrl_trpo.run import preflight, run
+
+    small = ["iterations=1", "env.max_episode_steps=30"]
+    small += [] if algo == "hier_wgppi" else ["algo.batch_steps=40"]
+    try:
+        cfg = compose("config", overrides=[f"algo={algo}", f"env={env}", *small, *overrides])
+    except (HydraException, OmegaConfBaseException) as e:
+        assert "\n" not in one_line(e)
+        event("refused at composition")
+        return
+    try:
+        preflight(cfg)
+    except ConfigError as e:
+        assert "\n" not in str(e) and str(e)
+        event("refused by validation")
+        return
+    out = tmp_path / f"run_{abs(hash(tuple(overrides)))}_{algo}_{env}"
+    try:
+        run(cfg, out, progress=False)
+        event("ran")
+    except (ConfigError, RunFault) as e:
+        assert "\n" not in str(e)
+        event("refused or failed in one line")

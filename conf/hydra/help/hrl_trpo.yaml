@@ -1,0 +1,29 @@
+# `python -m hrl_trpo --help`. The choices listed here are checked against conf/ by
+# tests/test_cli.py, so a new option cannot be missing from them.
+app_name: hrl_trpo
+header: |
+  hrl_trpo: TRPO (thesis Alg. 1), its variance-reduction variants (a KNN baseline, WGPPI) and
+  hierarchical TRPO, run over many seeds on gymnasium envs, logged to MCAP.
+footer: |
+  Hydra's flags (-m, --cfg job, --info, ...) may stand anywhere on the line; --hydra-help lists
+  them. HYDRA_FULL_ERROR=1 shows the traceback of an error. README.md has the rest.
+template: |
+  ${hydra.help.header}
+  Usage:
+    python -m hrl_trpo [group=option ...] [key=value ...]       one run
+    python -m hrl_trpo -m seed='range(50)' [key=a,b ...]         a sweep: seed groups, one process per core
+    python -m hrl_trpo -m experiment=fig3_2                      a thesis figure's sweep
+    python -m hrl_trpo.report sweep_dirs=[DIR] figure=fig3_2     the report of a sweep
+    ./reproduce.sh [quick|full|smoke] [FIGURE ...]               regenerate the thesis's figures
+
+  Choices (group=option):
+    algo:            vanilla, knn, linear, mlp, wgppi, centred, hier, hier_wgppi
+    env:             cartpole, cartpole_v1, acrobot, swimmer, puddle
+    experiment:      demo, fig2_3, fig3_1, fig3_2, fig3_3, fig3_4, fig4_2, puddle (sweeps: use -m)
+    hydra/launcher:  groups (the default of -m), groups_submitit_local, groups_slurm, slurm,
+                     joblib, submitit_local, submitit_slurm, basic
+
+  The config these choices give (override any key=value):
+
+  $CONFIG
+  ${hydra.help.footer}
