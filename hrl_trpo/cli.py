@@ -54,4 +54,4 @@ def app(cfg: DictConfig) -> float:
 
 
 def main() -> None:
-    run_app(app, PROG, user_errors=(OSError, ConfigError))
+    run_app(app, PROG, user_errors=(OSError, ConfigError, RunFault))

@@ -75,6 +75,7 @@ def run_app(
     os.environ[TRACEBACK_ENV] = "1" if full_error else "0"
     os.environ["HYDRA_FULL_ERROR"] = "1"  # let errors reach us instead of Hydra's report
     sys.argv[1:] = flags_first(sys.argv[1:])
+    stop_on_sigterm()
     modes = [
         f
         for f in ("-m", "--multirun", "-r", "--run", "-c", "--cfg", "-i", "--info")
@@ -88,3 +89,18 @@ def run_app(
         if full_error:
             raise
         fail(prog, one_line(ex))
+    except KeyboardInterrupt:  # Ctrl-C, or SIGTERM (hrl_trpo.errors.stop_on_sigterm)
+        if full_error:
+            raise
+        fail(prog, "interrupted: every finished iteration is kept (the logs read as salvaged)", 130)
+
+
+def stop_on_sigterm() -> None:
+    """Make SIGTERM interrupt the main thread as Ctrl-C does, so a sweep stops its workers and
+    ends in one line instead of dying with them still running."""
+    import signal
+
+    def interrupt(signum: int, frame: object) -> None:
+        raise KeyboardInterrupt
+
+    signal.signal(signal.SIGTERM, interrupt)

@@ -9,6 +9,7 @@ from __future__ import annotations
 import itertools
 import logging
 import math
+import traceback
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -51,6 +52,32 @@ def seed_groups(
         cuts = [round(k * len(jobs) / n) for k in range(n + 1)]
         groups += [jobs[a:b] for a, b in itertools.pairwise(cuts)]
     return groups
+
+
+ERROR_FILE = "error.txt"
+"""A failed job's traceback, in its own directory."""
+
+
+def _record_failure(out_dir: Path, error: BaseException) -> None:
+    try:
+        text = "".join(traceback.format_exception(error))
+        (out_dir / ERROR_FILE).write_text(text, encoding="utf-8")
+    except OSError:  # the directory itself is the problem: the sweep's summary still names it
+        pass
+
+
+def failure_summary(returns: Sequence[JobReturn]) -> list[str]:
+    """One line per failed job (its overrides and error), after a line counting them; empty
+    when every job finished."""
+    failed = [r for r in returns if r.status == JobStatus.FAILED]
+    if not failed:
+        return []
+    lines = [f"{len(failed)} of {len(returns)} jobs failed:"]
+    for r in failed:
+        error = r._return_value
+        reason = str(error).strip().splitlines()[0] if str(error).strip() else type(error).__name__
+        lines.append(f"  {','.join(r.overrides or [])}: {reason}")
+    return lines
 
 
 def run_jobs_together(
@@ -112,6 +139,7 @@ def run_jobs_together(
         if isinstance(result, BaseException):
             ret.status, ret.return_value = JobStatus.FAILED, result
             log.error("failed %s: %s", label, result)
+            _record_failure(out_dir, result)
             continue
         ret.return_value = result.final_return_mean
         log.info(

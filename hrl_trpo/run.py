@@ -132,6 +132,7 @@ def _train_members(
     started: list[int] = []
     learners: list[Learner] = []
     recorders: list[Recorder] = []
+    stopped = True  # until training returns: an interrupted run's log is left as killed
     try:
         for r in members:
             try:
@@ -152,10 +153,11 @@ def _train_members(
             failed = train_group(
                 learners, recorders, venv, owner, cfg0.iterations, cfg0.env.on_fault
             )
+        stopped = False
     finally:
         venv.close()
         for recorder in recorders:
-            recorder.runlog.close()
+            (recorder.runlog.abandon if stopped else recorder.runlog.close)()
     for k, (r, recorder) in enumerate(zip(started, recorders, strict=True)):
         results[r] = failed[k] if k in failed else recorder.summary(cfg0.iterations)
 

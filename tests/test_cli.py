@@ -5,6 +5,7 @@ from __future__ import annotations
 import os
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -250,3 +251,47 @@ def test_help_shows_the_real_choices_sweeps_and_the_report() -> None:
     for text in ("python -m hrl_trpo -m seed='range(50)'", "python -m hrl_trpo.report",
                  "groups (the default of -m)", "name: wgppi", "on_fault: fail"):  # fmt: skip
         assert text in proc.stdout, text
+
+
+def test_sigterm_stops_a_sweep_and_every_worker_in_one_line(tmp_path) -> None:
+    args = ["-m", "iterations=400", "seed=range(4)", f"hydra.sweep.dir={tmp_path}"]
+    proc = subprocess.Popen([sys.executable, "-m", "hrl_trpo", *args], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, start_new_session=True)  # fmt: skip
+    deadline = time.monotonic() + 120
+    while not list(tmp_path.glob("*/metrics.mcap")) and time.monotonic() < deadline:
+        time.sleep(0.2)
+    time.sleep(1.0)
+    proc.terminate()
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130
+    assert err.strip().splitlines()[-1] == (
+        "hrl_trpo: error: interrupted: every finished iteration is kept (the logs read as salvaged)"
+    )
+
+    def session() -> list[str]:  # the sweep's processes: it leads its own session
+        ps = subprocess.run(["ps", "-eo", "sid="], capture_output=True, text=True).stdout
+        return [sid for sid in ps.split() if sid == str(proc.pid)]
+
+    deadline = time.monotonic() + 15  # the workers are terminated, not waited for
+    while session() and time.monotonic() < deadline:
+        time.sleep(0.2)
+    assert session() == [], "a worker of the sweep outlived it"
+
+
+def test_a_sweep_names_every_failed_job_and_records_its_error(tmp_path) -> None:
+    faulty = ["env.id=FaultyCartPole-v1", "+env.kwargs={p: 0.3}", "env.max_episode_steps=30"]
+    proc = cli("-m", *TINY, *faulty, "seed=range(4)", "env.on_fault=fail",
+               f"hydra.sweep.dir={tmp_path}")  # fmt: skip
+    assert proc.returncode == 2
+    failed = sorted(p.parent.name for p in tmp_path.glob("*/error.txt"))
+    assert failed, "p = 0.3 over 2 iterations of 60 steps fails some seed"
+    lines = (proc.stdout + proc.stderr).splitlines()
+    (count,) = [line for line in lines if "jobs failed:" in line]
+    assert count.endswith(f"{len(failed)} of 4 jobs failed:")
+    for name in failed:
+        seed = name.split("seed=")[1]
+        assert any(f"seed={seed}" in line and "bad value in an episode" in line for line in lines)
+        assert "RunFault" in (tmp_path / name / "error.txt").read_text()
+    finished = [p for p in tmp_path.glob("*/metrics.mcap") if p.parent.name not in failed]
+    assert len(finished) == 4 - len(failed)
+    assert all(not read_run(p).salvaged for p in finished)

@@ -56,3 +56,21 @@ def test_a_group_size_below_one_is_refused() -> None:
     with pytest.raises(ConfigError) as bad:
         seed_groups(sweep(["knn"], 3), first=0, workers=2, group_size=0)
     assert str(bad.value) == "hydra.launcher.group_size=0 is invalid: must be >= 1"
+
+
+def test_the_failure_summary_names_every_failed_job() -> None:
+    from hydra.core.utils import JobReturn, JobStatus
+
+    from hrl_trpo.launch import failure_summary
+
+    ok = JobReturn(overrides=["seed=0"], status=JobStatus.COMPLETED, _return_value=1.0)
+    bad = [
+        JobReturn(overrides=[f"seed={s}"], status=JobStatus.FAILED, _return_value=error)
+        for s, error in ((1, ValueError("first line\nsecond")), (2, KeyboardInterrupt()))
+    ]
+    assert failure_summary([ok]) == []
+    assert failure_summary([ok, *bad]) == [
+        "2 of 3 jobs failed:",
+        "  seed=1: first line",
+        "  seed=2: KeyboardInterrupt",
+    ]

@@ -374,3 +374,25 @@ def test_the_cli_names_the_fault_in_one_line_with_exit_status_1(tmp_path) -> Non
         "step 2 (env.on_fault=drop drops such episodes and plays others in their place) (its "
         "records so far are kept)"
     ]
+
+
+def test_an_interrupted_run_leaves_its_log_as_a_killed_one(tmp_path, monkeypatch) -> None:
+    """Ctrl-C (or SIGTERM, which the CLI turns into one) mid-run: the finished iterations are
+    on disk, without the footer a finished run gets, so the log reads as salvaged, not clean."""
+    from hrl_trpo.learners.flat import TRPOLearner
+
+    real = TRPOLearner.update_together
+    calls = []
+
+    def update_then_stop(learners, batches, progress):
+        calls.append(1)
+        if len(calls) == 3:
+            raise KeyboardInterrupt
+        return real(learners, batches, progress)
+
+    monkeypatch.setattr(TRPOLearner, "update_together", staticmethod(update_then_stop))
+    with pytest.raises(KeyboardInterrupt):
+        run(make_cfg("iterations=5", "algo.batch_steps=200"), tmp_path / "r", progress=False)
+    with pytest.warns(UserWarning, match="salvaged 2 iterations"):
+        data = read_run(tmp_path / "r" / METRICS_FILE)
+    assert data.salvaged and data.problem.startswith("no footer")

@@ -150,6 +150,13 @@ class RunLog:
         self._writer.finish()
         self._file.close()
 
+    def abandon(self) -> None:
+        """Close the file as a killed run leaves it (no tables, no footer): for a run stopped
+        from outside (Ctrl-C, SIGTERM), which :func:`read_run` then reads as salvaged, its
+        iterations kept and the one in progress dropped."""
+        if not self._file.closed:
+            self._file.close()
+
     def __enter__(self) -> RunLog:
         return self
 

@@ -69,12 +69,19 @@ class GroupsLauncher(Launcher):
 def _in_sweep_order(
     groups: Sequence[Sequence[tuple[int, list[str]]]], done: Any
 ) -> list[JobReturn]:
+    """The jobs' returns in sweep order, after a summary naming every failed job (Hydra then
+    stops at the first of them)."""
+    from hrl_trpo.launch import failure_summary
+
     by_num = {
         num: ret
         for g, rets in zip(groups, done, strict=True)
         for (num, _), ret in zip(g, rets, strict=True)
     }
-    return [by_num[num] for num in sorted(by_num)]
+    returns = [by_num[num] for num in sorted(by_num)]
+    for line in failure_summary(returns):
+        log.error(line)
+    return returns
 
 
 class _GroupsSubmitit(BaseSubmititLauncher):
