@@ -776,3 +776,12 @@ def test_a_run_failed_at_a_bad_value_is_named_with_it(tmp_path: Path) -> None:
     (row,) = load([tmp_path]).runs.itertuples()
     assert row.status == "incomplete" and not row.included
     assert row.reason == "3 of 4 iterations (failed at a bad value: reward nan at step 2)"
+
+
+def test_a_sweep_whose_runs_were_all_killed_is_refused_in_one_line(tmp_path: Path) -> None:
+    for seed in range(2):
+        run_dir = write_run(tmp_path / f"{seed}_s", "vanilla", seed, returns_of("vanilla", seed))
+        data = (run_dir / "metrics.mcap").read_bytes()
+        (run_dir / "metrics.mcap").write_bytes(data[: data.rindex(b"PAR1") // 2])  # no footer
+    with pytest.raises(ReportError, match=r"^no usable run among the 2 found under .*salvaged"):
+        make_report(options(tmp_path), tmp_path / "out")

@@ -88,6 +88,8 @@ class Sweep:
     def curves(self) -> pd.DataFrame:
         """Rows of the included runs, each panel cut to its runs' common length."""
         runs = self.runs[self.runs["included"]]
+        if runs.empty:  # nothing usable (every run killed, say): no rows, not a type error
+            return self.frame.iloc[0:0]
         rows = self.frame[self.frame["run_dir"].isin(runs["run_dir"])]
         length = rows["run_dir"].map(runs.set_index("run_dir")["length"])
         return rows[rows["iteration"] < length].reset_index(drop=True)
