@@ -30,7 +30,8 @@ def app(cfg: DictConfig) -> float:
     hc = HydraConfig.get()
     multirun = hc.mode == RunMode.MULTIRUN
     try:
-        summary = run(cfg, Path(hc.runtime.output_dir), progress=not multirun)
+        out_dir, overrides = Path(hc.runtime.output_dir), list(hc.overrides.task)
+        summary = run(cfg, out_dir, progress=not multirun, overrides=overrides)
     except ConfigError as ex:
         if multirun or traceback_requested():
             raise  # a sweep names the failing job's overrides before the error line

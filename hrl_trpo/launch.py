@@ -129,7 +129,8 @@ def run_jobs_together(
     if not prepared:
         return [refused[i] for i in range(len(jobs))]
     try:
-        results = run_group([c for _, c, _ in prepared], [d for _, _, d in prepared])
+        cfgs, dirs = [c for _, c, _ in prepared], [d for _, _, d in prepared]
+        results = run_group(cfgs, dirs, overrides=[list(r.overrides or []) for r, _, _ in prepared])
     except Exception as e:  # the group's training failed: every job of it did
         results = [e] * len(prepared)
     for (ret, cfg, out_dir), hydra, result in zip(prepared, logging_of, results, strict=True):

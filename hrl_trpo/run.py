@@ -42,26 +42,37 @@ def _prepare_out_dir(out_dir: Path) -> Path:
     return path
 
 
-def run(cfg: DictConfig, out_dir: str | Path, progress: bool = True) -> RunSummary:
+def run(
+    cfg: DictConfig,
+    out_dir: str | Path,
+    progress: bool = True,
+    overrides: Sequence[str] | None = None,
+) -> RunSummary:
     """Validate ``cfg``, seed everything from ``cfg.seed``, train, and log every iteration.
 
     Seeds: one ``SeedSequence(seed)`` spawns the env's, the action sampler's and torch's streams,
     so a seed reproduces a run bit for bit and paired seeds pair across algorithms. ``progress``
-    prints a line every ``cfg.progress_interval_s`` seconds (sweeps turn it off).
+    prints a line every ``cfg.progress_interval_s`` seconds (sweeps turn it off). ``overrides``
+    (the command line's) are attached to the log with the resolved config, so the log alone
+    says what produced it.
     """
-    (result,) = run_group([cfg], [out_dir], progress)
+    (result,) = run_group([cfg], [out_dir], progress, [overrides])
     if isinstance(result, BaseException):
         raise result
     return result
 
 
 def run_group(
-    cfgs: Sequence[DictConfig], out_dirs: Sequence[str | Path], progress: bool = False
+    cfgs: Sequence[DictConfig],
+    out_dirs: Sequence[str | Path],
+    progress: bool = False,
+    overrides: Sequence[Sequence[str] | None] | None = None,
 ) -> list[RunSummary | BaseException]:
     """Runs that differ only in ``seed``, trained together in one process: their sub-envs step
     as one vector env and each run logs to its own ``out_dir/metrics.mcap`` exactly what it
     logs alone (:func:`run`). A run that cannot start (an invalid value, a directory that holds
-    a log) or fails (:class:`hrl_trpo.loop.RunFault`) gets its error and the others go on."""
+    a log) or fails (:class:`hrl_trpo.loop.RunFault`) gets its error and the others go on.
+    ``overrides``: each run's command line, attached to its log (``None``: nothing attached)."""
     if len(cfgs) != len(out_dirs) or not cfgs:
         raise ValueError(f"{len(cfgs)} configs for {len(out_dirs)} output directories")
     shared = {_without_seed(cfg) for cfg in cfgs}
@@ -76,7 +87,8 @@ def run_group(
         except ConfigError as e:
             results[r] = e
     if members:
-        _train_members(cfgs, [Path(d) for d in out_dirs], members, results, progress)
+        given = overrides or [None] * len(cfgs)
+        _train_members(cfgs, [Path(d) for d in out_dirs], given, members, results, progress)
     return [r for r in results if r is not None]  # every run has one by now
 
 
@@ -116,6 +128,7 @@ def env_seeds(env_ss: np.random.SeedSequence, n: int) -> list[int]:
 def _train_members(
     cfgs: Sequence[DictConfig],
     out_dirs: Sequence[Path],
+    overrides: Sequence[Sequence[str] | None],
     members: list[int],
     results: list[RunSummary | BaseException | None],
     progress: bool,
@@ -136,7 +149,7 @@ def _train_members(
     try:
         for r in members:
             try:
-                learner, runlog = _start(cfgs[r], venv, out_dirs[r], *streams[r][1:])
+                learner, runlog = _start(cfgs[r], venv, out_dirs[r], overrides[r], *streams[r][1:])
             except ConfigError as e:
                 results[r] = e
                 continue
@@ -166,6 +179,7 @@ def _start(
     cfg: DictConfig,
     env: VectorEnv,
     out_dir: Path,
+    overrides: Sequence[str] | None,
     act_ss: np.random.SeedSequence,
     torch_ss: np.random.SeedSequence,
 ) -> tuple[Learner, RunLog]:
@@ -184,4 +198,6 @@ def _start(
         "git_commit": git_commit(),
         **{f"version.{k}": v for k, v in package_versions().items()},
     }
-    return learner, RunLog(path, metadata, OmegaConf.to_yaml(cfg, resolve=True))
+    config = OmegaConf.to_yaml(cfg, resolve=True)
+    listed = None if overrides is None else list(overrides)
+    return learner, RunLog(path, metadata, config, overrides=listed)

@@ -785,3 +785,17 @@ def test_a_sweep_whose_runs_were_all_killed_is_refused_in_one_line(tmp_path: Pat
         (run_dir / "metrics.mcap").write_bytes(data[: data.rindex(b"PAR1") // 2])  # no footer
     with pytest.raises(ReportError, match=r"^no usable run among the 2 found under .*salvaged"):
         make_report(options(tmp_path), tmp_path / "out")
+
+
+def test_the_runs_own_log_is_the_source_of_its_config_and_command(tmp_path: Path) -> None:
+    """The report reads a run's config and overrides from its metrics.mcap: an edited
+    .hydra/overrides.yaml does not move the run to another figure."""
+    overrides = ["experiment=fig3_2", "seed=3", "iterations=2", "algo.batch_steps=50"]
+    with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
+        cfg = compose("config", overrides=overrides)
+    run_dir = tmp_path / "0_seed=3"
+    run(cfg, run_dir, progress=False, overrides=overrides)
+    (run_dir / ".hydra").mkdir()
+    (run_dir / ".hydra" / "overrides.yaml").write_text(yaml.safe_dump(["experiment=fig3_1"]))
+    (row,) = load([tmp_path]).runs.itertuples()
+    assert row.figure == "fig3_2" and row.seed == 3

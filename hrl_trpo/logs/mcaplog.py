@@ -24,7 +24,7 @@ import time
 import warnings
 import zlib
 from collections import defaultdict
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -81,7 +81,13 @@ def _clean(value: Any) -> Any:
 class RunLog:
     """Append-only log of one run. Use as a context manager; call :meth:`flush` per iteration."""
 
-    def __init__(self, path: str | Path, metadata: Mapping[str, str], config_yaml: str) -> None:
+    def __init__(
+        self,
+        path: str | Path,
+        metadata: Mapping[str, str],
+        config_yaml: str,
+        overrides: Sequence[str] | None = None,
+    ) -> None:
         self.path = Path(path)
         self._file = open(self.path, "xb")  # noqa: SIM115 - closed in close(); never overwrite a log
         self._writer = Writer(
@@ -105,6 +111,11 @@ class RunLog:
         self._writer.add_attachment(
             now, now, "config.yaml", "application/yaml", config_yaml.encode("utf-8")
         )
+        if overrides is not None:  # the command line's, as Hydra's .hydra/overrides.yaml
+            text = json.dumps(list(overrides))  # JSON is YAML: one flow list, quoted
+            self._writer.add_attachment(
+                now, now, "overrides.yaml", "application/yaml", text.encode("utf-8")
+            )
         self._writer.flush()
 
     def _channel(self, topic: str, record: Mapping[str, Any]) -> int:
@@ -194,6 +205,12 @@ class RunData:
 
         raw = self.attachments.get("config.yaml")
         return yaml.safe_load(raw) if raw else {}
+
+    @property
+    def overrides(self) -> list[str] | None:
+        """The command line's overrides, if the run attached them."""
+        raw = self.attachments.get("overrides.yaml")
+        return [str(o) for o in json.loads(raw)] if raw else None
 
 
 def read_run(path: str | Path) -> RunData:

@@ -145,6 +145,9 @@ def read_one(run_dir: Path, figure: str = "auto") -> RunFile:
         run.status, run.reason = UNREADABLE, str(e).removeprefix(f"{run_dir / METRICS_FILE}: ")
         return run
     run.config = data.config or run.config  # resolved; .hydra/config.yaml may hold ${...}
+    if data.overrides is not None:  # the run's own record of its command line
+        run.overrides = data.overrides
+        run.figure = _figure(run.overrides, figure)
     run.metadata = data.metadata.get("run", {})
     if not run.config:
         run.status, run.reason = UNREADABLE, "no config (.hydra/config.yaml nor MCAP attachment)"
