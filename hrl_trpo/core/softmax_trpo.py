@@ -221,16 +221,15 @@ def _trpo_steps(
 
     fracs = np.array([tr.backtrack_ratio**k for k in range(tr.max_backtracks)])
     candidates = thetas[:, None] + fracs[None, :, None] * full_step[:, None]  # (R, K, P)
-    dist = _log_softmax(
-        _logits(weights(candidates, b.obs_dim)[..., None, :, :], b.feats[:, :, None])
-    )
-    logp = np.take_along_axis(dist, b.actions[None, :, None], axis=0)[0]  # (R, K, N)
-    gain = np.exp(logp - b.logp_old[:, None]) * b.advantages[:, None]
-    runs = b.lengths[:, None]
-    after = _prefix_mean(gain, runs)  # (R, K)
-    kl = _prefix_mean(_kl(b.dist_old[:, :, None], dist, b.prob_old[:, :, None]), runs)
-    ok = np.isfinite(after) & np.isfinite(kl) & (after > before[:, None]) & (kl <= tr.delta)
-    ok &= (reason == "")[:, None]
+    after = np.full(candidates.shape[:2], math.nan)
+    kl = np.full(candidates.shape[:2], math.nan)
+    # The full step first, the backtracks only for the runs it fails: each (run, candidate)
+    # value is computed on its own, so which others are computed changes none of them.
+    for ks in (slice(0, 1), slice(1, None)):
+        rows = np.flatnonzero((reason == "") & ~_acceptable(after, kl, before, tr.delta).any(1))
+        if len(rows):
+            after[rows, ks], kl[rows, ks] = _surrogate_and_kl(b, rows, candidates[rows, ks])
+    ok = _acceptable(after, kl, before, tr.delta) & (reason == "")[:, None]
     reason[(reason == "") & ~ok.any(axis=1)] = "line_search_failed"
 
     results = []
@@ -287,6 +286,27 @@ def softmax_step(
     grads = None if grad is None else grad.detach().numpy()[None]
     (step,) = trpo_steps(thetas, b, tr, grads)
     return step, float(entropies(b)[0])
+
+
+def _acceptable(after: np.ndarray, kl: np.ndarray, before: np.ndarray, delta: float) -> np.ndarray:
+    """Candidates that improve the surrogate within the trust region (NaN: not evaluated)."""
+    return np.isfinite(after) & np.isfinite(kl) & (after > before[:, None]) & (kl <= delta)
+
+
+def _surrogate_and_kl(
+    b: SoftmaxBatches, rows: np.ndarray, candidates: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """The surrogate and mean KL of candidate parameters ``(len(rows), K, P)`` of the runs
+    ``rows``, on those runs' batches: each ``(len(rows), K)``."""
+    dist = _log_softmax(
+        _logits(weights(candidates, b.obs_dim)[..., None, :, :], b.feats[:, rows, None])
+    )
+    actions, old = b.actions[rows], b.dist_old[:, rows, None]
+    logp = np.take_along_axis(dist, actions[None, :, None], axis=0)[0]  # (rows, K, N)
+    gain = np.exp(logp - b.logp_old[rows, None]) * b.advantages[rows, None]
+    lengths = b.lengths[rows, None]
+    kl = _kl(old, dist, b.prob_old[:, rows, None])
+    return _prefix_mean(gain, lengths), _prefix_mean(kl, lengths)
 
 
 def entropies(b: SoftmaxBatches) -> np.ndarray:
