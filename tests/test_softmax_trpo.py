@@ -59,7 +59,7 @@ CASES = [case(0, 37), case(1, 250), case(2, 5), case(3, 120)]
 def test_gradient_and_fisher_products_equal_autograd_and_the_exact_hessian() -> None:
     thetas, b = batches(CASES)
     v = np.random.default_rng(9).standard_normal(thetas.shape)
-    grads = lean.raw_gradients(thetas, b)
+    grads = lean.raw_gradients(b)
     fv = lean.fisher_vector_products(b, v, damping=0.1)
     for r, (policy, theta, *data) in enumerate(CASES):
         tb = torch_batch(policy, theta, *data)
@@ -107,7 +107,7 @@ def test_rejections_match_the_autograd_step() -> None:
     ]
     thetas = np.stack([r[0] for r in runs])
     b = lean.SoftmaxBatches.of(thetas, [obs] * 3, [actions] * 3, [r[1] for r in runs])
-    grads = lean.raw_gradients(thetas, b)
+    grads = lean.raw_gradients(b)
     grads[2] = np.nan  # a non-finite gradient handed in (WGPPI's)
     steps = lean.trpo_steps(thetas, b, tr, grads)
     assert [s.reason for s in steps] == [
@@ -127,7 +127,7 @@ def test_a_failed_line_search_keeps_theta_and_counts_every_backtrack() -> None:
     policy, theta, obs, actions, adv = case(5, 40)
     tr = region(0.01, max_backtracks=3)
     thetas, b = batches([(policy, theta, obs, actions, adv)])
-    grads = -lean.raw_gradients(thetas, b)  # uphill on -L: no candidate improves L
+    grads = -lean.raw_gradients(b)  # uphill on -L: no candidate improves L
     (step,) = lean.trpo_steps(thetas, b, tr, grads)
     ref = trpo_step(
         policy, torch.as_tensor(theta), torch_batch(policy, theta, obs, actions, adv), tr,
@@ -165,7 +165,7 @@ def test_wgppi_gradients_equal_the_autograd_weighting(beta: float) -> None:
                 theta = theta + 0.05 * rng.standard_normal(theta.shape)
             _, _, obs, actions, adv = case(100 * seed + i, int(rng.integers(5, 60)))
             thetas, b = batches([(policy, theta, obs, actions, adv)])
-            g = lean.raw_gradients(thetas, b)
+            g = lean.raw_gradients(b)
             grad, (stats,) = lean.wgppi_gradients(thetas, b, g, [memory], beta)
             t = torch.as_tensor(theta)
             tb = torch_batch(policy, theta, obs, actions, adv)
@@ -190,9 +190,7 @@ def test_wgppi_gradients_are_the_same_bits_alone_and_grouped() -> None:
             b = lean.SoftmaxBatches.of(
                 thetas, [d[2] for d in data], [d[3] for d in data], [d[4] for d in data]
             )
-            grad, stats = lean.wgppi_gradients(
-                thetas, b, lean.raw_gradients(thetas, b), memories, 500.0
-            )
+            grad, stats = lean.wgppi_gradients(thetas, b, lean.raw_gradients(b), memories, 500.0)
             out.append((grad[0], stats[0]))
         return out
 
@@ -213,7 +211,7 @@ def test_a_non_finite_raw_gradient_is_never_stored() -> None:
         data = [feed[i], feed[(i + 1) % 4]]
         b = lean.SoftmaxBatches.of(thetas, [d[2] for d in data], [d[3] for d in data],
                                    [d[4] for d in data])  # fmt: skip
-        raw = lean.raw_gradients(thetas, b)
+        raw = lean.raw_gradients(b)
         if spoil:
             raw[0, 3] = np.nan
         return raw, lean.wgppi_gradients(thetas, b, raw, memories, 50.0)
@@ -242,7 +240,7 @@ def test_a_non_finite_raw_gradient_is_never_stored() -> None:
             alone.append(e.theta, e.grad, e.feats, e.dist)
         data = feed[i]
         b1 = lean.SoftmaxBatches.of(thetas[:1], [data[2]], [data[3]], [data[4]])
-        g1, (st1,) = lean.wgppi_gradients(thetas[:1], b1, lean.raw_gradients(thetas[:1], b1),
+        g1, (st1,) = lean.wgppi_gradients(thetas[:1], b1, lean.raw_gradients(b1),
                                           [alone], 50.0)  # fmt: skip
         assert np.array_equal(g1[0], g_spoilt[0]) and st1 == s_spoilt[0]
 
@@ -269,3 +267,17 @@ def test_cg_stops_each_run_on_its_own() -> None:
     assert 1e-12 < np.sum((fx - rhs[1]) ** 2) <= lean.RESIDUAL_TOL
     alone = lean.conjugate_gradients(batches([CASES[1]])[1], rhs[1:], 50, 0.1)
     assert np.array_equal(x[1], alone[0])
+
+
+def test_a_step_whose_curvature_overflows_is_refused_as_the_autograd_step_refuses_it() -> None:
+    """Advantages of 1e200 make ``s^T F s`` overflow to inf while ``s`` stays finite: no step
+    (``nonpositive_curvature``), not a zero-length search."""
+    policy, theta, obs, actions, adv = case(6, 40)
+    adv = 1e200 * (1.0 + adv**2)
+    tr = region(0.01)
+    (step,) = lean.trpo_steps(*batches([(policy, theta, obs, actions, adv)]), tr)
+    ref = trpo_step(
+        policy, torch.as_tensor(theta), torch_batch(policy, theta, obs, actions, adv), tr
+    )
+    assert step.reason == ref.reason == "nonpositive_curvature"
+    assert np.array_equal(step.theta.numpy(), theta)

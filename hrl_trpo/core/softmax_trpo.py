@@ -144,7 +144,7 @@ def _outer_mean(b: SoftmaxBatches, dz: np.ndarray) -> np.ndarray:
     return np.moveaxis(means, -1, 0).reshape(len(b.lengths), -1)
 
 
-def raw_gradients(thetas: np.ndarray, b: SoftmaxBatches) -> np.ndarray:
+def raw_gradients(b: SoftmaxBatches) -> np.ndarray:
     """``g = mean[grad log pi(a|s) A]`` at ``pi_old`` per run (eq. 3.1), (R, P): the logit
     gradient of ``log pi(a|s)`` is ``onehot(a) - p``."""
     onehot = np.arange(len(b.prob_old))[:, None, None] == b.actions[None]
@@ -198,7 +198,7 @@ def trpo_steps(
     s)``, and the first of ``theta + r^k beta s`` with a better surrogate and mean KL <= delta;
     a run with no such point, or any non-finite quantity, keeps its parameters."""
     with np.errstate(all="ignore"):
-        return _trpo_steps(thetas, b, tr, raw_gradients(thetas, b) if grads is None else grads)
+        return _trpo_steps(thetas, b, tr, raw_gradients(b) if grads is None else grads)
 
 
 def _trpo_steps(

@@ -143,7 +143,7 @@ def _lean_updates(
     """The closed-form steps of linear-softmax runs that share their settings, taken together."""
     thetas = np.stack([learner.theta.numpy() for learner in learners])
     b = SoftmaxBatches.of(thetas, [x.obs for x in batches], [x.actions for x in batches], advs)
-    grads = softmax_trpo.raw_gradients(thetas, b)
+    grads = softmax_trpo.raw_gradients(b)
     stats: list[dict[str, Any]] = [{} for _ in learners]
     memories = [learner.lean_memory for learner in learners]
     if all(m is not None for m in memories):
