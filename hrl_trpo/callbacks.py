@@ -20,13 +20,12 @@ from omegaconf import DictConfig, OmegaConf, open_dict
 
 from hrl_trpo.config import ConfigError
 from hrl_trpo.errors import fail, traceback_requested
+from hrl_trpo.logs import METRICS_FILE
 
 PROG = "hrl_trpo"
 
 CLAIM = ".hrl_trpo-claimed"
 """Created exclusively in a run or sweep directory by the first process to use it."""
-
-METRICS_FILE = "metrics.mcap"  # hrl_trpo.run's; repeated here to keep this module light
 
 
 def claim(directory: Path, key: str, what: str) -> None:

@@ -17,12 +17,11 @@ from hrl_trpo.envs.make import make_env
 from hrl_trpo.envs.vector import VectorEnv, make_vector_env
 from hrl_trpo.learners import LEARNERS
 from hrl_trpo.learners.base import Learner
+from hrl_trpo.logs import METRICS_FILE
 from hrl_trpo.logs.mcaplog import RunLog
 from hrl_trpo.logs.provenance import git_commit, package_versions
 from hrl_trpo.logs.recorder import Recorder, RunSummary
 from hrl_trpo.loop import RunFault, train_group
-
-METRICS_FILE = "metrics.mcap"
 
 
 def _prepare_out_dir(out_dir: Path) -> Path:

@@ -23,10 +23,10 @@ import numpy as np
 import pandas as pd
 import yaml
 
+from hrl_trpo.logs import METRICS_FILE
 from hrl_trpo.logs.mcaplog import McapLogError, read_run
 from hrl_trpo.report.config import Incomplete, ReportError
 
-METRICS_FILE = "metrics.mcap"
 HYDRA_DIR = ".hydra"
 MULTIRUN_FILE = "multirun.yaml"
 EPISODE_WINDOW = 100
