@@ -27,7 +27,9 @@ hydra:
       override_dirname:
         kv_sep: "="
         item_sep: ","
-        exclude_keys: [experiment, hydra.launcher.n_jobs]
+        # not in job directory names: keys that never change results (a resume keeps its dirs)
+        exclude_keys: [experiment, hydra.launcher.n_jobs, resume, checkpoint_interval_s,
+          progress_interval_s]
   run:
     dir: runs/${now:%Y-%m-%d}/${now:%H-%M-%S}_${uid:}
   sweep:

@@ -10,6 +10,7 @@ callback into a warning and goes on, so a refusal here ends the process itself: 
 
 from __future__ import annotations
 
+import fcntl
 import os
 import traceback
 from pathlib import Path
@@ -28,17 +29,22 @@ CLAIM = ".hrl_trpo-claimed"
 """Created exclusively in a run or sweep directory by the first process to use it."""
 
 
-def claim(directory: Path, key: str, what: str) -> None:
+def claim(directory: Path, key: str, what: str, resume: bool = False) -> int:
     """Make ``directory`` this process's, or refuse it with one line if a run or sweep already
-    has it (its files or its claim) or is starting in it at the same moment."""
-    if (directory / METRICS_FILE).exists() or (directory / "multirun.yaml").exists():
+    has it (its files or its claim) or is starting in it at the same moment. With ``resume``,
+    a directory whose run or sweep is no longer running may be taken over. Returns the claim's
+    file descriptor: its lock (``flock``) is this process's until it exits, however it exits,
+    so a resume can tell a killed run from a running one."""
+    used = (directory / METRICS_FILE).exists() or (directory / "multirun.yaml").exists()
+    if used and not resume:
         raise ConfigError(
-            f"{key}={str(directory)!r} already holds a {what}: pick a new {key}; nothing in it "
-            "was touched"
+            f"{key}={str(directory)!r} already holds a {what}: pick a new {key}, or add "
+            f"resume=true to continue it; nothing in it was touched"
         )
     try:
         directory.mkdir(parents=True, exist_ok=True)
-        os.close(os.open(directory / CLAIM, os.O_CREAT | os.O_EXCL | os.O_WRONLY))
+        flags = os.O_CREAT | os.O_WRONLY | (0 if resume else os.O_EXCL)
+        fd = os.open(directory / CLAIM, flags, 0o644)
     except FileExistsError:
         raise ConfigError(
             f"{key}={str(directory)!r} is already taken by another {what}: pick a new {key}; "
@@ -46,6 +52,36 @@ def claim(directory: Path, key: str, what: str) -> None:
         ) from None
     except OSError as e:
         raise ConfigError(f"{key}={str(directory)!r} cannot be created: {e.strerror}") from None
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except OSError:
+        os.close(fd)
+        raise ConfigError(
+            f"{key}={str(directory)!r} is in use by a {what} that is still running; nothing in "
+            "it was touched"
+        ) from None
+    return fd
+
+
+def check_sweep_resume(config: DictConfig, directory: Path) -> None:
+    """``resume=true`` continues a sweep only with the overrides it was started with."""
+    stored = directory / "multirun.yaml"
+    if not stored.exists():
+        return
+    try:
+        before = OmegaConf.load(stored).hydra.overrides.task
+    except Exception as e:
+        raise ConfigError(f"{str(stored)!r} cannot be read: {e}") from None
+    then, now = _task_overrides(before), _task_overrides(config.hydra.overrides.task)
+    if then != now:
+        raise ConfigError(
+            f"resume=true: hydra.sweep.dir={str(directory)!r} holds the sweep "
+            f"{' '.join(then)!r}, not {' '.join(now)!r}: resume it with its own overrides"
+        )
+
+
+def _task_overrides(overrides: Any) -> list[str]:
+    return [str(o) for o in overrides if str(o).split("=", 1)[0].lstrip("+~") != "resume"]
 
 
 def _pin(config: DictConfig, key: str) -> Path:
@@ -64,20 +100,31 @@ def _refuse(e: ConfigError) -> None:
 
 
 class RunGuard(Callback):
-    """A single run: every value checked and the run directory claimed, before any file."""
+    """A single run: every value checked and the run directory claimed, before any file; with
+    ``resume=true``, the directory's run checked to be this command's."""
+
+    def __init__(self) -> None:
+        self.claims: list[int] = []  # held open (and locked) until the process exits
 
     def on_run_start(self, config: DictConfig, **kwargs: Any) -> None:
-        from hrl_trpo.run import preflight
+        from hrl_trpo.run import check_resume, preflight
 
         task = OmegaConf.masked_copy(config, [k for k in config if k != "hydra"])
         try:
             preflight(task)
-            claim(_pin(config, "hydra.run.dir"), "hydra.run.dir", "run")
+            directory = _pin(config, "hydra.run.dir")
+            self.claims.append(claim(directory, "hydra.run.dir", "run", bool(task.resume)))
+            if task.resume:
+                check_resume(task, directory)
         except ConfigError as e:
             _refuse(e)
 
     def on_multirun_start(self, config: DictConfig, **kwargs: Any) -> None:
         try:
-            claim(_pin(config, "hydra.sweep.dir"), "hydra.sweep.dir", "sweep")
+            directory = _pin(config, "hydra.sweep.dir")
+            resume = bool(config.get("resume", False))
+            self.claims.append(claim(directory, "hydra.sweep.dir", "sweep", resume))
+            if resume:
+                check_sweep_resume(config, directory)
         except ConfigError as e:
             _refuse(e)

@@ -204,6 +204,9 @@ class Config:
     iterations: int = 100
     torch_threads: int = 1
     progress_interval_s: float = 10.0
+    # a checkpoint (for resume=true) after an iteration this long after the last; null: none
+    checkpoint_interval_s: float | None = 60.0
+    resume: bool = False  # continue a killed run (or sweep) in its directory; skip finished ones
 
 
 _LAUNCHERS = "hydra_plugins.hrl_trpo_launcher.groups_launcher"
@@ -360,6 +363,13 @@ def validate(cfg: DictConfig) -> None:
     _check(cfg.iterations >= 1, "iterations", cfg.iterations, "must be >= 1")
     _check(cfg.seed >= 0, "seed", cfg.seed, "must be >= 0 (numpy's seed sequences take no sign)")
     _check(cfg.torch_threads >= 1, "torch_threads", cfg.torch_threads, "must be >= 1")
+    interval = cfg.checkpoint_interval_s
+    _check(
+        interval is None or 0 <= interval < math.inf,
+        "checkpoint_interval_s",
+        interval,
+        "must be finite and >= 0 (0: after every iteration), or null (never)",
+    )
     _check(cfg.env.num_envs >= 1, "env.num_envs", cfg.env.num_envs, "must be >= 1")
     _check_choice(cfg.env.on_fault, "env.on_fault", ON_FAULT)
     _check(

@@ -21,6 +21,7 @@ from hydra.types import HydraContext
 from omegaconf import DictConfig, OmegaConf, open_dict
 
 from hrl_trpo.config import ConfigError
+from hrl_trpo.logs import ERROR_FILE
 
 log = logging.getLogger("hrl_trpo")
 
@@ -52,10 +53,6 @@ def seed_groups(
         cuts = [round(k * len(jobs) / n) for k in range(n + 1)]
         groups += [jobs[a:b] for a, b in itertools.pairwise(cuts)]
     return groups
-
-
-ERROR_FILE = "error.txt"
-"""A failed job's traceback, in its own directory."""
 
 
 def _record_failure(out_dir: Path, error: BaseException) -> None:
@@ -90,7 +87,7 @@ def run_jobs_together(
     """Each job's directory, ``.hydra/`` files and :class:`JobReturn` as Hydra's ``run_job``
     makes them, then the jobs trained together; a job that fails carries its error. A job with
     an invalid value fails before anything of it is written (:func:`hrl_trpo.run.preflight`)."""
-    from hrl_trpo.run import preflight, run_group
+    from hrl_trpo.run import check_resume, preflight, run_group
 
     setup_globals()
     Singleton.set_state(singleton_state)
@@ -105,6 +102,9 @@ def run_jobs_together(
         task = OmegaConf.masked_copy(sweep_config, [k for k in sweep_config if k != "hydra"])
         try:
             preflight(task)
+            if task.resume:  # before run_job rewrites the job's .hydra/ files
+                hydra = sweep_config.hydra
+                check_resume(task, Path(hydra.sweep.dir) / str(hydra.sweep.subdir))
         except ConfigError as e:
             refused[position] = JobReturn(
                 overrides=list(overrides), cfg=task, status=JobStatus.FAILED, _return_value=e

@@ -5,7 +5,7 @@ actor, let the learner observe and update, time both, and record the iteration. 
 from __future__ import annotations
 
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 import numpy as np
 
@@ -44,18 +44,23 @@ def train_group(
     owner: np.ndarray,
     iterations: int,
     on_fault: str = "fail",
+    start: int = 0,
+    after_iteration: Callable[[int, list[int]], None] | None = None,
 ) -> dict[int, RunFault]:
-    """``iterations`` iterations of whole episodes until ``batch_steps`` steps for every run,
-    each followed by ``update`` (Alg. 1 steps 2-5, and its hierarchical variants). Run ``r``
-    plays on the sub-envs with ``owner == r`` and sees only its own episodes, so it logs what
-    it logs alone. Time in ``observe`` and ``update`` counts as the run's update time; the
-    group's sampling time, and the time of updates taken together, are shared equally among its
-    runs.
+    """Iterations ``start..iterations-1``, each of whole episodes until ``batch_steps`` steps
+    for every run, followed by ``update`` (Alg. 1 steps 2-5, and its hierarchical variants).
+    Run ``r`` plays on the sub-envs with ``owner == r`` and sees only its own episodes, so it
+    logs what it logs alone. Time in ``observe`` and ``update`` counts as the run's update
+    time; the group's sampling time, and the time of updates taken together, are shared equally
+    among its runs.
 
     An episode with a non-finite or overflowing reward or observation (:func:`fault`) never
     reaches a learner: it is logged to ``/fault`` and, as ``on_fault`` says, fails its run
     (which stops playing; the others go on) or is dropped, counted in the iteration's
-    ``dropped_episodes``, and replaced. Returns the runs that failed, with why."""
+    ``dropped_episodes``, and replaced. Returns the runs that failed, with why.
+
+    ``after_iteration(it, runs)`` is called once the runs ``runs`` (those still playing) have
+    recorded iteration ``it`` (:mod:`hrl_trpo.checkpoint` takes its checkpoints there)."""
     if on_fault not in ON_FAULT:
         raise ValueError(f"on_fault={on_fault!r}: choose one of {', '.join(ON_FAULT)}")
     batch_steps = {learner.batch_steps for learner in learners}
@@ -63,7 +68,7 @@ def train_group(
         raise ValueError(f"runs played together need one batch size, got {sorted(batch_steps)}")
     (quota,) = batch_steps
     failed: dict[int, RunFault] = {}
-    for it in range(iterations):
+    for it in range(start, iterations):
         if len(failed) == len(learners):
             break
         start = time.perf_counter()
@@ -122,6 +127,8 @@ def train_group(
                 "update_seconds": float(update_seconds[r]),
             }
             recorders[r].record(it, batches[r], metrics)
+        if after_iteration is not None:
+            after_iteration(it, alive)
     return failed
 
 

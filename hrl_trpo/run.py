@@ -3,25 +3,44 @@
 
 from __future__ import annotations
 
+import logging
+import math
 import os
+import time
 from collections.abc import Sequence
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import torch
 from gymnasium.spaces import Box, Space
 from omegaconf import DictConfig, OmegaConf
 
+from hrl_trpo.checkpoint import (
+    CHECKPOINT_FILE,
+    Checkpoint,
+    CheckpointError,
+    RunState,
+    inspect_run,
+    load,
+    save,
+)
 from hrl_trpo.config import ConfigError, validate
 from hrl_trpo.envs.make import make_env
 from hrl_trpo.envs.vector import VectorEnv, make_vector_env
 from hrl_trpo.learners import LEARNERS
 from hrl_trpo.learners.base import Learner
-from hrl_trpo.logs import METRICS_FILE
-from hrl_trpo.logs.mcaplog import RunLog
+from hrl_trpo.logs import ERROR_FILE, METRICS_FILE
+from hrl_trpo.logs.mcaplog import McapLogError, RunLog
 from hrl_trpo.logs.provenance import git_commit, package_versions
 from hrl_trpo.logs.recorder import Recorder, RunSummary
 from hrl_trpo.loop import RunFault, train_group
+
+log = logging.getLogger("hrl_trpo")
+
+RESUME = "/resume"
+"""Topic of one record per resume: the iteration the run went on from, and the code's commit."""
 
 
 def _prepare_out_dir(out_dir: Path) -> Path:
@@ -71,24 +90,130 @@ def run_group(
     as one vector env and each run logs to its own ``out_dir/metrics.mcap`` exactly what it
     logs alone (:func:`run`). A run that cannot start (an invalid value, a directory that holds
     a log) or fails (:class:`hrl_trpo.loop.RunFault`) gets its error and the others go on.
-    ``overrides``: each run's command line, attached to its log (``None``: nothing attached)."""
+    ``overrides``: each run's command line, attached to its log (``None``: nothing attached).
+
+    With ``resume=true`` a run whose directory holds a finished run is not re-run (its summary
+    is read from its log), a killed one goes on from its checkpoint, and one killed before its
+    first checkpoint starts over; runs resumed at different iterations train in turn."""
     if len(cfgs) != len(out_dirs) or not cfgs:
         raise ValueError(f"{len(cfgs)} configs for {len(out_dirs)} output directories")
     shared = {_without_seed(cfg) for cfg in cfgs}
     if len(shared) != 1:
         raise ValueError("runs trained together may differ only in seed")
     results: list[RunSummary | BaseException | None] = [None] * len(cfgs)
-    members: list[int] = []
+    given = overrides or [None] * len(cfgs)
+    members: list[_Member] = []
     for r, cfg in enumerate(cfgs):
+        member = _Member(r, cfg, Path(out_dirs[r]), given[r])
         try:
             validate(cfg)
-            members.append(r)
+            results[r] = _resume_point(member) if cfg.resume else None
         except ConfigError as e:
             results[r] = e
-    if members:
-        given = overrides or [None] * len(cfgs)
-        _train_members(cfgs, [Path(d) for d in out_dirs], given, members, results, progress)
+        if results[r] is None:
+            members.append(member)
+    for start in sorted({m.start for m in members}):
+        _train_members([m for m in members if m.start == start], results, progress)
     return [r for r in results if r is not None]  # every run has one by now
+
+
+RESULT_FREE = ("resume", "checkpoint_interval_s", "progress_interval_s")
+"""Config keys that never change a run's records: a resumed run may differ from its start in
+these."""
+
+
+@dataclass
+class _Member:
+    """One run of a group: its config, where it logs, and the checkpoint it resumes from."""
+
+    index: int
+    cfg: DictConfig
+    out_dir: Path
+    overrides: Sequence[str] | None
+    checkpoint: Checkpoint | None = None
+
+    @property
+    def start(self) -> int:
+        """The first iteration it plays."""
+        return 0 if self.checkpoint is None else self.checkpoint.iteration + 1
+
+
+def _resume_point(member: _Member) -> RunSummary | RunFault | None:
+    """What ``resume=true`` finds in the run's directory: the result of a run that ended there
+    (never re-run), or ``None`` with ``member.checkpoint`` set to where it goes on from (none:
+    from the start). Raises :class:`ConfigError` for a directory it must not continue."""
+    out_dir = member.out_dir
+    state = check_resume(member.cfg, out_dir)
+    if state is None:  # never started, or failed before its log
+        (out_dir / CHECKPOINT_FILE).unlink(missing_ok=True)
+        (out_dir / ERROR_FILE).unlink(missing_ok=True)
+        return None
+    if state.closed:
+        log.info("%s: the run ended before; not re-run", out_dir)
+        if state.kind == "failed":
+            return RunFault(f"{state.detail} (it is not re-run)")
+        s = state.summary or {}
+        return RunSummary(
+            state.iterations,
+            int(s.get("env_steps", 0)),
+            int(s.get("episodes", 0)),
+            s.get("return_mean", math.nan),
+            s.get("wall_time", 0.0),
+        )
+    try:
+        member.checkpoint = load(out_dir)
+    except CheckpointError as e:
+        raise ConfigError(f"resume=true: {e}") from None
+    (out_dir / ERROR_FILE).unlink(missing_ok=True)
+    if member.checkpoint is None:
+        log.info("%s: killed before its first checkpoint; starting it over", out_dir)
+        (out_dir / METRICS_FILE).unlink()
+    else:
+        log.info("%s: resuming after iteration %d", out_dir, member.checkpoint.iteration)
+    return None
+
+
+def check_resume(cfg: DictConfig, out_dir: Path) -> RunState | None:
+    """What ``resume=true`` would continue in ``out_dir`` (``None``: no log, a fresh start),
+    touching nothing. Raises :class:`ConfigError` for a run of another config, or a damaged
+    one."""
+    if not (out_dir / METRICS_FILE).exists():
+        return None
+    state = inspect_run(out_dir)
+    _check_same_config(cfg, state.config, out_dir)
+    if state.kind == "damaged":
+        raise ConfigError(
+            f"resume=true: the run in {str(out_dir)!r} is damaged ({state.detail}); move it "
+            "away to run it again"
+        )
+    return state
+
+
+def _check_same_config(cfg: DictConfig, logged: str | None, out_dir: Path) -> None:
+    """Refuse to continue a run under another config than its own (keys of
+    :data:`RESULT_FREE` aside)."""
+    if logged is None:
+        return
+    import yaml
+
+    then = _flatten(yaml.safe_load(logged) or {})
+    now = _flatten(OmegaConf.to_container(cfg, resolve=True))
+    for key in sorted(then.keys() | now.keys()):
+        if key not in RESULT_FREE and then.get(key) != now.get(key):
+            raise ConfigError(
+                f"resume=true: {str(out_dir)!r} holds a run of another config ({key}="
+                f"{then.get(key)!r} there, {now.get(key)!r} now): resume it with its own command"
+            )
+
+
+def _flatten(node: Any, key: str = "") -> dict[str, Any]:
+    """A nested mapping as ``{"algo.delta": 0.01, ...}``."""
+    if not isinstance(node, dict) or not node:
+        return {key: node}
+    flat: dict[str, Any] = {}
+    for name, value in node.items():
+        flat.update(_flatten(value, f"{key}.{name}" if key else str(name)))
+    return flat
 
 
 def preflight(cfg: DictConfig) -> None:
@@ -125,68 +250,128 @@ def env_seeds(env_ss: np.random.SeedSequence, n: int) -> list[int]:
 
 
 def _train_members(
-    cfgs: Sequence[DictConfig],
-    out_dirs: Sequence[Path],
-    overrides: Sequence[Sequence[str] | None],
-    members: list[int],
+    members: Sequence[_Member],
     results: list[RunSummary | BaseException | None],
     progress: bool,
 ) -> None:
-    cfg0, per_run = cfgs[members[0]], cfgs[members[0]].env.num_envs
-    streams = {r: np.random.SeedSequence(cfgs[r].seed).spawn(3) for r in members}
+    """Train runs that start at the same iteration together, each from its checkpoint if it
+    has one."""
+    cfg0, per_run = members[0].cfg, members[0].cfg.env.num_envs
+    streams = {m.index: np.random.SeedSequence(m.cfg.seed).spawn(3) for m in members}
 
-    def vector_env(runs: list[int]) -> VectorEnv:
+    def vector_env(runs: Sequence[_Member]) -> VectorEnv:
         return make_vector_env(
-            cfg0.env, [s for r in runs for s in env_seeds(streams[r][0], per_run)]
+            cfg0.env, [s for m in runs for s in env_seeds(streams[m.index][0], per_run)]
         )
 
     venv = vector_env(members)
-    started: list[int] = []
+    started: list[_Member] = []
     learners: list[Learner] = []
     recorders: list[Recorder] = []
     stopped = True  # until training returns: an interrupted run's log is left as killed
     try:
-        for r in members:
+        for m in members:
             try:
-                learner, runlog = _start(cfgs[r], venv, out_dirs[r], overrides[r], *streams[r][1:])
+                learner, runlog = _start(m, venv, *streams[m.index][1:])
             except ConfigError as e:
-                results[r] = e
+                results[m.index] = e
                 continue
-            started.append(r)
+            started.append(m)
             learners.append(learner)
-            interval = cfgs[r].progress_interval_s if progress else None
-            recorders.append(Recorder(runlog, cfgs[r].iterations, interval))
+            interval = m.cfg.progress_interval_s if progress else None
+            recorders.append(Recorder(runlog, m.cfg.iterations, interval))
+            if m.checkpoint is not None:
+                recorders[-1].restore(m.checkpoint.recorder)
         if started and len(started) < len(members):  # only the runs that started play
             venv.close()
             venv = vector_env(started)
+        for k, m in enumerate(started):
+            if m.checkpoint is not None:
+                venv.set_rng_states(range(k * per_run, (k + 1) * per_run), m.checkpoint.env_rngs)
         failed: dict[int, RunFault] = {}
         if started:
             owner = np.repeat(np.arange(len(started)), per_run)
+            checkpoints = _Checkpoints(started, learners, recorders, venv)
             failed = train_group(
-                learners, recorders, venv, owner, cfg0.iterations, cfg0.env.on_fault
+                learners,
+                recorders,
+                venv,
+                owner,
+                cfg0.iterations,
+                cfg0.env.on_fault,
+                start=started[0].start,
+                after_iteration=checkpoints,
             )
         stopped = False
     finally:
         venv.close()
         for recorder in recorders:
             (recorder.runlog.abandon if stopped else recorder.runlog.close)()
-    for k, (r, recorder) in enumerate(zip(started, recorders, strict=True)):
-        results[r] = failed[k] if k in failed else recorder.summary(cfg0.iterations)
+    for k, (m, recorder) in enumerate(zip(started, recorders, strict=True)):
+        (m.out_dir / CHECKPOINT_FILE).unlink(missing_ok=True)  # the run ended: nothing to resume
+        results[m.index] = failed[k] if k in failed else recorder.summary(cfg0.iterations)
+
+
+class _Checkpoints:
+    """After an iteration, each playing run's checkpoint (:mod:`hrl_trpo.checkpoint`), at most
+    every ``checkpoint_interval_s`` seconds, never after the last iteration."""
+
+    def __init__(
+        self,
+        members: Sequence[_Member],
+        learners: Sequence[Learner],
+        recorders: Sequence[Recorder],
+        venv: VectorEnv,
+    ) -> None:
+        self.members, self.learners, self.recorders, self.venv = members, learners, recorders, venv
+        self.interval = members[0].cfg.checkpoint_interval_s
+        self.iterations = members[0].cfg.iterations
+        self.last = time.monotonic()
+
+    def __call__(self, iteration: int, runs: list[int]) -> None:
+        if self.interval is None or iteration + 1 >= self.iterations:
+            return
+        if time.monotonic() - self.last < self.interval:
+            return
+        per_run = self.members[0].cfg.env.num_envs
+        for k in runs:
+            runlog = self.recorders[k].runlog
+            runlog.sync()  # the log is on disk before the checkpoint that counts its messages
+            envs = range(k * per_run, (k + 1) * per_run)
+            checkpoint = Checkpoint(
+                iteration,
+                runlog.messages,
+                self.learners[k],
+                self.recorders[k].state(),
+                self.venv.rng_states(envs),
+            )
+            save(self.members[k].out_dir, checkpoint)
+        self.last = time.monotonic()
 
 
 def _start(
-    cfg: DictConfig,
+    member: _Member,
     env: VectorEnv,
-    out_dir: Path,
-    overrides: Sequence[str] | None,
     act_ss: np.random.SeedSequence,
     torch_ss: np.random.SeedSequence,
 ) -> tuple[Learner, RunLog]:
     """The run's learner and open log (the learner first: one that cannot be built leaves no
-    empty log behind)."""
+    empty log behind); a resumed run's from its checkpoint, its log cut back to it."""
+    cfg, out_dir = member.cfg, member.out_dir
+    torch.set_num_threads(cfg.torch_threads)
+    if member.checkpoint is not None:
+        try:
+            runlog = RunLog.resume(out_dir / METRICS_FILE, member.checkpoint.messages)
+        except McapLogError as e:
+            raise ConfigError(f"resume=true: {e}") from None
+        runlog.write(
+            RESUME,
+            {"iteration": member.start, "env_steps": member.checkpoint.recorder["env_steps"],
+             "git_commit": git_commit()},
+        )  # fmt: skip
+        return member.checkpoint.learner, runlog
     _check_distance(cfg, env.action_space)
     path = _prepare_out_dir(out_dir)
-    torch.set_num_threads(cfg.torch_threads)
     rng = np.random.default_rng(act_ss)
     generator = torch.Generator().manual_seed(int(torch_ss.generate_state(1)[0]))
     learner = LEARNERS[cfg.algo.name](cfg, env, rng, generator)
@@ -198,5 +383,5 @@ def _start(
         **{f"version.{k}": v for k, v in package_versions().items()},
     }
     config = OmegaConf.to_yaml(cfg, resolve=True)
-    listed = None if overrides is None else list(overrides)
+    listed = None if member.overrides is None else list(member.overrides)
     return learner, RunLog(path, metadata, config, overrides=listed)

@@ -188,7 +188,7 @@ def test_rerun_into_a_finished_run_directory_touches_none_of_its_files(tmp_path)
     assert proc.returncode == 2
     assert proc.stderr.splitlines() == [
         f"hrl_trpo: error: hydra.run.dir={str(tmp_path)!r} already holds a run: pick a new "
-        "hydra.run.dir; nothing in it was touched"
+        "hydra.run.dir, or add resume=true to continue it; nothing in it was touched"
     ]
     assert files_of(tmp_path) == before
 

@@ -528,3 +528,54 @@ def test_a_list_field_missing_from_some_records_is_nan_there(tmp_path: Path) -> 
         it = read_run(killed).iterations
     assert it["usage"].iloc[0][0] == 0.5 and math.isnan(it["usage"].iloc[0][1])
     assert math.isnan(it["usage"].iloc[1])
+
+
+def messages_after(iterations: int) -> int:
+    return sum(len(episode_records(i)) + 1 for i in range(iterations))
+
+
+def test_resume_keeps_the_checkpointed_messages_and_goes_on_to_a_clean_log(tmp_path: Path) -> None:
+    """A log killed in iteration 3 and continued from a checkpoint after iteration 2: the half
+    iteration is dropped, the metadata and attachments are kept, and the finished file is the
+    one an uninterrupted run writes (its records; the chunks' timestamps aside)."""
+    write_run(tmp_path / "whole.mcap", 5)
+
+    def write(log: RunLog) -> None:
+        for i in range(3):
+            write_iteration(log, i)
+        for record in episode_records(3)[:2]:  # iteration 3, cut short
+            log.write(EPISODE, record)
+
+    killed = killed_copy(tmp_path / "metrics.mcap", write)
+    with RunLog.resume(killed, messages_after(3)) as log:
+        assert log.messages == messages_after(3)
+        for i in (3, 4):
+            write_iteration(log, i)
+    assert not killed.with_name(killed.name + ".resuming").exists()
+    whole, continued = read_clean(tmp_path / "whole.mcap"), read_clean(killed)
+    assert continued.metadata == whole.metadata and continued.config == whole.config
+    for topic in (ITERATION, EPISODE):
+        pd.testing.assert_frame_equal(continued.tables[topic], whole.tables[topic])
+
+
+def test_resume_refuses_a_finished_log_and_one_with_fewer_messages(tmp_path: Path) -> None:
+    write_run(tmp_path / "done.mcap", 2)
+    before = (tmp_path / "done.mcap").read_bytes()
+    with pytest.raises(McapLogError, match="the run finished"):
+        RunLog.resume(tmp_path / "done.mcap", 3)
+    killed = killed_copy(tmp_path / "metrics.mcap", lambda log: write_iteration(log, 0))
+    kept = killed.read_bytes()
+    with pytest.raises(McapLogError, match="holds 3 intact messages, its checkpoint covers 4"):
+        RunLog.resume(killed, 4)
+    assert (tmp_path / "done.mcap").read_bytes() == before and killed.read_bytes() == kept
+
+
+def test_resume_after_a_resume_killed_before_its_rename(tmp_path: Path) -> None:
+    """A resume killed while copying leaves its temporary file and the original untouched; the
+    next resume starts the copy again."""
+    killed = killed_copy(tmp_path / "metrics.mcap", lambda log: write_iteration(log, 0))
+    kept = killed.read_bytes()
+    killed.with_name(killed.name + ".resuming").write_bytes(kept[:40])
+    with RunLog.resume(killed, messages_after(1)) as log:
+        write_iteration(log, 1)
+    assert read_clean(killed).tables[ITERATION]["iteration"].tolist() == [0, 1]

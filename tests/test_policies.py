@@ -18,9 +18,9 @@ from hrl_trpo.core.policies import (
     GaussianMLP,
     LinearSoftmax,
     PolicySpec,
+    SingleEnv,
     StackedGumbelActors,
     make_policy,
-    single_env,
     weighted_sum,
 )
 
@@ -353,7 +353,7 @@ def test_stacked_actors_play_each_run_as_its_own_actor() -> None:
 
 
 def test_one_env_actor_refuses_several_states() -> None:
-    act = single_env(lambda obs: np.int64(1))
+    act = SingleEnv(lambda obs: np.int64(1))
     assert act(np.zeros((1, 4))).tolist() == [1]
     with pytest.raises(ValueError) as many:
         act(np.zeros((3, 4)))

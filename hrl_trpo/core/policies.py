@@ -37,20 +37,26 @@ def weighted_sum(x: np.ndarray, w: np.ndarray) -> np.ndarray:
     return np.einsum("nd,dm->nm", x, w)
 
 
-def one_by_one(batch: BatchActor) -> Actor:
+@dataclass(frozen=True)
+class OneByOne:
     """The single-state actor of a batch actor (same numbers: a batch of one)."""
-    return lambda obs: batch(np.asarray(obs)[None])[0]
+
+    batch: BatchActor
+
+    def __call__(self, obs: np.ndarray) -> np.ndarray:
+        return self.batch(np.asarray(obs)[None])[0]
 
 
-def single_env(actor: Actor) -> BatchActor:
+@dataclass(frozen=True)
+class SingleEnv:
     """A one-state actor as a batch actor over exactly one sub-env (``env.num_envs=1``)."""
 
-    def act(obs: np.ndarray) -> np.ndarray:
+    actor: Actor
+
+    def __call__(self, obs: np.ndarray) -> np.ndarray:
         if len(obs) != 1:
             raise ValueError(f"this actor steps one sub-env at a time, got {len(obs)} states")
-        return np.asarray(actor(obs[0]))[None]
-
-    return act
+        return np.asarray(self.actor(obs[0]))[None]
 
 
 class LinearSoftmax:
@@ -98,7 +104,7 @@ class LinearSoftmax:
 
     def actor(self, theta: Tensor, rng: np.random.Generator, block: int = 1024) -> Actor:
         """:meth:`batch_actor` for one state at a time."""
-        return one_by_one(self.batch_actor(theta, rng, block))
+        return OneByOne(self.batch_actor(theta, rng, block))
 
 
 class GumbelActor:
@@ -237,17 +243,27 @@ class GaussianMLP:
     def batch_actor(self, theta: Tensor, rng: np.random.Generator) -> BatchActor:
         """``obs (n, d) -> actions (n, act_dim)``, ``mean + std * N(0, I)`` with numpy."""
         w1, b1, w2, b2, log_std = (t.detach().numpy().copy() for t in self._unflatten(theta))
-        std = np.exp(log_std)
-
-        def act(obs: np.ndarray) -> np.ndarray:
-            mean = weighted_sum(np.tanh(weighted_sum(obs, w1) + b1), w2) + b2
-            return mean + std * rng.standard_normal(mean.shape)
-
-        return act
+        return GaussianActor(w1, b1, w2, b2, np.exp(log_std), rng)
 
     def actor(self, theta: Tensor, rng: np.random.Generator) -> Actor:
         """:meth:`batch_actor` for one state at a time."""
-        return one_by_one(self.batch_actor(theta, rng))
+        return OneByOne(self.batch_actor(theta, rng))
+
+
+@dataclass
+class GaussianActor:
+    """:meth:`GaussianMLP.batch_actor`'s actor: the mean network in numpy plus Gaussian noise."""
+
+    w1: np.ndarray
+    b1: np.ndarray
+    w2: np.ndarray
+    b2: np.ndarray
+    std: np.ndarray
+    rng: np.random.Generator
+
+    def __call__(self, obs: np.ndarray) -> np.ndarray:
+        mean = weighted_sum(np.tanh(weighted_sum(obs, self.w1) + self.b1), self.w2) + self.b2
+        return mean + self.std * self.rng.standard_normal(mean.shape)
 
 
 Policy = LinearSoftmax | GaussianMLP

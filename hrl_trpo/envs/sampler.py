@@ -8,7 +8,7 @@ from dataclasses import dataclass, field
 import gymnasium as gym
 import numpy as np
 
-from hrl_trpo.core.policies import Actor, BatchActor, StackedGumbelActors, one_by_one
+from hrl_trpo.core.policies import Actor, BatchActor, OneByOne, StackedGumbelActors
 from hrl_trpo.envs.vector import GymVector, VectorEnv
 
 
@@ -108,7 +108,7 @@ def play_episodes(venv: VectorEnv, act: BatchActor, min_steps: int) -> Iterator[
     sub-envs together (:func:`play_together`, which gives the same batch for one). An episode
     with a :func:`fault` is yielded too but does not count: another is played in its place."""
     if isinstance(venv, GymVector) and venv.num_envs == 1:
-        return _play_in_turn(venv.envs[0], one_by_one(act), min_steps)
+        return _play_in_turn(venv.envs[0], OneByOne(act), min_steps)
     return play_together(venv, act, min_steps)
 
 

@@ -41,6 +41,14 @@ class VectorEnv(Protocol):
 
     def step(self, idx: np.ndarray, actions: np.ndarray) -> Step: ...
 
+    def rng_states(self, envs: Sequence[int]) -> list[dict]:
+        """The random generator's state of each of sub-envs ``envs``: all of a sub-env that
+        carries over from one iteration to the next, since every episode starts with a reset
+        (what a checkpoint keeps)."""
+        ...
+
+    def set_rng_states(self, envs: Sequence[int], states: Sequence[dict]) -> None: ...
+
     def close(self) -> None: ...
 
 
@@ -78,6 +86,13 @@ class GymVector:
         for j, i in enumerate(idx):
             obs[j], reward[j], terminated[j], truncated[j], _ = self.envs[i].step(actions[j])
         return obs, reward, terminated, truncated
+
+    def rng_states(self, envs: Sequence[int]) -> list[dict]:
+        return [self.envs[i].unwrapped.np_random.bit_generator.state for i in envs]
+
+    def set_rng_states(self, envs: Sequence[int], states: Sequence[dict]) -> None:
+        for i, state in zip(envs, states, strict=True):
+            self.envs[i].unwrapped.np_random.bit_generator.state = state
 
     def close(self) -> None:
         for env in self.envs:
@@ -120,6 +135,13 @@ class _ArrayVector:
 
     def _obs(self, state: np.ndarray) -> np.ndarray:
         return state.astype(np.float32).astype(np.float64)
+
+    def rng_states(self, envs: Sequence[int]) -> list[dict]:
+        return [self.rngs[i].bit_generator.state for i in envs]
+
+    def set_rng_states(self, envs: Sequence[int], states: Sequence[dict]) -> None:
+        for i, state in zip(envs, states, strict=True):
+            self.rngs[i].bit_generator.state = state
 
     def _dynamics(self, s: np.ndarray, a: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         raise NotImplementedError

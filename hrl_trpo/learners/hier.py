@@ -22,7 +22,7 @@ from hrl_trpo.core.hierarchy import (
     option_choices,
     prune,
 )
-from hrl_trpo.core.policies import BatchActor, single_env
+from hrl_trpo.core.policies import BatchActor, SingleEnv
 from hrl_trpo.core.returns import discounted_returns, normalize
 from hrl_trpo.core.update import policy_update
 from hrl_trpo.envs.sampler import Episodes
@@ -53,7 +53,7 @@ class HierLearner:
         h = self.h
         self._actor = EpisodeStartOption(self.choose, [h.sub.actor(t, self.rng) for t in h.thetas])
         self._kept = 0  # episodes of this outer step observed so far
-        return single_env(self._actor)
+        return SingleEnv(self._actor)
 
     def observe(self, episode: Episodes, progress: Progress) -> list[Record]:
         self._kept += 1

@@ -26,7 +26,7 @@ from hrl_trpo.core.hierarchy import (
     make_hierarchy,
     prune,
 )
-from hrl_trpo.core.policies import BatchActor, single_env
+from hrl_trpo.core.policies import BatchActor, SingleEnv
 from hrl_trpo.core.returns import discounted_returns, normalize
 from hrl_trpo.core.update import WGPPISettings, policy_update
 from hrl_trpo.core.wgppi import GradientMemory
@@ -62,7 +62,7 @@ class HierWGPPILearner:
         self.options: list[np.ndarray] = []
 
     def actor(self) -> BatchActor:
-        return single_env(self._actor)
+        return SingleEnv(self._actor)
 
     def observe(self, episode: Episodes, progress: Progress) -> list[Record]:
         algo, h, log, actor = self.algo, self.h, self.log, self._actor

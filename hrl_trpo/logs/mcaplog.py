@@ -19,6 +19,7 @@ from __future__ import annotations
 import io
 import json
 import math
+import os
 import struct
 import time
 import warnings
@@ -88,20 +89,7 @@ class RunLog:
         config_yaml: str,
         overrides: Sequence[str] | None = None,
     ) -> None:
-        self.path = Path(path)
-        self._file = open(self.path, "xb")  # noqa: SIM115 - closed in close(); never overwrite a log
-        self._writer = Writer(
-            self._file,
-            use_chunking=True,  # flush() closes a chunk: one CRC-checked chunk per iteration
-            compression=CompressionType.NONE,
-            enable_crcs=True,
-            enable_data_crcs=True,
-        )
-        self._writer.start(profile="", library="hrl_trpo")
-        self._channels: dict[str, int] = {}
-        self._rows: dict[str, list[bytes]] = defaultdict(list)  # each message's JSON
-        self._keys: dict[str, dict[str, None]] = defaultdict(dict)  # fields in order of appearance
-        self._numbers: dict[str, list[str]] = {}
+        self._open(Path(path), Path(path))
         now = time.time_ns()
         run = {k: str(v) for k, v in metadata.items()}
         self._writer.add_metadata("run", run)
@@ -117,6 +105,93 @@ class RunLog:
                 now, now, "overrides.yaml", "application/yaml", text.encode("utf-8")
             )
         self._writer.flush()
+
+    def _open(self, path: Path, file: Path) -> None:
+        """Start an empty MCAP file at ``file`` (new: never overwrite), the log of ``path``."""
+        self.path = path
+        self._file = open(file, "xb")  # noqa: SIM115 - closed in close(); never overwrite a log
+        self._writer = Writer(
+            self._file,
+            use_chunking=True,  # flush() closes a chunk: one CRC-checked chunk per iteration
+            compression=CompressionType.NONE,
+            enable_crcs=True,
+            enable_data_crcs=True,
+        )
+        self._writer.start(profile="", library="hrl_trpo")
+        self._channels: dict[str, int] = {}
+        self._rows: dict[str, list[bytes]] = defaultdict(list)  # each message's JSON
+        self._keys: dict[str, dict[str, None]] = defaultdict(dict)  # fields in order of appearance
+        self._numbers: dict[str, list[str]] = {}
+        self.messages = 0
+        """Messages written so far (a checkpoint says how many of them it covers)."""
+
+    @classmethod
+    def resume(cls, path: str | Path, messages: int) -> RunLog:
+        """The killed log at ``path`` continued: its metadata, attachments and first
+        ``messages`` messages (those a checkpoint covers) copied, one chunk per iteration as
+        written, into a new file that then replaces it atomically; later messages (an unfinished
+        iteration) are dropped. Raises :class:`McapLogError` if the file holds fewer intact
+        messages, or has a footer (a finished run is never continued)."""
+        path = Path(path)
+        try:
+            data = path.read_bytes()
+        except OSError as e:
+            raise McapLogError(f"{path}: cannot read ({e.strerror})") from e
+        schemas: dict[int, Schema] = {}
+        channels: dict[int, Channel] = {}
+        head: list[Metadata | Attachment] = []  # what precedes the first message
+        kept: list[Message] = []
+        try:
+            for record in StreamReader(io.BytesIO(data), validate_crcs=True).records:
+                if isinstance(record, Footer):
+                    raise McapLogError(f"{path}: the run finished; it cannot be continued")
+                if isinstance(record, Schema):
+                    schemas[record.id] = record
+                elif isinstance(record, Channel):
+                    channels[record.id] = record
+                elif isinstance(record, Metadata | Attachment) and not kept:
+                    head.append(record)
+                elif isinstance(record, Message) and len(kept) < messages:
+                    kept.append(record)
+        except McapLogError:
+            raise
+        except Exception:  # the end of a killed file, or damage: what was read before it counts
+            pass
+        if len(kept) < messages:
+            raise McapLogError(
+                f"{path}: holds {len(kept)} intact messages, its checkpoint covers {messages}: "
+                "the log is damaged"
+            )
+        log = cls.__new__(cls)
+        temp = path.with_name(path.name + ".resuming")
+        temp.unlink(missing_ok=True)  # a resume killed before its rename
+        log._open(path, temp)
+        for record in head:
+            if isinstance(record, Metadata):
+                log._writer.add_metadata(record.name, dict(record.metadata))
+            else:
+                log._writer.add_attachment(
+                    record.log_time, record.create_time, record.name, record.media_type,
+                    bytes(record.data),
+                )  # fmt: skip
+        log._writer.flush()
+        ids: dict[int, int] = {}  # old channel id -> new
+        for message in kept:
+            channel = channels[message.channel_id]
+            if message.channel_id not in ids:
+                schema = schemas[channel.schema_id]
+                schema_id = log._writer.register_schema(schema.name, schema.encoding, schema.data)
+                log._numbers[channel.topic] = _number_fields(schema.data)
+                ids[message.channel_id] = log._channels[channel.topic] = (
+                    log._writer.register_channel(channel.topic, channel.message_encoding, schema_id)
+                )
+            raw = bytes(message.data)
+            log._add(channel.topic, ids[message.channel_id], raw, json.loads(raw), message.log_time)
+            if channel.topic == ITERATION:
+                log._writer.flush()
+        log.sync()
+        os.replace(temp, path)
+        return log
 
     def _channel(self, topic: str, record: Mapping[str, Any]) -> int:
         if topic not in self._channels:
@@ -139,14 +214,23 @@ class RunLog:
         channel = self._channel(topic, record)
         clean = {k: _clean(v) for k, v in record.items()}
         data = json.dumps(clean, allow_nan=False).encode()
+        self._add(topic, channel, data, clean, time.time_ns())
+
+    def _add(self, topic: str, channel: int, data: bytes, fields: Mapping, now: int) -> None:
         self._rows[topic].append(data)
-        self._keys[topic].update(dict.fromkeys(clean))
-        now = time.time_ns()
+        self._keys[topic].update(dict.fromkeys(fields))
         self._writer.add_message(channel, log_time=now, data=data, publish_time=now)
+        self.messages += 1
 
     def flush(self) -> None:
         """Push everything written so far to disk: a kill after this loses none of it."""
         self._writer.flush()
+
+    def sync(self) -> None:
+        """:meth:`flush`, and ask the OS to put it on the disk (``fsync``): a power cut after
+        this loses none of it (a checkpoint, which refers to the log, comes after)."""
+        self.flush()
+        os.fsync(self._file.fileno())
 
     def close(self) -> None:
         """Attach every topic's table as Parquet, then write the summary and footer."""

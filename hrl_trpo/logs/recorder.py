@@ -95,6 +95,18 @@ class Recorder:
             rec["env_steps"] / wall if wall > 0 else np.nan,
         )
 
+    def state(self) -> dict[str, Any]:
+        """The counters a checkpoint keeps (the wall time as time spent so far)."""
+        elapsed = time.perf_counter() - self.start
+        return {"env_steps": self.env_steps, "episodes": self.episodes,
+                "last_return": self.last_return, "elapsed": elapsed}  # fmt: skip
+
+    def restore(self, state: dict[str, Any]) -> None:
+        """Continue from :meth:`state`: the wall time goes on from the time spent then."""
+        self.env_steps, self.episodes = state["env_steps"], state["episodes"]
+        self.last_return = state["last_return"]
+        self.start = time.perf_counter() - state["elapsed"]
+
     def summary(self, iterations: int) -> RunSummary:
         return RunSummary(
             iterations,
