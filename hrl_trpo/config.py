@@ -23,6 +23,10 @@ BASELINES = ("none", "knn", "linear", "mlp")
 DISTANCES = ("symmetric_kl", "jensen_shannon", "total_variation", "wasserstein2")
 OPTION_CHOICES = ("first_episode", "every_episode")
 ON_FAULT = ("fail", "drop")  # env.on_fault (hrl_trpo.loop)
+RECORD_FREE = ("progress_interval_s", "checkpoint_interval_s", "resume")
+"""Top-level keys that never change a run's records: a resumed run may differ from its start in
+these, and the report never tells runs apart by them (conf/config.yaml keeps them out of job
+directory names too)."""
 
 
 def _conf_dir() -> Path:

@@ -14,6 +14,10 @@ from typing import NoReturn
 from hydra.errors import HydraException, MissingConfigException, OverrideParseException
 from omegaconf.errors import OmegaConfBaseException
 
+INTERRUPTED = (
+    "interrupted: every finished iteration is kept; the same command with resume=true goes on "
+    "from the last checkpoint"
+)
 TRACEBACK_ENV = "HRL_TRPO_TRACEBACK"  # "1" when the user asked for HYDRA_FULL_ERROR=1
 
 
@@ -92,7 +96,7 @@ def run_app(
     except KeyboardInterrupt:  # Ctrl-C, or SIGTERM (hrl_trpo.errors.stop_on_sigterm)
         if full_error:
             raise
-        fail(prog, "interrupted: every finished iteration is kept (the logs read as salvaged)", 130)
+        fail(prog, INTERRUPTED, 130)
 
 
 def stop_on_sigterm() -> None:

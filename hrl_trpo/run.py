@@ -26,7 +26,7 @@ from hrl_trpo.checkpoint import (
     load,
     save,
 )
-from hrl_trpo.config import ConfigError, validate
+from hrl_trpo.config import RECORD_FREE, ConfigError, validate
 from hrl_trpo.envs.make import make_env
 from hrl_trpo.envs.vector import VectorEnv, make_vector_env
 from hrl_trpo.learners import LEARNERS
@@ -117,11 +117,6 @@ def run_group(
     return [r for r in results if r is not None]  # every run has one by now
 
 
-RESULT_FREE = ("resume", "checkpoint_interval_s", "progress_interval_s")
-"""Config keys that never change a run's records: a resumed run may differ from its start in
-these."""
-
-
 @dataclass
 class _Member:
     """One run of a group: its config, where it logs, and the checkpoint it resumes from."""
@@ -191,7 +186,7 @@ def check_resume(cfg: DictConfig, out_dir: Path) -> RunState | None:
 
 def _check_same_config(cfg: DictConfig, logged: str | None, out_dir: Path) -> None:
     """Refuse to continue a run under another config than its own (keys of
-    :data:`RESULT_FREE` aside)."""
+    :data:`RECORD_FREE` aside)."""
     if logged is None:
         return
     import yaml
@@ -199,7 +194,7 @@ def _check_same_config(cfg: DictConfig, logged: str | None, out_dir: Path) -> No
     then = _flatten(yaml.safe_load(logged) or {})
     now = _flatten(OmegaConf.to_container(cfg, resolve=True))
     for key in sorted(then.keys() | now.keys()):
-        if key not in RESULT_FREE and then.get(key) != now.get(key):
+        if key not in RECORD_FREE and then.get(key) != now.get(key):
             raise ConfigError(
                 f"resume=true: {str(out_dir)!r} holds a run of another config ({key}="
                 f"{then.get(key)!r} there, {now.get(key)!r} now): resume it with its own command"

@@ -11,6 +11,7 @@ from pathlib import Path
 import pytest
 
 from hrl_trpo.cli import CONF_DIR
+from hrl_trpo.errors import INTERRUPTED
 from hrl_trpo.logs.mcaplog import read_run
 
 pytestmark = pytest.mark.slow  # subprocesses: `pytest -m "not slow"` skips them
@@ -264,9 +265,7 @@ def test_sigterm_stops_a_sweep_and_every_worker_in_one_line(tmp_path) -> None:
     proc.terminate()
     _, err = proc.communicate(timeout=60)
     assert proc.returncode == 130
-    assert err.strip().splitlines()[-1] == (
-        "hrl_trpo: error: interrupted: every finished iteration is kept (the logs read as salvaged)"
-    )
+    assert err.strip().splitlines()[-1] == (f"hrl_trpo: error: {INTERRUPTED}")
 
     def session() -> list[str]:  # the sweep's processes: it leads its own session
         ps = subprocess.run(["ps", "-eo", "sid="], capture_output=True, text=True).stdout

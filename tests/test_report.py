@@ -305,9 +305,10 @@ def test_runs_of_one_method_with_different_settings_are_not_averaged(tmp_path: P
     assert sorted(set(methods)) == ["vanilla [algo.delta=0.001]", "vanilla [algo.delta=0.01]"]
 
 
-def test_threads_and_progress_interval_do_not_make_another_method(tmp_path: Path) -> None:
+def test_threads_and_intervals_and_resume_do_not_make_another_method(tmp_path: Path) -> None:
     for seed in range(3):
-        top = {"torch_threads": seed + 1, "progress_interval_s": 10.0 * seed}
+        top = {"torch_threads": seed + 1, "progress_interval_s": 10.0 * seed,
+               "checkpoint_interval_s": [None, 0.0, 60.0][seed], "resume": seed == 1}  # fmt: skip
         write_run(tmp_path / f"{seed}_s", "vanilla", seed, returns_of("vanilla", seed), top=top)
     assert set(load([tmp_path]).runs["method"]) == {"vanilla"}
 

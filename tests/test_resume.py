@@ -1,10 +1,16 @@
 """``resume=true``: a run stopped at any point and resumed logs what it logs uninterrupted; a
 finished run is never re-run; a directory of another run, a running one or a damaged one is
-refused, touching nothing. In-process here; through kill -9 in :mod:`tests.test_cli_resume`."""
+refused, touching nothing. In-process, then through kill -9 and the command line, with
+``python -m hrl_trpo.status`` naming each job's state and printing the command that resumes it.
+"""
 
 from __future__ import annotations
 
 import logging
+import os
+import signal
+import subprocess
+import sys
 from pathlib import Path
 
 import pandas as pd
@@ -12,7 +18,8 @@ import pytest
 from hydra import compose, initialize_config_dir
 
 import hrl_trpo.logs.recorder as recorder
-from hrl_trpo.checkpoint import CHECKPOINT_FILE
+from hrl_trpo.callbacks import claim
+from hrl_trpo.checkpoint import CHECKPOINT_FILE, inspect_run
 from hrl_trpo.config import CONF_DIR, ConfigError
 from hrl_trpo.logs import ERROR_FILE, METRICS_FILE
 from hrl_trpo.logs.mcaplog import read_run
@@ -216,3 +223,177 @@ def test_checkpoints_are_taken_at_most_as_often_as_the_interval_says(
     run(make_cfg("iterations=3", "checkpoint_interval_s=null", "algo.batch_steps=100"),
         tmp_path / "never", progress=False)  # fmt: skip
     assert saved == []
+
+
+KILLER = """
+import os, signal, sys
+import hrl_trpo.logs.recorder as recorder
+from gymnasium.envs.classic_control.cartpole import CartPoleEnv
+from hrl_trpo.envs import vector
+
+after = int(os.environ["KILL_AFTER_RECORDS"])
+seen = [0]
+real_record = recorder.Recorder.record
+
+def record(self, *args):
+    real_record(self, *args)
+    seen[0] += 1
+
+def stepping(step):
+    def wrapped(self, *args):
+        if seen[0] >= after:  # the first env step after that many /iteration records
+            os.kill(os.getpid(), signal.SIGKILL)
+        return step(self, *args)
+    return wrapped
+
+recorder.Recorder.record = record
+CartPoleEnv.step = stepping(CartPoleEnv.step)
+vector._ArrayVector.step = stepping(vector._ArrayVector.step)
+sys.argv = ["hrl_trpo", *sys.argv[1:]]
+from hrl_trpo.cli import main
+main()
+"""
+
+
+def cli(*args: str, cwd: Path | None = None) -> subprocess.CompletedProcess:
+    env = {k: v for k, v in os.environ.items() if k != "HYDRA_FULL_ERROR"}
+    return subprocess.run([sys.executable, "-m", "hrl_trpo", *args], capture_output=True,
+                          text=True, env=env, cwd=cwd, timeout=300)  # fmt: skip
+
+
+def killed(tmp_path: Path, after_records: int, *args: str) -> None:
+    """The CLI with ``args``, killed by SIGKILL at the first env step after ``after_records``
+    iteration records (so mid-iteration)."""
+    script = tmp_path / "kill_after.py"
+    script.write_text(KILLER)
+    env = {**os.environ, "KILL_AFTER_RECORDS": str(after_records)}
+    proc = subprocess.run([sys.executable, str(script), *args], capture_output=True, text=True,
+                          env=env, timeout=300)  # fmt: skip
+    assert proc.returncode == -signal.SIGKILL, proc.stderr
+
+
+def status(directory: Path) -> list[str]:
+    proc = subprocess.run([sys.executable, "-m", "hrl_trpo.status", str(directory)],
+                          capture_output=True, text=True, timeout=120)  # fmt: skip
+    assert proc.returncode == 0, proc.stderr
+    return proc.stdout.splitlines()
+
+
+CLI_ALGOS = {
+    "vanilla": ("algo=vanilla", "algo.batch_steps=1000"),
+    "wgppi": ("algo=wgppi", "algo.memory=3"),
+    "hier_wgppi": ("algo=hier_wgppi", "algo.sub_buffer=40", "algo.gate_buffer=30"),
+}
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("algo", CLI_ALGOS)
+def test_kill_9_mid_run_then_resume_gives_the_uninterrupted_records(tmp_path, algo) -> None:
+    args = ("iterations=6", "checkpoint_interval_s=0", *CLI_ALGOS[algo])
+    run(make_cfg(*args), tmp_path / "whole", progress=False)
+    cut = tmp_path / "cut"
+    killed(tmp_path, 3, *args, f"hydra.run.dir={cut}")
+    state = inspect_run(cut)
+    assert (state.kind, state.iterations, state.checkpoint) == ("partial", 3, 2)
+    lines = status(cut)
+    assert lines[2].split()[1:4] == ["partial", "3/6", "2"]
+    assert lines[-1].strip().endswith(f"resume=true hydra.run.dir={cut}")
+    proc = cli(*args, "resume=true", f"hydra.run.dir={cut}")
+    assert proc.returncode == 0, proc.stderr
+    assert "resuming after iteration 2" in proc.stdout + proc.stderr
+    assert_same_records(tmp_path / "whole", cut)
+    assert status(cut)[2].split()[1:3] == ["finished", "6/6"]
+
+
+@pytest.mark.slow
+def test_a_killed_sweep_resumes_from_the_command_status_prints(tmp_path) -> None:
+    """Six seeds in groups of two, one group at a time, killed in the second group: jobs 0-1
+    finished, 2-3 partial, 4-5 never started. The command ``status`` prints finishes the sweep
+    to the records each seed has alone, and re-runs none of the finished jobs."""
+    args = ("iterations=4", "checkpoint_interval_s=0", "algo.batch_steps=500")
+    sweep = tmp_path / "sweep"
+    launch = ("hydra.launcher.n_jobs=1", "hydra.launcher.group_size=2")
+    killed(tmp_path, 4 * 2 + 2 * 2, "-m", "seed=range(6)", *args, *launch,
+           f"hydra.sweep.dir={sweep}")  # fmt: skip
+    lines = status(sweep)
+    assert lines[0] == f"sweep {sweep}: 6 jobs: 2 finished, 2 partial, 2 never started"
+    rows = [line.split()[:4] for line in lines[2:8]]
+    assert rows == [
+        ["0", "finished", "4/4", "-"],
+        ["1", "finished", "4/4", "-"],
+        ["2", "partial", "2/4", "1"],
+        ["3", "partial", "2/4", "1"],
+        ["4", "never", "started", "0/4"],
+        ["5", "never", "started", "0/4"],
+    ]
+    finished = {n: (d / "metrics.mcap").read_bytes() for n, d in jobs(sweep).items() if n < 2}
+    command = lines[-1].strip()
+    assert command.startswith("python -m hrl_trpo -m") and "resume=true" in command
+    proc = subprocess.run(command.replace("python", sys.executable, 1), shell=True,
+                          capture_output=True, text=True, timeout=300)  # fmt: skip
+    assert proc.returncode == 0, proc.stderr
+    assert status(sweep)[0] == f"sweep {sweep}: 6 jobs: 6 finished"
+    for n, directory in jobs(sweep).items():
+        run(make_cfg(*args, f"seed={n}"), tmp_path / f"alone{n}", progress=False)
+        assert_same_records(tmp_path / f"alone{n}", directory)
+        if n < 2:
+            assert (directory / "metrics.mcap").read_bytes() == finished[n]
+
+
+def jobs(sweep: Path) -> dict[int, Path]:
+    return {int(p.name.split("_")[0]): p for p in sweep.iterdir() if p.is_dir()}
+
+
+def files_of(directory: Path) -> dict[str, bytes]:
+    return {
+        str(p.relative_to(directory)): p.read_bytes() for p in directory.rglob("*") if p.is_file()
+    }
+
+
+@pytest.mark.slow
+def test_resume_refuses_a_running_run_and_another_config_touching_nothing(tmp_path) -> None:
+    args = ("iterations=4", "checkpoint_interval_s=0", "algo.batch_steps=300")
+    killed(tmp_path, 2, *args, f"hydra.run.dir={tmp_path / 'r'}")
+    before = files_of(tmp_path / "r")
+    proc = cli(*args, "algo.delta=0.5", "resume=true", f"hydra.run.dir={tmp_path / 'r'}")
+    assert proc.returncode == 2
+    assert proc.stderr.splitlines()[-1].startswith("hrl_trpo: error: resume=true: ")
+    assert "another config (algo.delta=0.01 there, 0.5 now)" in proc.stderr
+    fd = claim(tmp_path / "r", "hydra.run.dir", "run", resume=True)  # as a running run holds it
+    try:
+        proc = cli(*args, "resume=true", f"hydra.run.dir={tmp_path / 'r'}")
+    finally:
+        os.close(fd)
+    assert proc.returncode == 2
+    assert proc.stderr.splitlines()[-1].endswith(
+        "is in use by a run that is still running; nothing in it was touched"
+    )
+    assert files_of(tmp_path / "r") == before
+    assert cli(*args, "resume=true", f"hydra.run.dir={tmp_path / 'r'}").returncode == 0
+
+
+@pytest.mark.slow
+def test_resume_of_a_sweep_with_other_overrides_is_refused(tmp_path) -> None:
+    args = ("iterations=2", "algo.batch_steps=100")
+    assert cli("-m", "seed=0,1", *args, f"hydra.sweep.dir={tmp_path}").returncode == 0
+    before = files_of(tmp_path)
+    proc = cli("-m", "seed=0,1,2", *args, "resume=true", f"hydra.sweep.dir={tmp_path}")
+    assert proc.returncode == 2
+    assert "holds the sweep 'seed=0,1 iterations=2 algo.batch_steps=100'" in proc.stderr
+    assert files_of(tmp_path) == before
+
+
+@pytest.mark.slow
+def test_status_of_a_failed_job_and_of_something_else(tmp_path) -> None:
+    args = ("iterations=2", "algo.batch_steps=100", f"hydra.sweep.dir={tmp_path / 's'}")
+    proc = cli("-m", "env.id=FaultyCartPole-v1", "+env.kwargs.p=0.0,1.0", *args)
+    assert proc.returncode != 0
+    lines = status(tmp_path / "s")
+    assert lines[0].endswith("2 jobs: 1 finished, 1 failed")
+    proc = subprocess.run([sys.executable, "-m", "hrl_trpo.status", str(tmp_path / "nothing")],
+                          capture_output=True, text=True, timeout=60)  # fmt: skip
+    assert proc.returncode == 2
+    assert proc.stderr.splitlines() == [
+        f"hrl_trpo.status: error: {str(tmp_path / 'nothing')!r} is not a run or sweep directory "
+        "(no multirun.yaml, .hydra)"
+    ]

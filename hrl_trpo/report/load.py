@@ -23,6 +23,7 @@ import numpy as np
 import pandas as pd
 import yaml
 
+from hrl_trpo.config import RECORD_FREE
 from hrl_trpo.logs import METRICS_FILE
 from hrl_trpo.logs.mcaplog import McapLogError, read_run
 from hrl_trpo.report.config import Incomplete, ReportError
@@ -31,7 +32,7 @@ HYDRA_DIR = ".hydra"
 MULTIRUN_FILE = "multirun.yaml"
 EPISODE_WINDOW = 100
 RUN_COLUMNS = ("run_dir", "figure", "algo", "method", "env", "seed", "status")
-NOT_RUN_DEFINING = ("seed", "torch_threads", "progress_interval_s")
+NOT_RUN_DEFINING = ("seed", "torch_threads", *RECORD_FREE)
 """Config keys that may differ between runs of one method without making it another method."""
 
 OK, SALVAGED, INCOMPLETE, UNREADABLE, DUPLICATE = (

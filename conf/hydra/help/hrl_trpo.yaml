@@ -14,6 +14,9 @@ template: |
     python -m hrl_trpo -m seed='range(50)' [key=a,b ...]         a sweep: seed groups, one process per core
     python -m hrl_trpo -m experiment=fig3_2                      a thesis figure's sweep
     python -m hrl_trpo.report sweep_dirs=[DIR] figure=fig3_2     the report of a sweep
+    python -m hrl_trpo.status DIR                                a run's or sweep's state, how to resume
+    python -m hrl_trpo ... resume=true hydra.run.dir=DIR         continue a killed run (a sweep:
+                                                                 -m ... hydra.sweep.dir=DIR)
     ./reproduce.sh [quick|full|smoke] [FIGURE ...]               regenerate the thesis's figures
 
   Choices (group=option):
