@@ -14,7 +14,8 @@
 # defaults to runs/reproduce), reports to $REPORTS/PROFILE/FIG/report.md (REPORTS defaults to
 # reports). Seeds run as seed groups (hydra/launcher=groups: the seeds of a configuration trained
 # together, JOBS=N processes, default one per core). EXTRA="key=value ..." adds Hydra overrides
-# to every sweep. Stops at the first failure.
+# to every sweep. RESUME=1 continues the sweeps already there (killed ones go on from their
+# checkpoints, finished jobs are kept) instead of moving them aside. Stops at the first failure.
 set -euo pipefail
 cd "$(dirname "$0")"
 
@@ -80,14 +81,18 @@ for fig in "${figures[@]}"; do
   name=$profile/$fig
   [[ $profile == "$fig" ]] && name=$profile   # demo: runs/reproduce/demo, reports/demo
   sweep=$RUNS/$name
-  if [[ -d $sweep ]]; then
+  resume=
+  if [[ -d $sweep && -n ${RESUME:-} ]]; then
+    echo "[$i/$n] $fig: $sweep exists; resuming it (RESUME=1)"
+    resume=resume=true
+  elif [[ -d $sweep ]]; then
     echo "[$i/$n] $fig: $sweep exists; moving it to $sweep.old.$(date +%s)"
     mv "$sweep" "$sweep.old.$(date +%s)"
   fi
   echo "[$i/$n] $fig ($profile): python -m hrl_trpo -m experiment=$fig $(overrides "$fig")"
   t0=$(date +%s)
   # shellcheck disable=SC2046  # the overrides are words, quoted for Hydra above
-  eval "$PY" -m hrl_trpo -m "experiment=$fig" $(overrides "$fig") "${EXTRA:-}" \
+  eval "$PY" -m hrl_trpo -m "experiment=$fig" $(overrides "$fig") "${EXTRA:-}" $resume \
     hydra/launcher=groups "hydra.launcher.n_jobs=$JOBS" "hydra.sweep.dir=$sweep" \
     || { echo "reproduce.sh: $fig failed (exit $?); its runs so far are in $sweep" >&2; exit 1; }
   "$PY" -m hrl_trpo.report "sweep_dirs=[$sweep]" "name=$name" "figure=$fig" \

@@ -58,3 +58,16 @@ def test_first_failure_stops_the_script_with_its_message(tmp_path: Path, extra: 
     assert proc.returncode == 1
     assert "fig3_2 failed" in proc.stderr and "hrl_trpo: error:" in proc.stderr
     assert "fig4_2" not in proc.stdout
+
+
+def test_resume_keeps_a_finished_sweep_and_a_new_run_moves_it_aside(tmp_path: Path) -> None:
+    assert reproduce(tmp_path, "smoke", "fig3_2").returncode == 0
+    sweep = tmp_path / "runs" / "smoke" / "fig3_2"
+    logs = {p: p.read_bytes() for p in sweep.glob("*/metrics.mcap")}
+    assert len(logs) == 4  # vanilla and wgppi, 2 seeds each
+    proc = reproduce(tmp_path, "smoke", "fig3_2", RESUME="1")
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert "exists; resuming it (RESUME=1)" in proc.stdout
+    assert {p: p.read_bytes() for p in sweep.glob("*/metrics.mcap")} == logs  # none re-run
+    assert reproduce(tmp_path, "smoke", "fig3_2").returncode == 0
+    assert len(list(sweep.parent.glob("fig3_2.old.*"))) == 1
