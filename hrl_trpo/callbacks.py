@@ -113,9 +113,9 @@ class RunGuard(Callback):
         try:
             preflight(task)
             directory = _pin(config, "hydra.run.dir")
-            self.claims.append(claim(directory, "hydra.run.dir", "run", bool(task.resume)))
-            if task.resume:
+            if task.resume:  # read-only: a refusal leaves no claim file behind either
                 check_resume(task, directory)
+            self.claims.append(claim(directory, "hydra.run.dir", "run", bool(task.resume)))
         except ConfigError as e:
             _refuse(e)
 
@@ -123,8 +123,8 @@ class RunGuard(Callback):
         try:
             directory = _pin(config, "hydra.sweep.dir")
             resume = bool(config.get("resume", False))
-            self.claims.append(claim(directory, "hydra.sweep.dir", "sweep", resume))
             if resume:
                 check_sweep_resume(config, directory)
+            self.claims.append(claim(directory, "hydra.sweep.dir", "sweep", resume))
         except ConfigError as e:
             _refuse(e)

@@ -27,6 +27,7 @@ PROG = "hrl_trpo"
 
 @hydra.main(version_base="1.3", config_path=str(CONF_DIR), config_name="config")
 def app(cfg: DictConfig) -> float:
+    """One run; returns its ``objective`` (also in its directory's ``objective.json``)."""
     hc = HydraConfig.get()
     multirun = hc.mode == RunMode.MULTIRUN
     try:
@@ -51,7 +52,7 @@ def app(cfg: DictConfig) -> float:
         summary.steps_per_second,
         hc.runtime.output_dir,
     )
-    return summary.final_return_mean
+    return summary.objective  # what a sweeper optimises (objective=..., hrl_trpo.objective)
 
 
 def main() -> None:

@@ -18,12 +18,14 @@ from hydra.errors import CompactHydraException
 from hydra_plugins.hydra_submitit_launcher.config import LocalQueueConf, SlurmQueueConf
 from omegaconf import MISSING, SI, DictConfig, OmegaConf
 
+from hrl_trpo.objective import OBJECTIVES
+
 ADVANTAGE_NORMS = ("none", "center", "standardize")
 BASELINES = ("none", "knn", "linear", "mlp")
 DISTANCES = ("symmetric_kl", "jensen_shannon", "total_variation", "wasserstein2")
 OPTION_CHOICES = ("first_episode", "every_episode")
 ON_FAULT = ("fail", "drop")  # env.on_fault (hrl_trpo.loop)
-RECORD_FREE = ("progress_interval_s", "checkpoint_interval_s", "resume")
+RECORD_FREE = ("progress_interval_s", "checkpoint_interval_s", "resume", "objective")
 """Top-level keys that never change a run's records: a resumed run may differ from its start in
 these, and the report never tells runs apart by them (conf/config.yaml keeps them out of job
 directory names too)."""
@@ -211,6 +213,8 @@ class Config:
     # a checkpoint (for resume=true) after an iteration this long after the last; null: none
     checkpoint_interval_s: float | None = 60.0
     resume: bool = False  # continue a killed run (or sweep) in its directory; skip finished ones
+    # what the run returns to Hydra and writes to objective.json (a search optimises it)
+    objective: str = "auc"  # auc | final | iters_to_threshold | steps_to_threshold
 
 
 _LAUNCHERS = "hydra_plugins.hrl_trpo_launcher.groups_launcher"
@@ -367,6 +371,7 @@ def validate(cfg: DictConfig) -> None:
     _check(cfg.iterations >= 1, "iterations", cfg.iterations, "must be >= 1")
     _check(cfg.seed >= 0, "seed", cfg.seed, "must be >= 0 (numpy's seed sequences take no sign)")
     _check(cfg.torch_threads >= 1, "torch_threads", cfg.torch_threads, "must be >= 1")
+    _check_choice(cfg.objective, "objective", tuple(OBJECTIVES))
     interval = cfg.checkpoint_interval_s
     _check(
         interval is None or 0 <= interval < math.inf,

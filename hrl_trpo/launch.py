@@ -142,7 +142,7 @@ def run_jobs_together(
             log.error("failed %s: %s", label, result)
             _record_failure(out_dir, result)
             continue
-        ret.return_value = result.final_return_mean
+        ret.return_value = result.objective
         log.info(
             "done %s: %d iterations, %d steps, final return %.2f, %.1fs -> %s",
             label,

@@ -3,10 +3,12 @@
 
 from __future__ import annotations
 
+import json
 import logging
 import math
 import os
 import time
+import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -26,16 +28,17 @@ from hrl_trpo.checkpoint import (
     load,
     save,
 )
-from hrl_trpo.config import RECORD_FREE, ConfigError, validate
+from hrl_trpo.config import CONF_DIR, RECORD_FREE, ConfigError, validate
 from hrl_trpo.envs.make import make_env
 from hrl_trpo.envs.vector import VectorEnv, make_vector_env
 from hrl_trpo.learners import LEARNERS
 from hrl_trpo.learners.base import Learner
 from hrl_trpo.logs import ERROR_FILE, METRICS_FILE
-from hrl_trpo.logs.mcaplog import McapLogError, RunLog
+from hrl_trpo.logs.mcaplog import McapLogError, RunLog, read_run
 from hrl_trpo.logs.provenance import git_commit, package_versions
 from hrl_trpo.logs.recorder import Recorder, RunSummary
 from hrl_trpo.loop import RunFault, train_group
+from hrl_trpo.objective import OBJECTIVE_FILE, OBJECTIVES, ReportSettings, run_objective
 
 log = logging.getLogger("hrl_trpo")
 
@@ -148,12 +151,17 @@ def _resume_point(member: _Member) -> RunSummary | RunFault | None:
         if state.kind == "failed":
             return RunFault(f"{state.detail} (it is not re-run)")
         s = state.summary or {}
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            table = read_run(out_dir / METRICS_FILE).iterations
+        returns, steps = (table[k].to_numpy(dtype=float) for k in ("return_mean", "env_steps"))
         return RunSummary(
             state.iterations,
             int(s.get("env_steps", 0)),
             int(s.get("episodes", 0)),
             s.get("return_mean", math.nan),
             s.get("wall_time", 0.0),
+            _objective(member, returns, steps),
         )
     try:
         member.checkpoint = load(out_dir)
@@ -304,7 +312,27 @@ def _train_members(
             (recorder.runlog.abandon if stopped else recorder.runlog.close)()
     for k, (m, recorder) in enumerate(zip(started, recorders, strict=True)):
         (m.out_dir / CHECKPOINT_FILE).unlink(missing_ok=True)  # the run ended: nothing to resume
-        results[m.index] = failed[k] if k in failed else recorder.summary(cfg0.iterations)
+        if k in failed:
+            results[m.index] = failed[k]
+            continue
+        returns, steps = (np.array(c, dtype=float) for c in zip(*recorder.curve, strict=True))
+        objective = _objective(m, returns, steps)
+        results[m.index] = recorder.summary(cfg0.iterations, objective)
+
+
+def _objective(member: _Member, returns: np.ndarray, steps: np.ndarray) -> float:
+    """The run's ``objective`` (:mod:`hrl_trpo.objective`), also written to its directory."""
+    cfg = member.cfg
+    settings = ReportSettings.load(CONF_DIR)
+    value = run_objective(cfg.objective, returns, steps, cfg.env.id, settings)
+    record = {
+        "objective": cfg.objective,
+        "direction": OBJECTIVES[cfg.objective],
+        "value": value if math.isfinite(value) else None,
+        "iterations": len(returns),
+    }
+    (member.out_dir / OBJECTIVE_FILE).write_text(json.dumps(record, indent=1) + "\n")
+    return value
 
 
 class _Checkpoints:

@@ -23,6 +23,7 @@ class RunSummary:
     episodes: int
     final_return_mean: float
     wall_time: float
+    objective: float = float("nan")  # the config's objective (hrl_trpo.objective)
 
     @property
     def steps_per_second(self) -> float:
@@ -39,6 +40,7 @@ class Recorder:
         self.interval = progress_interval_s
         self.env_steps = self.episodes = 0
         self.last_return = float("nan")
+        self.curve: list[tuple[float, int]] = []  # each iteration's mean return and env steps
         self.start = time.perf_counter()
         self._last_print = -float("inf")
 
@@ -59,6 +61,7 @@ class Recorder:
             )
         wall = time.perf_counter() - self.start
         self.last_return = float(returns.mean())
+        self.curve.append((self.last_return, self.env_steps))
         record = {
             "iteration": iteration,
             "env_steps": self.env_steps,
@@ -99,19 +102,21 @@ class Recorder:
         """The counters a checkpoint keeps (the wall time as time spent so far)."""
         elapsed = time.perf_counter() - self.start
         return {"env_steps": self.env_steps, "episodes": self.episodes,
-                "last_return": self.last_return, "elapsed": elapsed}  # fmt: skip
+                "last_return": self.last_return, "curve": list(self.curve),
+                "elapsed": elapsed}  # fmt: skip
 
     def restore(self, state: dict[str, Any]) -> None:
         """Continue from :meth:`state`: the wall time goes on from the time spent then."""
         self.env_steps, self.episodes = state["env_steps"], state["episodes"]
-        self.last_return = state["last_return"]
+        self.last_return, self.curve = state["last_return"], list(state["curve"])
         self.start = time.perf_counter() - state["elapsed"]
 
-    def summary(self, iterations: int) -> RunSummary:
+    def summary(self, iterations: int, objective: float = float("nan")) -> RunSummary:
         return RunSummary(
             iterations,
             self.env_steps,
             self.episodes,
             self.last_return,
             time.perf_counter() - self.start,
+            objective,
         )

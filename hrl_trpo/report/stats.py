@@ -25,6 +25,8 @@ import numpy as np
 import pandas as pd
 import scipy.stats
 
+from hrl_trpo.objective import curve_metrics
+
 METRICS = {
     "final": "final return",
     "auc": "AUC (mean return)",
@@ -39,26 +41,20 @@ BETTER, WORSE, NO_DIFFERENCE, TOO_FEW = "better", "worse", "no significant diffe
 
 def run_metrics(curves: pd.DataFrame, last_fraction: float, threshold: float) -> pd.DataFrame:
     """One row per run (index ``run_dir``) with ``method``, ``seed``, ``final``, ``auc``,
-    ``iters_to_threshold``, ``reached``, from rows ``run_dir, method, seed, iteration,
-    return_mean`` of runs of one equal length L."""
-    wide = curves.pivot_table(
-        index=["run_dir", "method", "seed"], columns="iteration", values="return_mean"
-    )
-    r = wide.to_numpy(dtype=float)
-    length = r.shape[1]
-    tail = max(1, math.ceil(last_fraction * length))
-    hit = r >= threshold
-    reached = hit.any(axis=1)
-    iters = np.where(reached, hit.argmax(axis=1) + 1, length).astype(float)
-    out = pd.DataFrame(
-        {
-            "final": np.nanmean(r[:, -tail:], axis=1),
-            "auc": np.nanmean(r, axis=1),
-            "iters_to_threshold": iters if math.isfinite(threshold) else np.nan,
-            "reached": reached,
-        },
-        index=wide.index,
-    )
+    ``iters_to_threshold``, ``reached`` (and ``steps_to_threshold`` when ``curves`` has
+    ``env_steps``), from rows ``run_dir, method, seed, iteration, return_mean`` of runs of one
+    equal length L (:func:`hrl_trpo.objective.curve_metrics`, which a run's objective uses)."""
+    index = ["run_dir", "method", "seed"]
+    wide = curves.pivot_table(index=index, columns="iteration", values="return_mean")
+    steps = None
+    if "env_steps" in curves:
+        steps = (
+            curves.pivot_table(index=index, columns="iteration", values="env_steps")
+            .reindex(index=wide.index, columns=wide.columns)
+            .to_numpy(dtype=float)
+        )
+    metrics = curve_metrics(wide.to_numpy(dtype=float), steps, last_fraction, threshold)
+    out = pd.DataFrame(metrics, index=wide.index)
     return out.reset_index(["method", "seed"]).sort_values(["method", "seed"], kind="stable")
 
 
