@@ -23,6 +23,7 @@ confidence: 0.95
 alpha: 0.05              # significance level of the paired Wilcoxon tests
 seed: 0                  # of the bootstrap
 workers: 1               # processes reading runs (0: one per core); 1 reads 50 x 1000 in ~2 s
+objective: auc           # grid sweeps: the metric by swept value (auc, final, iters_to_threshold, steps_to_threshold)
 
 hydra:
   job:

@@ -75,8 +75,9 @@ def check_sweep_resume(config: DictConfig, directory: Path) -> None:
     then, now = _task_overrides(before), _task_overrides(config.hydra.overrides.task)
     if then != now:
         raise ConfigError(
-            f"resume=true: hydra.sweep.dir={str(directory)!r} holds the sweep "
-            f"{' '.join(then)!r}, not {' '.join(now)!r}: resume it with its own overrides"
+            f"hydra.sweep.dir={str(directory)!r} holds the sweep "
+            f"{' '.join(then)!r}, not {' '.join(now)!r}: continue it with its own overrides, or "
+            "pick a new hydra.sweep.dir"
         )
 
 
@@ -122,7 +123,8 @@ class RunGuard(Callback):
     def on_multirun_start(self, config: DictConfig, **kwargs: Any) -> None:
         try:
             directory = _pin(config, "hydra.sweep.dir")
-            resume = bool(config.get("resume", False))
+            searching = str(config.hydra.sweeper.get("_target_", "")).endswith(".SearchSweeper")
+            resume = bool(config.get("resume", False)) or searching  # a search continues
             if resume:
                 check_sweep_resume(config, directory)
             self.claims.append(claim(directory, "hydra.sweep.dir", "sweep", resume))

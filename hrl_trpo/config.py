@@ -9,6 +9,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import secrets
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -245,6 +246,23 @@ class GroupsSlurmConf(SlurmQueueConf):
     group_size: int | None = None  # seeds per task; default: the jobs over 2 array_parallelism
 
 
+@dataclass
+class SearchSweeperConf:
+    """``hydra/sweeper=search``: Bayesian search (TPE) with seed-averaged trials
+    (:mod:`hrl_trpo.search`)."""
+
+    _target_: str = "hydra_plugins.hrl_trpo_sweeper.search_sweeper.SearchSweeper"
+    n_trials: int = 20  # trials this invocation adds to the study
+    n_jobs: int = 2  # trials launched together
+    seeds: int = 3  # seeds 0..seeds-1 per trial; the trial's value is their mean objective
+    fresh_seeds: int = 10  # then the best and the baseline on this many seeds never searched on
+    fresh_seed_start: int = 1000  # the first fresh seed
+    sampler_seed: int = 0  # TPE's seed (plus the trials the study already has)
+    study_name: str = "search"
+    storage: str | None = None  # default: sqlite:///<hydra.sweep.dir>/study.db
+    params: dict[str, str] = field(default_factory=dict)  # key: interval(a, b), choice(...), ...
+
+
 def register_configs() -> None:
     """The schemas above, in Hydra's ConfigStore. The launchers' are registered here rather
     than by their plugin module, so the configs compose even where an editable install hides
@@ -255,6 +273,7 @@ def register_configs() -> None:
         cs.store(group="algo", name=f"{name}_schema", node=schema)
     cs.store(group="env", name="env_schema", node=EnvConfig)
     cs.store(group="hydra/launcher", name="groups", node=GroupsLauncherConf, provider="hrl_trpo")
+    cs.store(group="hydra/sweeper", name="search", node=SearchSweeperConf, provider="hrl_trpo")
     for name, node in (
         ("groups_submitit_local", GroupsLocalConf),
         ("groups_slurm", GroupsSlurmConf),
@@ -268,6 +287,17 @@ if not OmegaConf.has_resolver("uid"):
     OmegaConf.register_new_resolver("uid", lambda: secrets.token_hex(3), use_cache=True)
 
 register_configs()
+
+
+def flatten_config(config: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
+    """A nested config as ``{"algo.delta": 0.01, ...}`` (lists as tuples: hashable)."""
+    out: dict[str, Any] = {}
+    for key, value in config.items():
+        if isinstance(value, Mapping):
+            out |= flatten_config(value, f"{prefix}{key}.")
+        else:
+            out[f"{prefix}{key}"] = tuple(value) if isinstance(value, list) else value
+    return out
 
 
 def _check(ok: bool, key: str, value: Any, rule: str) -> None:

@@ -12,7 +12,6 @@ import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 import torch
@@ -28,7 +27,7 @@ from hrl_trpo.checkpoint import (
     load,
     save,
 )
-from hrl_trpo.config import CONF_DIR, RECORD_FREE, ConfigError, validate
+from hrl_trpo.config import CONF_DIR, RECORD_FREE, ConfigError, flatten_config, validate
 from hrl_trpo.envs.make import make_env
 from hrl_trpo.envs.vector import VectorEnv, make_vector_env
 from hrl_trpo.learners import LEARNERS
@@ -199,24 +198,14 @@ def _check_same_config(cfg: DictConfig, logged: str | None, out_dir: Path) -> No
         return
     import yaml
 
-    then = _flatten(yaml.safe_load(logged) or {})
-    now = _flatten(OmegaConf.to_container(cfg, resolve=True))
+    then = flatten_config(yaml.safe_load(logged) or {})
+    now = flatten_config(OmegaConf.to_container(cfg, resolve=True))
     for key in sorted(then.keys() | now.keys()):
         if key not in RECORD_FREE and then.get(key) != now.get(key):
             raise ConfigError(
                 f"resume=true: {str(out_dir)!r} holds a run of another config ({key}="
                 f"{then.get(key)!r} there, {now.get(key)!r} now): resume it with its own command"
             )
-
-
-def _flatten(node: Any, key: str = "") -> dict[str, Any]:
-    """A nested mapping as ``{"algo.delta": 0.01, ...}``."""
-    if not isinstance(node, dict) or not node:
-        return {key: node}
-    flat: dict[str, Any] = {}
-    for name, value in node.items():
-        flat.update(_flatten(value, f"{key}.{name}" if key else str(name)))
-    return flat
 
 
 def preflight(cfg: DictConfig) -> None:

@@ -38,7 +38,7 @@ def sweep_jobs(multirun: DictConfig) -> list[list[str]]:
     return [job for batch in BasicSweeper.split_arguments(parsed, None) for job in batch]
 
 
-def _job_dirs(sweep: Path) -> dict[int, Path]:
+def job_dirs(sweep: Path) -> dict[int, Path]:
     """Job number -> its directory, from each job's ``.hydra/hydra.yaml``."""
     found: dict[int, Path] = {}
     for hydra_yaml in sweep.glob("*/.hydra/hydra.yaml"):
@@ -98,7 +98,7 @@ HEADER = f"  {'job':>4}  {'state':<13}  {'iterations':>10}  {'checkpoint':>10}  
 def sweep_status(sweep: Path) -> list[str]:
     """The status lines of a sweep directory."""
     multirun = OmegaConf.load(sweep / "multirun.yaml")
-    jobs, dirs = sweep_jobs(multirun), _job_dirs(sweep)
+    jobs, dirs = sweep_jobs(multirun), job_dirs(sweep)
     states: list[RunState] = []
     lines, details = [HEADER], []
     for num, overrides in enumerate(jobs):

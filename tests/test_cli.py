@@ -123,11 +123,14 @@ def test_every_experiment_preset_runs_at_tiny_scale(tmp_path, name: str) -> None
     their batches (at most 1000 steps)."""
     mixed = "hier_wgppi" in (CONF_DIR / "experiment" / f"{name}.yaml").read_text()
     tiny = [a for a in TINY if not (mixed and a.startswith("algo.batch_steps"))]
+    seeds = ["seed=0"]
+    if name.startswith("tune_"):  # a search: one trial of one seed, one fresh seed
+        seeds = [f"hydra.sweeper.{k}=1" for k in ("n_trials", "seeds", "fresh_seeds")]
     proc = cli(
         "-m",
         f"experiment={name}",
         *tiny,
-        "seed=0",
+        *seeds,
         "env.max_episode_steps=30",
         f"hydra.sweep.dir={tmp_path}",
     )

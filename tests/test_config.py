@@ -58,7 +58,10 @@ def test_every_group_option_composes(group: str) -> None:
 @pytest.mark.parametrize("name", options("experiment"))
 def test_every_experiment_preset_composes(name: str) -> None:
     cfg = compose("config", overrides=[f"experiment={name}"], return_hydra_config=True)
-    assert "seed" in cfg.hydra.sweeper.params, f"experiment={name} sweeps no seeds"
+    if name.startswith("tune_"):  # a search: its seeds are hydra.sweeper.seeds
+        assert cfg.hydra.sweeper._target_.endswith(".SearchSweeper") and cfg.hydra.sweeper.seeds
+    else:
+        assert "seed" in cfg.hydra.sweeper.params, f"experiment={name} sweeps no seeds"
     validate(compose("config", overrides=[f"experiment={name}"]))
 
 
@@ -270,7 +273,7 @@ def test_help_lists_every_choice_there_is() -> None:
     for name, options in listed.items():
         real = {o for o in loader.get_group_options(name) if not o.endswith("_schema")}
         assert options == real, name
-    assert set(listed) == {"algo", "env", "experiment", "hydra/launcher"}
+    assert set(listed) == {"algo", "env", "experiment", "hydra/launcher", "hydra/sweeper"}
 
 
 FIXTURE_CHECK = HealthCheck.function_scoped_fixture  # tmp_path is shared: each run gets its own dir

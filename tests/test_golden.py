@@ -23,7 +23,9 @@ from hrl_trpo.cli import CONF_DIR
 from hrl_trpo.run import METRICS_FILE, run
 
 GOLDEN_DIR = Path(__file__).parent / "golden"
-PRESETS = sorted(p.stem for p in (CONF_DIR / "experiment").glob("*.yaml"))
+PRESETS = sorted(  # not the searches (tune_*): their trials are what Optuna's sampler draws
+    p.stem for p in (CONF_DIR / "experiment").glob("*.yaml") if not p.stem.startswith("tune_")
+)
 TIMINGS = {"wall_time", "sample_seconds", "update_seconds"}
 SEEDS = "0,1"
 ITERATIONS = 3

@@ -800,3 +800,33 @@ def test_the_runs_own_log_is_the_source_of_its_config_and_command(tmp_path: Path
     (run_dir / ".hydra" / "overrides.yaml").write_text(yaml.safe_dump(["experiment=fig3_1"]))
     (row,) = load([tmp_path]).runs.itertuples()
     assert row.figure == "fig3_2" and row.seed == 3
+
+
+def test_a_two_value_two_seed_grid_is_grouped_by_value_with_its_table(tmp_path: Path) -> None:
+    """``algo.beta=50,500`` x 2 seeds (and a second swept key): each value's AUC is the mean of
+    its runs, a table row and a point of the plot; the other key is averaged over."""
+    for beta, memory, seed in [(b, m, s) for b in (50.0, 500.0) for m in (10, 20) for s in (0, 1)]:
+        returns = np.full(ITERATIONS, beta / 10 + memory + seed)
+        write_run(tmp_path / f"b{beta}_m{memory}_s{seed}", "wgppi", seed, returns,
+                  extra={"beta": beta, "memory": memory})  # fmt: skip
+    report = make_report(options(tmp_path), tmp_path / "out")
+    by_key = {g.key: g for g in report.grids}
+    assert sorted(by_key) == ["algo.beta", "algo.memory"]
+    beta = by_key["algo.beta"]
+    assert (beta.method, beta.env, beta.others) == ("wgppi", "CartPole-v0", ["algo.memory"])
+    assert beta.table["value"].tolist() == [50.0, 500.0]
+    assert beta.table["n"].tolist() == [4, 4]
+    assert beta.table["mean"].tolist() == [5 + 15 + 0.5, 50 + 15 + 0.5]
+    low, high = beta.table.loc[0, ["ci_low", "ci_high"]]
+    assert low < 20.5 < high
+    assert by_key["algo.memory"].table["mean"].tolist() == [27.5 + 10 + 0.5, 27.5 + 20 + 0.5]
+    text = report.markdown.read_text()
+    assert (
+        "### fig3_1: `wgppi` on CartPole-v0, by `algo.beta` (averaged over `algo.memory`)" in text
+    )
+    assert "| 50.0 | 4 | 20.5 |" in text and beta.files["png"].is_file()
+
+
+def test_no_grid_section_without_swept_values(sweep_dir: Path, tmp_path: Path) -> None:
+    report = make_report(options(sweep_dir), tmp_path / "out")
+    assert report.grids == [] and "## Grid sweeps" not in report.markdown.read_text()

@@ -5,13 +5,13 @@ from __future__ import annotations
 import math
 import textwrap
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import pandas as pd
 
-from hrl_trpo.report import figures, stats
+from hrl_trpo.report import figures, grid, stats
 from hrl_trpo.report.catalog import CRITERIA, FIGURES, FigureSpec, figure_spec
 from hrl_trpo.report.config import Export, ReportConfig, ReportError, checked
 from hrl_trpo.report.load import Sweep, config_value, load
@@ -27,6 +27,7 @@ class Report:
     sweep: Sweep
     results: list[FigureResult]
     markdown: Path
+    grids: list[grid.Grid] = field(default_factory=list)
 
 
 def base_method(label: str) -> str:
@@ -170,11 +171,18 @@ def make_report(cfg: ReportConfig, out_dir: Path, command: str = "") -> Report:
         for x, fig in result.figures.items():
             result.files[x] = figures.save(fig, out_dir / f"{key}_return_vs_{x}")
         results.append(result)
+    swept = grid.grids(sweep, curves, cfg)
+    for g in swept:
+        fig = grid.plot(g, cfg.objective, cfg.confidence)
+        name = f"grid_{g.figure}_{g.env}_{g.method}_{g.key}"
+        stem = out_dir / name.replace("/", "_").replace(".", "-")
+        g.files["png"], g.files["pdf"] = figures.save(fig, stem)
     if cfg.export is not Export.none:
         _export(sweep, out_dir, cfg.export)
     path = out_dir / "report.md"
-    path.write_text(render(cfg, sweep, results, out_dir, command))
-    return Report(out_dir, sweep, results, path)
+    text = render(cfg, sweep, results, out_dir, command)
+    path.write_text(text + grid.markdown(swept, cfg.objective, cfg.confidence, out_dir))
+    return Report(out_dir, sweep, results, path, swept)
 
 
 def _export(sweep: Sweep, out_dir: Path, how: Export) -> None:

@@ -12,6 +12,7 @@ from hydra.core.config_store import ConfigStore
 from omegaconf import MISSING
 
 from hrl_trpo.config import ConfigError
+from hrl_trpo.objective import OBJECTIVES
 from hrl_trpo.report.catalog import FIGURES
 
 
@@ -51,6 +52,7 @@ class ReportConfig:
     alpha: float = 0.05
     seed: int = 0
     workers: int = 1
+    objective: str = "auc"  # grid sweeps: auc | final | iters_to_threshold | steps_to_threshold
 
     def threshold_for(self, env: str) -> float:
         """``threshold`` if set, else the per-env default, else NaN (no threshold metric)."""
@@ -101,6 +103,12 @@ def checked(cfg: ReportConfig) -> ReportConfig:
     _check(0 < cfg.confidence < 1, "confidence", cfg.confidence, "must be in (0, 1)")
     _check(0 < cfg.alpha < 1, "alpha", cfg.alpha, "must be in (0, 1)")
     _check(cfg.workers >= 0, "workers", cfg.workers, "must be >= 0 (0 = one per core)")
+    _check(
+        cfg.objective in OBJECTIVES,
+        "objective",
+        cfg.objective,
+        f"must be one of {', '.join(OBJECTIVES)}",
+    )
     return replace(
         cfg,
         sweep_dirs=tuple(Path(d) for d in dirs),

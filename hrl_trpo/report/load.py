@@ -23,7 +23,7 @@ import numpy as np
 import pandas as pd
 import yaml
 
-from hrl_trpo.config import RECORD_FREE
+from hrl_trpo.config import RECORD_FREE, flatten_config
 from hrl_trpo.logs import METRICS_FILE
 from hrl_trpo.logs.mcaplog import McapLogError, read_run
 from hrl_trpo.report.config import Incomplete, ReportError
@@ -224,16 +224,6 @@ def config_value(config: Mapping[str, Any], key: str, default: Any = None) -> An
     return node
 
 
-def _flatten(config: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
-    out: dict[str, Any] = {}
-    for key, value in config.items():
-        if isinstance(value, Mapping):
-            out |= _flatten(value, f"{prefix}{key}.")
-        else:
-            out[f"{prefix}{key}"] = tuple(value) if isinstance(value, list) else value
-    return out
-
-
 def method_label(config: Mapping[str, Any]) -> str:
     """``algo.name``, plus ``+<baseline>`` for a baseline other than none on a non-KNN algo."""
     algo = str(config_value(config, "algo.name", "?"))
@@ -313,7 +303,9 @@ def _split_methods(runs: pd.DataFrame, configs: Mapping[str, Mapping[str, Any]])
     ``vanilla [algo.delta=0.01]``, so that different settings are never averaged together."""
     labels = runs["method"].copy()
     for _, group in runs[runs["included"]].groupby(["figure", "env", "method"]):
-        flat = pd.DataFrame([_flatten(configs[r]) for r in group["run_dir"]], index=group.index)
+        flat = pd.DataFrame(
+            [flatten_config(configs[r]) for r in group["run_dir"]], index=group.index
+        )
         flat = flat.drop(columns=[c for c in NOT_RUN_DEFINING if c in flat])
         varying = [c for c in flat if flat[c].astype(str).nunique() > 1]
         if varying:

@@ -13,6 +13,7 @@ template: |
     python -m hrl_trpo [group=option ...] [key=value ...]       one run
     python -m hrl_trpo -m seed='range(50)' [key=a,b ...]         a sweep: seed groups, one process per core
     python -m hrl_trpo -m experiment=fig3_2                      a thesis figure's sweep
+    python -m hrl_trpo -m experiment=tune_wgppi                  a hyperparameter search (TPE)
     python -m hrl_trpo.report sweep_dirs=[DIR] figure=fig3_2     the report of a sweep
     python -m hrl_trpo.status DIR                                a run's or sweep's state, how to resume
     python -m hrl_trpo ... resume=true hydra.run.dir=DIR         continue a killed run (a sweep:
@@ -22,9 +23,11 @@ template: |
   Choices (group=option):
     algo:            vanilla, knn, linear, mlp, wgppi, centred, hier, hier_wgppi
     env:             cartpole, cartpole_v1, acrobot, swimmer, puddle
-    experiment:      demo, fig2_3, fig3_1, fig3_2, fig3_3, fig3_4, fig4_2, puddle (sweeps: use -m)
+    experiment:      demo, fig2_3, fig3_1, fig3_2, fig3_3, fig3_4, fig4_2, puddle,
+                     tune_knn, tune_hier, tune_wgppi (sweeps and searches: use -m)
     hydra/launcher:  groups (the default of -m), groups_submitit_local, groups_slurm, slurm,
                      joblib, submitit_local, submitit_slurm, basic
+    hydra/sweeper:   basic (the default of -m), search (Bayesian search, Optuna's TPE)
 
   The config these choices give (override any key=value):
 

@@ -1,0 +1,265 @@
+"""Bayesian hyperparameter search (TPE) over Optuna's ask-and-tell API: what the search sweeper
+(``hydra/sweeper=search``, ``hydra_plugins/hrl_trpo_sweeper``) runs.
+
+Each trial is one configuration evaluated on ``seeds`` seeds (``seed=0..seeds-1``, launched
+together: a seed group); its value is the mean of their objectives (``objective=...``), so one
+lucky seed cannot win. ``n_jobs`` trials are asked and launched at once. The study lives in
+SQLite in the sweep directory, so the same command continues it. Afterwards the best
+configuration and the baseline (the preset's own values: the thesis's) are re-run on
+``fresh_seeds`` seeds the search never used, and :mod:`hrl_trpo.report.search` writes the
+search's report.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from hydra.core.override_parser.overrides_parser import OverridesParser
+from hydra.core.override_parser.types import ChoiceSweep, IntervalSweep, Override, RangeSweep
+from hydra.core.utils import JobReturn, JobStatus
+from omegaconf import DictConfig
+
+from hrl_trpo.config import ConfigError
+from hrl_trpo.objective import OBJECTIVES
+
+log = logging.getLogger("hrl_trpo")
+
+STUDY_FILE = "study.db"
+FRESH_BEST, FRESH_BASELINE = 1_000_000, 900_000
+"""Job numbers of the fresh-seed runs: the baseline's ``900000 + i``, trial t's best
+``1000000 + t * fresh_seeds + i`` (so a re-evaluation of the same trial finds its runs)."""
+
+Launch = Callable[[Sequence[Sequence[str]], int], Sequence[JobReturn]]
+"""The launcher's ``launch(job_overrides, initial_job_idx)``."""
+
+
+@dataclass(frozen=True)
+class SearchSettings:
+    """``hydra.sweeper.*`` of the search sweeper (schema: ``SearchSweeperConf``)."""
+
+    n_trials: int
+    n_jobs: int
+    seeds: int
+    fresh_seeds: int
+    fresh_seed_start: int
+    sampler_seed: int
+    study_name: str
+    storage: str | None
+    params: dict[str, str]
+
+
+def search_space(params: dict[str, str]) -> dict[str, Any]:
+    """``hydra.sweeper.params`` (Hydra's override syntax: ``interval(a, b)`` (floats),
+    ``tag(log, interval(a, b))``, ``tag(int, interval(a, b))``, ``range(a, b[, step])`` (the
+    integers a, a + step, ... below b), ``choice(x, y, ...)``) as Optuna distributions. Raises
+    :class:`ConfigError` for anything else."""
+    import optuna.distributions as d
+
+    parser = OverridesParser.create()
+    space: dict[str, Any] = {}
+    for key, text in params.items():
+        try:
+            (override,) = parser.parse_overrides([f"{key}={text}"])
+        except Exception as e:
+            raise ConfigError(
+                f"hydra.sweeper.params.{key}={text!r} cannot be parsed: {e}"
+            ) from None
+        space[key] = _distribution(key, text, override, d)
+    if not space:
+        raise ConfigError("hydra.sweeper.params is empty: give the search space to search")
+    return space
+
+
+def _distribution(key: str, text: str, override: Override, d: Any) -> Any:
+    value = override.value()
+    log_scale = "log" in getattr(value, "tags", set())
+    if isinstance(value, IntervalSweep):
+        low, high = value.start, value.end
+        if low is None or high is None or not low < high:
+            raise ConfigError(f"hydra.sweeper.params.{key}={text!r}: needs low < high")
+        if "int" in value.tags:  # Hydra's intervals are floats: tag(int, ...) makes integers
+            return d.IntDistribution(int(low), int(high), log=log_scale)
+        return d.FloatDistribution(float(low), float(high), log=log_scale)
+    if isinstance(value, RangeSweep):
+        step = 1 if value.step is None else value.step
+        values = list(range(int(value.start), int(value.stop), int(step)))
+        if not values or any(v != int(v) for v in (value.start, value.stop, step)):
+            raise ConfigError(f"hydra.sweeper.params.{key}={text!r}: needs an integer range")
+        return d.IntDistribution(values[0], values[-1], step=int(step), log=log_scale)
+    if isinstance(value, ChoiceSweep):
+        return d.CategoricalDistribution(list(value.list))
+    raise ConfigError(
+        f"hydra.sweeper.params.{key}={text!r} is not a search space: use interval(a, b), "
+        "tag(log, interval(a, b)), tag(int, interval(a, b)), range(a, b) or choice(x, y, ...)"
+    )
+
+
+def extremes(space: dict[str, Any]) -> list[dict[str, Any]]:
+    """Corner points of ``space`` that together hold every bound and every choice: all
+    parameters at their low ends, then each parameter alone at its other values."""
+    import optuna.distributions as d
+
+    def ends(dist: Any) -> list[Any]:
+        if isinstance(dist, d.CategoricalDistribution):
+            return list(dist.choices)
+        return [dist.low, dist.high]
+
+    base = {k: ends(v)[0] for k, v in space.items()}
+    points = [base]
+    for key, dist in space.items():
+        points += [{**base, key: value} for value in ends(dist)[1:]]
+    return points
+
+
+def check_space(space: dict[str, Any], compose: Callable[[list[str]], DictConfig]) -> None:
+    """Refuse, before any trial, a space one of whose bounds or choices no run can use: every
+    corner (:func:`extremes`) is composed and checked as a run would be."""
+    from hrl_trpo.run import preflight
+
+    for point in extremes(space):
+        try:
+            preflight(compose(_overrides(point)))
+        except ConfigError as e:
+            raise ConfigError(f"the search space reaches a value no run can use: {e}") from None
+
+
+def _overrides(params: dict[str, Any]) -> list[str]:
+    return [f"{k}={v!r}" if isinstance(v, float) else f"{k}={v}" for k, v in params.items()]
+
+
+def _mean_objective(returns: Sequence[JobReturn]) -> float | None:
+    """The trial's value: the mean of its seeds' objectives; ``None`` if a seed failed or gave
+    no finite value."""
+    values = []
+    for ret in returns:
+        if ret.status != JobStatus.COMPLETED:
+            return None
+        value = ret.return_value
+        if value is None or not math.isfinite(float(value)):
+            return None
+        values.append(float(value))
+    return sum(values) / len(values)
+
+
+def run_search(
+    settings: SearchSettings,
+    arguments: Sequence[str],
+    objective: str,
+    sweep_dir: Path,
+    launch: Launch,
+    compose: Callable[[list[str]], DictConfig],
+    started: Callable[[], None] = lambda: None,
+) -> list[Sequence[JobReturn]]:
+    """Run ``settings.n_trials`` more trials of the study in ``sweep_dir``, then the fresh-seed
+    re-evaluation and the report. ``arguments``: the command line's (fixed) overrides;
+    ``started`` is called once every check has passed, before the study is opened."""
+    import optuna
+
+    space = search_space(settings.params)
+    fixed = list(arguments)
+    for override in OverridesParser.create().parse_overrides(fixed):
+        if override.is_sweep_override():
+            raise ConfigError(
+                f"{override.input_line}: a search takes no sweep on the command line; put it "
+                "in hydra.sweeper.params (seeds: hydra.sweeper.seeds)"
+            )
+        if override.get_key_element() in space or override.get_key_element() == "seed":
+            raise ConfigError(
+                f"{override.input_line}: {override.get_key_element()} is set by the search"
+            )
+    for key, value in (("n_trials", settings.n_trials), ("n_jobs", settings.n_jobs),
+                       ("seeds", settings.seeds)):  # fmt: skip
+        if value < 1:
+            raise ConfigError(f"hydra.sweeper.{key}={value} is invalid: must be >= 1")
+    if settings.fresh_seeds < 0:
+        raise ConfigError(f"hydra.sweeper.fresh_seeds={settings.fresh_seeds}: must be >= 0")
+    if settings.fresh_seed_start < settings.seeds:
+        raise ConfigError(
+            f"hydra.sweeper.fresh_seed_start={settings.fresh_seed_start} overlaps the search's "
+            f"seeds 0..{settings.seeds - 1}"
+        )
+    check_space(space, lambda params: compose(fixed + params + ["seed=0"]))
+    started()
+
+    storage = settings.storage or f"sqlite:///{(sweep_dir / STUDY_FILE).resolve()}"
+    optuna.logging.set_verbosity(optuna.logging.WARNING)
+    existing = _trial_count(storage, settings.study_name)
+    sampler = optuna.samplers.TPESampler(seed=settings.sampler_seed + existing)
+    study = optuna.create_study(
+        storage=storage,
+        study_name=settings.study_name,
+        direction=OBJECTIVES[objective],
+        sampler=sampler,
+        load_if_exists=True,
+    )
+    study.set_user_attr("objective", objective)
+    study.set_user_attr("fixed", fixed)
+    study.set_user_attr("seeds", settings.seeds)
+    returns: list[Sequence[JobReturn]] = []
+    asked = 0
+    while asked < settings.n_trials:
+        trials = [study.ask(space) for _ in range(min(settings.n_jobs, settings.n_trials - asked))]
+        asked += len(trials)
+        jobs = [
+            [*fixed, *_overrides(t.params), f"seed={s}"]
+            for t in trials
+            for s in range(settings.seeds)
+        ]
+        done = launch(jobs, trials[0].number * settings.seeds)
+        returns.append(done)
+        for k, trial in enumerate(trials):
+            value = _mean_objective(done[k * settings.seeds : (k + 1) * settings.seeds])
+            if value is None:
+                study.tell(trial, state=optuna.trial.TrialState.FAIL)
+                log.warning("trial %d failed: %s", trial.number, _overrides(trial.params))
+            else:
+                study.tell(trial, value)
+                log.info("trial %d: %s %s = %.4g", trial.number, _overrides(trial.params),
+                         objective, value)  # fmt: skip
+    if settings.fresh_seeds:
+        returns.append(_fresh(study, settings, fixed, launch))
+    from hrl_trpo.report.search import write_search_report
+
+    write_search_report(sweep_dir, storage, settings.study_name)
+    return returns
+
+
+def _trial_count(storage: str, name: str) -> int:
+    import optuna
+
+    try:
+        return len(optuna.load_study(study_name=name, storage=storage).trials)
+    except KeyError:  # no such study yet
+        return 0
+
+
+def _fresh(
+    study: Any, settings: SearchSettings, fixed: list[str], launch: Launch
+) -> Sequence[JobReturn]:
+    """The best trial's configuration and the baseline, each on the fresh seeds (paired); runs
+    already made by an earlier invocation are kept (``resume=true``)."""
+    complete = [t for t in study.trials if t.value is not None]
+    if not complete:
+        log.warning("no trial completed: nothing to re-evaluate on fresh seeds")
+        return []
+    best = study.best_trial
+    seeds = range(settings.fresh_seed_start, settings.fresh_seed_start + settings.fresh_seeds)
+    baseline = [[*fixed, f"seed={s}", "resume=true"] for s in seeds]
+    chosen = [[*fixed, *_overrides(best.params), f"seed={s}", "resume=true"] for s in seeds]
+    first = FRESH_BEST + best.number * settings.fresh_seeds
+    done = [*launch(baseline, FRESH_BASELINE), *launch(chosen, first)]
+    study.set_user_attr(
+        "fresh",
+        {
+            "trial": best.number,
+            "seeds": list(seeds),
+            "baseline_jobs": [FRESH_BASELINE + i for i in range(len(seeds))],
+            "best_jobs": [first + i for i in range(len(seeds))],
+        },
+    )
+    return done
