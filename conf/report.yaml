@@ -17,6 +17,11 @@ thresholds:              # per env: the gym "solved" levels
   CartPole-v1: 475.0
   Acrobot-v1: -100.0
   Swimmer-v5: 360.0
+band: sd                 # curves' bands: sd (mean ± 1 sd, as the thesis), clipped (to return_bounds), ci (bootstrap CI of the mean)
+return_bounds:           # per env: the least and the most an episode can return (band=clipped)
+  CartPole-v0: [0.0, 200.0]
+  CartPole-v1: [0.0, 500.0]
+  Acrobot-v1: [-500.0, 0.0]
 last_fraction: 0.1       # final performance = mean over the last 10% of iterations
 bootstrap_resamples: 2000
 confidence: 0.95

@@ -830,3 +830,55 @@ def test_a_two_value_two_seed_grid_is_grouped_by_value_with_its_table(tmp_path: 
 def test_no_grid_section_without_swept_values(sweep_dir: Path, tmp_path: Path) -> None:
     report = make_report(options(sweep_dir), tmp_path / "out")
     assert report.grids == [] and "## Grid sweeps" not in report.markdown.read_text()
+
+
+def test_a_clipped_band_stays_within_the_returns_bounds(tmp_path: Path) -> None:
+    """CartPole-v0 returns at most 200: runs at 180 and 200 give a band of 190 ± 11.5 that
+    crosses 200 as ± sd, not when clipped, nor as a CI of the mean."""
+    frame = pd.DataFrame(
+        [
+            {
+                "run_dir": f"r{s}",
+                "env": "CartPole-v0",
+                "method": "vanilla",
+                "iteration": i,
+                "env_steps": 100 * (i + 1),
+                "return_mean": 180.0 + 20 * (s % 2),
+            }
+            for s in range(4)
+            for i in range(3)
+        ]
+    )
+    bounds = {"CartPole-v0": [0.0, 200.0]}
+
+    def top(kind: str) -> float:
+        fig = plot_curves(frame, "iteration", ["CartPole-v0"], ["vanilla"], "t", "", kind, bounds)
+        (band,) = fig.axes[0].collections
+        return max(path.vertices[:, 1].max() for path in band.get_paths())
+
+    assert top("sd") == pytest.approx(190 + np.std([180, 200, 180, 200], ddof=1))
+    assert top("clipped") == 200.0
+    assert 190 < top("ci") <= 200.0  # a CI of the mean: within the runs' range
+
+
+def test_ci_band_is_the_bootstrap_of_the_mean_and_empty_below_three_runs() -> None:
+    from hrl_trpo.report.figures import ci_band
+
+    rng = np.random.default_rng(0)
+    y = rng.normal(size=(20, 5))
+    low, high = ci_band(y, 0.95, resamples=2000)
+    mean, se = y.mean(axis=0), y.std(axis=0, ddof=1) / np.sqrt(20)
+    assert np.all(low < mean) and np.all(mean < high)
+    assert np.allclose(high - low, 2 * 1.96 * se, rtol=0.25)  # the normal approximation
+    assert np.isnan(ci_band(y[:2], 0.95)[0]).all()
+
+
+def test_a_censored_iterations_to_threshold_is_shown_as_censored(tmp_path: Path) -> None:
+    """No run reaches the threshold: not "10.0 ± 0.0" but censored; some do: a lower bound."""
+    for seed in range(3):
+        write_run(tmp_path / f"v{seed}", "vanilla", seed, np.full(ITERATIONS, 1.0))
+        reach = np.where(np.arange(ITERATIONS) >= 4, THRESHOLD + 1, 1.0) if seed else np.ones(10)
+        write_run(tmp_path / f"k{seed}", "knn", seed, reach)
+    text = make_report(options(tmp_path), tmp_path / "out").markdown.read_text()
+    assert f"censored: none reached it in {ITERATIONS} iterations" in text
+    assert "(1 censored at their length: a lower bound)" in text

@@ -43,8 +43,9 @@ def test_bootstrap_ci_is_scipys_bca_with_edge_cases() -> None:
     assert stats.bootstrap_ci(x, 999, 0.95, 4) == pytest.approx((ci.low, ci.high))
     assert stats.bootstrap_ci(np.array([2.0, 2.0, 2.0]), 999, 0.95, 0) == (2.0, 2.0)
     assert all(math.isnan(v) for v in stats.bootstrap_ci(np.array([1.0]), 999, 0.95, 0))
-    low, high = stats.bootstrap_ci(np.array([1.0, 2.0]), 999, 0.95, 0)
-    assert 1.0 <= low <= high <= 2.0
+    assert all(math.isnan(v) for v in stats.bootstrap_ci(np.array([1.0, 2.0]), 999, 0.95, 0))
+    low, high = stats.bootstrap_ci(np.array([1.0, 2.0, 4.0]), 999, 0.95, 0)
+    assert 1.0 <= low <= high <= 4.0
 
 
 def test_bootstrap_ci_honours_the_confidence_and_drops_non_finite_values() -> None:

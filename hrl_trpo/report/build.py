@@ -13,12 +13,17 @@ import pandas as pd
 
 from hrl_trpo.report import figures, grid, stats
 from hrl_trpo.report.catalog import CRITERIA, FIGURES, FigureSpec, figure_spec
-from hrl_trpo.report.config import Export, ReportConfig, ReportError, checked
+from hrl_trpo.report.config import Band, Export, ReportConfig, ReportError, checked
 from hrl_trpo.report.load import Sweep, config_value, load
 from hrl_trpo.report.markdown import render
 from hrl_trpo.report.results import ClaimResult, FigureResult, Panel
 
 X_AXES = ("iteration", "env_steps")
+BAND_LABELS = {
+    Band.sd: "mean ± 1 sd over seeds",
+    Band.clipped: "mean ± 1 sd over seeds, within the return's bounds",
+    Band.ci: "mean and its {}% bootstrap CI over seeds",
+}
 
 
 @dataclass
@@ -145,9 +150,13 @@ def figure_result(sweep: Sweep, key: str, curves: pd.DataFrame, cfg: ReportConfi
         best_100_episode=best,
     )
     shown = [f"{label} {value}" for label, value, _ in result.parameters if value != "–"]
-    subtitle = textwrap.fill("; ".join([*shown, "mean ± 1 sd over seeds"]), 55 * len(envs))
+    what = BAND_LABELS[cfg.band].format(int(cfg.confidence * 100))
+    subtitle = textwrap.fill("; ".join([*shown, what]), 55 * len(envs))
     for x in X_AXES:
-        result.figures[x] = figures.plot_curves(curves, x, envs, methods, spec.title, subtitle)
+        result.figures[x] = figures.plot_curves(
+            curves, x, envs, methods, spec.title, subtitle, cfg.band.value, cfg.return_bounds,
+            cfg.confidence,
+        )  # fmt: skip
     return result
 
 

@@ -26,6 +26,14 @@ class Export(Enum):
     parquet = "parquet"
 
 
+class Band(Enum):
+    """The band around each mean curve."""
+
+    sd = "sd"  # mean ± 1 sd over seeds (the thesis's)
+    clipped = "clipped"  # the same, clipped to the env's return_bounds
+    ci = "ci"  # the bootstrap CI of the mean at each point
+
+
 class Incomplete(Enum):
     """What curves and statistics do with salvaged or incomplete runs (always listed)."""
 
@@ -53,6 +61,8 @@ class ReportConfig:
     seed: int = 0
     workers: int = 1
     objective: str = "auc"  # grid sweeps: auc | final | iters_to_threshold | steps_to_threshold
+    band: Band = Band.sd
+    return_bounds: dict[str, list[float]] = field(default_factory=dict)
 
     def threshold_for(self, env: str) -> float:
         """``threshold`` if set, else the per-env default, else NaN (no threshold metric)."""
@@ -103,6 +113,13 @@ def checked(cfg: ReportConfig) -> ReportConfig:
     _check(0 < cfg.confidence < 1, "confidence", cfg.confidence, "must be in (0, 1)")
     _check(0 < cfg.alpha < 1, "alpha", cfg.alpha, "must be in (0, 1)")
     _check(cfg.workers >= 0, "workers", cfg.workers, "must be >= 0 (0 = one per core)")
+    for env, bounds in cfg.return_bounds.items():
+        _check(
+            len(bounds) == 2 and bounds[0] < bounds[1],
+            f"return_bounds.{env}",
+            list(bounds),
+            "must be [least, most] with least < most",
+        )
     _check(
         cfg.objective in OBJECTIVES,
         "objective",

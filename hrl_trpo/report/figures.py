@@ -7,7 +7,7 @@ interpolated onto a common grid, since runs differ in steps per iteration.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 import numpy as np
@@ -38,6 +38,33 @@ def band_by_env_steps(runs: pd.DataFrame, points: int = GRID_POINTS) -> pd.DataF
     return pd.DataFrame({"x": grid, "mean": y.mean(axis=0), "sd": sd, "n": len(curves)})
 
 
+def matrix(runs: pd.DataFrame, x: str) -> np.ndarray:
+    """``return_mean`` as runs x points, on the points :func:`band_by_iteration` or
+    :func:`band_by_env_steps` uses."""
+    if x == "iteration":
+        return runs.pivot_table(
+            index="run_dir", columns="iteration", values="return_mean"
+        ).to_numpy()
+    curves = [g.sort_values("env_steps") for _, g in runs.groupby("run_dir", sort=False)]
+    grid = band_by_env_steps(runs)["x"].to_numpy()
+    return np.stack([np.interp(grid, c["env_steps"], c["return_mean"]) for c in curves])
+
+
+def ci_band(y: np.ndarray, confidence: float, resamples: int = 1000, seed: int = 0) -> tuple:
+    """Percentile bootstrap CI of the mean of each column of ``y`` (runs x points), the same
+    resampled runs for every point; NaN below 3 runs (as the report's tables)."""
+    n = len(y)
+    if n < 3:
+        nan = np.full(y.shape[1], np.nan)
+        return nan, nan
+    picks = np.random.default_rng(seed).integers(0, n, size=(resamples, n))
+    means = np.empty((resamples, y.shape[1]))
+    for k in range(0, resamples, 100):  # chunks: resamples x runs x points at most 100 deep
+        means[k : k + 100] = y[picks[k : k + 100]].mean(axis=1)
+    tail = (1 - confidence) / 2 * 100
+    return np.percentile(means, tail, axis=0), np.percentile(means, 100 - tail, axis=0)
+
+
 def plot_curves(
     curves: pd.DataFrame,
     x: str,
@@ -45,12 +72,18 @@ def plot_curves(
     methods: Sequence[str],
     title: str,
     subtitle: str = "",
+    kind: str = "sd",
+    bounds: Mapping[str, Sequence[float]] | None = None,
+    confidence: float = 0.95,
 ) -> Figure:
-    """One panel per env (in ``envs`` order), one line per method present, mean ± 1 sd.
+    """One panel per env (in ``envs`` order), one line per method present, its mean and a band:
+    ``kind`` ``sd`` (± 1 sd), ``clipped`` (± 1 sd within the env's ``bounds``, the least and
+    most a return can be) or ``ci`` (the bootstrap CI of the mean, :func:`ci_band`).
 
     ``curves`` holds rows ``run_dir, env, method, iteration, env_steps, return_mean``. The legend
     gives each method's number of seeds.
     """
+    bounds = bounds or {}
     fig = Figure(figsize=(5.0 * len(envs), 4.0), layout="constrained")
     axes = fig.subplots(1, len(envs), squeeze=False)[0]
     colors = dict(zip(methods, sns.color_palette("colorblind", len(methods)), strict=True))
@@ -64,9 +97,12 @@ def plot_curves(
             b = band(runs)
             n = runs["run_dir"].nunique()
             ax.plot(b["x"], b["mean"], color=colors[method], label=f"{method} (n={n})")
-            ax.fill_between(
-                b["x"], b["mean"] - b["sd"], b["mean"] + b["sd"], color=colors[method], alpha=0.2
-            )
+            low, high = b["mean"] - b["sd"], b["mean"] + b["sd"]
+            if kind == "clipped" and env in bounds:
+                low, high = (np.clip(v, *bounds[env]) for v in (low, high))
+            elif kind == "ci":
+                low, high = ci_band(matrix(runs, x), confidence)
+            ax.fill_between(b["x"], low, high, color=colors[method], alpha=0.2)
         ax.set_title(env)
         ax.set_xlabel(X_LABELS[x])
         if x == "env_steps":

@@ -18,9 +18,6 @@ from hrl_trpo.report import stats
 from hrl_trpo.report.config import ReportConfig
 from hrl_trpo.report.load import NOT_RUN_DEFINING, Sweep
 
-MIN_CI_SEEDS = 3
-"""Fewer seeds give no bootstrap CI: two values resample to at most three distinct means."""
-
 
 @dataclass
 class Grid:
@@ -62,11 +59,7 @@ def _table(values: pd.Series, keys: pd.Series, cfg: ReportConfig) -> pd.DataFram
     for value in sorted(keys.unique(), key=_sort_key):
         x = values[keys == value].to_numpy(dtype=float)
         x = x[np.isfinite(x)]
-        low, high = (
-            stats.bootstrap_ci(x, cfg.bootstrap_resamples, cfg.confidence, cfg.seed)
-            if len(x) >= MIN_CI_SEEDS
-            else (math.nan, math.nan)
-        )
+        low, high = stats.bootstrap_ci(x, cfg.bootstrap_resamples, cfg.confidence, cfg.seed)
         rows.append(
             {
                 "value": value,
@@ -114,9 +107,13 @@ def markdown(grid_list: list[Grid], objective: str, confidence: float, out_dir: 
     if not grid_list:
         return ""
     level = int(confidence * 100)
-    lines = ["", "## Grid sweeps", "",
-             f"The `{objective}` of each run (as in the tables above), by swept value: mean, "
-             f"sd over seeds and {level}% bootstrap CI (from {MIN_CI_SEEDS} seeds)."]  # fmt: skip
+    lines = [
+        "",
+        "## Grid sweeps",
+        "",
+        f"The `{objective}` of each run (as in the tables above), by swept value: mean, sd "
+        f"over seeds and {level}% bootstrap CI (from {stats.MIN_CI_RUNS} seeds).",
+    ]
     for g in grid_list:
         note = f" (averaged over {', '.join(f'`{k}`' for k in g.others)})" if g.others else ""
         lines += ["", f"### {g.figure}: `{g.method}` on {g.env}, by `{g.key}`{note}", ""]

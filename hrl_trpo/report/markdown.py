@@ -92,6 +92,19 @@ def _estimate(r: pd.Series) -> str:
     return f"{num(r['mean'])} ± {num(r['std'])} [{num(r['ci_low'])}, {num(r['ci_high'])}]"
 
 
+def _censored(r: pd.Series) -> str:
+    """Iterations to threshold, its censoring shown: a run that never reached the threshold
+    counts as its length, so with none reached there is no estimate, only a bound."""
+    if r["n"] == 0:
+        return "–"
+    missed = int(r["n"]) - int(r["reached"])
+    if missed == int(r["n"]):
+        return f"censored: none reached it in {int(r['mean'])} iterations"
+    if missed:
+        return f"{_estimate(r)} ({missed} censored at their length: a lower bound)"
+    return _estimate(r)
+
+
 def _summary_table(panel: Panel) -> str:
     s = panel.summary.set_index(["method", "metric"])
     rows = []
@@ -99,6 +112,7 @@ def _summary_table(panel: Panel) -> str:
         thr = s.loc[(method, "iters_to_threshold")]
         reached = "–" if thr["n"] == 0 else f"{int(thr['reached'])}/{int(thr['n'])}"
         cells = [_estimate(s.loc[(method, m)]) for m in stats.METRICS]
+        cells[list(stats.METRICS).index("iters_to_threshold")] = _censored(thr)
         rows.append([method, int(s.loc[(method, "final"), "n"]), *cells, reached])
     return table(["method", "runs", "final", "AUC", "iterations to threshold", "reached"], rows)
 

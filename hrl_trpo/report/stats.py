@@ -58,14 +58,19 @@ def run_metrics(curves: pd.DataFrame, last_fraction: float, threshold: float) ->
     return out.reset_index(["method", "seed"]).sort_values(["method", "seed"], kind="stable")
 
 
+MIN_CI_RUNS = 3
+"""Fewer runs give no bootstrap CI: two values resample to three distinct means at most, a CI
+of nothing."""
+
+
 def bootstrap_ci(
     x: np.ndarray, resamples: int, confidence: float, seed: int
 ) -> tuple[float, float]:
     """BCa bootstrap CI of the mean (percentile where BCa is undefined); ``(v, v)`` when all
-    values are equal, NaN for n < 2."""
+    values are equal, NaN for fewer than :data:`MIN_CI_RUNS` values."""
     x = np.asarray(x, dtype=float)
     x = x[np.isfinite(x)]
-    if len(x) < 2:
+    if len(x) < MIN_CI_RUNS:
         return math.nan, math.nan
     if np.ptp(x) == 0:
         return float(x[0]), float(x[0])
