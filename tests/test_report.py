@@ -882,3 +882,24 @@ def test_a_censored_iterations_to_threshold_is_shown_as_censored(tmp_path: Path)
     text = make_report(options(tmp_path), tmp_path / "out").markdown.read_text()
     assert f"censored: none reached it in {ITERATIONS} iterations" in text
     assert "(1 censored at their length: a lower bound)" in text
+
+
+def test_fig4_2_compares_alg4_with_its_control_arm_too(tmp_path: Path) -> None:
+    """Alg. 3, Alg. 4 and Alg. 4 with memory 1: both Alg. 4 arms against Alg. 3 on the thesis's
+    claim, and Alg. 4 against its control on the control claim."""
+    for seed in range(6):
+        base = np.linspace(0, 100, ITERATIONS)
+        write_run(tmp_path / f"h{seed}", "hier", seed, base + seed, experiment="fig4_2")
+        for memory, lift in ((50, 30.0), (1, 10.0)):
+            write_run(tmp_path / f"w{memory}_{seed}", "hier_wgppi", seed, base + seed + lift,
+                      experiment="fig4_2", extra={"memory": memory})  # fmt: skip
+    (result,) = make_report(options(tmp_path), tmp_path / "out").results
+    pairs = {(c.variant, c.reference): c for c in result.claims}
+    assert set(pairs) == {
+        ("hier_wgppi [algo.memory=50]", "hier"),
+        ("hier_wgppi [algo.memory=1]", "hier"),
+        ("hier_wgppi [algo.memory=50]", "hier_wgppi [algo.memory=1]"),
+    }
+    control = pairs[("hier_wgppi [algo.memory=50]", "hier_wgppi [algo.memory=1]")]
+    assert control.text.startswith("WGPPI itself helps Alg. 4") and control.overall == "supported"
+    assert pairs[("hier_wgppi [algo.memory=1]", "hier")].text == "WGPPI helps hierarchical TRPO"

@@ -4,7 +4,10 @@
 # both, gradient memory 50, "alpha" (beta) 50. Alg. 3 [reading]: M = 100 steps per outer step,
 # N = 50 outer steps per gating update. Iterations: measured on 2-3 seeds, Alg. 3 is flat from
 # ~300 outer steps on, Alg. 4 from ~200 iterations (both ~100 steps per iteration).
-#   python -m hrl_trpo -m experiment=fig4_2 hydra/launcher=joblib
+# Three arms: Alg. 3 (hier, the thesis's), Alg. 4 (hier_wgppi, the thesis's) and Alg. 4 with plain
+# TRPO steps (hier_wgppi_control: gradient memory 1), the control that isolates what WGPPI does:
+# Alg. 3 and Alg. 4 also differ in how options are drawn and when each policy updates.
+#   python -m hrl_trpo -m experiment=fig4_2
 defaults:
   - override /algo: hier
   - override /env: cartpole
@@ -15,5 +18,5 @@ iterations: 1000
 hydra:
   sweeper:
     params:
-      algo: hier,hier_wgppi
+      algo: hier,hier_wgppi,hier_wgppi_control
       seed: range(25)

@@ -55,7 +55,27 @@ def _pairs(spec: FigureSpec, methods: Sequence[str]) -> list[tuple[str, str]]:
         for m in methods
         if m not in refs and (not spec.variants or base_method(m) in spec.variants)
     ]
-    return [(v, r) for v in variants for r in refs]
+    controls = [m for m in variants if spec.control and _has_setting(m, spec.control)]
+    treated = [m for m in variants if m not in controls]
+    return [(v, r) for v in variants for r in refs] + [(v, c) for v in treated for c in controls]
+
+
+def _has_setting(label: str, setting: str) -> bool:
+    """Whether ``label`` (``hier_wgppi [algo.beta=50.0, algo.memory=1]``) sets ``setting``."""
+    inside = label.split(" [", 1)[1].rstrip("]") if " [" in label else ""
+    key, value = setting.split("=", 1)
+    for part in inside.split(", "):
+        k, _, v = part.partition("=")
+        if k == key:
+            return v == value or (_number(v) is not None and _number(v) == _number(value))
+    return False
+
+
+def _number(text: str) -> float | None:
+    try:
+        return float(text)
+    except ValueError:
+        return None
 
 
 def _parameters(
@@ -99,6 +119,9 @@ def _claims(
         return []
     out = []
     for variant, reference in pairs:
+        claim = spec.claim
+        if spec.control_claim is not None and base_method(reference) != spec.reference:
+            claim = spec.control_claim
         criteria: dict[str, dict[str, str]] = {}
         per_env: dict[str, str] = {}
         for panel in panels:
@@ -111,12 +134,12 @@ def _claims(
                 name: stats.criterion_verdict(
                     [outcomes[m] for m in CRITERIA[name] if m in outcomes] or [stats.TOO_FEW]
                 )
-                for name in spec.claim.criteria
+                for name in claim.criteria
             }
             per_env[panel.env] = stats.all_of(list(criteria[panel.env].values()))
         out.append(
             ClaimResult(
-                spec.claim.text,
+                claim.text,
                 variant,
                 reference,
                 criteria,

@@ -49,6 +49,9 @@ class FigureSpec:
     claim: Claim | None = None
     thesis_best_100_episode: float | None = None
     notes: tuple[str, ...] = field(default=())
+    control: str | None = None  # a swept setting (e.g. ``algo.memory=1``) marking a variant's
+    # control arm: the other variants are also compared with it, on ``control_claim``
+    control_claim: Claim | None = None
 
 
 _WGPPI_PARAMETERS = (
@@ -151,6 +154,11 @@ FIGURES: dict[str, FigureSpec] = {
             variants=("hier_wgppi",),
             thesis_seeds=25,
             claim=Claim("WGPPI helps hierarchical TRPO", (PERFORMS_BETTER,)),
+            control="algo.memory=1",
+            control_claim=Claim(
+                "WGPPI itself helps Alg. 4 (against Alg. 4 with plain TRPO steps, memory 1)",
+                (PERFORMS_BETTER,),
+            ),
         ),
         FigureSpec(
             key="puddle",
