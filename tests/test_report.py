@@ -4,6 +4,7 @@ the statistics (against numpy/scipy by hand), damaged runs, figures and report.m
 from __future__ import annotations
 
 import math
+import re
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -903,3 +904,21 @@ def test_fig4_2_compares_alg4_with_its_control_arm_too(tmp_path: Path) -> None:
     control = pairs[("hier_wgppi [algo.memory=50]", "hier_wgppi [algo.memory=1]")]
     assert control.text.startswith("WGPPI itself helps Alg. 4") and control.overall == "supported"
     assert pairs[("hier_wgppi [algo.memory=1]", "hier")].text == "WGPPI helps hierarchical TRPO"
+
+
+def test_the_claims_table_gives_seeds_iterations_effect_ci_and_p(
+    sweep_dir: Path, tmp_path: Path
+) -> None:
+    """knn - vanilla is 20 + seed at every iteration, seeds 0-6: the AUC effect is 23, its CI
+    inside [20, 26], the exact Wilcoxon p of 7 positive differences 2 / 2^7."""
+    make_report(options(sweep_dir), tmp_path / "out")
+    table = (tmp_path / "out" / "claims.md").read_text().splitlines()
+    assert table[0].startswith("| figure | claim | pair | env | seeds | iterations | verdict |")
+    (row,) = [r for r in table[2:] if "CartPole-v0" in r]
+    cells = [c.strip() for c in row.strip("|").split("|")]
+    assert cells[:7] == ["fig3_1", cells[1], "knn vs vanilla", "CartPole-v0", "7", "10",
+                         "**supported**"]  # fmt: skip
+    auc = re.search(r"AUC \(mean return\) ([\d.]+) \[([\d.]+), ([\d.]+)\], p = ([\d.]+)", cells[7])
+    effect, low, high, p = (float(v) for v in auc.groups())
+    assert effect == 23.0 and 20 <= low < 23 < high <= 26 and p == pytest.approx(2 / 2**7, abs=1e-3)
+    assert "## Thesis claims" in (tmp_path / "out" / "report.md").read_text()

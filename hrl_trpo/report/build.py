@@ -15,7 +15,7 @@ from hrl_trpo.report import figures, grid, stats
 from hrl_trpo.report.catalog import CRITERIA, FIGURES, FigureSpec, figure_spec
 from hrl_trpo.report.config import Band, Export, ReportConfig, ReportError, checked
 from hrl_trpo.report.load import Sweep, config_value, load
-from hrl_trpo.report.markdown import render
+from hrl_trpo.report.markdown import claims_table, render
 from hrl_trpo.report.results import ClaimResult, FigureResult, Panel
 
 X_AXES = ("iteration", "env_steps")
@@ -213,6 +213,7 @@ def make_report(cfg: ReportConfig, out_dir: Path, command: str = "") -> Report:
         _export(sweep, out_dir, cfg.export)
     path = out_dir / "report.md"
     text = render(cfg, sweep, results, out_dir, command)
+    (out_dir / "claims.md").write_text(claims_table(results, cfg) or "No thesis claim.\n")
     path.write_text(text + grid.markdown(swept, cfg.objective, cfg.confidence, out_dir))
     return Report(out_dir, sweep, results, path, swept)
 

@@ -8,10 +8,12 @@ from collections.abc import Iterable, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+import numpy as np
 import pandas as pd
 import yaml
 
 from hrl_trpo.report import stats
+from hrl_trpo.report.catalog import CRITERIA
 from hrl_trpo.report.load import OK, Sweep
 
 if TYPE_CHECKING:
@@ -286,25 +288,58 @@ def _problems(sweep: Sweep) -> str:
     return "\n".join([*lines, table(["run", "status", "use", "reason"], rows), ""])
 
 
-def _claims_summary(results: Sequence[FigureResult]) -> str:
+def claims_table(results: Sequence[FigureResult], cfg: ReportConfig) -> str:
+    """Each thesis claim per env: the pair, the seeds and iterations it was tested at, its
+    verdict, and for each metric of its criteria the paired mean difference (variant minus
+    reference) with its bootstrap CI and Wilcoxon p. Written to ``claims.md`` too."""
     rows = []
+    level = int(cfg.confidence * 100)
     for result in results:
+        panels = {p.env: p for p in result.panels}
         for claim in result.claims:
-            per_env = "; ".join(f"{env}: {v}" for env, v in claim.per_env.items())
-            rows.append(
-                [
-                    result.spec.title,
-                    claim.text,
-                    f"{claim.variant} vs {claim.reference}",
-                    per_env,
-                    VERDICT_MARK[claim.overall],
-                ]
-            )
+            metrics = list(dict.fromkeys(m for c in claim.criteria[next(iter(claim.criteria))]
+                                         for m in CRITERIA[c]))  # fmt: skip
+            for env, verdict in claim.per_env.items():
+                panel = panels[env]
+                effects, n = [], 0
+                for metric in metrics:
+                    d = stats.paired_differences(
+                        panel.per_run, claim.variant, claim.reference, metric
+                    ).to_numpy()
+                    if not len(d):
+                        continue
+                    n = max(n, len(d))
+                    low, high = stats.bootstrap_ci(
+                        d, cfg.bootstrap_resamples, cfg.confidence, cfg.seed
+                    )
+                    p = stats.wilcoxon_p(d)
+                    effects.append(
+                        f"{stats.METRICS[metric]} {num(float(np.mean(d)))} "
+                        f"[{num(low)}, {num(high)}], p = {_p(p)}"
+                    )
+                rows.append(
+                    [result.spec.key, claim.text, f"{claim.variant} vs {claim.reference}", env,
+                     str(n), str(panel.length), VERDICT_MARK[verdict],
+                     "; ".join(effects) or "–"]
+                )  # fmt: skip
     if not rows:
         return ""
-    return "\n".join(
-        ["## Thesis claims", "", table(["figure", "claim", "pair", "per env", "verdict"], rows), ""]
-    )
+    head = ["figure", "claim", "pair", "env", "seeds", "iterations", "verdict",
+            f"effect (variant - reference) [{level}% CI], p"]  # fmt: skip
+    return table(head, rows)
+
+
+def _p(p: float) -> str:
+    if not math.isfinite(p):
+        return "–"
+    return f"{p:.2g}" if p >= 0.001 else f"{p:.1e}"
+
+
+def _claims_summary(results: Sequence[FigureResult], cfg: ReportConfig) -> str:
+    text = claims_table(results, cfg)
+    if not text:
+        return ""
+    return "\n".join(["## Thesis claims", "", text, ""])
 
 
 def render(
@@ -329,7 +364,7 @@ def render(
     ]
     parts = [
         "\n".join(header),
-        _claims_summary(results),
+        _claims_summary(results, cfg),
         definitions(cfg),
         *(_figure_section(r, out_dir) for r in results),
         _experiments(sweep),
