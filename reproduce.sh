@@ -66,7 +66,7 @@ overrides() {  # $1 = figure
 cost() {
   case $1 in
     fig2_3) echo 42 ;; fig3_1) echo 254 ;; fig3_2) echo 42 ;; fig3_3) echo 54 ;;
-    fig3_4) echo 82 ;; fig4_2) echo 95 ;; puddle) echo 94 ;; *) echo 30 ;;
+    fig3_4) echo 82 ;; fig4_2) echo 142 ;; puddle) echo 94 ;; *) echo 30 ;;
   esac
 }
 

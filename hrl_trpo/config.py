@@ -186,6 +186,16 @@ class HierWGPPIConfig(StepConfig, HierKeys, WGPPIKeys):
     beta: float = 50.0
 
 
+@dataclass
+class HierWGPPIControlConfig(HierWGPPIConfig):
+    """Fig. 4.2's control arm: Alg. 4 as ``hier_wgppi`` (per-step options, per-option buffers,
+    the same updates) with plain TRPO steps: a gradient memory of 1 leaves WGPPI's weighting only
+    the current gradient. Against it, a comparison isolates what WGPPI does in Alg. 4."""
+
+    name: str = "hier_wgppi_control"
+    memory: int = 1
+
+
 ALGO_SCHEMAS: dict[str, type[StepConfig]] = {
     schema.name: schema
     for schema in (
@@ -197,6 +207,7 @@ ALGO_SCHEMAS: dict[str, type[StepConfig]] = {
         CentredConfig,
         HierConfig,
         HierWGPPIConfig,
+        HierWGPPIControlConfig,
     )
 }
 """``algo=<name>``'s schema; ``conf/algo/<name>.yaml`` extends ``<name>_schema``."""
@@ -387,7 +398,7 @@ def _check_algo(a: DictConfig) -> None:
         _check_choice(a.option_choice, "algo.option_choice", OPTION_CHOICES)
 
 
-EPISODEWISE = ("hier", "hier_wgppi")
+EPISODEWISE = ("hier", "hier_wgppi", "hier_wgppi_control")
 """Algorithms whose actor keeps state across an episode (Alg. 3's option for the outer step,
 Alg. 4's option per step and its updates between episodes): one sub-env only."""
 

@@ -37,6 +37,8 @@ class Thesis:
     claim: tuple[str, ...] = ()  # the criteria the claim's words need
     claim_words: tuple[str, ...] = ()
     caption: str | None = None  # verbatim, where the thesis caption is quoted
+    control: str | None = None  # our control arm, beyond the thesis (Fig. 4.2)
+    control_differs: tuple[str, ...] = ()  # the thesis parameters the control arm changes
 
 
 WGPPI = {"algo.delta": 0.001, "algo.beta": 500, "algo.memory": 50}
@@ -97,10 +99,12 @@ THESIS: dict[str, Thesis] = {
     "fig3_4": _wgppi("Acrobot-v1", 200),
     "fig4_2": Thesis(
         envs=("CartPole-v0",),
-        methods=frozenset({"hier_wgppi", "hier"}),
+        methods=frozenset({"hier_wgppi", "hier_wgppi_control", "hier"}),
         reference="hier",
-        variants=("hier_wgppi",),
+        variants=("hier_wgppi", "hier_wgppi_control"),
         runs=25,
+        control="hier_wgppi_control",
+        control_differs=("algo.memory",),
         parameters={
             "algo.options": 2,
             "algo.sub_buffer": 100,
@@ -139,8 +143,11 @@ def test_the_thesis_method_is_the_variant_and_its_baseline_the_reference(key: st
     assert spec.reference == thesis.reference
     assert spec.variants == thesis.variants
     assert spec.thesis_seeds == thesis.runs
-    # the pairs the report tests: every variant against the reference, never the other way
+    # the pairs the report tests: every variant against the reference, never the other way,
+    # and the thesis's variant against our control arm, where there is one
     expected = [(v, thesis.reference) for v in thesis.variants]
+    expected += [(v, thesis.control) for v in thesis.variants if thesis.control not in (None, v)]
+    assert spec.control == thesis.control
     assert _pairs(spec, sorted(thesis.methods)) == expected
 
 
@@ -214,6 +221,8 @@ def test_experiment_presets_run_the_thesis_settings(key: str) -> None:
                     node = cfg
                     for part in name.split("."):
                         node = node.get(part) if node is not None else None
+                    if algo == thesis.control and name in thesis.control_differs:
+                        continue  # what makes it the control
                     if node is None:  # a setting the reference method does not have
                         assert algo == thesis.reference, (algo, name)
                         continue

@@ -891,19 +891,19 @@ def test_fig4_2_compares_alg4_with_its_control_arm_too(tmp_path: Path) -> None:
     for seed in range(6):
         base = np.linspace(0, 100, ITERATIONS)
         write_run(tmp_path / f"h{seed}", "hier", seed, base + seed, experiment="fig4_2")
-        for memory, lift in ((50, 30.0), (1, 10.0)):
-            write_run(tmp_path / f"w{memory}_{seed}", "hier_wgppi", seed, base + seed + lift,
-                      experiment="fig4_2", extra={"memory": memory})  # fmt: skip
+        for algo, lift in (("hier_wgppi", 30.0), ("hier_wgppi_control", 10.0)):
+            write_run(tmp_path / f"{algo}_{seed}", algo, seed, base + seed + lift,
+                      experiment="fig4_2")  # fmt: skip
     (result,) = make_report(options(tmp_path), tmp_path / "out").results
     pairs = {(c.variant, c.reference): c for c in result.claims}
     assert set(pairs) == {
-        ("hier_wgppi [algo.memory=50]", "hier"),
-        ("hier_wgppi [algo.memory=1]", "hier"),
-        ("hier_wgppi [algo.memory=50]", "hier_wgppi [algo.memory=1]"),
+        ("hier_wgppi", "hier"),
+        ("hier_wgppi_control", "hier"),
+        ("hier_wgppi", "hier_wgppi_control"),
     }
-    control = pairs[("hier_wgppi [algo.memory=50]", "hier_wgppi [algo.memory=1]")]
+    control = pairs[("hier_wgppi", "hier_wgppi_control")]
     assert control.text.startswith("WGPPI itself helps Alg. 4") and control.overall == "supported"
-    assert pairs[("hier_wgppi [algo.memory=1]", "hier")].text == "WGPPI helps hierarchical TRPO"
+    assert pairs[("hier_wgppi_control", "hier")].text == "WGPPI helps hierarchical TRPO"
 
 
 def test_the_claims_table_gives_seeds_iterations_effect_ci_and_p(

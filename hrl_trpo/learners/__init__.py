@@ -26,5 +26,6 @@ LEARNERS: dict[str, MakeLearner] = {
     "centred": CentredLearner,
     "hier": HierLearner,
     "hier_wgppi": HierWGPPILearner,
+    "hier_wgppi_control": HierWGPPILearner,  # memory 1: plain TRPO steps
 }
 """``algo.name`` -> ``(cfg, env, rng, generator) -> learner``."""

@@ -55,27 +55,9 @@ def _pairs(spec: FigureSpec, methods: Sequence[str]) -> list[tuple[str, str]]:
         for m in methods
         if m not in refs and (not spec.variants or base_method(m) in spec.variants)
     ]
-    controls = [m for m in variants if spec.control and _has_setting(m, spec.control)]
+    controls = [m for m in variants if base_method(m) == spec.control]
     treated = [m for m in variants if m not in controls]
     return [(v, r) for v in variants for r in refs] + [(v, c) for v in treated for c in controls]
-
-
-def _has_setting(label: str, setting: str) -> bool:
-    """Whether ``label`` (``hier_wgppi [algo.beta=50.0, algo.memory=1]``) sets ``setting``."""
-    inside = label.split(" [", 1)[1].rstrip("]") if " [" in label else ""
-    key, value = setting.split("=", 1)
-    for part in inside.split(", "):
-        k, _, v = part.partition("=")
-        if k == key:
-            return v == value or (_number(v) is not None and _number(v) == _number(value))
-    return False
-
-
-def _number(text: str) -> float | None:
-    try:
-        return float(text)
-    except ValueError:
-        return None
 
 
 def _parameters(
@@ -120,7 +102,7 @@ def _claims(
     out = []
     for variant, reference in pairs:
         claim = spec.claim
-        if spec.control_claim is not None and base_method(reference) != spec.reference:
+        if spec.control_claim is not None and base_method(reference) == spec.control:
             claim = spec.control_claim
         criteria: dict[str, dict[str, str]] = {}
         per_env: dict[str, str] = {}

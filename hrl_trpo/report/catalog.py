@@ -49,8 +49,8 @@ class FigureSpec:
     claim: Claim | None = None
     thesis_best_100_episode: float | None = None
     notes: tuple[str, ...] = field(default=())
-    control: str | None = None  # a swept setting (e.g. ``algo.memory=1``) marking a variant's
-    # control arm: the other variants are also compared with it, on ``control_claim``
+    control: str | None = None  # a variant's control arm: the other variants are also
+    # compared with it, on ``control_claim``
     control_claim: Claim | None = None
 
 
@@ -149,12 +149,12 @@ FIGURES: dict[str, FigureSpec] = {
                 Parameter("β", "algo.beta", 50),
             ),
             envs=("CartPole-v0",),
-            methods=("hier_wgppi", "hier"),
+            methods=("hier_wgppi", "hier_wgppi_control", "hier"),
             reference="hier",
-            variants=("hier_wgppi",),
+            variants=("hier_wgppi", "hier_wgppi_control"),
             thesis_seeds=25,
             claim=Claim("WGPPI helps hierarchical TRPO", (PERFORMS_BETTER,)),
-            control="algo.memory=1",
+            control="hier_wgppi_control",
             control_claim=Claim(
                 "WGPPI itself helps Alg. 4 (against Alg. 4 with plain TRPO steps, memory 1)",
                 (PERFORMS_BETTER,),

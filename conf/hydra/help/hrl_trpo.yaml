@@ -22,7 +22,7 @@ template: |
 
   Choices (group=option):
     algo:            vanilla, knn, linear, mlp, wgppi, centred, hier, hier_wgppi,
-                     hier_wgppi_control (Fig. 4.2's control: Alg. 4, memory 1)
+                     hier_wgppi_control (Fig. 4.2's control: Alg. 4 with plain TRPO steps)
     env:             cartpole, cartpole_v1, acrobot, swimmer, puddle
     experiment:      demo, fig2_3, fig3_1, fig3_2, fig3_3, fig3_4, fig4_2, puddle,
                      tune_knn, tune_hier, tune_wgppi (sweeps and searches: use -m)
