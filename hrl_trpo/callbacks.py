@@ -108,7 +108,8 @@ class RunGuard(Callback):
         self.claims: list[int] = []  # held open (and locked) until the process exits
 
     def on_run_start(self, config: DictConfig, **kwargs: Any) -> None:
-        from hrl_trpo.run import check_resume, preflight
+        from hrl_trpo.checkpoint import check_resume
+        from hrl_trpo.run import preflight
 
         task = OmegaConf.masked_copy(config, [k for k in config if k != "hydra"])
         try:

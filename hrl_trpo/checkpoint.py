@@ -1,4 +1,5 @@
-"""Checkpoints for ``resume=true``, and what a run directory holds (:func:`inspect_run`).
+"""Checkpoints for ``resume=true``, what a run directory holds (:func:`inspect_run`) and whether
+a run may continue in it (:func:`check_resume`).
 
 A checkpoint is taken after an iteration (at most every ``checkpoint_interval_s`` seconds) and
 holds everything the next iteration depends on: the learner as a whole (parameters, WGPPI's
@@ -29,7 +30,9 @@ from pathlib import Path
 from typing import Any
 
 import torch
+from omegaconf import DictConfig, OmegaConf
 
+from hrl_trpo.config import RECORD_FREE, ConfigError, flatten_config
 from hrl_trpo.logs import ERROR_FILE, METRICS_FILE
 
 CHECKPOINT_FILE = "checkpoint.pkl"
@@ -191,6 +194,39 @@ def inspect_run(directory: Path) -> RunState:
     at = None if found is None else found[0]
     detail = reason or (data.problem or "")
     return RunState("failed" if reason else "partial", checkpoint=at, detail=detail, **state)
+
+
+def check_resume(cfg: DictConfig, out_dir: Path) -> RunState | None:
+    """What ``resume=true`` would continue in ``out_dir`` (``None``: no log, a fresh start),
+    touching nothing. Raises :class:`ConfigError` for a run of another config, or a damaged
+    one."""
+    if not (out_dir / METRICS_FILE).exists():
+        return None
+    state = inspect_run(out_dir)
+    _check_same_config(cfg, state.config, out_dir)
+    if state.kind == "damaged":
+        raise ConfigError(
+            f"resume=true: the run in {str(out_dir)!r} is damaged ({state.detail}); move it "
+            "away to run it again"
+        )
+    return state
+
+
+def _check_same_config(cfg: DictConfig, logged: str | None, out_dir: Path) -> None:
+    """Refuse to continue a run under another config than its own (keys of
+    :data:`RECORD_FREE` aside)."""
+    if logged is None:
+        return
+    import yaml
+
+    then = flatten_config(yaml.safe_load(logged) or {})
+    now = flatten_config(OmegaConf.to_container(cfg, resolve=True))
+    for key in sorted(then.keys() | now.keys()):
+        if key not in RECORD_FREE and then.get(key) != now.get(key):
+            raise ConfigError(
+                f"resume=true: {str(out_dir)!r} holds a run of another config ({key}="
+                f"{then.get(key)!r} there, {now.get(key)!r} now): resume it with its own command"
+            )
 
 
 def _error_reason(path: Path) -> str:

@@ -87,7 +87,8 @@ def run_jobs_together(
     """Each job's directory, ``.hydra/`` files and :class:`JobReturn` as Hydra's ``run_job``
     makes them, then the jobs trained together; a job that fails carries its error. A job with
     an invalid value fails before anything of it is written (:func:`hrl_trpo.run.preflight`)."""
-    from hrl_trpo.run import check_resume, preflight, run_group
+    from hrl_trpo.checkpoint import check_resume
+    from hrl_trpo.run import preflight, run_group
 
     setup_globals()
     Singleton.set_state(singleton_state)

@@ -22,12 +22,11 @@ from hrl_trpo.checkpoint import (
     CHECKPOINT_FILE,
     Checkpoint,
     CheckpointError,
-    RunState,
-    inspect_run,
+    check_resume,
     load,
     save,
 )
-from hrl_trpo.config import CONF_DIR, RECORD_FREE, ConfigError, flatten_config, validate
+from hrl_trpo.config import CONF_DIR, ConfigError, validate
 from hrl_trpo.envs.make import make_env
 from hrl_trpo.envs.vector import VectorEnv, make_vector_env
 from hrl_trpo.learners import LEARNERS
@@ -173,39 +172,6 @@ def _resume_point(member: _Member) -> RunSummary | RunFault | None:
     else:
         log.info("%s: resuming after iteration %d", out_dir, member.checkpoint.iteration)
     return None
-
-
-def check_resume(cfg: DictConfig, out_dir: Path) -> RunState | None:
-    """What ``resume=true`` would continue in ``out_dir`` (``None``: no log, a fresh start),
-    touching nothing. Raises :class:`ConfigError` for a run of another config, or a damaged
-    one."""
-    if not (out_dir / METRICS_FILE).exists():
-        return None
-    state = inspect_run(out_dir)
-    _check_same_config(cfg, state.config, out_dir)
-    if state.kind == "damaged":
-        raise ConfigError(
-            f"resume=true: the run in {str(out_dir)!r} is damaged ({state.detail}); move it "
-            "away to run it again"
-        )
-    return state
-
-
-def _check_same_config(cfg: DictConfig, logged: str | None, out_dir: Path) -> None:
-    """Refuse to continue a run under another config than its own (keys of
-    :data:`RECORD_FREE` aside)."""
-    if logged is None:
-        return
-    import yaml
-
-    then = flatten_config(yaml.safe_load(logged) or {})
-    now = flatten_config(OmegaConf.to_container(cfg, resolve=True))
-    for key in sorted(then.keys() | now.keys()):
-        if key not in RECORD_FREE and then.get(key) != now.get(key):
-            raise ConfigError(
-                f"resume=true: {str(out_dir)!r} holds a run of another config ({key}="
-                f"{then.get(key)!r} there, {now.get(key)!r} now): resume it with its own command"
-            )
 
 
 def preflight(cfg: DictConfig) -> None:
