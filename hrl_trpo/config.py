@@ -62,6 +62,9 @@ class EnvConfig:
 class PolicyConfig:
     hidden_units: int = 10
     init_log_std: float = 0.0
+    # linear-softmax policies (sub-policies too; the gating network starts uniform): 0 is the
+    # zero init [reading], > 0 draws each parameter from N(0, init_scale^2)
+    init_scale: float = 0.0
 
 
 @dataclass
@@ -429,6 +432,12 @@ def validate(cfg: DictConfig) -> None:
         f"must be 1 for algo={cfg.algo.name} (its actor follows one episode at a time)",
     )
     _check(cfg.policy.hidden_units >= 1, "policy.hidden_units", cfg.policy.hidden_units, ">= 1")
+    _check(
+        0 <= cfg.policy.init_scale < math.inf,
+        "policy.init_scale",
+        cfg.policy.init_scale,
+        "must be finite and >= 0 (0: zero init)",
+    )
     _check(
         math.isfinite(cfg.policy.init_log_std),
         "policy.init_log_std",

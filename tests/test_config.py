@@ -119,6 +119,7 @@ def test_schema_rejects_wrong_types_on_assignment() -> None:
         ("algo.backtrack_ratio=1", "algo.backtrack_ratio=1.0"),
         ("algo.advantage_norm=whiten", "algo.advantage_norm='whiten'"),
         ("iterations=0", "iterations=0"),
+        ("policy.init_scale=-0.1", "policy.init_scale=-0.1"),
         ("checkpoint_interval_s=-1", "checkpoint_interval_s=-1.0"),
         ("checkpoint_interval_s=inf", "checkpoint_interval_s=inf"),
         ("+algo.delt=0.1", "algo.delt"),

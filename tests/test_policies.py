@@ -358,3 +358,26 @@ def test_one_env_actor_refuses_several_states() -> None:
     with pytest.raises(ValueError) as many:
         act(np.zeros((3, 4)))
     assert str(many.value) == "this actor steps one sub-env at a time, got 3 states"
+
+
+def test_linear_softmax_init_is_zero_or_a_seeded_normal_draw() -> None:
+    zero = LinearSoftmax(4, 2)
+    g = torch.Generator().manual_seed(3)
+    assert torch.equal(zero.init_params(g), torch.zeros(10, dtype=torch.float64))
+    assert torch.equal(g.get_state(), torch.Generator().manual_seed(3).get_state())  # no draw
+    small = LinearSoftmax(4, 2, init_scale=0.01)
+    a = small.init_params(torch.Generator().manual_seed(3))
+    b = small.init_params(torch.Generator().manual_seed(3))
+    assert torch.equal(a, b) and 0.001 < a.abs().mean() < 0.05
+    expected = 0.01 * torch.randn(10, generator=torch.Generator().manual_seed(3), dtype=a.dtype)
+    assert torch.equal(a, expected)
+
+
+def test_random_init_gives_distinct_sub_policies_and_a_uniform_gate() -> None:
+    from hrl_trpo.core.hierarchy import make_hierarchy
+
+    h = make_hierarchy(LinearSoftmax(4, 2, init_scale=0.01), 3, torch.Generator().manual_seed(0))
+    assert not torch.equal(h.thetas[0], h.thetas[1]) and not torch.equal(h.thetas[1], h.thetas[2])
+    assert torch.equal(h.phi, torch.zeros_like(h.phi))
+    zero = make_hierarchy(LinearSoftmax(4, 2), 3, torch.Generator().manual_seed(0))
+    assert all(torch.equal(t, torch.zeros_like(t)) for t in zero.thetas)

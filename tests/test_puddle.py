@@ -281,3 +281,18 @@ def test_routes_are_equally_good_under_noise(cost_to_go):
         costs[route] = -np.mean(returns)
     assert min(costs.values()) > 32.0  # noise only adds cost to the deterministic optimum
     assert abs(costs["over"] - costs["under"]) / min(costs.values()) < 0.1
+
+
+@pytest.mark.parametrize(
+    ("xy", "summed", "deepest"),
+    [((0.45, 0.75), -81.0, -41.0), ((0.4, 0.7), -41.0, -21.0), ((0.2, 0.75), -41.0, -41.0)],
+)
+def test_overlapping_puddles_add_up_or_count_the_deepest(xy, summed, deepest) -> None:
+    assert reward(np.array(xy)) == pytest.approx(summed, abs=1e-9)
+    assert reward(np.array(xy), "max") == pytest.approx(deepest, abs=1e-9)
+    env = PuddleWorld(start=xy, noise=0.0, overlap="max")
+    env.reset(seed=0)
+    (x, y), r = env.step(np.int64(0))[:2]  # one move of 0.05: away from the overlap or not
+    assert r == pytest.approx(float(reward(np.array([x, y]), "max")), abs=1e-12)
+    with pytest.raises(ValueError, match="overlap='min'"):
+        PuddleWorld(overlap="min")

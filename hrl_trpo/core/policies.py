@@ -60,18 +60,24 @@ class SingleEnv:
 
 
 class LinearSoftmax:
-    """``pi(.|s) = softmax(theta^T s + b)`` over ``n_actions`` (thesis 3.2), zero init."""
+    """``pi(.|s) = softmax(theta^T s + b)`` over ``n_actions`` (thesis 3.2): zero init
+    **[reading]**, or ``N(0, init_scale^2)`` parameters with ``init_scale > 0``."""
 
     discrete = True
     closed_form = True
     """Steps in closed form (:mod:`hrl_trpo.core.softmax_trpo`) rather than by autograd."""
 
-    def __init__(self, obs_dim: int, n_actions: int) -> None:
+    def __init__(self, obs_dim: int, n_actions: int, init_scale: float = 0.0) -> None:
         self.obs_dim, self.n_actions = obs_dim, n_actions
         self.num_params = obs_dim * n_actions + n_actions
+        self.init_scale = init_scale
 
     def init_params(self, generator: torch.Generator) -> Tensor:
-        return torch.zeros(self.num_params, dtype=DTYPE)
+        """Zeros (no draw from ``generator``), or a draw of ``N(0, init_scale^2)`` from it."""
+        if self.init_scale == 0:
+            return torch.zeros(self.num_params, dtype=DTYPE)
+        noise = torch.randn(self.num_params, generator=generator, dtype=DTYPE)
+        return self.init_scale * noise
 
     def _unflatten(self, theta: Tensor) -> tuple[Tensor, Tensor]:
         k = self.obs_dim * self.n_actions
@@ -275,6 +281,7 @@ class PolicySpec:
 
     hidden_units: int = 10
     init_log_std: float = 0.0
+    init_scale: float = 0.0  # linear softmax: 0 = zero init, else N(0, init_scale^2)
 
 
 def make_policy(
@@ -285,7 +292,7 @@ def make_policy(
         raise ValueError(f"only flat Box observations are supported, got {observation_space}")
     obs_dim = observation_space.shape[0]
     if isinstance(action_space, gym.spaces.Discrete):
-        return LinearSoftmax(obs_dim, int(action_space.n))
+        return LinearSoftmax(obs_dim, int(action_space.n), spec.init_scale)
     if isinstance(action_space, gym.spaces.Box) and len(action_space.shape) == 1:
         return GaussianMLP(obs_dim, action_space.shape[0], spec.hidden_units, spec.init_log_std)
     raise ValueError(f"unsupported action space {action_space}")

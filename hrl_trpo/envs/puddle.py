@@ -46,15 +46,21 @@ def puddle_distances(xy: np.ndarray) -> np.ndarray:
     return np.hypot(apx - t * _ABX, apy - t * _ABY)
 
 
-def puddle_penalty(xy: np.ndarray) -> np.ndarray:
-    """``sum_puddles 400 * max(0, 0.1 - d)`` at each point ``(..., 2)``."""
+OVERLAPS = ("sum", "max")
+"""How overlapping puddles' penalties combine: added up (Sutton's, the default) or the deepest
+one only (RLPy's)."""
+
+
+def puddle_penalty(xy: np.ndarray, overlap: str = "sum") -> np.ndarray:
+    """``400 * max(0, 0.1 - d)`` over the puddles at each point ``(..., 2)``, summed or (with
+    ``overlap="max"``) the largest."""
     depth = np.maximum(PUDDLE_RADIUS - puddle_distances(xy), 0.0)
-    return PUDDLE_SCALE * depth.sum(-1)
+    return PUDDLE_SCALE * (depth.sum(-1) if overlap == "sum" else depth.max(-1))
 
 
-def reward(xy: np.ndarray) -> np.ndarray:
-    """Reward of a step that lands at ``xy``: ``-1 - puddle_penalty(xy)``."""
-    return -1.0 - puddle_penalty(xy)
+def reward(xy: np.ndarray, overlap: str = "sum") -> np.ndarray:
+    """Reward of a step that lands at ``xy``: ``-1 - puddle_penalty(xy, overlap)``."""
+    return -1.0 - puddle_penalty(xy, overlap)
 
 
 def in_goal(xy: np.ndarray) -> np.ndarray:
@@ -65,15 +71,22 @@ def in_goal(xy: np.ndarray) -> np.ndarray:
 class PuddleWorld(gym.Env[np.ndarray, np.int64]):
     """Puddle world; ``start`` is a fixed ``(x, y)`` or ``"uniform"`` (any non-goal state).
 
-    ``noise`` is the per-coordinate step noise sd (0 makes the dynamics deterministic). All
-    randomness comes from ``self.np_random``, seeded by ``reset(seed=...)``.
+    ``noise`` is the per-coordinate step noise sd (0 makes the dynamics deterministic);
+    ``overlap`` how overlapping puddles' penalties combine (:data:`OVERLAPS`). All randomness
+    comes from ``self.np_random``, seeded by ``reset(seed=...)``.
     """
 
     metadata: dict[str, Any] = {"render_modes": []}  # noqa: RUF012 (gymnasium's class attribute)
 
     def __init__(
-        self, start: Sequence[float] | str = DEFAULT_START, noise: float = NOISE_SD
+        self,
+        start: Sequence[float] | str = DEFAULT_START,
+        noise: float = NOISE_SD,
+        overlap: str = "sum",
     ) -> None:
+        if overlap not in OVERLAPS:
+            raise ValueError(f"overlap={overlap!r}: expected one of {', '.join(OVERLAPS)}")
+        self.overlap = overlap
         if isinstance(start, str):
             if start != "uniform":
                 raise ValueError(f"start={start!r}: expected 'uniform' or an (x, y) pair")
@@ -107,7 +120,8 @@ class PuddleWorld(gym.Env[np.ndarray, np.int64]):
             raise ValueError(f"action={action!r} is not in {self.action_space}")
         noise = self.noise * self.np_random.standard_normal(2)
         self._state = np.minimum(np.maximum(self._state + MOVES[int(action)] + noise, 0.0), 1.0)
-        return self._state.copy(), float(reward(self._state)), bool(in_goal(self._state)), False, {}
+        r = float(reward(self._state, self.overlap))
+        return self._state.copy(), r, bool(in_goal(self._state)), False, {}
 
 
 def register() -> None:

@@ -84,5 +84,5 @@ def default_trust_region(delta: float, **settings: Any) -> TrustRegion:
 
 def env_policy(cfg: DictConfig, env: gym.Env) -> Policy:
     """The run's policy for ``env``'s spaces (``policy.*``): linear softmax or Gaussian MLP."""
-    spec = PolicySpec(cfg.policy.hidden_units, cfg.policy.init_log_std)
+    spec = PolicySpec(cfg.policy.hidden_units, cfg.policy.init_log_std, cfg.policy.init_scale)
     return make_policy(env.observation_space, env.action_space, spec)
