@@ -25,6 +25,7 @@ ADVANTAGE_NORMS = ("none", "center", "standardize")
 BASELINES = ("none", "knn", "linear", "mlp")
 DISTANCES = ("symmetric_kl", "jensen_shannon", "total_variation", "wasserstein2")
 OPTION_CHOICES = ("first_episode", "every_episode")
+M_COUNTS = ("episodes", "steps")  # algo.m_counts of Alg. 3
 ON_FAULT = ("fail", "drop")  # env.on_fault (hrl_trpo.loop)
 RECORD_FREE = ("progress_interval_s", "checkpoint_interval_s", "resume", "objective")
 """Top-level keys that never change a run's records: a resumed run may differ from its start in
@@ -164,12 +165,16 @@ class HierKeys:
 
 @dataclass
 class HierConfig(StepConfig, HierKeys):
-    """Vanilla hierarchical TRPO (Alg. 3): one option per outer step of >= ``batch_steps`` steps
-    (M, **[reading]**: counts steps), a gating update every ``outer_steps`` (N) outer steps."""
+    """Vanilla hierarchical TRPO (Alg. 3): one option per outer step of M whole episodes, as the
+    pseudo-code counts (line 6, "If done: reset environment, j++"), M = ``batch_episodes``
+    **[reading]**; or, with ``m_counts=steps``, of >= ``batch_steps`` steps. A gating update
+    every ``outer_steps`` (N) outer steps."""
 
     name: str = "hier"
     delta: float = 0.001
-    batch_steps: int = 100
+    m_counts: str = "episodes"  # what Alg. 3's M counts: episodes (the pseudo-code) or steps
+    batch_episodes: int = 5  # M with m_counts=episodes: ~100 steps at the start on CartPole
+    batch_steps: int = 100  # M with m_counts=steps
     outer_steps: int = 50
     option_choice: str = "first_episode"
 
@@ -399,6 +404,9 @@ def _check_algo(a: DictConfig) -> None:
             )
     if "option_choice" in a:
         _check_choice(a.option_choice, "algo.option_choice", OPTION_CHOICES)
+    if "m_counts" in a:
+        _check_choice(a.m_counts, "algo.m_counts", M_COUNTS)
+        _positive_int(a, "batch_episodes")
 
 
 EPISODEWISE = ("hier", "hier_wgppi", "hier_wgppi_control")

@@ -63,10 +63,15 @@ def train_group(
     recorded iteration ``it`` (:mod:`hrl_trpo.checkpoint` takes its checkpoints there)."""
     if on_fault not in ON_FAULT:
         raise ValueError(f"on_fault={on_fault!r}: choose one of {', '.join(ON_FAULT)}")
-    batch_steps = {learner.batch_steps for learner in learners}
-    if len(batch_steps) != 1:
-        raise ValueError(f"runs played together need one batch size, got {sorted(batch_steps)}")
-    (quota,) = batch_steps
+    sizes = {
+        (learner.batch_steps, getattr(learner, "batch_episodes", None)) for learner in learners
+    }
+    if len(sizes) != 1:
+        shown = sorted(f"{s} steps" if e is None else f"{e} episodes" for s, e in sizes)
+        raise ValueError(f"runs played together need one batch size, got {', '.join(shown)}")
+    ((steps_quota, episodes_quota),) = sizes
+    quota = episodes_quota or steps_quota
+    counts = np.full(len(learners), episodes_quota is not None)
     failed: dict[int, RunFault] = {}
     for it in range(start, iterations):
         if len(failed) == len(learners):
@@ -79,9 +84,9 @@ def train_group(
         quotas = np.array([0 if r in failed else quota for r in range(len(learners))])
         acts = [learner.actor() for learner in learners]
         if len(learners) == 1:
-            played = ((0, e) for e in play_episodes(venv, acts[0], quota))
+            played = ((0, e) for e in play_episodes(venv, acts[0], quota, bool(counts[0])))
         else:
-            played = play_group(venv, acts, owner, quotas)  # reads quotas at every step
+            played = play_group(venv, acts, owner, quotas, counts)  # reads quotas at every step
         for r, episode in played:
             if r in failed:
                 continue

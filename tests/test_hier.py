@@ -226,8 +226,10 @@ def test_hier_gating_batch_is_the_outer_steps_choices(tmp_path) -> None:
 
 
 def test_hier_with_one_option_is_vanilla_trpo(tmp_path) -> None:
+    """With M counted in steps, as vanilla TRPO's batches are."""
     common = ("seed=4", "iterations=8", "algo.batch_steps=300")
-    hier_args = ("algo=hier", "algo.options=1", "algo.delta_sub=0.01", "algo.outer_steps=3")
+    hier_args = ("algo=hier", "algo.options=1", "algo.delta_sub=0.01", "algo.outer_steps=3",
+                 "algo.m_counts=steps")  # fmt: skip
     run(make_cfg(*hier_args, *common), tmp_path / "h", progress=False)
     run(make_cfg("algo=vanilla", "algo.delta=0.01", *common), tmp_path / "v", progress=False)
     h = read_run(tmp_path / "h" / METRICS_FILE).iterations
@@ -754,3 +756,18 @@ def test_tiny_run_logs_the_hierarchical_metrics(tmp_path, algo: str, env: str) -
             assert np.isnan(row["kl"]) and np.isnan(row["grad_norm"])
     assert ((it["gating_entropy"] > 0) & (it["gating_entropy"] <= np.log(3) + 1e-12)).all()
     assert (updates.loc[updates["accepted"], "kl"] <= 0.001 + 1e-12).all()
+
+
+def test_alg3s_m_counts_whole_episodes_by_default(tmp_path) -> None:
+    """Each outer step is exactly ``batch_episodes`` episodes, whatever their lengths (Alg. 3
+    line 6: "If done: reset environment, j++"); a seed group plays what each seed plays alone."""
+    args = ("algo=hier", "iterations=6", "algo.batch_episodes=3")
+    run(make_cfg(*args, "seed=1"), tmp_path / "h", progress=False)
+    it = read_run(tmp_path / "h" / METRICS_FILE).iterations
+    assert (it["batch_episodes"] == 3).all() and it["batch_steps"].nunique() > 1
+    from hrl_trpo.run import run_group
+
+    run_group([make_cfg(*args, f"seed={s}") for s in (0, 1)], [tmp_path / "g0", tmp_path / "g1"])
+    grouped = read_run(tmp_path / "g1" / METRICS_FILE).iterations
+    for col in ("batch_steps", "return_mean", "kl"):
+        np.testing.assert_array_equal(grouped[col].to_numpy(), it[col].to_numpy(), err_msg=col)

@@ -146,4 +146,4 @@ def test_runs_of_a_group_share_its_sampling_time(tmp_path: Path, make_cartpole) 
     )
     with pytest.raises(ValueError) as sizes:
         train_group([Scripted(60), Scripted(250)], recorders, venv, np.array([0, 1]), 1)
-    assert str(sizes.value) == "runs played together need one batch size, got [60, 250]"
+    assert str(sizes.value) == "runs played together need one batch size, got 250 steps, 60 steps"

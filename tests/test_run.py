@@ -322,7 +322,10 @@ def test_drop_replays_faulty_episodes_and_counts_them(tmp_path, algo) -> None:
     numbers = data.iterations.select_dtypes("number").drop(columns=["wgppi_min_distance",
         "wgppi_mean_distance", "baseline_explained_variance"], errors="ignore")  # fmt: skip
     assert np.isfinite(numbers.to_numpy()).all()
-    assert (data.iterations["batch_steps"] >= 100).all()  # the quota, with good episodes only
+    if algo == "hier":  # M = 5 good episodes (Alg. 3 counts episodes)
+        assert (data.iterations["batch_episodes"] == 5).all()
+    else:  # the quota, with good episodes only
+        assert (data.iterations["batch_steps"] >= 100).all()
 
 
 @pytest.mark.parametrize("where,value", [("observation", "inf"), ("reward", "1e300")])

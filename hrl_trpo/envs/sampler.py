@@ -102,30 +102,38 @@ def sample_episodes(env: gym.Env, act: Actor, min_steps: int) -> Episodes:
     )
 
 
-def play_episodes(venv: VectorEnv, act: BatchActor, min_steps: int) -> Iterator[Episodes]:
-    """Whole episodes until they hold at least ``min_steps`` steps, yielded one by one: one
-    gymnasium env plays them in turn (:func:`sample_episodes`, the fastest for one), several
-    sub-envs together (:func:`play_together`, which gives the same batch for one). An episode
-    with a :func:`fault` is yielded too but does not count: another is played in its place."""
+def play_episodes(
+    venv: VectorEnv, act: BatchActor, min_steps: int, episodes: bool = False
+) -> Iterator[Episodes]:
+    """Whole episodes until they hold at least ``min_steps`` steps (with ``episodes``: until
+    there are ``min_steps`` of them), yielded one by one: one gymnasium env plays them in turn
+    (:func:`sample_episodes`, the fastest for one), several sub-envs together
+    (:func:`play_together`, which gives the same batch for one). An episode with a
+    :func:`fault` is yielded too but does not count: another is played in its place."""
     if isinstance(venv, GymVector) and venv.num_envs == 1:
-        return _play_in_turn(venv.envs[0], OneByOne(act), min_steps)
-    return play_together(venv, act, min_steps)
+        return _play_in_turn(venv.envs[0], OneByOne(act), min_steps, episodes)
+    return play_together(venv, act, min_steps, episodes)
 
 
-def _play_in_turn(env: gym.Env, act: Actor, min_steps: int) -> Iterator[Episodes]:
-    steps = 0
-    while steps < min_steps:
+def _play_in_turn(
+    env: gym.Env, act: Actor, min_steps: int, episodes: bool = False
+) -> Iterator[Episodes]:
+    done = 0
+    while done < min_steps:
         episode = sample_episodes(env, act, 1)
         if fault(episode) is None:
-            steps += episode.steps
+            done += 1 if episodes else episode.steps
         yield episode
 
 
-def play_together(venv: VectorEnv, act: BatchActor, min_steps: int) -> Iterator[Episodes]:
+def play_together(
+    venv: VectorEnv, act: BatchActor, min_steps: int, episodes: bool = False
+) -> Iterator[Episodes]:
     """Whole episodes on all of ``venv``'s sub-envs for one run: :func:`play_group` with one
     member."""
     owner = np.zeros(venv.num_envs, dtype=np.int64)
-    return (episode for _, episode in play_group(venv, [act], owner, min_steps))
+    counts = np.array([episodes])
+    return (episode for _, episode in play_group(venv, [act], owner, min_steps, counts))
 
 
 @dataclass
@@ -144,6 +152,7 @@ def play_group(
     acts: Sequence[BatchActor],
     owner: np.ndarray,
     min_steps: int | np.ndarray,
+    episodes: np.ndarray | None = None,
 ) -> Iterator[tuple[int, Episodes]]:
     """Whole episodes for several runs at once: sub-env ``i`` belongs to run ``owner[i]`` (each
     run's sub-envs contiguous), every step calls each run's actor on its own sub-envs (one call
@@ -162,13 +171,21 @@ def play_group(
     batch plays on in its place. ``min_steps`` may differ per run: an int64 array is read at
     every step, so setting a run's entry to 0 stops it at once (the loop does so for a run that
     fails), its running episodes unfinished and unyielded.
+
+    A run whose ``episodes`` entry is true counts episodes instead of steps: its batch is its
+    first ``min_steps`` good episodes (Alg. 3's M, read literally). It must play on one sub-env
+    (then no episode is ever started that the batch may not need).
     """
     n_envs, shape, n_runs = venv.num_envs, venv.observation_space.shape, len(acts)
     if not isinstance(min_steps, np.ndarray):
         min_steps = np.full(n_runs, min_steps, dtype=np.int64)
+    counts = np.zeros(n_runs, dtype=bool) if episodes is None else np.asarray(episodes, bool)
+    if counts.any() and (np.bincount(owner, minlength=n_runs)[counts] > 1).any():
+        raise ValueError("a run that counts episodes plays on one sub-env")
+    per_step = (~counts).astype(np.int64)  # what a step adds to a run's count: 1, or 0
     batches = [_Batch() for _ in acts]
-    played = np.zeros(n_runs, dtype=np.int64)  # steps of each run's episodes not dropped
-    kept = np.zeros(n_runs, dtype=np.int64)  # steps yielded
+    played = np.zeros(n_runs, dtype=np.int64)  # steps (or episodes) of episodes not dropped
+    kept = np.zeros(n_runs, dtype=np.int64)  # steps (or episodes) yielded
     stacked = StackedGumbelActors.of(acts) if n_runs > 1 else None  # one call for all runs
     obs_now = np.zeros((n_envs, *shape))
     obs_buf, act_buf, rew_buf = np.zeros((n_envs, 0, *shape)), None, np.zeros((n_envs, 0))
@@ -180,6 +197,7 @@ def play_group(
             b = batches[owner[i]]
             obs_now[i], running[i], pos[i] = venv.reset(int(i)), len(b.lengths), 0
             b.lengths.append(0)
+            played[owner[i]] += counts[owner[i]]  # an episode counted as it starts
         idx = np.flatnonzero(running >= 0)
         runs = owner[idx]
         bounds = np.searchsorted(runs, np.arange(n_runs + 1))
@@ -202,7 +220,7 @@ def play_group(
         obs_buf[idx, t], act_buf[idx, t], rew_buf[idx, t] = obs_now[idx], actions, reward
         pos[idx] += 1
         obs_now[idx] = obs
-        played += np.diff(bounds)
+        played += np.diff(bounds) * per_step
         ended = np.flatnonzero(terminated | truncated)
         for j in ended:
             i, n = idx[j], int(pos[idx[j]])
@@ -220,7 +238,7 @@ def play_group(
             else:  # it fills no part of the batch: another one is played in its place
                 b.lengths[e] = 0
                 b.faulty.add(e)
-                played[owner[i]] -= n
+                played[owner[i]] -= 1 if counts[owner[i]] else n
             running[i] = -1
         several = np.diff(bounds) > 1  # runs with episodes that may turn out unneeded
         full = runs[several[runs] & (played[runs] >= min_steps[runs])]
@@ -231,7 +249,8 @@ def play_group(
                 played[m] -= _drop_unneeded(b, envs[running[envs] >= 0], running, pos, quota)
             while b.yielded in b.finished and kept[m] < min_steps[m]:  # read live
                 episode = b.finished.pop(b.yielded)
-                kept[m] += 0 if episode is None or b.yielded in b.faulty else episode.steps
+                good = episode is not None and b.yielded not in b.faulty
+                kept[m] += (1 if counts[m] else episode.steps) if good else 0
                 b.yielded += 1
                 if episode is not None:
                     yield int(m), episode

@@ -40,7 +40,9 @@ class Update:
 
 class Learner(Protocol):
     """An algorithm as the loop sees it. ``batch_steps``: the loop plays whole episodes until
-    the iteration holds at least this many steps."""
+    the iteration holds at least this many steps. A learner may also have ``batch_episodes``
+    (not ``None``): then the iteration is exactly that many whole episodes, whatever their steps
+    (Alg. 3's M, counted as its pseudo-code counts)."""
 
     batch_steps: int
 

@@ -1,9 +1,9 @@
 """Vanilla hierarchical TRPO (thesis Alg. 3): one option per outer step, one iteration per outer
-step. Each outer step draws ``o_k ~ pi_phi(o|s_0)`` once, plays sub-policy k for whole episodes
-until ``batch_steps`` steps (M counts steps **[reading]**) and TRPO-updates it (eq. 4.1,
-``delta_sub``); every ``outer_steps`` (N) outer steps the gating network is TRPO-updated on the
-option choices made (eq. 4.2, ``delta_option``), unless one option is left (then ``pi_phi`` is
-constant). ``A = Q`` as in vanilla TRPO.
+step. Each outer step draws ``o_k ~ pi_phi(o|s_0)`` once, plays sub-policy k for M whole
+episodes (``batch_episodes``; with ``algo.m_counts=steps``, until ``batch_steps`` steps) and
+TRPO-updates it (eq. 4.1, ``delta_sub``); every ``outer_steps`` (N) outer steps the gating
+network is TRPO-updated on the option choices made (eq. 4.2, ``delta_option``), unless one
+option is left (then ``pi_phi`` is constant). ``A = Q`` as in vanilla TRPO.
 """
 
 from __future__ import annotations
@@ -38,6 +38,7 @@ class HierLearner:
     ) -> None:
         algo = self.algo = cfg.algo
         self.batch_steps = algo.batch_steps
+        self.batch_episodes = algo.batch_episodes if algo.m_counts == "episodes" else None
         sub = env_policy(cfg, env)
         self.h = make_hierarchy(sub, algo.options, generator)
         self.rng, self.option_rng = rng, rng.spawn(1)[0]
