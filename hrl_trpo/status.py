@@ -10,6 +10,7 @@ never started, with the iterations on record.
 from __future__ import annotations
 
 import argparse
+import os
 import re
 import shlex
 import sys
@@ -152,8 +153,11 @@ def main(argv: list[str] | None = None) -> None:
         lines = run_status(directory)
     else:
         fail(PROG, f"{str(directory)!r} is not a run or sweep directory (no multirun.yaml, .hydra)")
-    print("\n".join(lines))
-    sys.stdout.flush()
+    try:
+        print("\n".join(lines))
+        sys.stdout.flush()
+    except BrokenPipeError:  # piped into head: the reader has what it wanted
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
 
 
 if __name__ == "__main__":
