@@ -27,13 +27,15 @@ import warnings
 import zlib
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-import torch
 from omegaconf import DictConfig, OmegaConf
 
 from hrl_trpo.config import RECORD_FREE, ConfigError, flatten_config
 from hrl_trpo.logs import ERROR_FILE, METRICS_FILE
+
+if TYPE_CHECKING:
+    import torch
 
 CHECKPOINT_FILE = "checkpoint.pkl"
 MAGIC = b"hrl_trpo checkpoint 1\n"
@@ -59,6 +61,8 @@ class Checkpoint:
 
 
 def _generator(state: torch.Tensor) -> torch.Generator:
+    import torch
+
     generator = torch.Generator()
     generator.set_state(state)
     return generator
@@ -68,15 +72,19 @@ def _reduce_generator(generator: torch.Generator) -> tuple[Any, tuple[torch.Tens
     return _generator, (generator.get_state(),)
 
 
-_DISPATCH = {**copyreg.dispatch_table, torch.Generator: _reduce_generator}
-"""torch's generator has no pickle support of its own: it is pickled as its state."""
+def _dispatch() -> dict[type, Any]:
+    """torch's generator has no pickle support of its own: it is pickled as its state. (torch
+    is imported here, not above: ``python -m hrl_trpo.status`` reads checkpoints' headers only.)"""
+    import torch
+
+    return {**copyreg.dispatch_table, torch.Generator: _reduce_generator}
 
 
 def save(directory: Path, checkpoint: Checkpoint) -> None:
     """Write ``directory/checkpoint.pkl`` atomically."""
     buf = io.BytesIO()
     pickler = pickle.Pickler(buf, protocol=pickle.HIGHEST_PROTOCOL)
-    pickler.dispatch_table = _DISPATCH
+    pickler.dispatch_table = _dispatch()
     pickler.dump(checkpoint)
     payload = buf.getvalue()
     counts = _COUNTS.pack(checkpoint.iteration, checkpoint.messages)
