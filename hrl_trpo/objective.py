@@ -6,6 +6,7 @@ so a run computes it without the report's imports."""
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -75,9 +76,15 @@ class ReportSettings:
         )
 
     def threshold_of(self, env_id: str) -> float:
-        if self.threshold is not None:
-            return self.threshold
-        return self.thresholds.get(env_id, math.nan)  # no threshold: as the report has none
+        return env_threshold(env_id, self.threshold, self.thresholds)
+
+
+def env_threshold(env_id: str, threshold: float | None, thresholds: Mapping[str, float]) -> float:
+    """``threshold`` if set, else the env's entry of ``thresholds``, else NaN (no threshold
+    metric): the one rule of the report and of a run's objective."""
+    if threshold is not None:
+        return float(threshold)
+    return float(thresholds.get(env_id, math.nan))
 
 
 def run_objective(

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field, replace
 from enum import Enum
 from pathlib import Path
@@ -12,7 +11,7 @@ from hydra.core.config_store import ConfigStore
 from omegaconf import MISSING
 
 from hrl_trpo.config import ConfigError
-from hrl_trpo.objective import OBJECTIVES
+from hrl_trpo.objective import OBJECTIVES, env_threshold
 from hrl_trpo.report.catalog import FIGURES
 
 
@@ -66,9 +65,7 @@ class ReportConfig:
 
     def threshold_for(self, env: str) -> float:
         """``threshold`` if set, else the per-env default, else NaN (no threshold metric)."""
-        if self.threshold is not None:
-            return float(self.threshold)
-        return float(self.thresholds.get(env, math.nan))
+        return env_threshold(env, self.threshold, self.thresholds)
 
 
 def register_configs() -> None:
