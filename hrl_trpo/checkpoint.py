@@ -31,7 +31,7 @@ from typing import TYPE_CHECKING, Any
 
 from omegaconf import DictConfig, OmegaConf
 
-from hrl_trpo.config import RECORD_FREE, ConfigError, flatten_config
+from hrl_trpo.config import RECORD_FREE, ConfigError, flatten_config, with_schema_defaults
 from hrl_trpo.logs import ERROR_FILE, METRICS_FILE
 
 if TYPE_CHECKING:
@@ -222,12 +222,12 @@ def check_resume(cfg: DictConfig, out_dir: Path) -> RunState | None:
 
 def _check_same_config(cfg: DictConfig, logged: str | None, out_dir: Path) -> None:
     """Refuse to continue a run under another config than its own (keys of
-    :data:`RECORD_FREE` aside)."""
+    :data:`RECORD_FREE` aside; a key added since the run was logged must be at its default)."""
     if logged is None:
         return
     import yaml
 
-    then = flatten_config(yaml.safe_load(logged) or {})
+    then = flatten_config(with_schema_defaults(yaml.safe_load(logged) or {}))
     now = flatten_config(OmegaConf.to_container(cfg, resolve=True))
     for key in sorted(then.keys() | now.keys()):
         if key not in RECORD_FREE and then.get(key) != now.get(key):

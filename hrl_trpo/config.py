@@ -319,6 +319,30 @@ def flatten_config(config: Mapping[str, Any], prefix: str = "") -> dict[str, Any
     return out
 
 
+def with_schema_defaults(config: Mapping[str, Any]) -> dict[str, Any]:
+    """A logged config with the keys added to the schema since it was logged, at their schema
+    defaults: a run logged before a setting existed ran as its default (the thesis-faithful
+    behaviour a new setting keeps), so resume and the report treat it so."""
+    node = config.get("algo")
+    algo = ALGO_SCHEMAS.get(str(node.get("name"))) if isinstance(node, Mapping) else None
+    if algo is None:  # not a run's config: nothing to complete
+        return dict(config)
+    defaults = OmegaConf.to_container(OmegaConf.structured(Config))
+    defaults["env"] = OmegaConf.to_container(OmegaConf.structured(EnvConfig))
+    defaults["algo"] = OmegaConf.to_container(OmegaConf.structured(algo))
+    return _merge_missing(dict(config), defaults)
+
+
+def _merge_missing(config: dict[str, Any], defaults: Mapping[str, Any]) -> dict[str, Any]:
+    for key, value in defaults.items():
+        if key not in config:
+            if value != "???":
+                config[key] = value
+        elif isinstance(value, Mapping) and isinstance(config[key], Mapping):
+            config[key] = _merge_missing(dict(config[key]), value)
+    return config
+
+
 def _check(ok: bool, key: str, value: Any, rule: str) -> None:
     if not ok:
         raise ConfigError(f"{key}={value!r} is invalid: {rule}")

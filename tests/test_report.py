@@ -314,6 +314,16 @@ def test_threads_and_intervals_and_resume_do_not_make_another_method(tmp_path: P
     assert set(load([tmp_path]).runs["method"]) == {"vanilla"}
 
 
+def test_a_setting_added_since_a_run_was_logged_counts_as_its_default(tmp_path: Path) -> None:
+    # seed 0 was logged before policy.init_scale existed; its default (0.0) is what it ran
+    policies = [None, {"init_scale": 0.0}, {"init_scale": 0.0}, {"init_scale": 0.1}]
+    for seed, policy in enumerate(policies):
+        top = {"policy": policy} if policy else None
+        write_run(tmp_path / f"{seed}_s", "vanilla", seed % 3, returns_of("vanilla", seed), top=top)
+    methods = load([tmp_path]).runs.sort_values("run_dir")["method"].tolist()
+    assert methods == ["vanilla [policy.init_scale=0.0]"] * 3 + ["vanilla [policy.init_scale=0.1]"]
+
+
 def test_method_label() -> None:
     assert method_label({"algo": {"name": "vanilla"}}) == "vanilla"
     assert method_label({"algo": {"name": "wgppi", "baseline": "none"}}) == "wgppi"

@@ -15,11 +15,12 @@ from pathlib import Path
 
 import pandas as pd
 import pytest
+import yaml
 from hydra import compose, initialize_config_dir
 
 import hrl_trpo.logs.recorder as recorder
 from hrl_trpo.callbacks import claim
-from hrl_trpo.checkpoint import CHECKPOINT_FILE, inspect_run
+from hrl_trpo.checkpoint import CHECKPOINT_FILE, _check_same_config, inspect_run
 from hrl_trpo.config import CONF_DIR, ConfigError
 from hrl_trpo.logs import ERROR_FILE, METRICS_FILE
 from hrl_trpo.logs.mcaplog import read_run
@@ -192,6 +193,14 @@ def test_resume_refuses_another_config_and_a_damaged_log_touching_nothing(
     files = {p.name: p.read_bytes() for p in (tmp_path / "cut").iterdir()}
     with pytest.raises(ConfigError, match=r"another config \(algo.delta=0.01 there, 0.02 now\)"):
         run(make_cfg(*args, "algo.delta=0.02", "resume=true"), tmp_path / "cut", progress=False)
+    # a setting the log predates counts as at its default: at it the run resumes, not off it
+    with pytest.warns(UserWarning, match="salvaged"):
+        logged = read_run(tmp_path / "cut" / METRICS_FILE).config
+    del logged["policy"]["init_scale"]
+    old = yaml.safe_dump(logged)
+    _check_same_config(make_cfg(*args, "resume=true"), old, tmp_path / "cut")
+    with pytest.raises(ConfigError, match=r"\(policy.init_scale=0.0 there, 0.1 now\)"):
+        _check_same_config(make_cfg(*args, "policy.init_scale=0.1"), old, tmp_path / "cut")
     # what never changes a record may change
     cfg = make_cfg(*args, "checkpoint_interval_s=5", "progress_interval_s=1", "resume=true")
     log = tmp_path / "cut" / METRICS_FILE

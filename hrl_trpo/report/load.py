@@ -23,7 +23,7 @@ import numpy as np
 import pandas as pd
 import yaml
 
-from hrl_trpo.config import RECORD_FREE, flatten_config
+from hrl_trpo.config import RECORD_FREE, flatten_config, with_schema_defaults
 from hrl_trpo.logs import METRICS_FILE
 from hrl_trpo.logs.mcaplog import McapLogError, read_run
 from hrl_trpo.report.config import Incomplete, ReportError
@@ -146,6 +146,7 @@ def read_one(run_dir: Path, figure: str = "auto") -> RunFile:
         run.status, run.reason = UNREADABLE, str(e).removeprefix(f"{run_dir / METRICS_FILE}: ")
         return run
     run.config = data.config or run.config  # resolved; .hydra/config.yaml may hold ${...}
+    run.config = with_schema_defaults(run.config) if run.config else run.config
     if data.overrides is not None:  # the run's own record of its command line
         run.overrides = data.overrides
         run.figure = _figure(run.overrides, figure)
