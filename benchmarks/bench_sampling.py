@@ -2,10 +2,12 @@
 sub-envs stepped together, and the start-up of a one-iteration run against importing torch and
 gymnasium alone.
 
-Every sampler plays whole episodes with the same linear-softmax policy (a fixed parameter vector
-that balances CartPole for a while and swings Acrobot up), at 1 torch thread. ``--steps`` is the
-quota; at the thesis's batch of 5000 the sub-envs also start episodes the batch turns out not to
-need (see the README), which the ``batch 5000`` column counts as lost time.
+Every sampler plays whole episodes with the same policy at 1 torch thread: for CartPole and Acrobot
+a linear softmax (a fixed parameter vector that balances CartPole for a while and swings Acrobot
+up), for Swimmer Fig. 2.3's Gaussian MLP at its seed-0 initialisation. ``--steps`` is the quota
+(Swimmer's is a tenth of it: its steps cost ~5x more); at the thesis's batches (5000, Swimmer's
+10000) the sub-envs also start episodes the batch turns out not to need (see the README), which
+that row counts as lost time.
 
 Usage: python benchmarks/bench_sampling.py [--steps 100000] [--reps 3] [--startup-runs 5]
 """
@@ -25,7 +27,7 @@ import numpy as np
 import torch
 
 from hrl_trpo.config import EnvConfig
-from hrl_trpo.core.policies import LinearSoftmax
+from hrl_trpo.core.policies import GaussianMLP, LinearSoftmax
 from hrl_trpo.envs.sampler import play_episodes
 from hrl_trpo.envs.vector import make_vector_env
 
@@ -48,11 +50,29 @@ def best_of(fn: Callable[[], int], reps: int) -> float:
 
 
 def sampler(env_id: str, n: int, steps: int) -> Callable[[], int]:
-    policy = LinearSoftmax(*((4, 2) if env_id.startswith("CartPole") else (6, 3)))
-    theta = torch.tensor(THETAS[env_id], dtype=torch.float64)
+    if env_id == "Swimmer-v5":
+        policy = GaussianMLP(8, 2)
+        theta = policy.init_params(torch.Generator().manual_seed(0))
+    else:
+        policy = LinearSoftmax(*((4, 2) if env_id.startswith("CartPole") else (6, 3)))
+        theta = torch.tensor(THETAS[env_id], dtype=torch.float64)
     venv = make_vector_env(EnvConfig(id=env_id), list(range(n)))
     rng = np.random.default_rng(0)
     return lambda: sum(e.steps for e in play_episodes(venv, policy.batch_actor(theta, rng), steps))
+
+
+def mujoco_rate(steps: int = 20_000) -> float:
+    """Steps/s of Swimmer-v5's ``mj_step`` (4 substeps) in a bare loop: the ceiling of any
+    backend with its exact dynamics on one core."""
+    import gymnasium as gym
+    import mujoco
+
+    env = gym.make("Swimmer-v5").unwrapped
+    env.reset(seed=0)
+    t = time.perf_counter()
+    for _ in range(steps):
+        mujoco.mj_step(env.model, env.data, 4)
+    return steps / (time.perf_counter() - t)
 
 
 def startup(cmd: list[str], runs: int) -> float:
@@ -75,11 +95,14 @@ def main() -> None:
     print(f"whole episodes, best of {args.reps}; steps/s (x: against gymnasium's env in turn)")
     header = "".join(f"{f'{n} sub-envs':>16}" for n in SUB_ENVS)
     print(f"{'env':<14}{'quota':>8}{header}")
-    for env_id in THETAS:
-        for quota in (args.steps, 5000):
+    for env_id in (*THETAS, "Swimmer-v5"):
+        swimmer = env_id == "Swimmer-v5"
+        for quota in (args.steps // 10, 10_000) if swimmer else (args.steps, 5000):
             rates = [best_of(sampler(env_id, n, quota), args.reps) for n in SUB_ENVS]
             cells = "".join(f"{r:>10,.0f} {r / rates[0]:>4.1f}x" for r in rates)
             print(f"{env_id:<14}{quota:>8}{cells}")
+    physics = mujoco_rate()
+    print(f"Swimmer-v5's physics alone (mj_step, no Python around it): {physics:,.0f} steps/s")
     with tempfile.TemporaryDirectory() as tmp:
         run = [sys.executable, "-m", "hrl_trpo", "iterations=1", f"hydra.run.dir={tmp}/${{now:%f}}"]
         ours = startup(run, args.startup_runs)

@@ -166,8 +166,8 @@ GROUPED = [
 
 @pytest.mark.parametrize("overrides", GROUPED, ids=lambda o: " ".join(o))
 def test_seeds_trained_together_log_what_they_log_alone(tmp_path, overrides) -> None:
-    """Four seeds in one group (one vector env: the array backend for CartPole and Acrobot)
-    log, seed by seed, every record they log alone (timings aside), bit for bit."""
+    """Four seeds in one group (one vector env: the array backends for CartPole, Acrobot and
+    Swimmer) log, seed by seed, every record they log alone (timings aside), bit for bit."""
     args = ("iterations=4", *overrides)
     seeds = [3, 0, 7, 1]
     cfgs = [make_cfg(f"seed={s}", *args) for s in seeds]

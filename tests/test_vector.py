@@ -1,4 +1,5 @@
-"""The array backends step like gymnasium's own envs and seed like them, bit for bit."""
+"""The array backends (and Swimmer's MuJoCo one) step like gymnasium's own envs and seed like
+them, bit for bit."""
 
 from __future__ import annotations
 
@@ -12,6 +13,7 @@ from hrl_trpo.envs.vector import (
     AcrobotVector,
     CartPoleVector,
     GymVector,
+    SwimmerVector,
     make_vector_env,
 )
 
@@ -102,6 +104,8 @@ def test_make_vector_env_picks_the_backend() -> None:
     assert isinstance(make_vector_env(EnvConfig(id="CartPole-v1"), [1, 2]), CartPoleVector)
     assert isinstance(make_vector_env(EnvConfig(id="CartPole-v1"), [1]), GymVector)
     assert isinstance(make_vector_env(EnvConfig(id="Pendulum-v1"), [1, 2]), GymVector)
+    assert isinstance(make_vector_env(EnvConfig(id="Swimmer-v5"), [1, 2]), SwimmerVector)
+    assert isinstance(make_vector_env(EnvConfig(id="Swimmer-v5"), [1]), GymVector)
     kwargs = EnvConfig(id="CartPole-v1", kwargs={"sutton_barto_reward": True})
     assert isinstance(make_vector_env(kwargs, [1, 2]), GymVector)
     for cfg, limit in [(EnvConfig(id="CartPole-v0"), 200), (EnvConfig(id="Acrobot-v1"), 500)]:
@@ -130,3 +134,91 @@ def test_first_observations_are_gymnasiums(env_id: str) -> None:
         env = gym.make(env_id)
         env.reset(seed=seed)  # the discarded first reset of a seeded run
         assert np.array_equal(vec.reset(i), np.asarray(env.reset()[0], dtype=np.float64)), seed
+
+
+def swimmer_states(n: int, seed: int) -> tuple[np.ndarray, ...]:
+    """``n`` full MuJoCo states (qpos, qvel, the solver's warm start) gymnasium's Swimmer visits
+    under random actions, with the actions taken there, plus states whose joint velocities are
+    scaled up to drive the joints into their limits (where the solver has constraints)."""
+    env = gym.make("Swimmer-v5")
+    data = env.unwrapped.data
+    rng = np.random.default_rng(seed)
+    env.reset(seed=seed)
+    rows: list[tuple[np.ndarray, ...]] = []
+    while len(rows) < n:
+        a = rng.uniform(-1.0, 1.0, size=2)
+        rows.append((data.qpos.copy(), data.qvel.copy(), data.qacc_warmstart.copy(), a))
+        if env.step(a)[3]:
+            env.reset()
+    qpos, qvel, warm, actions = (np.array(c) for c in zip(*rows, strict=True))
+    k = n // 4
+    pushed = qvel[:k].copy()
+    pushed[:, 3:] *= 2.0 + 3.0 * rng.random((k, 1))
+    return (
+        np.concatenate([qpos, qpos[:k]]),
+        np.concatenate([qvel, pushed]),
+        np.concatenate([warm, warm[:k]]),
+        np.concatenate([actions, actions[:k]]),
+    )
+
+
+def test_swimmer_backend_steps_like_gymnasium() -> None:
+    """4000 full states and actions, stepped by the backend all at once and by gymnasium's
+    Swimmer-v5 set to the same state: next observation and reward equal, never terminated, and
+    the joint limits were reached (the constraint solver ran) in some of them."""
+    import mujoco
+
+    qpos, qvel, warm, actions = swimmer_states(3200, seed=0)
+    n = len(qpos)
+    vec = make_vector_env(EnvConfig(id="Swimmer-v5"), list(range(n)))
+    assert isinstance(vec, SwimmerVector)
+    for i, data in enumerate(vec.datas):
+        data.qpos[:], data.qvel[:], data.qacc_warmstart[:] = qpos[i], qvel[i], warm[i]
+        mujoco.mj_forward(vec.model, data)
+    obs, reward, terminated, truncated = vec.step(np.arange(n), actions)
+    env = gym.make("Swimmer-v5").unwrapped
+    env.reset(seed=0)
+    constrained = 0
+    for i in range(n):
+        env.set_state(qpos[i], qvel[i])
+        env.data.qacc_warmstart[:] = warm[i]
+        want_obs, want_reward, want_term, _, _ = env.step(actions[i])
+        constrained += env.data.nefc > 0
+        assert np.array_equal(obs[i], want_obs), i
+        assert reward[i] == want_reward and terminated[i] == want_term, i
+    assert not truncated.any()
+    assert 50 < constrained < n, constrained
+
+
+def test_swimmer_backend_plays_seeded_episodes_like_gymnasium() -> None:
+    """Seeded sub-envs reset and truncate (a 150-step limit) like ``gym.make`` envs seeded the
+    same way, for 1000 steps under the same random actions, solver warm starts carried along."""
+    cfg = EnvConfig(id="Swimmer-v5", max_episode_steps=150)
+    seeds = [11, 12, 13]
+    ours, gym_envs = make_vector_env(cfg, seeds), GymVector.make(cfg, seeds)
+    assert isinstance(ours, SwimmerVector)
+    rng = np.random.default_rng(2)
+    idx = np.arange(len(seeds))
+    assert np.array_equal(
+        np.stack([ours.reset(i) for i in idx]), np.stack([gym_envs.reset(i) for i in idx])
+    )
+    resets = 0
+    for _ in range(1000):
+        actions = rng.uniform(-1.0, 1.0, size=(len(seeds), 2))
+        got, want = ours.step(idx, actions), gym_envs.step(idx, actions)
+        for g, w in zip(got, want, strict=True):
+            assert np.array_equal(g, w)
+        for i in np.flatnonzero(got[3]):
+            resets += 1
+            assert np.array_equal(ours.reset(i), gym_envs.reset(i))
+    assert resets == 3 * (1000 // 150)
+
+
+def test_swimmer_first_observations_are_gymnasiums() -> None:
+    """The reset observation of 100 seeds equals gymnasium's."""
+    seeds = list(range(100))
+    vec = make_vector_env(EnvConfig(id="Swimmer-v5"), seeds)
+    for i, seed in enumerate(seeds):
+        env = gym.make("Swimmer-v5")
+        env.reset(seed=seed)  # the discarded first reset of a seeded run
+        assert np.array_equal(vec.reset(i), env.reset()[0]), seed

@@ -7,7 +7,9 @@ episode there, and steps only the sub-envs it names. Two backends:
   written over arrays, operation for operation as gymnasium computes them for one env and seeded
   like it, so each sub-env steps bit for bit like ``gym.make(id)`` (tests/test_vector.py
   compares them on thousands of states and actions).
-- :class:`GymVector`: a list of ``gym.make`` envs, stepped one by one (any env, e.g. Swimmer).
+- :class:`SwimmerVector`: gymnasium's Swimmer-v5 over MuJoCo itself, one ``MjData`` per sub-env
+  advanced by the calls gymnasium makes, without its per-step Python (bit for bit too).
+- :class:`GymVector`: a list of ``gym.make`` envs, stepped one by one (any env).
 
 :func:`make_vector_env` picks the array backend when one has the env's exact dynamics.
 """
@@ -245,6 +247,77 @@ class AcrobotVector(_ArrayVector):
         return np.stack(ns, 1), np.where(terminated, 0.0, -1.0), terminated
 
 
+class SwimmerVector:
+    """gymnasium's ``SwimmerEnv`` (v5, default arguments): per sub-env the ``mj_step`` of
+    ``frame_skip`` substeps gymnasium calls, its reset noise from a generator seeded like
+    gymnasium's, and its reward ``x velocity - 1e-4 |a|^2`` computed for all stepped sub-envs at
+    once. What it leaves out of gymnasium's step (the info dict, ``mj_rnePostConstraint``, the
+    wrappers) never feeds back into the state. MuJoCo's physics dominates a step: this saves
+    gymnasium's Python around it."""
+
+    frame_skip, reset_bound = 4, 0.1
+    forward_reward_weight, ctrl_cost_weight = 1.0, 1e-4
+
+    def __init__(self, template: gym.Env, seeds: Sequence[int]) -> None:
+        import mujoco  # only Swimmer runs pay its import
+
+        self._mj_step, self._mj_forward, self._mj_reset = (
+            mujoco.mj_step,
+            mujoco.mj_forward,
+            mujoco.mj_resetData,
+        )
+        env = template.unwrapped
+        self.model = env.model
+        self.dt = self.model.opt.timestep * self.frame_skip  # gymnasium's MujocoEnv.dt
+        self.init_qpos, self.init_qvel = env.init_qpos.copy(), env.init_qvel.copy()
+        self.num_envs = len(seeds)
+        self.observation_space = template.observation_space
+        self.action_space = template.action_space
+        self.max_episode_steps = int(template.spec.max_episode_steps)
+        self.datas = [mujoco.MjData(self.model) for _ in seeds]
+        self._views = [(d, d.qpos, d.qvel, d.ctrl) for d in self.datas]  # each access costs
+        self.rngs = [np_random(int(seed))[0] for seed in seeds]
+        self.elapsed = np.zeros(self.num_envs, dtype=np.int64)
+        for i in range(self.num_envs):  # the discarded first reset of a seeded gymnasium env
+            self.reset(i)
+
+    def reset(self, i: int) -> np.ndarray:
+        data, rng, b = self.datas[i], self.rngs[i], self.reset_bound
+        self._mj_reset(self.model, data)
+        data.qpos[:] = self.init_qpos + rng.uniform(low=-b, high=b, size=self.model.nq)
+        data.qvel[:] = self.init_qvel + rng.uniform(low=-b, high=b, size=self.model.nv)
+        self._mj_forward(self.model, data)
+        self.elapsed[i] = 0
+        return np.concatenate([data.qpos[2:], data.qvel])
+
+    def step(self, idx: np.ndarray, actions: np.ndarray) -> Step:
+        actions = np.asarray(actions, dtype=np.float64)
+        n, model = len(idx), self.model
+        x_before, qpos, qvel = np.empty(n), np.empty((n, model.nq)), np.empty((n, model.nv))
+        step, frame_skip = self._mj_step, self.frame_skip
+        for j, i in enumerate(np.asarray(idx).tolist()):
+            data, data_qpos, data_qvel, ctrl = self._views[i]
+            x_before[j] = data_qpos[0]
+            ctrl[:] = actions[j]
+            step(model, data, frame_skip)
+            qpos[j], qvel[j] = data_qpos, data_qvel
+        forward = self.forward_reward_weight * ((qpos[:, 0] - x_before) / self.dt)
+        reward = forward - self.ctrl_cost_weight * np.sum(np.square(actions), axis=1)
+        self.elapsed[idx] += 1
+        truncated = self.elapsed[idx] >= self.max_episode_steps
+        return np.concatenate([qpos[:, 2:], qvel], axis=1), reward, np.zeros(n, bool), truncated
+
+    def rng_states(self, envs: Sequence[int]) -> list[dict]:
+        return [self.rngs[i].bit_generator.state for i in envs]
+
+    def set_rng_states(self, envs: Sequence[int], states: Sequence[dict]) -> None:
+        for i, state in zip(envs, states, strict=True):
+            self.rngs[i].bit_generator.state = state
+
+    def close(self) -> None:
+        pass
+
+
 def _squared(x: np.ndarray) -> np.ndarray:
     """``x ** 2`` as gymnasium's scalar maths computes it (libm's ``pow``, which is one ulp off
     the exact square ``x * x`` for about 1 argument in 1000)."""
@@ -261,10 +334,11 @@ def _wrap(x: np.ndarray) -> np.ndarray:
     return x
 
 
-ARRAY_BACKENDS: dict[str, type[_ArrayVector]] = {
+ARRAY_BACKENDS: dict[str, type[_ArrayVector] | type[SwimmerVector]] = {
     "CartPole-v0": CartPoleVector,
     "CartPole-v1": CartPoleVector,
     "Acrobot-v1": AcrobotVector,
+    "Swimmer-v5": SwimmerVector,
 }
 """Env ids with an array backend (used with the env's default constructor arguments only)."""
 
