@@ -38,6 +38,7 @@ demo: setup
 
 bench: setup
 	$(PY) -m pip install --quiet --disable-pip-version-check $(EDITABLE) -e ".[dev,bench]"
+	$(PY) benchmarks/targets.py
 	$(PY) benchmarks/bench_peer.py
 	$(PY) benchmarks/bench_iteration.py
 	$(PY) benchmarks/bench_sampling.py
