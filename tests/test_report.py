@@ -403,7 +403,28 @@ def test_swimmer_figure_gives_the_best_100_episode_average(tmp_path: Path) -> No
     assert best.sort_index().tolist() == pytest.approx(expected)
     text = report.markdown.read_text()
     assert "Best 100-episode average return per run" in text and "211.06" in text
+    assert f"- vanilla, by seed: 0: {expected[0]:.2f}, 1: {expected[1]:.2f} (0 of 2 runs" in text
+    claims = (tmp_path / "out" / "claims.md").read_text()
+    assert "vanilla reaches a best 100-episode average of 211.06" in claims
+    assert "**not reproduced**" in claims
+    assert f"best run {expected[1]:.2f}; thesis (one run) 211.06" in claims
     assert set(load([tmp_path], figure="fig3_2").runs["figure"]) == {"fig3_2"}
+
+
+@pytest.mark.parametrize(
+    "offsets,verdict",
+    [((0, 0, 300), "**reached by 1 of 3 runs**"), ((200, 250, 300), "**reproduced**")],
+)
+def test_the_best_100_episode_claim_counts_the_runs_reaching_it(
+    tmp_path: Path, offsets: tuple[int, ...], verdict: str
+) -> None:
+    for seed, offset in enumerate(offsets):
+        returns = np.full(60, float(offset))
+        write_run(tmp_path / f"{seed}_s", "vanilla", seed, returns, "Swimmer-v5", 60,
+                  experiment="fig2_3")  # fmt: skip
+    make_report(options(tmp_path, bootstrap_resamples=50), tmp_path / "out")
+    claims = (tmp_path / "out" / "claims.md").read_text()
+    assert verdict in claims and "| 3 | 60 |" in claims
 
 
 def test_the_config_logged_in_the_mcap_file_wins_over_hydra_files(tmp_path: Path) -> None:

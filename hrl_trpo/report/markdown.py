@@ -197,12 +197,26 @@ def _best_100(result: FigureResult) -> list[str]:
         for method, g in best.groupby("method")
     ]
     note = "" if len(values) else " (no run has 100 episodes yet)"
+    per_run = [
+        f"- {method}, by seed: "
+        + ", ".join(f"{int(r.seed)}: {num(r.best_100_episode, 2)}" for r in g.itertuples())
+        + f" ({reaching(g['best_100_episode'], thesis)} of {len(g)} runs reach {num(thesis, 2)})"
+        for method, g in best.sort_values("seed").groupby("method")
+    ]
     return [
-        f"Best 100-episode average return per run{note}:",
+        f"Best 100-episode average return per run (gym's measure: the best mean of 100 "
+        f"consecutive episodes){note}:",
         "",
         table(["method", "runs", "mean", "sd", "best run", "thesis (one run)"], rows),
         "",
+        *per_run,
+        "",
     ]
+
+
+def reaching(values: pd.Series, thesis: float | None) -> int:
+    """How many runs' best 100-episode averages reach the thesis's."""
+    return int((values >= thesis).sum()) if thesis is not None else 0
 
 
 def _experiments(sweep: Sweep) -> str:
@@ -322,11 +336,40 @@ def claims_table(results: Sequence[FigureResult], cfg: ReportConfig) -> str:
                      str(n), str(panel.length), VERDICT_MARK[verdict],
                      "; ".join(effects) or "–"]
                 )  # fmt: skip
+        if result.best_100_episode is not None:
+            rows += _best_100_claims(result, cfg)
     if not rows:
         return ""
     head = ["figure", "claim", "pair", "env", "seeds", "iterations", "verdict",
             f"effect (variant - reference) [{level}% CI], p"]  # fmt: skip
     return table(head, rows)
+
+
+def _best_100_claims(result: FigureResult, cfg: ReportConfig) -> list[list[str]]:
+    """The thesis's one-run best 100-episode average as a claim: reproduced when the runs'
+    mean reaches it, reached by some runs only when at least one does."""
+    thesis = result.spec.thesis_best_100_episode
+    lengths = {p.env: p.length for p in result.panels}
+    rows = []
+    for (method, env), g in result.best_100_episode.groupby(["method", "env"]):
+        values = g["best_100_episode"].dropna().to_numpy()
+        if not len(values):
+            continue
+        k = reaching(g["best_100_episode"], thesis)
+        verdict = "**reproduced**" if values.mean() >= thesis else (
+            f"**reached by {k} of {len(values)} runs**" if k else "**not reproduced**")  # fmt: skip
+        effect = f"best 100-episode average {num(values.mean(), 2)}"
+        if len(values) >= stats.MIN_CI_RUNS:
+            low, high = stats.bootstrap_ci(
+                values, cfg.bootstrap_resamples, cfg.confidence, cfg.seed
+            )
+            effect += f" [{num(low, 2)}, {num(high, 2)}]"
+        effect += f", best run {num(values.max(), 2)}; thesis (one run) {num(thesis, 2)}"
+        rows.append(
+            [result.spec.key, f"{method} reaches a best 100-episode average of {num(thesis, 2)}",
+             method, env, str(len(values)), str(lengths.get(env, "–")), verdict, effect]
+        )  # fmt: skip
+    return rows
 
 
 def _p(p: float) -> str:
