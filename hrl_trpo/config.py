@@ -14,6 +14,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from hydra._internal.core_plugins.basic_sweeper import BasicSweeperConf
 from hydra.core.config_store import ConfigStore
 from hydra.errors import CompactHydraException
 from hydra_plugins.hydra_submitit_launcher.config import LocalQueueConf, SlurmQueueConf
@@ -263,6 +264,15 @@ class GroupsSlurmConf(SlurmQueueConf):
 
     _target_: str = f"{_LAUNCHERS}.GroupsSlurmLauncher"
     group_size: int | None = None  # seeds per task; default: the jobs over 2 array_parallelism
+
+
+@dataclass
+class GridSweeperConf(BasicSweeperConf):
+    """``hydra/sweeper=basic`` (the default of ``-m``): Hydra's basic sweeper, each family of
+    seeds composed once to check a batch. Stored by its plugin module, in place of Hydra's: Hydra
+    executes the plugin modules, its own first, whenever it scans them."""
+
+    _target_: str = "hydra_plugins.hrl_trpo_sweeper.grid_sweeper.GridSweeper"
 
 
 @dataclass

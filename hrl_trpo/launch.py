@@ -6,6 +6,7 @@ jobs split into groups of jobs that differ only in ``seed``, and a group trained
 
 from __future__ import annotations
 
+import copy
 import itertools
 import logging
 import math
@@ -14,6 +15,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+from hydra.core.config_loader import ConfigLoader
 from hydra.core.hydra_config import HydraConfig
 from hydra.core.singleton import Singleton
 from hydra.core.utils import JobReturn, JobStatus, configure_log, run_job, setup_globals
@@ -53,6 +55,49 @@ def seed_groups(
         cuts = [round(k * len(jobs) / n) for k in range(n + 1)]
         groups += [jobs[a:b] for a, b in itertools.pairwise(cuts)]
     return groups
+
+
+class SweepComposer:
+    """Each job's config as Hydra's ``load_sweep_config`` composes it (~70 ms a job), but
+    composed once per family of jobs that differ only in ``seed``: another seed's config is the
+    family's first with its ``seed=...`` applied the way Hydra applies an override, and its
+    ``hydra.overrides.task`` and ``hydra.job.override_dirname`` made as Hydra makes them
+    (tests/test_launch.py compares every key). A job without exactly one plain ``seed=``
+    override is composed in full."""
+
+    def __init__(self, loader: ConfigLoader, master: DictConfig) -> None:
+        self.loader, self.master = loader, master
+        self._first: dict[tuple[str, ...], tuple[DictConfig, str]] = {}
+
+    def __call__(self, overrides: Sequence[str]) -> DictConfig:
+        overrides = list(overrides)
+        seeds = [o for o in overrides if o.split("=", 1)[0] == "seed"]
+        family = _without_seed(overrides)
+        if len(seeds) != 1 or family not in self._first:
+            cfg = self.loader.load_sweep_config(self.master, overrides)
+            if len(seeds) == 1:  # a copy: the caller may set flags on cfg (run_job does)
+                self._first[family] = (copy.deepcopy(cfg), seeds[0])
+            return cfg
+        first, first_seed = self._first[family]
+        return self._with_seed(first, first_seed, seeds[0])
+
+    def _with_seed(self, first: DictConfig, first_seed: str, seed: str) -> DictConfig:
+        from hydra._internal.config_loader_impl import ConfigLoaderImpl, get_overrides_dirname
+        from hydra.core.override_parser.overrides_parser import OverridesParser
+
+        parser = OverridesParser.create()
+        cfg = copy.deepcopy(first)
+        ConfigLoaderImpl._apply_overrides_to_config(parser.parse_overrides([seed]), cfg)
+        task = [seed if line == first_seed else line for line in cfg.hydra.overrides.task]
+        cfg.hydra.overrides.task = task
+        dirname = cfg.hydra.job.config.override_dirname
+        cfg.hydra.job.override_dirname = get_overrides_dirname(
+            overrides=parser.parse_overrides(task),
+            kv_sep=dirname.kv_sep,
+            item_sep=dirname.item_sep,
+            exclude_keys=dirname.exclude_keys,
+        )
+        return cfg  # the copy keeps the resolver cache Hydra copied from the master
 
 
 def _record_failure(out_dir: Path, error: BaseException) -> None:
@@ -95,8 +140,9 @@ def run_jobs_together(
     prepared: list[tuple[JobReturn, DictConfig, Path]] = []
     logging_of: list[DictConfig] = []  # each job's logging config, for its "done" line
     refused: dict[int, JobReturn] = {}  # position in jobs -> the failed return of an invalid job
+    compose = SweepComposer(hydra_context.config_loader, config)
     for position, (num, overrides) in enumerate(jobs):
-        sweep_config = hydra_context.config_loader.load_sweep_config(config, list(overrides))
+        sweep_config = compose(overrides)
         with open_dict(sweep_config):
             sweep_config.hydra.job.id = job_id or f"{sweep_config.hydra.job.name}_{num}"
             sweep_config.hydra.job.num = num

@@ -1,12 +1,14 @@
-"""How the seed-group launchers cut a sweep into groups (the launchers themselves run through the
-CLI in tests/test_cli.py)."""
+"""How the seed-group launchers cut a sweep into groups and compose their jobs' configs (the
+launchers themselves run through the CLI in tests/test_cli.py)."""
 
 from __future__ import annotations
 
 import pytest
+from hydra.errors import ConfigCompositionException
+from omegaconf import OmegaConf
 
-from hrl_trpo.config import ConfigError
-from hrl_trpo.launch import seed_groups
+from hrl_trpo.config import CONF_DIR, ConfigError
+from hrl_trpo.launch import SweepComposer, seed_groups
 
 
 def sweep(algos: list[str], seeds: int) -> list[list[str]]:
@@ -74,3 +76,57 @@ def test_the_failure_summary_names_every_failed_job() -> None:
         "  seed=1: first line",
         "  seed=2: KeyboardInterrupt",
     ]
+
+
+@pytest.fixture
+def loader_and_master():
+    """Hydra's config loader and a multirun's master config, as a sweeper holds them."""
+    from hydra import initialize_config_dir
+    from hydra.core.global_hydra import GlobalHydra
+    from hydra.types import RunMode
+
+    with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
+        loader = GlobalHydra.instance().config_loader()
+        master = loader.load_configuration("config", ["experiment=fig3_2"], RunMode.MULTIRUN)
+        str(master.hydra.sweep.dir)  # resolved once, with its ${now:} and ${uid:}, as Hydra does
+        yield loader, master
+
+
+@pytest.mark.parametrize(
+    "template",
+    [
+        ["experiment=fig3_2", "algo={algo}", "seed={seed}"],
+        ["seed={seed}", "algo={algo}", "algo.delta=0.02", "iterations=7"],
+        ["algo={algo}", "env=acrobot", "policy.init_scale=0.1", "seed={seed}", "resume=true"],
+    ],
+)
+def test_a_family_composed_once_gives_every_job_hydras_own_config(
+    loader_and_master, template: list[str]
+) -> None:
+    """Jobs of two families, their seeds in any order: the composer's config of each job, every
+    key of it (hydra's node too: task overrides, override_dirname, choices), equals Hydra's
+    ``load_sweep_config``, and the sweep's directory resolves to the master's (its cache)."""
+    loader, master = loader_and_master
+    compose = SweepComposer(loader, master)
+    for algo in ("vanilla", "wgppi"):
+        for seed in (0, 7, 3, 12):
+            overrides = [o.format(algo=algo, seed=seed) for o in template]
+            ours, hydras = compose(overrides), loader.load_sweep_config(master, overrides)
+            assert OmegaConf.to_container(ours) == OmegaConf.to_container(hydras)
+            assert ours.seed == seed and ours.hydra.job.override_dirname == (
+                hydras.hydra.job.override_dirname
+            )
+            assert ours.hydra.sweep.dir == hydras.hydra.sweep.dir == master.hydra.sweep.dir
+            OmegaConf.set_readonly(ours, True)  # as Hydra's run_job leaves a job's config
+    assert len(compose._first) == 2  # one composition per family
+
+
+def test_a_bad_seed_of_a_family_fails_as_hydra_fails_it(loader_and_master) -> None:
+    loader, master = loader_and_master
+    compose = SweepComposer(loader, master)
+    compose(["algo=vanilla", "seed=1"])
+    with pytest.raises(ConfigCompositionException) as ours:
+        compose(["algo=vanilla", "seed=abc"])
+    with pytest.raises(ConfigCompositionException) as hydras:
+        loader.load_sweep_config(master, ["algo=vanilla", "seed=abc"])
+    assert str(ours.value) == str(hydras.value)

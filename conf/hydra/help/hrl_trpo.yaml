@@ -28,7 +28,8 @@ template: |
                      tune_knn, tune_hier, tune_wgppi (sweeps and searches: use -m)
     hydra/launcher:  groups (the default of -m), groups_submitit_local, groups_slurm, slurm,
                      joblib, submitit_local, submitit_slurm, basic
-    hydra/sweeper:   basic (the default of -m), search (Bayesian search, Optuna's TPE)
+    hydra/sweeper:   basic (the default of -m: Hydra's grid, each seed family checked once),
+                     search (Bayesian search, Optuna's TPE)
 
   The config these choices give (override any key=value):
 

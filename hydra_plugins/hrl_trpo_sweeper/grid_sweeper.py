@@ -1,0 +1,29 @@
+"""The sweeper of ``-m`` (``hydra/sweeper=basic``: ``hrl_trpo.config`` registers it under the
+name of Hydra's own): Hydra's basic sweeper (the same grid, batches and ``multirun.yaml``),
+except that before launching it checks a batch by composing one job per family of jobs that
+differ only in ``seed`` (:class:`hrl_trpo.launch.SweepComposer`), not every job: ~70 ms a job,
+7 s for Fig. 3.2's 100 jobs, otherwise spent before the first one starts.
+"""
+
+from collections.abc import Sequence
+
+from hydra._internal.core_plugins.basic_sweeper import BasicSweeper
+from hydra.core.config_store import ConfigStore
+
+from hrl_trpo.config import GridSweeperConf
+
+
+class GridSweeper(BasicSweeper):
+    def validate_batch_is_legal(self, batch: Sequence[Sequence[str]]) -> None:
+        from hrl_trpo.launch import SweepComposer
+
+        assert self.hydra_context is not None and self.config is not None
+        compose = SweepComposer(self.hydra_context.config_loader, self.config)
+        for overrides in batch:
+            compose(list(overrides))
+
+
+# Hydra's plugin scan executes this module after its own basic sweeper's, which it replaces.
+ConfigStore.instance().store(
+    group="hydra/sweeper", name="basic", node=GridSweeperConf, provider="hrl_trpo"
+)
