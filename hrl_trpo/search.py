@@ -184,10 +184,12 @@ def run_search(
             f"seeds 0..{settings.seeds - 1}"
         )
     check_space(space, lambda params: compose(fixed + params + ["seed=0"]))
+    optuna.logging.set_verbosity(optuna.logging.WARNING)
+    if settings.storage is not None:  # the default is made in the sweep directory, next
+        _check_storage(settings.storage)
     started()
 
     storage = settings.storage or f"sqlite:///{(sweep_dir / STUDY_FILE).resolve()}"
-    optuna.logging.set_verbosity(optuna.logging.WARNING)
     existing = _trial_count(storage, settings.study_name)
     sampler = optuna.samplers.TPESampler(seed=settings.sampler_seed + existing)
     study = optuna.create_study(
@@ -227,6 +229,19 @@ def run_search(
 
     write_search_report(sweep_dir, storage, settings.study_name)
     return returns
+
+
+def _check_storage(url: str) -> None:
+    """Open Optuna's storage once, before anything is written: a bad URL or an unreachable
+    database is a one-line error naming it."""
+    import optuna
+    import sqlalchemy.exc
+
+    try:
+        optuna.storages.get_storage(url)
+    except (sqlalchemy.exc.SQLAlchemyError, ValueError, OSError, ImportError) as e:
+        reason = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
+        raise ConfigError(f"hydra.sweeper.storage={url!r} cannot be opened: {reason}") from None
 
 
 def _trial_count(storage: str, name: str) -> int:

@@ -109,3 +109,23 @@ def test_an_out_of_range_search_space_is_refused_before_any_trial(tmp_path) -> N
     )
     assert not (sweep / STUDY_FILE).exists() and not job_dirs(sweep)
     assert not (sweep / "multirun.yaml").exists()
+
+
+@pytest.mark.parametrize(
+    "storage,reason",
+    [
+        ("notaurl", "Could not parse SQLAlchemy URL"),
+        ("sqlite:////nonexistent/dir/study.db", "unable to open database file"),
+    ],
+)
+def test_a_storage_that_cannot_be_opened_is_refused_before_any_trial(
+    tmp_path, storage: str, reason: str
+) -> None:
+    sweep = tmp_path / "search"
+    proc = cli(*SEARCH, f"hydra.sweeper.storage={storage}", f"hydra.sweep.dir={sweep}")
+    assert proc.returncode == 2, proc.stderr[-2000:]
+    last = proc.stderr.splitlines()[-1]
+    assert last.startswith(f"hrl_trpo: error: hydra.sweeper.storage='{storage}' cannot be opened:")
+    assert reason in last and "Traceback" not in proc.stderr
+    assert not (sweep / STUDY_FILE).exists() and not job_dirs(sweep)
+    assert not (sweep / "multirun.yaml").exists()
