@@ -20,6 +20,8 @@ Usage: python benchmarks/targets.py [--sweep-seeds 50] [--reps 3]
 from __future__ import annotations
 
 import argparse
+import statistics
+import subprocess
 import sys
 import tempfile
 import time
@@ -112,12 +114,24 @@ def knn_ms(reps: int) -> float:
     return 1e3 * best_seconds(lambda: knn(batch.obs, batch.timesteps, q), reps)
 
 
+def paired_startup(ours: list[str], peer: list[str], runs: int) -> tuple[float, float]:
+    """Median wall seconds of each command as a whole process, run in turn (ours, peer, ours,
+    ...) after one warm-up each, so a drift of the machine's speed hits both alike."""
+    times: dict[int, list[float]] = {0: [], 1: []}
+    for _ in range(runs + 1):
+        for k, cmd in enumerate((ours, peer)):
+            start = time.perf_counter()
+            subprocess.run(cmd, cwd=bench_sampling.ROOT, check=True, capture_output=True)
+            times[k].append(time.perf_counter() - start)
+    return statistics.median(times[0][1:]), statistics.median(times[1][1:])
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--sweep-seeds", type=int, default=50)
     parser.add_argument("--sweep-iterations", type=int, default=100)
     parser.add_argument("--reps", type=int, default=3)
-    parser.add_argument("--startup-runs", type=int, default=5)
+    parser.add_argument("--startup-runs", type=int, default=7)
     args = parser.parse_args()
     torch.set_num_threads(1)
     rows: list[Row] = []
@@ -137,7 +151,7 @@ def main() -> None:
 
     for env_id, quota, sub_envs, target in (
         ("Acrobot-v1", 100_000, 64, 10),
-        ("Swimmer-v5", 10_000, 16, 2),
+        ("Swimmer-v5", 10_000, 10, 2),  # Fig. 2.3's batch: 10 episodes, one per sub-env
     ):
         peer = bench_sampling.best_of(bench_sampling.sampler(env_id, 1, quota), args.reps)
         ours = bench_sampling.best_of(bench_sampling.sampler(env_id, sub_envs, quota), args.reps)
@@ -159,10 +173,9 @@ def main() -> None:
 
     with tempfile.TemporaryDirectory() as tmp:
         cmd = [sys.executable, "-m", "hrl_trpo", "iterations=1", f"hydra.run.dir={tmp}/${{now:%f}}"]
-        ours_s = bench_sampling.startup(cmd, args.startup_runs)
-    peer_s = bench_sampling.startup(
-        [sys.executable, "-c", "import torch, gymnasium"], args.startup_runs
-    )
+        ours_s, peer_s = paired_startup(
+            cmd, [sys.executable, "-c", "import torch, gymnasium"], args.startup_runs
+        )
     rows.append(
         within("start-up: iterations=1 vs import torch, gymnasium", ours_s, peer_s, 1.5, "s")
     )
