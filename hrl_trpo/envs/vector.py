@@ -1,7 +1,7 @@
 """Many sub-environments stepped together, each with its own random stream and time limit.
 
 A :class:`VectorEnv` never resets on its own: the sampler resets a sub-env when it starts an
-episode there, and steps only the sub-envs it names. Two backends:
+episode there, and steps only the sub-envs it names. The backends:
 
 - :class:`CartPoleVector` and :class:`AcrobotVector`: gymnasium's classic-control dynamics
   written over arrays, operation for operation as gymnasium computes them for one env and seeded
