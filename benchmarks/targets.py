@@ -25,7 +25,6 @@ import subprocess
 import sys
 import tempfile
 import time
-from collections.abc import Callable
 from pathlib import Path
 
 import gymnasium as gym
@@ -35,6 +34,7 @@ from hydra import compose, initialize_config_dir
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import bench_groups
+import bench_iteration
 import bench_peer
 import bench_sampling
 import bench_sweep
@@ -48,38 +48,18 @@ from hrl_trpo.run import run_group
 Row = tuple[str, str, str, str, str, bool | None]  # met: None without a target
 
 
-def best_seconds(fn: Callable[[], object], reps: int) -> float:
-    times = []
-    for _ in range(reps):
-        start = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - start)
-    return min(times)
-
-
-def faster(name: str, ours: float, peer: float, target: float, unit: str) -> Row:
-    """Ours should be at least ``target`` times the peer's rate."""
+def compared(name: str, ours: float, peer: float, target: float, unit: str, rate: bool) -> Row:
+    """A row against a target ratio: for a ``rate`` ours should be at least ``target`` times the
+    peer's, for a time at most ``target`` times."""
     ratio = ours / peer
+    value = "{:,.0f} {}" if rate else "{:.2f} {}"
     return (
         name,
-        f"{ours:,.0f} {unit}",
-        f"{peer:,.0f} {unit}",
-        f"{ratio:.1f}x",
-        f">= {target:g}x",
-        ratio >= target,
-    )
-
-
-def within(name: str, ours: float, peer: float, target: float, unit: str) -> Row:
-    """Ours should take at most ``target`` times the peer's time."""
-    ratio = ours / peer
-    return (
-        name,
-        f"{ours:.2f} {unit}",
-        f"{peer:.2f} {unit}",
-        f"{ratio:.2f}x",
-        f"<= {target:g}x",
-        ratio <= target,
+        value.format(ours, unit),
+        value.format(peer, unit),
+        f"{ratio:.1f}x" if rate else f"{ratio:.2f}x",
+        f"{'>=' if rate else '<='} {target:g}x",
+        ratio >= target if rate else ratio <= target,
     )
 
 
@@ -111,7 +91,7 @@ def knn_ms(reps: int) -> float:
     knn = KNNBaseline(KNNConfig.k, KNNConfig.alpha, KNNConfig.leave_one_out)
     q = np.ones(batch.steps)
     knn(batch.obs, batch.timesteps, q)
-    return 1e3 * best_seconds(lambda: knn(batch.obs, batch.timesteps, q), reps)
+    return 1e3 * bench_iteration.best_of(lambda: knn(batch.obs, batch.timesteps, q), reps)
 
 
 def paired_startup(ours: list[str], peer: list[str], runs: int) -> tuple[float, float]:
@@ -137,7 +117,11 @@ def main() -> None:
     rows: list[Row] = []
 
     sb3, group = bench_peer.peer(3), bench_peer.ours(6, 25, 1)
-    rows.append(faster("CartPole-v1 training: 25-seed group vs sb3-contrib", group, sb3, 100, "/s"))
+    rows.append(
+        compared(
+            "CartPole-v1 training: 25-seed group vs sb3-contrib", group, sb3, 100, "/s", rate=True
+        )
+    )
 
     sweep = argparse.Namespace(
         figure="fig3_2", seeds=args.sweep_seeds, iterations=args.sweep_iterations
@@ -156,15 +140,26 @@ def main() -> None:
         peer = bench_sampling.best_of(bench_sampling.sampler(env_id, 1, quota), args.reps)
         ours = bench_sampling.best_of(bench_sampling.sampler(env_id, sub_envs, quota), args.reps)
         name = f"{env_id} sampling: {sub_envs} sub-envs vs gymnasium's env"
-        rows.append(faster(name, ours, peer, target, "/s"))
+        rows.append(compared(name, ours, peer, target, "/s", rate=True))
 
     physics = bench_sampling.mujoco_rate()
     rows.append(
-        faster("  Swimmer-v5's physics alone (the ceiling) vs gymnasium", physics, peer, 2, "/s")
+        compared(
+            "  Swimmer-v5's physics alone (the ceiling) vs gymnasium",
+            physics,
+            peer,
+            2,
+            "/s",
+            rate=True,
+        )
     )
 
     run_s, env_s = fig2_3_against_env(3)
-    rows.append(within("Fig. 2.3 run (3 x 10000 steps) vs its env alone", run_s, env_s, 1.3, "s"))
+    rows.append(
+        compared(
+            "Fig. 2.3 run (3 x 10000 steps) vs its env alone", run_s, env_s, 1.3, "s", rate=False
+        )
+    )
 
     knn = knn_ms(args.reps)
     rows.append(
@@ -177,7 +172,14 @@ def main() -> None:
             cmd, [sys.executable, "-c", "import torch, gymnasium"], args.startup_runs
         )
     rows.append(
-        within("start-up: iterations=1 vs import torch, gymnasium", ours_s, peer_s, 1.5, "s")
+        compared(
+            "start-up: iterations=1 vs import torch, gymnasium",
+            ours_s,
+            peer_s,
+            1.5,
+            "s",
+            rate=False,
+        )
     )
 
     memory = bench_groups.measure("fig3_2", "wgppi", 50, 20)["peak_mb"]
