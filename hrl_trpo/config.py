@@ -247,7 +247,7 @@ class GroupsLauncherConf:
 
     _target_: str = f"{_LAUNCHERS}.GroupsLauncher"
     n_jobs: int = -1  # worker processes; -1: one per core
-    group_size: int | None = None  # seeds per group; default: the jobs over 2 n_jobs
+    group_size: int | None = None  # seeds per group; default: a family's seeds over n_jobs
 
 
 @dataclass
@@ -255,7 +255,7 @@ class GroupsLocalConf(LocalQueueConf):
     """``hydra/launcher=groups_submitit_local``: a seed group per submitit task, here."""
 
     _target_: str = f"{_LAUNCHERS}.GroupsLocalLauncher"
-    group_size: int | None = None  # seeds per task; default: the jobs over 2
+    group_size: int | None = None  # seeds per task; default: a family's over array_parallelism
 
 
 @dataclass
@@ -263,7 +263,7 @@ class GroupsSlurmConf(SlurmQueueConf):
     """``hydra/launcher=groups_slurm``: a seed group per Slurm array task."""
 
     _target_: str = f"{_LAUNCHERS}.GroupsSlurmLauncher"
-    group_size: int | None = None  # seeds per task; default: the jobs over 2 array_parallelism
+    group_size: int | None = None  # seeds per task; default: a family's over array_parallelism
 
 
 @dataclass

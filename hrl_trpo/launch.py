@@ -40,17 +40,19 @@ def seed_groups(
 ) -> list[list[Job]]:
     """The jobs as groups of jobs whose overrides differ only in ``seed``, in sweep order.
 
-    Each family of such jobs is cut into groups of at most ``group_size`` jobs (default: the
-    sweep's jobs over twice the ``workers``, so every worker gets about two groups and a slower
-    family does not hold the last worker alone), as evenly as the family's size allows."""
+    Each family of such jobs is cut into groups of at most ``group_size`` jobs, as evenly as the
+    family's size allows. By default a family is cut into one group per worker: each family then
+    runs on every worker at once and ends on all of them at about the same time, so no family,
+    however much slower than the others, is left to run on one worker while the rest stand idle.
+    """
     if group_size is not None and group_size < 1:
         raise ConfigError(f"hydra.launcher.group_size={group_size} is invalid: must be >= 1")
     families: dict[tuple[str, ...], list[Job]] = {}
     for i, overrides in enumerate(job_overrides):
         families.setdefault(_without_seed(overrides), []).append((first + i, list(overrides)))
-    size = group_size or max(1, math.ceil(len(job_overrides) / (2 * max(workers, 1))))
     groups = []
     for jobs in families.values():
+        size = group_size or math.ceil(len(jobs) / max(workers, 1))
         n = math.ceil(len(jobs) / size)
         cuts = [round(k * len(jobs) / n) for k in range(n + 1)]
         groups += [jobs[a:b] for a, b in itertools.pairwise(cuts)]

@@ -17,8 +17,8 @@ def sweep(algos: list[str], seeds: int) -> list[list[str]]:
 
 
 def test_jobs_differing_only_in_seed_share_a_group_in_sweep_order() -> None:
-    """8 jobs on 1 worker: groups of 4 (jobs / 2 per worker), one per algorithm, numbered from
-    the sweep's first job, each in seed order."""
+    """8 jobs on 1 worker: one group per algorithm, numbered from the sweep's first job, each in
+    seed order."""
     groups = seed_groups(sweep(["vanilla", "wgppi"], 4), first=10, workers=1, group_size=None)
     assert [[num for num, _ in g] for g in groups] == [[10, 11, 12, 13], [14, 15, 16, 17]]
     for g, algo in zip(groups, ["vanilla", "wgppi"], strict=True):
@@ -27,12 +27,15 @@ def test_jobs_differing_only_in_seed_share_a_group_in_sweep_order() -> None:
         ]
 
 
-def test_default_size_gives_each_worker_about_two_groups() -> None:
-    """100 jobs of 2 configurations on 2 workers: groups of 25 (jobs / 2 workers / 2)."""
-    groups = seed_groups(sweep(["vanilla", "wgppi"], 50), first=0, workers=2, group_size=None)
-    assert [len(g) for g in groups] == [25, 25, 25, 25]
-    nums = sorted(num for g in groups for num, _ in g)
-    assert nums == list(range(100))
+def test_default_size_cuts_every_configuration_into_one_group_per_worker() -> None:
+    """Fig. 3.1's layout, 6 configurations of 50 seeds on 2 workers: 12 groups of 25, so each
+    configuration runs on both workers at once; 3 workers cut 50 seeds into 17 + 16 + 17."""
+    jobs = sweep(["vanilla", "knn", "wgppi", "centred", "linear", "mlp"], 50)
+    groups = seed_groups(jobs, first=0, workers=2, group_size=None)
+    assert [len(g) for g in groups] == [25] * 12
+    assert sorted(num for g in groups for num, _ in g) == list(range(300))
+    three = seed_groups(sweep(["vanilla"], 50), first=0, workers=3, group_size=None)
+    assert [len(g) for g in three] == [17, 16, 17]
 
 
 def test_group_size_cuts_each_configuration_evenly() -> None:

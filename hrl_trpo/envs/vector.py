@@ -206,45 +206,50 @@ class AcrobotVector(_ArrayVector):
         return obs.astype(np.float32).astype(np.float64)
 
     @staticmethod
-    def _dsdt(y: list[np.ndarray]) -> list[np.ndarray]:
-        m1 = m2 = l1 = 1.0
-        lc1 = lc2 = 0.5
-        i1 = i2 = 1.0
-        g = 9.8
-        theta1, theta2, dtheta1, dtheta2, a = y
-        pi = np.pi
-        d1 = m1 * lc1**2 + m2 * (l1**2 + lc2**2 + 2 * l1 * lc2 * np.cos(theta2)) + i1 + i2
-        d2 = m2 * (lc2**2 + l1 * lc2 * np.cos(theta2)) + i2
-        phi2 = m2 * lc2 * g * np.cos(theta1 + theta2 - pi / 2.0)
+    def _dsdt(y: np.ndarray, a: np.ndarray) -> np.ndarray:
+        """gymnasium's ``_dsdt`` for the rows ``theta1, theta2, dtheta1, dtheta2`` of ``y``:
+        the same floating-point operations in the same order, its constants folded where that
+        is exact (``m2 = l1 = I1 = I2 = 1``, ``lc1 = lc2 = 0.5``, ``g = 9.8``; a product by 1 is
+        its factor), each sine and cosine taken once, and the three squares in one call."""
+        theta1, theta2, dtheta1, dtheta2 = y
+        cos2, sin2 = np.cos(theta2), np.sin(theta2)
+        d1 = 0.25 + (1.25 + cos2) + 1.0 + 1.0
+        d2 = (0.25 + 0.5 * cos2) + 1.0
+        n = len(a)
+        sq = _squared(np.concatenate([dtheta2, dtheta1, d2]))
+        phi2 = 4.9 * np.cos(theta1 + theta2 - np.pi / 2.0)  # m2 lc2 g
         phi1 = (
-            -m2 * l1 * lc2 * _squared(dtheta2) * np.sin(theta2)
-            - 2 * m2 * l1 * lc2 * dtheta2 * dtheta1 * np.sin(theta2)
-            + (m1 * lc1 + m2 * l1) * g * np.cos(theta1 - pi / 2)
+            -0.5 * sq[:n] * sin2  # -m2 l1 lc2 dtheta2^2 sin(theta2)
+            - dtheta2 * dtheta1 * sin2  # 2 m2 l1 lc2 = 1
+            + _ARM * np.cos(theta1 - np.pi / 2)
             + phi2
         )
-        ddtheta2 = (
-            a + d2 / d1 * phi1 - m2 * l1 * lc2 * _squared(dtheta1) * np.sin(theta2) - phi2
-        ) / (m2 * lc2**2 + i2 - _squared(d2) / d1)
+        ddtheta2 = (a + d2 / d1 * phi1 - 0.5 * sq[n : 2 * n] * sin2 - phi2) / (
+            1.25 - sq[2 * n :] / d1  # m2 lc2^2 + I2
+        )
         ddtheta1 = -(d2 * ddtheta2 + phi1) / d1
-        return [dtheta1, dtheta2, ddtheta1, ddtheta2, np.zeros_like(a)]
+        return np.stack([dtheta1, dtheta2, ddtheta1, ddtheta2])
 
     def _dynamics(self, s: np.ndarray, a: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        y0 = [*s.T, self.torques[a]]
+        """gymnasium's ``rk4`` over ``[0, dt]``: the torque row, whose derivative is 0, stays
+        the torque (``a + h * 0 == a``) and is left out of the stages."""
+        y0, torque = s.T, self.torques[a]
         dt = self.dt
         dt2 = dt / 2.0
-        k1 = self._dsdt(y0)
-        k2 = self._dsdt([y + dt2 * k for y, k in zip(y0, k1, strict=True)])
-        k3 = self._dsdt([y + dt2 * k for y, k in zip(y0, k2, strict=True)])
-        k4 = self._dsdt([y + dt * k for y, k in zip(y0, k3, strict=True)])
-        ns = [
-            y + dt / 6.0 * (p + 2 * q + 2 * r + w)
-            for y, p, q, r, w in zip(y0, k1, k2, k3, k4, strict=True)
-        ][:4]
+        k1 = self._dsdt(y0, torque)
+        k2 = self._dsdt(y0 + dt2 * k1, torque)
+        k3 = self._dsdt(y0 + dt2 * k2, torque)
+        k4 = self._dsdt(y0 + dt * k3, torque)
+        ns = y0 + dt / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
         ns[0], ns[1] = _wrap(ns[0]), _wrap(ns[1])
         ns[2] = np.minimum(np.maximum(ns[2], -self.max_vel_1), self.max_vel_1)
         ns[3] = np.minimum(np.maximum(ns[3], -self.max_vel_2), self.max_vel_2)
         terminated = -np.cos(ns[0]) - np.cos(ns[1] + ns[0]) > 1.0
-        return np.stack(ns, 1), np.where(terminated, 0.0, -1.0), terminated
+        return ns.T, np.where(terminated, 0.0, -1.0), terminated
+
+
+_ARM = (0.5 + 1.0) * 9.8
+"""Acrobot's ``(m1 lc1 + m2 l1) g``, as gymnasium's Python float maths computes it."""
 
 
 class SwimmerVector:
