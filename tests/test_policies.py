@@ -333,11 +333,12 @@ def test_stacked_actors_play_each_run_as_its_own_actor() -> None:
     for _ in range(25):
         counts = rng.integers(0, 8, size=4)
         runs = np.repeat(np.arange(4), counts)
-        rows = states[rng.integers(len(states), size=len(runs))]
         bounds = np.searchsorted(runs, np.arange(5))
-        got = stacked(rows, runs, bounds)
-        want = [own[m](rows[bounds[m] : bounds[m + 1]]) for m in range(4)]
-        assert np.array_equal(got, np.concatenate(want))
+        for _ in range(2):  # the same runs again, as the sampler passes them while none changes
+            rows = states[rng.integers(len(states), size=len(runs))]
+            got = stacked(rows, runs, bounds)
+            want = [own[m](rows[bounds[m] : bounds[m + 1]]) for m in range(4)]
+            assert np.array_equal(got, np.concatenate(want))
     for a, b in zip(own, fresh, strict=True):
         assert a.rng.bit_generator.state == b.rng.bit_generator.state
     used = policy.batch_actor(thetas[0], np.random.default_rng(0))

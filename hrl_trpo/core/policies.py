@@ -148,6 +148,7 @@ class StackedGumbelActors:
         self.b = np.stack([a.b for a in actors])
         self.noise = np.zeros((len(actors), self.block, self.w.shape[2]))
         self.left = np.zeros(len(actors), dtype=np.int64)  # rows not yet used, at the end
+        self._runs: np.ndarray | None = None  # the last call's runs, and what follows from them
 
     @classmethod
     def of(cls, actors: Sequence[object]) -> StackedGumbelActors | None:
@@ -160,15 +161,20 @@ class StackedGumbelActors:
 
     def __call__(self, obs: np.ndarray, runs: np.ndarray, bounds: np.ndarray) -> np.ndarray:
         """Actions for ``obs``, whose rows belong to ``runs`` (sorted; run ``m``'s rows are
-        ``bounds[m]:bounds[m + 1]``)."""
-        counts = np.diff(bounds)
+        ``bounds[m]:bounds[m + 1]``). What follows from ``runs`` is kept while the same array
+        comes again: a caller never changes ``runs`` or ``bounds`` in place."""
+        if runs is not self._runs:  # the sampler passes the same array while no env changes
+            self._runs, self._counts = runs, np.diff(bounds)
+            self._offset = np.arange(len(runs)) - bounds[runs]
+            self._w, self._b = self.w[runs], self.b[runs]
+        counts = self._counts
         short = counts > self.left  # these runs draw a fresh block first
-        row = self.block - self.left[runs] + np.arange(len(runs)) - bounds[runs]
+        row = self.block - self.left[runs] + self._offset
         noise = self.noise[runs, np.minimum(row, self.block - 1)]
         self.left -= np.where(short, 0, counts)
         for m in np.flatnonzero(short):
             noise[bounds[m] : bounds[m + 1]] = self._refill(m, int(counts[m]))
-        logits = np.einsum("nd,nda->na", obs, self.w[runs]) + self.b[runs] + noise
+        logits = np.einsum("nd,nda->na", obs, self._w) + self._b + noise
         return np.argmax(logits, axis=1)
 
     def _refill(self, m: int, n: int) -> np.ndarray:

@@ -191,16 +191,23 @@ def play_group(
     obs_buf, act_buf, rew_buf = np.zeros((n_envs, 0, *shape)), None, np.zeros((n_envs, 0))
     pos = np.zeros(n_envs, dtype=np.int64)  # steps of the episode running in each sub-env
     running = np.full(n_envs, -1)  # its number in its run, -1 when the sub-env is idle
+    changed = True  # sub-envs started, ended or stopped, or the caller ran: re-read who plays
     while (kept < min_steps).any():
-        running[(running >= 0) & (min_steps[owner] == 0)] = -1  # stopped runs
-        for i in np.flatnonzero((running < 0) & (played[owner] < min_steps[owner])):
-            b = batches[owner[i]]
-            obs_now[i], running[i], pos[i] = venv.reset(int(i)), len(b.lengths), 0
-            b.lengths.append(0)
-            played[owner[i]] += counts[owner[i]]  # an episode counted as it starts
-        idx = np.flatnonzero(running >= 0)
-        runs = owner[idx]
-        bounds = np.searchsorted(runs, np.arange(n_runs + 1))
+        if changed:  # else the sub-envs that play and their runs are the last step's
+            running[(running >= 0) & (min_steps[owner] == 0)] = -1  # stopped runs
+            for i in np.flatnonzero((running < 0) & (played[owner] < min_steps[owner])):
+                b = batches[owner[i]]
+                obs_now[i], running[i], pos[i] = venv.reset(int(i)), len(b.lengths), 0
+                b.lengths.append(0)
+                played[owner[i]] += counts[owner[i]]  # an episode counted as it starts
+            idx = np.flatnonzero(running >= 0)
+            runs = owner[idx]
+            bounds = np.searchsorted(runs, np.arange(n_runs + 1))
+            per_run = np.diff(bounds)
+            step_counts = per_run * per_step
+            several = per_run > 1  # runs with episodes that may turn out unneeded
+            may_drop = several.any()
+            changed = False
         if stacked is not None:
             actions = stacked(obs_now[idx], runs, bounds)
         else:
@@ -220,7 +227,7 @@ def play_group(
         obs_buf[idx, t], act_buf[idx, t], rew_buf[idx, t] = obs_now[idx], actions, reward
         pos[idx] += 1
         obs_now[idx] = obs
-        played += np.diff(bounds) * per_step
+        played += step_counts
         ended = np.flatnonzero(terminated | truncated)
         for j in ended:
             i, n = idx[j], int(pos[idx[j]])
@@ -240,19 +247,21 @@ def play_group(
                 b.faulty.add(e)
                 played[owner[i]] -= 1 if counts[owner[i]] else n
             running[i] = -1
-        several = np.diff(bounds) > 1  # runs with episodes that may turn out unneeded
-        full = runs[several[runs] & (played[runs] >= min_steps[runs])]
+            changed = True
+        full = runs[several[runs] & (played[runs] >= min_steps[runs])] if may_drop else runs[:0]
         for m in np.unique(np.concatenate([runs[ended], full])) if len(ended) or len(full) else ():
             b, quota = batches[m], int(min_steps[m])
             if played[m] >= quota and several[m]:
                 envs = idx[runs == m]
                 played[m] -= _drop_unneeded(b, envs[running[envs] >= 0], running, pos, quota)
+                changed = True
             while b.yielded in b.finished and kept[m] < min_steps[m]:  # read live
                 episode = b.finished.pop(b.yielded)
                 good = episode is not None and b.yielded not in b.faulty
                 kept[m] += (1 if counts[m] else episode.steps) if good else 0
                 b.yielded += 1
                 if episode is not None:
+                    changed = True  # the caller may stop a run (min_steps[m] = 0)
                     yield int(m), episode
 
 

@@ -173,12 +173,8 @@ class CartPoleVector(_ArrayVector):
         x_dot = x_dot + self.tau * xacc
         theta = theta + self.tau * theta_dot
         theta_dot = theta_dot + self.tau * thetaacc
-        terminated = (
-            (x < -self.x_threshold)
-            | (x > self.x_threshold)
-            | (theta < -self.theta_threshold)
-            | (theta > self.theta_threshold)
-        )
+        # gymnasium's x < -2.4 or x > 2.4 or theta < -12 deg or theta > 12 deg (NaN: neither)
+        terminated = (np.abs(x) > self.x_threshold) | (np.abs(theta) > self.theta_threshold)
         return np.stack([x, x_dot, theta, theta_dot], 1), np.ones(len(s)), terminated
 
 
