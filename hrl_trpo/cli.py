@@ -9,9 +9,13 @@ for the full traceback.
 from __future__ import annotations
 
 import logging
+import sys
+from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 import hydra
+from hydra._internal.hydra import Hydra
 from hydra.core.hydra_config import HydraConfig
 from hydra.types import RunMode
 from omegaconf import DictConfig
@@ -55,5 +59,27 @@ def app(cfg: DictConfig) -> float:
     return summary.objective  # what a sweeper optimises (objective=..., hrl_trpo.objective)
 
 
+_OTHER_CONFIGS = ("-cd", "--config-dir", "-cp", "--config-path", "-cn", "--config-name")
+_MODE_KEYS = {"hydra.mode", "hydra.searchpath"}
+
+
+def mode_from_flags(compose_mode: Any) -> Any:
+    """Hydra's ``get_mode``, which composes the whole config only to read ``hydra.mode`` before
+    composing it again for the run (~0.2 s of start-up), made to skip that composition when the
+    answer is None: no config in ``conf/`` sets ``hydra.mode`` (tests/test_cli.py checks every
+    preset), so it is None unless the command line sets it or brings other configs. Hydra then
+    takes the mode from ``-m``, as it does after composing."""
+
+    def get_mode(self: Hydra, config_name: str | None, overrides: Sequence[str]) -> Any:
+        keys = {o.split("=", 1)[0].lstrip("+~") for o in overrides}
+        flags = {a.split("=", 1)[0] for a in sys.argv[1:]}
+        if keys & _MODE_KEYS or flags & set(_OTHER_CONFIGS):
+            return compose_mode(self, config_name, overrides)
+        return None
+
+    return get_mode
+
+
 def main() -> None:
+    Hydra.get_mode = mode_from_flags(Hydra.get_mode)
     run_app(app, PROG, user_errors=(OSError, ConfigError, RunFault))

@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 
-from hrl_trpo.cli import CONF_DIR
+from hrl_trpo.cli import CONF_DIR, mode_from_flags
 from hrl_trpo.errors import INTERRUPTED
 from hrl_trpo.logs.mcaplog import read_run
 
@@ -115,6 +115,39 @@ def test_the_card_command_as_written_with_m_after_the_overrides(tmp_path) -> Non
     assert both.stderr.strip().splitlines() == [
         "hrl_trpo: error: -m and --cfg cannot be combined: give one run mode or --cfg/--info"
     ]
+
+
+def test_no_preset_sets_hydra_mode() -> None:
+    """What lets start-up skip Hydra's composition for the mode (``hrl_trpo.cli.mode_from_flags``):
+    neither the primary config nor any experiment preset sets ``hydra.mode``."""
+    from hydra import compose, initialize_config_dir
+
+    presets = [None, *sorted(p.stem for p in (CONF_DIR / "experiment").glob("*.yaml"))]
+    with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
+        for name in presets:
+            overrides = [] if name is None else [f"experiment={name}"]
+            cfg = compose("config", overrides=overrides, return_hydra_config=True)
+            assert cfg.hydra.mode is None, name
+
+
+def test_the_mode_is_composed_only_when_the_command_line_may_set_it(monkeypatch) -> None:
+    calls: list[list[str]] = []
+    get_mode = mode_from_flags(lambda self, name, overrides: calls.append(overrides) or "MULTI")
+    monkeypatch.setattr(sys, "argv", ["hrl_trpo", "-m", "seed=0,1"])
+    assert get_mode(None, "config", ["seed=0,1", "experiment=fig3_1"]) is None
+    assert calls == []
+    assert get_mode(None, "config", ["hydra.mode=MULTIRUN"]) == "MULTI"
+    assert get_mode(None, "config", ["+hydra.searchpath=[file://x]"]) == "MULTI"
+    monkeypatch.setattr(sys, "argv", ["hrl_trpo", "--config-dir=elsewhere", "seed=1"])
+    assert get_mode(None, "config", ["seed=1"]) == "MULTI"
+    assert len(calls) == 3
+
+
+def test_hydra_mode_on_the_command_line_still_sweeps(tmp_path) -> None:
+    """``hydra.mode=MULTIRUN`` without ``-m``: Hydra composes for the mode, and sweeps."""
+    proc = cli("hydra.mode=MULTIRUN", *TINY, "seed=0,1", f"hydra.sweep.dir={tmp_path}")
+    assert proc.returncode == 0, proc.stderr
+    assert [d.name.split("_", 1)[0] for d in job_dirs(tmp_path)] == ["0", "1"]
 
 
 @pytest.mark.parametrize("name", sorted(p.stem for p in (CONF_DIR / "experiment").glob("*.yaml")))
