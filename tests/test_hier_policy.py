@@ -12,10 +12,11 @@ from scipy.special import softmax
 from hrl_trpo.core.hier_policy import (
     EpisodeStartOption,
     GatingSoftmax,
+    StackedOptionActors,
     StepOption,
     mixture_log_prob,
 )
-from hrl_trpo.core.policies import DTYPE, GaussianMLP, LinearSoftmax
+from hrl_trpo.core.policies import DTYPE, GaussianMLP, LinearSoftmax, SingleEnv
 from hrl_trpo.core.trust_region import fisher_vector_product, make_policy_batch, surrogate_grad
 
 
@@ -209,3 +210,66 @@ def test_gating_alive_flags_may_be_zeros_and_ones() -> None:
     torch.testing.assert_close(ints.param_mask(), flags.param_mask(), rtol=0, atol=0)
     act = ints.actor(phi, np.random.default_rng(0))
     assert {int(act(s)) for s in obs.numpy()} <= {0, 2}
+
+
+def option_actors(kind, runs: int, block: int = 4, alive=None) -> list:
+    """``runs`` hierarchical actors of ``kind`` over 3 options of a 3-action softmax, each run
+    with its own parameters and generators (gating and sub-policies on separate streams)."""
+    actors = []
+    for r in range(runs):
+        gating, sub, phi, thetas, _ = random_case(alive, seed=r)
+        rng, option_rng = np.random.default_rng(r), np.random.default_rng(100 + r)
+        subs = [sub.actor(t, rng, block) for t in thetas]
+        actors.append(kind(gating.actor(phi, option_rng, block), subs))
+    return actors
+
+
+@pytest.mark.parametrize("kind", [EpisodeStartOption, StepOption])
+def test_stacked_option_actors_play_what_each_run_plays_alone(kind) -> None:
+    """Four runs' Alg. 3 or Alg. 4 actors stacked, the runs playing in changing subsets (noise
+    blocks of 4 rows, crossed many times): every run gets its own actor's actions and options,
+    also after a sub-policy's actor is replaced (Alg. 4's update) or the outer step's option
+    is dropped (Alg. 3's discarded first episode), and draws exactly the same noise."""
+    own, fresh = option_actors(kind, 4), option_actors(kind, 4)
+    stacked = StackedOptionActors.of([SingleEnv(a) for a in fresh])
+    assert stacked is not None
+    states = random_case(n=200)[-1].numpy() * 3.0
+    rng = np.random.default_rng(0)
+    for step in range(60):
+        runs = np.flatnonzero(rng.random(4) < 0.8)
+        if not len(runs):
+            continue
+        rows = states[rng.integers(len(states), size=len(runs))]
+        bounds = np.searchsorted(runs, np.arange(5))
+        got = stacked(rows, runs, bounds)
+        want = [int(own[r](row)) for r, row in zip(runs, rows, strict=True)]
+        assert got.tolist() == want, step
+        if step == 20:  # an update swaps in a new actor for sub-policy 1 / drops the option
+            for r, (a, b) in enumerate(zip(own, fresh, strict=True)):
+                if kind is StepOption:
+                    _, sub, _, thetas, _ = random_case(seed=50 + r)
+                    a.subs[1] = sub.actor(thetas[1], a.subs[0].batch.rng, 4)
+                    b.subs[1] = sub.actor(thetas[1], b.subs[0].batch.rng, 4)
+                else:
+                    a.option = b.option = None
+    for a, b in zip(own, fresh, strict=True):
+        if kind is StepOption:
+            np.testing.assert_array_equal(a.take(), b.take())
+        else:
+            assert a.option == b.option
+        for x, y in zip((a.choose, *a.subs), (b.choose, *b.subs), strict=True):
+            assert x.batch.rng.bit_generator.state == y.batch.rng.bit_generator.state
+
+
+def test_only_one_sub_env_hierarchical_actors_of_one_kind_stack() -> None:
+    alg3, alg4 = option_actors(EpisodeStartOption, 2), option_actors(StepOption, 2)
+    assert StackedOptionActors.of([SingleEnv(alg3[0]), SingleEnv(alg4[0])]) is None
+    assert StackedOptionActors.of([SingleEnv(alg4[0])]) is None  # one run: no stack
+    assert StackedOptionActors.of([alg4[0], alg4[1]]) is None  # not one sub-env each
+    gauss = GaussianMLP(obs_dim=4, act_dim=1)
+    theta = gauss.init_params(torch.Generator().manual_seed(0))
+    mlp = StepOption(alg4[0].choose, [gauss.actor(theta, np.random.default_rng(0))])
+    assert StackedOptionActors.of([SingleEnv(mlp), SingleEnv(alg4[1])]) is None
+    stacked = StackedOptionActors.of([SingleEnv(a) for a in alg4])
+    with pytest.raises(ValueError, match="one sub-env each"):
+        stacked(np.zeros((3, 4)), np.array([0, 0, 1]), np.array([0, 2, 3]))

@@ -10,12 +10,20 @@ both.
 from __future__ import annotations
 
 from collections.abc import Sequence
+from operator import is_not
 
 import numpy as np
 import torch
 from torch import Tensor
 
-from hrl_trpo.core.policies import Actor, LinearSoftmax, Policy
+from hrl_trpo.core.policies import (
+    Actor,
+    GumbelActor,
+    LinearSoftmax,
+    OneByOne,
+    Policy,
+    SingleEnv,
+)
 
 DEAD_LOGIT = -1e30
 """Logit of a pruned option: its probability underflows to exactly 0, its log-prob stays finite,
@@ -125,3 +133,72 @@ class StepOption:
         """The options drawn since the last call, in step order."""
         options, self.options = np.asarray(self.options, dtype=np.int64), []
         return options
+
+
+def _gumbel(actor: object) -> GumbelActor | None:
+    """The :class:`GumbelActor` behind a one-state softmax actor, if it is one."""
+    batch = actor.batch if isinstance(actor, OneByOne) else None
+    return batch if isinstance(batch, GumbelActor) else None
+
+
+class StackedOptionActors:
+    """Several runs' hierarchical actors (one sub-env each, ``SingleEnv``) as one call per step:
+    each run's gating draw (Alg. 4) and sub-policy draw take that actor's next noise row, in the
+    order its own call takes them, and the logits of all runs come from one ``einsum`` each
+    (numpy's einsum computes each row on its own, as :class:`GumbelActor` does), so every run
+    gets the actions, and records the options, of its own actor. Alg. 3's run whose option is
+    not yet drawn for the outer step plays that step through its own actor."""
+
+    def __init__(self, actors: Sequence[EpisodeStartOption | StepOption]) -> None:
+        self.actors = list(actors)
+        self._weights: dict[str, tuple[list[GumbelActor], np.ndarray, np.ndarray]] = {}
+
+    @classmethod
+    def of(cls, acts: Sequence[object]) -> StackedOptionActors | None:
+        """The stack of ``acts`` if every one is a one-sub-env Alg. 3 or Alg. 4 actor whose
+        gating and sub-policies are linear-softmax :class:`GumbelActor` s of one shape."""
+        inner = [a.actor if isinstance(a, SingleEnv) else None for a in acts]
+        kinds = {type(a) for a in inner}
+        if len(acts) < 2 or len(kinds) != 1 or kinds.pop() not in (EpisodeStartOption, StepOption):
+            return None
+        gates = [_gumbel(a.choose) for a in inner]
+        subs = [_gumbel(s) for a in inner for s in a.subs]
+        for gumbels in (gates, subs):
+            if None in gumbels or len({g.w.shape for g in gumbels}) > 1:
+                return None
+        return cls(inner)
+
+    def _logits(self, key: str, gumbels: list[GumbelActor], obs: np.ndarray) -> np.ndarray:
+        """Each row's logits plus its actor's next noise row. The weights stacked for ``key``
+        are kept, with the actors they come from, while the same actors come again."""
+        kept = self._weights.get(key)
+        if kept is None or len(kept[0]) != len(gumbels) or any(map(is_not, kept[0], gumbels)):
+            w, b = np.stack([g.w for g in gumbels]), np.stack([g.b for g in gumbels])
+            self._weights[key] = kept = (gumbels, w, b)
+        noise = np.concatenate([g.take(1) for g in gumbels])
+        return np.einsum("nd,nda->na", obs, kept[1]) + kept[2] + noise
+
+    def __call__(self, obs: np.ndarray, runs: np.ndarray, bounds: np.ndarray) -> np.ndarray:
+        """Actions for ``obs``, one row per playing run (``runs``, sorted; ``bounds`` as for
+        :class:`hrl_trpo.core.policies.StackedGumbelActors`)."""
+        if (np.diff(bounds) > 1).any():
+            raise ValueError("hierarchical actors step one sub-env each")
+        actors = [self.actors[r] for r in runs.tolist()]
+        if isinstance(actors[0], StepOption):
+            options = self._logits("gate", [_gumbel(a.choose) for a in actors], obs).argmax(1)
+            for a, o in zip(actors, options.tolist(), strict=True):
+                a.options.append(o)
+        else:
+            options = [a.option for a in actors]
+            fresh = [j for j, o in enumerate(options) if o is None]
+            if fresh:  # the outer step's first state: the option is drawn by the actor itself
+                actions = np.empty(len(actors), dtype=np.int64)
+                for j in fresh:
+                    actions[j] = actors[j](obs[j])
+                rest = [j for j in range(len(actors)) if options[j] is not None]
+                if rest:
+                    subs = [_gumbel(actors[j].subs[options[j]]) for j in rest]
+                    actions[rest] = self._logits("sub", subs, obs[rest]).argmax(1)
+                return actions
+        subs = [_gumbel(a.subs[o]) for a, o in zip(actors, options, strict=True)]
+        return self._logits("sub", subs, obs).argmax(1)

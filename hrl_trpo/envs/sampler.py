@@ -8,6 +8,7 @@ from dataclasses import dataclass, field
 import gymnasium as gym
 import numpy as np
 
+from hrl_trpo.core.hier_policy import StackedOptionActors
 from hrl_trpo.core.policies import Actor, BatchActor, OneByOne, StackedGumbelActors
 from hrl_trpo.envs.vector import GymVector, VectorEnv
 
@@ -186,7 +187,7 @@ def play_group(
     batches = [_Batch() for _ in acts]
     played = np.zeros(n_runs, dtype=np.int64)  # steps (or episodes) of episodes not dropped
     kept = np.zeros(n_runs, dtype=np.int64)  # steps (or episodes) yielded
-    stacked = StackedGumbelActors.of(acts) if n_runs > 1 else None  # one call for all runs
+    stacked = (StackedGumbelActors.of(acts) or StackedOptionActors.of(acts)) if n_runs > 1 else None
     obs_now = np.zeros((n_envs, *shape))
     obs_buf, act_buf, rew_buf = np.zeros((n_envs, 0, *shape)), None, np.zeros((n_envs, 0))
     pos = np.zeros(n_envs, dtype=np.int64)  # steps of the episode running in each sub-env
