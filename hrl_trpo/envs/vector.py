@@ -320,9 +320,10 @@ class SwimmerVector:
 
 
 def _squared(x: np.ndarray) -> np.ndarray:
-    """``x ** 2`` as gymnasium's scalar maths computes it (libm's ``pow``, which is one ulp off
-    the exact square ``x * x`` for about 1 argument in 1000)."""
-    return np.array([v**2 for v in x.tolist()])
+    """``x ** 2`` as gymnasium's scalar maths computes it: libm's ``pow``, which is one ulp off
+    the exact square ``x * x`` for about 1 argument in 1000. ``np.float_power`` calls it;
+    ``np.power`` would not (it squares, or takes a SIMD ``pow`` that differs more often)."""
+    return np.float_power(x, 2.0)
 
 
 def _wrap(x: np.ndarray) -> np.ndarray:
