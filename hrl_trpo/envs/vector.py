@@ -191,8 +191,10 @@ class AcrobotVector(_ArrayVector):
 
     def _obs(self, state: np.ndarray) -> np.ndarray:
         s0, s1, s2, s3 = state.T
-        obs = np.stack([np.cos(s0), np.sin(s0), np.cos(s1), np.sin(s1), s2, s3], 1)
-        return obs.astype(np.float32).astype(np.float64)
+        obs = np.empty((len(state), 6), dtype=np.float32)
+        obs[:, 0], obs[:, 1], obs[:, 2], obs[:, 3] = np.cos(s0), np.sin(s0), np.cos(s1), np.sin(s1)
+        obs[:, 4], obs[:, 5] = s2, s3
+        return obs.astype(np.float64)
 
     def reset(self, i: int) -> np.ndarray:
         self._draw(i)
@@ -224,7 +226,9 @@ class AcrobotVector(_ArrayVector):
             1.25 - sq[2 * n :] / d1  # m2 lc2^2 + I2
         )
         ddtheta1 = -(d2 * ddtheta2 + phi1) / d1
-        return np.stack([dtheta1, dtheta2, ddtheta1, ddtheta2])
+        out = np.empty((4, n))  # np.stack's checks cost more than these copies
+        out[0], out[1], out[2], out[3] = dtheta1, dtheta2, ddtheta1, ddtheta2
+        return out
 
     def _dynamics(self, s: np.ndarray, a: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """gymnasium's ``rk4`` over ``[0, dt]``: the torque row, whose derivative is 0, stays
