@@ -175,7 +175,9 @@ class CartPoleVector(_ArrayVector):
         theta_dot = theta_dot + self.tau * thetaacc
         # gymnasium's x < -2.4 or x > 2.4 or theta < -12 deg or theta > 12 deg (NaN: neither)
         terminated = (np.abs(x) > self.x_threshold) | (np.abs(theta) > self.theta_threshold)
-        return np.stack([x, x_dot, theta, theta_dot], 1), np.ones(len(s)), terminated
+        out = np.empty((len(s), 4))  # np.stack's checks cost more than these copies
+        out[:, 0], out[:, 1], out[:, 2], out[:, 3] = x, x_dot, theta, theta_dot
+        return out, np.ones(len(s)), terminated
 
 
 class AcrobotVector(_ArrayVector):
