@@ -211,6 +211,8 @@ def play_group(
             changed = False
         if stacked is not None:
             actions = stacked(obs_now[idx], runs, bounds)
+        elif n_runs == 1:
+            actions = np.asarray(acts[0](obs_now[idx]))
         else:
             actions = np.concatenate(
                 [

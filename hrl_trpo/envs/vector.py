@@ -243,7 +243,8 @@ class AcrobotVector(_ArrayVector):
         k3 = self._dsdt(y0 + dt2 * k2, torque)
         k4 = self._dsdt(y0 + dt * k3, torque)
         ns = y0 + dt / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
-        ns[0], ns[1] = _wrap(ns[0]), _wrap(ns[1])
+        if (np.abs(ns[:2]) > np.pi).any():  # mostly not: one check for both angles
+            ns[0], ns[1] = _wrap(ns[0]), _wrap(ns[1])
         ns[2] = np.minimum(np.maximum(ns[2], -self.max_vel_1), self.max_vel_1)
         ns[3] = np.minimum(np.maximum(ns[3], -self.max_vel_2), self.max_vel_2)
         terminated = -np.cos(ns[0]) - np.cos(ns[1] + ns[0]) > 1.0
