@@ -60,6 +60,7 @@ def app(cfg: DictConfig) -> float:
 
 
 _OTHER_CONFIGS = ("-cd", "--config-dir", "-cp", "--config-path", "-cn", "--config-name")
+"""Hydra's flags that bring another config (as ``-cd x``, ``-cdx`` or ``--config-dir=x``)."""
 _MODE_KEYS = {"hydra.mode", "hydra.searchpath"}
 
 
@@ -67,13 +68,12 @@ def mode_from_flags(compose_mode: Any) -> Any:
     """Hydra's ``get_mode``, which composes the whole config only to read ``hydra.mode`` before
     composing it again for the run (~0.2 s of start-up), made to skip that composition when the
     answer is None: no config in ``conf/`` sets ``hydra.mode`` (tests/test_cli.py checks every
-    preset), so it is None unless the command line sets it or brings other configs. Hydra then
+    file), so it is None unless the command line sets it or brings other configs. Hydra then
     takes the mode from ``-m``, as it does after composing."""
 
     def get_mode(self: Hydra, config_name: str | None, overrides: Sequence[str]) -> Any:
         keys = {o.split("=", 1)[0].lstrip("+~") for o in overrides}
-        flags = {a.split("=", 1)[0] for a in sys.argv[1:]}
-        if keys & _MODE_KEYS or flags & set(_OTHER_CONFIGS):
+        if keys & _MODE_KEYS or any(a.startswith(_OTHER_CONFIGS) for a in sys.argv[1:]):
             return compose_mode(self, config_name, overrides)
         return None
 

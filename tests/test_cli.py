@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import re
 import subprocess
 import sys
 import time
@@ -117,11 +118,14 @@ def test_the_card_command_as_written_with_m_after_the_overrides(tmp_path) -> Non
     ]
 
 
-def test_no_preset_sets_hydra_mode() -> None:
+def test_no_config_sets_hydra_mode() -> None:
     """What lets start-up skip Hydra's composition for the mode (``hrl_trpo.cli.mode_from_flags``):
-    neither the primary config nor any experiment preset sets ``hydra.mode``."""
+    no config file has a ``mode:`` key, and neither the primary config nor any experiment preset
+    composes to a ``hydra.mode``."""
     from hydra import compose, initialize_config_dir
 
+    for path in CONF_DIR.rglob("*.yaml"):  # no file of any group, at any package
+        assert not re.search(r"^\s*mode\s*:", path.read_text(), re.M), path
     presets = [None, *sorted(p.stem for p in (CONF_DIR / "experiment").glob("*.yaml"))]
     with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
         for name in presets:
@@ -138,9 +142,12 @@ def test_the_mode_is_composed_only_when_the_command_line_may_set_it(monkeypatch)
     assert calls == []
     assert get_mode(None, "config", ["hydra.mode=MULTIRUN"]) == "MULTI"
     assert get_mode(None, "config", ["+hydra.searchpath=[file://x]"]) == "MULTI"
-    monkeypatch.setattr(sys, "argv", ["hrl_trpo", "--config-dir=elsewhere", "seed=1"])
-    assert get_mode(None, "config", ["seed=1"]) == "MULTI"
-    assert len(calls) == 3
+    for flag in (["--config-dir=elsewhere"], ["-cd", "elsewhere"], ["-cdelsewhere"], ["-cn", "x"]):
+        monkeypatch.setattr(sys, "argv", ["hrl_trpo", *flag, "seed=1"])
+        assert get_mode(None, "config", ["seed=1"]) == "MULTI", flag
+    monkeypatch.setattr(sys, "argv", ["hrl_trpo", "-c", "job", "seed=1"])  # --cfg: no config
+    assert get_mode(None, "config", ["seed=1"]) is None
+    assert len(calls) == 6
 
 
 def test_hydra_mode_on_the_command_line_still_sweeps(tmp_path) -> None:

@@ -156,7 +156,7 @@ class StackedOptionActors:
     @classmethod
     def of(cls, acts: Sequence[object]) -> StackedOptionActors | None:
         """The stack of ``acts`` if every one is a one-sub-env Alg. 3 or Alg. 4 actor whose
-        gating and sub-policies are linear-softmax :class:`GumbelActor` s of one shape."""
+        gating and sub-policies are linear-softmax Gumbel actors, each kind of one shape."""
         inner = [a.actor if isinstance(a, SingleEnv) else None for a in acts]
         kinds = {type(a) for a in inner}
         if len(acts) < 2 or len(kinds) != 1 or kinds.pop() not in (EpisodeStartOption, StepOption):

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
 
 import gymnasium as gym
@@ -157,7 +157,7 @@ def play_group(
 ) -> Iterator[tuple[int, Episodes]]:
     """Whole episodes for several runs at once: sub-env ``i`` belongs to run ``owner[i]`` (each
     run's sub-envs contiguous), every step calls each run's actor on its own sub-envs (one call
-    for all when they stack, :class:`StackedGumbelActors`) and steps all sub-envs together, and
+    for all when they stack, :func:`_one_call`) and steps all sub-envs together, and
     each run's episodes are yielded as ``(run, episode)`` until they hold at least ``min_steps``
     steps. A run whose batch is complete waits for the others without playing, so each run
     plays exactly what it plays alone.
@@ -187,7 +187,7 @@ def play_group(
     batches = [_Batch() for _ in acts]
     played = np.zeros(n_runs, dtype=np.int64)  # steps (or episodes) of episodes not dropped
     kept = np.zeros(n_runs, dtype=np.int64)  # steps (or episodes) yielded
-    stacked = (StackedGumbelActors.of(acts) or StackedOptionActors.of(acts)) if n_runs > 1 else None
+    together = _one_call(acts)
     obs_now = np.zeros((n_envs, *shape))
     obs_buf, act_buf, rew_buf = np.zeros((n_envs, 0, *shape)), None, np.zeros((n_envs, 0))
     pos = np.zeros(n_envs, dtype=np.int64)  # steps of the episode running in each sub-env
@@ -209,10 +209,8 @@ def play_group(
             several = per_run > 1  # runs with episodes that may turn out unneeded
             may_drop = several.any()
             changed = False
-        if stacked is not None:
-            actions = stacked(obs_now[idx], runs, bounds)
-        elif n_runs == 1:
-            actions = np.asarray(acts[0](obs_now[idx]))
+        if together is not None:
+            actions = together(obs_now[idx], runs, bounds)
         else:
             actions = np.concatenate(
                 [
@@ -266,6 +264,20 @@ def play_group(
                 if episode is not None:
                     changed = True  # the caller may stop a run (min_steps[m] = 0)
                     yield int(m), episode
+
+
+StepActor = Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray]
+"""``(obs, runs, bounds) -> actions`` for the rows of every playing run at once."""
+
+
+def _one_call(acts: Sequence[BatchActor]) -> StepActor | None:
+    """Every run's actor as one call a step: a run alone is its own actor; several are their
+    stack when they stack (:class:`StackedGumbelActors`, :class:`StackedOptionActors`), else
+    None (each run's actor is called on its own rows)."""
+    if len(acts) == 1:
+        act = acts[0]
+        return lambda obs, runs, bounds: np.asarray(act(obs))
+    return StackedGumbelActors.of(acts) or StackedOptionActors.of(acts)
 
 
 def _drop_unneeded(

@@ -180,6 +180,10 @@ class CartPoleVector(_ArrayVector):
         return out, np.ones(len(s)), terminated
 
 
+_ARM = (0.5 + 1.0) * 9.8
+"""Acrobot's ``(m1 lc1 + m2 l1) g``, as gymnasium's Python float maths computes it."""
+
+
 class AcrobotVector(_ArrayVector):
     """gymnasium's ``AcrobotEnv`` ("book" dynamics, one RK4 step of 0.2 s, no torque noise)."""
 
@@ -249,10 +253,6 @@ class AcrobotVector(_ArrayVector):
         ns[3] = np.minimum(np.maximum(ns[3], -self.max_vel_2), self.max_vel_2)
         terminated = -np.cos(ns[0]) - np.cos(ns[1] + ns[0]) > 1.0
         return ns.T, np.where(terminated, 0.0, -1.0), terminated
-
-
-_ARM = (0.5 + 1.0) * 9.8
-"""Acrobot's ``(m1 lc1 + m2 l1) g``, as gymnasium's Python float maths computes it."""
 
 
 class SwimmerVector:
