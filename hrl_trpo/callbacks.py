@@ -21,6 +21,7 @@ from omegaconf import DictConfig, OmegaConf, open_dict
 
 from hrl_trpo.config import ConfigError
 from hrl_trpo.errors import fail, traceback_requested
+from hrl_trpo.launch import check_group_size
 from hrl_trpo.logs import METRICS_FILE
 
 PROG = "hrl_trpo"
@@ -123,6 +124,7 @@ class RunGuard(Callback):
 
     def on_multirun_start(self, config: DictConfig, **kwargs: Any) -> None:
         try:
+            check_group_size(config.hydra.launcher.get("group_size"))  # before the claim
             directory = _pin(config, "hydra.sweep.dir")
             searching = str(config.hydra.sweeper.get("_target_", "")).endswith(".SearchSweeper")
             resume = bool(config.get("resume", False)) or searching  # a search continues

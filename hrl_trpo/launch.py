@@ -35,6 +35,12 @@ def _without_seed(overrides: Sequence[str]) -> tuple[str, ...]:
     return tuple(o for o in overrides if o.split("=", 1)[0].lstrip("+~") != "seed")
 
 
+def check_group_size(group_size: int | None) -> None:
+    """``hydra.launcher.group_size`` is None (the default) or at least 1."""
+    if group_size is not None and group_size < 1:
+        raise ConfigError(f"hydra.launcher.group_size={group_size} is invalid: must be >= 1")
+
+
 def seed_groups(
     job_overrides: Sequence[Sequence[str]], first: int, workers: int, group_size: int | None
 ) -> list[list[Job]]:
@@ -45,8 +51,7 @@ def seed_groups(
     runs on every worker at once and ends on all of them at about the same time, so no family,
     however much slower than the others, is left to run on one worker while the rest stand idle.
     """
-    if group_size is not None and group_size < 1:
-        raise ConfigError(f"hydra.launcher.group_size={group_size} is invalid: must be >= 1")
+    check_group_size(group_size)
     families: dict[tuple[str, ...], list[Job]] = {}
     for i, overrides in enumerate(job_overrides):
         families.setdefault(_without_seed(overrides), []).append((first + i, list(overrides)))

@@ -270,6 +270,20 @@ def test_an_invalid_value_writes_nothing(tmp_path) -> None:
     assert job.startswith("0_") and "algo.delta=0.01" in job  # the invalid job left nothing
 
 
+def test_a_bad_group_size_claims_no_sweep_directory(tmp_path) -> None:
+    """Refused before the sweep directory is claimed: the corrected command runs into it."""
+    sweep = tmp_path / "sweep"
+    bad = cli("-m", *TINY, "seed=0,1", "hydra.launcher.group_size=0", f"hydra.sweep.dir={sweep}")
+    assert bad.returncode == 2
+    assert bad.stderr.strip().splitlines() == [
+        "hrl_trpo: error: hydra.launcher.group_size=0 is invalid: must be >= 1"
+    ]
+    assert not sweep.exists() or not any(sweep.iterdir())
+    good = cli("-m", *TINY, "seed=0,1", "hydra.launcher.group_size=1", f"hydra.sweep.dir={sweep}")
+    assert good.returncode == 0, good.stderr
+    assert len(job_dirs(sweep)) == 2
+
+
 def test_a_second_sweep_into_one_sweep_directory_is_refused(tmp_path) -> None:
     assert cli("-m", *TINY, "seed=0", f"hydra.sweep.dir={tmp_path}").returncode == 0
     before = files_of(tmp_path)
