@@ -1,13 +1,12 @@
 """What the seed-group launchers (``hydra/launcher=groups``, ``groups_slurm``, ...) run: a sweep's
-jobs split into groups of jobs that differ only in ``seed``, and a group trained in one process
-(:func:`hrl_trpo.run.run_group`). The launcher classes themselves are in
+jobs split into groups of jobs that differ only in ``seed`` and ``algo``, and a group trained in
+one process (:func:`hrl_trpo.run.run_group`). The launcher classes themselves are in
 ``hydra_plugins/hrl_trpo_launcher``; they hand the groups to joblib or submitit.
 """
 
 from __future__ import annotations
 
 import copy
-import itertools
 import logging
 import math
 import traceback
@@ -41,26 +40,38 @@ def check_group_size(group_size: int | None) -> None:
         raise ConfigError(f"hydra.launcher.group_size={group_size} is invalid: must be >= 1")
 
 
+def _playing_together(overrides: Sequence[str]) -> tuple[str, ...]:
+    """The overrides but ``seed`` and ``algo`` (its choice and its keys): jobs that agree on
+    these step one vector env (:func:`hrl_trpo.run.run_group`)."""
+    return tuple(o for o in _without_seed(overrides) if _key(o) != "algo")
+
+
+def _key(override: str) -> str:
+    return override.split("=", 1)[0].lstrip("+~").split(".", 1)[0]
+
+
 def seed_groups(
     job_overrides: Sequence[Sequence[str]], first: int, workers: int, group_size: int | None
 ) -> list[list[Job]]:
-    """The jobs as groups of jobs whose overrides differ only in ``seed``, in sweep order.
+    """The jobs as groups of jobs whose overrides differ only in ``seed`` and ``algo``: a
+    family, whose runs step one vector env, wider and so faster per step than one algorithm's.
 
-    Each family of such jobs is cut into groups of at most ``group_size`` jobs, as evenly as the
-    family's size allows. By default a family is cut into one group per worker: each family then
-    runs on every worker at once and ends on all of them at about the same time, so no family,
-    however much slower than the others, is left to run on one worker while the rest stand idle.
+    Each family is cut into groups of at most ``group_size`` jobs, as evenly as its size allows,
+    job ``k`` of the family going to group ``k mod n``: each group then holds each algorithm's
+    share of the family. By default a family is cut into one group per worker, so each family
+    runs on every worker at once and ends on all of them at about the same time: no family or
+    algorithm, however much slower than the others, is left to run on one worker while the rest
+    stand idle.
     """
     check_group_size(group_size)
     families: dict[tuple[str, ...], list[Job]] = {}
     for i, overrides in enumerate(job_overrides):
-        families.setdefault(_without_seed(overrides), []).append((first + i, list(overrides)))
+        families.setdefault(_playing_together(overrides), []).append((first + i, list(overrides)))
     groups = []
     for jobs in families.values():
         size = group_size or math.ceil(len(jobs) / max(workers, 1))
         n = math.ceil(len(jobs) / size)
-        cuts = [round(k * len(jobs) / n) for k in range(n + 1)]
-        groups += [jobs[a:b] for a, b in itertools.pairwise(cuts)]
+        groups += [jobs[g::n] for g in range(n)]
     return groups
 
 

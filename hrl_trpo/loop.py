@@ -8,6 +8,7 @@ import time
 from collections.abc import Callable, Sequence
 
 import numpy as np
+from omegaconf import OmegaConf
 
 from hrl_trpo.config import ON_FAULT
 from hrl_trpo.envs.sampler import Episodes, concat_episodes, fault, play_episodes, play_group
@@ -63,15 +64,10 @@ def train_group(
     recorded iteration ``it`` (:mod:`hrl_trpo.checkpoint` takes its checkpoints there)."""
     if on_fault not in ON_FAULT:
         raise ValueError(f"on_fault={on_fault!r}: choose one of {', '.join(ON_FAULT)}")
-    sizes = {
-        (learner.batch_steps, getattr(learner, "batch_episodes", None)) for learner in learners
-    }
-    if len(sizes) != 1:
-        shown = sorted(f"{s} steps" if e is None else f"{e} episodes" for s, e in sizes)
-        raise ValueError(f"runs played together need one batch size, got {', '.join(shown)}")
-    ((steps_quota, episodes_quota),) = sizes
-    quota = episodes_quota or steps_quota
-    counts = np.full(len(learners), episodes_quota is not None)
+    episodes_quota = [getattr(learner, "batch_episodes", None) for learner in learners]
+    counts = np.array([e is not None for e in episodes_quota])
+    quota = [e or learner.batch_steps for e, learner in zip(episodes_quota, learners, strict=True)]
+    kinds = [update_kind(learner) for learner in learners]
     failed: dict[int, RunFault] = {}
     for it in range(start, iterations):
         if len(failed) == len(learners):
@@ -81,10 +77,10 @@ def train_group(
         parts: list[list[Episodes]] = [[] for _ in learners]
         steps = np.zeros(len(learners), dtype=np.int64)
         dropped = np.zeros(len(learners), dtype=np.int64)
-        quotas = np.array([0 if r in failed else quota for r in range(len(learners))])
+        quotas = np.array([0 if r in failed else q for r, q in enumerate(quota)], dtype=np.int64)
         acts = [learner.actor() for learner in learners]
         if len(learners) == 1:
-            played = ((0, e) for e in play_episodes(venv, acts[0], quota, bool(counts[0])))
+            played = ((0, e) for e in play_episodes(venv, acts[0], quota[0], bool(counts[0])))
         else:
             played = play_group(venv, acts, owner, quotas, counts)  # reads quotas at every step
         for r, episode in played:
@@ -116,11 +112,9 @@ def train_group(
         batches = {
             r: parts[r][0] if len(parts[r]) == 1 else concat_episodes(parts[r]) for r in alive
         }
-        progress = [Progress(it, recorders[r].env_steps + int(steps[r])) for r in alive]
-        t = time.perf_counter()
-        updates = _update_all([learners[r] for r in alive], list(batches.values()), progress)
-        update_seconds[alive] += (time.perf_counter() - t) / len(alive)
-        for r, update in zip(alive, updates, strict=True):
+        progress = {r: Progress(it, recorders[r].env_steps + int(steps[r])) for r in alive}
+        updates = _update_all(learners, kinds, batches, progress, update_seconds)
+        for r, update in updates.items():
             t = time.perf_counter()
             for topic, record in update.records:
                 recorders[r].runlog.write(topic, record)
@@ -172,13 +166,36 @@ def _fault(
     )
 
 
+def update_kind(learner: Learner) -> tuple[type, str]:
+    """Learners of one kind may update in one call: one class, and one algo config (its
+    ``algo`` node; a learner without one is a kind of its own)."""
+    algo = getattr(learner, "algo", None)
+    return type(learner), OmegaConf.to_yaml(algo) if algo is not None else str(id(learner))
+
+
 def _update_all(
-    learners: Sequence[Learner], batches: Sequence[Episodes], progress: Sequence[Progress]
-) -> list[Update]:
-    """Each learner's update of its batch: in one call when they are of one kind that updates
-    together (:meth:`hrl_trpo.learners.base.Learner.update` notes how), else one by one."""
-    kinds = {type(learner) for learner in learners}
-    together = getattr(next(iter(kinds)), "update_together", None) if len(kinds) == 1 else None
-    if together is not None and len(learners) > 1:
-        return together(learners, batches, progress)
-    return [learner.update(b, p) for learner, b, p in zip(learners, batches, progress, strict=True)]
+    learners: Sequence[Learner],
+    kinds: Sequence[tuple[type, str]],
+    batches: dict[int, Episodes],
+    progress: dict[int, Progress],
+    seconds: np.ndarray,
+) -> dict[int, Update]:
+    """Each run's update of its batch (``batches``: run -> batch): the runs of one kind
+    (:func:`update_kind`) in one call when their class updates together
+    (:meth:`hrl_trpo.learners.base.Learner.update` notes how), else one by one. Each call's
+    time is added to ``seconds`` of its runs, shared equally."""
+    by_kind: dict[tuple[type, str], list[int]] = {}
+    for r in batches:
+        by_kind.setdefault(kinds[r], []).append(r)
+    updates: dict[int, Update] = {}
+    for (kind, _), runs in by_kind.items():
+        t = time.perf_counter()
+        together = getattr(kind, "update_together", None)
+        if together is not None and len(runs) > 1:
+            done = together([learners[r] for r in runs], [batches[r] for r in runs],
+                            [progress[r] for r in runs])  # fmt: skip
+        else:
+            done = [learners[r].update(batches[r], progress[r]) for r in runs]
+        updates.update(zip(runs, done, strict=True))
+        seconds[runs] += (time.perf_counter() - t) / len(runs)
+    return dict(sorted(updates.items()))

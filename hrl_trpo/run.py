@@ -87,20 +87,18 @@ def run_group(
     progress: bool = False,
     overrides: Sequence[Sequence[str] | None] | None = None,
 ) -> list[RunSummary | BaseException]:
-    """Runs that differ only in ``seed``, trained together in one process: their sub-envs step
-    as one vector env and each run logs to its own ``out_dir/metrics.mcap`` exactly what it
-    logs alone (:func:`run`). A run that cannot start (an invalid value, a directory that holds
-    a log) or fails (:class:`hrl_trpo.loop.RunFault`) gets its error and the others go on.
-    ``overrides``: each run's command line, attached to its log (``None``: nothing attached).
+    """Runs trained in one process, each logging to its own ``out_dir/metrics.mcap`` exactly
+    what it logs alone (:func:`run`). Runs whose configs differ only in ``seed`` and ``algo``
+    train together: their sub-envs step as one vector env. Others train in turn, in the order
+    they come. A run that cannot start (an invalid value, a directory that holds a log) or fails
+    (:class:`hrl_trpo.loop.RunFault`) gets its error and the others go on. ``overrides``: each
+    run's command line, attached to its log (``None``: nothing attached).
 
     With ``resume=true`` a run whose directory holds a finished run is not re-run (its summary
     is read from its log), a killed one goes on from its checkpoint, and one killed before its
     first checkpoint starts over; runs resumed at different iterations train in turn."""
     if len(cfgs) != len(out_dirs) or not cfgs:
         raise ValueError(f"{len(cfgs)} configs for {len(out_dirs)} output directories")
-    shared = {_without_seed(cfg) for cfg in cfgs}
-    if len(shared) != 1:
-        raise ValueError("runs trained together may differ only in seed")
     results: list[RunSummary | BaseException | None] = [None] * len(cfgs)
     given = overrides or [None] * len(cfgs)
     members: list[_Member] = []
@@ -113,8 +111,11 @@ def run_group(
             results[r] = e
         if results[r] is None:
             members.append(member)
-    for start in sorted({m.start for m in members}):
-        _train_members([m for m in members if m.start == start], results, progress)
+    together: dict[tuple[str, int], list[_Member]] = {}
+    for m in members:
+        together.setdefault((_shared(m.cfg), m.start), []).append(m)
+    for key in sorted(together, key=lambda k: k[1]):  # stable: in the order the runs come
+        _train_members(together[key], results, progress)
     return [r for r in results if r is not None]  # every run has one by now
 
 
@@ -193,10 +194,12 @@ def _check_distance(cfg: DictConfig, action_space: Space) -> None:
         )
 
 
-def _without_seed(cfg: DictConfig) -> str:
+def _shared(cfg: DictConfig) -> str:
+    """What runs stepping one vector env share: their config but ``seed`` and ``algo``."""
     plain = OmegaConf.to_container(cfg, resolve=True)
     assert isinstance(plain, dict)
     plain.pop("seed", None)
+    plain.pop("algo", None)
     return OmegaConf.to_yaml(plain)
 
 

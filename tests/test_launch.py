@@ -16,29 +16,39 @@ def sweep(algos: list[str], seeds: int) -> list[list[str]]:
     return [[f"algo={a}", f"seed={s}", "iterations=5"] for a in algos for s in range(seeds)]
 
 
-def test_jobs_differing_only_in_seed_share_a_group_in_sweep_order() -> None:
-    """8 jobs on 1 worker: one group per algorithm, numbered from the sweep's first job, each in
-    seed order."""
+def test_jobs_differing_only_in_seed_and_algo_share_a_group_in_sweep_order() -> None:
+    """8 jobs on 1 worker: one group holding both algorithms, numbered from the sweep's first
+    job, in sweep order."""
     groups = seed_groups(sweep(["vanilla", "wgppi"], 4), first=10, workers=1, group_size=None)
-    assert [[num for num, _ in g] for g in groups] == [[10, 11, 12, 13], [14, 15, 16, 17]]
-    for g, algo in zip(groups, ["vanilla", "wgppi"], strict=True):
-        assert [o for _, o in g] == [
-            [f"algo={algo}", f"seed={s}", "iterations=5"] for s in range(4)
-        ]
+    assert [[num for num, _ in g] for g in groups] == [list(range(10, 18))]
+    assert [o for _, o in groups[0]] == sweep(["vanilla", "wgppi"], 4)
 
 
-def test_default_size_cuts_every_configuration_into_one_group_per_worker() -> None:
-    """Fig. 3.1's layout, 6 configurations of 50 seeds on 2 workers: 12 groups of 25, so each
-    configuration runs on both workers at once; 3 workers cut 50 seeds into 17 + 16 + 17."""
-    jobs = sweep(["vanilla", "knn", "wgppi", "centred", "linear", "mlp"], 50)
+def test_default_size_cuts_every_family_into_one_group_per_worker_with_each_algo() -> None:
+    """Fig. 3.1's layout, 3 envs x 2 algorithms x 50 seeds on 2 workers: 6 groups of 50, each
+    env's 100 jobs on both workers at once, each group with 25 seeds of each algorithm; 3
+    workers cut 50 seeds into 17 + 17 + 16."""
+    jobs = [
+        [f"env={e}", f"algo={a}", f"seed={s}"]
+        for e in ("cartpole", "cartpole_v1", "acrobot")
+        for a in ("vanilla", "knn")
+        for s in range(50)
+    ]
     groups = seed_groups(jobs, first=0, workers=2, group_size=None)
-    assert [len(g) for g in groups] == [25] * 12
+    assert [len(g) for g in groups] == [50] * 6
     assert sorted(num for g in groups for num, _ in g) == list(range(300))
+    for g in groups:
+        assert len({o[0] for _, o in g}) == 1  # one env
+        assert sorted(sum(o[1] == f"algo={a}" for _, o in g) for a in ("knn", "vanilla")) == [
+            25,
+            25,
+        ]
+        assert [num for num, _ in g] == sorted(num for num, _ in g)
     three = seed_groups(sweep(["vanilla"], 50), first=0, workers=3, group_size=None)
-    assert [len(g) for g in three] == [17, 16, 17]
+    assert [len(g) for g in three] == [17, 17, 16]
 
 
-def test_group_size_cuts_each_configuration_evenly() -> None:
+def test_group_size_cuts_each_family_evenly() -> None:
     """7 seeds in groups of at most 3: 3 groups of 2-3 seeds, never 3 + 3 + 1."""
     groups = seed_groups(sweep(["knn"], 7), first=0, workers=4, group_size=3)
     assert sorted(len(g) for g in groups) == [2, 2, 3]
@@ -46,15 +56,17 @@ def test_group_size_cuts_each_configuration_evenly() -> None:
     assert [len(g) for g in one] == [7]
 
 
-def test_other_overrides_split_groups_and_seed_forms_are_recognised() -> None:
+def test_other_overrides_split_groups_and_seed_and_algo_forms_are_recognised() -> None:
     jobs = [
         ["algo=knn", "seed=0"],
         ["algo=knn", "+seed=1"],
-        ["algo=knn", "algo.k=5", "seed=2"],
-        ["algo=knn", "seed=3"],
+        ["algo=knn", "env=acrobot", "seed=2"],
+        ["algo=vanilla", "algo.delta=0.1", "seed=3"],
+        ["env=acrobot", "+algo.k=5", "~seed"],
+        ["algo=knn", "iterations=3", "seed=5"],
     ]
     groups = seed_groups(jobs, first=0, workers=1, group_size=10)
-    assert [[num for num, _ in g] for g in groups] == [[0, 1, 3], [2]]
+    assert [[num for num, _ in g] for g in groups] == [[0, 1, 3], [2, 4], [5]]
 
 
 def test_a_group_size_below_one_is_refused() -> None:

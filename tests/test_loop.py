@@ -132,7 +132,7 @@ class SlowActor(Scripted):
 
 def test_runs_of_a_group_share_its_sampling_time(tmp_path: Path, make_cartpole) -> None:
     """Two runs sampled together: each logs half the group's sampling time, so their shares add
-    up to no more than the iteration's wall time; runs with other batch sizes are refused."""
+    up to no more than the iteration's wall time."""
     learners = [SlowActor(40), SlowActor(40)]
     paths = [tmp_path / "a.mcap", tmp_path / "b.mcap"]
     venv = GymVector([make_cartpole(0), make_cartpole(1)])
@@ -144,6 +144,29 @@ def test_runs_of_a_group_share_its_sampling_time(tmp_path: Path, make_cartpole) 
     assert first["sample_seconds"] + second["sample_seconds"] <= min(
         first["wall_time"], second["wall_time"]
     )
-    with pytest.raises(ValueError) as sizes:
-        train_group([Scripted(60), Scripted(250)], recorders, venv, np.array([0, 1]), 1)
-    assert str(sizes.value) == "runs played together need one batch size, got 250 steps, 60 steps"
+
+
+def test_runs_with_other_batch_sizes_play_together_as_they_play_alone(
+    tmp_path: Path, make_cartpole
+) -> None:
+    """A run of 60 steps an iteration and one of 250 in one group: each plays its own quota of
+    whole episodes and is handed the episodes and updates it gets alone."""
+
+    def play(learners, envs, name):
+        paths = [tmp_path / f"{name}{k}.mcap" for k in range(len(learners))]
+        logs = [RunLog(p, {}, "") for p in paths]
+        recorders = [Recorder(log, 3, None) for log in logs]
+        train_group(learners, recorders, GymVector(envs), np.arange(len(learners)), 3)
+        for log in logs:
+            log.close()
+        return [read_run(p).iterations for p in paths]
+
+    together = [Scripted(60), Scripted(250)]
+    tables = play(together, [make_cartpole(0), make_cartpole(1)], "g")
+    for k, quota in enumerate((60, 250)):
+        alone = Scripted(quota)
+        (table,) = play([alone], [make_cartpole(k)], f"a{k}")
+        assert together[k].observed == alone.observed and together[k].updates == alone.updates
+        assert list(tables[k]["batch_steps"]) == list(table["batch_steps"])
+        assert (table["batch_steps"] >= quota).all() and (table["batch_steps"] < quota + 200).all()
+    assert tables[0]["batch_steps"].max() < tables[1]["batch_steps"].min()

@@ -184,9 +184,40 @@ def test_seeds_trained_together_log_what_they_log_alone(tmp_path, overrides) -> 
         assert grouped.config["seed"] == s
 
 
+MIXED = [
+    (0, "algo=vanilla", "algo.batch_steps=300"),
+    (1, "algo=knn", "algo.batch_steps=200"),
+    (2, "algo=wgppi", "algo.memory=3", "algo.batch_steps=300"),
+    (3, "algo=vanilla", "algo.batch_steps=300"),
+    (0, "algo=hier", "algo.outer_steps=2"),
+    (1, "algo=hier", "algo.outer_steps=2"),
+    (0, "algo=hier_wgppi", "algo.record_steps=150"),
+    (5, "algo=hier_wgppi_control", "algo.record_steps=150"),
+    (0, "algo=vanilla", "algo.batch_steps=300", "env=acrobot"),
+    (1, "algo=knn", "algo.batch_steps=300", "env=acrobot"),
+    (2, "algo=vanilla", "algo.batch_steps=300", "iterations=2"),
+]
+
+
+def test_runs_of_several_algorithms_trained_together_log_what_they_log_alone(tmp_path) -> None:
+    """One group of flat, Alg. 3 and Alg. 4 runs on CartPole (one vector env, the stacked
+    actors of each kind, updates of one kind together), with Acrobot runs and a run of other
+    length that train in turn: each logs, bit for bit, what it logs alone (timings aside)."""
+    cfgs = [make_cfg(f"seed={seed}", "iterations=3", *rest) for seed, *rest in MIXED]
+    results = run_group(cfgs, [tmp_path / f"g{k}" for k in range(len(MIXED))])
+    assert [r.iterations for r in results] == [3] * 10 + [2]
+    for k, (seed, *rest) in enumerate(MIXED):
+        alone = run_records(tmp_path, f"a{k}", f"seed={seed}", "iterations=3", *rest)
+        grouped = read_run(tmp_path / f"g{k}" / METRICS_FILE)
+        for topic, table in alone.tables.items():
+            drop = [c for c in TIMING if c in table]
+            pd.testing.assert_frame_equal(
+                grouped.tables[topic].drop(columns=drop), table.drop(columns=drop), obj=topic
+            )
+
+
 def test_a_run_that_cannot_start_leaves_the_group_going(tmp_path) -> None:
-    """A seed whose directory already holds a log gets its error, the others train; runs that
-    differ in more than the seed are refused together."""
+    """A seed whose directory already holds a log gets its error, the others train."""
     args = ("iterations=2", "algo.batch_steps=200")
     (tmp_path / "b").mkdir()
     (tmp_path / "b" / METRICS_FILE).write_bytes(b"someone's log")
@@ -195,9 +226,6 @@ def test_a_run_that_cannot_start_leaves_the_group_going(tmp_path) -> None:
     assert isinstance(results[1], ConfigError) and "already exists" in str(results[1])
     assert [r.iterations for r in (results[0], results[2])] == [2, 2]
     assert (tmp_path / "b" / METRICS_FILE).read_bytes() == b"someone's log"
-    with pytest.raises(ValueError) as differ:
-        run_group([make_cfg("seed=0"), make_cfg("seed=1", "algo.delta=0.02")], ["x", "y"])
-    assert str(differ.value) == "runs trained together may differ only in seed"
     for configs, dirs in (([cfgs[0]], []), ([], [])):
         with pytest.raises(ValueError) as mismatch:
             run_group(configs, dirs)

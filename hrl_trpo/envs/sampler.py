@@ -9,7 +9,14 @@ import gymnasium as gym
 import numpy as np
 
 from hrl_trpo.core.hier_policy import StackedOptionActors
-from hrl_trpo.core.policies import Actor, BatchActor, OneByOne, StackedGumbelActors
+from hrl_trpo.core.policies import (
+    Actor,
+    BatchActor,
+    GumbelActor,
+    OneByOne,
+    SingleEnv,
+    StackedGumbelActors,
+)
 from hrl_trpo.envs.vector import GymVector, VectorEnv
 
 
@@ -209,16 +216,7 @@ def play_group(
             several = per_run > 1  # runs with episodes that may turn out unneeded
             may_drop = several.any()
             changed = False
-        if together is not None:
-            actions = together(obs_now[idx], runs, bounds)
-        else:
-            actions = np.concatenate(
-                [
-                    np.asarray(acts[m](obs_now[idx[bounds[m] : bounds[m + 1]]]))
-                    for m in range(n_runs)
-                    if bounds[m] < bounds[m + 1]
-                ]
-            )
+        actions = together(obs_now[idx], runs, bounds)
         if act_buf is None:
             act_buf = np.zeros((n_envs, 0, *actions.shape[1:]), dtype=actions.dtype)
         t = pos[idx]
@@ -270,14 +268,89 @@ StepActor = Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray]
 """``(obs, runs, bounds) -> actions`` for the rows of every playing run at once."""
 
 
-def _one_call(acts: Sequence[BatchActor]) -> StepActor | None:
-    """Every run's actor as one call a step: a run alone is its own actor; several are their
-    stack when they stack (:class:`StackedGumbelActors`, :class:`StackedOptionActors`), else
-    None (each run's actor is called on its own rows)."""
+def _one_call(acts: Sequence[BatchActor]) -> StepActor:
+    """Every run's actor as one call a step. A run alone is its own actor. The actors of each
+    kind that stacks (:class:`StackedGumbelActors`, :class:`StackedOptionActors`) are their
+    stack; the others are called in turn, each on its own rows. A group of several algorithms
+    has several kinds: one call per kind."""
     if len(acts) == 1:
         act = acts[0]
         return lambda obs, runs, bounds: np.asarray(act(obs))
-    return StackedGumbelActors.of(acts) or StackedOptionActors.of(acts)
+    kinds: dict[object, list[int]] = {}
+    for r, act in enumerate(acts):
+        kinds.setdefault(_kind(act), []).append(r)
+    parts: list[tuple[list[int], StepActor]] = []
+    in_turn: list[int] = []
+    for members in kinds.values():
+        kind = [acts[r] for r in members]
+        stack = (
+            (StackedGumbelActors.of(kind) or StackedOptionActors.of(kind))
+            if len(kind) > 1
+            else None
+        )
+        if stack is None:
+            in_turn += members
+        else:
+            parts.append((members, stack))
+    if in_turn:
+        in_turn.sort()
+        parts.append((in_turn, _InTurn([acts[r] for r in in_turn])))
+    return parts[0][1] if len(parts) == 1 else _Parts(parts, len(acts))
+
+
+def _kind(act: BatchActor) -> object:
+    """Actors of one kind may stack: Gumbel actors of one shape, or one class of actor."""
+    inner = act.actor if isinstance(act, SingleEnv) else act
+    if isinstance(inner, GumbelActor):
+        return GumbelActor, inner.w.shape, inner.block
+    return type(inner)
+
+
+@dataclass(frozen=True)
+class _InTurn:
+    """Each run's actor on its own rows, one after another."""
+
+    acts: Sequence[BatchActor]
+
+    def __call__(self, obs: np.ndarray, runs: np.ndarray, bounds: np.ndarray) -> np.ndarray:
+        return np.concatenate(
+            [
+                np.asarray(act(obs[bounds[m] : bounds[m + 1]]))
+                for m, act in enumerate(self.acts)
+                if bounds[m] < bounds[m + 1]
+            ]
+        )
+
+
+class _Parts:
+    """Runs' actions from one call per part of the runs (each part's runs numbered ``0..`` in
+    its call); the rows each part gets are kept while the same ``runs`` array comes again."""
+
+    def __init__(self, parts: Sequence[tuple[Sequence[int], StepActor]], n_runs: int) -> None:
+        self.parts = [(np.asarray(members), call) for members, call in parts]
+        self.part_of, self.local = np.empty(n_runs, np.int64), np.empty(n_runs, np.int64)
+        for p, (members, _) in enumerate(self.parts):
+            self.part_of[members], self.local[members] = p, np.arange(len(members))
+        self._runs: np.ndarray | None = None
+        self._split: list[tuple[np.ndarray, StepActor, np.ndarray, np.ndarray]] = []
+
+    def __call__(self, obs: np.ndarray, runs: np.ndarray, bounds: np.ndarray) -> np.ndarray:
+        if runs is not self._runs:  # the sampler passes the same array while no env changes
+            self._runs, counts, which = runs, np.diff(bounds), self.part_of[runs]
+            self._split = []
+            for p, (members, call) in enumerate(self.parts):
+                rows = np.flatnonzero(which == p)
+                if len(rows):
+                    local_bounds = np.concatenate([[0], np.cumsum(counts[members])])
+                    self._split.append((rows, call, self.local[runs[rows]], local_bounds))
+        out = None
+        for rows, call, local_runs, local_bounds in self._split:
+            actions = call(obs[rows], local_runs, local_bounds)
+            if out is None:
+                out = np.empty((len(obs), *actions.shape[1:]), actions.dtype)
+            out[rows] = actions
+        assert out is not None  # the sampler calls with at least one playing run
+        return out
 
 
 def _drop_unneeded(

@@ -1,7 +1,8 @@
-"""Seed-group launchers: a sweep's jobs that differ only in ``seed`` are trained together in one
-process (``hrl_trpo.run.run_group``), the groups handed to joblib (``hydra/launcher=groups``, the
-default of ``-m``) or to submitit, one array task per group (``groups_submitit_local``,
-``groups_slurm``). Every job keeps its own directory, ``.hydra/`` files and ``metrics.mcap``.
+"""Seed-group launchers: a sweep's jobs that differ only in ``seed`` and ``algo`` are trained
+together in one process (``hrl_trpo.run.run_group``), the groups handed to joblib
+(``hydra/launcher=groups``, the default of ``-m``) or to submitit, one array task per group
+(``groups_submitit_local``, ``groups_slurm``). Every job keeps its own directory, ``.hydra/``
+files and ``metrics.mcap``.
 Their config schemas are registered by ``hrl_trpo.config`` (``GroupsLauncherConf``, ...).
 
 Imports of hrl_trpo, joblib and submitit are deferred: Hydra imports every plugin module at
