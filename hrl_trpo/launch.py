@@ -7,6 +7,7 @@ one process (:func:`hrl_trpo.run.run_group`). The launcher classes themselves ar
 from __future__ import annotations
 
 import copy
+import itertools
 import logging
 import math
 import traceback
@@ -57,21 +58,30 @@ def seed_groups(
     family, whose runs step one vector env, wider and so faster per step than one algorithm's.
 
     Each family is cut into groups of at most ``group_size`` jobs, as evenly as its size allows,
-    job ``k`` of the family going to group ``k mod n``: each group then holds each algorithm's
-    share of the family. By default a family is cut into one group per worker, so each family
-    runs on every worker at once and ends on all of them at about the same time: no family or
-    algorithm, however much slower than the others, is left to run on one worker while the rest
-    stand idle.
+    each group holding a run of consecutive seeds of each of the family's configurations (the
+    jobs that differ only in ``seed``). By default a family is cut into one group per worker, so
+    each family runs on every worker at once and ends on all of them at about the same time: no
+    family or configuration, however much slower than the others, is left to run on one worker
+    while the rest stand idle.
     """
     check_group_size(group_size)
-    families: dict[tuple[str, ...], list[Job]] = {}
+    families: dict[tuple[str, ...], dict[tuple[str, ...], list[Job]]] = {}
     for i, overrides in enumerate(job_overrides):
-        families.setdefault(_playing_together(overrides), []).append((first + i, list(overrides)))
+        family = families.setdefault(_playing_together(overrides), {})
+        family.setdefault(_without_seed(overrides), []).append((first + i, list(overrides)))
     groups = []
-    for jobs in families.values():
+    for configurations in families.values():
+        # the configurations' k-th seeds side by side, then cut into runs of consecutive jobs
+        ranked = sorted(
+            (k, c, job)
+            for c, seeds in enumerate(configurations.values())
+            for k, job in enumerate(seeds)
+        )
+        jobs = [job for _, _, job in ranked]
         size = group_size or math.ceil(len(jobs) / max(workers, 1))
         n = math.ceil(len(jobs) / size)
-        groups += [jobs[g::n] for g in range(n)]
+        cuts = [round(k * len(jobs) / n) for k in range(n + 1)]
+        groups += [sorted(jobs[a:b]) for a, b in itertools.pairwise(cuts)]
     return groups
 
 

@@ -5,6 +5,13 @@ A refactor changes no number. Each preset's sweep (its ``hydra.sweeper.params``,
 ``/episode``, ``/update`` and ``/event`` message (timings dropped) must equal the file recorded in
 ``tests/golden/`` before the change. Re-record only for a change that is meant to move numbers:
 ``python tests/test_golden.py``, and say why in the commit.
+
+The flat linear-softmax presets compute in numpy and log the same bits on every machine seen
+(an Intel Xeon and an AMD EPYC). The others (``PLATFORM_BOUND``) go through torch's float
+kernels, whose last bits depend on the processor (MKL and oneDNN take other code paths on
+other CPUs) and on the pinned numerics packages: their records are kept per platform
+(``tests/golden/<platform>/``), and on a platform with none recorded the test is skipped, saying
+how to record them before a change.
 """
 
 from __future__ import annotations
@@ -23,6 +30,7 @@ from hrl_trpo.cli import CONF_DIR
 from hrl_trpo.run import METRICS_FILE, run
 
 GOLDEN_DIR = Path(__file__).parent / "golden"
+PLATFORM_BOUND = {"fig2_3", "fig4_2", "puddle"}  # Swimmer's MLP, the hierarchical learners
 PRESETS = sorted(  # not the searches (tune_*): their trials are what Optuna's sampler draws
     p.stem for p in (CONF_DIR / "experiment").glob("*.yaml") if not p.stem.startswith("tune_")
 )
@@ -70,6 +78,34 @@ def preset_records(preset: str, tmp: Path) -> dict[str, dict[str, list[dict[str,
     }
 
 
+def platform_name() -> str:
+    """What the last bits of torch's float kernels depend on: the machine, the CPU's vendor and
+    the instruction set torch dispatches to, and the numerics packages' versions."""
+    import platform
+
+    import mujoco
+    import numpy
+    import torch
+
+    vendor = "unknown"
+    cpuinfo = Path("/proc/cpuinfo")
+    if cpuinfo.exists():
+        for line in cpuinfo.read_text().splitlines():
+            if line.startswith("vendor_id"):
+                vendor = line.split(":", 1)[1].strip()
+                break
+    return (
+        f"{platform.machine()}-{vendor}-{torch.backends.cpu.get_cpu_capability()}"
+        f"-torch{torch.__version__}-numpy{numpy.__version__}-mujoco{mujoco.__version__}"
+    )
+
+
+def golden_file(preset: str) -> Path:
+    if preset in PLATFORM_BOUND:
+        return GOLDEN_DIR / platform_name() / f"{preset}.json"
+    return GOLDEN_DIR / f"{preset}.json"
+
+
 def canonical(value: Any) -> str:
     return json.dumps(value, sort_keys=True)
 
@@ -77,7 +113,13 @@ def canonical(value: Any) -> str:
 @pytest.mark.slow
 @pytest.mark.parametrize("preset", PRESETS)
 def test_preset_logs_the_golden_records(preset: str, tmp_path: Path) -> None:
-    golden = json.loads((GOLDEN_DIR / f"{preset}.json").read_text())
+    path = golden_file(preset)
+    if not path.exists():
+        pytest.skip(
+            f"no golden records of {preset} for this platform ({path.parent.name}): record "
+            "them with `python tests/test_golden.py` before changing code"
+        )
+    golden = json.loads(path.read_text())
     now = preset_records(preset, tmp_path)
     assert list(now) == list(golden), "the preset's sweep has other jobs than when recorded"
     for job, topics in golden.items():
@@ -88,15 +130,18 @@ def test_preset_logs_the_golden_records(preset: str, tmp_path: Path) -> None:
 
 
 def record() -> None:
-    """Write ``tests/golden/<preset>.json`` for every preset from the code as it is now."""
+    """Write every preset's golden records (or those named on the command line) from the code
+    as it is now: ``tests/golden/<preset>.json``, or the platform's folder for a
+    ``PLATFORM_BOUND`` one."""
     import tempfile
 
-    GOLDEN_DIR.mkdir(exist_ok=True)
-    for preset in PRESETS:
+    for preset in sys.argv[1:] or PRESETS:
         with tempfile.TemporaryDirectory() as tmp:
             records = preset_records(preset, Path(tmp))
-        (GOLDEN_DIR / f"{preset}.json").write_text(json.dumps(records, indent=None) + "\n")
-        print(f"{preset}: {len(records)} jobs", file=sys.stderr)
+        path = golden_file(preset)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(json.dumps(records, indent=None) + "\n")
+        print(f"{path}: {len(records)} jobs", file=sys.stderr)
 
 
 if __name__ == "__main__":

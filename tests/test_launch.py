@@ -26,8 +26,8 @@ def test_jobs_differing_only_in_seed_and_algo_share_a_group_in_sweep_order() -> 
 
 def test_default_size_cuts_every_family_into_one_group_per_worker_with_each_algo() -> None:
     """Fig. 3.1's layout, 3 envs x 2 algorithms x 50 seeds on 2 workers: 6 groups of 50, each
-    env's 100 jobs on both workers at once, each group with 25 seeds of each algorithm; 3
-    workers cut 50 seeds into 17 + 17 + 16."""
+    env's 100 jobs on both workers at once, each group with 25 consecutive seeds of each
+    algorithm; 3 workers cut 50 seeds into 17 + 16 + 17."""
     jobs = [
         [f"env={e}", f"algo={a}", f"seed={s}"]
         for e in ("cartpole", "cartpole_v1", "acrobot")
@@ -43,17 +43,26 @@ def test_default_size_cuts_every_family_into_one_group_per_worker_with_each_algo
             25,
             25,
         ]
-        assert [num for num, _ in g] == sorted(num for num, _ in g)
+        seeds = [int(o[2].split("=")[1]) for _, o in g]
+        assert seeds[:25] == seeds[25:] and seeds[:25] in (list(range(25)), list(range(25, 50)))
     three = seed_groups(sweep(["vanilla"], 50), first=0, workers=3, group_size=None)
-    assert [len(g) for g in three] == [17, 17, 16]
+    assert [len(g) for g in three] == [17, 16, 17]
+    assert [num for g in three for num, _ in g] == list(range(50))
 
 
 def test_group_size_cuts_each_family_evenly() -> None:
-    """7 seeds in groups of at most 3: 3 groups of 2-3 seeds, never 3 + 3 + 1."""
+    """7 seeds in groups of at most 3: 3 groups of 2-3 seeds, never 3 + 3 + 1; two algorithms
+    of 7 seeds in groups of at most 5: 5 + 4 + 5; one seed of two algorithms on two workers:
+    one seed each."""
     groups = seed_groups(sweep(["knn"], 7), first=0, workers=4, group_size=3)
     assert sorted(len(g) for g in groups) == [2, 2, 3]
     one = seed_groups(sweep(["knn"], 7), first=0, workers=4, group_size=100)
     assert [len(g) for g in one] == [7]
+    two = seed_groups(sweep(["knn", "wgppi"], 7), first=0, workers=1, group_size=5)
+    assert [len(g) for g in two] == [5, 4, 5]
+    assert sorted(num for g in two for num, _ in g) == list(range(14))
+    single = seed_groups(sweep(["knn", "wgppi"], 1), first=0, workers=2, group_size=None)
+    assert [[num for num, _ in g] for g in single] == [[0], [1]]
 
 
 def test_other_overrides_split_groups_and_seed_and_algo_forms_are_recognised() -> None:
