@@ -67,7 +67,7 @@ def train_group(
     episodes_quota = [getattr(learner, "batch_episodes", None) for learner in learners]
     counts = np.array([e is not None for e in episodes_quota])
     quota = [e or learner.batch_steps for e, learner in zip(episodes_quota, learners, strict=True)]
-    kinds = [update_kind(learner) for learner in learners]
+    kinds = [_update_kind(learner) for learner in learners]
     failed: dict[int, RunFault] = {}
     for it in range(start, iterations):
         if len(failed) == len(learners):
@@ -166,7 +166,7 @@ def _fault(
     )
 
 
-def update_kind(learner: Learner) -> tuple[type, str]:
+def _update_kind(learner: Learner) -> tuple[type, str]:
     """Learners of one kind may update in one call: one class, and one algo config (its
     ``algo`` node; a learner without one is a kind of its own)."""
     algo = getattr(learner, "algo", None)
@@ -181,7 +181,7 @@ def _update_all(
     seconds: np.ndarray,
 ) -> dict[int, Update]:
     """Each run's update of its batch (``batches``: run -> batch): the runs of one kind
-    (:func:`update_kind`) in one call when their class updates together
+    (:func:`_update_kind`) in one call when their class updates together
     (:meth:`hrl_trpo.learners.base.Learner.update` notes how), else one by one. Each call's
     time is added to ``seconds`` of its runs, shared equally."""
     by_kind: dict[tuple[type, str], list[int]] = {}
