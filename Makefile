@@ -1,7 +1,7 @@
 # Two commands do everything on a fresh machine (both idempotent):
 #   make demo   set up .venv, run the default 3-seed experiment, write its report
 #   make test   set up .venv, lint, run the whole test suite
-#   make test-fast   everyday work: the tests not marked slow (about 40 s on 2 cores)
+#   make test-fast   everyday work: the tests not marked slow (1-2 min on 2 cores)
 # On demand:
 #   make mutate [MODULES="hrl_trpo/core/wgppi.py ..."]   mutation testing (mutmut) of the core
 #               modules with the fast tests; prints the mutation score per module
@@ -41,6 +41,7 @@ bench: setup
 	$(PY) benchmarks/targets.py
 	$(PY) benchmarks/bench_peer.py
 	$(PY) benchmarks/bench_iteration.py
+	$(PY) benchmarks/bench_knn.py
 	$(PY) benchmarks/bench_sampling.py
 	$(PY) benchmarks/bench_groups.py
 	$(PY) benchmarks/bench_sweep.py
