@@ -27,3 +27,22 @@ def test_centred_learner_is_vanilla_trpo_with_centred_advantages(tmp_path) -> No
     pd.testing.assert_frame_equal(centred[SAME], reference[SAME])
     plain = iterations(tmp_path, "p", "algo=vanilla", "seed=3")
     assert not plain["surrogate_after"].equals(centred["surrogate_after"])
+
+
+def test_readme_examples_are_the_code() -> None:
+    """The README's worked example is ``centred.py``'s class line for line (signatures aside,
+    which the README shortens), and its Learner interface names ``base.py``'s methods."""
+    root = CONF_DIR.parent
+    readme = (root / "README.md").read_text()
+    example = readme.split("```python\nclass CentredLearner:\n", 1)[1].split("```", 1)[0]
+    source = (root / "hrl_trpo" / "learners" / "centred.py").read_text()
+    code_lines = {line.strip() for line in source.splitlines()}
+    for line in example.splitlines():
+        if line.strip() and not line.lstrip().startswith("def "):
+            assert line.strip() in code_lines, line
+    protocol = readme.split("```python\nclass Learner(Protocol):\n", 1)[1].split("```", 1)[0]
+    base = (root / "hrl_trpo" / "learners" / "base.py").read_text()
+    for line in protocol.splitlines():
+        signature = line.split("...")[0].strip()
+        if signature:
+            assert signature in base, signature
