@@ -1,4 +1,4 @@
-"""The speed issue's targets, each measured side by side with its peer in this one run, in one
+"""The project's speed targets, each measured side by side with its peer in this one run, in one
 table: what we measured, the peer, the ratio, the target and whether it is met.
 
 Rows (the other scripts in this folder break each one down):

@@ -117,8 +117,8 @@ def fit_ridge(
 @dataclass(frozen=True)
 class LinearFeatureBaseline:
     """rllab's time-and-state regression, fitted by ridge least squares on the batch and
-    predicted on the same batch (issue 3). Unlike rllab, which predicts with the previous
-    batch's fit, the fit sees the current Q."""
+    predicted on the same batch (the "fairer comparison" of README, TRPO with a baseline).
+    Unlike rllab, which predicts with the previous batch's fit, the fit sees the current Q."""
 
     reg_coeff: float = 1e-5
 
