@@ -56,6 +56,28 @@ def torch_batch(policy, theta, obs, actions, adv):
 CASES = [case(0, 37), case(1, 250), case(2, 5), case(3, 120)]
 
 
+@pytest.mark.parametrize(
+    "sizes",
+    [
+        [1],
+        [lean.STATE_CHUNK],
+        [lean.STATE_CHUNK + 1, 3],
+        [2 * lean.STATE_CHUNK + 7, 1, lean.STATE_CHUNK, 40],
+    ],
+)
+def test_outer_means_add_each_run_s_states_in_order(sizes) -> None:
+    """The blocked sums over states are each run's prefix sums over its own states, bit for
+    bit: the order of a plain cumsum, whatever the padding, block boundary or group size."""
+    _, b = batches([case(10 + i, n) for i, n in enumerate(sizes)])
+    rng = np.random.default_rng(0)
+    dz = rng.standard_normal(b.prob_old.shape) * 10.0 ** rng.integers(-8, 8, b.prob_old.shape)
+    got = lean._outer_mean(b, dz)
+    for r, n in enumerate(sizes):
+        products = b.feats[:, None, r, :n] * dz[None, :, r, :n]  # (D+1, A, n)
+        want = np.cumsum(products, axis=-1)[..., -1] / n
+        assert np.array_equal(got[r], want.reshape(-1)), r
+
+
 def test_gradient_and_fisher_products_equal_autograd_and_the_exact_hessian() -> None:
     thetas, b = batches(CASES)
     v = np.random.default_rng(9).standard_normal(thetas.shape)

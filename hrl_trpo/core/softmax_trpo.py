@@ -6,9 +6,10 @@ call does each piece of maths for every run. The Fisher-vector product is closed
 mean_s s~ (p * dz - p (p . dz))`` with ``s~ = [s, 1]`` and ``dz`` the logit change along ``v``,
 the line search's candidates are evaluated together and each run accepts its own. What a run
 computes depends on its own data only, whoever it is grouped with and however much padding it
-gets: sums over states are prefix sums (numpy's cumsum adds in order, so the padding after a
-run's last state never enters), sums over features, actions and parameters are cumsums too, and
-numpy's exp and log treat each element alone. So a run logs the same bits alone as in a group.
+gets: sums over states are added in order (prefix sums, so the padding after a run's last state
+never enters; the Fisher products' outer means add state rows in order, padding zeroed), sums
+over features, actions and parameters are cumsums too, and numpy's exp and log treat each
+element alone. So a run logs the same bits alone as in a group.
 """
 
 from __future__ import annotations
@@ -17,6 +18,7 @@ import math
 from collections import deque
 from collections.abc import Sequence
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 import torch
@@ -27,6 +29,10 @@ from hrl_trpo.core.wgppi import WGPPI_METRICS
 RESIDUAL_TOL = 1e-10
 """CG stops for a run once its residual's squared norm is at most this
 (:func:`hrl_trpo.core.trust_region.conjugate_gradient`'s default)."""
+
+STATE_CHUNK = 512
+"""States per block of :func:`_outer_mean`: its products are summed a block at a time, so
+they stay in the cache rather than fill a (features, actions, runs, states) array."""
 
 
 def _sum(x: np.ndarray, axis: int = -1) -> np.ndarray:
@@ -130,6 +136,13 @@ class SoftmaxBatches:
     def obs_dim(self) -> int:
         return self.feats.shape[0] - 1
 
+    @cached_property
+    def feats_by_state(self) -> np.ndarray:
+        """The feature planes with states leading, (N, D+1, R), and zero past each run's last
+        state (its bias too), for :func:`_outer_mean`."""
+        valid = np.arange(self.feats.shape[-1])[:, None] < self.lengths  # (N, R)
+        return np.where(valid[:, None], np.moveaxis(self.feats, -1, 0), 0.0)
+
 
 def weights(thetas: np.ndarray, obs_dim: int) -> np.ndarray:
     """Flat parameters ``(..., P)`` as ``W~ (..., D+1, A)``: the weight rows, then the biases
@@ -138,10 +151,27 @@ def weights(thetas: np.ndarray, obs_dim: int) -> np.ndarray:
 
 
 def _outer_mean(b: SoftmaxBatches, dz: np.ndarray) -> np.ndarray:
-    """``mean_s s~ dz(s)^T`` per run for logit-space planes ``dz (A, R, N)``: (R, P)."""
-    outer = b.feats[:, None] * dz[None]  # (D+1, A, R, N)
-    means = _prefix_mean(outer, b.lengths)  # (D+1, A, R)
-    return np.moveaxis(means, -1, 0).reshape(len(b.lengths), -1)
+    """``mean_s s~ dz(s)^T`` per run for logit-space planes ``dz (A, R, N)``: (R, P).
+
+    The products are added state by state in order, as :func:`_prefix_mean` adds them: numpy
+    reduces a leading axis row after row, and each block's reduction starts from the sum so
+    far (row 0 of the block). Past a run's last state its features are zero, so the padding
+    adds zeros, which change no sum."""
+    feats, by_state = b.feats_by_state, np.moveaxis(dz, -1, 0)  # (N, D+1, R), (N, A, R)
+    n, dims, runs = feats.shape
+    block = np.empty((min(n, STATE_CHUNK) + 1, dims, len(dz), runs))
+    total = None
+    for start in range(0, n, STATE_CHUNK):
+        stop = min(start + STATE_CHUNK, n)
+        rows = block[1 : stop - start + 1]
+        np.multiply(feats[start:stop, :, None], by_state[start:stop, None], out=rows)
+        if total is None:
+            total = np.add.reduce(rows, axis=0)
+        else:
+            block[0] = total
+            total = np.add.reduce(block[: stop - start + 1], axis=0)
+    assert total is not None  # every batch has a state
+    return np.moveaxis(total / b.lengths, -1, 0).reshape(runs, -1)
 
 
 def raw_gradients(b: SoftmaxBatches) -> np.ndarray:
