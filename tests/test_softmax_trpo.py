@@ -65,9 +65,12 @@ CASES = [case(0, 37), case(1, 250), case(2, 5), case(3, 120)]
         [2 * lean.STATE_CHUNK + 7, 1, lean.STATE_CHUNK, 40],
     ],
 )
-def test_outer_means_add_each_run_s_states_in_order(sizes) -> None:
-    """The blocked sums over states are each run's prefix sums over its own states, bit for
-    bit: the order of a plain cumsum, whatever the padding, block boundary or group size."""
+@pytest.mark.parametrize("blocked_from", [lean.BLOCKED_FROM, 0, 10**9])
+def test_outer_means_add_each_run_s_states_in_order(sizes, blocked_from, monkeypatch) -> None:
+    """The sums over states, blocked or by cumsum, are each run's prefix sums over its own
+    states, bit for bit: the order of a plain cumsum, whatever the padding, block boundary or
+    group size."""
+    monkeypatch.setattr(lean, "BLOCKED_FROM", blocked_from)
     _, b = batches([case(10 + i, n) for i, n in enumerate(sizes)])
     rng = np.random.default_rng(0)
     dz = rng.standard_normal(b.prob_old.shape) * 10.0 ** rng.integers(-8, 8, b.prob_old.shape)

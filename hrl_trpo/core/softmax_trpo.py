@@ -34,6 +34,10 @@ STATE_CHUNK = 512
 """States per block of :func:`_outer_mean`: its products are summed a block at a time, so
 they stay in the cache rather than fill a (features, actions, runs, states) array."""
 
+BLOCKED_FROM = 32
+"""Rows of at least this many (feature, action, run) sums are added in blocks; shorter ones
+(a run alone) by one cumsum per sum, which is faster for them. Both add in the same order."""
+
 
 def _sum(x: np.ndarray, axis: int = -1) -> np.ndarray:
     """The sum along ``axis``, added strictly in order (the last entry of a cumsum)."""
@@ -153,12 +157,17 @@ def weights(thetas: np.ndarray, obs_dim: int) -> np.ndarray:
 def _outer_mean(b: SoftmaxBatches, dz: np.ndarray) -> np.ndarray:
     """``mean_s s~ dz(s)^T`` per run for logit-space planes ``dz (A, R, N)``: (R, P).
 
-    The products are added state by state in order, as :func:`_prefix_mean` adds them: numpy
-    reduces a leading axis row after row, and each block's reduction starts from the sum so
-    far (row 0 of the block). Past a run's last state its features are zero, so the padding
-    adds zeros, which change no sum."""
+    The products are added state by state in order, as :func:`_prefix_mean` adds them (and
+    does, below :data:`BLOCKED_FROM`): numpy reduces a leading axis row after row, and each
+    block's reduction starts from the sum so far (row 0 of the block). Past a run's last state
+    its features are zero, so the padding adds zeros, which leave each sum as it is (up to the
+    sign of a sum that is exactly 0)."""
+    dims, runs = b.feats.shape[:2]
+    if dims * len(dz) * runs < BLOCKED_FROM:
+        means = _prefix_mean(b.feats[:, None] * dz[None], b.lengths)  # (D+1, A, R)
+        return np.moveaxis(means, -1, 0).reshape(runs, -1)
     feats, by_state = b.feats_by_state, np.moveaxis(dz, -1, 0)  # (N, D+1, R), (N, A, R)
-    n, dims, runs = feats.shape
+    n = len(feats)
     block = np.empty((min(n, STATE_CHUNK) + 1, dims, len(dz), runs))
     total = None
     for start in range(0, n, STATE_CHUNK):
