@@ -35,14 +35,13 @@ from hydra import compose, initialize_config_dir
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import bench_groups
 import bench_iteration
+import bench_knn
 import bench_peer
 import bench_sampling
 import bench_sweep
 
 from hrl_trpo.config import CONF_DIR, KNNConfig
-from hrl_trpo.core.baselines import KNNBaseline
-from hrl_trpo.core.policies import make_policy
-from hrl_trpo.envs.sampler import sample_episodes
+from hrl_trpo.core.baselines import knn_baseline
 from hrl_trpo.run import run_group
 
 Row = tuple[str, str, str, str, str, bool | None]  # met: None without a target
@@ -82,16 +81,13 @@ def fig2_3_against_env(iterations: int) -> tuple[float, float]:
 
 def knn_ms(reps: int) -> float:
     """Milliseconds of the KNN baseline (the schema's k and alpha) on a 5000-step CartPole-v1
-    batch of the zero-initialised policy."""
-    env = gym.make("CartPole-v1", disable_env_checker=True)
-    env.reset(seed=0)
-    policy = make_policy(env.observation_space, env.action_space)
-    theta = policy.init_params(torch.Generator().manual_seed(0))
-    batch = sample_episodes(env, policy.actor(theta, np.random.default_rng(0)), 5000)
-    knn = KNNBaseline(KNNConfig.k, KNNConfig.alpha, KNNConfig.leave_one_out)
-    q = np.ones(batch.steps)
-    knn(batch.obs, batch.timesteps, q)
-    return 1e3 * bench_iteration.best_of(lambda: knn(batch.obs, batch.timesteps, q), reps)
+    batch of the zero-initialised policy (``bench_knn.batch_states``)."""
+    obs = bench_knn.batch_states("CartPole-v1", 5000)
+    q = np.ones(len(obs))
+    k, alpha, leave_one_out = KNNConfig.k, KNNConfig.alpha, KNNConfig.leave_one_out
+    return 1e3 * bench_iteration.best_of(
+        lambda: knn_baseline(obs, q, k, alpha, leave_one_out), reps
+    )
 
 
 def paired_startup(ours: list[str], peer: list[str], runs: int) -> tuple[float, float]:
