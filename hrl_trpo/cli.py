@@ -21,9 +21,7 @@ from hydra.types import RunMode
 from omegaconf import DictConfig
 
 from hrl_trpo.config import CONF_DIR, ConfigError
-from hrl_trpo.errors import fail, run_app, traceback_requested
-from hrl_trpo.loop import RunFault
-from hrl_trpo.run import run
+from hrl_trpo.errors import RunFault, fail, run_app, traceback_requested
 
 log = logging.getLogger("hrl_trpo")
 PROG = "hrl_trpo"
@@ -31,7 +29,10 @@ PROG = "hrl_trpo"
 
 @hydra.main(version_base="1.3", config_path=str(CONF_DIR), config_name="config")
 def app(cfg: DictConfig) -> float:
-    """One run; returns its ``objective`` (also in its directory's ``objective.json``)."""
+    """One run; returns its ``objective`` (also in its directory's ``objective.json``). Training
+    is imported here: a sweep's launching process never needs torch, only its workers do."""
+    from hrl_trpo.run import run
+
     hc = HydraConfig.get()
     multirun = hc.mode == RunMode.MULTIRUN
     try:

@@ -21,6 +21,11 @@ INTERRUPTED = (
 TRACEBACK_ENV = "HRL_TRPO_TRACEBACK"  # "1" when the user asked for HYDRA_FULL_ERROR=1
 
 
+class RunFault(RuntimeError):
+    """A run stopped by a faulty episode (``env.on_fault=fail``, or too many dropped); raised
+    by :mod:`hrl_trpo.loop`, defined here so that the CLI can name it without importing torch."""
+
+
 def one_line(ex: BaseException) -> str:
     """The first line of a Hydra/OmegaConf error, with its cause and the valid options."""
     text = str(ex).strip().splitlines()[0] if str(ex).strip() else type(ex).__name__

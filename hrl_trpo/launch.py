@@ -10,6 +10,7 @@ import copy
 import itertools
 import logging
 import math
+import os
 import traceback
 from collections.abc import Sequence
 from pathlib import Path
@@ -18,9 +19,16 @@ from typing import Any
 from hydra.core.config_loader import ConfigLoader
 from hydra.core.hydra_config import HydraConfig
 from hydra.core.singleton import Singleton
-from hydra.core.utils import JobReturn, JobStatus, configure_log, run_job, setup_globals
-from hydra.types import HydraContext
-from omegaconf import DictConfig, OmegaConf, open_dict
+from hydra.core.utils import (
+    JobReturn,
+    JobRuntime,
+    JobStatus,
+    configure_log,
+    env_override,
+    setup_globals,
+)
+from hydra.types import HydraContext, TaskFunction
+from omegaconf import DictConfig, OmegaConf, open_dict, read_write
 
 from hrl_trpo.config import ConfigError
 from hrl_trpo.logs import ERROR_FILE
@@ -96,6 +104,7 @@ class SweepComposer:
     def __init__(self, loader: ConfigLoader, master: DictConfig) -> None:
         self.loader, self.master = loader, master
         self._first: dict[tuple[str, ...], tuple[DictConfig, str]] = {}
+        self._scratch: dict[tuple[str, ...], DictConfig] = {}
 
     def __call__(self, overrides: Sequence[str]) -> DictConfig:
         overrides = list(overrides)
@@ -103,11 +112,27 @@ class SweepComposer:
         family = _without_seed(overrides)
         if len(seeds) != 1 or family not in self._first:
             cfg = self.loader.load_sweep_config(self.master, overrides)
-            if len(seeds) == 1:  # a copy: the caller may set flags on cfg (run_job does)
+            if len(seeds) == 1:  # a copy: the caller may set flags on cfg (start_job does)
                 self._first[family] = (copy.deepcopy(cfg), seeds[0])
             return cfg
         first, first_seed = self._first[family]
         return self._with_seed(first, first_seed, seeds[0])
+
+    def check(self, overrides: Sequence[str]) -> None:
+        """Raises what composing the job raises (a bad value, an unknown key), without making
+        its config: a family's other seeds are applied to one scratch copy of its first."""
+        seeds = [o for o in overrides if o.split("=", 1)[0] == "seed"]
+        family = _without_seed(overrides)
+        if len(seeds) != 1 or family not in self._first:
+            self(overrides)
+            return
+        from hydra._internal.config_loader_impl import ConfigLoaderImpl
+        from hydra.core.override_parser.overrides_parser import OverridesParser
+
+        if family not in self._scratch:
+            self._scratch[family] = copy.deepcopy(self._first[family][0])
+        seed = OverridesParser.create().parse_overrides(seeds)
+        ConfigLoaderImpl._apply_overrides_to_config(seed, self._scratch[family])
 
     def _with_seed(self, first: DictConfig, first_seed: str, seed: str) -> DictConfig:
         from hydra._internal.config_loader_impl import ConfigLoaderImpl, get_overrides_dirname
@@ -150,23 +175,83 @@ def failure_summary(returns: Sequence[JobReturn]) -> list[str]:
     return lines
 
 
+def task_config(sweep_config: DictConfig) -> DictConfig:
+    """A job's config without its hydra node, as ``run_job`` makes it: a copy with the schema's
+    root type and struct flag (which a masked copy would lose)."""
+    task = copy.deepcopy(sweep_config)
+    with read_write(task), open_dict(task):
+        del task["hydra"]
+    return task
+
+
+def start_job(
+    hydra_context: HydraContext, task_function: TaskFunction, config: DictConfig, task: DictConfig
+) -> JobReturn:
+    """What Hydra's ``run_job`` does for a sweep's job before its task function returns: the
+    job's directory, its ``.hydra/`` files, its :class:`JobReturn` (completed; its value is set
+    when the group has trained) and the ``on_job_start`` callbacks; ``task`` is ``config`` without
+    its hydra node. The job's hydra node is copied once, where ``run_job`` copies the whole config
+    five times over (~45 ms a job, most of a short sweep's time). tests/test_launch.py compares
+    every file and field with ``run_job``'s."""
+    holder = HydraConfig.instance()
+    before, before_dir = holder.cfg, os.getcwd()
+    OmegaConf.set_readonly(config.hydra, True)
+    holder.cfg = config  # type: ignore[assignment]  # ${hydra:...} in the job's directory resolve
+    try:
+        out_dir = str(OmegaConf.select(config, "hydra.sweep.dir"))
+        out_dir = os.path.abspath(
+            os.path.join(out_dir, str(OmegaConf.select(config, "hydra.sweep.subdir")))
+        )
+        with read_write(config.hydra.runtime), open_dict(config.hydra.runtime):
+            config.hydra.runtime.output_dir = out_dir
+        holder.set_config(config)
+        hydra_cfg = holder.cfg
+        assert isinstance(hydra_cfg, DictConfig)
+        overrides = OmegaConf.to_container(config.hydra.overrides.task)
+        assert isinstance(overrides, list)
+        Path(out_dir).mkdir(parents=True, exist_ok=True)
+        chdir = bool(config.hydra.job.chdir)  # None is False under version_base 1.3
+        working_dir = out_dir if chdir else before_dir
+        ret = JobReturn(overrides=overrides, cfg=task, hydra_cfg=hydra_cfg, working_dir=working_dir)
+        if config.hydra.output_subdir is not None:
+            files = Path(out_dir) / str(config.hydra.output_subdir)
+            files.mkdir(parents=True, exist_ok=True)
+            for name, cfg in (
+                ("config.yaml", task),
+                ("hydra.yaml", hydra_cfg),
+                ("overrides.yaml", config.hydra.overrides.task),
+            ):
+                (files / name).write_text(OmegaConf.to_yaml(cfg), encoding="utf-8")
+        os.chdir(working_dir)  # where run_job calls the callbacks
+        try:
+            with env_override(hydra_cfg.hydra.job.env_set):
+                hydra_context.callbacks.on_job_start(config=config, task_function=task_function)
+        finally:
+            os.chdir(before_dir)
+        ret.status, ret.task_name = JobStatus.COMPLETED, JobRuntime.instance().get("name")
+        return ret
+    finally:
+        holder.cfg = before
+
+
 def run_jobs_together(
     hydra_context: HydraContext,
+    task_function: TaskFunction,
     config: DictConfig,
     jobs: Sequence[Job],
     singleton_state: dict[Any, Any],
     job_id: str | None = None,
 ) -> list[JobReturn]:
     """Each job's directory, ``.hydra/`` files and :class:`JobReturn` as Hydra's ``run_job``
-    makes them, then the jobs trained together; a job that fails carries its error. A job with
-    an invalid value fails before anything of it is written (:func:`hrl_trpo.run.preflight`)."""
+    makes them (:func:`start_job`), then the jobs trained together and each job's
+    ``on_job_end`` callbacks; a job that fails carries its error. A job with an invalid value
+    fails before anything of it is written (:func:`hrl_trpo.run.preflight`)."""
     from hrl_trpo.checkpoint import check_resume
     from hrl_trpo.run import preflight, run_group
 
     setup_globals()
     Singleton.set_state(singleton_state)
-    prepared: list[tuple[JobReturn, DictConfig, Path]] = []
-    logging_of: list[DictConfig] = []  # each job's logging config, for its "done" line
+    prepared: list[tuple[JobReturn, DictConfig]] = []  # each job's return and sweep config
     refused: dict[int, JobReturn] = {}  # position in jobs -> the failed return of an invalid job
     compose = SweepComposer(hydra_context.config_loader, config)
     for position, (num, overrides) in enumerate(jobs):
@@ -174,10 +259,10 @@ def run_jobs_together(
         with open_dict(sweep_config):
             sweep_config.hydra.job.id = job_id or f"{sweep_config.hydra.job.name}_{num}"
             sweep_config.hydra.job.num = num
-        task = OmegaConf.masked_copy(sweep_config, [k for k in sweep_config if k != "hydra"])
+        task = task_config(sweep_config)
         try:
             preflight(task)
-            if task.resume:  # before run_job rewrites the job's .hydra/ files
+            if task.resume:  # before start_job rewrites the job's .hydra/ files
                 hydra = sweep_config.hydra
                 check_resume(task, Path(hydra.sweep.dir) / str(hydra.sweep.subdir))
         except ConfigError as e:
@@ -186,46 +271,36 @@ def run_jobs_together(
             )
             log.error("failed %s: %s", ",".join(overrides), e)
             continue
-        seen: dict[str, Any] = {}
-
-        def collect(cfg: DictConfig, seen: dict[str, Any] = seen) -> None:
-            seen["cfg"], seen["dir"] = cfg, Path(HydraConfig.get().runtime.output_dir)
-
-        ret = run_job(
-            hydra_context=hydra_context,
-            task_function=collect,
-            config=sweep_config,
-            job_dir_key="hydra.sweep.dir",
-            job_subdir_key="hydra.sweep.subdir",
-            configure_logging=False,
-        )
-        prepared.append((ret, seen["cfg"], seen["dir"]))
-        logging_of.append(sweep_config.hydra)
+        prepared.append((start_job(hydra_context, task_function, sweep_config, task), sweep_config))
     if not prepared:
         return [refused[i] for i in range(len(jobs))]
+    rets = [ret for ret, _ in prepared]
+    dirs = [Path(ret.hydra_cfg.hydra.runtime.output_dir) for ret in rets]  # type: ignore[union-attr]
     try:
-        cfgs, dirs = [c for _, c, _ in prepared], [d for _, _, d in prepared]
-        results = run_group(cfgs, dirs, overrides=[list(r.overrides or []) for r, _, _ in prepared])
+        results = run_group([r.cfg for r in rets], dirs, overrides=[r.overrides for r in rets])
     except Exception as e:  # the group's training failed: every job of it did
         results = [e] * len(prepared)
-    for (ret, cfg, out_dir), hydra, result in zip(prepared, logging_of, results, strict=True):
-        HydraConfig.instance().set_config(OmegaConf.create({"hydra": hydra}))
+    for (ret, sweep_config), out_dir, result in zip(prepared, dirs, results, strict=True):
+        HydraConfig.instance().cfg = ret.hydra_cfg  # type: ignore[assignment]  # as run_job did
+        hydra, cfg = sweep_config.hydra, ret.cfg
+        assert cfg is not None
         configure_log(hydra.job_logging, hydra.verbose)  # console and the job's own .log file
         label = hydra.job.override_dirname or f"{cfg.algo.name} {cfg.env.id} seed={cfg.seed}"
         if isinstance(result, BaseException):
             ret.status, ret.return_value = JobStatus.FAILED, result
             log.error("failed %s: %s", label, result)
             _record_failure(out_dir, result)
-            continue
-        ret.return_value = result.objective
-        log.info(
-            "done %s: %d iterations, %d steps, final return %.2f, %.1fs -> %s",
-            label,
-            result.iterations,
-            result.env_steps,
-            result.final_return_mean,
-            result.wall_time,
-            out_dir,
-        )
-    done = iter(ret for ret, _, _ in prepared)
+        else:
+            ret.return_value = result.objective
+            log.info(
+                "done %s: %d iterations, %d steps, final return %.2f, %.1fs -> %s",
+                label,
+                result.iterations,
+                result.env_steps,
+                result.final_return_mean,
+                result.wall_time,
+                out_dir,
+            )
+        hydra_context.callbacks.on_job_end(config=sweep_config, job_return=ret)
+    done = iter(rets)
     return [refused[i] if i in refused else next(done) for i in range(len(jobs))]

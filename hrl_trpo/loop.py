@@ -13,6 +13,7 @@ from omegaconf import OmegaConf
 from hrl_trpo.config import ON_FAULT
 from hrl_trpo.envs.sampler import Episodes, concat_episodes, fault, play_episodes, play_group
 from hrl_trpo.envs.vector import VectorEnv
+from hrl_trpo.errors import RunFault
 from hrl_trpo.learners.base import Learner, Progress, Update
 from hrl_trpo.logs.recorder import Recorder
 
@@ -21,10 +22,6 @@ FAULT = "/fault"
 
 MAX_DROPPED = 100
 """With ``drop``, a run that drops more episodes than this in one iteration fails."""
-
-
-class RunFault(RuntimeError):
-    """A run stopped by a faulty episode (``env.on_fault=fail``, or too many dropped)."""
 
 
 def train(

@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import functools
 import json
 import logging
 import math
@@ -278,11 +279,16 @@ def _train_members(
         results[m.index] = recorder.summary(cfg0.iterations, objective)
 
 
+@functools.cache
+def _report_settings() -> ReportSettings:
+    """``conf/report.yaml``, read once a process, not once a run (10 ms each)."""
+    return ReportSettings.load(CONF_DIR)
+
+
 def _objective(member: _Member, returns: np.ndarray, steps: np.ndarray) -> float:
     """The run's ``objective`` (:mod:`hrl_trpo.objective`), also written to its directory."""
     cfg = member.cfg
-    settings = ReportSettings.load(CONF_DIR)
-    value = run_objective(cfg.objective, returns, steps, cfg.env.id, settings)
+    value = run_objective(cfg.objective, returns, steps, cfg.env.id, _report_settings())
     record = {
         "objective": cfg.objective,
         "direction": OBJECTIVES[cfg.objective],

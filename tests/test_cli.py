@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import os
 import re
 import subprocess
@@ -67,6 +68,56 @@ def test_two_seed_multirun_on_each_launcher(tmp_path, launcher: str) -> None:
     assert (dirs[0] / ".hydra" / "overrides.yaml").read_text().count("seed=0") == 1
     if "submitit" not in launcher:  # submitit jobs log to .submitit/<job>/ instead
         assert len(done_lines(proc)) == 2
+
+
+PROBE = """
+import json, os
+from hydra.core.hydra_config import HydraConfig
+from hydra.experimental.callback import Callback
+
+class Probe(Callback):
+    def _note(self, when, config, **more):
+        out = HydraConfig.get().runtime.output_dir
+        line = {"when": when, "seed": config.seed, "logged": os.path.exists(out + "/metrics.mcap")}
+        with open(os.environ["PROBE_FILE"], "a") as f:
+            f.write(json.dumps({**line, **more}) + "\\n")
+
+    def on_job_start(self, config, **kwargs):
+        self._note("start", config)
+
+    def on_job_end(self, config, job_return, **kwargs):
+        self._note("end", config, status=job_return.status.name)
+"""
+
+
+@pytest.mark.parametrize("launcher", ["groups", "joblib", "groups_submitit_local"])
+def test_job_callbacks_see_each_job_start_before_and_end_after_its_training(
+    tmp_path, launcher: str
+) -> None:
+    """A user's Hydra callback (``+hydra.callbacks.x``) on a seed-group launcher, as on Hydra's
+    own: ``on_job_start`` before the job has a log, ``on_job_end`` after, with its status and
+    config, for every job."""
+    (tmp_path / "probe.py").write_text(PROBE)
+    notes = tmp_path / "notes.jsonl"
+    env = {k: v for k, v in os.environ.items() if k != "HYDRA_FULL_ERROR"}
+    env.update(PYTHONPATH=str(tmp_path), PROBE_FILE=str(notes))
+    proc = subprocess.run(
+        [sys.executable, "-m", "hrl_trpo", "-m", *TINY, "seed=0,1",
+         f"hydra/launcher={launcher}", "+hydra.callbacks.probe._target_=probe.Probe",
+         f"hydra.sweep.dir={tmp_path / 'sweep'}"],
+        capture_output=True, text=True, env=env, timeout=240,
+    )  # fmt: skip
+    assert proc.returncode == 0, proc.stderr
+    seen = sorted(
+        (n["seed"], n["when"], n["logged"], n.get("status"))
+        for n in map(json.loads, notes.read_text().splitlines())
+    )
+    assert seen == [
+        (0, "end", True, "COMPLETED"),
+        (0, "start", False, None),
+        (1, "end", True, "COMPLETED"),
+        (1, "start", False, None),
+    ]
 
 
 def test_seed_groups_log_what_the_one_by_one_launcher_logs(tmp_path) -> None:

@@ -3,12 +3,15 @@ launchers themselves run through the CLI in tests/test_cli.py)."""
 
 from __future__ import annotations
 
+import shutil
+from pathlib import Path
+
 import pytest
 from hydra.errors import ConfigCompositionException
-from omegaconf import OmegaConf
+from omegaconf import OmegaConf, open_dict
 
 from hrl_trpo.config import CONF_DIR, ConfigError
-from hrl_trpo.launch import SweepComposer, seed_groups
+from hrl_trpo.launch import SweepComposer, seed_groups, start_job, task_config
 
 
 def sweep(algos: list[str], seeds: int) -> list[list[str]]:
@@ -154,3 +157,83 @@ def test_a_bad_seed_of_a_family_fails_as_hydra_fails_it(loader_and_master) -> No
     with pytest.raises(ConfigCompositionException) as hydras:
         loader.load_sweep_config(master, ["algo=vanilla", "seed=abc"])
     assert str(ours.value) == str(hydras.value)
+
+
+def test_checking_a_batch_raises_what_composing_raises_and_changes_no_config(
+    loader_and_master,
+) -> None:
+    """``check`` (the sweeper's test of a batch before launching) applies a family's other seeds
+    to a scratch copy: the same error as Hydra's for a bad one, and the family's first config,
+    from which the jobs are composed, untouched."""
+    loader, master = loader_and_master
+    compose = SweepComposer(loader, master)
+    for seed in (4, 0, 9):
+        compose.check(["algo=knn", f"seed={seed}"])
+    assert compose(["algo=knn", "seed=2"]).seed == 2
+    assert compose._first[("algo=knn",)][0].seed == 4  # the family's first, as composed
+    with pytest.raises(ConfigCompositionException) as ours:
+        compose.check(["algo=knn", "seed=1.5"])
+    with pytest.raises(ConfigCompositionException) as hydras:
+        loader.load_sweep_config(master, ["algo=knn", "seed=1.5"])
+    assert str(ours.value) == str(hydras.value)
+    with pytest.raises(ConfigCompositionException):  # a new family is composed in full
+        compose.check(["algo=knn", "algo.delta=abc", "seed=0"])
+
+
+def _job_config(loader, master, tmp_path: Path, extra: list[str]):
+    cfg = loader.load_sweep_config(master, ["algo=wgppi", "seed=3", *extra])
+    with open_dict(cfg):
+        cfg.hydra.sweep.dir = str(tmp_path / "sweep")
+        cfg.hydra.job.id, cfg.hydra.job.num = "job_7", 7
+    return cfg, task_config(cfg)
+
+
+@pytest.mark.parametrize(
+    "extra",
+    [[], ["hydra.job.chdir=true"], ["hydra.output_subdir=null"], ["hydra.output_subdir=meta"]],
+)
+def test_starting_a_job_writes_and_returns_what_hydras_run_job_does(
+    loader_and_master, tmp_path: Path, extra: list[str]
+) -> None:
+    """:func:`start_job` against Hydra's ``run_job`` on the same job: the same directory and
+    files, byte for byte, and the same return (its task and hydra configs key for key, their
+    schema and struct flag, working directory, task name, status), the cwd left as it was."""
+    from hydra._internal.callbacks import Callbacks
+    from hydra.core.global_hydra import GlobalHydra
+    from hydra.core.utils import JobStatus, run_job
+    from hydra.types import HydraContext
+
+    loader, master = loader_and_master
+    context = HydraContext(config_loader=loader, callbacks=Callbacks(master))
+    assert GlobalHydra.instance().is_initialized()
+    sweep = tmp_path / "sweep"
+
+    def made() -> dict[str, bytes]:
+        return {str(f.relative_to(sweep)): f.read_bytes() for f in sweep.rglob("*") if f.is_file()}
+
+    cwd = Path.cwd()
+    cfg, task = _job_config(loader, master, tmp_path, extra)
+    ours = start_job(context, lambda c: None, cfg, task)
+    assert Path.cwd() == cwd
+    our_files = made()
+    shutil.rmtree(sweep)
+    cfg, _ = _job_config(loader, master, tmp_path, extra)
+    theirs = run_job(
+        task_function=lambda c: None,
+        config=cfg,
+        job_dir_key="hydra.sweep.dir",
+        job_subdir_key="hydra.sweep.subdir",
+        hydra_context=context,
+        configure_logging=False,
+    )
+    assert our_files == made()
+    assert ("hydra.yaml" in " ".join(our_files)) == ("hydra.output_subdir=null" not in extra)
+    assert ours.status == theirs.status == JobStatus.COMPLETED
+    for field in ("overrides", "working_dir", "task_name"):
+        assert getattr(ours, field) == getattr(theirs, field), field
+    for field in ("cfg", "hydra_cfg"):
+        a, b = getattr(ours, field), getattr(theirs, field)
+        assert OmegaConf.to_container(a) == OmegaConf.to_container(b), field
+        assert OmegaConf.get_type(a) is OmegaConf.get_type(b), field
+        assert OmegaConf.is_struct(a) == OmegaConf.is_struct(b), field
+    assert ours.hydra_cfg.hydra.runtime.output_dir == str(sweep / cfg.hydra.sweep.subdir)

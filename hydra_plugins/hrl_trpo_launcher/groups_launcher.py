@@ -39,11 +39,12 @@ class GroupsLauncher(Launcher):
         self.n_jobs, self.group_size = n_jobs, group_size
         self.config: DictConfig | None = None
         self.hydra_context: HydraContext | None = None
+        self.task_function: TaskFunction | None = None
 
     def setup(
         self, *, hydra_context: HydraContext, task_function: TaskFunction, config: DictConfig
     ) -> None:
-        self.config, self.hydra_context = config, hydra_context
+        self.config, self.hydra_context, self.task_function = config, hydra_context, task_function
 
     def launch(
         self, job_overrides: Sequence[Sequence[str]], initial_job_idx: int
@@ -61,7 +62,9 @@ class GroupsLauncher(Launcher):
         _announce(self.config, groups)
         state = Singleton.get_state()
         done = joblib.Parallel(n_jobs=min(workers, len(groups)), backend="loky")(
-            joblib.delayed(run_jobs_together)(self.hydra_context, self.config, g, state)
+            joblib.delayed(run_jobs_together)(
+                self.hydra_context, self.task_function, self.config, g, state
+            )
             for g in groups
         )
         return _in_sweep_order(groups, done)
@@ -101,8 +104,11 @@ class _GroupsSubmitit(BaseSubmititLauncher):
         from hrl_trpo.launch import run_jobs_together
 
         assert self.hydra_context is not None and self.config is not None
+        assert self.task_function is not None
         job_id = str(submitit.JobEnvironment().job_id)
-        return run_jobs_together(self.hydra_context, self.config, jobs, singleton_state, job_id)
+        return run_jobs_together(
+            self.hydra_context, self.task_function, self.config, jobs, singleton_state, job_id
+        )
 
     def launch(
         self, job_overrides: Sequence[Sequence[str]], initial_job_idx: int

@@ -1,8 +1,9 @@
 """The sweeper of ``-m`` (``hydra/sweeper=basic``: ``hrl_trpo.config`` registers it under the
 name of Hydra's own): Hydra's basic sweeper (the same grid, batches and ``multirun.yaml``),
 except that before launching it checks a batch by composing one job per family of jobs that
-differ only in ``seed`` (:class:`hrl_trpo.launch.SweepComposer`), not every job: ~70 ms a job,
-7 s for Fig. 3.2's 100 jobs, otherwise spent before the first one starts.
+differ only in ``seed`` and applying the others' seeds to a copy of it
+(:meth:`hrl_trpo.launch.SweepComposer.check`), not by composing every job: ~70 ms a job, 7 s for
+Fig. 3.2's 100 jobs, otherwise spent before the first one starts.
 """
 
 from collections.abc import Sequence
@@ -20,7 +21,7 @@ class GridSweeper(BasicSweeper):
         assert self.hydra_context is not None and self.config is not None
         compose = SweepComposer(self.hydra_context.config_loader, self.config)
         for overrides in batch:
-            compose(list(overrides))
+            compose.check(list(overrides))
 
 
 # Hydra's plugin scan executes this module after its own basic sweeper's, which it replaces.
