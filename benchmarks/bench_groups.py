@@ -17,7 +17,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 
 CHILD = """
-import json, resource, sys, tempfile, time
+import json, sys, tempfile, time
 from pathlib import Path
 from hydra import compose, initialize_config_dir
 from hrl_trpo.run import run_group
@@ -32,7 +32,10 @@ with tempfile.TemporaryDirectory() as tmp:
     start = time.perf_counter()
     run_group(cfgs, [Path(tmp) / str(s) for s in range(int(size))])
     seconds = time.perf_counter() - start
-peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+# VmHWM, not ru_maxrss: Linux carries ru_maxrss over exec, so a child of a large parent (as
+# under benchmarks/targets.py) would report the parent's size
+status = Path("/proc/self/status").read_text().splitlines()
+peak_mb = int(next(ln.split()[1] for ln in status if ln.startswith("VmHWM:"))) / 1024
 print(json.dumps({"seconds": seconds, "peak_mb": peak_mb}))
 """
 

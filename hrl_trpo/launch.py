@@ -190,9 +190,9 @@ def start_job(
     """What Hydra's ``run_job`` does for a sweep's job before its task function returns: the
     job's directory, its ``.hydra/`` files, its :class:`JobReturn` (completed; its value is set
     when the group has trained) and the ``on_job_start`` callbacks; ``task`` is ``config`` without
-    its hydra node. The job's hydra node is copied once, where ``run_job`` copies the whole config
-    five times over (~45 ms a job, most of a short sweep's time). tests/test_launch.py compares
-    every file and field with ``run_job``'s."""
+    its hydra node. The job's hydra node is copied once, where ``run_job`` makes four copies of the
+    config or its hydra node (~20 ms a job). tests/test_launch.py compares every file and field
+    with ``run_job``'s."""
     holder = HydraConfig.instance()
     before, before_dir = holder.cfg, os.getcwd()
     OmegaConf.set_readonly(config.hydra, True)
