@@ -26,6 +26,11 @@ class RunFault(RuntimeError):
     by :mod:`hrl_trpo.loop`, defined here so that the CLI can name it without importing torch."""
 
 
+class SweepFault(RuntimeError):
+    """A sweep stopped by a worker process that died (killed, or out of memory): exit status 1,
+    its message one line."""
+
+
 def one_line(ex: BaseException) -> str:
     """The first line of a Hydra/OmegaConf error, with its cause and the valid options."""
     text = str(ex).strip().splitlines()[0] if str(ex).strip() else type(ex).__name__
@@ -94,6 +99,10 @@ def run_app(
         fail(prog, f"{' and '.join(modes)} cannot be combined: give one run mode or --cfg/--info")
     try:
         app()
+    except SweepFault as ex:
+        if full_error:
+            raise
+        fail(prog, str(ex), 1)
     except (HydraException, OmegaConfBaseException, *user_errors) as ex:
         if full_error:
             raise

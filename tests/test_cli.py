@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import os
 import re
+import signal
 import subprocess
 import sys
 import time
@@ -118,6 +119,55 @@ def test_job_callbacks_see_each_job_start_before_and_end_after_its_training(
         (1, "end", True, "COMPLETED"),
         (1, "start", False, None),
     ]
+
+
+def _children(pid: int) -> dict[int, str]:
+    """The processes whose parent is ``pid``: their command lines."""
+    out = {}
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+            if int(fields[1]) == pid:
+                cmd = (stat.parent / "cmdline").read_bytes().replace(b"\0", b" ").decode()
+                out[int(stat.parent.name)] = cmd
+        except (OSError, IndexError, ValueError):  # gone meanwhile
+            continue
+    return out
+
+
+def test_a_worker_killed_mid_sweep_ends_it_in_one_line_that_says_how_to_finish(tmp_path) -> None:
+    """kill -9 of a seed-group worker (as the OOM killer does): the sweep ends at once with exit
+    status 1 and one line naming the signal and the status command, no traceback; the jobs'
+    records so far are kept and the status command prints how to finish the sweep."""
+    sweep = tmp_path / "sweep"
+    env = {k: v for k, v in os.environ.items() if k != "HYDRA_FULL_ERROR"}
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "hrl_trpo", "-m", "iterations=5000", "algo.batch_steps=100",
+         "seed=0,1", f"hydra.sweep.dir={sweep}"],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env,
+    )  # fmt: skip
+    try:
+        deadline = time.monotonic() + 120
+        while len(list(sweep.glob("*/metrics.mcap"))) < 2 and time.monotonic() < deadline:
+            time.sleep(0.2)
+        workers = [p for p, cmd in _children(proc.pid).items() if "LokyProcess" in cmd]
+        assert workers, _children(proc.pid)
+        os.kill(workers[0], signal.SIGKILL)
+        _, stderr = proc.communicate(timeout=120)
+    finally:
+        proc.kill()
+    assert proc.returncode == 1, stderr
+    assert "Traceback" not in stderr
+    assert stderr.strip().splitlines()[-1] == (
+        "hrl_trpo: error: a worker process died (exit codes {SIGKILL(-9)}: killed, or out of "
+        "memory) while training a seed group; every finished iteration is kept, and "
+        f"`python -m hrl_trpo.status {sweep}` prints the command that finishes the sweep"
+    )
+    status = subprocess.run([sys.executable, "-m", "hrl_trpo.status", str(sweep)],
+                            capture_output=True, text=True, timeout=120)  # fmt: skip
+    assert status.returncode == 0, status.stderr
+    assert status.stdout.splitlines()[0] == f"sweep {sweep}: 2 jobs: 2 partial"
+    assert status.stdout.strip().endswith(f"resume=true hydra.sweep.dir={sweep}")
 
 
 def test_seed_groups_log_what_the_one_by_one_launcher_logs(tmp_path) -> None:

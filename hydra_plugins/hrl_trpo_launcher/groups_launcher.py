@@ -11,6 +11,7 @@ start-up.
 
 import logging
 from collections.abc import Sequence
+from concurrent.futures.process import BrokenProcessPool
 from pathlib import Path
 from typing import Any
 
@@ -61,12 +62,17 @@ class GroupsLauncher(Launcher):
         Path(str(self.config.hydra.sweep.dir)).mkdir(parents=True, exist_ok=True)
         _announce(self.config, groups)
         state = Singleton.get_state()
-        done = joblib.Parallel(n_jobs=min(workers, len(groups)), backend="loky")(
-            joblib.delayed(run_jobs_together)(
-                self.hydra_context, self.task_function, self.config, g, state
+        try:
+            done = joblib.Parallel(n_jobs=min(workers, len(groups)), backend="loky")(
+                joblib.delayed(run_jobs_together)(
+                    self.hydra_context, self.task_function, self.config, g, state
+                )
+                for g in groups
             )
-            for g in groups
-        )
+        except BrokenProcessPool as e:  # loky's TerminatedWorkerError: a worker was killed
+            from hrl_trpo.launch import worker_died
+
+            raise worker_died(e, str(self.config.hydra.sweep.dir)) from None
         return _in_sweep_order(groups, done)
 
 
