@@ -280,62 +280,6 @@ def test_the_memory_keeps_the_last_capacity_batches() -> None:
         lean.SoftmaxMemory(0)
 
 
-def _batch(rng: np.random.Generator, n: int) -> tuple[np.ndarray, ...]:
-    """A memory entry's inputs: theta, grad (6,), feature planes (3, n), log-probs (2, n)."""
-    dist = np.log(rng.dirichlet(np.ones(2), size=n).T)
-    return rng.standard_normal(6), rng.standard_normal(6), rng.standard_normal((3, n)), dist
-
-
-def test_the_memory_lays_its_batches_out_oldest_first_zero_padded() -> None:
-    """The ring keeps the last ``capacity`` batches as given, through wrap-arounds and batches
-    wider than any before, and lays them out oldest first, each padded with zeros to the
-    layout's width, exactly as they were stored."""
-    rng = np.random.default_rng(3)
-    memory, stored = lean.SoftmaxMemory(3), []
-    for n in (4, 9, 2, 12, 3, 5, 1, 30):
-        batch = _batch(rng, n)
-        memory.append(*batch)
-        stored = [*stored, batch][-3:]
-        assert len(memory) == len(stored)
-        assert memory.lengths.tolist() == [x[2].shape[1] for x in stored]
-        for e, (theta, grad, feats, dist) in zip(memory.entries, stored, strict=True):
-            assert np.array_equal(e.theta, theta) and np.array_equal(e.grad, grad)
-            assert np.array_equal(e.feats, feats) and np.array_equal(e.dist, dist)
-            assert np.array_equal(e.prob, np.exp(dist))
-        width = max(x[2].shape[1] for x in stored) + 2
-        k = len(stored)
-        out = [np.full((k, 6), np.nan), np.full((k, 6), np.nan)] + [
-            np.zeros((d, k, width)) for d in (3, 2, 2)
-        ]
-        memory.lay_out(*out)
-        for j, (theta, grad, feats, dist) in enumerate(stored):
-            n = feats.shape[1]
-            assert np.array_equal(out[0][j], theta) and np.array_equal(out[1][j], grad)
-            for planes, value in zip(out[2:], (feats, dist, np.exp(dist)), strict=True):
-                assert np.array_equal(planes[:, j, :n], value)
-                assert not planes[:, j, n:].any()
-
-
-def test_a_memory_pickled_before_the_ring_is_rebuilt_with_its_batches() -> None:
-    """A checkpoint written before the ring holds a deque of entries: unpickled, the memory
-    has those batches in their order, and goes on keeping the last ``capacity``."""
-    import pickle
-    from collections import deque
-
-    rng = np.random.default_rng(4)
-    old = [lean._Entry(t, g, f, d, np.exp(d)) for t, g, f, d in (_batch(rng, n) for n in (5, 8))]
-    memory = lean.SoftmaxMemory.__new__(lean.SoftmaxMemory)
-    memory.__setstate__({"_entries": deque(old, maxlen=3)})
-    assert len(memory) == 2 and memory.capacity == 3
-    for e, o in zip(memory.entries, old, strict=True):
-        assert all(np.array_equal(getattr(e, k), getattr(o, k)) for k in o.__dataclass_fields__)
-    memory.append(*_batch(rng, 3))
-    memory.append(*_batch(rng, 3))
-    assert memory.lengths.tolist() == [8, 3, 3]
-    again = pickle.loads(pickle.dumps(memory))  # and the ring itself round-trips
-    assert again.lengths.tolist() == [8, 3, 3] and len(again) == 3
-
-
 def test_cg_stops_each_run_on_its_own() -> None:
     """A run whose CG stops at once (a zero right-hand side) does not stop or disturb a run
     that needs many iterations, which solves its system."""

@@ -15,6 +15,7 @@ element alone. So a run logs the same bits alone as in a group.
 from __future__ import annotations
 
 import math
+from collections import deque
 from collections.abc import Sequence
 from dataclasses import dataclass
 from functools import cached_property
@@ -362,97 +363,28 @@ class _Entry:
 
 
 class SoftmaxMemory:
-    """One run's WGPPI memory for the lean path (Alg. 2's M): the last ``capacity`` batches,
-    each with its parameters, raw gradient, features and own log-probabilities, kept in a ring
-    of arrays (one slot a batch, states zero-padded to the widest) so that a group's update lays
-    every run's memory out oldest first in a few copies (:meth:`lay_out`), not one per batch."""
+    """One run's WGPPI memory for the lean path (Alg. 2's M): FIFO of the last ``capacity``
+    batches, each with its parameters, raw gradient, features and own log-probabilities."""
 
     def __init__(self, capacity: int) -> None:
         if capacity < 1:
             raise ValueError(f"memory capacity={capacity!r} must be >= 1")
-        self.capacity = capacity
-        self._count = self._next = 0  # batches held; the slot the next one goes to
-        self._lengths = np.zeros(capacity, dtype=np.int64)
-        self._thetas = self._grads = self._feats = self._dist = self._prob = np.zeros(0)
+        self._entries: deque[_Entry] = deque(maxlen=capacity)
 
     def __len__(self) -> int:
-        return self._count
+        return len(self._entries)
 
     def append(
         self, theta: np.ndarray, grad: np.ndarray, feats: np.ndarray, dist: np.ndarray
     ) -> None:
-        """Store a batch (copied): ``theta`` and its raw gradient (P,), feature planes (D+1, n)
-        and the policy's log-probability planes on them (A, n); a full memory drops its oldest."""
-        n, slots = feats.shape[1], self.capacity
-        if self._feats.ndim != 3:  # the first batch: the ring's shapes
-            self._thetas, self._grads = np.zeros((slots, theta.size)), np.zeros((slots, grad.size))
-            self._feats = np.zeros((feats.shape[0], slots, n))
-            self._dist = np.zeros((dist.shape[0], slots, n))
-            self._prob = np.zeros_like(self._dist)
-        elif n > self._feats.shape[2]:  # wider than any so far: widen, zero-padded
-            pad = ((0, 0), (0, 0), (0, max(n, 2 * self._feats.shape[2]) - self._feats.shape[2]))
-            self._feats, self._dist, self._prob = (
-                np.pad(x, pad) for x in (self._feats, self._dist, self._prob)
-            )
-        j = self._next
-        self._thetas[j], self._grads[j], self._lengths[j] = theta, grad, n
-        for ring, value in ((self._feats, feats), (self._dist, dist), (self._prob, np.exp(dist))):
-            ring[:, j, :n], ring[:, j, n:] = value, 0.0
-        self._next, self._count = (j + 1) % slots, min(self._count + 1, slots)
-
-    def _runs_of_slots(self) -> list[slice]:
-        """The slots holding batches, oldest first, as at most two runs of adjacent slots."""
-        if self._count < self.capacity:
-            return [slice(0, self._count)]
-        return [slice(self._next, self.capacity), slice(0, self._next)]
-
-    @property
-    def lengths(self) -> np.ndarray:
-        """Each batch's number of states, oldest first."""
-        return np.concatenate([self._lengths[s] for s in self._runs_of_slots()])
+        """Store a batch: ``theta`` and its raw gradient (P,), feature planes (D+1, n) and the
+        policy's log-probability planes on them (A, n)."""
+        self._entries.append(_Entry(theta, grad, feats, dist, np.exp(dist)))
 
     @property
     def entries(self) -> tuple[_Entry, ...]:
-        """Oldest first; the last one is the newest (copies)."""
-        slots = [j for s in self._runs_of_slots() for j in range(self.capacity)[s]]
-        return tuple(
-            _Entry(*(x.copy() for x in (self._thetas[j], self._grads[j])),
-                   *(x[:, j, : self._lengths[j]].copy() for x in (self._feats, self._dist,
-                                                                  self._prob)))
-            for j in slots
-        )  # fmt: skip
-
-    def lay_out(
-        self,
-        thetas: np.ndarray,
-        grads: np.ndarray,
-        feats: np.ndarray,
-        dist: np.ndarray,
-        prob: np.ndarray,
-    ) -> None:
-        """Copy the batches, oldest first, into ``thetas``, ``grads`` (len, P) and the planes
-        ``feats`` (D+1, len, N), ``dist``, ``prob`` (A, len, N), zero beyond each batch's
-        states; ``N`` is at least the widest batch held."""
-        if not self._count:
-            return
-        width = min(feats.shape[-1], self._feats.shape[2])
-        at = 0
-        for s in self._runs_of_slots():
-            k = s.stop - s.start
-            thetas[at : at + k], grads[at : at + k] = self._thetas[s], self._grads[s]
-            for out, ring in ((feats, self._feats), (dist, self._dist), (prob, self._prob)):
-                out[:, at : at + k, :width] = ring[:, s, :width]
-            at += k
-
-    def __setstate__(self, state: dict) -> None:
-        """A memory pickled in a checkpoint before the ring (a deque of entries) is rebuilt."""
-        old = state.get("_entries")
-        if old is None:
-            self.__dict__.update(state)
-            return
-        self.__init__(old.maxlen)  # type: ignore[misc]
-        for e in old:
-            self.append(e.theta, e.grad, e.feats, e.dist)
+        """Oldest first; the last one is the newest."""
+        return tuple(self._entries)
 
 
 def wgppi_gradients(
@@ -472,11 +404,13 @@ def wgppi_gradients(
     stored = np.isfinite(grads).all(axis=1)
     for r in np.flatnonzero(stored):
         n = b.lengths[r]
-        memories[r].append(thetas[r], grads[r], b.feats[:, r, :n], b.dist_old[:, r, :n])
+        memories[r].append(
+            thetas[r].copy(), grads[r], b.feats[:, r, :n].copy(), b.dist_old[:, r, :n]
+        )
     if not stored.any():
         return grads, [_no_weighting(len(m)) for m in memories]
     with np.errstate(all="ignore"):
-        grad, stats = _wgppi_gradients(thetas, b, memories, beta)
+        grad, stats = _wgppi_gradients(thetas, b, [m.entries for m in memories], beta)
     for r in np.flatnonzero(~stored):
         grad[r], stats[r] = grads[r], _no_weighting(len(memories[r]))
     return grad, stats
@@ -488,24 +422,25 @@ def _no_weighting(size: int) -> dict[str, float | int]:
 
 
 def _wgppi_gradients(
-    thetas: np.ndarray, b: SoftmaxBatches, memories: Sequence[SoftmaxMemory], beta: float
+    thetas: np.ndarray, b: SoftmaxBatches, stores: list[tuple[_Entry, ...]], beta: float
 ) -> tuple[np.ndarray, list[dict[str, float | int]]]:
-    runs, size = len(memories), max(len(m) for m in memories)
-    first = [size - len(m) for m in memories]  # the slot of each run's oldest entry
+    runs, size = len(stores), max(len(s) for s in stores)
+    first = [size - len(s) for s in stores]  # the slot of each run's oldest entry
     valid = np.arange(size) >= np.array(first)[:, None]  # (R, M)
     lengths = np.ones((runs, size), dtype=np.int64)  # padding: one zero state
-    for r, memory in enumerate(memories):
-        lengths[r, first[r] :] = memory.lengths
+    for r, store in enumerate(stores):
+        lengths[r, first[r] :] = [e.feats.shape[1] for e in store]
     n, dims, actions = int(lengths.max()), b.feats.shape[0], b.dist_old.shape[0]
     feats = np.zeros((dims, runs, size, n))
     own = np.zeros((actions, runs, size, n))
     own_prob = np.zeros((actions, runs, size, n))
     mem_thetas = np.zeros((runs, size, thetas.shape[1]))
     mem_grads = np.zeros((runs, size, thetas.shape[1]))
-    for r, memory in enumerate(memories):
-        j = first[r]
-        memory.lay_out(mem_thetas[r, j:], mem_grads[r, j:], feats[:, r, j:], own[:, r, j:],
-                       own_prob[:, r, j:])  # fmt: skip
+    for r, store in enumerate(stores):
+        for j, e in enumerate(store, start=first[r]):
+            k = e.feats.shape[1]
+            feats[:, r, j, :k], own[:, r, j, :k], own_prob[:, r, j, :k] = e.feats, e.dist, e.prob
+            mem_thetas[r, j], mem_grads[r, j] = e.theta, e.grad
 
     w_all = weights(mem_thetas, dims - 1)[:, :, None]  # (R, M, 1, D+1, A)
     j_on_n = _log_softmax(_logits(w_all, b.feats[:, :, None]))  # (A, R, M, N)
@@ -526,14 +461,14 @@ def _wgppi_gradients(
     ess = 1.0 / _sum(w * w)
     others = np.where(valid, d, 0.0)[:, :-1]
     stats = []
-    for r, memory in enumerate(memories):
-        count = max(len(memory) - 1, 0)
+    for r, store in enumerate(stores):
+        count = max(len(store) - 1, 0)
         values = (
             float(ess[r]),
             float(w[r, -1]),
             float(others[r, first[r] :].min()) if count else math.nan,
             float(_sum(others[r]) / count) if count else math.nan,
-            len(memory),
+            len(store),
         )
         stats.append(dict(zip(WGPPI_METRICS, values, strict=True)))
     return grad, stats
