@@ -20,7 +20,7 @@ from hydra.experimental.callback import Callback
 from omegaconf import DictConfig, OmegaConf, open_dict
 
 from hrl_trpo.config import ConfigError
-from hrl_trpo.errors import fail, traceback_requested
+from hrl_trpo.errors import SWEEP_DIR_ENV, fail, traceback_requested
 from hrl_trpo.launch import check_group_size
 from hrl_trpo.logs import METRICS_FILE
 
@@ -131,5 +131,6 @@ class RunGuard(Callback):
             if resume:
                 check_sweep_resume(config, directory)
             self.claims.append(claim(directory, "hydra.sweep.dir", "sweep", resume))
+            os.environ[SWEEP_DIR_ENV] = str(directory)  # for the error of a worker that dies
         except ConfigError as e:
             _refuse(e)

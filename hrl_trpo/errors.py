@@ -7,8 +7,10 @@ Kept free of torch and pandas so that both apps can import it before their heavy
 from __future__ import annotations
 
 import os
+import re
 import sys
 from collections.abc import Callable
+from concurrent.futures.process import BrokenProcessPool
 from typing import NoReturn
 
 from hydra.errors import HydraException, MissingConfigException, OverrideParseException
@@ -19,16 +21,12 @@ INTERRUPTED = (
     "from the last checkpoint"
 )
 TRACEBACK_ENV = "HRL_TRPO_TRACEBACK"  # "1" when the user asked for HYDRA_FULL_ERROR=1
+SWEEP_DIR_ENV = "HRL_TRPO_SWEEP_DIR"  # the running sweep's directory, once it is claimed
 
 
 class RunFault(RuntimeError):
     """A run stopped by a faulty episode (``env.on_fault=fail``, or too many dropped); raised
     by :mod:`hrl_trpo.loop`, defined here so that the CLI can name it without importing torch."""
-
-
-class SweepFault(RuntimeError):
-    """A sweep stopped by a worker process that died (killed, or out of memory): exit status 1,
-    its message one line."""
 
 
 def one_line(ex: BaseException) -> str:
@@ -99,10 +97,10 @@ def run_app(
         fail(prog, f"{' and '.join(modes)} cannot be combined: give one run mode or --cfg/--info")
     try:
         app()
-    except SweepFault as ex:
+    except BrokenProcessPool as ex:  # loky's TerminatedWorkerError: a sweep's worker died
         if full_error:
             raise
-        fail(prog, str(ex), 1)
+        fail(prog, worker_died(ex), 1)
     except (HydraException, OmegaConfBaseException, *user_errors) as ex:
         if full_error:
             raise
@@ -111,6 +109,24 @@ def run_app(
         if full_error:
             raise
         fail(prog, INTERRUPTED, 130)
+
+
+def worker_died(error: BaseException) -> str:
+    """What a sweep whose worker process died (killed, or out of memory) says: the workers'
+    exit codes (loky names them) and how to finish the sweep; every finished iteration is on
+    disk, as after any kill."""
+    codes = re.search(r"exit codes of the workers are (\{[^}]*\})", str(error))
+    how = f"exit codes {codes.group(1)}" if codes else type(error).__name__
+    return (
+        f"a worker process died ({how}: killed, or out of memory); every finished iteration is "
+        f"kept, and `python -m hrl_trpo.status {_sweep_dir()}` prints the command that finishes "
+        "the sweep"
+    )
+
+
+def _sweep_dir() -> str:
+    """The running sweep's directory, as :class:`hrl_trpo.callbacks.RunGuard` pinned it."""
+    return os.environ.get(SWEEP_DIR_ENV, "<sweep dir>")
 
 
 def stop_on_sigterm() -> None:

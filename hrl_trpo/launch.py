@@ -11,7 +11,6 @@ import itertools
 import logging
 import math
 import os
-import re
 import traceback
 from collections.abc import Sequence
 from pathlib import Path
@@ -32,7 +31,6 @@ from hydra.types import HydraContext, TaskFunction
 from omegaconf import DictConfig, OmegaConf, open_dict, read_write
 
 from hrl_trpo.config import ConfigError
-from hrl_trpo.errors import SweepFault
 from hrl_trpo.logs import ERROR_FILE
 
 log = logging.getLogger("hrl_trpo")
@@ -161,18 +159,6 @@ def _record_failure(out_dir: Path, error: BaseException) -> None:
         (out_dir / ERROR_FILE).write_text(text, encoding="utf-8")
     except OSError:  # the directory itself is the problem: the sweep's summary still names it
         pass
-
-
-def worker_died(error: BaseException, sweep_dir: str) -> SweepFault:
-    """The one-line error of a sweep whose worker process died (loky's
-    ``TerminatedWorkerError``, which names the workers' exit codes) and what to do next."""
-    codes = re.search(r"exit codes of the workers are (\{[^}]*\})", str(error))
-    how = f"exit codes {codes.group(1)}" if codes else type(error).__name__
-    return SweepFault(
-        f"a worker process died ({how}: killed, or out of memory) while training a seed group; "
-        f"every finished iteration is kept, and `python -m hrl_trpo.status {sweep_dir}` prints "
-        "the command that finishes the sweep"
-    )
 
 
 def failure_summary(returns: Sequence[JobReturn]) -> list[str]:

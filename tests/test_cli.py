@@ -135,15 +135,19 @@ def _children(pid: int) -> dict[int, str]:
     return out
 
 
-def test_a_worker_killed_mid_sweep_ends_it_in_one_line_that_says_how_to_finish(tmp_path) -> None:
-    """kill -9 of a seed-group worker (as the OOM killer does): the sweep ends at once with exit
-    status 1 and one line naming the signal and the status command, no traceback; the jobs'
-    records so far are kept and the status command prints how to finish the sweep."""
+@pytest.mark.parametrize("launcher", ["groups", "joblib"])
+def test_a_worker_killed_mid_sweep_ends_it_in_one_line_that_says_how_to_finish(
+    tmp_path, launcher: str
+) -> None:
+    """kill -9 of a worker (as the OOM killer does), on the seed-group launcher and on Hydra's
+    joblib one: the sweep ends at once with exit status 1 and one line naming the signal and
+    the status command, no traceback; the jobs' records so far are kept and the status command
+    prints how to finish the sweep."""
     sweep = tmp_path / "sweep"
     env = {k: v for k, v in os.environ.items() if k != "HYDRA_FULL_ERROR"}
     proc = subprocess.Popen(
         [sys.executable, "-m", "hrl_trpo", "-m", "iterations=5000", "algo.batch_steps=100",
-         "seed=0,1", f"hydra.sweep.dir={sweep}"],
+         "seed=0,1", f"hydra/launcher={launcher}", f"hydra.sweep.dir={sweep}"],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env,
     )  # fmt: skip
     try:
@@ -160,7 +164,7 @@ def test_a_worker_killed_mid_sweep_ends_it_in_one_line_that_says_how_to_finish(t
     assert "Traceback" not in stderr
     assert stderr.strip().splitlines()[-1] == (
         "hrl_trpo: error: a worker process died (exit codes {SIGKILL(-9)}: killed, or out of "
-        "memory) while training a seed group; every finished iteration is kept, and "
+        "memory); every finished iteration is kept, and "
         f"`python -m hrl_trpo.status {sweep}` prints the command that finishes the sweep"
     )
     status = subprocess.run([sys.executable, "-m", "hrl_trpo.status", str(sweep)],

@@ -11,7 +11,6 @@ start-up.
 
 import logging
 from collections.abc import Sequence
-from concurrent.futures.process import BrokenProcessPool
 from pathlib import Path
 from typing import Any
 
@@ -62,17 +61,12 @@ class GroupsLauncher(Launcher):
         Path(str(self.config.hydra.sweep.dir)).mkdir(parents=True, exist_ok=True)
         _announce(self.config, groups)
         state = Singleton.get_state()
-        try:
-            done = joblib.Parallel(n_jobs=min(workers, len(groups)), backend="loky")(
-                joblib.delayed(run_jobs_together)(
-                    self.hydra_context, self.task_function, self.config, g, state
-                )
-                for g in groups
+        done = joblib.Parallel(n_jobs=min(workers, len(groups)), backend="loky")(
+            joblib.delayed(run_jobs_together)(
+                self.hydra_context, self.task_function, self.config, g, state
             )
-        except BrokenProcessPool as e:  # loky's TerminatedWorkerError: a worker was killed
-            from hrl_trpo.launch import worker_died
-
-            raise worker_died(e, str(self.config.hydra.sweep.dir)) from None
+            for g in groups
+        )
         return _in_sweep_order(groups, done)
 
 
