@@ -93,6 +93,11 @@ def seed_groups(
     return groups
 
 
+def _seed_and_family(overrides: Sequence[str]) -> tuple[list[str], tuple[str, ...]]:
+    """A job's plain ``seed=...`` overrides and the rest (its family)."""
+    return [o for o in overrides if o.split("=", 1)[0] == "seed"], _without_seed(overrides)
+
+
 class SweepComposer:
     """Each job's config as Hydra's ``load_sweep_config`` composes it (~70 ms a job), but
     composed once per family of jobs that differ only in ``seed``: another seed's config is the
@@ -108,8 +113,7 @@ class SweepComposer:
 
     def __call__(self, overrides: Sequence[str]) -> DictConfig:
         overrides = list(overrides)
-        seeds = [o for o in overrides if o.split("=", 1)[0] == "seed"]
-        family = _without_seed(overrides)
+        seeds, family = _seed_and_family(overrides)
         if len(seeds) != 1 or family not in self._first:
             cfg = self.loader.load_sweep_config(self.master, overrides)
             if len(seeds) == 1:  # a copy: the caller may set flags on cfg (start_job does)
@@ -121,8 +125,7 @@ class SweepComposer:
     def check(self, overrides: Sequence[str]) -> None:
         """Raises what composing the job raises (a bad value, an unknown key), without making
         its config: a family's other seeds are applied to one scratch copy of its first."""
-        seeds = [o for o in overrides if o.split("=", 1)[0] == "seed"]
-        family = _without_seed(overrides)
+        seeds, family = _seed_and_family(overrides)
         if len(seeds) != 1 or family not in self._first:
             self(overrides)
             return

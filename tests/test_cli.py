@@ -22,8 +22,13 @@ pytestmark = pytest.mark.slow  # subprocesses: `pytest -m "not slow"` skips them
 TINY = ["iterations=2", "algo.batch_steps=60", "torch_threads=1"]
 
 
+def cli_env() -> dict[str, str]:
+    """This environment without ``HYDRA_FULL_ERROR``: the CLI's errors as a user sees them."""
+    return {k: v for k, v in os.environ.items() if k != "HYDRA_FULL_ERROR"}
+
+
 def cli(*args: str, cwd: Path | None = None, timeout: float = 240) -> subprocess.CompletedProcess:
-    env = {k: v for k, v in os.environ.items() if k != "HYDRA_FULL_ERROR"}
+    env = cli_env()
     return subprocess.run(
         [sys.executable, "-m", "hrl_trpo", *args],
         capture_output=True,
@@ -100,7 +105,7 @@ def test_job_callbacks_see_each_job_start_before_and_end_after_its_training(
     config, for every job."""
     (tmp_path / "probe.py").write_text(PROBE)
     notes = tmp_path / "notes.jsonl"
-    env = {k: v for k, v in os.environ.items() if k != "HYDRA_FULL_ERROR"}
+    env = cli_env()
     env.update(PYTHONPATH=str(tmp_path), PROBE_FILE=str(notes))
     proc = subprocess.run(
         [sys.executable, "-m", "hrl_trpo", "-m", *TINY, "seed=0,1",
@@ -144,7 +149,7 @@ def test_a_worker_killed_mid_sweep_ends_it_in_one_line_that_says_how_to_finish(
     the status command, no traceback; the jobs' records so far are kept and the status command
     prints how to finish the sweep."""
     sweep = tmp_path / "sweep"
-    env = {k: v for k, v in os.environ.items() if k != "HYDRA_FULL_ERROR"}
+    env = cli_env()
     proc = subprocess.Popen(
         [sys.executable, "-m", "hrl_trpo", "-m", "iterations=5000", "algo.batch_steps=100",
          "seed=0,1", f"hydra/launcher={launcher}", f"hydra.sweep.dir={sweep}"],
@@ -191,7 +196,7 @@ def test_seed_groups_log_what_the_one_by_one_launcher_logs(tmp_path) -> None:
 
 
 def test_sweeps_started_in_the_same_second_do_not_share_a_directory(tmp_path) -> None:
-    env = {k: v for k, v in os.environ.items() if k != "HYDRA_FULL_ERROR"}
+    env = cli_env()
     cmd = [sys.executable, "-m", "hrl_trpo", "-m", *TINY, "seed=0"]
     procs = [
         subprocess.Popen(
