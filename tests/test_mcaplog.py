@@ -6,6 +6,8 @@ import json
 import math
 import os
 import re
+import subprocess
+import sys
 import time
 import warnings
 from pathlib import Path
@@ -579,3 +581,40 @@ def test_resume_after_a_resume_killed_before_its_rename(tmp_path: Path) -> None:
     with RunLog.resume(killed, messages_after(1)) as log:
         write_iteration(log, 1)
     assert read_clean(killed).tables[ITERATION]["iteration"].tolist() == [0, 1]
+
+
+THREADS_SCRIPT = """
+import os, sys, warnings
+from pathlib import Path
+from hrl_trpo.logs.mcaplog import ITERATION, RunLog, read_run
+
+def threads():
+    return len(os.listdir("/proc/self/task"))
+
+before = threads()
+path = Path(sys.argv[1])
+log = RunLog(path, {"seed": 0}, "seed: 0\\n")
+for i in range(3):
+    log.write(ITERATION, {"iteration": i, "kl": 0.01, "status": "ok", "lengths": [i, 1.0]})
+    log.flush()
+killed = path.with_name("killed.mcap")
+killed.write_bytes(path.read_bytes())
+log.close()
+assert len(read_run(path).iterations) == 3
+with warnings.catch_warnings():
+    warnings.simplefilter("ignore")
+    assert len(read_run(killed).iterations) == 3
+print(before, threads())
+"""
+
+
+@pytest.mark.skipif(not Path("/proc/self/task").is_dir(), reason="counts threads in /proc")
+def test_writing_and_reading_a_log_starts_no_native_threads(tmp_path: Path) -> None:
+    """Arrow's thread pools, once started, can abort the process at exit after its work is
+    done (exit -6, "terminate called without an active exception"): a log is written and read
+    (finished and salvaged) without them."""
+    proc = subprocess.run([sys.executable, "-c", THREADS_SCRIPT, str(tmp_path / "metrics.mcap")],
+                          capture_output=True, text=True, timeout=120)  # fmt: skip
+    assert proc.returncode == 0, proc.stderr
+    before, after = map(int, proc.stdout.split())
+    assert after == before

@@ -12,6 +12,11 @@ before the summary) and of its summary and footer; every attachment (the config,
 metadata again as ``metadata.json``, the tables) carries its own CRC, which :func:`read_run`
 checks (the mcap library does not), and the metadata record, which has none, must equal its
 copy. Any mismatch makes the run ``salvaged`` with the reason, never silently read.
+
+Arrow runs single-threaded here (``use_threads=False``; pandas' ``read_parquet`` would start
+Arrow's thread pools even so). The tables are a few hundred rows, and a process whose Arrow
+thread pool is alive at exit can abort after its work is done ("terminate called without an
+active exception", exit -6), as ``python -m hrl_trpo.status`` once did in CI.
 """
 
 from __future__ import annotations
@@ -431,10 +436,10 @@ def _read_finished(path: Path, data: bytes) -> RunData | None:
 
 
 def _from_parquet(raw: bytes) -> pd.DataFrame:
-    import pandas as pd
-
-    df = pd.read_parquet(io.BytesIO(raw))
-    for column in pq.read_schema(io.BytesIO(raw)):  # Parquet lists come back as numpy arrays
+    """A topic's table, read without Arrow's thread pools (see the module's docstring)."""
+    table = pq.ParquetFile(pa.BufferReader(raw)).read(use_threads=False)
+    df = table.to_pandas(use_threads=False)
+    for column in table.schema:  # Parquet lists come back as numpy arrays
         if pa.types.is_list(column.type) or pa.types.is_large_list(column.type):
             df[column.name] = [None if v is None else v.tolist() for v in df[column.name]]
     return df
@@ -513,7 +518,8 @@ def _arrow_table(messages: list[bytes], floats: list[str]) -> pa.Table:
     data = b"\n".join(messages)
     return pa_json.read_json(
         io.BytesIO(data),
-        read_options=pa_json.ReadOptions(block_size=len(data) + 1),  # one block: types of all rows
+        # one block: types of all rows
+        read_options=pa_json.ReadOptions(use_threads=False, block_size=len(data) + 1),
         parse_options=pa_json.ParseOptions(
             explicit_schema=pa.schema([(k, pa.float64()) for k in floats])
         ),
