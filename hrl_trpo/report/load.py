@@ -189,9 +189,10 @@ def _expand_lists(df: pd.DataFrame) -> pd.DataFrame:
     for name in df.columns:
         col = df[name]
         if col.dtype == object and col.map(lambda v: isinstance(v, list)).any():
-            wide = pd.DataFrame(
-                [v if isinstance(v, list) else [] for v in col], index=df.index, dtype=float
-            )
+            rows = [v if isinstance(v, list) else [] for v in col]
+            width = max(map(len, rows))
+            padded = [row + [math.nan] * (width - len(row)) for row in rows]
+            wide = pd.DataFrame(padded, index=df.index, dtype=float)
             out.append(wide.add_prefix(f"{name}_"))
         else:
             out.append(col)
