@@ -588,8 +588,10 @@ import os, sys, warnings
 from pathlib import Path
 from hrl_trpo.logs.mcaplog import ITERATION, RunLog, read_run
 
-def threads():
-    return len(os.listdir("/proc/self/task"))
+def threads():  # jemalloc's background threads (Arrow's allocator) come and go on their own
+    tasks = Path("/proc/self/task")
+    names = [(tasks / t / "comm").read_text().strip() for t in os.listdir(tasks)]
+    return sum(name != "jemalloc_bg_thd" for name in names)
 
 before = threads()
 path = Path(sys.argv[1])
