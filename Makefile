@@ -46,6 +46,7 @@ bench: setup
 	$(PY) benchmarks/bench_groups.py
 	$(PY) benchmarks/bench_sweep.py
 	$(PY) benchmarks/bench_log.py
+	$(PY) benchmarks/profile_group.py
 
 # mutmut's mutant names are module.function__mutmut_N, so a module path is the glob module.*
 MODULES      ?=

@@ -1,0 +1,101 @@
+"""Where a seed group's time goes: one group of a figure's runs trained under cProfile, with the
+share of its time in the lockstep sampler (``play_group``), split into the actors' calls, the
+sub-envs' steps and resets, and the sampler's own bookkeeping, then the functions with the most
+time of their own.
+
+cProfile's per-call overhead inflates Python-heavy code (the sampler's bookkeeping above all),
+so these shares say where to look, not what a change would save: time a change with
+``bench_groups.py``.
+
+Usage: python benchmarks/profile_group.py [--figure fig3_2] [--algos vanilla wgppi] [--seeds 25]
+       [--iterations 100] [--top 15]
+"""
+
+from __future__ import annotations
+
+import argparse
+import cProfile
+import pstats
+import tempfile
+from pathlib import Path
+
+from hydra import compose, initialize_config_dir
+
+from hrl_trpo.config import CONF_DIR
+from hrl_trpo.run import run_group
+
+SAMPLER = ("sampler.py", "play_group")
+ENV_CALLS = {"step", "reset"}
+"""The sampler's calls into its sub-envs."""
+ACTOR_CALLS = {"__call__", "<lambda>"}
+"""The sampler's calls of its actors (one call a step for all the playing runs)."""
+
+
+def profile(figure: str, algos: list[str], seeds: int, iterations: int) -> pstats.Stats:
+    """The stats of one group of ``seeds`` runs of each of ``algos`` under ``figure``."""
+    its = f"iterations={iterations}"
+    with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
+        cfgs = [
+            compose("config", overrides=[f"experiment={figure}", f"algo={a}", f"seed={s}", its])
+            for s in range(seeds)
+            for a in algos
+        ]
+    with tempfile.TemporaryDirectory() as tmp:
+        profiler = cProfile.Profile()
+        profiler.enable()
+        results = run_group(cfgs, [Path(tmp) / str(r) for r in range(len(cfgs))])
+        profiler.disable()
+    failed = [r for r in results if isinstance(r, BaseException)]
+    if failed:
+        raise SystemExit(f"profile_group: a run failed: {failed[0]}")
+    return pstats.Stats(profiler)
+
+
+def sampler_split(stats: pstats.Stats) -> dict[str, float]:
+    """Seconds in the sampler in all and in each of its parts, by its direct callees: the
+    sub-envs' ``step``/``reset``, the actors' calls, and the rest (numpy, the episodes' records,
+    dropping unneeded episodes) as its own bookkeeping."""
+    table = stats.stats  # type: ignore[attr-defined]  # (file, line, name) -> (.., tt, ct, callers)
+    keys = [k for k in table if k[0].endswith(SAMPLER[0]) and k[2] == SAMPLER[1]]
+    if not keys:
+        raise SystemExit("profile_group: the sampler never ran")
+    total = sum(table[k][3] for k in keys)
+    envs = actors = 0.0
+    for (_, _, name), (_, _, _, _, callers) in table.items():
+        into = sum(callers[k][3] for k in keys if k in callers)
+        if name in ENV_CALLS:
+            envs += into
+        elif name in ACTOR_CALLS:
+            actors += into
+    return {"sampler": total, "actors": actors, "envs": envs, "own": total - actors - envs}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--figure", default="fig3_2")
+    parser.add_argument("--algos", nargs="+", default=["vanilla", "wgppi"])
+    parser.add_argument("--seeds", type=int, default=25)
+    parser.add_argument("--iterations", type=int, default=100)
+    parser.add_argument("--top", type=int, default=15)
+    args = parser.parse_args()
+    stats = profile(args.figure, args.algos, args.seeds, args.iterations)
+    group = stats.total_tt  # type: ignore[attr-defined]
+    print(
+        f"{args.figure}: one group of {args.seeds} seeds x {' + '.join(args.algos)}, "
+        f"{args.iterations} iterations: {group:.1f} s under cProfile"
+    )
+    split = sampler_split(stats)
+    labels = {
+        "sampler": "the lockstep sampler (play_group), in all",
+        "actors": "  its actors' calls",
+        "envs": "  its sub-envs' steps and resets",
+        "own": "  its own bookkeeping (numpy calls included)",
+    }
+    for key, label in labels.items():
+        print(f"{label:<48}{split[key]:8.2f} s {100 * split[key] / group:6.1f}%")
+    print(f"\nthe {args.top} functions with the most time of their own:")
+    stats.sort_stats("tottime").print_stats(args.top)
+
+
+if __name__ == "__main__":
+    main()
