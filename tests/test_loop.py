@@ -84,10 +84,11 @@ class OneStep(gym.Env):
 
 
 class Sleepy(Scripted):
-    """Observing costs 5 ms per episode and updating 30 ms: the loop counts both as update time."""
+    """Observing costs 50 ms per episode and updating 30 ms: the loop counts both as update
+    time."""
 
     def observe(self, episode: Episodes, progress: Progress) -> list[Record]:
-        time.sleep(0.005)
+        time.sleep(0.05)
         return super().observe(episode, progress)
 
     def update(self, batch: Episodes, progress: Progress) -> Update:
@@ -110,9 +111,10 @@ def test_timings_split_each_iteration_into_sampling_and_updating(tmp_path: Path)
         train(learner, GymVector([OneStep()]), 3, Recorder(runlog, 3, None))
     it = read_run(path).iterations
     episodes = it["batch_episodes"].to_numpy()
-    assert (it["update_seconds"] >= 0.03 + 0.005 * episodes).all()
+    assert (it["update_seconds"] >= 0.03 + 0.05 * episodes).all()
     assert (it["sample_seconds"] >= 0).all()
-    assert (it["sample_seconds"] < 0.025).all(), "three one-step episodes take microseconds"
+    # three one-step episodes take microseconds; counting their observation would be >= 0.15 s
+    assert (it["sample_seconds"] < 0.1).all()
     wall = np.diff(np.concatenate([[0.0], it["wall_time"].to_numpy()]))
     assert (it["sample_seconds"] + it["update_seconds"] <= wall + 1e-6).all()
 
