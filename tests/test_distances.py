@@ -10,6 +10,7 @@ from scipy.special import rel_entr, xlogy
 
 from hrl_trpo.config import DISTANCES
 from hrl_trpo.core import distances as D
+from hrl_trpo.core.hier_policy import GatingSoftmax
 from hrl_trpo.core.policies import DTYPE, GaussianMLP, LinearSoftmax
 
 SOFTMAX = LinearSoftmax(3, 4)
@@ -417,6 +418,39 @@ def test_batched_distances_over_ragged_batches_equal_pairwise(case):
         ]
     )
     torch.testing.assert_close(got, expected, rtol=1e-12, atol=1e-15)
+
+
+STACKING = {
+    "softmax-4x2": LinearSoftmax(4, 2),
+    "softmax-6x3": LinearSoftmax(6, 3),
+    "gating-one-dead": GatingSoftmax(4, 3, [True, False, True]),
+}
+
+
+@pytest.mark.parametrize("name", ["symmetric_kl", "jensen_shannon", "total_variation"])
+@pytest.mark.parametrize("policy", STACKING.values(), ids=STACKING.keys())
+def test_stacked_softmax_policies_give_vmaps_distances_bit_for_bit(policy, name) -> None:
+    """The softmax policies' ``dist`` of stacked parameters (no vmap) is what vmap gives, to the
+    last bit, on ragged batches (the WGPPI records depend on it); each policy's row equals its
+    own ``dist``."""
+    div = D.get_divergence(name, policy)
+    theta_n, *thetas = random_thetas(policy, 6, 0.5, seed=21)
+    obs_n = random_obs(policy, 40, seed=22)
+    batches = [random_obs(policy, n, seed=23 + n) for n in (40, 7, 33, 1, 25)]
+    padded = torch.nn.utils.rnn.pad_sequence(batches, batch_first=True)
+    lengths = torch.tensor([b.shape[0] for b in batches])
+    args = (theta_n, obs_n, torch.stack(thetas), padded, lengths)
+    assert policy.stacks
+    stacked = D.policy_distances(policy, div, *args)
+    policy.stacks = False  # this instance only: the same policy mapped by vmap
+    try:
+        mapped = D.policy_distances(policy, div, *args)
+    finally:
+        del policy.stacks
+    assert torch.equal(stacked, mapped) and (stacked > 0).all()
+    rows = policy.dist(torch.stack(thetas), padded)
+    for m, theta in enumerate(thetas):
+        torch.testing.assert_close(rows[m], policy.dist(theta, padded[m]), rtol=1e-14, atol=0.0)
 
 
 def test_wasserstein2_error_names_the_policy_kind():

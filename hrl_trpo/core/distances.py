@@ -209,13 +209,19 @@ def policy_distances(
     ``d(n, j) = ( mean_{s in B_n} D(pi_n, pi_j) + mean_{s in B_j} D(pi_j, pi_n) ) / 2``.
 
     ``thetas`` (M, P) are the other policies, ``obs`` (M, L, obs_dim) their batches' states
-    zero-padded to a common length, ``lengths`` (M,) the true sizes. ``policy.dist`` is batched
-    over the policies with ``torch.func.vmap``; padded rows are masked out of the means.
+    zero-padded to a common length, ``lengths`` (M,) the true sizes. ``policy.dist`` takes the
+    stacked policies as they are when it can (``policy.stacks``: the same kernels ``vmap``
+    calls, without its per-call dispatch), else it is mapped over them with
+    ``torch.func.vmap``; padded rows are masked out of the means.
     """
     on_n = policy.dist(theta_n, obs_n)
-    j_on_n = torch.func.vmap(policy.dist, in_dims=(0, None))(thetas, obs_n)
-    j_on_j = torch.func.vmap(policy.dist)(thetas, obs)
-    n_on_j = torch.func.vmap(policy.dist, in_dims=(None, 0))(theta_n, obs)
+    if policy.stacks:
+        j_on_n, j_on_j = policy.dist(thetas, obs_n), policy.dist(thetas, obs)
+        n_on_j = policy.dist(theta_n, obs)
+    else:
+        j_on_n = torch.func.vmap(policy.dist, in_dims=(0, None))(thetas, obs_n)
+        j_on_j = torch.func.vmap(policy.dist)(thetas, obs)
+        n_on_j = torch.func.vmap(policy.dist, in_dims=(None, 0))(theta_n, obs)
     term_n = divergence(policy, on_n.expand_as(j_on_n), j_on_n).mean(-1)
     mask = torch.arange(obs.shape[1]) < lengths[:, None]
     per_state = torch.where(mask, divergence(policy, j_on_j, n_on_j), 0.0)

@@ -67,8 +67,8 @@ class GatingSoftmax(LinearSoftmax):
     def dist(self, theta: Tensor, obs: Tensor) -> Tensor:
         if self.alive.all():
             return super().dist(theta, obs)
-        w, b = self._unflatten(theta)
-        return torch.log_softmax((obs @ w + b).masked_fill(self._dead, DEAD_LOGIT), dim=-1)
+        logits = self.logits(theta, obs).masked_fill(self._dead, DEAD_LOGIT)
+        return torch.log_softmax(logits, dim=-1)
 
     def param_mask(self) -> Tensor:
         """1 for the parameters of alive options, 0 for those of pruned ones (the weights are

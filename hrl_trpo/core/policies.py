@@ -66,6 +66,8 @@ class LinearSoftmax:
     discrete = True
     closed_form = True
     """Steps in closed form (:mod:`hrl_trpo.core.softmax_trpo`) rather than by autograd."""
+    stacks = True
+    """:meth:`dist` takes several policies' parameters stacked, ``(M, P)``, as they are."""
 
     def __init__(self, obs_dim: int, n_actions: int, init_scale: float = 0.0) -> None:
         self.obs_dim, self.n_actions = obs_dim, n_actions
@@ -80,13 +82,20 @@ class LinearSoftmax:
         return self.init_scale * noise
 
     def _unflatten(self, theta: Tensor) -> tuple[Tensor, Tensor]:
+        """Weights ``(..., obs_dim, n_actions)`` and biases ``(..., n_actions)`` of ``theta
+        (..., P)``."""
         k = self.obs_dim * self.n_actions
-        return theta[:k].view(self.obs_dim, self.n_actions), theta[k:]
+        return theta[..., :k].unflatten(-1, (self.obs_dim, self.n_actions)), theta[..., k:]
+
+    def logits(self, theta: Tensor, obs: Tensor) -> Tensor:
+        """``obs @ w + b``; stacked ``theta (M, P)`` give policy ``m`` on batch ``m`` of ``obs
+        (M, N, obs_dim)``, or every policy on one batch ``obs (N, obs_dim)``: ``(M, N, A)``."""
+        w, b = self._unflatten(theta)
+        return obs @ w + (b.unsqueeze(-2) if theta.dim() > 1 else b)
 
     def dist(self, theta: Tensor, obs: Tensor) -> Tensor:
-        """Normalised log-probabilities, shape ``(N, n_actions)``."""
-        w, b = self._unflatten(theta)
-        return torch.log_softmax(obs @ w + b, dim=-1)
+        """Normalised log-probabilities, shape ``(N, n_actions)`` (stacked: see :meth:`logits`)."""
+        return torch.log_softmax(self.logits(theta, obs), dim=-1)
 
     def log_prob(self, dist: Tensor, actions: Tensor) -> Tensor:
         return dist.gather(-1, actions.long().unsqueeze(-1)).squeeze(-1)
@@ -195,6 +204,8 @@ class GaussianMLP:
 
     discrete = False
     closed_form = False
+    stacks = False
+    """:meth:`dist` takes one parameter vector: several are mapped with ``torch.func.vmap``."""
 
     def __init__(
         self, obs_dim: int, act_dim: int, hidden_units: int = 10, init_log_std: float = 0.0
