@@ -20,7 +20,7 @@ from hydra.experimental.callback import Callback
 from omegaconf import DictConfig, OmegaConf, open_dict
 
 from hrl_trpo.config import ConfigError
-from hrl_trpo.errors import SWEEP_DIR_ENV, fail, traceback_requested
+from hrl_trpo.errors import SWEEP_DIR_ENV, fail, quiet_worker_cleanup, traceback_requested
 from hrl_trpo.launch import check_group_size
 from hrl_trpo.logs import METRICS_FILE
 
@@ -132,5 +132,6 @@ class RunGuard(Callback):
                 check_sweep_resume(config, directory)
             self.claims.append(claim(directory, "hydra.sweep.dir", "sweep", resume))
             os.environ[SWEEP_DIR_ENV] = str(directory)  # for the error of a worker that dies
+            quiet_worker_cleanup()  # before the pool starts its resource tracker
         except ConfigError as e:
             _refuse(e)

@@ -129,6 +129,27 @@ def _sweep_dir() -> str:
     return os.environ.get(SWEEP_DIR_ENV, "<sweep dir>")
 
 
+TRACKER_WARNINGS = tuple(
+    f"ignore:resource_tracker:UserWarning:{module}"
+    for module in (
+        "joblib.externals.loky.backend.resource_tracker",
+        "multiprocessing.resource_tracker",
+    )
+)
+"""``PYTHONWARNINGS`` entries: what loky's and multiprocessing's resource trackers warn as they
+exit."""
+
+
+def quiet_worker_cleanup() -> None:
+    """Silence the resource trackers of the sweep's process pool, processes of their own that
+    inherit this environment: after a worker is killed they remove the semaphores it left and
+    warn of each as they exit, sometimes after the sweep's one line, which is then not the
+    last."""
+    entries = [e for e in os.environ.get("PYTHONWARNINGS", "").split(",") if e]
+    entries += [e for e in TRACKER_WARNINGS if e not in entries]
+    os.environ["PYTHONWARNINGS"] = ",".join(entries)
+
+
 def stop_on_sigterm() -> None:
     """Make SIGTERM interrupt the main thread as Ctrl-C does, so a sweep stops its workers and
     ends in one line instead of dying with them still running."""

@@ -167,6 +167,7 @@ def test_a_worker_killed_mid_sweep_ends_it_in_one_line_that_says_how_to_finish(
         proc.kill()
     assert proc.returncode == 1, stderr
     assert "Traceback" not in stderr
+    assert "resource_tracker" not in stderr  # loky's cleanup of the dead worker, silenced
     assert stderr.strip().splitlines()[-1] == (
         "hrl_trpo: error: a worker process died (exit codes {SIGKILL(-9)}: killed, or out of "
         "memory); every finished iteration is kept, and "
