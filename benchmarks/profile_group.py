@@ -20,8 +20,11 @@ import tempfile
 from pathlib import Path
 
 from hydra import compose, initialize_config_dir
+from hydra.errors import HydraException
+from omegaconf.errors import OmegaConfBaseException
 
 from hrl_trpo.config import CONF_DIR
+from hrl_trpo.errors import one_line
 from hrl_trpo.run import run_group
 
 SAMPLER = ("sampler.py", "play_group")
@@ -35,11 +38,14 @@ def profile(figure: str, algos: list[str], seeds: int, iterations: int) -> pstat
     """The stats of one group of ``seeds`` runs of each of ``algos`` under ``figure``."""
     its = f"iterations={iterations}"
     with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
-        cfgs = [
-            compose("config", overrides=[f"experiment={figure}", f"algo={a}", f"seed={s}", its])
-            for s in range(seeds)
-            for a in algos
-        ]
+        try:
+            cfgs = [
+                compose("config", overrides=[f"experiment={figure}", f"algo={a}", f"seed={s}", its])
+                for s in range(seeds)
+                for a in algos
+            ]
+        except (HydraException, OmegaConfBaseException) as e:  # a bad figure or algorithm name
+            raise SystemExit(f"profile_group: {one_line(e)}") from None
     with tempfile.TemporaryDirectory() as tmp:
         profiler = cProfile.Profile()
         profiler.enable()
@@ -70,13 +76,20 @@ def sampler_split(stats: pstats.Stats) -> dict[str, float]:
     return {"sampler": total, "actors": actors, "envs": envs, "own": total - actors - envs}
 
 
+def positive(text: str) -> int:
+    """An argument that must be a whole number >= 1, refused in one line otherwise."""
+    if not text.isdigit() or int(text) < 1:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a whole number >= 1")
+    return int(text)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--figure", default="fig3_2")
     parser.add_argument("--algos", nargs="+", default=["vanilla", "wgppi"])
-    parser.add_argument("--seeds", type=int, default=25)
-    parser.add_argument("--iterations", type=int, default=100)
-    parser.add_argument("--top", type=int, default=15)
+    parser.add_argument("--seeds", type=positive, default=25)
+    parser.add_argument("--iterations", type=positive, default=100)
+    parser.add_argument("--top", type=positive, default=15)
     args = parser.parse_args()
     stats = profile(args.figure, args.algos, args.seeds, args.iterations)
     group = stats.total_tt  # type: ignore[attr-defined]
