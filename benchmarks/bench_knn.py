@@ -2,11 +2,12 @@
 
 For a 5000-step batch of the zero-initialised policy on CartPole-v1 (4-d states) and Acrobot-v1
 (6-d), prints the milliseconds of every exact way to find each state's 50 nearest neighbours in
-the batch that the project's dependencies offer: scipy's k-d tree as the baseline builds it
-(``hrl_trpo.core.baselines.knn_neighbours``), the same tree with other build settings,
-scikit-learn's trees, and brute force by torch and numpy. Each is checked to find the baseline's
-distances before it is timed (to 1e-9; to :data:`GRAM` for the Gram-matrix searches, which
-cancel digits), so only searches that find the same neighbours are compared.
+the batch that the project's dependencies offer: nanoflann's k-d tree as the baseline builds it
+(``hrl_trpo.core.baselines.knn_neighbours``), scipy's k-d tree (the baseline's until nanoflann)
+with several build settings, scikit-learn's trees, and brute force by torch and numpy. Each is
+checked to find the baseline's distances before it is timed (to 1e-9; to :data:`GRAM` for the
+Gram-matrix searches, which cancel digits), so only searches that find the same neighbours are
+compared.
 
 Usage: python benchmarks/bench_knn.py [--k 50] [--batch 5000] [--reps 5]
 """
@@ -47,7 +48,8 @@ def _numpy_partition(x: np.ndarray, k: int) -> np.ndarray:
 
 
 SEARCHES: dict[str, tuple[Search, float]] = {  # name -> (search, tolerance on distances)
-    "scipy cKDTree (the baseline's)": (lambda x, k: knn_neighbours(x, k)[0], 1e-9),
+    "pynanoflann KDTree (the baseline's)": (lambda x, k: knn_neighbours(x, k)[0], 1e-9),
+    "scipy cKDTree": (lambda x, k: cKDTree(x).query(x, k=k)[0], 1e-9),
     "scipy cKDTree, leafsize 32": (lambda x, k: cKDTree(x, leafsize=32).query(x, k=k)[0], 1e-9),
     "scipy cKDTree, leafsize 64": (lambda x, k: cKDTree(x, leafsize=64).query(x, k=k)[0], 1e-9),
     "scipy cKDTree, unbalanced": (

@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 import torch
 from omegaconf import OmegaConf
+from scipy.spatial import cKDTree
 from scipy.spatial.distance import cdist
 from scipy.special import softmax
 
@@ -109,6 +110,34 @@ def test_knn_ties_on_a_lattice(k, leave_one_out):
         lo = (base + w[tied][0] * q_tied[:need].sum()) / z
         hi = (base + w[tied][0] * q_tied[len(q_tied) - need :].sum()) / z
         assert lo - 1e-12 <= b[i] <= hi + 1e-12
+
+
+@pytest.mark.parametrize("leave_one_out", [False, True])
+@pytest.mark.parametrize(
+    ("states", "k"),
+    [("random", 50), ("lattice", 7), ("lattice", 30), ("duplicates", 5), ("duplicates", 199)],
+)
+def test_knn_neighbours_are_scipys_tree_bit_for_bit_ties_included(states, k, leave_one_out):
+    """The records so far were made with scipy's cKDTree: the faster tree must give its
+    neighbours, in its order, at its distances, also where ties leave a choice (lattice and
+    repeated states: there it defers to scipy's tree)."""
+    rng = np.random.default_rng(k)
+    obs = {
+        "random": lambda: rng.normal(size=(300, 4)),
+        "lattice": lambda: rng.integers(0, 4, size=(150, 2)).astype(float),
+        "duplicates": lambda: rng.normal(size=(50, 3))[rng.permutation(np.repeat(range(50), 4))],
+    }[states]()
+    n = len(obs)
+    m = min(k, n - 1 if leave_one_out else n)
+    queried = m + 1 if leave_one_out else m
+    want_d, want_i = (a.reshape(n, queried) for a in cKDTree(obs).query(obs, k=queried))
+    if leave_one_out:
+        drop = want_i == np.arange(n)[:, None]
+        drop[~drop.any(axis=1), -1] = True
+        want_d, want_i = want_d[~drop].reshape(n, m), want_i[~drop].reshape(n, m)
+    dist, idx = knn_neighbours(obs, k, leave_one_out)
+    np.testing.assert_array_equal(dist, want_d)
+    np.testing.assert_array_equal(idx, want_i)
 
 
 def test_knn_edge_cases():

@@ -17,6 +17,10 @@ from typing import Protocol
 import numpy as np
 import torch
 
+LEAF_SIZE = 32
+"""Points per leaf of the KNN baseline's k-d tree: the fastest of 8-64 on 5000-step CartPole and
+Acrobot batches (a choice of speed only: the neighbours found do not depend on it)."""
+
 
 class Baseline(Protocol):
     """``b`` per sample of the current batch; the caller forms ``A = Q - b``."""
@@ -30,27 +34,45 @@ def knn_neighbours(
     """Distances and indices, each ``(n, m)`` sorted by distance, of every sample's nearest
     neighbours in the batch by Euclidean distance in raw state space, with a k-d tree.
 
-    ``m = min(k, n)``, or ``min(k, n - 1)`` without the sample itself (``leave_one_out``). Ties at
-    the m-th distance are broken by the tree, so among equidistant points any valid choice may be
-    returned. With duplicate states, leave-one-out drops the sample's own index; if the tree
-    returned only copies of it, one copy at distance 0 is dropped instead.
+    ``m = min(k, n)``, or ``min(k, n - 1)`` without the sample itself (``leave_one_out``). Ties
+    are broken as scipy's ``cKDTree`` breaks them (the choice every record so far was made with),
+    but most rows have none: nanoflann's faster tree, which sums the squared differences in the
+    same order and so finds the same distances bit for bit, answers every row whose distances
+    up to the next neighbour are all distinct, and scipy's tree only the rest (puddle world's
+    wall-clipped states repeat; CartPole's and Acrobot's almost never). With duplicate states,
+    leave-one-out drops the sample's own index; if the tree returned only copies of it, one copy
+    at distance 0 is dropped instead.
     """
-    obs = np.asarray(obs, dtype=np.float64)
+    obs = np.ascontiguousarray(obs, dtype=np.float64)
     n = obs.shape[0]
     m = max(min(k, n - 1 if leave_one_out else n), 0)
     if m == 0:
         return np.zeros((n, 0)), np.zeros((n, 0), dtype=np.int64)
-    from scipy.spatial import cKDTree  # 0.2 s to import: only runs with a KNN baseline pay it
-
     queried = m + 1 if leave_one_out else m
-    dist, idx = cKDTree(obs).query(obs, k=queried)
-    dist, idx = dist.reshape(n, queried), idx.reshape(n, queried)
+    dist, idx = _nanoflann(obs, min(queried + 1, n))  # one more: a tie at the m-th shows
+    tied = np.flatnonzero((dist[:, 1:] == dist[:, :-1]).any(axis=1))
+    dist, idx = dist[:, :queried].copy(), idx[:, :queried].copy()
+    if len(tied):
+        from scipy.spatial import cKDTree  # 0.2 s to import: only batches with ties pay it
+
+        found = cKDTree(obs).query(obs[tied], k=queried)
+        dist[tied], idx[tied] = (a.reshape(len(tied), queried) for a in found)
     if not leave_one_out:
         return dist, idx
     drop = idx == np.arange(n)[:, None]
     drop[~drop.any(axis=1), -1] = True
     keep = ~drop
     return dist[keep].reshape(n, m), idx[keep].reshape(n, m)
+
+
+def _nanoflann(obs: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
+    """Each row's ``k`` nearest rows of ``obs`` and their distances, sorted, by nanoflann."""
+    from pynanoflann import KDTree  # 1 s to import (scikit-learn): only KNN runs pay it
+
+    tree = KDTree(n_neighbors=k, metric="l2", leaf_size=LEAF_SIZE)
+    tree.fit(obs)
+    dist, idx = tree.kneighbors(obs, n_jobs=1)
+    return dist.reshape(len(obs), k), idx.reshape(len(obs), k).astype(np.int64, copy=False)
 
 
 def knn_baseline(
