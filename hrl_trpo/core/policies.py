@@ -181,7 +181,7 @@ class StackedGumbelActors:
         row = self.block - self.left[runs] + self._offset
         noise = self.noise[runs, np.minimum(row, self.block - 1)]
         self.left -= np.where(short, 0, counts)
-        for m in np.flatnonzero(short):
+        for m in np.flatnonzero(short) if short.any() else ():  # a block lasts many steps
             noise[bounds[m] : bounds[m + 1]] = self._refill(m, int(counts[m]))
         logits = np.einsum("nd,nda->na", obs, self._w) + self._b + noise
         return np.argmax(logits, axis=1)

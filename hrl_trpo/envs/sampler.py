@@ -56,11 +56,12 @@ def fault(episode: Episodes) -> str | None:
     """Why an episode cannot be learned from: its first non-finite or overflowing (beyond
     :data:`VALUE_LIMIT`) reward or observation, or ``None`` if it has none."""
     for name, values in (("reward", episode.rewards), ("observation", episode.obs)):
-        bad = ~(np.abs(values) <= VALUE_LIMIT)  # NaN compares False
-        if bad.any():
-            flat = np.flatnonzero(bad.reshape(len(values), -1).any(axis=1))[0]
-            value = values[flat] if values.ndim == 1 else values[flat][bad[flat]][0]
-            return f"{name} {float(value)!r} at step {int(flat)}"
+        if not values.size or np.abs(values).max() <= VALUE_LIMIT:  # NaN's max is NaN: False
+            continue
+        bad = ~(np.abs(values) <= VALUE_LIMIT)
+        flat = np.flatnonzero(bad.reshape(len(values), -1).any(axis=1))[0]
+        value = values[flat] if values.ndim == 1 else values[flat][bad[flat]][0]
+        return f"{name} {float(value)!r} at step {int(flat)}"
     return None
 
 
@@ -200,6 +201,7 @@ def play_group(
     pos = np.zeros(n_envs, dtype=np.int64)  # steps of the episode running in each sub-env
     running = np.full(n_envs, -1)  # its number in its run, -1 when the sub-env is idle
     changed = True  # sub-envs started, ended or stopped, or the caller ran: re-read who plays
+    run_numbers = np.arange(n_runs + 1)
     while (kept < min_steps).any():
         if changed:  # else the sub-envs that play and their runs are the last step's
             running[(running >= 0) & (min_steps[owner] == 0)] = -1  # stopped runs
@@ -210,21 +212,22 @@ def play_group(
                 played[owner[i]] += counts[owner[i]]  # an episode counted as it starts
             idx = np.flatnonzero(running >= 0)
             runs = owner[idx]
-            bounds = np.searchsorted(runs, np.arange(n_runs + 1))
-            per_run = np.diff(bounds)
+            bounds = np.searchsorted(runs, run_numbers)
+            per_run = bounds[1:] - bounds[:-1]
             step_counts = per_run * per_step
             several = per_run > 1  # runs with episodes that may turn out unneeded
             may_drop = several.any()
             changed = False
-        actions = together(obs_now[idx], runs, bounds)
+        current = obs_now[idx]
+        actions = together(current, runs, bounds)
         if act_buf is None:
             act_buf = np.zeros((n_envs, 0, *actions.shape[1:]), dtype=actions.dtype)
         t = pos[idx]
         if t.max() >= rew_buf.shape[1]:  # episodes longer than any so far: double the buffers
             obs_buf, act_buf, rew_buf = (_longer(b) for b in (obs_buf, act_buf, rew_buf))
         obs, reward, terminated, truncated = venv.step(idx, actions)
-        obs_buf[idx, t], act_buf[idx, t], rew_buf[idx, t] = obs_now[idx], actions, reward
-        pos[idx] += 1
+        obs_buf[idx, t], act_buf[idx, t], rew_buf[idx, t] = current, actions, reward
+        pos[idx] = t + 1
         obs_now[idx] = obs
         played += step_counts
         ended = np.flatnonzero(terminated | truncated)
@@ -248,7 +251,8 @@ def play_group(
             running[i] = -1
             changed = True
         full = runs[several[runs] & (played[runs] >= min_steps[runs])] if may_drop else runs[:0]
-        for m in np.unique(np.concatenate([runs[ended], full])) if len(ended) or len(full) else ():
+        # the few runs whose episodes ended, as Python ints: cheaper than np.unique of so few
+        for m in sorted({*runs[ended].tolist(), *full.tolist()}) if len(ended) or len(full) else ():
             b, quota = batches[m], int(min_steps[m])
             if played[m] >= quota and several[m]:
                 envs = idx[runs == m]

@@ -131,9 +131,9 @@ class _ArrayVector:
     def step(self, idx: np.ndarray, actions: np.ndarray) -> Step:
         state, reward, terminated = self._dynamics(self.state[idx], np.asarray(actions))
         self.state[idx] = state
-        self.elapsed[idx] += 1
-        truncated = self.elapsed[idx] >= self.max_episode_steps
-        return self._obs(state), reward, terminated, truncated
+        elapsed = self.elapsed[idx] + 1
+        self.elapsed[idx] = elapsed
+        return self._obs(state), reward, terminated, elapsed >= self.max_episode_steps
 
     def _obs(self, state: np.ndarray) -> np.ndarray:
         return state.astype(np.float32).astype(np.float64)
