@@ -425,6 +425,18 @@ def test_knn_neighbours_without_any_neighbour_are_empty_and_index_arrays(n, k):
     assert np.arange(3.0)[idx].shape == (n, 0)
 
 
+@pytest.mark.parametrize("dtype", [np.float32, np.int64])
+def test_knn_neighbours_search_in_float64_whatever_the_dtype_of_the_states(dtype):
+    """float32 observations (every gymnasium env's) are searched as float64: a float32 tree
+    would round the distances and could pick other neighbours."""
+    obs = (np.random.default_rng(0).normal(size=(400, 4)) * 50).astype(dtype)
+    dist, idx = knn_neighbours(obs, 20)
+    want_d, want_i = knn_neighbours(obs.astype(np.float64), 20)
+    assert dist.dtype == np.float64
+    np.testing.assert_array_equal(dist, want_d)
+    np.testing.assert_array_equal(idx, want_i)
+
+
 @pytest.mark.parametrize("dtype", [np.int64, np.float32])
 def test_knn_baseline_is_float64_whatever_the_dtype_of_q(dtype):
     """With and without neighbours (the one-sample leave-one-out batch gets b = 0)."""

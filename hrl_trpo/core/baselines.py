@@ -67,7 +67,7 @@ def knn_neighbours(
 
 def _nanoflann(obs: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
     """Each row's ``k`` nearest rows of ``obs`` and their distances, sorted, by nanoflann."""
-    from pynanoflann import KDTree  # 1 s to import (scikit-learn): only KNN runs pay it
+    from pynanoflann import KDTree  # 1-2 s to import (scikit-learn): only KNN runs pay it
 
     tree = KDTree(n_neighbors=k, metric="l2", leaf_size=LEAF_SIZE)
     tree.fit(obs)
