@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import sys
+
 import numpy as np
 import pandas as pd
 import pytest
@@ -289,3 +291,18 @@ def test_policy_settings_reach_the_policy() -> None:
     obs_dim, act_dim = 8, 2
     assert learner.theta.numel() == obs_dim * 3 + 3 + 3 * act_dim + act_dim + act_dim
     torch.testing.assert_close(learner.theta[-act_dim:], torch.full((act_dim,), -0.5, dtype=DTYPE))
+
+
+@pytest.mark.parametrize("overrides", [["algo=knn"], ["algo=wgppi", "algo.baseline=knn"]])
+def test_a_knn_run_without_its_search_library_is_refused_before_it_plays(
+    monkeypatch, overrides
+) -> None:
+    """A venv installed before pynanoflann became a dependency: one clear error at the learner's
+    construction, naming the package and the fix, not a traceback after the first batch."""
+    with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
+        cfg = compose("config", overrides=overrides)
+    env = GymVector.make(cfg.env, [0])
+    monkeypatch.setitem(sys.modules, "pynanoflann", None)  # its import fails
+    with pytest.raises(ConfigError, match=r"needs the package pynanoflann.*pip install -e \."):
+        TRPOLearner(cfg, env, np.random.default_rng(0), torch.Generator().manual_seed(0))
+    env.close()

@@ -47,6 +47,19 @@ BASELINE_OF = {"vanilla": "none", "knn": "knn", "linear": "linear", "mlp": "mlp"
 """The baseline each flat algorithm is; WGPPI takes ``algo.baseline``."""
 
 
+def _knn_baseline(algo: DictConfig) -> KNNBaseline:
+    """The KNN baseline of ``algo``, its search library imported now: a venv made before the
+    project needed it fails here, in one line, rather than after its first batch."""
+    try:
+        import pynanoflann  # noqa: F401  # the search itself imports it (hrl_trpo.core.baselines)
+    except ImportError as e:
+        raise ConfigError(
+            f"algo.baseline=knn needs the package pynanoflann, which this Python cannot import "
+            f"({e}): reinstall the project (make setup, or pip install -e .)"
+        ) from None
+    return KNNBaseline(algo.k, algo.alpha, algo.leave_one_out)
+
+
 class TRPOLearner:
     """Alg. 1 with an optional baseline, and Alg. 2 when ``algo.name == "wgppi"``.
 
@@ -70,7 +83,7 @@ class TRPOLearner:
         self.policy = env_policy(cfg, env)
         self.theta = self.policy.init_params(generator)
         baseline = BASELINE_OF.get(algo.name) or algo.baseline
-        knn = KNNBaseline(algo.k, algo.alpha, algo.leave_one_out) if baseline == "knn" else None
+        knn = _knn_baseline(algo) if baseline == "knn" else None
         self.baseline = make_baseline(
             baseline, env.observation_space.shape[0], knn=knn, generator=generator
         )
