@@ -3,10 +3,11 @@
 A :class:`VectorEnv` never resets on its own: the sampler resets a sub-env when it starts an
 episode there, and steps only the sub-envs it names. The backends:
 
-- :class:`CartPoleVector` and :class:`AcrobotVector`: gymnasium's classic-control dynamics
-  written over arrays, operation for operation as gymnasium computes them for one env and seeded
-  like it, so each sub-env steps bit for bit like ``gym.make(id)`` (tests/test_vector.py
-  compares them on thousands of states and actions).
+- :class:`CartPoleVector` and :class:`AcrobotVector`: gymnasium's classic-control dynamics as
+  compiled loops over the sub-envs (:mod:`hrl_trpo.envs.kernels`), operation for operation as
+  gymnasium computes them for one env and seeded like it, so each sub-env steps bit for bit
+  like ``gym.make(id)`` (tests/test_vector.py compares them on thousands of states and
+  actions).
 - :class:`SwimmerVector`: gymnasium's Swimmer-v5 over MuJoCo itself, one ``MjData`` per sub-env
   advanced by the calls gymnasium makes, without its per-step Python (bit for bit too).
 - :class:`GymVector`: a list of ``gym.make`` envs, stepped one by one (any env).
@@ -16,7 +17,6 @@ episode there, and steps only the sub-envs it names. The backends:
 
 from __future__ import annotations
 
-import math
 from collections.abc import Sequence
 from typing import Protocol
 
@@ -153,43 +153,35 @@ class _ArrayVector:
 
 
 class CartPoleVector(_ArrayVector):
-    """gymnasium's ``CartPoleEnv`` (Euler integrator, reward 1 per step, v0 and v1)."""
+    """gymnasium's ``CartPoleEnv`` (Euler integrator, reward 1 per step, v0 and v1), each step
+    one compiled loop over the sub-envs (:func:`hrl_trpo.envs.kernels.cartpole_step`)."""
 
     state_dim, reset_bound = 4, 0.05
-    gravity, masspole, total_mass, length = 9.8, 0.1, 1.1, 0.5
-    polemass_length, force_mag, tau = 0.05, 10.0, 0.02
-    theta_threshold, x_threshold = 12 * 2 * math.pi / 360, 2.4
+
+    def __init__(self, template: gym.Env, seeds: Sequence[int]) -> None:
+        from hrl_trpo.envs.kernels import cartpole_step  # numba: only the array backends pay it
+
+        self._kernel = cartpole_step
+        super().__init__(template, seeds)
 
     def _dynamics(self, s: np.ndarray, a: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        x, x_dot, theta, theta_dot = s.T
-        force = np.where(a == 1, self.force_mag, -self.force_mag)
-        costheta, sintheta = np.cos(theta), np.sin(theta)
-        temp = (force + self.polemass_length * np.square(theta_dot) * sintheta) / self.total_mass
-        thetaacc = (self.gravity * sintheta - costheta * temp) / (
-            self.length * (4.0 / 3.0 - self.masspole * np.square(costheta) / self.total_mass)
-        )
-        xacc = temp - self.polemass_length * thetaacc * costheta / self.total_mass
-        x = x + self.tau * x_dot
-        x_dot = x_dot + self.tau * xacc
-        theta = theta + self.tau * theta_dot
-        theta_dot = theta_dot + self.tau * thetaacc
-        # gymnasium's x < -2.4 or x > 2.4 or theta < -12 deg or theta > 12 deg (NaN: neither)
-        terminated = (np.abs(x) > self.x_threshold) | (np.abs(theta) > self.theta_threshold)
-        out = np.empty((len(s), 4))  # np.stack's checks cost more than these copies
-        out[:, 0], out[:, 1], out[:, 2], out[:, 3] = x, x_dot, theta, theta_dot
-        return out, np.ones(len(s)), terminated
-
-
-_ARM = (0.5 + 1.0) * 9.8
-"""Acrobot's ``(m1 lc1 + m2 l1) g``, as gymnasium's Python float maths computes it."""
+        ns, terminated = np.empty_like(s), np.empty(len(s), dtype=bool)
+        self._kernel(s, a, ns, terminated)
+        return ns, np.ones(len(s)), terminated
 
 
 class AcrobotVector(_ArrayVector):
-    """gymnasium's ``AcrobotEnv`` ("book" dynamics, one RK4 step of 0.2 s, no torque noise)."""
+    """gymnasium's ``AcrobotEnv`` ("book" dynamics, one RK4 step of 0.2 s, no torque noise),
+    each step one compiled loop over the sub-envs (:func:`hrl_trpo.envs.kernels.acrobot_step`)."""
 
     state_dim, reset_bound = 4, 0.1
-    dt, torques = 0.2, np.array([-1.0, 0.0, 1.0])
-    max_vel_1, max_vel_2 = 4 * math.pi, 9 * math.pi
+    torques = np.array([-1.0, 0.0, 1.0])
+
+    def __init__(self, template: gym.Env, seeds: Sequence[int]) -> None:
+        from hrl_trpo.envs.kernels import acrobot_step  # numba: only the array backends pay it
+
+        self._kernel = acrobot_step
+        super().__init__(template, seeds)
 
     def _draw(self, i: int) -> None:  # gymnasium keeps the reset state in float32
         super()._draw(i)
@@ -209,50 +201,10 @@ class AcrobotVector(_ArrayVector):
         obs = np.array([np.cos(s[0]), np.sin(s[0]), np.cos(s[1]), np.sin(s[1]), s[2], s[3]])
         return obs.astype(np.float32).astype(np.float64)
 
-    @staticmethod
-    def _dsdt(y: np.ndarray, a: np.ndarray) -> np.ndarray:
-        """gymnasium's ``_dsdt`` for the rows ``theta1, theta2, dtheta1, dtheta2`` of ``y``:
-        the same floating-point operations in the same order, its constants folded where that
-        is exact (``m2 = l1 = I1 = I2 = 1``, ``lc1 = lc2 = 0.5``, ``g = 9.8``; a product by 1 is
-        its factor), each sine and cosine taken once, and the three squares in one call."""
-        theta1, theta2, dtheta1, dtheta2 = y
-        cos2, sin2 = np.cos(theta2), np.sin(theta2)
-        d1 = 0.25 + (1.25 + cos2) + 1.0 + 1.0
-        d2 = (0.25 + 0.5 * cos2) + 1.0
-        n = len(a)
-        sq = _squared(np.concatenate([dtheta2, dtheta1, d2]))
-        phi2 = 4.9 * np.cos(theta1 + theta2 - np.pi / 2.0)  # m2 lc2 g
-        phi1 = (
-            -0.5 * sq[:n] * sin2  # -m2 l1 lc2 dtheta2^2 sin(theta2)
-            - dtheta2 * dtheta1 * sin2  # 2 m2 l1 lc2 = 1
-            + _ARM * np.cos(theta1 - np.pi / 2)
-            + phi2
-        )
-        ddtheta2 = (a + d2 / d1 * phi1 - 0.5 * sq[n : 2 * n] * sin2 - phi2) / (
-            1.25 - sq[2 * n :] / d1  # m2 lc2^2 + I2
-        )
-        ddtheta1 = -(d2 * ddtheta2 + phi1) / d1
-        out = np.empty((4, n))  # np.stack's checks cost more than these copies
-        out[0], out[1], out[2], out[3] = dtheta1, dtheta2, ddtheta1, ddtheta2
-        return out
-
     def _dynamics(self, s: np.ndarray, a: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """gymnasium's ``rk4`` over ``[0, dt]``: the torque row, whose derivative is 0, stays
-        the torque (``a + h * 0 == a``) and is left out of the stages."""
-        y0, torque = s.T, self.torques[a]
-        dt = self.dt
-        dt2 = dt / 2.0
-        k1 = self._dsdt(y0, torque)
-        k2 = self._dsdt(y0 + dt2 * k1, torque)
-        k3 = self._dsdt(y0 + dt2 * k2, torque)
-        k4 = self._dsdt(y0 + dt * k3, torque)
-        ns = y0 + dt / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
-        if (np.abs(ns[:2]) > np.pi).any():  # mostly not: one check for both angles
-            ns[0], ns[1] = _wrap(ns[0]), _wrap(ns[1])
-        ns[2] = np.minimum(np.maximum(ns[2], -self.max_vel_1), self.max_vel_1)
-        ns[3] = np.minimum(np.maximum(ns[3], -self.max_vel_2), self.max_vel_2)
-        terminated = -np.cos(ns[0]) - np.cos(ns[1] + ns[0]) > 1.0
-        return ns.T, np.where(terminated, 0.0, -1.0), terminated
+        ns, terminated = np.empty_like(s), np.empty(len(s), dtype=bool)
+        self._kernel(s, self.torques[a], 2.0, ns, terminated)  # x**2 is pow(x, 2.0)
+        return ns, np.where(terminated, 0.0, -1.0), terminated
 
 
 class SwimmerVector:
@@ -324,23 +276,6 @@ class SwimmerVector:
 
     def close(self) -> None:
         pass
-
-
-def _squared(x: np.ndarray) -> np.ndarray:
-    """``x ** 2`` as gymnasium's scalar maths computes it: libm's ``pow``, which is one ulp off
-    the exact square ``x * x`` for about 1 argument in 1000. ``np.float_power`` calls it;
-    ``np.power`` would not (it squares, or takes a SIMD ``pow`` that differs more often)."""
-    return np.float_power(x, 2.0)
-
-
-def _wrap(x: np.ndarray) -> np.ndarray:
-    """gymnasium's ``wrap(x, -pi, pi)``: add or subtract 2 pi until inside."""
-    diff = np.pi - -np.pi
-    while (x > np.pi).any():
-        x = np.where(x > np.pi, x - diff, x)
-    while (x < -np.pi).any():
-        x = np.where(x < -np.pi, x + diff, x)
-    return x
 
 
 ARRAY_BACKENDS: dict[str, type[_ArrayVector] | type[SwimmerVector]] = {
