@@ -4,8 +4,9 @@ Each kernel is gymnasium's ``step`` for every row: the same floating-point opera
 same order, so each sub-env steps bit for bit like ``gym.make(id)`` (tests/test_vector.py).
 Array code pays a numpy call per operation and step (~25 for CartPole, ~110 for Acrobot's four
 RK4 stages); a kernel pays one call. Sines and cosines are the C library's, as numpy's are.
-Imported only by the array backends: numba's import and a kernel's compilation at its first
-call cost about a second, once per process.
+Imported only by the array backends (a run with one env never imports numba). numba's import
+costs about half a second a process; a kernel's compilation about a second, at its first call
+on a machine: the compiled code is cached on disk for the processes after it.
 """
 
 from __future__ import annotations
