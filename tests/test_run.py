@@ -161,13 +161,16 @@ GROUPED = [
     ("algo=hier_wgppi", "env=cartpole", "algo.record_steps=150"),
     ("algo=vanilla", "env=swimmer", "env.max_episode_steps=50", "algo.batch_steps=120"),
     ("algo=vanilla", "env=cartpole", "env.num_envs=3", "algo.batch_steps=400"),
+    ("algo=knn", "env=puddle", "algo.batch_steps=300"),
+    ("algo=hier", "env=puddle", "algo.outer_steps=2"),
 ]
 
 
 @pytest.mark.parametrize("overrides", GROUPED, ids=lambda o: " ".join(o))
 def test_seeds_trained_together_log_what_they_log_alone(tmp_path, overrides) -> None:
-    """Four seeds in one group (one vector env: the array backends for CartPole, Acrobot and
-    Swimmer) log, seed by seed, every record they log alone (timings aside), bit for bit."""
+    """Four seeds in one group (one vector env: the array backends for CartPole, Acrobot,
+    Swimmer and the puddle world) log, seed by seed, every record they log alone (timings
+    aside), bit for bit."""
     args = ("iterations=4", *overrides)
     seeds = [3, 0, 7, 1]
     cfgs = [make_cfg(f"seed={s}", *args) for s in seeds]

@@ -8,11 +8,13 @@ import numpy as np
 import pytest
 
 from hrl_trpo.config import EnvConfig
+from hrl_trpo.envs import puddle
 from hrl_trpo.envs.make import make_env
 from hrl_trpo.envs.vector import (
     AcrobotVector,
     CartPoleVector,
     GymVector,
+    PuddleVector,
     SwimmerVector,
     make_vector_env,
 )
@@ -106,6 +108,9 @@ def test_make_vector_env_picks_the_backend() -> None:
     assert isinstance(make_vector_env(EnvConfig(id="Pendulum-v1"), [1, 2]), GymVector)
     assert isinstance(make_vector_env(EnvConfig(id="Swimmer-v5"), [1, 2]), SwimmerVector)
     assert isinstance(make_vector_env(EnvConfig(id="Swimmer-v5"), [1]), GymVector)
+    assert isinstance(make_vector_env(EnvConfig(id=puddle.ENV_ID), [1, 2]), PuddleVector)
+    uniform = EnvConfig(id=puddle.ENV_ID, kwargs={"start": "uniform"})
+    assert isinstance(make_vector_env(uniform, [1, 2]), GymVector)
     kwargs = EnvConfig(id="CartPole-v1", kwargs={"sutton_barto_reward": True})
     assert isinstance(make_vector_env(kwargs, [1, 2]), GymVector)
     for cfg, limit in [(EnvConfig(id="CartPole-v0"), 200), (EnvConfig(id="Acrobot-v1"), 500)]:
@@ -134,6 +139,66 @@ def test_first_observations_are_gymnasiums(env_id: str) -> None:
         env = gym.make(env_id)
         env.reset(seed=seed)  # the discarded first reset of a seeded run
         assert np.array_equal(vec.reset(i), np.asarray(env.reset()[0], dtype=np.float64)), seed
+
+
+def test_puddle_backend_steps_like_gymnasium() -> None:
+    """5000 states (visited under random actions, plus uniform ones over the square, its walls
+    and corners included) and actions, stepped at once by the puddle backend and one by one by
+    gymnasium's env set to the same state and noise generator: next observation, reward,
+    termination equal bit for bit, where puddles overlap and the walls clip too."""
+    rng = np.random.default_rng(0)
+    env = gym.make(puddle.ENV_ID).unwrapped
+    env.reset(seed=0)
+    visited = []
+    while len(visited) < 2500:
+        visited.append(env._state.copy())
+        if env.step(int(rng.integers(4)))[2]:
+            env.reset()
+    uniform = rng.uniform(-0.02, 1.02, size=(2500, 2)).clip(0.0, 1.0)
+    states = np.concatenate([np.array(visited), uniform])
+    actions = rng.integers(4, size=len(states))
+    vec = make_vector_env(EnvConfig(id=puddle.ENV_ID), seeds=range(len(states)))
+    assert isinstance(vec, PuddleVector)
+    vec.state[:] = states
+    generators = [g.bit_generator.state for g in vec.rngs]
+    obs, reward, terminated, truncated = vec.step(np.arange(len(states)), actions)
+    for i, (state, a) in enumerate(zip(states, actions, strict=True)):
+        env._state = state.copy()
+        env.np_random.bit_generator.state = generators[i]
+        want_obs, want_reward, want_terminated, _, _ = env.step(np.int64(a))
+        assert np.array_equal(obs[i], want_obs), (i, state, a)
+        assert reward[i] == want_reward and terminated[i] == want_terminated, (i, state, a)
+    in_puddles = puddle.puddle_distances(obs) < puddle.PUDDLE_RADIUS
+    assert in_puddles.all(axis=1).any() and not in_puddles.all()  # overlaps, and dry states
+    assert ((obs == 0.0) | (obs == 1.0)).any() and terminated.any() and not truncated.any()
+
+
+def test_puddle_backend_plays_seeded_episodes_like_gymnasium() -> None:
+    """Seeded puddle sub-envs reset, reach the goal and time out (a 40-step limit) like
+    ``gym.make`` envs seeded the same way, step for step, under actions mostly up or right."""
+    cfg = EnvConfig(id=puddle.ENV_ID, max_episode_steps=40)
+    seeds = [11, 12, 13]
+    array, gym_envs = make_vector_env(cfg, seeds), GymVector.make(cfg, seeds)
+    assert isinstance(array, PuddleVector)
+    rng = np.random.default_rng(1)
+    idx = np.arange(len(seeds))
+    ends = {"terminated": 0, "truncated": 0}
+    for i in idx:
+        assert np.array_equal(array.reset(i), gym_envs.reset(i))
+    for _ in range(1000):
+        actions = np.where(rng.random(len(seeds)) < 0.7, rng.choice([0, 3], len(seeds)), 2)
+        obs, *flags = array.step(idx, actions)
+        want_obs, *want_flags = gym_envs.step(idx, actions)
+        assert np.array_equal(obs, want_obs)
+        for got, want in zip(flags, want_flags, strict=True):
+            assert np.array_equal(got, want)
+        _, terminated, truncated = flags
+        ends["terminated"] += int(terminated.sum())
+        ends["truncated"] += int((truncated & ~terminated).sum())
+        for i in np.flatnonzero(terminated | truncated):
+            assert np.array_equal(array.reset(i), gym_envs.reset(i))
+    assert array.rng_states(idx) == gym_envs.rng_states(idx)
+    assert min(ends.values()) > 0, ends
 
 
 def swimmer_states(n: int, seed: int) -> tuple[np.ndarray, ...]:

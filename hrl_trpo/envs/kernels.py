@@ -1,9 +1,10 @@
-"""CartPole's and Acrobot's steps as compiled loops over the sub-envs (numba).
+"""The steps of CartPole, Acrobot and the puddle world as compiled loops over sub-envs (numba).
 
-Each kernel is gymnasium's ``step`` for every row: the same floating-point operations in the
+Each kernel is the env's ``step`` for every row: the same floating-point operations in the
 same order, so each sub-env steps bit for bit like ``gym.make(id)`` (tests/test_vector.py).
 Array code pays a numpy call per operation and step (~25 for CartPole, ~110 for Acrobot's four
-RK4 stages); a kernel pays one call. Sines and cosines are the C library's, as numpy's are.
+RK4 stages), a gymnasium env ~30 calls a step for each env (the puddle world); a kernel pays one
+call for all the sub-envs. Sines and cosines are the C library's, as numpy's are.
 Imported only by the array backends (a run with one env never imports numba). numba's import
 costs about half a second a process; a kernel's compilation about a second, at its first call
 on a machine: the compiled code is cached on disk for the processes after it.
@@ -16,6 +17,8 @@ from collections.abc import Callable
 
 import numba
 import numpy as np
+
+from hrl_trpo.envs.puddle import GOAL_SUM, PUDDLE_RADIUS, PUDDLE_SCALE
 
 
 def _compiled(fn: Callable) -> Callable:
@@ -140,3 +143,46 @@ def acrobot_step(
         out[i, 2] = _bound(y[2], -_MAX_VEL_1, _MAX_VEL_1)
         out[i, 3] = _bound(y[3], -_MAX_VEL_2, _MAX_VEL_2)
         terminated[i] = -np.cos(out[i, 0]) - np.cos(out[i, 1] + out[i, 0]) > 1.0
+
+
+@_compiled
+def _clip01(v: float) -> float:
+    """``np.minimum(np.maximum(v, 0.0), 1.0)``, NaN kept as numpy keeps it."""
+    v = v if v >= 0.0 or np.isnan(v) else 0.0
+    return v if v <= 1.0 or np.isnan(v) else 1.0
+
+
+@_compiled
+def puddle_step(
+    s: np.ndarray,
+    a: np.ndarray,
+    z: np.ndarray,
+    moves: np.ndarray,
+    noise_sd: float,
+    puddles: np.ndarray,
+    sum_overlap: bool,
+    out: np.ndarray,
+    reward: np.ndarray,
+    terminated: np.ndarray,
+) -> None:
+    """:class:`hrl_trpo.envs.puddle.PuddleWorld`'s ``step`` for rows ``s (n, 2)`` under actions
+    ``a (n,)`` with the standard normal draws ``z (n, 2)`` of each env's step: the clipped move
+    into ``out``, the reward into ``reward`` and whether it ends in the goal into
+    ``terminated``. ``puddles`` is :data:`hrl_trpo.envs.puddle.SEGMENTS`."""
+    for i in range(s.shape[0]):
+        for j in range(2):
+            out[i, j] = _clip01(s[i, j] + moves[a[i], j] + noise_sd * z[i, j])
+        x, y = out[i, 0], out[i, 1]
+        penalty = 0.0
+        for p in range(puddles.shape[0]):
+            apx, apy = x - puddles[p, 0], y - puddles[p, 1]
+            t = _clip01((apx * puddles[p, 2] + apy * puddles[p, 3]) / puddles[p, 4])
+            d = np.hypot(apx - t * puddles[p, 2], apy - t * puddles[p, 3])
+            depth = PUDDLE_RADIUS - d
+            depth = depth if depth >= 0.0 or np.isnan(depth) else 0.0
+            if sum_overlap:
+                penalty = penalty + depth
+            elif depth > penalty or np.isnan(depth):
+                penalty = depth
+        reward[i] = -1.0 - PUDDLE_SCALE * penalty
+        terminated[i] = x + y > GOAL_SUM

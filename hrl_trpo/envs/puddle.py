@@ -36,6 +36,9 @@ MOVES = STEP_SIZE * np.array([[0.0, 1.0], [0.0, -1.0], [-1.0, 0.0], [1.0, 0.0]])
 _AX, _AY = PUDDLES[:, 0].T
 _ABX, _ABY = (PUDDLES[:, 1] - PUDDLES[:, 0]).T
 _AB2 = _ABX**2 + _ABY**2
+SEGMENTS = np.column_stack([_AX, _AY, _ABX, _ABY, _AB2])
+"""Each puddle's ``ax, ay, abx, aby, |ab|^2``: its segment's start, direction and squared length,
+as :func:`puddle_distances` uses them (rows of :data:`PUDDLES`)."""
 
 
 def puddle_distances(xy: np.ndarray) -> np.ndarray:
@@ -71,7 +74,8 @@ def in_goal(xy: np.ndarray) -> np.ndarray:
 class PuddleWorld(gym.Env[np.ndarray, np.int64]):
     """Puddle world; ``start`` is a fixed ``(x, y)`` or ``"uniform"`` (any non-goal state).
 
-    ``noise`` is the per-coordinate step noise sd (0 makes the dynamics deterministic);
+    ``start`` is kept as the start ``(x, y)``, or None for ``"uniform"``; ``noise`` is the
+    per-coordinate step noise sd (0 makes the dynamics deterministic);
     ``overlap`` how overlapping puddles' penalties combine (:data:`OVERLAPS`). All randomness
     comes from ``self.np_random``, seeded by ``reset(seed=...)``.
     """
@@ -90,12 +94,12 @@ class PuddleWorld(gym.Env[np.ndarray, np.int64]):
         if isinstance(start, str):
             if start != "uniform":
                 raise ValueError(f"start={start!r}: expected 'uniform' or an (x, y) pair")
-            self._start = None
+            self.start = None
         else:
             xy = np.asarray(start, dtype=np.float64)
             if xy.shape != (2,) or not ((xy >= 0).all() and (xy <= 1).all()) or in_goal(xy):
                 raise ValueError(f"start={start!r}: expected an (x, y) in [0,1]^2 outside the goal")
-            self._start = xy
+            self.start = xy
         if not noise >= 0:
             raise ValueError(f"noise={noise!r}: expected a standard deviation >= 0")
         self.noise = float(noise)
@@ -107,8 +111,8 @@ class PuddleWorld(gym.Env[np.ndarray, np.int64]):
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
     ) -> tuple[np.ndarray, dict[str, Any]]:
         super().reset(seed=seed)
-        if self._start is not None:
-            self._state = self._start.copy()
+        if self.start is not None:
+            self._state = self.start.copy()
         else:
             self._state = self.np_random.random(2)
             while in_goal(self._state):

@@ -25,6 +25,7 @@ import numpy as np
 from gymnasium.utils.seeding import np_random
 
 from hrl_trpo.config import EnvConfig
+from hrl_trpo.envs import puddle
 from hrl_trpo.envs.make import make_env
 
 Step = tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]
@@ -129,7 +130,7 @@ class _ArrayVector:
         return self._obs(self.state[i : i + 1])[0]
 
     def step(self, idx: np.ndarray, actions: np.ndarray) -> Step:
-        state, reward, terminated = self._dynamics(self.state[idx], np.asarray(actions))
+        state, reward, terminated = self._dynamics(idx, self.state[idx], np.asarray(actions))
         self.state[idx] = state
         elapsed = self.elapsed[idx] + 1
         self.elapsed[idx] = elapsed
@@ -145,7 +146,10 @@ class _ArrayVector:
         for i, state in zip(envs, states, strict=True):
             self.rngs[i].bit_generator.state = state
 
-    def _dynamics(self, s: np.ndarray, a: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def _dynamics(
+        self, idx: np.ndarray, s: np.ndarray, a: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Next states, rewards and terminations of sub-envs ``idx``, in states ``s``."""
         raise NotImplementedError
 
     def close(self) -> None:
@@ -164,7 +168,9 @@ class CartPoleVector(_ArrayVector):
         self._kernel = cartpole_step
         super().__init__(template, seeds)
 
-    def _dynamics(self, s: np.ndarray, a: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def _dynamics(
+        self, idx: np.ndarray, s: np.ndarray, a: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         ns, terminated = np.empty_like(s), np.empty(len(s), dtype=bool)
         self._kernel(s, a, ns, terminated)
         return ns, np.ones(len(s)), terminated
@@ -201,10 +207,54 @@ class AcrobotVector(_ArrayVector):
         obs = np.array([np.cos(s[0]), np.sin(s[0]), np.cos(s[1]), np.sin(s[1]), s[2], s[3]])
         return obs.astype(np.float32).astype(np.float64)
 
-    def _dynamics(self, s: np.ndarray, a: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def _dynamics(
+        self, idx: np.ndarray, s: np.ndarray, a: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         ns, terminated = np.empty_like(s), np.empty(len(s), dtype=bool)
         self._kernel(s, self.torques[a], 2.0, ns, terminated)  # x**2 is pow(x, 2.0)
         return ns, np.where(terminated, 0.0, -1.0), terminated
+
+
+class PuddleVector(_ArrayVector):
+    """:class:`hrl_trpo.envs.puddle.PuddleWorld` (its settings taken from the template env),
+    each step one compiled loop over the sub-envs (:func:`hrl_trpo.envs.kernels.puddle_step`)
+    after each stepped sub-env's two standard normal draws from its own generator, as its
+    ``step`` draws them."""
+
+    state_dim = 2
+
+    def __init__(self, template: gym.Env, seeds: Sequence[int]) -> None:
+        from hrl_trpo.envs.kernels import puddle_step  # numba: only the array backends pay it
+
+        env = template.unwrapped
+        self._kernel = puddle_step
+        self.start, self.noise, self.sum_overlap = env.start, env.noise, env.overlap == "sum"
+        super().__init__(template, seeds)
+
+    def _draw(self, i: int) -> None:  # PuddleWorld.reset
+        if self.start is not None:
+            self.state[i] = self.start
+            return
+        xy = self.rngs[i].random(2)
+        while puddle.in_goal(xy):
+            xy = self.rngs[i].random(2)
+        self.state[i] = xy
+
+    def _obs(self, state: np.ndarray) -> np.ndarray:
+        return state.copy()
+
+    def _dynamics(
+        self, idx: np.ndarray, s: np.ndarray, a: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        z = np.empty_like(s)
+        for j, i in enumerate(np.asarray(idx).tolist()):
+            z[j] = self.rngs[i].standard_normal(2)
+        ns, reward, terminated = np.empty_like(s), np.empty(len(s)), np.empty(len(s), dtype=bool)
+        self._kernel(
+            s, a, z, puddle.MOVES, self.noise, puddle.SEGMENTS, self.sum_overlap,
+            ns, reward, terminated,
+        )  # fmt: skip
+        return ns, reward, terminated
 
 
 class SwimmerVector:
@@ -283,6 +333,7 @@ ARRAY_BACKENDS: dict[str, type[_ArrayVector] | type[SwimmerVector]] = {
     "CartPole-v1": CartPoleVector,
     "Acrobot-v1": AcrobotVector,
     "Swimmer-v5": SwimmerVector,
+    puddle.ENV_ID: PuddleVector,
 }
 """Env ids with an array backend (used with the env's default constructor arguments only)."""
 
