@@ -3,10 +3,10 @@
 A :class:`VectorEnv` never resets on its own: the sampler resets a sub-env when it starts an
 episode there, and steps only the sub-envs it names. The backends:
 
-- :class:`CartPoleVector` and :class:`AcrobotVector`: gymnasium's classic-control dynamics as
-  compiled loops over the sub-envs (:mod:`hrl_trpo.envs.kernels`), operation for operation as
-  gymnasium computes them for one env and seeded like it, so each sub-env steps bit for bit
-  like ``gym.make(id)`` (tests/test_vector.py compares them on thousands of states and
+- :class:`CartPoleVector`, :class:`AcrobotVector` and :class:`PuddleVector`: the env's
+  dynamics as compiled loops over the sub-envs (:mod:`hrl_trpo.envs.kernels`), operation for
+  operation as the env computes them for one env and seeded like it, so each sub-env steps bit
+  for bit like ``gym.make(id)`` (tests/test_vector.py compares them on thousands of states and
   actions).
 - :class:`SwimmerVector`: gymnasium's Swimmer-v5 over MuJoCo itself, one ``MjData`` per sub-env
   advanced by the calls gymnasium makes, without its per-step Python (bit for bit too).
