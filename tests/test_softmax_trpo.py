@@ -148,9 +148,11 @@ def test_rejections_match_the_autograd_step() -> None:
     assert ref.reason == "nonfinite_gradient"
 
 
-def test_a_failed_line_search_keeps_theta_and_counts_every_backtrack() -> None:
+@pytest.mark.parametrize("max_backtracks", [1, 2, 3])
+def test_a_failed_line_search_keeps_theta_and_counts_every_backtrack(max_backtracks: int) -> None:
+    """Every candidate fails, the full step's alone included (``max_backtracks=1``)."""
     policy, theta, obs, actions, adv = case(5, 40)
-    tr = region(0.01, max_backtracks=3)
+    tr = region(0.01, max_backtracks=max_backtracks)
     thetas, b = batches([(policy, theta, obs, actions, adv)])
     grads = -lean.raw_gradients(b)  # uphill on -L: no candidate improves L
     (step,) = lean.trpo_steps(thetas, b, tr, grads)
@@ -158,7 +160,11 @@ def test_a_failed_line_search_keeps_theta_and_counts_every_backtrack() -> None:
         policy, torch.as_tensor(theta), torch_batch(policy, theta, obs, actions, adv), tr,
         grad=torch.as_tensor(grads[0]),
     )  # fmt: skip
-    assert (step.reason, step.backtracks, ref.reason) == ("line_search_failed", 3, ref.reason)
+    assert (step.reason, step.backtracks, ref.reason) == (
+        "line_search_failed",
+        max_backtracks,
+        ref.reason,
+    )
     assert np.array_equal(step.theta.numpy(), theta)
     assert math.isclose(step.expected_improvement, ref.expected_improvement, rel_tol=1e-9)
 

@@ -264,7 +264,7 @@ def _trpo_steps(
     kl = np.full(candidates.shape[:2], math.nan)
     # The full step first, the backtracks only for the runs it fails: each (run, candidate)
     # value is computed on its own, so which others are computed changes none of them.
-    for ks in (slice(0, 1), slice(1, None)):
+    for ks in (slice(0, 1), slice(1, None))[: min(2, tr.max_backtracks)]:  # no backtracks: 1
         rows = np.flatnonzero((reason == "") & ~_acceptable(after, kl, before, tr.delta).any(1))
         if len(rows):
             after[rows, ks], kl[rows, ks] = _surrogate_and_kl(b, rows, candidates[rows, ks])
