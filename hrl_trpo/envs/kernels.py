@@ -6,8 +6,10 @@ Array code pays a numpy call per operation and step (~25 for CartPole, ~110 for 
 RK4 stages), a gymnasium env ~30 calls a step for each env (the puddle world); a kernel pays one
 call for all the sub-envs. Sines and cosines are the C library's, as numpy's are.
 Imported only by the array backends (a run with one env never imports numba). numba's import
-costs about half a second a process; a kernel's compilation about a second, at its first call
-on a machine: the compiled code is cached on disk for the processes after it.
+costs about half a second a process, and a kernel's first call as much again even when its
+compiled code comes from numba's on-disk cache (a second or so when it is compiled, once per
+machine): the backends make that call on no rows as they are built, so it is start-up, not
+part of the first iteration.
 """
 
 from __future__ import annotations

@@ -167,6 +167,7 @@ class CartPoleVector(_ArrayVector):
 
         self._kernel = cartpole_step
         super().__init__(template, seeds)
+        self._dynamics(self.elapsed[:0], self.state[:0], self.elapsed[:0])  # load it: see kernels
 
     def _dynamics(
         self, idx: np.ndarray, s: np.ndarray, a: np.ndarray
@@ -188,6 +189,7 @@ class AcrobotVector(_ArrayVector):
 
         self._kernel = acrobot_step
         super().__init__(template, seeds)
+        self._dynamics(self.elapsed[:0], self.state[:0], self.elapsed[:0])  # load it: see kernels
 
     def _draw(self, i: int) -> None:  # gymnasium keeps the reset state in float32
         super()._draw(i)
@@ -230,6 +232,7 @@ class PuddleVector(_ArrayVector):
         self._kernel = puddle_step
         self.start, self.noise, self.sum_overlap = env.start, env.noise, env.overlap == "sum"
         super().__init__(template, seeds)
+        self._dynamics(self.elapsed[:0], self.state[:0], self.elapsed[:0])  # load it: see kernels
 
     def _draw(self, i: int) -> None:  # PuddleWorld.reset
         if self.start is not None:
