@@ -3,6 +3,9 @@ them, bit for bit."""
 
 from __future__ import annotations
 
+from collections.abc import Callable
+from typing import Any
+
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -16,6 +19,7 @@ from hrl_trpo.envs.vector import (
     GymVector,
     PuddleVector,
     SwimmerVector,
+    VectorEnv,
     make_vector_env,
 )
 
@@ -77,15 +81,29 @@ def test_array_backend_plays_seeded_episodes_like_gymnasium(env_id: str) -> None
     seeds = [11, 12, 13]
     array, gym_envs = make_vector_env(cfg, seeds), GymVector.make(cfg, seeds)
     assert isinstance(array, BACKENDS[env_id])
+
+    def choose(rng: np.random.Generator, obs: np.ndarray) -> np.ndarray:
+        actions = rng.integers(array.action_space.n, size=len(seeds))
+        if env_id == "Acrobot-v1":
+            actions = np.where(rng.random(len(seeds)) < 0.8, 2 * (obs[:, 5] > 0), actions)
+        return actions
+
+    ends = play_side_by_side(array, gym_envs, choose)
+    assert min(ends.values()) > 0, ends
+
+
+def play_side_by_side(
+    array: VectorEnv, gym_envs: GymVector, choose: Callable[[np.random.Generator, np.ndarray], Any]
+) -> dict[str, int]:
+    """1000 steps of both vector envs under the same actions (``choose(rng, obs)``), each ended
+    episode reset in both: every observation, reward and flag equal. The episode ends by kind."""
     rng = np.random.default_rng(1)
-    idx = np.arange(len(seeds))
+    idx = np.arange(gym_envs.num_envs)
     ends = {"terminated": 0, "truncated": 0}
     obs = np.stack([gym_envs.reset(i) for i in idx])
     assert np.array_equal(np.stack([array.reset(i) for i in idx]), obs)
     for _ in range(1000):
-        actions = rng.integers(array.action_space.n, size=len(seeds))
-        if env_id == "Acrobot-v1":
-            actions = np.where(rng.random(len(seeds)) < 0.8, 2 * (obs[:, 5] > 0), actions)
+        actions = choose(rng, obs)
         obs, *flags = array.step(idx, actions)
         want_obs, *want_flags = gym_envs.step(idx, actions)
         assert np.array_equal(obs, want_obs)
@@ -97,7 +115,7 @@ def test_array_backend_plays_seeded_episodes_like_gymnasium(env_id: str) -> None
         for i in np.flatnonzero(terminated | truncated):
             obs[i] = gym_envs.reset(i)
             assert np.array_equal(array.reset(i), obs[i])
-    assert min(ends.values()) > 0, ends
+    return ends
 
 
 def test_make_vector_env_picks_the_backend() -> None:
@@ -180,24 +198,10 @@ def test_puddle_backend_plays_seeded_episodes_like_gymnasium() -> None:
     seeds = [11, 12, 13]
     array, gym_envs = make_vector_env(cfg, seeds), GymVector.make(cfg, seeds)
     assert isinstance(array, PuddleVector)
-    rng = np.random.default_rng(1)
-    idx = np.arange(len(seeds))
-    ends = {"terminated": 0, "truncated": 0}
-    for i in idx:
-        assert np.array_equal(array.reset(i), gym_envs.reset(i))
-    for _ in range(1000):
-        actions = np.where(rng.random(len(seeds)) < 0.7, rng.choice([0, 3], len(seeds)), 2)
-        obs, *flags = array.step(idx, actions)
-        want_obs, *want_flags = gym_envs.step(idx, actions)
-        assert np.array_equal(obs, want_obs)
-        for got, want in zip(flags, want_flags, strict=True):
-            assert np.array_equal(got, want)
-        _, terminated, truncated = flags
-        ends["terminated"] += int(terminated.sum())
-        ends["truncated"] += int((truncated & ~terminated).sum())
-        for i in np.flatnonzero(terminated | truncated):
-            assert np.array_equal(array.reset(i), gym_envs.reset(i))
-    assert array.rng_states(idx) == gym_envs.rng_states(idx)
+    ends = play_side_by_side(
+        array, gym_envs, lambda rng, _: np.where(rng.random(3) < 0.7, rng.choice([0, 3], 3), 2)
+    )
+    assert array.rng_states(range(3)) == gym_envs.rng_states(range(3))
     assert min(ends.values()) > 0, ends
 
 
