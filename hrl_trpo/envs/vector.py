@@ -17,14 +17,14 @@ episode there, and steps only the sub-envs it names. The backends:
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import Protocol
 
 import gymnasium as gym
 import numpy as np
 from gymnasium.utils.seeding import np_random
 
-from hrl_trpo.config import EnvConfig
+from hrl_trpo.config import ConfigError, EnvConfig
 from hrl_trpo.envs import puddle
 from hrl_trpo.envs.make import make_env
 
@@ -102,6 +102,21 @@ class GymVector:
             env.close()
 
 
+def _kernel(name: str) -> Callable:
+    """The compiled step ``name`` of :mod:`hrl_trpo.envs.kernels`, imported only here (numba:
+    only the array backends pay its import). A venv made before the project needed numba fails
+    in one line, before anything is played."""
+    try:
+        from hrl_trpo.envs import kernels
+    except ImportError as e:
+        raise ConfigError(
+            f"several sub-envs (env.num_envs > 1, or a seed group) need the package numba, which "
+            f"this Python cannot import ({e}): reinstall the project (make setup, or pip install "
+            f"-e .)"
+        ) from None
+    return getattr(kernels, name)
+
+
 class _ArrayVector:
     """Shared bookkeeping of the array backends: one ``np_random`` per sub-env (gymnasium's
     seeding), one step counter per sub-env for the time limit."""
@@ -163,9 +178,7 @@ class CartPoleVector(_ArrayVector):
     state_dim, reset_bound = 4, 0.05
 
     def __init__(self, template: gym.Env, seeds: Sequence[int]) -> None:
-        from hrl_trpo.envs.kernels import cartpole_step  # numba: only the array backends pay it
-
-        self._kernel = cartpole_step
+        self._kernel = _kernel("cartpole_step")
         super().__init__(template, seeds)
         self._dynamics(self.elapsed[:0], self.state[:0], self.elapsed[:0])  # load it: see kernels
 
@@ -185,9 +198,7 @@ class AcrobotVector(_ArrayVector):
     torques = np.array([-1.0, 0.0, 1.0])
 
     def __init__(self, template: gym.Env, seeds: Sequence[int]) -> None:
-        from hrl_trpo.envs.kernels import acrobot_step  # numba: only the array backends pay it
-
-        self._kernel = acrobot_step
+        self._kernel = _kernel("acrobot_step")
         super().__init__(template, seeds)
         self._dynamics(self.elapsed[:0], self.state[:0], self.elapsed[:0])  # load it: see kernels
 
@@ -226,10 +237,8 @@ class PuddleVector(_ArrayVector):
     state_dim = 2
 
     def __init__(self, template: gym.Env, seeds: Sequence[int]) -> None:
-        from hrl_trpo.envs.kernels import puddle_step  # numba: only the array backends pay it
-
         env = template.unwrapped
-        self._kernel = puddle_step
+        self._kernel = _kernel("puddle_step")
         self.start, self.noise, self.sum_overlap = env.start, env.noise, env.overlap == "sum"
         super().__init__(template, seeds)
         self._dynamics(self.elapsed[:0], self.state[:0], self.elapsed[:0])  # load it: see kernels
