@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -348,3 +350,72 @@ def test_a_quota_set_to_zero_stops_its_run_at_once() -> None:
         seen[r] += episode.steps
         quotas[0] = 0  # run 0 fails after its first episode
     assert seen == {0: 7, 1: 56}
+
+
+@pytest.mark.parametrize(
+    ("env_id", "per_run", "block"),
+    [
+        ("CartPole-v0", 1, 1024),
+        ("CartPole-v1", 3, 16),
+        ("Acrobot-v1", 1, 16),
+        ("Acrobot-v1", 2, 1024),
+    ],
+)
+def test_the_compiled_loop_plays_the_steps_played_here(
+    env_id: str, per_run: int, block: int
+) -> None:
+    """Gumbel actors on CartPole or Acrobot play stretches of steps in one compiled call: four
+    runs (one with NaN weights, whose actions are numpy argmax's first NaN), three iterations,
+    per-run quotas, a run stopped mid-batch, noise blocks of 16 rows (refilled every few steps)
+    or 1024, give the episodes, in the order yielded, and the env's and generators' states that
+    the sampler's own steps give (``fused=False``), bit for bit; most steps are compiled ones."""
+    cfg = EnvConfig(id=env_id)
+    obs_dim, n_actions = (4, 2) if env_id.startswith("CartPole") else (6, 3)
+    policy = LinearSoftmax(obs_dim, n_actions)
+    thetas = [
+        torch.randn(policy.num_params, generator=torch.Generator().manual_seed(r)).double()
+        for r in range(4)
+    ]
+    thetas[3][1] = math.nan
+    owner = np.repeat(np.arange(4), per_run)
+
+    def play(fused: bool) -> tuple[list, list, list, int, int]:
+        venv = make_vector_env(cfg, list(range(4 * per_run)))
+        compiled = [0, 0]
+        if fused:
+            inner = venv.play
+
+            def counting(*args, **kwargs):
+                taken, terminated, truncated = inner(*args, **kwargs)
+                compiled[0] += 1
+                compiled[1] += taken * len(args[0])
+                return taken, terminated, truncated
+
+            venv.play = counting
+        rngs = [np.random.default_rng(r) for r in range(4)]
+        yielded, steps = [], 0
+        for it in range(3):
+            acts = [policy.batch_actor(thetas[r], rngs[r], block) for r in range(4)]
+            quotas = np.array([300, 500, 800, 200], dtype=np.int64)
+            for r, episode in play_group(venv, acts, owner, quotas, fused=fused):
+                yielded.append((r, episode))
+                steps += episode.steps
+                if r == 2 and it == 1:
+                    quotas[2] = 0
+        rng_states = [rng.bit_generator.state for rng in rngs]
+        env_state = [venv.state.copy(), venv.elapsed.copy(), venv.rng_states(range(4 * per_run))]
+        return yielded, rng_states, env_state, steps, compiled[1]
+
+    want, want_rngs, want_env, steps, _ = play(fused=False)
+    got, got_rngs, got_env, _, compiled = play(fused=True)
+    assert [r for r, _ in got] == [r for r, _ in want]
+    for (_, g), (_, e) in zip(got, want, strict=True):
+        for name in ("obs", "actions", "rewards", "lengths", "terminated"):
+            np.testing.assert_array_equal(getattr(g, name), getattr(e, name))
+            assert getattr(g, name).dtype == getattr(e, name).dtype
+    assert got_rngs == want_rngs
+    np.testing.assert_array_equal(got_env[0], want_env[0])
+    np.testing.assert_array_equal(got_env[1], want_env[1])
+    assert got_env[2] == want_env[2]
+    assert compiled > steps / 2
+    assert {int(e.actions[0]) for r, e in want if r == 3} == {1}  # NaN weights: the first NaN

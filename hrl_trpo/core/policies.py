@@ -172,10 +172,7 @@ class StackedGumbelActors:
         """Actions for ``obs``, whose rows belong to ``runs`` (sorted; run ``m``'s rows are
         ``bounds[m]:bounds[m + 1]``). What follows from ``runs`` is kept while the same array
         comes again: a caller never changes ``runs`` or ``bounds`` in place."""
-        if runs is not self._runs:  # the sampler passes the same array while no env changes
-            self._runs, self._counts = runs, np.diff(bounds)
-            self._offset = np.arange(len(runs)) - bounds[runs]
-            self._w, self._b = self.w[runs], self.b[runs]
+        self._bind(runs, bounds)
         counts = self._counts
         short = counts > self.left  # these runs draw a fresh block first
         row = self.block - self.left[runs] + self._offset
@@ -185,6 +182,31 @@ class StackedGumbelActors:
             noise[bounds[m] : bounds[m + 1]] = self._refill(m, int(counts[m]))
         logits = np.einsum("nd,nda->na", obs, self._w) + self._b + noise
         return np.argmax(logits, axis=1)
+
+    def _bind(self, runs: np.ndarray, bounds: np.ndarray) -> None:
+        """What follows from ``runs`` and ``bounds``, kept while the same ``runs`` array comes
+        again: rows per run, each row's place among its run's, the rows' weights."""
+        if runs is not self._runs:  # the sampler passes the same array while no env changes
+            self._runs, self._counts = runs, np.diff(bounds)
+            self._offset = np.arange(len(runs)) - bounds[runs]
+            self._w, self._b = self.w[runs], self.b[runs]
+
+    def steps_left(self, runs: np.ndarray, bounds: np.ndarray) -> int:
+        """How many steps of rows ``runs`` (as in :meth:`__call__`) every run's current noise
+        block still covers: the steps a compiled loop may take from :meth:`rows`."""
+        self._bind(runs, bounds)
+        playing = self._counts > 0
+        return int((self.left[playing] // self._counts[playing]).min())
+
+    def rows(self, runs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The noise row of each row of ``runs`` at the next step (in ``noise[runs[j]]``), and
+        how far it moves a step: what :meth:`__call__` would take, for a compiled loop that
+        takes them itself (bound by :meth:`steps_left`, then :meth:`advance`)."""
+        return self.block - self.left[runs] + self._offset, self._counts[runs]
+
+    def advance(self, steps: int) -> None:
+        """Mark the noise rows of ``steps`` steps of the bound rows used."""
+        self.left -= steps * self._counts
 
     def _refill(self, m: int, n: int) -> np.ndarray:
         """Run ``m``'s next ``n`` rows when its block has fewer left: the rest of the block, then

@@ -43,23 +43,30 @@ _MAX_VEL_1, _MAX_VEL_2 = 4 * math.pi, 9 * math.pi
 
 
 @_compiled
+def _cartpole(s: np.ndarray, i: int, a: int, out: np.ndarray, o: int) -> bool:
+    """gymnasium's ``CartPoleEnv.step`` (Euler integrator) of row ``s[i]`` (``x, x_dot, theta,
+    theta_dot``) under action ``a``: the next state into ``out[o]``, and gymnasium's ``x < -2.4
+    or x > 2.4 or theta < -12 deg or theta > 12 deg`` returned (NaN: neither)."""
+    x, x_dot, theta, theta_dot = s[i, 0], s[i, 1], s[i, 2], s[i, 3]
+    force = _FORCE_MAG if a == 1 else -_FORCE_MAG
+    costheta, sintheta = np.cos(theta), np.sin(theta)
+    temp = (force + _POLEMASS_LENGTH * (theta_dot * theta_dot) * sintheta) / _TOTAL_MASS
+    thetaacc = (_GRAVITY * sintheta - costheta * temp) / (
+        _LENGTH * (4.0 / 3.0 - _MASSPOLE * (costheta * costheta) / _TOTAL_MASS)
+    )
+    xacc = temp - _POLEMASS_LENGTH * thetaacc * costheta / _TOTAL_MASS
+    x, theta = x + _TAU * x_dot, theta + _TAU * theta_dot
+    out[o, 0], out[o, 1] = x, x_dot + _TAU * xacc
+    out[o, 2], out[o, 3] = theta, theta_dot + _TAU * thetaacc
+    return abs(x) > _X_THRESHOLD or abs(theta) > _THETA_THRESHOLD
+
+
+@_compiled
 def cartpole_step(s: np.ndarray, a: np.ndarray, out: np.ndarray, terminated: np.ndarray) -> None:
-    """gymnasium's ``CartPoleEnv.step`` (Euler integrator) for rows ``s (n, 4)`` (``x, x_dot,
-    theta, theta_dot``) under actions ``a (n,)``: the next states into ``out``, gymnasium's
-    ``x < -2.4 or x > 2.4 or theta < -12 deg or theta > 12 deg`` into ``terminated``."""
+    """:func:`_cartpole` for rows ``s (n, 4)`` under actions ``a (n,)``: next states into
+    ``out``, terminations into ``terminated``."""
     for i in range(s.shape[0]):
-        x, x_dot, theta, theta_dot = s[i, 0], s[i, 1], s[i, 2], s[i, 3]
-        force = _FORCE_MAG if a[i] == 1 else -_FORCE_MAG
-        costheta, sintheta = np.cos(theta), np.sin(theta)
-        temp = (force + _POLEMASS_LENGTH * (theta_dot * theta_dot) * sintheta) / _TOTAL_MASS
-        thetaacc = (_GRAVITY * sintheta - costheta * temp) / (
-            _LENGTH * (4.0 / 3.0 - _MASSPOLE * (costheta * costheta) / _TOTAL_MASS)
-        )
-        xacc = temp - _POLEMASS_LENGTH * thetaacc * costheta / _TOTAL_MASS
-        x, theta = x + _TAU * x_dot, theta + _TAU * theta_dot
-        out[i, 0], out[i, 1] = x, x_dot + _TAU * xacc
-        out[i, 2], out[i, 3] = theta, theta_dot + _TAU * thetaacc
-        terminated[i] = abs(x) > _X_THRESHOLD or abs(theta) > _THETA_THRESHOLD  # NaN: neither
+        terminated[i] = _cartpole(s, i, a[i], out, i)
 
 
 # Acrobot ("book" dynamics, no torque noise): one rk4 step of _dsdt over [0, 0.2], wrap of the
@@ -119,32 +126,41 @@ def _bound(x: float, m: float, big: float) -> float:
 
 
 @_compiled
+def _acrobot(
+    s: np.ndarray, i: int, a: float, two: float, k: np.ndarray, out: np.ndarray, o: int
+) -> bool:
+    """Row ``s[i]`` (``theta1, theta2, dtheta1, dtheta2``) under torque ``a``: the next state
+    into ``out[o]`` and ``_terminal`` of it returned. ``k`` is scratch of shape (5, 4); ``two``
+    must be 2.0, passed by the caller (see above)."""
+    k1, k2, k3, k4, y = k[0], k[1], k[2], k[3], k[4]
+    dt2 = _DT / 2.0
+    _dsdt(s[i, 0], s[i, 1], s[i, 2], s[i, 3], a, two, k1)
+    for j in range(4):
+        y[j] = s[i, j] + dt2 * k1[j]
+    _dsdt(y[0], y[1], y[2], y[3], a, two, k2)
+    for j in range(4):
+        y[j] = s[i, j] + dt2 * k2[j]
+    _dsdt(y[0], y[1], y[2], y[3], a, two, k3)
+    for j in range(4):
+        y[j] = s[i, j] + _DT * k3[j]
+    _dsdt(y[0], y[1], y[2], y[3], a, two, k4)
+    for j in range(4):
+        y[j] = s[i, j] + _DT / 6.0 * (k1[j] + 2 * k2[j] + 2 * k3[j] + k4[j])
+    out[o, 0], out[o, 1] = _wrap(y[0]), _wrap(y[1])
+    out[o, 2] = _bound(y[2], -_MAX_VEL_1, _MAX_VEL_1)
+    out[o, 3] = _bound(y[3], -_MAX_VEL_2, _MAX_VEL_2)
+    return -np.cos(out[o, 0]) - np.cos(out[o, 1] + out[o, 0]) > 1.0
+
+
+@_compiled
 def acrobot_step(
     s: np.ndarray, torque: np.ndarray, two: float, out: np.ndarray, terminated: np.ndarray
 ) -> None:
-    """Rows ``s (n, 4)`` (``theta1, theta2, dtheta1, dtheta2``) under ``torque (n,)``: the next
-    states into ``out`` and ``_terminal`` of each into ``terminated``. ``two`` must be 2.0,
-    passed by the caller (see above)."""
-    dt2 = _DT / 2.0
-    k1, k2, k3, k4, y = np.empty(4), np.empty(4), np.empty(4), np.empty(4), np.empty(4)
+    """:func:`_acrobot` for rows ``s (n, 4)`` under ``torque (n,)``: next states into ``out``,
+    terminations into ``terminated``."""
+    k = np.empty((5, 4))
     for i in range(s.shape[0]):
-        a = torque[i]
-        _dsdt(s[i, 0], s[i, 1], s[i, 2], s[i, 3], a, two, k1)
-        for j in range(4):
-            y[j] = s[i, j] + dt2 * k1[j]
-        _dsdt(y[0], y[1], y[2], y[3], a, two, k2)
-        for j in range(4):
-            y[j] = s[i, j] + dt2 * k2[j]
-        _dsdt(y[0], y[1], y[2], y[3], a, two, k3)
-        for j in range(4):
-            y[j] = s[i, j] + _DT * k3[j]
-        _dsdt(y[0], y[1], y[2], y[3], a, two, k4)
-        for j in range(4):
-            y[j] = s[i, j] + _DT / 6.0 * (k1[j] + 2 * k2[j] + 2 * k3[j] + k4[j])
-        out[i, 0], out[i, 1] = _wrap(y[0]), _wrap(y[1])
-        out[i, 2] = _bound(y[2], -_MAX_VEL_1, _MAX_VEL_1)
-        out[i, 3] = _bound(y[3], -_MAX_VEL_2, _MAX_VEL_2)
-        terminated[i] = -np.cos(out[i, 0]) - np.cos(out[i, 1] + out[i, 0]) > 1.0
+        terminated[i] = _acrobot(s, i, torque[i], two, k, out, i)
 
 
 @_compiled
@@ -188,3 +204,92 @@ def puddle_step(
                 penalty = depth
         reward[i] = -1.0 - PUDDLE_SCALE * penalty
         terminated[i] = x + y > GOAL_SUM
+
+
+CARTPOLE, ACROBOT = 0, 1
+"""The envs :func:`play_steps` steps (``kind``)."""
+
+
+@_compiled
+def _gumbel_action(
+    obs: np.ndarray, i: int, w: np.ndarray, b: np.ndarray, noise: np.ndarray, m: int, row: int
+) -> int:
+    """Run ``m``'s Gumbel-max action for state ``obs[i]``: ``argmax(obs[i] w[m] + b[m] +
+    noise[m, row])`` as :class:`hrl_trpo.core.policies.StackedGumbelActors` computes it (the
+    products added feature by feature in order, as numpy's einsum adds them; numpy's argmax: the
+    first maximum, or the first NaN)."""
+    best, top = 0, 0.0
+    for a in range(w.shape[2]):
+        z = obs[i, 0] * w[m, 0, a]
+        for d in range(1, w.shape[1]):
+            z = z + obs[i, d] * w[m, d, a]
+        v = (z + b[m, a]) + noise[m, row, a]
+        if a == 0 or v > top or np.isnan(v):
+            best, top = a, v
+        if np.isnan(top):
+            break
+    return best
+
+
+@_compiled
+def play_steps(
+    kind: int,
+    state: np.ndarray,
+    elapsed: np.ndarray,
+    max_steps: int,
+    obs_now: np.ndarray,
+    idx: np.ndarray,
+    runs: np.ndarray,
+    w: np.ndarray,
+    b: np.ndarray,
+    noise: np.ndarray,
+    rows: np.ndarray,
+    per_row: np.ndarray,
+    pos: np.ndarray,
+    obs_buf: np.ndarray,
+    act_buf: np.ndarray,
+    rew_buf: np.ndarray,
+    steps: int,
+    two: float,
+    terminated: np.ndarray,
+    truncated: np.ndarray,
+) -> int:
+    """Up to ``steps`` lockstep steps of sub-envs ``idx`` (CartPole or Acrobot, ``kind``), row
+    ``j`` played by run ``runs[j]``'s Gumbel actor with its noise row ``rows[j] + t *
+    per_row[j]`` at step ``t``: what the sampler's step does (record the state, the action and
+    the reward at ``pos``, step the env, round the observation through float32), in one call.
+    Stops after the first step in which an episode ends; returns the steps taken, that step's
+    ends in ``terminated`` and ``truncated``. ``two`` must be 2.0 (see Acrobot above)."""
+    k = np.empty((5, 4))
+    for t in range(steps):
+        ended = False
+        for j in range(idx.shape[0]):
+            i, p = idx[j], pos[idx[j]]
+            a = _gumbel_action(obs_now, i, w, b, noise, runs[j], rows[j] + t * per_row[j])
+            for d in range(obs_now.shape[1]):
+                obs_buf[i, p, d] = obs_now[i, d]
+            act_buf[i, p] = a
+            if kind == CARTPOLE:
+                term = _cartpole(state, i, a, state, i)
+                rew_buf[i, p] = 1.0
+                for d in range(4):
+                    obs_now[i, d] = np.float32(state[i, d])
+            else:
+                term = _acrobot(state, i, a - 1.0, two, k, state, i)  # torques -1, 0, 1
+                rew_buf[i, p] = 0.0 if term else -1.0
+                obs_now[i, 0], obs_now[i, 1] = (
+                    np.float32(np.cos(state[i, 0])),
+                    np.float32(np.sin(state[i, 0])),
+                )
+                obs_now[i, 2], obs_now[i, 3] = (
+                    np.float32(np.cos(state[i, 1])),
+                    np.float32(np.sin(state[i, 1])),
+                )
+                obs_now[i, 4], obs_now[i, 5] = np.float32(state[i, 2]), np.float32(state[i, 3])
+            pos[i] = p + 1
+            elapsed[i] += 1
+            terminated[j], truncated[j] = term, elapsed[i] >= max_steps
+            ended = ended or term or truncated[j]
+        if ended:
+            return t + 1
+    return steps

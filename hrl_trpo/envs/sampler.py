@@ -162,6 +162,7 @@ def play_group(
     owner: np.ndarray,
     min_steps: int | np.ndarray,
     episodes: np.ndarray | None = None,
+    fused: bool = True,
 ) -> Iterator[tuple[int, Episodes]]:
     """Whole episodes for several runs at once: sub-env ``i`` belongs to run ``owner[i]`` (each
     run's sub-envs contiguous), every step calls each run's actor on its own sub-envs (one call
@@ -184,6 +185,10 @@ def play_group(
     A run whose ``episodes`` entry is true counts episodes instead of steps: its batch is its
     first ``min_steps`` good episodes (Alg. 3's M, read literally). It must play on one sub-env
     (then no episode is ever started that the batch may not need).
+
+    Gumbel actors on CartPole or Acrobot play stretches of steps in one compiled call
+    (:func:`_compiled_actors`), the same steps bit for bit; ``fused=False`` plays every step
+    here (the reference the tests hold the compiled loop to).
     """
     n_envs, shape, n_runs = venv.num_envs, venv.observation_space.shape, len(acts)
     if not isinstance(min_steps, np.ndarray):
@@ -196,8 +201,11 @@ def play_group(
     played = np.zeros(n_runs, dtype=np.int64)  # steps (or episodes) of episodes not dropped
     kept = np.zeros(n_runs, dtype=np.int64)  # steps (or episodes) yielded
     together = _one_call(acts)
+    compiled = _compiled_actors(venv, acts, together, counts) if fused else None
     obs_now = np.zeros((n_envs, *shape))
     obs_buf, act_buf, rew_buf = np.zeros((n_envs, 0, *shape)), None, np.zeros((n_envs, 0))
+    if compiled is not None:
+        together, act_buf = compiled, np.zeros((n_envs, 0), dtype=np.intp)  # argmax's dtype
     pos = np.zeros(n_envs, dtype=np.int64)  # steps of the episode running in each sub-env
     running = np.full(n_envs, -1)  # its number in its run, -1 when the sub-env is idle
     changed = True  # sub-envs started, ended or stopped, or the caller ran: re-read who plays
@@ -218,18 +226,29 @@ def play_group(
             several = per_run > 1  # runs with episodes that may turn out unneeded
             may_drop = several.any()
             changed = False
-        current = obs_now[idx]
-        actions = together(current, runs, bounds)
-        if act_buf is None:
-            act_buf = np.zeros((n_envs, 0, *actions.shape[1:]), dtype=actions.dtype)
-        t = pos[idx]
-        if t.max() >= rew_buf.shape[1]:  # episodes longer than any so far: double the buffers
-            obs_buf, act_buf, rew_buf = (_longer(b) for b in (obs_buf, act_buf, rew_buf))
-        obs, reward, terminated, truncated = venv.step(idx, actions)
-        obs_buf[idx, t], act_buf[idx, t], rew_buf[idx, t] = current, actions, reward
-        pos[idx] = t + 1
-        obs_now[idx] = obs
-        played += step_counts
+        steps = 0
+        if compiled is not None:
+            if pos[idx].max() >= rew_buf.shape[1]:  # longer episodes than any so far: double
+                obs_buf, act_buf, rew_buf = (_longer(b) for b in (obs_buf, act_buf, rew_buf))
+            room = rew_buf.shape[1] - int(pos[idx].max())
+            steps = _stretch(compiled, runs, bounds, room, played, min_steps, several, step_counts)
+        if steps:  # several steps in one compiled call, exactly as the steps below take them
+            bufs = (obs_buf, act_buf, rew_buf)
+            taken, terminated, truncated = venv.play(idx, runs, compiled, steps, obs_now, pos, bufs)
+            played += step_counts * taken
+        else:
+            current = obs_now[idx]
+            actions = together(current, runs, bounds)
+            if act_buf is None:
+                act_buf = np.zeros((n_envs, 0, *actions.shape[1:]), dtype=actions.dtype)
+            t = pos[idx]
+            if t.max() >= rew_buf.shape[1]:  # longer episodes than any so far: double the buffers
+                obs_buf, act_buf, rew_buf = (_longer(b) for b in (obs_buf, act_buf, rew_buf))
+            obs, reward, terminated, truncated = venv.step(idx, actions)
+            obs_buf[idx, t], act_buf[idx, t], rew_buf[idx, t] = current, actions, reward
+            pos[idx] = t + 1
+            obs_now[idx] = obs
+            played += step_counts
         ended = np.flatnonzero(terminated | truncated)
         for j in ended:
             i, n = idx[j], int(pos[idx[j]])
@@ -266,6 +285,41 @@ def play_group(
                 if episode is not None:
                     changed = True  # the caller may stop a run (min_steps[m] = 0)
                     yield int(m), episode
+
+
+def _compiled_actors(
+    venv: VectorEnv, acts: Sequence[BatchActor], together: StepActor, counts: np.ndarray
+) -> StackedGumbelActors | None:
+    """The runs' actors as one stack when the backend can play them in its compiled loop
+    (:meth:`hrl_trpo.envs.vector.CartPoleVector.play`): Gumbel actors (a linear softmax) on
+    CartPole or Acrobot, every run counting steps. ``None`` otherwise."""
+    if getattr(venv, "play_kind", None) is None or counts.any():
+        return None
+    if isinstance(together, StackedGumbelActors):
+        return together
+    return StackedGumbelActors.of(acts) if len(acts) == 1 else None
+
+
+def _stretch(
+    actor: StackedGumbelActors,
+    runs: np.ndarray,
+    bounds: np.ndarray,
+    room: int,
+    played: np.ndarray,
+    min_steps: np.ndarray,
+    several: np.ndarray,
+    step_counts: np.ndarray,
+) -> int:
+    """How many steps the compiled loop may take before the sampler must look again (it stops
+    itself after a step that ends an episode): while every run's noise block lasts, the buffers
+    have room, and up to the step at which a run with several sub-envs reaches its quota (the
+    sampler then drops its unneeded episodes). 0: the next step is the sampler's own."""
+    steps = min(actor.steps_left(runs, bounds), room)
+    if steps and several.any():
+        m = np.flatnonzero(several)
+        due = -((played[m] - min_steps[m]) // step_counts[m])  # steps until the quota: ceil
+        steps = min(steps, max(int(due.min()), 1))
+    return steps
 
 
 StepActor = Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray]

@@ -18,7 +18,7 @@ episode there, and steps only the sub-envs it names. The backends:
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
-from typing import Protocol
+from typing import TYPE_CHECKING, Protocol
 
 import gymnasium as gym
 import numpy as np
@@ -27,6 +27,9 @@ from gymnasium.utils.seeding import np_random
 from hrl_trpo.config import ConfigError, EnvConfig
 from hrl_trpo.envs import puddle
 from hrl_trpo.envs.make import make_env
+
+if TYPE_CHECKING:
+    from hrl_trpo.core.policies import StackedGumbelActors
 
 Step = tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]
 """``(obs, reward, terminated, truncated)`` of the stepped sub-envs, in the order named."""
@@ -123,6 +126,9 @@ class _ArrayVector:
 
     state_dim: int
     reset_bound: float
+    play_kind: int | None = None
+    """The env's ``kind`` in :func:`hrl_trpo.envs.kernels.play_steps`, for the backends whose
+    steps it plays together with Gumbel actors (:meth:`play`); ``None``: no such steps."""
 
     def __init__(self, template: gym.Env, seeds: Sequence[int]) -> None:
         self.num_envs = len(seeds)
@@ -154,6 +160,42 @@ class _ArrayVector:
     def _obs(self, state: np.ndarray) -> np.ndarray:
         return state.astype(np.float32).astype(np.float64)
 
+    def play(
+        self,
+        idx: np.ndarray,
+        runs: np.ndarray,
+        actor: StackedGumbelActors,
+        steps: int,
+        obs_now: np.ndarray,
+        pos: np.ndarray,
+        bufs: tuple[np.ndarray, np.ndarray, np.ndarray],
+    ) -> tuple[int, np.ndarray, np.ndarray]:
+        """Up to ``steps`` steps of sub-envs ``idx`` (row ``j`` played by ``actor``'s run
+        ``runs[j]``) in one compiled call (:func:`hrl_trpo.envs.kernels.play_steps`), each
+        recorded into ``bufs`` (states, actions, rewards) at ``pos`` as the sampler records it;
+        stops after the first step that ends an episode. Returns the steps taken and that
+        step's terminations and truncations. The actor must have the noise rows for them."""
+        terminated, truncated = np.empty(len(idx), bool), np.empty(len(idx), bool)
+        rows, per_row = actor.rows(runs)
+        taken = self._play(
+            self.play_kind, self.state, self.elapsed, self.max_episode_steps, obs_now, idx,
+            runs, actor.w, actor.b, actor.noise, rows, per_row, pos, *bufs, steps, 2.0,
+            terminated, truncated,
+        )  # fmt: skip
+        actor.advance(taken)
+        return taken, terminated, truncated
+
+    def _load_play(self) -> None:
+        """:meth:`play`'s kernel called on no rows, with the argument types of a real call: its
+        load is start-up, not part of the first iteration (see kernels)."""
+        none, dim = np.zeros(0, dtype=np.int64), self.observation_space.shape[0]
+        self._play(
+            self.play_kind, self.state, self.elapsed, self.max_episode_steps, np.zeros((0, dim)),
+            none, none, np.zeros((0, dim, 1)), np.zeros((0, 1)), np.zeros((0, 1, 1)), none, none,
+            none, np.zeros((0, 0, dim)), np.zeros((0, 0), dtype=np.intp), np.zeros((0, 0)), 0,
+            2.0, np.zeros(0, bool), np.zeros(0, bool),
+        )  # fmt: skip
+
     def rng_states(self, envs: Sequence[int]) -> list[dict]:
         return [self.rngs[i].bit_generator.state for i in envs]
 
@@ -178,9 +220,11 @@ class CartPoleVector(_ArrayVector):
     state_dim, reset_bound = 4, 0.05
 
     def __init__(self, template: gym.Env, seeds: Sequence[int]) -> None:
-        self._kernel = _kernel("cartpole_step")
+        self._kernel, self._play = _kernel("cartpole_step"), _kernel("play_steps")
+        self.play_kind = _kernel("CARTPOLE")
         super().__init__(template, seeds)
         self._dynamics(self.elapsed[:0], self.state[:0], self.elapsed[:0])  # load it: see kernels
+        self._load_play()
 
     def _dynamics(
         self, idx: np.ndarray, s: np.ndarray, a: np.ndarray
@@ -198,9 +242,11 @@ class AcrobotVector(_ArrayVector):
     torques = np.array([-1.0, 0.0, 1.0])
 
     def __init__(self, template: gym.Env, seeds: Sequence[int]) -> None:
-        self._kernel = _kernel("acrobot_step")
+        self._kernel, self._play = _kernel("acrobot_step"), _kernel("play_steps")
+        self.play_kind = _kernel("ACROBOT")
         super().__init__(template, seeds)
         self._dynamics(self.elapsed[:0], self.state[:0], self.elapsed[:0])  # load it: see kernels
+        self._load_play()
 
     def _draw(self, i: int) -> None:  # gymnasium keeps the reset state in float32
         super()._draw(i)
