@@ -1,7 +1,8 @@
 """Where a seed group's time goes: one group of a figure's runs trained under cProfile, with the
-share of its time in the lockstep sampler (``play_group``), split into the actors' calls, the
-sub-envs' steps and resets, and the sampler's own bookkeeping, then the functions with the most
-time of their own.
+share of its time in the lockstep sampler (``play_group``), split into the compiled play loop
+(the actors and the sub-envs' steps of CartPole and Acrobot runs, many steps a call), the
+actors' calls and the sub-envs' steps and resets outside it, and the sampler's own
+bookkeeping, then the functions with the most time of their own.
 
 cProfile's per-call overhead inflates Python-heavy code (the sampler's bookkeeping above all),
 so these shares say where to look, not what a change would save: time a change with
@@ -32,6 +33,8 @@ ENV_CALLS = {"step", "reset"}
 """The sampler's calls into its sub-envs."""
 ACTOR_CALLS = {"__call__", "<lambda>"}
 """The sampler's calls of its actors (one call a step for all the playing runs)."""
+PLAY_CALLS = {"play"}
+"""The sampler's calls of the compiled play loop (actors and sub-envs' steps together)."""
 
 
 def profile(figure: str, algos: list[str], seeds: int, iterations: int) -> pstats.Stats:
@@ -66,14 +69,17 @@ def sampler_split(stats: pstats.Stats) -> dict[str, float]:
     if not keys:
         raise SystemExit("profile_group: the sampler never ran")
     total = sum(table[k][3] for k in keys)
-    envs = actors = 0.0
+    envs = actors = play = 0.0
     for (_, _, name), (_, _, _, _, callers) in table.items():
         into = sum(callers[k][3] for k in keys if k in callers)
         if name in ENV_CALLS:
             envs += into
         elif name in ACTOR_CALLS:
             actors += into
-    return {"sampler": total, "actors": actors, "envs": envs, "own": total - actors - envs}
+        elif name in PLAY_CALLS:
+            play += into
+    own = total - actors - envs - play
+    return {"sampler": total, "play": play, "actors": actors, "envs": envs, "own": own}
 
 
 def positive(text: str) -> int:
@@ -100,6 +106,7 @@ def main() -> None:
     split = sampler_split(stats)
     labels = {
         "sampler": "the lockstep sampler (play_group), in all",
+        "play": "  its compiled play loop (actors and steps)",
         "actors": "  its actors' calls",
         "envs": "  its sub-envs' steps and resets",
         "own": "  its own bookkeeping (numpy calls included)",

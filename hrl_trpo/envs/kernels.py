@@ -5,6 +5,8 @@ same order, so each sub-env steps bit for bit like ``gym.make(id)`` (tests/test_
 Array code pays a numpy call per operation and step (~25 for CartPole, ~110 for Acrobot's four
 RK4 stages), a gymnasium env ~30 calls a step for each env (the puddle world); a kernel pays one
 call for all the sub-envs. Sines and cosines are the C library's, as numpy's are.
+:func:`play_steps` goes further for linear-softmax (Gumbel) actors on CartPole and Acrobot:
+many lockstep steps, the actions and the sampler's records included, in one call.
 Imported only by the array backends (a run with one env never imports numba). numba's import
 costs about half a second a process, and a kernel's first call as much again even when its
 compiled code comes from numba's on-disk cache (a second or so when it is compiled, once per
