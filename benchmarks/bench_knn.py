@@ -4,10 +4,11 @@ For a 5000-step batch of the zero-initialised policy on CartPole-v1 (4-d states)
 (6-d), prints the milliseconds of every exact way to find each state's 50 nearest neighbours in
 the batch that the project's dependencies offer: nanoflann's k-d tree as the baseline builds it
 (``hrl_trpo.core.baselines.knn_neighbours``), scipy's k-d tree (the baseline's until nanoflann)
-with several build settings, scikit-learn's trees, and brute force by torch and numpy. Each is
-checked to find the baseline's distances before it is timed (to 1e-9; to :data:`GRAM` for the
-Gram-matrix searches, which cancel digits), so only searches that find the same neighbours are
-compared.
+with several build settings, scikit-learn's trees, pykdtree's tree (the optional ``bench``
+extra; its OpenMP queries held to one thread, as a seed group's core has one), and brute force
+by torch and numpy. Each is checked to find the baseline's distances before it is timed (to
+1e-9; to :data:`GRAM` for the Gram-matrix searches, which cancel digits), so only searches that
+find the same neighbours are compared.
 
 Usage: python benchmarks/bench_knn.py [--k 50] [--batch 5000] [--reps 5]
 """
@@ -15,6 +16,7 @@ Usage: python benchmarks/bench_knn.py [--k 50] [--batch 5000] [--reps 5]
 from __future__ import annotations
 
 import argparse
+import importlib.util
 from collections.abc import Callable
 
 import gymnasium as gym
@@ -38,6 +40,14 @@ def _torch_topk(x: np.ndarray, k: int, mode: str) -> np.ndarray:
     t = torch.from_numpy(x)
     d = torch.cdist(t, t, compute_mode=mode)
     return torch.topk(d, k, largest=False, sorted=True).values.numpy()
+
+
+def _pykdtree(x: np.ndarray, k: int, leafsize: int) -> np.ndarray:
+    from pykdtree.kdtree import KDTree as PyKDTree
+    from threadpoolctl import threadpool_limits
+
+    with threadpool_limits(1):
+        return PyKDTree(x, leafsize=leafsize).query(x, k=k)[0]
 
 
 def _numpy_partition(x: np.ndarray, k: int) -> np.ndarray:
@@ -76,6 +86,12 @@ SEARCHES: dict[str, tuple[Search, float]] = {  # name -> (search, tolerance on d
     ),
     "numpy Gram matrix + partition": (_numpy_partition, GRAM),
 }
+if importlib.util.find_spec("pykdtree") is not None:  # the optional bench extra
+    for leafsize in (16, 32):
+        SEARCHES[f"pykdtree KDTree, leafsize {leafsize}"] = (
+            lambda x, k, leafsize=leafsize: _pykdtree(x, k, leafsize),
+            1e-9,
+        )
 
 
 def batch_states(env_id: str, steps: int) -> np.ndarray:
