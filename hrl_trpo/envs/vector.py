@@ -105,10 +105,10 @@ class GymVector:
             env.close()
 
 
-def _kernel(name: str) -> Callable:
-    """The compiled step ``name`` of :mod:`hrl_trpo.envs.kernels`, imported only here (numba:
-    only the array backends pay its import). A venv made before the project needed numba fails
-    in one line, before anything is played."""
+def _kernel(name: str) -> Callable | int:
+    """The compiled step (or env code) ``name`` of :mod:`hrl_trpo.envs.kernels`, imported only
+    here (numba: only the array backends pay its import). A venv made before the project needed
+    numba fails in one line, before anything is played."""
     try:
         from hrl_trpo.envs import kernels
     except ImportError as e:
