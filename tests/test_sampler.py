@@ -231,6 +231,18 @@ def test_sub_envs_fill_the_batch_with_whole_episodes() -> None:
     assert not np.array_equal(batch(1).obs[:10], first.obs[:10])
 
 
+def softmax_runs(env_id: str, runs: int) -> tuple[LinearSoftmax, list[torch.Tensor]]:
+    """A linear-softmax policy for CartPole or Acrobot and ``runs`` random parameter vectors,
+    run ``r``'s drawn with seed ``r``."""
+    obs_dim, n_actions = (4, 2) if env_id.startswith("CartPole") else (6, 3)
+    policy = LinearSoftmax(obs_dim, n_actions)
+    thetas = [
+        torch.randn(policy.num_params, generator=torch.Generator().manual_seed(r)).double()
+        for r in range(runs)
+    ]
+    return policy, thetas
+
+
 @pytest.mark.parametrize(
     ("env_id", "per_run"), [("CartPole-v1", 1), ("Acrobot-v1", 1), ("CartPole-v0", 3)]
 )
@@ -239,12 +251,7 @@ def test_runs_played_together_play_what_they_play_alone(env_id: str, per_run: in
     batches each gives alone, bit for bit: a run whose batch is complete waits without
     playing. Three iterations, so the waiting shows in the next batch."""
     cfg = EnvConfig(id=env_id)
-    obs_dim, n_actions = (4, 2) if env_id.startswith("CartPole") else (6, 3)
-    policy = LinearSoftmax(obs_dim, n_actions)
-    thetas = [
-        torch.randn(policy.num_params, generator=torch.Generator().manual_seed(r)).double()
-        for r in range(5)
-    ]
+    policy, thetas = softmax_runs(env_id, 5)
     seeds = [[10 * r + i for i in range(per_run)] for r in range(5)]
 
     def alone(r: int) -> list[Episodes]:
@@ -370,12 +377,7 @@ def test_the_compiled_loop_plays_the_steps_played_here(
     or 1024, give the episodes, in the order yielded, and the env's and generators' states that
     the sampler's own steps give (``fused=False``), bit for bit; most steps are compiled ones."""
     cfg = EnvConfig(id=env_id)
-    obs_dim, n_actions = (4, 2) if env_id.startswith("CartPole") else (6, 3)
-    policy = LinearSoftmax(obs_dim, n_actions)
-    thetas = [
-        torch.randn(policy.num_params, generator=torch.Generator().manual_seed(r)).double()
-        for r in range(4)
-    ]
+    policy, thetas = softmax_runs(env_id, 4)
     thetas[3][1] = math.nan
     owner = np.repeat(np.arange(4), per_run)
 
