@@ -4,7 +4,8 @@ table: what we measured, the peer, the ratio, the target and whether it is met.
 Rows (the other scripts in this folder break each one down):
 
 - training steps/s of vanilla TRPO, CartPole-v1, batch 5000, linear policy, against sb3-contrib's
-  TRPO (``bench_peer.py``; needs the optional ``bench`` extra), ours as a group of 25 seeds;
+  TRPO (``bench_peer.py``; needs the optional ``bench`` extra), ours as a group of 25 seeds, each
+  side the best of ``--reps`` runs taken in turn (the peer's pace moves most from run to run);
 - Fig. 3.2's sweep, ``2 x --sweep-seeds`` jobs, through the seed-group launcher against Hydra's
   joblib launcher (``bench_sweep.py``);
 - Acrobot-v1 and Swimmer-v5 sampling with the policy in the loop, our sub-envs against
@@ -112,7 +113,8 @@ def main() -> None:
     torch.set_num_threads(1)
     rows: list[Row] = []
 
-    sb3, group = bench_peer.peer(3), bench_peer.ours(6, 25, 1)
+    turns = [(bench_peer.peer(3), bench_peer.ours(6, 25, 1)) for _ in range(args.reps)]
+    sb3, group = max(p for p, _ in turns), max(o for _, o in turns)  # each side's best, in turn
     rows.append(
         compared(
             "CartPole-v1 training: 25-seed group vs sb3-contrib", group, sb3, 100, "/s", rate=True

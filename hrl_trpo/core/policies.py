@@ -173,6 +173,8 @@ class StackedGumbelActors:
         ``bounds[m]:bounds[m + 1]``). What follows from ``runs`` is kept while the same array
         comes again: a caller never changes ``runs`` or ``bounds`` in place."""
         self._bind(runs, bounds)
+        if self._weights is None:  # the compiled loop reads w and b by run: only calls gather
+            self._weights = self.w[runs], self.b[runs]
         counts = self._counts
         short = counts > self.left  # these runs draw a fresh block first
         row = self.block - self.left[runs] + self._offset
@@ -180,29 +182,31 @@ class StackedGumbelActors:
         self.left -= np.where(short, 0, counts)
         for m in np.flatnonzero(short) if short.any() else ():  # a block lasts many steps
             noise[bounds[m] : bounds[m + 1]] = self._refill(m, int(counts[m]))
-        logits = np.einsum("nd,nda->na", obs, self._w) + self._b + noise
+        w, b = self._weights
+        logits = np.einsum("nd,nda->na", obs, w) + b + noise
         return np.argmax(logits, axis=1)
 
     def _bind(self, runs: np.ndarray, bounds: np.ndarray) -> None:
         """What follows from ``runs`` and ``bounds``, kept while the same ``runs`` array comes
-        again: rows per run, each row's place among its run's, the rows' weights."""
+        again: rows per run and per row, each row's place among its run's (the rows' weights
+        are gathered when first needed)."""
         if runs is not self._runs:  # the sampler passes the same array while no env changes
             self._runs, self._counts = runs, np.diff(bounds)
+            self._row_counts = self._counts[runs]
             self._offset = np.arange(len(runs)) - bounds[runs]
-            self._w, self._b = self.w[runs], self.b[runs]
+            self._weights: tuple[np.ndarray, np.ndarray] | None = None
 
     def steps_left(self, runs: np.ndarray, bounds: np.ndarray) -> int:
         """How many steps of rows ``runs`` (as in :meth:`__call__`) every run's current noise
         block still covers: the steps a compiled loop may take from :meth:`rows`."""
         self._bind(runs, bounds)
-        playing = self._counts > 0
-        return int((self.left[playing] // self._counts[playing]).min())
+        return int((self.left[runs] // self._row_counts).min())
 
     def rows(self, runs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """The noise row of each row of ``runs`` at the next step (in ``noise[runs[j]]``), and
         how far it moves a step: what :meth:`__call__` would take, for a compiled loop that
         takes them itself (bound by :meth:`steps_left`, then :meth:`advance`)."""
-        return self.block - self.left[runs] + self._offset, self._counts[runs]
+        return self.block - self.left[runs] + self._offset, self._row_counts
 
     def advance(self, steps: int) -> None:
         """Mark the noise rows of ``steps`` steps of the bound rows used."""

@@ -228,10 +228,12 @@ def play_group(
             changed = False
         steps = 0
         if compiled is not None:
-            if pos[idx].max() >= rew_buf.shape[1]:  # longer episodes than any so far: double
+            longest = int(pos[idx].max())
+            if longest >= rew_buf.shape[1]:  # longer episodes than any so far: double
                 obs_buf, act_buf, rew_buf = (_longer(b) for b in (obs_buf, act_buf, rew_buf))
-            room = rew_buf.shape[1] - int(pos[idx].max())
-            steps = _stretch(compiled, runs, bounds, room, played, min_steps, several, step_counts)
+            quota = several if may_drop else None
+            room = rew_buf.shape[1] - longest
+            steps = _stretch(compiled, runs, bounds, room, played, min_steps, quota, step_counts)
         if steps:  # several steps in one compiled call, exactly as the steps below take them
             bufs = (obs_buf, act_buf, rew_buf)
             taken, terminated, truncated = venv.play(idx, runs, compiled, steps, obs_now, pos, bufs)
@@ -307,15 +309,16 @@ def _stretch(
     room: int,
     played: np.ndarray,
     min_steps: np.ndarray,
-    several: np.ndarray,
+    several: np.ndarray | None,
     step_counts: np.ndarray,
 ) -> int:
     """How many steps the compiled loop may take before the sampler must look again (it stops
     itself after a step that ends an episode): while every run's noise block lasts, the buffers
     have room, and up to the step at which a run with several sub-envs reaches its quota (the
-    sampler then drops its unneeded episodes). 0: the next step is the sampler's own."""
+    sampler then drops its unneeded episodes; ``several``: those runs, ``None`` if there are
+    none). 0: the next step is the sampler's own."""
     steps = min(actor.steps_left(runs, bounds), room)
-    if steps and several.any():
+    if steps and several is not None:
         m = np.flatnonzero(several)
         due = -((played[m] - min_steps[m]) // step_counts[m])  # steps until the quota: ceil
         steps = min(steps, max(int(due.min()), 1))
