@@ -158,6 +158,7 @@ class StackedGumbelActors:
         self.noise = np.zeros((len(actors), self.block, self.w.shape[2]))
         self.left = np.zeros(len(actors), dtype=np.int64)  # rows not yet used, at the end
         self._runs: np.ndarray | None = None  # the last call's runs, and what follows from them
+        self._weights: tuple[np.ndarray, np.ndarray] | None = None
 
     @classmethod
     def of(cls, actors: Sequence[object]) -> StackedGumbelActors | None:
@@ -194,7 +195,7 @@ class StackedGumbelActors:
             self._runs, self._counts = runs, np.diff(bounds)
             self._row_counts = self._counts[runs]
             self._offset = np.arange(len(runs)) - bounds[runs]
-            self._weights: tuple[np.ndarray, np.ndarray] | None = None
+            self._weights = None
 
     def steps_left(self, runs: np.ndarray, bounds: np.ndarray) -> int:
         """How many steps of rows ``runs`` (as in :meth:`__call__`) every run's current noise

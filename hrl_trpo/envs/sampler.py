@@ -293,8 +293,9 @@ def _compiled_actors(
     venv: VectorEnv, acts: Sequence[BatchActor], together: StepActor, counts: np.ndarray
 ) -> StackedGumbelActors | None:
     """The runs' actors as one stack when the backend can play them in its compiled loop
-    (:meth:`hrl_trpo.envs.vector.CartPoleVector.play`): Gumbel actors (a linear softmax) on
-    CartPole or Acrobot, every run counting steps. ``None`` otherwise."""
+    (the ``play`` of :class:`hrl_trpo.envs.vector.CartPoleVector` and ``AcrobotVector``):
+    Gumbel actors (a linear softmax) on CartPole or Acrobot, every run counting steps.
+    ``None`` otherwise."""
     if getattr(venv, "play_kind", None) is None or counts.any():
         return None
     if isinstance(together, StackedGumbelActors):
