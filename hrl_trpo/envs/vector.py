@@ -175,26 +175,38 @@ class _ArrayVector:
         recorded into ``bufs`` (states, actions, rewards) at ``pos`` as the sampler records it;
         stops after the first step that ends an episode. Returns the steps taken and that
         step's terminations and truncations. The actor must have the noise rows for them."""
-        terminated, truncated = np.empty(len(idx), bool), np.empty(len(idx), bool)
         rows, per_row = actor.rows(runs)
+        weights = (actor.w, actor.b, actor.noise, rows, per_row)
+        taken, terminated, truncated = self._steps(idx, runs, weights, steps, obs_now, pos, bufs)
+        actor.advance(taken)
+        return taken, terminated, truncated
+
+    def _steps(
+        self,
+        idx: np.ndarray,
+        runs: np.ndarray,
+        weights: tuple[np.ndarray, ...],
+        steps: int,
+        obs_now: np.ndarray,
+        pos: np.ndarray,
+        bufs: tuple[np.ndarray, np.ndarray, np.ndarray],
+    ) -> tuple[int, np.ndarray, np.ndarray]:
+        """The kernel's call: ``weights`` are the actor's ``w``, ``b``, noise blocks, rows and
+        per-row moves (:meth:`play`)."""
+        terminated, truncated = np.empty(len(idx), bool), np.empty(len(idx), bool)
         taken = self._play(
             self.play_kind, self.state, self.elapsed, self.max_episode_steps, obs_now, idx,
-            runs, actor.w, actor.b, actor.noise, rows, per_row, pos, *bufs, steps, 2.0,
-            terminated, truncated,
+            runs, *weights, pos, *bufs, steps, 2.0, terminated, truncated,
         )  # fmt: skip
-        actor.advance(taken)
         return taken, terminated, truncated
 
     def _load_play(self) -> None:
         """:meth:`play`'s kernel called on no rows, with the argument types of a real call: its
         load is start-up, not part of the first iteration (see kernels)."""
         none, dim = np.zeros(0, dtype=np.int64), self.observation_space.shape[0]
-        self._play(
-            self.play_kind, self.state, self.elapsed, self.max_episode_steps, np.zeros((0, dim)),
-            none, none, np.zeros((0, dim, 1)), np.zeros((0, 1)), np.zeros((0, 1, 1)), none, none,
-            none, np.zeros((0, 0, dim)), np.zeros((0, 0), dtype=np.intp), np.zeros((0, 0)), 0,
-            2.0, np.zeros(0, bool), np.zeros(0, bool),
-        )  # fmt: skip
+        weights = (np.zeros((0, dim, 1)), np.zeros((0, 1)), np.zeros((0, 1, 1)), none, none)
+        bufs = (np.zeros((0, 0, dim)), np.zeros((0, 0), dtype=np.intp), np.zeros((0, 0)))
+        self._steps(none, none, weights, 0, np.zeros((0, dim)), none, bufs)
 
     def rng_states(self, envs: Sequence[int]) -> list[dict]:
         return [self.rngs[i].bit_generator.state for i in envs]
