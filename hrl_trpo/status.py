@@ -143,7 +143,13 @@ def run_status(directory: Path) -> list[str]:
 
 
 def main(argv: list[str] | None = None) -> None:
-    parser = argparse.ArgumentParser(prog=PROG, description=__doc__.splitlines()[0])
+    """Print the status of the directory on the command line; a directory that is neither a run
+    nor a sweep is one error line and exit status 2."""
+    parser = argparse.ArgumentParser(
+        prog=PROG,
+        description=(__doc__ or "").replace("``", ""),
+        formatter_class=argparse.RawDescriptionHelpFormatter,  # the paragraphs as written
+    )
     parser.add_argument("directory", type=Path, help="a run's or a sweep's directory")
     args = parser.parse_args(argv)
     directory: Path = args.directory
