@@ -206,9 +206,18 @@ def _shared(cfg: DictConfig) -> str:
 
 def env_seeds(env_ss: np.random.SeedSequence, n: int) -> list[int]:
     """One seed per sub-env: the first is the one a single env always had, the others come from
-    ``env_ss``'s children, so adding sub-envs never changes the first one's stream."""
+    ``env_ss``'s first ``n - 1`` children, so adding sub-envs never changes the first one's
+    stream. The children are built as ``env_ss.spawn`` builds them on a fresh sequence, without
+    spawning (which would move on ``n_children_spawned``): asking again, as a group that
+    rebuilds its vector env after a run failed to start does, gives the same seeds."""
     first = int(env_ss.generate_state(1)[0])
-    return [first] + [int(child.generate_state(1)[0]) for child in env_ss.spawn(n - 1)]
+    children = (
+        np.random.SeedSequence(
+            env_ss.entropy, spawn_key=(*env_ss.spawn_key, i), pool_size=env_ss.pool_size
+        )
+        for i in range(n - 1)
+    )
+    return [first] + [int(child.generate_state(1)[0]) for child in children]
 
 
 def _train_members(

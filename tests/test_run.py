@@ -237,6 +237,43 @@ def test_a_run_that_cannot_start_leaves_the_group_going(tmp_path) -> None:
     assert all(isinstance(r, ConfigError) for r in none)
 
 
+def test_a_run_that_cannot_start_leaves_the_others_records_as_alone_with_sub_envs(
+    tmp_path,
+) -> None:
+    """With ``env.num_envs=3`` a group whose middle seed cannot start (its directory holds a
+    log) rebuilds its vector env for the runs that started: every sub-env of theirs keeps the
+    seed it has alone, so each logs what it logs alone (timings aside)."""
+    args = ("iterations=2", "algo.batch_steps=300", "env.num_envs=3")
+    (tmp_path / "g1").mkdir()
+    (tmp_path / "g1" / METRICS_FILE).write_bytes(b"someone's log")
+    cfgs = [make_cfg(f"seed={s}", *args) for s in (0, 1, 2)]
+    results = run_group(cfgs, [tmp_path / f"g{s}" for s in (0, 1, 2)])
+    assert isinstance(results[1], ConfigError) and "already exists" in str(results[1])
+    for s in (0, 2):
+        assert not isinstance(results[s], BaseException), results[s]
+        alone = run_records(tmp_path, f"a{s}", f"seed={s}", *args)
+        grouped = read_run(tmp_path / f"g{s}" / METRICS_FILE)
+        assert grouped.tables.keys() == alone.tables.keys()
+        for topic, table in alone.tables.items():
+            drop = [c for c in TIMING if c in table]
+            pd.testing.assert_frame_equal(
+                grouped.tables[topic].drop(columns=drop), table.drop(columns=drop), obj=topic
+            )
+
+
+def test_sub_env_seeds_are_the_same_however_often_they_are_asked_for() -> None:
+    """:func:`env_seeds` spawns nothing from the sequence: asking again (a group rebuilding its
+    vector env) gives the seeds of the first call, and those are the children a fresh
+    sequence's ``spawn`` gives (the seeds runs always had)."""
+    ss = np.random.SeedSequence(3).spawn(3)[0]
+    fresh = np.random.SeedSequence(3).spawn(3)[0]
+    spawned = [int(child.generate_state(1)[0]) for child in fresh.spawn(4)]
+    first = env_seeds(ss, 5)
+    assert first == [int(fresh.generate_state(1)[0]), *spawned]
+    assert env_seeds(ss, 5) == first and env_seeds(ss, 2) == first[:2]
+    assert ss.n_children_spawned == 0
+
+
 def test_output_directory_errors_name_the_directory(tmp_path) -> None:
     """A nested new directory is made; an existing log, a path through a file and a read-only
     directory each give one error naming the path, and nothing is written."""
