@@ -37,6 +37,7 @@ def app(cfg: DictConfig) -> float:
     multirun = hc.mode == RunMode.MULTIRUN
     try:
         out_dir, overrides = Path(hc.runtime.output_dir), list(hc.overrides.task)
+        finished = bool(cfg.resume) and finished_already(cfg, out_dir)
         summary = run(cfg, out_dir, progress=not multirun, overrides=overrides)
     except ConfigError as ex:
         if multirun or traceback_requested():
@@ -47,6 +48,11 @@ def app(cfg: DictConfig) -> float:
             raise
         fail(PROG, f"the run failed at {ex} (its records so far are kept)", status=1)
     label = hc.job.override_dirname or f"{cfg.algo.name} {cfg.env.id} seed={cfg.seed}"
+    if finished:  # run() read its summary from its log: say so, not "done" as if it trained
+        from hrl_trpo.launch import skipped_line
+
+        log.info("%s", skipped_line(label, summary, hc.runtime.output_dir))
+        return summary.objective
     log.info(
         "done %s: %d iterations, %d steps, final return %.2f, %.1fs (%.0f steps/s) -> %s",
         label,
@@ -58,6 +64,19 @@ def app(cfg: DictConfig) -> float:
         hc.runtime.output_dir,
     )
     return summary.objective  # what a sweeper optimises (objective=..., hrl_trpo.objective)
+
+
+def finished_already(cfg: DictConfig, out_dir: Path) -> bool:
+    """Whether ``resume=true`` finds a finished run in ``out_dir``, which :func:`run` then does
+    not re-run. Only the line printed depends on it: anything wrong with the directory is left
+    for :func:`run` to raise."""
+    from hrl_trpo.checkpoint import check_resume
+
+    try:
+        state = check_resume(cfg, out_dir)
+    except Exception:  # run() makes the same checks and raises its own error
+        return False
+    return state is not None and state.kind == "finished"
 
 
 _OTHER_CONFIGS = ("-cd", "--config-dir", "-cp", "--config-path", "-cn", "--config-name")

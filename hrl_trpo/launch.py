@@ -14,7 +14,7 @@ import os
 import traceback
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from hydra.core.config_loader import ConfigLoader
 from hydra.core.hydra_config import HydraConfig
@@ -32,6 +32,9 @@ from omegaconf import DictConfig, OmegaConf, open_dict, read_write
 
 from hrl_trpo.config import ConfigError
 from hrl_trpo.logs import ERROR_FILE
+
+if TYPE_CHECKING:
+    from hrl_trpo.logs.recorder import RunSummary
 
 log = logging.getLogger("hrl_trpo")
 
@@ -237,6 +240,17 @@ def start_job(
         holder.cfg = before
 
 
+def skipped_line(label: str, summary: RunSummary, out_dir: Path | str) -> str:
+    """What a job or run that ``resume=true`` found finished says in place of its ``done``
+    line: that it was not re-run (a ``done`` line would read as if it had trained again), and
+    what its log holds."""
+    return (
+        f"skipped {label}: finished already, not re-run ({summary.iterations} iterations, "
+        f"{summary.env_steps} steps, final return {summary.final_return_mean:.2f} on record) "
+        f"-> {out_dir}"
+    )
+
+
 def run_jobs_together(
     hydra_context: HydraContext,
     task_function: TaskFunction,
@@ -254,7 +268,8 @@ def run_jobs_together(
 
     setup_globals()
     Singleton.set_state(singleton_state)
-    prepared: list[tuple[JobReturn, DictConfig]] = []  # each job's return and sweep config
+    # each job's return and sweep config, and whether resume=true found it finished already
+    prepared: list[tuple[JobReturn, DictConfig, bool]] = []
     refused: dict[int, JobReturn] = {}  # position in jobs -> the failed return of an invalid job
     compose = SweepComposer(hydra_context.config_loader, config)
     for position, (num, overrides) in enumerate(jobs):
@@ -263,27 +278,30 @@ def run_jobs_together(
             sweep_config.hydra.job.id = job_id or f"{sweep_config.hydra.job.name}_{num}"
             sweep_config.hydra.job.num = num
         task = task_config(sweep_config)
+        finished = False
         try:
             preflight(task)
             if task.resume:  # before start_job rewrites the job's .hydra/ files
                 hydra = sweep_config.hydra
-                check_resume(task, Path(hydra.sweep.dir) / str(hydra.sweep.subdir))
+                state = check_resume(task, Path(hydra.sweep.dir) / str(hydra.sweep.subdir))
+                finished = state is not None and state.kind == "finished"
         except ConfigError as e:
             refused[position] = JobReturn(
                 overrides=list(overrides), cfg=task, status=JobStatus.FAILED, _return_value=e
             )
             log.error("failed %s: %s", ",".join(overrides), e)
             continue
-        prepared.append((start_job(hydra_context, task_function, sweep_config, task), sweep_config))
+        ret = start_job(hydra_context, task_function, sweep_config, task)
+        prepared.append((ret, sweep_config, finished))
     if not prepared:
         return [refused[i] for i in range(len(jobs))]
-    rets = [ret for ret, _ in prepared]
+    rets = [ret for ret, _, _ in prepared]
     dirs = [Path(ret.hydra_cfg.hydra.runtime.output_dir) for ret in rets]  # type: ignore[union-attr]
     try:
         results = run_group([r.cfg for r in rets], dirs, overrides=[r.overrides for r in rets])
     except Exception as e:  # the group's training failed: every job of it did
         results = [e] * len(prepared)
-    for (ret, sweep_config), out_dir, result in zip(prepared, dirs, results, strict=True):
+    for (ret, sweep_config, finished), out_dir, result in zip(prepared, dirs, results, strict=True):
         HydraConfig.instance().cfg = ret.hydra_cfg  # type: ignore[assignment]  # as run_job did
         hydra, cfg = sweep_config.hydra, ret.cfg
         assert cfg is not None
@@ -293,6 +311,9 @@ def run_jobs_together(
             ret.status, ret.return_value = JobStatus.FAILED, result
             log.error("failed %s: %s", label, result)
             _record_failure(out_dir, result)
+        elif finished:  # run_group read its summary from its log: say so, not "done"
+            ret.return_value = result.objective
+            log.info("%s", skipped_line(label, result, out_dir))
         else:
             ret.return_value = result.objective
             log.info(

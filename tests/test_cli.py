@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import os
 import re
+import shutil
 import signal
 import subprocess
 import sys
@@ -462,3 +463,40 @@ def test_a_sweep_names_every_failed_job_and_records_its_error(tmp_path) -> None:
     finished = [p for p in tmp_path.glob("*/metrics.mcap") if p.parent.name not in failed]
     assert len(finished) == 4 - len(failed)
     assert all(not read_run(p).salvaged for p in finished)
+
+
+def skipped_lines(proc: subprocess.CompletedProcess) -> list[str]:
+    return [
+        ln for ln in (proc.stdout + proc.stderr).splitlines() if "][hrl_trpo][INFO] - skipped" in ln
+    ]
+
+
+@pytest.mark.parametrize("launcher", ["groups", "basic"])
+def test_resume_says_a_finished_job_was_not_re_run_and_trains_the_rest(
+    tmp_path, launcher: str
+) -> None:
+    """``resume=true`` on a sweep whose job 0 finished and job 1 never started: job 0 says it
+    was skipped (no ``done`` line, as if it had trained again) and keeps its log, job 1 trains."""
+    extra = [] if launcher == "groups" else [f"hydra/launcher={launcher}"]
+    args = ("-m", *TINY, "seed=0,1", f"hydra.sweep.dir={tmp_path}", *extra)
+    assert cli(*args).returncode == 0
+    first, second = job_dirs(tmp_path)
+    before = (first / "metrics.mcap").read_bytes()
+    shutil.rmtree(second)  # job 1 as if never started
+    proc = cli(*args, "resume=true")
+    assert proc.returncode == 0, proc.stderr
+    (skipped,) = skipped_lines(proc)
+    assert "seed=0" in skipped and "finished already, not re-run (2 iterations" in skipped
+    assert skipped.endswith(f"-> {first}")
+    (done,) = done_lines(proc)
+    assert "seed=1" in done
+    assert (first / "metrics.mcap").read_bytes() == before
+
+
+def test_resume_of_a_finished_run_says_it_was_not_re_run(tmp_path) -> None:
+    assert cli(*TINY, f"hydra.run.dir={tmp_path}").returncode == 0
+    proc = cli(*TINY, "resume=true", f"hydra.run.dir={tmp_path}")
+    assert proc.returncode == 0, proc.stderr
+    assert done_lines(proc) == []
+    (skipped,) = skipped_lines(proc)
+    assert "finished already, not re-run (2 iterations" in skipped
