@@ -1,0 +1,114 @@
+"""The documentation: README.md stays a short user guide, every relative link in it and in
+docs/*.md resolves to a file of the repository, no page names a commit, and mkdocs.yml's nav
+lists exactly the pages in docs/."""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+import yaml
+
+ROOT = Path(__file__).resolve().parent.parent
+DOCS = ROOT / "docs"
+README = ROOT / "README.md"
+README_MAX_LINES = 300
+
+FENCE = re.compile(r"^(```|~~~).*?^\1[ \t]*$", re.MULTILINE | re.DOTALL)
+CODE_SPAN = re.compile(r"`[^`\n]*`")
+LINK = re.compile(r"!?\[[^\]]*\]\(\s*<?([^)\s>]+)>?(?:\s+\"[^\"]*\")?\s*\)")
+EXTERNAL = re.compile(r"^[a-z][a-z0-9+.-]*:", re.IGNORECASE)  # http:, https:, mailto:, ...
+# A short commit id: a bare or backticked word of 7-12 lowercase hex digits with at least one
+# digit and one letter (so neither a plain number nor a word like "defaced"); not part of a
+# longer word, path, hex colour (#a1b2c3d4) or version.
+HEX_WORD = re.compile(r"(?<![\w#./+-])[0-9a-f]{7,12}(?![\w/-])")
+
+
+def pages() -> list[Path]:
+    return [README, *sorted(DOCS.glob("*.md"))]
+
+
+def relative_links(text: str) -> list[str]:
+    """The link targets of markdown ``text`` (links and images), outside code, that point into
+    the repository: neither external (``https:``, ``mailto:``) nor a bare ``#anchor``."""
+    prose = CODE_SPAN.sub("", FENCE.sub("", text))
+    targets = [m.group(1) for m in LINK.finditer(prose)]
+    return [t for t in targets if not EXTERNAL.match(t) and not t.startswith("#")]
+
+
+def broken_links(page: Path, text: str) -> list[str]:
+    """The relative links of ``text`` (as if it were ``page``) whose file does not exist."""
+    broken = []
+    for target in relative_links(text):
+        path = target.split("#", 1)[0]
+        if not (page.parent / path).exists():
+            broken.append(target)
+    return broken
+
+
+def commit_ids(text: str) -> list[str]:
+    return [w for w in HEX_WORD.findall(text) if re.search(r"\d", w) and re.search(r"[a-f]", w)]
+
+
+def nav_pages(nav: object) -> list[str]:
+    """Every page a mkdocs nav names, however nested (``- Title: page.md``, ``- page.md``)."""
+    if isinstance(nav, str):
+        return [nav]
+    if isinstance(nav, list):
+        return [page for item in nav for page in nav_pages(item)]
+    if isinstance(nav, dict):
+        return [page for value in nav.values() for page in nav_pages(value)]
+    return []
+
+
+def test_every_relative_link_resolves() -> None:
+    checked = 0
+    for page in pages():
+        text = page.read_text()
+        checked += len(relative_links(text))
+        assert not broken_links(page, text), f"{page.relative_to(ROOT)}: broken links"
+    assert checked > 50, f"only {checked} relative links found: is the link pattern right?"
+
+
+def test_a_broken_link_is_found() -> None:
+    text = "[a](docs/nowhere.md) ![b](docs/grid_beta.png) [c](README.md#x) `[d](no.md)` [e](#top)"
+    assert broken_links(README, text) == ["docs/nowhere.md"]
+    assert broken_links(DOCS / "index.md", "[r](../README.md) [s](sweeps.md#grid)") == []
+
+
+def test_readme_is_a_short_guide() -> None:
+    lines = README.read_text().splitlines()
+    assert len(lines) <= README_MAX_LINES, f"README.md has {len(lines)} lines"
+    assert "make test" in README.read_text()  # CI (.ci/run) runs the README's test command
+
+
+def test_no_page_names_a_commit() -> None:
+    for page in pages():
+        found = commit_ids(page.read_text())
+        assert not found, f"{page.relative_to(ROOT)} names commits: {found[:5]}"
+
+
+def test_commit_ids_are_found_and_lookalikes_are_not() -> None:
+    text = "at commit 27e9b31, `6e92e85` (b833cd8: the same), a7d5bdc+ and 0e32cfc."
+    assert commit_ids(text) == ["27e9b31", "6e92e85", "b833cd8", "a7d5bdc", "0e32cfc"]
+    lookalikes = (
+        "#a1b2c3d4 colour, 1234567 steps, deadbeef, 1e100, torch2.13.0+cpu, "
+        "x86_64-AuthenticAMD-X86_V4, runs/abc1234/ and docs/fig3_1_full.png"
+    )
+    assert commit_ids(lookalikes) == []
+
+
+def test_mkdocs_nav_lists_exactly_the_docs_pages() -> None:
+    config = yaml.safe_load((ROOT / "mkdocs.yml").read_text())
+    assert config["docs_dir"] == "docs" and config["site_name"]
+    listed = nav_pages(config["nav"])
+    assert len(listed) == len(set(listed)), "a page is listed twice"
+    missing = sorted({p.name for p in DOCS.glob("*.md")} - set(listed))
+    assert not missing, f"docs pages not in mkdocs.yml's nav: {missing}"
+    absent = [p for p in listed if not (DOCS / p).is_file()]
+    assert not absent, f"mkdocs.yml's nav lists pages that do not exist: {absent}"
+
+
+def test_nav_pages_reads_nested_navs() -> None:
+    nav = [{"Home": "index.md"}, {"Guide": [{"A": "a.md"}, "b.md", {"Sub": [{"C": "c/c.md"}]}]}]
+    assert nav_pages(nav) == ["index.md", "a.md", "b.md", "c/c.md"]
