@@ -4,11 +4,13 @@ a run may continue in it (:func:`check_resume`).
 A checkpoint is taken after an iteration (at most every ``checkpoint_interval_s`` seconds) and
 holds everything the next iteration depends on: the learner as a whole (parameters, WGPPI's
 memory, the hierarchical buffers and option state, its numpy and torch generators), the
-recorder's counters, the random state of each of the run's sub-envs (every iteration starts
-each episode with a reset, so nothing else of an env carries over) and how many log messages
-the iterations up to it wrote. Resuming copies those messages into a fresh log
-(:meth:`hrl_trpo.logs.mcaplog.RunLog.resume`) and plays on from the next iteration, so the
-records are those of a run never interrupted.
+recorder's counters and learning curve (each iteration's mean return and env steps, which the
+run's ``objective`` is computed from), the random state of each of the run's sub-envs (every
+iteration starts each episode with a reset, so nothing else of an env carries over) and how
+many log messages the iterations up to it wrote. Resuming copies those messages into a fresh
+log (:meth:`hrl_trpo.logs.mcaplog.RunLog.resume`) and plays on from the next iteration, so
+what the run writes (its records, summary and ``objective.json``) is what a run never
+interrupted writes, timings aside.
 
 It is written atomically (a temporary file, ``fsync``, ``rename``, ``fsync`` of the directory),
 after the log it refers to is on disk, and carries a CRC: a kill at any moment leaves the

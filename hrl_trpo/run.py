@@ -148,6 +148,8 @@ def _resume_point(member: _Member) -> RunSummary | RunFault | None:
         return None
     if state.closed:
         log.info("%s: the run ended before; not re-run", out_dir)
+        # stopped after its log closed, before it removed its checkpoint: nothing to resume
+        (out_dir / CHECKPOINT_FILE).unlink(missing_ok=True)
         if state.kind == "failed":
             return RunFault(f"{state.detail} (it is not re-run)")
         s = state.summary or {}

@@ -1,31 +1,46 @@
-"""``resume=true``: a run stopped at any point and resumed logs what it logs uninterrupted; a
-finished run is never re-run; a directory of another run, a running one or a damaged one is
-refused, touching nothing. In-process, then through kill -9 and the command line, with
-``python -m hrl_trpo.status`` naming each job's state and printing the command that resumes it.
+"""``resume=true``: a run stopped at any point and resumed writes what it writes uninterrupted
+(every record, attachment and table of its log, its ``objective.json``, the summary and so a
+search trial's value; timings aside); a finished run is never re-run; a directory of another
+run, a running one or a damaged one is refused, touching nothing. In-process, then through
+kill -9 and the command line, with ``python -m hrl_trpo.status`` naming each job's state and
+printing the command that resumes it.
 """
 
 from __future__ import annotations
 
+import dataclasses
+import io
+import json
 import logging
 import os
 import signal
 import subprocess
 import sys
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import pandas as pd
+import pyarrow.parquet as pq
 import pytest
 import yaml
 from hydra import compose, initialize_config_dir
+from hydra.core.utils import JobReturn, JobStatus
+from mcap.records import Attachment, Channel, Header, Message, Metadata, Schema, Statistics
+from mcap.stream_reader import StreamReader
 
 import hrl_trpo.logs.recorder as recorder
+import hrl_trpo.run as run_module
 from hrl_trpo.callbacks import claim
 from hrl_trpo.checkpoint import CHECKPOINT_FILE, _check_same_config, inspect_run
 from hrl_trpo.config import CONF_DIR, ConfigError
 from hrl_trpo.logs import ERROR_FILE, METRICS_FILE
-from hrl_trpo.logs.mcaplog import read_run
+from hrl_trpo.logs.mcaplog import PARQUET, RunLog, read_run
+from hrl_trpo.logs.recorder import RunSummary
 from hrl_trpo.loop import RunFault
+from hrl_trpo.objective import OBJECTIVE_FILE
 from hrl_trpo.run import RESUME, run, run_group
+from hrl_trpo.search import _mean_objective
 
 TIMING = ("wall_time", "sample_seconds", "update_seconds")
 
@@ -73,10 +88,14 @@ def records(directory: Path) -> dict[str, pd.DataFrame]:
 
 
 def assert_same_records(a: Path, b: Path) -> None:
+    """Runs ``a`` and ``b`` logged the same records (timings aside) and wrote the same
+    ``objective.json`` (what a search ranks a trial by)."""
     ra, rb = records(a), records(b)
     assert ra.keys() == rb.keys()
     for topic in ra:
         pd.testing.assert_frame_equal(ra[topic], rb[topic], obj=topic)
+    objectives = [json.loads((d / OBJECTIVE_FILE).read_text()) for d in (a, b)]
+    assert objectives[0] == objectives[1], OBJECTIVE_FILE
 
 
 @pytest.mark.parametrize("algo", ALGOS)
@@ -96,6 +115,187 @@ def test_a_stopped_run_resumes_to_the_records_of_an_uninterrupted_one(
     resumes = read_run(tmp_path / "cut" / METRICS_FILE).tables[RESUME]
     assert resumes["iteration"].tolist() == [4]  # the checkpoint after iteration 3
     assert not (tmp_path / "cut" / CHECKPOINT_FILE).exists()
+
+
+def stop_after_checkpoint(monkeypatch: pytest.MonkeyPatch, iteration: int) -> None:
+    """Runs stop (KeyboardInterrupt) just after the checkpoint of ``iteration`` is on disk."""
+    real = run_module.save
+
+    def save(directory, checkpoint):
+        real(directory, checkpoint)
+        if checkpoint.iteration == iteration:
+            raise KeyboardInterrupt
+
+    monkeypatch.setattr(run_module, "save", save)
+
+
+def stop_after_closing(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Runs stop (KeyboardInterrupt) once their log is closed (footer written), before their
+    checkpoint is removed and their ``objective.json`` written."""
+    real = RunLog.close
+
+    def close(self):
+        real(self)
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(RunLog, "close", close)
+
+
+STOPS: dict[str, list[Callable[[pytest.MonkeyPatch], None]]] = {
+    "before_its_first_checkpoint": [lambda m: stop_at(m, 0)],
+    "mid_run": [lambda m: stop_at(m, 3)],
+    "in_the_last_iteration": [lambda m: stop_at(m, 5)],
+    "just_after_a_checkpoint": [lambda m: stop_after_checkpoint(m, 2)],
+    "after_its_log_closed": [stop_after_closing],
+    "twice": [lambda m: stop_at(m, 2), lambda m: stop_at(m, 4)],
+}
+"""Where a 6-iteration run is stopped, once or more, before it is resumed to its end."""
+
+
+def log_contents(path: Path) -> tuple[dict[str, Any], dict[str, pd.DataFrame]]:
+    """Everything a finished ``metrics.mcap`` says, record by record, but what is wall-clock
+    (timestamps, timing fields) and the ``/resume`` records (with their schema, channel, table
+    and count): the header, metadata, attachments, schemas and channels (by topic: ids follow
+    the order topics first appear), every message in order, and the statistics. The Parquet
+    attachments come back as tables (their bytes hold timings), the config as its values but
+    ``resume`` (the command's flag: a run resumed from a checkpoint keeps its first command's
+    config, one started over logs ``resume: true``), the rest as bytes."""
+    plain: dict[str, Any] = {"metadata": [], "attachments": {}, "channels": {}, "messages": []}
+    tables: dict[str, pd.DataFrame] = {}
+    schemas: dict[int, Schema] = {}
+    topics: dict[int, str] = {}
+    resume_table = RESUME.strip("/") + ".parquet"
+    with open(path, "rb") as f:
+        for record in StreamReader(f, validate_crcs=True).records:
+            if isinstance(record, Header):
+                plain["header"] = (record.profile, record.library)
+            elif isinstance(record, Schema):
+                schemas[record.id] = record
+            elif isinstance(record, Channel):
+                topics[record.id] = record.topic
+                schema = schemas[record.schema_id]
+                if record.topic != RESUME:
+                    plain["channels"][record.topic] = (
+                        record.message_encoding, dict(record.metadata),
+                        schema.name, schema.encoding, bytes(schema.data),
+                    )  # fmt: skip
+            elif isinstance(record, Message):
+                if topics[record.channel_id] != RESUME:
+                    fields = json.loads(record.data)
+                    untimed = {k: v for k, v in fields.items() if k not in TIMING}
+                    plain["messages"].append((topics[record.channel_id], untimed))
+            elif isinstance(record, Metadata):
+                plain["metadata"].append((record.name, dict(record.metadata)))
+            elif isinstance(record, Attachment) and record.name != resume_table:
+                if record.media_type == PARQUET:
+                    table = pq.read_table(io.BytesIO(record.data)).to_pandas()
+                    tables[record.name] = table.drop(columns=[c for c in TIMING if c in table])
+                elif record.name == "config.yaml":  # as the command said but ``resume``
+                    config = yaml.safe_load(bytes(record.data))
+                    config.pop("resume")  # a run started over under resume=true says true
+                    plain["attachments"][record.name] = (record.media_type, config)
+                else:
+                    plain["attachments"][record.name] = (record.media_type, bytes(record.data))
+            elif isinstance(record, Statistics):
+                counts = {topics[c]: n for c, n in record.channel_message_counts.items()}
+                resumes = counts.pop(RESUME, 0)
+                one = int(resumes > 0)  # the /resume schema, channel and table
+                plain["statistics"] = (
+                    record.message_count - resumes, counts, record.metadata_count,
+                    record.attachment_count - one, record.schema_count - one,
+                    record.channel_count - one,
+                )  # fmt: skip
+    return plain, tables
+
+
+def outputs(directory: Path) -> tuple[dict[str, Any], dict[str, pd.DataFrame]]:
+    """What a run wrote to ``directory``, file by file, timings and wall-clock fields aside:
+    the log as :func:`log_contents` reads it, JSON files as their values, the rest as bytes."""
+    plain: dict[str, Any] = {}
+    tables: dict[str, pd.DataFrame] = {}
+    for path in sorted(p for p in directory.rglob("*") if p.is_file()):
+        name = str(path.relative_to(directory))
+        if name == METRICS_FILE:
+            plain[name], log_tables = log_contents(path)
+            tables.update({f"{name}:{k}": v for k, v in log_tables.items()})
+        elif name.endswith(".json"):  # objective.json: its values, for a readable diff
+            plain[name] = json.loads(path.read_text())
+        else:
+            plain[name] = path.read_bytes()
+    return plain, tables
+
+
+def untimed(summary: RunSummary | BaseException) -> dict[str, Any]:
+    """A run's summary (what ``run`` returns, a sweep's job its ``objective``) but its wall
+    time."""
+    assert isinstance(summary, RunSummary), summary
+    return {k: v for k, v in dataclasses.asdict(summary).items() if k != "wall_time"}
+
+
+def assert_same_outputs(a: Path, b: Path) -> None:
+    """Runs ``a`` and ``b`` wrote the same files with the same content, timings aside."""
+    (pa, ta), (pb, tb) = outputs(a), outputs(b)
+    assert pa.keys() == pb.keys(), b.name
+    for name in pa:
+        assert pa[name] == pb[name], name
+    assert ta.keys() == tb.keys()
+    for name in ta:
+        pd.testing.assert_frame_equal(ta[name], tb[name], check_exact=True, obj=name)
+
+
+@pytest.mark.parametrize("algo", ["vanilla", "wgppi", "hier_wgppi", "num_envs"])
+def test_a_resumed_run_writes_everything_the_uninterrupted_run_writes(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, algo: str
+) -> None:
+    """Seed 3 stopped at each point of :data:`STOPS` and resumed writes, file by file, what it
+    writes uninterrupted (records, metadata, attachments, tables, statistics,
+    ``objective.json``) and returns the same summary, timings aside."""
+    args = ("iterations=6", "checkpoint_interval_s=0", "seed=3", *ALGOS[algo])
+    whole = untimed(run(make_cfg(*args), tmp_path / "whole", progress=False))
+    objective = json.loads((tmp_path / "whole" / OBJECTIVE_FILE).read_text())
+    assert objective["iterations"] == 6 and objective["value"] == whole["objective"]
+    for name, stops in STOPS.items():
+        cut = tmp_path / name
+        for k, stop in enumerate(stops):
+            with monkeypatch.context() as m:
+                stop(m)
+                with pytest.raises(KeyboardInterrupt):
+                    run(make_cfg(*args, *(["resume=true"] if k else [])), cut, progress=False)
+        resumed = run(make_cfg(*args, "resume=true"), cut, progress=False)
+        assert_same_outputs(tmp_path / "whole", cut)
+        assert untimed(resumed) == whole, name
+
+
+def trial_value(results: list[RunSummary | BaseException]) -> float | None:
+    """A search trial's value from its seeds' results, as the launcher hands them to it."""
+    returns = []
+    for result in results:
+        ret = JobReturn(status=JobStatus.COMPLETED)
+        ret.return_value = untimed(result)["objective"]
+        returns.append(ret)
+    return _mean_objective(returns)
+
+
+def test_a_trial_of_resumed_seeds_gets_the_uninterrupted_value(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A search trial's seeds stopped at different points and resumed as one group: each
+    writes what it writes uninterrupted, and the trial gets the value it gets uninterrupted."""
+    args = ("iterations=6", "checkpoint_interval_s=0", *ALGOS["wgppi"])
+    seeds = (0, 1, 2)
+    cfgs = [make_cfg(*args, f"seed={s}") for s in seeds]
+    whole = run_group(cfgs, [tmp_path / f"whole{s}" for s in seeds])
+    for s, at in zip(seeds, (4, 1, 0), strict=True):
+        with monkeypatch.context() as m:
+            stop_at(m, at)
+            with pytest.raises(KeyboardInterrupt):
+                run(cfgs[s], tmp_path / f"cut{s}", progress=False)
+    resumed = [make_cfg(*args, f"seed={s}", "resume=true") for s in seeds]
+    results = run_group(resumed, [tmp_path / f"cut{s}" for s in seeds])
+    for s in seeds:
+        assert_same_outputs(tmp_path / f"whole{s}", tmp_path / f"cut{s}")
+    assert [untimed(r) for r in results] == [untimed(r) for r in whole]
+    assert trial_value(results) == trial_value(whole) is not None
 
 
 def test_a_run_stopped_twice_resumes_twice(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
