@@ -328,9 +328,9 @@ def test_fault_names_the_first_bad_value_and_its_step() -> None:
 
 @pytest.mark.parametrize("num_envs", [1, 3, 8])
 def test_faulty_episodes_are_yielded_but_fill_no_part_of_the_batch(num_envs: int) -> None:
-    """The good episodes, in start order, reach the quota and would not without the last; with
-    one env they are the first good episodes. (Sub-envs may skip a good episode they stopped as
-    unneeded before one of its predecessors turned out faulty.)"""
+    """The good episodes, in start order, reach the quota and would not without the last: the
+    first good episodes, each whole, as with one env (an episode paused as unneeded plays on
+    when a predecessor turns out faulty)."""
     rng = np.random.default_rng(num_envs)
     lengths = [int(n) for n in rng.integers(1, 60, size=200)]
     bad = frozenset(int(k) for k in rng.choice(40, size=8, replace=False))
@@ -342,9 +342,44 @@ def test_faulty_episodes_are_yielded_but_fill_no_part_of_the_batch(num_envs: int
     kept = [k for k in numbers if k not in bad]
     assert numbers == sorted(numbers) and len(kept) < len(numbers)
     assert sum(lengths[k] for k in kept) >= 700 > sum(lengths[k] for k in kept[:-1])
-    if num_envs == 1:
-        assert kept == good[:e] and numbers == list(range(numbers[-1] + 1))
+    assert kept == good[:e] and numbers == list(range(numbers[-1] + 1))
     assert all(fault(ep) is not None for ep in episodes if int(ep.obs[0, 0]) in bad)
+    for ep in episodes:
+        np.testing.assert_array_equal(ep.obs[:, 1], np.arange(ep.steps))  # whole, in order
+
+
+def test_a_paused_episode_plays_on_when_a_predecessor_turns_out_faulty() -> None:
+    """Three sub-envs, quota 10, ep0 faulty: ep3 (at 2 steps, when ep0 + ep1 + ep2 reach 10)
+    and ep1 (at 10, when ep0 reaches 10) are paused; ep0 turns out faulty at 12, so ep1 is
+    needed after all and plays its last 2 steps (ep3 is still not needed): the batch one env
+    gives, ep0 and ep1, in 12 + 12 + 2 + 2 env steps."""
+    venv = ScriptedLengths(3, [12, 12, 2, 2, 30, 30], frozenset({0}))
+    episodes = list(play_episodes(venv, lambda obs: np.zeros(len(obs), np.int64), 10))
+    assert [int(ep.obs[0, 0]) for ep in episodes] == [0, 1]
+    assert fault(episodes[0]) is not None and fault(episodes[1]) is None
+    np.testing.assert_array_equal(episodes[1].obs[:, 1], np.arange(12))
+    assert venv.steps == 28
+
+
+def test_faulty_episodes_leave_no_bias_towards_short_ones() -> None:
+    """Eight sub-envs, episodes of 2 or 12 steps (equally likely), 30% faulty, quota 20, 400
+    batches. Whether a good episode is in the batch depends only on the ones before it, so each
+    one in it is long with probability 1/2: over all batches the long ones are N/2 give or take
+    a standard error of sqrt(N)/2 (N: the good episodes in them), here 725 of 1425, 0.7 above;
+    the bound is 4. Dropping a running (long) episode as unneeded and going past it when a
+    predecessor turns out faulty, while a finished (short) later one stays, gave 638 of 1687,
+    10.0 below."""
+    rng = np.random.default_rng(27)
+    act = lambda obs: np.zeros(len(obs), np.int64)  # noqa: E731
+    long = good = 0
+    for _ in range(400):
+        lengths = rng.choice([2, 12], size=100).tolist()
+        bad = frozenset(np.flatnonzero(rng.random(100) < 0.3).tolist())
+        kept = [ep.steps for ep in play_episodes(ScriptedLengths(8, lengths, bad), act, 20)
+                if fault(ep) is None]  # fmt: skip
+        long, good = long + kept.count(12), good + len(kept)
+    z = (long - good / 2) / (math.sqrt(good) / 2)
+    assert abs(z) < 4, f"{long} of {good} good episodes are long: {z:+.1f} standard errors"
 
 
 def test_a_quota_set_to_zero_stops_its_run_at_once() -> None:

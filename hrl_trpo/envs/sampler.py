@@ -147,12 +147,14 @@ def play_together(
 
 @dataclass
 class _Batch:
-    """One run's batch in the making: every episode it started (number -> length so far, final
-    once finished) and the finished ones not yet yielded."""
+    """One run's batch in the making: every episode it started (number -> its length once
+    finished, 0 before and if faulty), the finished ones not yet yielded, and the paused ones
+    (stopped as unneeded, their sub-envs kept as they were: number -> sub-env)."""
 
     lengths: list[int] = field(default_factory=list)
-    finished: dict[int, Episodes | None] = field(default_factory=dict)  # None: dropped unneeded
+    finished: dict[int, Episodes] = field(default_factory=dict)
     faulty: set[int] = field(default_factory=set)
+    paused: dict[int, int] = field(default_factory=dict)
     yielded: int = 0
 
 
@@ -175,10 +177,13 @@ def play_group(
     with ``E`` the first count whose lengths reach ``min_steps``: what one env playing them in
     turn gives (with one sub-env, exactly that). Whether episode ``e`` belongs to the batch
     depends only on the lengths of the episodes before it, never on its own, so the batch is
-    unbiased; an episode that is started while it may still be needed and turns out not to be
-    is dropped whole, never cut. Episode ``e`` is yielded once it and every episode before it
-    are finished. An episode with a :func:`fault` is yielded but counts as no steps, so the
-    batch plays on in its place. ``min_steps`` may differ per run: an int64 array is read at
+    unbiased, faults or not. An episode that is started while it may still be needed and turns
+    out not to be (:func:`_reconsider`) is paused, its sub-env idle with its state kept: if an
+    episode before it then turns out faulty and it is needed after all, it plays on from where
+    it stopped; else it is dropped whole, never cut, and the sub-env's next episode starts with
+    a reset. Episode ``e`` is yielded once it and every episode before it are finished. An
+    episode with a :func:`fault` is yielded but counts as no steps, so the batch plays on in
+    its place. ``min_steps`` may differ per run: an int64 array is read at
     every step, so setting a run's entry to 0 stops it at once (the loop does so for a run that
     fails), its running episodes unfinished and unyielded.
 
@@ -208,12 +213,14 @@ def play_group(
         together, act_buf = compiled, np.zeros((n_envs, 0), dtype=np.intp)  # argmax's dtype
     pos = np.zeros(n_envs, dtype=np.int64)  # steps of the episode running in each sub-env
     running = np.full(n_envs, -1)  # its number in its run, -1 when the sub-env is idle
+    paused = np.full(n_envs, -1)  # the number of the episode an idle sub-env holds paused, or -1
     changed = True  # sub-envs started, ended or stopped, or the caller ran: re-read who plays
     run_numbers = np.arange(n_runs + 1)
     while (kept < min_steps).any():
         if changed:  # else the sub-envs that play and their runs are the last step's
             running[(running >= 0) & (min_steps[owner] == 0)] = -1  # stopped runs
-            for i in np.flatnonzero((running < 0) & (played[owner] < min_steps[owner])):
+            free = (running < 0) & (paused < 0)  # a paused episode's sub-env waits for it
+            for i in np.flatnonzero(free & (played[owner] < min_steps[owner])):
                 b = batches[owner[i]]
                 obs_now[i], running[i], pos[i] = venv.reset(int(i)), len(b.lengths), 0
                 b.lengths.append(0)
@@ -252,6 +259,7 @@ def play_group(
             obs_now[idx] = obs
             played += step_counts
         ended = np.flatnonzero(terminated | truncated)
+        faulted: set[int] = set()  # runs with an episode found faulty: paused ones may be due
         for j in ended:
             i, n = idx[j], int(pos[idx[j]])
             b, e = batches[owner[i]], int(running[i])
@@ -269,24 +277,24 @@ def play_group(
                 b.lengths[e] = 0
                 b.faulty.add(e)
                 played[owner[i]] -= 1 if counts[owner[i]] else n
+                faulted.add(int(owner[i]))
             running[i] = -1
             changed = True
         full = runs[several[runs] & (played[runs] >= min_steps[runs])] if may_drop else runs[:0]
         # the few runs whose episodes ended, as Python ints: cheaper than np.unique of so few
         for m in sorted({*runs[ended].tolist(), *full.tolist()}) if len(ended) or len(full) else ():
             b, quota = batches[m], int(min_steps[m])
-            if played[m] >= quota and several[m]:
+            if (played[m] >= quota and several[m]) or (b.paused and m in faulted):
                 envs = idx[runs == m]
-                played[m] -= _drop_unneeded(b, envs[running[envs] >= 0], running, pos, quota)
+                played[m] += _reconsider(b, envs[running[envs] >= 0], running, paused, pos, quota)
                 changed = True
             while b.yielded in b.finished and kept[m] < min_steps[m]:  # read live
                 episode = b.finished.pop(b.yielded)
-                good = episode is not None and b.yielded not in b.faulty
+                good = b.yielded not in b.faulty
                 kept[m] += (1 if counts[m] else episode.steps) if good else 0
                 b.yielded += 1
-                if episode is not None:
-                    changed = True  # the caller may stop a run (min_steps[m] = 0)
-                    yield int(m), episode
+                changed = True  # the caller may stop a run (min_steps[m] = 0)
+                yield int(m), episode
 
 
 def _compiled_actors(
@@ -415,22 +423,34 @@ class _Parts:
         return out
 
 
-def _drop_unneeded(
-    b: _Batch, envs: np.ndarray, running: np.ndarray, pos: np.ndarray, min_steps: int
+def _reconsider(
+    b: _Batch,
+    envs: np.ndarray,
+    running: np.ndarray,
+    paused: np.ndarray,
+    pos: np.ndarray,
+    min_steps: int,
 ) -> int:
-    """Stop the run's running episodes (on ``envs``) whose predecessors already hold
-    ``min_steps`` steps, counting running ones at their length so far: the batch can no longer
-    need them, unless a predecessor turns out faulty; then the batch goes on with episodes
-    started later (whether an episode is in it still never depends on its own length). Returns
-    the steps they had played."""
+    """Pause the run's running episodes (on ``envs``) whose predecessors already hold
+    ``min_steps`` steps, and resume its paused ones whose predecessors no longer do (one of them
+    turned out faulty), counting unfinished episodes at their length so far. A paused episode is
+    not lost: it plays on, from where it stopped, as soon as the batch may need it, so the batch
+    is the episodes one env playing them in turn gives, faults or not. Returns the change in the
+    run's steps played (of episodes not paused)."""
+    held = np.fromiter(b.paused.values(), np.int64, len(b.paused))
     current = np.array(b.lengths)
     current[running[envs]] = pos[envs]
+    current[paused[held]] = pos[held]
     before = np.cumsum(current) - current
-    drop = envs[before[running[envs]] >= min_steps]
-    for e in running[drop]:  # skipped when yielding: a faulty predecessor may yet make them due
-        b.finished[int(e)] = None
-    running[drop] = -1
-    return int(pos[drop].sum())
+    stop = envs[before[running[envs]] >= min_steps]
+    due = held[before[paused[held]] < min_steps]
+    for e, i in zip(running[stop].tolist(), stop.tolist(), strict=True):
+        b.paused[e] = i
+    for e in paused[due].tolist():
+        del b.paused[e]
+    paused[stop], running[stop] = running[stop], -1
+    running[due], paused[due] = paused[due], -1
+    return int(pos[due].sum() - pos[stop].sum())
 
 
 def _longer(buf: np.ndarray) -> np.ndarray:
