@@ -6,12 +6,16 @@ The thesis's words and numbers are written here as constants, not read from the 
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
+import numpy as np
 import pytest
 from hydra import compose, initialize_config_dir
 
 from hrl_trpo.cli import CONF_DIR
+from hrl_trpo.envs import puddle
+from hrl_trpo.report import stats
 from hrl_trpo.report.build import _pairs
 from hrl_trpo.report.catalog import (
     CRITERIA,
@@ -19,6 +23,9 @@ from hrl_trpo.report.catalog import (
     FASTER,
     FIGURES,
     PERFORMS_BETTER,
+    PRIMARY,
+    RETURN_RANGES,
+    SESOI_FRACTION,
     figure_spec,
 )
 
@@ -188,6 +195,54 @@ def test_criteria_read_the_metrics_the_report_defines() -> None:
         ENDS_BETTER: ("final",),
         PERFORMS_BETTER: ("final", "auc"),
     }
+    assert set(PRIMARY) == set(CRITERIA)
+    for name, metrics in CRITERIA.items():
+        assert PRIMARY[name] == metrics[0] and PRIMARY[name] in stats.METRICS
+
+
+def test_each_criterion_is_decided_by_the_metric_its_words_name() -> None:
+    """ "Converges faster": the area under the learning curve (how soon the return rises, over
+    the whole run); "ends better" and "performs better": the final return."""
+    assert PRIMARY == {FASTER: "auc", ENDS_BETTER: "final", PERFORMS_BETTER: "final"}
+
+
+# Each env's return range: what an episode can return (CartPole +1 a step to its limit,
+# Acrobot -1 a step to its limit) or, for Swimmer and the puddle world, a reading.
+RANGES = {
+    "CartPole-v0": (0.0, 200.0),
+    "CartPole-v1": (0.0, 500.0),
+    "Acrobot-v1": (-500.0, 0.0),
+    "Swimmer-v5": (0.0, 360.0),
+    "PuddleWorld-v0": (-200.0, 0.0),
+}
+
+
+def test_every_env_of_a_figure_has_a_return_range_and_each_claim_a_margin() -> None:
+    assert RETURN_RANGES == RANGES
+    assert {e for spec in FIGURES.values() for e in spec.envs} | {puddle.ENV_ID} == set(RANGES)
+    assert SESOI_FRACTION == 0.05
+    claims = [c for spec in FIGURES.values() for c in (spec.claim, spec.control_claim) if c]
+    assert len(claims) == 6 and all(c.sesoi_fraction == SESOI_FRACTION for c in claims)
+    claim = FIGURES["fig3_1"].claim
+    margins = {env: claim.margin(env) for env in FIGURES["fig3_1"].envs}
+    assert margins == {"CartPole-v0": 10.0, "CartPole-v1": 25.0, "Acrobot-v1": 25.0}
+    assert FIGURES["fig4_2"].control_claim.margin("CartPole-v0") == 10.0
+    assert claim.margin("Other-v0", (-1.0, 3.0)) == pytest.approx(0.2)  # the report's bounds
+    assert math.isnan(claim.margin("Other-v0"))
+    assert claim.margin("CartPole-v0", (0.0, 1.0)) == 10.0  # the catalog's range wins
+
+
+def test_the_puddle_worlds_range_is_its_time_limit_at_one_per_step() -> None:
+    assert RETURN_RANGES[puddle.ENV_ID] == (-puddle.MAX_EPISODE_STEPS, 0.0)
+    assert puddle.reward(np.array([0.9, 0.1])) == -1.0  # a step outside the puddles
+
+
+def test_swimmers_range_ends_at_the_reports_threshold() -> None:
+    with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
+        report = compose("report", ["sweep_dirs=."])
+    assert RETURN_RANGES["Swimmer-v5"] == (0.0, report.thresholds["Swimmer-v5"])
+    for env, bounds in report.return_bounds.items():
+        assert RETURN_RANGES[env] == tuple(bounds), env
 
 
 def test_swimmer_figure_keeps_the_thesis_best_100_episode_average() -> None:

@@ -36,6 +36,7 @@ from hrl_trpo.report.load import (
     read_all,
     read_one,
 )
+from hrl_trpo.report.markdown import CLAIMS_HEADER
 from hrl_trpo.run import run
 
 ITERATIONS = 10
@@ -937,19 +938,103 @@ def test_fig4_2_compares_alg4_with_its_control_arm_too(tmp_path: Path) -> None:
     assert pairs[("hier_wgppi_control", "hier")].text == "WGPPI helps hierarchical TRPO"
 
 
+def claims_rows(out: Path) -> list[list[str]]:
+    """The cells of ``claims.md``'s rows, its header checked."""
+    lines = (out / "claims.md").read_text().splitlines()
+    header = [c.strip() for c in lines[0].strip("|").split("|")]
+    assert header == [*CLAIMS_HEADER, "secondary (variant - reference) [95% CI], p"]
+    return [[c.strip() for c in line.strip("|").split("|")] for line in lines[2:]]
+
+
 def test_the_claims_table_gives_seeds_iterations_effect_ci_and_p(
     sweep_dir: Path, tmp_path: Path
 ) -> None:
-    """knn - vanilla is 20 + seed at every iteration, seeds 0-6: the AUC effect is 23, its CI
-    inside [20, 26], the exact Wilcoxon p of 7 positive differences 2 / 2^7."""
+    """knn - vanilla is 20 + seed at every iteration, seeds 0-6: both primary effects (AUC for
+    "converges faster", final for "ends better") are 23, their CIs at 1 - 0.05/2 inside
+    [20, 26], above the margin 10 (5% of CartPole-v0's 200); the exact Wilcoxon p of 7 positive
+    differences, 2 / 2^7, Holm-adjusted over the family of 2: 4 / 2^7."""
     make_report(options(sweep_dir), tmp_path / "out")
-    table = (tmp_path / "out" / "claims.md").read_text().splitlines()
-    assert table[0].startswith("| figure | claim | pair | env | seeds | iterations | verdict |")
-    (row,) = [r for r in table[2:] if "CartPole-v0" in r]
-    cells = [c.strip() for c in row.strip("|").split("|")]
-    assert cells[:7] == ["fig3_1", cells[1], "knn vs vanilla", "CartPole-v0", "7", "10",
-                         "**supported**"]  # fmt: skip
-    auc = re.search(r"AUC \(mean return\) ([\d.]+) \[([\d.]+), ([\d.]+)\], p = ([\d.]+)", cells[7])
-    effect, low, high, p = (float(v) for v in auc.groups())
-    assert effect == 23.0 and 20 <= low < 23 < high <= 26 and p == pytest.approx(2 / 2**7, abs=1e-3)
-    assert "## Thesis claims" in (tmp_path / "out" / "report.md").read_text()
+    rows = claims_rows(tmp_path / "out")
+    assert [r[6] for r in rows] == ["converges faster", "ends better"]
+    for row, metric in zip(rows, ("AUC (mean return)", "final return"), strict=True):
+        assert row[:6] == ["fig3_1", row[1], "knn vs vanilla", "CartPole-v0", "7", "10"]
+        assert row[7:9] == [metric, "10.0"]
+        assert row[11:13] == ["**supported**", "**supported**"]
+        cell = re.fullmatch(r"([\d.]+) \[([\d.]+), ([\d.]+)\] \(97\.5% CI\): (.*)", row[9])
+        effect, low, high = (float(v) for v in cell.groups()[:3])
+        assert effect == 23.0 and 20 <= low < 23 < high <= 26
+        assert cell.group(4) == "above the margin"
+        assert float(row[10]) == pytest.approx(4 / 2**7, abs=1e-3)
+    # the secondary metric of "converges faster": iterations to threshold, unadjusted
+    assert re.fullmatch(
+        r"iterations to threshold -[\d.]+ \[-[\d.]+, -[\d.]+\], p = .+", rows[0][13]
+    )
+    assert rows[1][13] == "–"
+    text = (tmp_path / "out" / "report.md").read_text()
+    assert "## Thesis claims" in text and "Holm-adjusted" in text and "*undecided*" in text
+    assert "| env | converges faster: AUC (mean return) | ends better: final return |" in text
+
+
+def write_pairs(root: Path, figure: str, algos: tuple[str, str], offsets: Sequence[float],
+                envs: Sequence[str] = ("CartPole-v0",)) -> Path:  # fmt: skip
+    """Per env and seed, ``algos[1]`` returns 10 i + 5 seed and ``algos[0]`` that plus the
+    seed's offset, at every iteration."""
+    for env in envs:
+        for seed, offset in enumerate(offsets):
+            base = 10 * np.arange(ITERATIONS, dtype=float) + 5 * seed
+            for algo, lift in zip(algos, (offset, 0.0), strict=True):
+                write_run(root / f"{env}_{algo}_{seed}", algo, seed, base + lift, env,
+                          experiment=figure)  # fmt: skip
+    return root
+
+
+@pytest.mark.parametrize(
+    ("offsets", "verdict", "where"),
+    [
+        # a mean of 6.7 with a wide spread: the CI holds 0 and the margin
+        ((30.0, -25.0, 20.0, -15.0, 40.0, -10.0), "undecided", "holds 0 and the margin"),
+        # a mean of 0 within +-2: reliably smaller than the margin of 10
+        ((1.0, -1.0, 0.5, -0.5, 2.0, -2.0), "not supported", "holds 0, below the margin"),
+        ((30.0, 25.0, 20.0, 15.0, 40.0, 10.0), "supported", "above the margin"),
+    ],
+)
+def test_a_claim_is_supported_not_supported_or_undecided_against_its_margin(
+    tmp_path: Path, offsets: tuple[float, ...], verdict: str, where: str
+) -> None:
+    """Fig. 3.2's claim (AUC, margin 10 on CartPole-v0) at 6 seeds, one test."""
+    write_pairs(tmp_path / "runs", "fig3_2", ("wgppi", "vanilla"), offsets)
+    report = make_report(options(tmp_path / "runs"), tmp_path / "out")
+    (claim,) = report.results[0].claims
+    (test,) = claim.tests
+    assert (test.env, test.criterion, test.decision.effect.metric) == (
+        "CartPole-v0", "converges faster", "auc"
+    )  # fmt: skip
+    assert test.decision.margin == 10.0 and test.decision.effect.confidence == pytest.approx(0.95)
+    assert test.decision.effect.mean == pytest.approx(np.mean(offsets))
+    assert claim.overall == test.decision.verdict == verdict
+    (row,) = claims_rows(tmp_path / "out")
+    assert row[9].endswith(f": {where}") and row[11] == row[12] == f"**{verdict}**"
+    assert f"(wgppi vs vanilla): **{verdict}**." in report.markdown.read_text()
+
+
+def test_a_claim_over_three_envs_is_one_holm_family(tmp_path: Path) -> None:
+    """Fig. 3.1's claim in its three envs at 7 seeds: 6 primary tests, each with the smallest
+    p 7 pairs can give (1/64 < 0.05), which Holm lifts to 6/64 > 0.05 for all; the CIs are at
+    1 - 0.05/6, far above each env's margin: every test is undecided, not supported."""
+    envs = ("CartPole-v0", "CartPole-v1", "Acrobot-v1")
+    write_pairs(tmp_path / "runs", "fig3_1", ("knn", "vanilla"), 100.0 + np.arange(7), envs)
+    (result,) = make_report(options(tmp_path / "runs"), tmp_path / "out").results
+    (claim,) = result.claims
+    assert [(t.env, t.criterion) for t in claim.tests] == [
+        (env, c) for env in envs for c in ("converges faster", "ends better")
+    ]
+    for test in claim.tests:
+        d = test.decision
+        assert d.effect.p_value == pytest.approx(1 / 64) and d.p_holm == pytest.approx(6 / 64)
+        assert d.effect.confidence == pytest.approx(1 - 0.05 / 6)
+        assert d.effect.ci_low > 100 and d.verdict == "undecided"
+    assert [t.decision.margin for t in claim.tests] == [10.0, 10.0, 25.0, 25.0, 25.0, 25.0]
+    assert claim.per_env == dict.fromkeys(envs, "undecided") and claim.overall == "undecided"
+    rows = claims_rows(tmp_path / "out")
+    assert [r[3] for r in rows] == [env for env in envs for _ in range(2)]
+    assert all(r[10] == "0.094" and "(99.2% CI)" in r[9] for r in rows)

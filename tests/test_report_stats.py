@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 import warnings
+from collections.abc import Sequence
 
 import numpy as np
 import pandas as pd
@@ -11,6 +12,7 @@ import pytest
 import scipy.stats
 
 from hrl_trpo.report import stats
+from hrl_trpo.report.catalog import PERFORMS_BETTER, PRIMARY, RETURN_RANGES, SESOI_FRACTION
 
 
 def curves(returns: dict[tuple[str, int], list[float]]) -> pd.DataFrame:
@@ -201,18 +203,121 @@ def test_p_equal_to_alpha_is_not_significant() -> None:
     assert stats.compare(per_run(list(d), ref), "v", "r", "final", 0.02).outcome == stats.BETTER
 
 
-def test_verdict_rules() -> None:
-    B, W, N, T = stats.BETTER, stats.WORSE, stats.NO_DIFFERENCE, stats.TOO_FEW
-    assert stats.criterion_verdict([B, N]) == stats.SUPPORTED
-    assert stats.criterion_verdict([B, W]) == stats.NOT_SUPPORTED
-    assert stats.criterion_verdict([N, N]) == stats.NOT_SUPPORTED
-    assert stats.criterion_verdict([T, T]) == stats.INCONCLUSIVE
-    assert stats.criterion_verdict([T, N]) == stats.NOT_SUPPORTED
-    S, NS, INC = stats.SUPPORTED, stats.NOT_SUPPORTED, stats.INCONCLUSIVE
+def test_all_of_is_a_conjunction() -> None:
+    S, NS, U = stats.SUPPORTED, stats.NOT_SUPPORTED, stats.UNDECIDED
     assert stats.all_of([S, S]) == S
-    assert stats.all_of([S, INC]) == INC
-    assert stats.all_of([INC, NS]) == NS
-    assert stats.all_of([]) == INC
+    assert stats.all_of([S, U]) == U
+    assert stats.all_of([U, NS]) == NS and stats.all_of([S, NS]) == NS
+    assert stats.all_of([]) == U
+
+
+def holm_by_definition(p: list[float]) -> list[float]:
+    """Holm's adjusted p, written as the step-down loop of its definition."""
+    m = len(p)
+    order = sorted(range(m), key=lambda i: p[i])
+    out, running = [0.0] * m, 0.0
+    for k, i in enumerate(order):
+        running = max(running, min(1.0, (m - k) * p[i]))
+        out[i] = running
+    return out
+
+
+def test_holm_by_hand_and_by_its_definition() -> None:
+    np.testing.assert_allclose(stats.holm([0.01, 0.04, 0.03]), [0.03, 0.06, 0.06])
+    np.testing.assert_allclose(stats.holm([0.2]), [0.2])
+    assert stats.holm([]).shape == (0,)
+    # an untestable p counts in the family (m = 2) and stays NaN
+    out = stats.holm([0.01, math.nan])
+    assert out[0] == pytest.approx(0.02) and math.isnan(out[1])
+    rng = np.random.default_rng(0)
+    for m in (2, 3, 6, 10):
+        p = np.round(rng.uniform(0, 0.2, m), 2)  # with ties
+        adjusted = stats.holm(p)
+        np.testing.assert_allclose(adjusted, holm_by_definition(list(p)))
+        assert np.all(adjusted >= p) and np.all(adjusted <= 1)
+        # the step-down procedure: reject the k-th smallest while each p_(j) < alpha/(m-j+1)
+        ranked = np.sort(p)
+        passed = ranked < 0.05 / (m - np.arange(m))
+        rejected = int(np.argmin(passed)) if not passed.all() else m
+        assert int((adjusted < 0.05).sum()) == rejected, p
+
+
+def test_family_confidence_is_bonferronis() -> None:
+    assert stats.family_confidence(0.05, 1) == pytest.approx(0.95)
+    assert stats.family_confidence(0.05, 6) == pytest.approx(1 - 0.05 / 6)
+    assert stats.family_confidence(0.05, 0) == pytest.approx(0.95)
+
+
+def effect(low: float, high: float, n: int = 25, favours: bool | None = True,
+           metric: str = "final") -> stats.Effect:  # fmt: skip
+    return stats.Effect(metric, n, (low + high) / 2, low, high, 0.95, 0.5, favours)
+
+
+def test_primary_verdict_against_zero_and_the_margin() -> None:
+    """The rule, case by case, with margin 10 and alpha 0.05."""
+    S, NS, U = stats.SUPPORTED, stats.NOT_SUPPORTED, stats.UNDECIDED
+
+    def verdict(e: stats.Effect, p_holm: float, margin: float = 10.0) -> str:
+        return stats.primary_verdict(e, p_holm, margin, 0.05)
+
+    assert verdict(effect(12, 30), 0.001) == S
+    # significant and reliably below the margin: the claim is directional, so supported
+    assert verdict(effect(1, 8), 0.01) == S
+    assert verdict(effect(-30, -12, favours=False), 0.001) == NS  # significantly the wrong way
+    assert verdict(effect(-5, 8), 0.2) == NS  # reliably smaller than the margin
+    assert verdict(effect(-30, -1, favours=True), 0.2) == NS
+    assert verdict(effect(-5, 12), 0.2) == U  # holds both 0 and the margin
+    assert verdict(effect(-5, 10), 0.2) == U  # reaching the margin is not excluding it
+    assert verdict(effect(-5, 8), 0.05) == NS and verdict(effect(1, 30), 0.05) == U  # p = alpha
+    assert verdict(effect(12, 30, n=stats.min_pairs(0.05) - 1), 0.001) == U  # too few pairs
+    assert verdict(effect(-5, 8), math.nan) == U
+    assert verdict(effect(-5, 8), 0.2, margin=math.nan) == U  # no margin: never "smaller"
+    assert verdict(effect(math.nan, math.nan), 0.2) == U
+    # fewer iterations is better: the better-side bound is -low
+    iters = {"metric": "iters_to_threshold"}
+    assert verdict(effect(-8, 5, **iters), 0.2) == NS
+    assert verdict(effect(-12, 5, **iters), 0.2) == U
+    assert verdict(effect(-30, -12, **iters), 0.001) == S
+
+
+def test_decide_family_is_holm_with_bonferroni_cis() -> None:
+    """Three primary tests: one strong, one at raw p = 10/256 < 0.05 that Holm's factor 2
+    lifts to 0.078 (undecided: its CI reaches the margin), one that is reliably small."""
+    strong = np.arange(1.0, 11.0) * 10
+    marginal = 10 * np.array([-1.0, -2, 3, 4, 5, 6, 7, 8])
+    small = np.array([1.0, -1, 0.5, -0.5, 1, -1, 0.25, -0.25])
+    assert stats.wilcoxon_p(marginal) == pytest.approx(10 / 256)
+    decisions = stats.decide_family(
+        [strong, marginal, small], ["auc", "final", "final"], [10.0, 10.0, 25.0], 0.05, 999, 3
+    )
+    raw = [stats.wilcoxon_p(d) for d in (strong, marginal, small)]
+    np.testing.assert_allclose([d.p_holm for d in decisions], stats.holm(raw))
+    assert decisions[1].p_holm == pytest.approx(2 * 10 / 256)
+    arrays, metrics = (strong, marginal, small), ("auc", "final", "final")
+    for decision, d, metric in zip(decisions, arrays, metrics, strict=True):
+        e = decision.effect
+        assert e == stats.paired_effect(d, metric, 1 - 0.05 / 3, 999, 3)
+        assert e.confidence == pytest.approx(1 - 0.05 / 3) and e.mean == pytest.approx(d.mean())
+        assert (e.ci_low, e.ci_high) == stats.bootstrap_ci(d, 999, 1 - 0.05 / 3, 3)
+    assert [d.margin for d in decisions] == [10.0, 10.0, 25.0]
+    assert [d.verdict for d in decisions] == [
+        stats.SUPPORTED, stats.UNDECIDED, stats.NOT_SUPPORTED
+    ]  # fmt: skip
+    assert stats.decide_family([], [], [], 0.05, 99, 0) == []
+
+
+def test_paired_effect_by_hand() -> None:
+    d = np.array([3.0, -1.0, 4.0, 1.0, 5.0, 9.0, 2.0])
+    e = stats.paired_effect(d, "final", 0.9, 999, 1)
+    assert (e.metric, e.n, e.confidence) == ("final", 7, 0.9)
+    assert e.mean == pytest.approx(d.mean()) and e.favours_variant is True
+    assert (e.ci_low, e.ci_high) == stats.bootstrap_ci(d, 999, 0.9, 1)
+    assert e.p_value == pytest.approx(scipy.stats.wilcoxon(d).pvalue)
+    assert stats.paired_effect(d, "iters_to_threshold", 0.9, 99, 1).favours_variant is False
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        empty = stats.paired_effect(np.array([]), "final", 0.95, 99, 0)
+    assert empty.n == 0 and math.isnan(empty.mean) and empty.favours_variant is None
 
 
 def test_tied_seeds_do_not_sway_the_direction() -> None:
@@ -314,3 +419,224 @@ def test_probability_of_improvement_of_a_single_pair() -> None:
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         assert math.isnan(stats.prob_improvement(np.array([])))
+
+
+# The procedure by simulation: synthetic per-run metrics, no training. A simulated claim is
+# "performs better" over three envs (as Fig. 3.1's claim spans three), each env's runs on a
+# CartPole-v0-like scale: final ~ N(100 + effect, SD) per run, AUC correlated with it.
+ALPHA = 0.05
+SD = 30.0
+RANGE = RETURN_RANGES["CartPole-v0"]
+MARGIN = SESOI_FRACTION * (RANGE[1] - RANGE[0])  # 10
+ENVS = 3
+
+
+def simulated(
+    seed: int, claims: int, seeds: int, effect: float = 0.0, rho: float = 0.5
+) -> tuple[np.ndarray, np.ndarray]:
+    """Paired differences (variant - reference) of final and AUC, shape (claims, ENVS, seeds):
+    each arm's final ~ N(100 + shift, SD) (shift = effect for the variant, 0 for the reference)
+    and its AUC correlated with its final (correlation ``rho``, the same sd and shift)."""
+    rng = np.random.default_rng(seed)
+    shape = (2, claims, ENVS, seeds)
+    final = rng.normal(0.0, SD, shape)
+    auc = rho * final + math.sqrt(1 - rho**2) * rng.normal(0.0, SD, shape)
+    return final[0] - final[1] + effect, auc[0] - auc[1] + effect
+
+
+def new_decisions(final: np.ndarray, resamples: int) -> list[list[stats.Decision]]:
+    """The report's rule on each simulated claim: Holm over its envs' primary tests."""
+    metric = PRIMARY[PERFORMS_BETTER]
+    assert metric == "final"
+    return [
+        stats.decide_family(list(envs), [metric] * ENVS, [MARGIN] * ENVS, ALPHA, resamples, 0)
+        for envs in final
+    ]
+
+
+def new_verdicts(final: np.ndarray, resamples: int) -> list[list[str]]:
+    return [[d.verdict for d in claim] for claim in new_decisions(final, resamples)]
+
+
+def old_outcome(d: np.ndarray, alpha: float = ALPHA) -> str:
+    """:func:`stats.compare`'s outcome of differences ``d`` (higher is better)."""
+    if len(d) < stats.min_pairs(alpha):
+        return stats.TOO_FEW
+    if stats.wilcoxon_p(d) < alpha:
+        return stats.BETTER if stats._favours_variant(d, True) else stats.WORSE
+    return stats.NO_DIFFERENCE
+
+
+def old_criterion(outcomes: list[str]) -> str:
+    """The rule before Holm: a criterion holds if any one of its metrics is significantly
+    better at alpha and none is worse."""
+    if stats.WORSE in outcomes:
+        return stats.NOT_SUPPORTED
+    return stats.SUPPORTED if stats.BETTER in outcomes else stats.NOT_SUPPORTED
+
+
+def old_verdicts(final: np.ndarray, auc: np.ndarray) -> list[list[str]]:
+    return [
+        [old_criterion([old_outcome(f), old_outcome(a)]) for f, a in zip(fs, aucs, strict=True)]
+        for fs, aucs in zip(final, auc, strict=True)
+    ]
+
+
+def rate(claims: list[list[str]], verdict: str = stats.SUPPORTED) -> float:
+    """The fraction of claims with at least one test of ``verdict``."""
+    return float(np.mean([verdict in v for v in claims]))
+
+
+def upper(p: float, n: int, k: float = 3.0) -> float:
+    """``p`` plus ``k`` binomial standard errors of a rate over ``n`` trials."""
+    return p + k * math.sqrt(p * (1 - p) / n)
+
+
+def test_the_old_outcome_mirror_is_compare() -> None:
+    rng = np.random.default_rng(7)
+    for n in (5, 8, 25):
+        for shift in (0.0, 0.8, -0.8):
+            d = rng.normal(shift, 1.0, n)
+            frame = per_run(list(d), [0.0] * n)
+            assert old_outcome(d) == stats.compare(frame, "v", "r", "final", ALPHA).outcome
+
+
+NULL_CLAIMS = 300
+
+
+def test_under_the_null_false_supported_verdicts_stay_below_alpha_and_the_old_rule_not() -> None:
+    """300 claims of 3 envs x 25 seeds, both arms one distribution. The family-wise rate of a
+    false *supported* (any of a claim's tests) stays <= alpha + 3 binomial standard errors
+    (0.088), and so does the rate of any significant verdict in either direction (what Holm
+    bounds). The old any-one-metric rule without Holm, on the same data, exceeds alpha by
+    more than 2 of its own standard errors. A *supported* verdict does not depend on the
+    bootstrap, so its resamples are few here."""
+    final, auc = simulated(seed=1, claims=NULL_CLAIMS, seeds=25)
+    decisions = new_decisions(final, resamples=199)
+    new = [[d.verdict for d in claim] for claim in decisions]
+    old = old_verdicts(final, auc)
+    new_rate, old_rate = rate(new), rate(old)
+    significant = np.mean([any(d.p_holm < ALPHA for d in claim) for claim in decisions])
+    assert new_rate <= upper(ALPHA, NULL_CLAIMS), new_rate
+    assert significant <= upper(ALPHA, NULL_CLAIMS), significant
+    se = math.sqrt(old_rate * (1 - old_rate) / NULL_CLAIMS)
+    assert old_rate - 2 * se > ALPHA, old_rate
+    assert new_rate < old_rate
+    # the conjunction over the envs: a false claim as a whole is rarer still
+    assert np.mean([stats.all_of(v) == stats.SUPPORTED for v in new]) <= new_rate
+
+
+def test_power_for_an_effect_of_three_margins_at_fifty_seeds() -> None:
+    """An effect of 30 (three margins, 0.71 sd of the differences) in all 3 envs at the
+    thesis's 50 seeds: the whole claim (all three tests) is supported in > 90% of 150
+    simulated claims and is never not supported."""
+    final, _ = simulated(seed=2, claims=150, seeds=50, effect=3 * MARGIN)
+    verdicts = new_verdicts(final, resamples=999)
+    power = np.mean([stats.all_of(v) == stats.SUPPORTED for v in verdicts])
+    assert power > 0.9, power
+    assert rate(verdicts, stats.NOT_SUPPORTED) == 0
+
+
+def test_a_tiny_effect_at_few_seeds_is_undecided_and_none_at_many_seeds_not_supported() -> None:
+    """Half a margin (5) at 10 seeds: the CIs hold both 0 and the margin, so most tests are
+    undecided and almost none supported; no effect at 200 seeds: the CIs exclude the margin
+    and most claims are not supported, none supported."""
+    final, _ = simulated(seed=3, claims=100, seeds=10, effect=MARGIN / 2)
+    verdicts = [v for claim in new_verdicts(final, resamples=999) for v in claim]
+    assert verdicts.count(stats.UNDECIDED) / len(verdicts) > 0.8
+    assert verdicts.count(stats.SUPPORTED) / len(verdicts) < ALPHA
+    final, _ = simulated(seed=4, claims=60, seeds=200)
+    claims = [stats.all_of(v) for v in new_verdicts(final, resamples=999)]
+    assert claims.count(stats.NOT_SUPPORTED) / len(claims) > 0.8
+    assert stats.SUPPORTED not in claims
+
+
+def test_an_effect_at_the_margin_is_rarely_called_smaller() -> None:
+    """An effect of exactly the margin at 50 seeds: a claim with any *not supported* test (a
+    false "reliably smaller") is no more frequent than alpha + 3 standard errors over 200
+    claims (the CIs are two-sided at 1 - alpha/m: one side misses alpha/(2m))."""
+    final, _ = simulated(seed=5, claims=200, seeds=50, effect=MARGIN)
+    verdicts = new_verdicts(final, resamples=2000)
+    assert rate(verdicts, stats.NOT_SUPPORTED) <= upper(ALPHA, 200)
+
+
+# The sequential rule.
+
+
+@pytest.mark.parametrize("spending", list(stats.SPENDING))
+def test_look_alphas_spend_alpha_over_the_looks(spending: str) -> None:
+    alphas = stats.look_alphas(stats.LOOKS, 0.05, spending)
+    assert len(alphas) == 3 and np.all(alphas > 0) and alphas.sum() == pytest.approx(0.05)
+    single = stats.look_alphas((100,), 0.05, spending)
+    assert single.tolist() == pytest.approx([0.05])
+
+
+def test_spending_functions_by_hand() -> None:
+    z = scipy.stats.norm.isf(0.025)
+    obf = stats.look_alphas((25, 50, 100), 0.05, "obrien_fleming")
+    cumulative = 2 * scipy.stats.norm.sf(z / np.sqrt([0.25, 0.5]))
+    np.testing.assert_allclose(np.cumsum(obf)[:2], cumulative)
+    assert obf[0] < obf[1] < obf[2]  # O'Brien-Fleming keeps most of alpha for the last look
+    pocock = stats.look_alphas((25, 50, 100), 0.05, "pocock")
+    np.testing.assert_allclose(
+        np.cumsum(pocock)[:2], 0.05 * np.log(1 + (math.e - 1) * np.array([0.25, 0.5]))
+    )
+    np.testing.assert_allclose(stats.look_alphas((25, 50, 100), 0.05, "bonferroni"), 0.05 / 3)
+
+
+def test_sequential_plan_adds_seeds_while_undecided_up_to_the_cap() -> None:
+    S, NS, U = stats.SUPPORTED, stats.NOT_SUPPORTED, stats.UNDECIDED
+    plan = stats.SequentialPlan()
+    assert plan.looks == (25, 50, 100) and plan.spending == "obrien_fleming"
+    assert plan.next_seeds(U, 10) == 25 and plan.next_seeds(S, 10) == 25  # before a look
+    assert plan.next_seeds(U, 25) == 50 and plan.next_seeds(U, 49) == 50
+    assert plan.next_seeds(U, 50) == 100 and plan.next_seeds(U, 60) == 100
+    assert plan.next_seeds(U, 100) is None and plan.next_seeds(U, 120) is None  # the cap
+    assert plan.next_seeds(S, 25) is None and plan.next_seeds(NS, 50) is None  # decided
+    assert [plan.look(n) for n in (24, 25, 49, 50, 99, 100, 500)] == [-1, 0, 0, 1, 1, 2, 2]
+    assert [plan.alpha_at(n) for n in (25, 50, 100)] == pytest.approx(plan.alphas.tolist())
+    assert plan.alpha_at(60) == plan.alpha_at(50)
+    with pytest.raises(ValueError, match="first look is at 25"):
+        plan.alpha_at(24)
+    with pytest.raises(ValueError, match="verdict='inconclusive'"):
+        plan.next_seeds("inconclusive", 25)
+    for bad in ({"looks": (50, 25)}, {"looks": ()}, {"looks": (0, 10)}, {"alpha": 1.0},
+                {"spending": "haybittle"}):  # fmt: skip
+        with pytest.raises(ValueError):
+            stats.SequentialPlan(**bad)
+    assert stats.SequentialPlan(looks=(10, 20), spending="bonferroni").alphas.tolist() == (
+        pytest.approx([0.025, 0.025])
+    )
+
+
+def sequential_decided(plan_alphas: Sequence[float], claims: int, seed: int) -> float:
+    """Under the null, the fraction of single-test claims the sequential rule decides by a
+    significant test at some look (25, 50, 100 seeds), each look at its alpha. No margin (NaN),
+    so only a significant test stops the sequence; the CIs play no part and use few resamples."""
+    final, _ = simulated(seed=seed, claims=claims, seeds=stats.LOOKS[-1])
+    plan = stats.SequentialPlan()
+    decided = 0
+    for d in final[:, 0]:
+        seeds = stats.LOOKS[0]
+        while seeds is not None:
+            (decision,) = stats.decide_family(
+                [d[:seeds]], ["final"], [math.nan], plan_alphas[plan.look(seeds)], 49, 0
+            )
+            if decision.verdict != stats.UNDECIDED:
+                decided += 1
+            seeds = plan.next_seeds(decision.verdict, seeds)
+    return decided / claims
+
+
+SEQUENTIAL_CLAIMS = 300
+
+
+def test_sequential_looks_spend_alpha_and_naive_looks_do_not() -> None:
+    """300 null claims looked at 25, 50 and 100 seeds: with the plan's O'Brien-Fleming-type
+    levels any significant verdict (either way) stays <= alpha + 3 standard errors; testing
+    every look at the full alpha exceeds alpha by more than 2 of its standard errors."""
+    planned = sequential_decided(stats.SequentialPlan().alphas, SEQUENTIAL_CLAIMS, seed=6)
+    naive = sequential_decided([ALPHA] * 3, SEQUENTIAL_CLAIMS, seed=6)
+    assert planned <= upper(ALPHA, SEQUENTIAL_CLAIMS), planned
+    se = math.sqrt(naive * (1 - naive) / SEQUENTIAL_CLAIMS)
+    assert naive - 2 * se > ALPHA, naive

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import math
 import textwrap
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -12,11 +12,11 @@ from typing import Any
 import pandas as pd
 
 from hrl_trpo.report import figures, grid, stats
-from hrl_trpo.report.catalog import CRITERIA, FIGURES, FigureSpec, figure_spec
+from hrl_trpo.report.catalog import CRITERIA, FIGURES, PRIMARY, FigureSpec, figure_spec
 from hrl_trpo.report.config import Band, Export, ReportConfig, ReportError, checked
 from hrl_trpo.report.load import Sweep, config_value, load
 from hrl_trpo.report.markdown import claims_table, render
-from hrl_trpo.report.results import ClaimResult, FigureResult, Panel
+from hrl_trpo.report.results import ClaimResult, ClaimTest, FigureResult, Panel
 
 X_AXES = ("iteration", "env_steps")
 BAND_LABELS = {
@@ -94,9 +94,14 @@ def _panel(
 
 
 def _claims(
-    spec: FigureSpec, pairs: Sequence[tuple[str, str]], panels: Sequence[Panel]
+    spec: FigureSpec,
+    pairs: Sequence[tuple[str, str]],
+    panels: Sequence[Panel],
+    cfg: ReportConfig,
 ) -> list[ClaimResult]:
-    """Each pair's verdict on the figure's claim: criteria per env, then all envs together."""
+    """Each pair's verdict on the figure's claim: its primary tests (every criterion in every
+    env) as one Holm family, the criteria per env, then all envs together; and the secondary
+    metrics' effects at the report's confidence, unadjusted."""
     if spec.claim is None:
         return []
     out = []
@@ -104,21 +109,34 @@ def _claims(
         claim = spec.claim
         if spec.control_claim is not None and base_method(reference) == spec.control:
             claim = spec.control_claim
-        criteria: dict[str, dict[str, str]] = {}
-        per_env: dict[str, str] = {}
-        for panel in panels:
-            outcomes = {
-                c.metric: c.outcome
-                for c in panel.comparisons
-                if (c.variant, c.reference) == (variant, reference)
-            }
-            criteria[panel.env] = {
-                name: stats.criterion_verdict(
-                    [outcomes[m] for m in CRITERIA[name] if m in outcomes] or [stats.TOO_FEW]
-                )
-                for name in claim.criteria
-            }
-            per_env[panel.env] = stats.all_of(list(criteria[panel.env].values()))
+        family = [(panel, name) for panel in panels for name in claim.criteria]
+        decisions = stats.decide_family(
+            [
+                stats.paired_differences(panel.per_run, variant, reference, PRIMARY[name])
+                .sort_index()
+                .to_numpy()
+                for panel, name in family
+            ],
+            [PRIMARY[name] for _, name in family],
+            [claim.margin(panel.env, _bounds(cfg, panel.env)) for panel, _ in family],
+            cfg.alpha,
+            cfg.bootstrap_resamples,
+            cfg.seed,
+        )
+        tests = [
+            ClaimTest(panel.env, name, decision)
+            for (panel, name), decision in zip(family, decisions, strict=True)
+        ]
+        criteria = {panel.env: {} for panel in panels}
+        for test in tests:
+            criteria[test.env][test.criterion] = test.decision.verdict
+        per_env = {env: stats.all_of(list(v.values())) for env, v in criteria.items()}
+        primary = {PRIMARY[name] for name in claim.criteria}
+        secondary = [m for name in claim.criteria for m in CRITERIA[name] if m not in primary]
+        effects = {
+            panel.env: _effects(panel, variant, reference, dict.fromkeys(secondary), cfg)
+            for panel in panels
+        }
         out.append(
             ClaimResult(
                 claim.text,
@@ -127,9 +145,34 @@ def _claims(
                 criteria,
                 per_env,
                 stats.all_of(list(per_env.values())),
+                tests,
+                effects,
             )
         )
     return out
+
+
+def _effects(
+    panel: Panel, variant: str, reference: str, metrics: Iterable[str], cfg: ReportConfig
+) -> list[stats.Effect]:
+    """The pair's paired effects on ``metrics`` in ``panel`` (a metric without pairs left out),
+    CIs at the report's confidence."""
+    out = []
+    for metric in metrics:
+        d = stats.paired_differences(panel.per_run, variant, reference, metric).sort_index()
+        if len(d):
+            out.append(
+                stats.paired_effect(
+                    d.to_numpy(), metric, cfg.confidence, cfg.bootstrap_resamples, cfg.seed
+                )
+            )
+    return out
+
+
+def _bounds(cfg: ReportConfig, env: str) -> tuple[float, float] | None:
+    """``return_bounds`` of ``env``: the return range of an env the catalog does not know."""
+    bounds = cfg.return_bounds.get(env)
+    return (float(bounds[0]), float(bounds[1])) if bounds else None
 
 
 def figure_result(sweep: Sweep, key: str, curves: pd.DataFrame, cfg: ReportConfig) -> FigureResult:
@@ -151,7 +194,7 @@ def figure_result(sweep: Sweep, key: str, curves: pd.DataFrame, cfg: ReportConfi
         parameters=_parameters(spec, run_dirs, sweep.configs),
         seeds=runs.groupby("method")["run_dir"].nunique().to_dict(),
         panels=panels,
-        claims=_claims(spec, pairs, panels),
+        claims=_claims(spec, pairs, panels, cfg),
         best_100_episode=best,
     )
     shown = [f"{label} {value}" for label, value, _ in result.parameters if value != "–"]

@@ -1,11 +1,13 @@
 """The thesis figures the report regenerates: title, caption, caption parameters, and the claim.
 
 Each entry says which method is the variant and which the reference of its paired comparison,
-and which criteria its claim needs (see :mod:`hrl_trpo.report.stats` for how they are decided).
+which criteria its claim needs, each criterion's primary metric and each env's return range, the
+scale of a claim's smallest effect of interest (docs/statistics.md says how they are decided).
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 FASTER = "converges faster"
@@ -17,7 +19,27 @@ CRITERIA: dict[str, tuple[str, ...]] = {
     ENDS_BETTER: ("final",),
     PERFORMS_BETTER: ("final", "auc"),
 }
-"""Each criterion holds if any of its metrics is significantly better (and none worse)."""
+"""The metrics the report gives for each criterion, its primary metric first."""
+
+PRIMARY: dict[str, str] = {name: metrics[0] for name, metrics in CRITERIA.items()}
+"""The one metric that decides each criterion, read from its words: "converges faster" is the
+area under the learning curve (AUC, mean return over all iterations); "ends better" and
+"performs better" the final return. The others are reported, not tested for the verdict."""
+
+RETURN_RANGES: dict[str, tuple[float, float]] = {
+    "CartPole-v0": (0.0, 200.0),  # +1 a step, 200-step limit
+    "CartPole-v1": (0.0, 500.0),  # 500-step limit
+    "Acrobot-v1": (-500.0, 0.0),  # -1 a step until the goal, 500-step limit
+    "Swimmer-v5": (0.0, 360.0),  # [reading] from standing still to gym's "solved" 360
+    "PuddleWorld-v0": (-200.0, 0.0),  # [reading] -1 a step, 200-step limit; puddles aside
+}
+"""Each env's return range, the scale of its smallest effect of interest. The AUC is a mean
+return too, so the same range serves both primary metrics. Swimmer and the puddle world are
+readings (docs/statistics.md): Swimmer's return is unbounded, and a puddle world episode can in
+principle fall far below -200 (puddle penalties), which no policy worth comparing does."""
+
+SESOI_FRACTION = 0.05
+"""A claim's smallest effect of interest, by default: 5% of its env's return range."""
 
 
 @dataclass(frozen=True)
@@ -31,8 +53,18 @@ class Parameter:
 
 @dataclass(frozen=True)
 class Claim:
+    """A thesis claim, its criteria (each decided on its :data:`PRIMARY` metric) and its
+    smallest effect of interest as a fraction of each env's return range."""
+
     text: str
     criteria: tuple[str, ...]
+    sesoi_fraction: float = SESOI_FRACTION
+
+    def margin(self, env: str, bounds: tuple[float, float] | None = None) -> float:
+        """The smallest effect of interest on ``env``: ``sesoi_fraction`` of its
+        :data:`RETURN_RANGES` entry (else of ``bounds``); NaN when neither is known."""
+        low, high = RETURN_RANGES.get(env) or bounds or (math.nan, math.nan)
+        return self.sesoi_fraction * (high - low)
 
 
 @dataclass(frozen=True)

@@ -8,22 +8,21 @@ from collections.abc import Iterable, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-import numpy as np
 import pandas as pd
 import yaml
 
 from hrl_trpo.report import stats
-from hrl_trpo.report.catalog import CRITERIA
+from hrl_trpo.report.catalog import CRITERIA, PRIMARY, SESOI_FRACTION
 from hrl_trpo.report.load import OK, Sweep
 
 if TYPE_CHECKING:
     from hrl_trpo.report.config import ReportConfig
-    from hrl_trpo.report.results import FigureResult, Panel
+    from hrl_trpo.report.results import ClaimResult, ClaimTest, FigureResult, Panel
 
 VERDICT_MARK = {
     stats.SUPPORTED: "**supported**",
     stats.NOT_SUPPORTED: "**not supported**",
-    stats.INCONCLUSIVE: "**inconclusive**",
+    stats.UNDECIDED: "**undecided**",
 }
 
 
@@ -63,7 +62,11 @@ def seed_ranges(seeds: Iterable[Any]) -> str:
 
 
 def definitions(cfg: ReportConfig) -> str:
+    """The report's definitions of its metrics, tests and verdicts."""
     pct = f"{100 * cfg.last_fraction:g}%"
+    primaries = "; ".join(
+        f'"{name}" on {stats.METRICS[metric]}' for name, metric in PRIMARY.items()
+    )
     conf = f"{100 * cfg.confidence:g}%"
     return f"""## Definitions
 
@@ -78,12 +81,20 @@ def definitions(cfg: ReportConfig) -> str:
 - **Paired comparison** over the seeds both methods ran: Wilcoxon signed-rank test of the
   per-seed differences (two-sided) and P(improvement), the fraction of seeds on which the
   variant is better (ties count 1/2). *better*/*worse*: p < {cfg.alpha} in that direction (the
-  side with the larger signed-rank sum); *too few*: fewer than {stats.min_pairs(cfg.alpha)} pairs,
-  where no outcome can reach p < {cfg.alpha}.
-- **Claims**: "converges faster" holds if AUC or iterations to threshold is *better* and neither
-  is *worse*; "ends better" if final is *better*; "performs better" if final or AUC is *better*
-  and neither is *worse*. A criterion is *inconclusive* when none of its metrics has enough
-  pairs, and *not supported* otherwise. A claim needs all its criteria in every environment.
+  side with the larger signed-rank sum), unadjusted for multiple tests, so descriptive; *too
+  few*: fewer than {stats.min_pairs(cfg.alpha)} pairs, where no outcome can reach p < {cfg.alpha}.
+- **Claims** (the repository's docs/statistics.md): each criterion is decided on one primary
+  metric, fixed in advance: {primaries}. The other metrics are shown, not tested for the verdict.
+  A claim's primary tests (each criterion in each environment, m in all) form one family: their
+  Wilcoxon p-values are Holm-adjusted (step-down: the family-wise error rate stays <=
+  {cfg.alpha}), and their CIs (BCa bootstrap of the mean paired difference) are at level
+  1 - {cfg.alpha}/m (Bonferroni). Each test is judged against the
+  claim's smallest effect of interest, the *margin* ({100 * SESOI_FRACTION:g}% of the env's
+  return range): *supported* if the Holm-adjusted p < {cfg.alpha} with the variant ahead; *not
+  supported* if it is < {cfg.alpha} with the reference ahead, or if the CI's better-side bound is
+  below the margin (the effect is reliably smaller than the margin); *undecided* otherwise (the
+  CI holds both 0 and the margin), and with fewer than {stats.min_pairs(cfg.alpha)} pairs. A
+  claim is supported if all its tests are, not supported if any is not, undecided otherwise.
 """
 
 
@@ -162,7 +173,7 @@ def _figure_section(result: FigureResult, out_dir: Path) -> str:
             "",
         ]
         rows = [[env, *(claim.criteria[env].values()), claim.per_env[env]] for env in claim.per_env]
-        first = next(iter(claim.criteria.values()))
+        first = [f"{c}: {stats.METRICS[PRIMARY[c]]}" for c in next(iter(claim.criteria.values()))]
         lines += [table(["env", *first, "verdict"], rows), ""]
     if result.best_100_episode is not None:
         lines += _best_100(result)
@@ -302,47 +313,80 @@ def _problems(sweep: Sweep) -> str:
     return "\n".join([*lines, table(["run", "status", "use", "reason"], rows), ""])
 
 
+CLAIMS_HEADER = (
+    "figure", "claim", "pair", "env", "seeds", "iterations", "criterion", "primary metric",
+    "margin", "effect (variant - reference) [CI] against 0 and the margin", "Holm p", "verdict",
+    "claim verdict",
+)  # fmt: skip
+
+
 def claims_table(results: Sequence[FigureResult], cfg: ReportConfig) -> str:
-    """Each thesis claim per env: the pair, the seeds and iterations it was tested at, its
-    verdict, and for each metric of its criteria the paired mean difference (variant minus
-    reference) with its bootstrap CI and Wilcoxon p. Written to ``claims.md`` too."""
+    """Each thesis claim's primary tests, a row each: the pair, env and criterion, the seeds
+    and iterations it was tested at, the primary metric, the margin, the paired mean difference
+    with its CI at the family's level and where it lies against 0 and the margin, the
+    Holm-adjusted p, the test's and the claim's verdict, and the criterion's secondary
+    metrics (CI at the report's confidence, unadjusted p). Written to ``claims.md`` too."""
     rows = []
-    level = int(cfg.confidence * 100)
     for result in results:
-        panels = {p.env: p for p in result.panels}
+        lengths = {p.env: p.length for p in result.panels}
         for claim in result.claims:
-            metrics = list(dict.fromkeys(m for c in claim.criteria[next(iter(claim.criteria))]
-                                         for m in CRITERIA[c]))  # fmt: skip
-            for env, verdict in claim.per_env.items():
-                panel = panels[env]
-                effects, n = [], 0
-                for metric in metrics:
-                    d = stats.paired_differences(
-                        panel.per_run, claim.variant, claim.reference, metric
-                    ).to_numpy()
-                    if not len(d):
-                        continue
-                    n = max(n, len(d))
-                    low, high = stats.bootstrap_ci(
-                        d, cfg.bootstrap_resamples, cfg.confidence, cfg.seed
-                    )
-                    p = stats.wilcoxon_p(d)
-                    effects.append(
-                        f"{stats.METRICS[metric]} {num(float(np.mean(d)))} "
-                        f"[{num(low)}, {num(high)}], p = {_p(p)}"
-                    )
-                rows.append(
-                    [result.spec.key, claim.text, f"{claim.variant} vs {claim.reference}", env,
-                     str(n), str(panel.length), VERDICT_MARK[verdict],
-                     "; ".join(effects) or "–"]
-                )  # fmt: skip
+            rows += [
+                [result.spec.key, claim.text, f"{claim.variant} vs {claim.reference}", test.env,
+                 str(test.decision.effect.n), str(lengths[test.env]), test.criterion,
+                 stats.METRICS[test.decision.effect.metric], num(test.decision.margin),
+                 _primary_effect(test.decision), _p(test.decision.p_holm),
+                 VERDICT_MARK[test.decision.verdict], VERDICT_MARK[claim.overall],
+                 _secondary(claim, test)]
+                for test in claim.tests
+            ]  # fmt: skip
         if result.best_100_episode is not None:
             rows += _best_100_claims(result, cfg)
     if not rows:
         return ""
-    head = ["figure", "claim", "pair", "env", "seeds", "iterations", "verdict",
-            f"effect (variant - reference) [{level}% CI], p"]  # fmt: skip
-    return table(head, rows)
+    level = f"{100 * cfg.confidence:g}%"
+    return table([*CLAIMS_HEADER, f"secondary (variant - reference) [{level} CI], p"], rows)
+
+
+def _primary_effect(decision: stats.Decision) -> str:
+    """``mean [low, high] (level CI): where`` of a primary test's effect."""
+    e = decision.effect
+    if e.n == 0:
+        return "–"
+    where = _against(e, decision.margin)
+    level = f"{100 * e.confidence:.3g}%"
+    return f"{num(e.mean)} [{num(e.ci_low)}, {num(e.ci_high)}] ({level} CI){where}"
+
+
+def _against(effect: stats.Effect, margin: float) -> str:
+    """Where the CI lies against 0 and the margin, on the metric's better side."""
+    low, high = effect.ci_low, effect.ci_high
+    if not stats.HIGHER_IS_BETTER[effect.metric]:
+        low, high = -high, -low
+    if not (math.isfinite(low) and math.isfinite(high)):
+        return ""
+    if high < 0:
+        return ": below 0"
+    if not math.isfinite(margin):
+        return ": above 0" if low > 0 else ": holds 0"
+    if low > margin:
+        return ": above the margin"
+    if low > 0:
+        return ": above 0, below the margin" if high < margin else ": above 0, holds the margin"
+    return ": holds 0, below the margin" if high < margin else ": holds 0 and the margin"
+
+
+def _secondary(claim: ClaimResult, test: ClaimTest) -> str:
+    """The test's criterion's other metrics in its env: ``metric mean [low, high], p = p``."""
+    metrics = CRITERIA[test.criterion]
+    return (
+        "; ".join(
+            f"{stats.METRICS[e.metric]} {num(e.mean)} [{num(e.ci_low)}, {num(e.ci_high)}], "
+            f"p = {_p(e.p_value)}"
+            for e in claim.secondary.get(test.env, [])
+            if e.metric in metrics
+        )
+        or "–"
+    )
 
 
 def _best_100_claims(result: FigureResult, cfg: ReportConfig) -> list[list[str]]:
@@ -367,7 +411,8 @@ def _best_100_claims(result: FigureResult, cfg: ReportConfig) -> list[list[str]]
         effect += f", best run {num(values.max(), 2)}; thesis (one run) {num(thesis, 2)}"
         rows.append(
             [result.spec.key, f"{method} reaches a best 100-episode average of {num(thesis, 2)}",
-             method, env, str(len(values)), str(lengths.get(env, "–")), verdict, effect]
+             method, env, str(len(values)), str(lengths.get(env, "–")), "–",
+             "best 100-episode average", "–", effect, "–", verdict, verdict, "–"]
         )  # fmt: skip
     return rows
 

@@ -28,9 +28,19 @@ class Panel:
     comparisons: list[stats.Comparison]
 
 
+@dataclass(frozen=True)
+class ClaimTest:
+    """One primary test of a claim: a criterion in an env, decided on its primary metric."""
+
+    env: str
+    criterion: str
+    decision: stats.Decision
+
+
 @dataclass
 class ClaimResult:
-    """A thesis claim for one variant/reference pair: per env and criterion, then overall."""
+    """A thesis claim for one variant/reference pair: per env and criterion, then overall;
+    its primary tests (one Holm family) and the secondary metrics' effects, per env."""
 
     text: str
     variant: str
@@ -38,6 +48,8 @@ class ClaimResult:
     criteria: dict[str, dict[str, str]]  # env -> criterion -> verdict
     per_env: dict[str, str]
     overall: str
+    tests: list[ClaimTest] = field(default_factory=list)
+    secondary: dict[str, list[stats.Effect]] = field(default_factory=dict)  # env -> effects
 
 
 @dataclass

@@ -12,6 +12,10 @@ Definitions (the report repeats them):
 - Paired comparison of a variant and its reference over the seeds both have: the Wilcoxon
   signed-rank test (two-sided, exact for small n without ties) of the per-seed differences and
   the probability of improvement ``P(X_variant better than X_ref)`` (ties count 1/2).
+- Claims (docs/statistics.md): each criterion is decided on one primary metric; a claim's
+  primary tests form a family, Holm-corrected, with CIs at ``1 - alpha/m``; each test is
+  *supported*, *not supported* or *undecided* against the claim's smallest effect of interest.
+  :class:`SequentialPlan` adds seeds in blocks with the significance level split over the looks.
 """
 
 from __future__ import annotations
@@ -34,7 +38,8 @@ METRICS = {
 }
 HIGHER_IS_BETTER = {"final": True, "auc": True, "iters_to_threshold": False}
 
-SUPPORTED, NOT_SUPPORTED, INCONCLUSIVE = "supported", "not supported", "inconclusive"
+SUPPORTED, NOT_SUPPORTED, UNDECIDED = "supported", "not supported", "undecided"
+VERDICTS = (SUPPORTED, NOT_SUPPORTED, UNDECIDED)
 # per-metric outcomes of a paired test
 BETTER, WORSE, NO_DIFFERENCE, TOO_FEW = "better", "worse", "no significant difference", "too few"
 
@@ -202,22 +207,200 @@ def compare(
     )
 
 
-def criterion_verdict(outcomes: Sequence[str]) -> str:
-    """A criterion holds if one of its metrics is significantly better and none is worse;
-    it is inconclusive when no metric could be tested."""
-    if WORSE in outcomes:
-        return NOT_SUPPORTED
-    if BETTER in outcomes:
-        return SUPPORTED
-    if all(o == TOO_FEW for o in outcomes):
-        return INCONCLUSIVE
-    return NOT_SUPPORTED
+@dataclass(frozen=True)
+class Effect:
+    """A paired effect of a variant over its reference on one metric: the mean of the per-seed
+    differences (variant - reference), its bootstrap CI at ``confidence``, the Wilcoxon p and
+    the side the signed ranks favour (True: the variant's, None: neither)."""
+
+    metric: str
+    n: int
+    mean: float
+    ci_low: float
+    ci_high: float
+    confidence: float
+    p_value: float
+    favours_variant: bool | None
+
+
+def paired_effect(
+    d: np.ndarray, metric: str, confidence: float, resamples: int, seed: int
+) -> Effect:
+    """The :class:`Effect` of per-seed differences ``d`` (in seed order) on ``metric``."""
+    d = np.asarray(d, dtype=float)
+    low, high = bootstrap_ci(d, resamples, confidence, seed)
+    return Effect(
+        metric,
+        len(d),
+        float(d.mean()) if len(d) else math.nan,
+        low,
+        high,
+        confidence,
+        wilcoxon_p(d),
+        _favours_variant(d, HIGHER_IS_BETTER[metric]) if len(d) else None,
+    )
+
+
+def holm(p_values: Sequence[float] | np.ndarray) -> np.ndarray:
+    """Holm's (1979) step-down adjusted p-values: rejecting where the adjusted p < alpha keeps
+    the family-wise error rate <= alpha under any dependence. The i-th smallest of m p-values
+    is scaled by m - i + 1, then made monotone; an untestable (NaN) p counts in m as 1, so the
+    family is the one planned, and stays NaN."""
+    p = np.asarray(p_values, dtype=float)
+    filled = np.where(np.isnan(p), 1.0, p)
+    order = np.argsort(filled, kind="stable")
+    scaled = (len(p) - np.arange(len(p))) * filled[order]
+    adjusted = np.empty_like(filled)
+    adjusted[order] = np.minimum(1.0, np.maximum.accumulate(scaled))
+    return np.where(np.isnan(p), math.nan, adjusted)
+
+
+def family_confidence(alpha: float, m: int) -> float:
+    """The CI level of a family of ``m`` primary tests, ``1 - alpha/m`` (Bonferroni): the m CIs
+    cover their true effects together with probability >= 1 - alpha."""
+    return 1 - alpha / max(m, 1)
+
+
+def primary_verdict(effect: Effect, p_holm: float, margin: float, alpha: float) -> str:
+    """One primary test's verdict against the smallest effect of interest ``margin`` (> 0, in
+    the metric's better direction): *supported* if the Holm-adjusted p < alpha on the variant's
+    side; *not supported* if so on the reference's side, or if the CI's bound on the better side
+    is below the margin (the effect is reliably smaller); *undecided* otherwise, and with fewer
+    pairs than :func:`min_pairs` (no test could decide)."""
+    if effect.n < min_pairs(alpha) or not math.isfinite(p_holm):
+        return UNDECIDED
+    if p_holm < alpha and effect.favours_variant is not None:
+        return SUPPORTED if effect.favours_variant else NOT_SUPPORTED
+    best = effect.ci_high if HIGHER_IS_BETTER[effect.metric] else -effect.ci_low
+    return NOT_SUPPORTED if best < margin else UNDECIDED  # a NaN bound or margin: undecided
+
+
+@dataclass(frozen=True)
+class Decision:
+    """A primary test of a claim: its effect (CI at the family's level), the margin it was
+    judged against, its Holm-adjusted p and its verdict."""
+
+    effect: Effect
+    margin: float
+    p_holm: float
+    verdict: str
+
+
+def decide_family(
+    differences: Sequence[np.ndarray],
+    metrics: Sequence[str],
+    margins: Sequence[float],
+    alpha: float,
+    resamples: int,
+    seed: int,
+) -> list[Decision]:
+    """The verdicts of one claim's m primary tests (per-seed differences, metric and margin
+    each): Holm over the m Wilcoxon p-values, bootstrap CIs at :func:`family_confidence`."""
+    confidence = family_confidence(alpha, len(differences))
+    effects = [
+        paired_effect(d, metric, confidence, resamples, seed)
+        for d, metric in zip(differences, metrics, strict=True)
+    ]
+    adjusted = holm([e.p_value for e in effects])
+    return [
+        Decision(e, float(margin), float(p), primary_verdict(e, float(p), float(margin), alpha))
+        for e, p, margin in zip(effects, adjusted, margins, strict=True)
+    ]
 
 
 def all_of(verdicts: Sequence[str]) -> str:
-    """A conjunction: supported if every part is, not supported if any part is not."""
+    """A conjunction: supported if every part is, not supported if any part is not, else
+    undecided (also with no part)."""
     if verdicts and all(v == SUPPORTED for v in verdicts):
         return SUPPORTED
     if NOT_SUPPORTED in verdicts:
         return NOT_SUPPORTED
-    return INCONCLUSIVE
+    return UNDECIDED
+
+
+LOOKS = (25, 50, 100)
+"""The planned seed counts of a sequential reproduction: a claim still undecided at one look
+gets seeds up to the next; 100 is the cap."""
+
+
+def _spend_obrien_fleming(t: np.ndarray, alpha: float) -> np.ndarray:
+    z = scipy.stats.norm.isf(alpha / 2)
+    return 2 * scipy.stats.norm.sf(z / np.sqrt(t))
+
+
+def _spend_pocock(t: np.ndarray, alpha: float) -> np.ndarray:
+    return alpha * np.log1p((math.e - 1) * t)
+
+
+def _spend_equal(t: np.ndarray, alpha: float) -> np.ndarray:
+    return alpha * np.arange(1, len(t) + 1) / len(t)
+
+
+SPENDING = {
+    "obrien_fleming": _spend_obrien_fleming,
+    "pocock": _spend_pocock,
+    "bonferroni": _spend_equal,
+}
+"""Cumulative alpha spent by the k-th of K looks at information fractions ``t = n_k / n_K``:
+Lan & DeMets's (1983) O'Brien-Fleming-type ``2 - 2 Phi(z_{alpha/2} / sqrt(t))`` and Pocock-type
+``alpha ln(1 + (e - 1) t)``, or an equal split (``alpha k / K``)."""
+
+
+def look_alphas(looks: Sequence[int], alpha: float, spending: str) -> np.ndarray:
+    """Each look's significance level: the increments of the cumulative spending, summing to
+    alpha. Testing look k at its level keeps P(a false *supported* at any look) <= alpha by
+    Bonferroni's bound over the looks (conservative: it ignores their positive correlation)."""
+    n = np.asarray(looks, dtype=float)
+    cumulative = SPENDING[spending](n / n[-1], alpha)
+    cumulative[-1] = alpha  # exact at t = 1
+    return np.diff(cumulative, prepend=0.0)
+
+
+@dataclass(frozen=True)
+class SequentialPlan:
+    """Seeds added in blocks (``looks``, e.g. 25 -> 50 -> 100, the last the cap) while a claim
+    stays undecided; each look's verdict is computed at :meth:`alpha_at` (the report's
+    ``alpha``), so alpha is spent over the looks rather than at each."""
+
+    looks: tuple[int, ...] = LOOKS
+    alpha: float = 0.05
+    spending: str = "obrien_fleming"
+
+    def __post_init__(self) -> None:
+        looks = np.asarray(self.looks)
+        if len(looks) == 0 or looks[0] < 1 or np.any(np.diff(looks) <= 0):
+            raise ValueError(f"looks={self.looks!r}: give increasing seed counts >= 1")
+        if not 0 < self.alpha < 1:
+            raise ValueError(f"alpha={self.alpha!r}: must be in (0, 1)")
+        if self.spending not in SPENDING:
+            raise ValueError(f"spending={self.spending!r}: one of {', '.join(SPENDING)}")
+
+    @property
+    def alphas(self) -> np.ndarray:
+        """Each look's significance level (:func:`look_alphas`)."""
+        return look_alphas(self.looks, self.alpha, self.spending)
+
+    def look(self, seeds: int) -> int:
+        """The index of the look ``seeds`` paired seeds have reached (the largest look <=
+        seeds), -1 before the first."""
+        return int(np.searchsorted(np.asarray(self.looks), seeds, side="right")) - 1
+
+    def alpha_at(self, seeds: int) -> float:
+        """The significance level of the verdict at ``seeds`` paired seeds."""
+        k = self.look(seeds)
+        if k < 0:
+            raise ValueError(f"{seeds} seeds: the first look is at {self.looks[0]}")
+        return float(self.alphas[k])
+
+    def next_seeds(self, verdict: str, seeds: int) -> int | None:
+        """How many seeds the claim needs next: the first look's count before it, the next
+        look's while ``verdict`` (computed at :meth:`alpha_at`) is undecided, None when it is
+        decided or the cap is reached (it then stays undecided)."""
+        if verdict not in VERDICTS:
+            raise ValueError(f"verdict={verdict!r}: one of {', '.join(VERDICTS)}")
+        k = self.look(seeds)
+        if k < 0:
+            return self.looks[0]
+        if verdict != UNDECIDED or k == len(self.looks) - 1:
+            return None
+        return self.looks[k + 1]
