@@ -64,9 +64,7 @@ def seed_ranges(seeds: Iterable[Any]) -> str:
 def definitions(cfg: ReportConfig) -> str:
     """The report's definitions of its metrics, tests and verdicts."""
     pct = f"{100 * cfg.last_fraction:g}%"
-    primaries = "; ".join(
-        f'"{name}" on {stats.METRICS[metric]}' for name, metric in PRIMARY.items()
-    )
+    primaries = "; ".join(f'"{name}" on {stats.METRICS[m]}' for name, m in PRIMARY.items())
     conf = f"{100 * cfg.confidence:g}%"
     return f"""## Definitions
 
@@ -83,18 +81,23 @@ def definitions(cfg: ReportConfig) -> str:
   variant is better (ties count 1/2). *better*/*worse*: p < {cfg.alpha} in that direction (the
   side with the larger signed-rank sum), unadjusted for multiple tests, so descriptive; *too
   few*: fewer than {stats.min_pairs(cfg.alpha)} pairs, where no outcome can reach p < {cfg.alpha}.
-- **Claims** (the repository's docs/statistics.md): each criterion is decided on one primary
-  metric, fixed in advance: {primaries}. The other metrics are shown, not tested for the verdict.
-  A claim's primary tests (each criterion in each environment, m in all) form one family: their
-  Wilcoxon p-values are Holm-adjusted (step-down: the family-wise error rate stays <=
-  {cfg.alpha}), and their CIs (BCa bootstrap of the mean paired difference) are at level
-  1 - {cfg.alpha}/m (Bonferroni). Each test is judged against the
-  claim's smallest effect of interest, the *margin* ({100 * SESOI_FRACTION:g}% of the env's
-  return range): *supported* if the Holm-adjusted p < {cfg.alpha} with the variant ahead; *not
-  supported* if it is < {cfg.alpha} with the reference ahead, or if the CI's better-side bound is
-  below the margin (the effect is reliably smaller than the margin); *undecided* otherwise (the
-  CI holds both 0 and the margin), and with fewer than {stats.min_pairs(cfg.alpha)} pairs. A
-  claim is supported if all its tests are, not supported if any is not, undecided otherwise.
+- **Claims** (the repository's docs/statistics.md):
+  - Each criterion is decided on one primary metric, fixed in advance:
+    {primaries}. The other metrics are shown, not tested for the verdict.
+  - A claim's primary tests (each criterion in each environment, m in all) form one family:
+    their Wilcoxon p-values are Holm-adjusted (step-down: the family-wise error rate stays
+    <= {cfg.alpha}), and their CIs (BCa bootstrap of the mean paired difference) are at level
+    1 - {cfg.alpha}/m (Bonferroni).
+  - Each test is judged against the claim's smallest effect of interest, the *margin*
+    ({100 * SESOI_FRACTION:g}% of the env's return range): *supported* if the Holm-adjusted
+    p < {cfg.alpha} with the variant ahead; *not supported* if it is < {cfg.alpha} with the
+    reference ahead, or if the CI's better-side bound is below the margin (the effect is
+    reliably smaller than the margin); *undecided* otherwise: the CI holds both 0 and the
+    margin, or the test cannot confirm what the CI shows (at n pairs the smallest two-sided
+    Wilcoxon p is 2/2^n, which Holm multiplies by up to m), and with fewer than
+    {stats.min_pairs(cfg.alpha)} pairs.
+  - A claim is supported if all its tests are, not supported if any is not, undecided
+    otherwise.
 """
 
 
