@@ -16,6 +16,8 @@ from typing import NoReturn
 from hydra.errors import HydraException, MissingConfigException, OverrideParseException
 from omegaconf.errors import OmegaConfBaseException
 
+from hrl_trpo.types import UserError
+
 INTERRUPTED = (
     "interrupted: every finished iteration is kept; the same command with resume=true goes on "
     "from the last checkpoint"
@@ -82,7 +84,8 @@ def flags_first(argv: list[str]) -> list[str]:
 def run_app(
     app: Callable[[], object], prog: str, user_errors: tuple[type[BaseException], ...] = ()
 ) -> None:
-    """Run a ``@hydra.main`` app; composition errors and ``user_errors`` become one line."""
+    """Run a ``@hydra.main`` app; composition errors, :class:`hrl_trpo.types.UserError` and
+    ``user_errors`` become one line."""
     full_error = os.environ.get("HYDRA_FULL_ERROR") == "1"
     os.environ[TRACEBACK_ENV] = "1" if full_error else "0"
     os.environ["HYDRA_FULL_ERROR"] = "1"  # let errors reach us instead of Hydra's report
@@ -101,7 +104,7 @@ def run_app(
         if full_error:
             raise
         fail(prog, worker_died(ex), 1)
-    except (HydraException, OmegaConfBaseException, *user_errors) as ex:
+    except (HydraException, OmegaConfBaseException, UserError, *user_errors) as ex:
         if full_error:
             raise
         fail(prog, one_line(ex))

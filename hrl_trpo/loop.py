@@ -11,14 +11,12 @@ import numpy as np
 from omegaconf import OmegaConf
 
 from hrl_trpo.config import ON_FAULT
-from hrl_trpo.envs.sampler import Episodes, concat_episodes, fault, play_episodes, play_group
+from hrl_trpo.envs.sampler import fault, play_episodes, play_group
 from hrl_trpo.envs.vector import VectorEnv
 from hrl_trpo.errors import RunFault
 from hrl_trpo.learners.base import Learner, Progress, Update
 from hrl_trpo.logs.recorder import Recorder
-
-FAULT = "/fault"
-"""Topic of one record per episode with a non-finite or overflowing value."""
+from hrl_trpo.types import FAULT, Episodes, concat_episodes
 
 MAX_DROPPED = 100
 """With ``drop``, a run that drops more episodes than this in one iteration fails."""

@@ -337,3 +337,20 @@ def test_random_overrides_run_or_are_refused_in_one_line(tmp_path, algo, env, ov
     except (ConfigError, RunFault) as e:
         assert "\n" not in str(e)
         event("refused or failed in one line")
+
+
+def test_a_user_error_of_the_maths_is_the_clis_config_error() -> None:
+    """The envs and learners raise :class:`hrl_trpo.types.UserError` (they import no Hydra); in
+    the app it is made a ``ConfigError``, which every ``except ConfigError`` of the CLI and the
+    launchers catches, and a ConfigError is a UserError, so ``except UserError`` catches both."""
+    import pickle
+
+    from hrl_trpo.types import UserError
+
+    error = UserError("env.id='Nope-v0' cannot be made")
+    assert type(error) is ConfigError and isinstance(error, ValueError)
+    assert str(error) == "env.id='Nope-v0' cannot be made"
+    assert isinstance(ConfigError("x"), UserError)
+    assert type(pickle.loads(pickle.dumps(error))) is ConfigError
+    with pytest.raises(ConfigError, match="Nope-v9"):
+        make_env(OmegaConf.create({"id": "Nope-v9", "max_episode_steps": None, "kwargs": {}}))

@@ -17,9 +17,8 @@ from hrl_trpo.core.policies import DTYPE, Policy
 from hrl_trpo.core.trust_region import STEP_METRICS
 from hrl_trpo.core.update import PolicyUpdate
 from hrl_trpo.core.wgppi import WGPPI_METRICS
-from hrl_trpo.envs.sampler import Episodes
+from hrl_trpo.types import EVENT, UPDATE, Episodes
 
-UPDATE, EVENT = "/update", "/event"
 GATE = "gate"
 NO_UPDATE: dict[str, Any] = {
     **dict.fromkeys(STEP_METRICS, math.nan),

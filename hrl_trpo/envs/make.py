@@ -6,11 +6,11 @@ import warnings
 
 import gymnasium as gym
 
-from hrl_trpo.config import ConfigError, EnvConfig
 from hrl_trpo.envs import faulty, puddle  # noqa: F401 - register their envs
+from hrl_trpo.types import EnvSettings, UserError
 
 
-def make_env(cfg: EnvConfig) -> gym.Env:
+def make_env(cfg: EnvSettings) -> gym.Env:
     """``gym.make`` without the passive checker (it costs per step); errors name ``env.id``.
 
     Every env needs a time limit: a batch is made of whole episodes (SPEC 1)."""
@@ -22,10 +22,10 @@ def make_env(cfg: EnvConfig) -> gym.Env:
             warnings.filterwarnings("ignore", message=".*is out of date.*")
             env = gym.make(cfg.id, disable_env_checker=True, **kwargs)
     except (gym.error.Error, TypeError, ValueError) as e:
-        raise ConfigError(f"env.id={cfg.id!r} cannot be made: {e}") from None
+        raise UserError(f"env.id={cfg.id!r} cannot be made: {e}") from None
     if env.spec is None or env.spec.max_episode_steps is None:
         env.close()
-        raise ConfigError(
+        raise UserError(
             f"env.id={cfg.id!r} has no time limit: batches are whole episodes, so set "
             "env.max_episode_steps"
         )

@@ -18,34 +18,8 @@ from hrl_trpo.core.policies import (
     StackedGumbelActors,
 )
 from hrl_trpo.envs.vector import GymVector, VectorEnv
-
-
-@dataclass(frozen=True)
-class Episodes:
-    """A batch of whole episodes, concatenated in the order they were played."""
-
-    obs: np.ndarray
-    actions: np.ndarray
-    rewards: np.ndarray
-    lengths: np.ndarray
-    terminated: np.ndarray
-
-    @property
-    def steps(self) -> int:
-        return int(self.lengths.sum())
-
-    @property
-    def returns(self) -> np.ndarray:
-        """Undiscounted return of each episode (the thesis's "reward")."""
-        starts = np.concatenate([[0], np.cumsum(self.lengths)[:-1]])
-        return np.add.reduceat(self.rewards, starts) if len(self.lengths) else np.zeros(0)
-
-    @property
-    def timesteps(self) -> np.ndarray:
-        """Time index of each sample within its episode."""
-        ends = np.cumsum(self.lengths)
-        return np.arange(self.steps) - np.repeat(ends - self.lengths, self.lengths)
-
+from hrl_trpo.types import Episodes
+from hrl_trpo.types import concat_episodes as concat_episodes  # its home now; kept importable
 
 VALUE_LIMIT = 1e100
 """Largest magnitude a reward or observation may have: beyond it, the returns, the gradient's
@@ -63,17 +37,6 @@ def fault(episode: Episodes) -> str | None:
         value = values[flat] if values.ndim == 1 else values[flat][bad[flat]][0]
         return f"{name} {float(value)!r} at step {int(flat)}"
     return None
-
-
-def concat_episodes(parts: list[Episodes]) -> Episodes:
-    """Episodes played one after another, as one batch."""
-    return Episodes(
-        obs=np.concatenate([p.obs for p in parts]),
-        actions=np.concatenate([p.actions for p in parts]),
-        rewards=np.concatenate([p.rewards for p in parts]),
-        lengths=np.concatenate([p.lengths for p in parts]),
-        terminated=np.concatenate([p.terminated for p in parts]),
-    )
 
 
 def sample_episodes(env: gym.Env, act: Actor, min_steps: int) -> Episodes:

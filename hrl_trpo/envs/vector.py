@@ -24,9 +24,9 @@ import gymnasium as gym
 import numpy as np
 from gymnasium.utils.seeding import np_random
 
-from hrl_trpo.config import ConfigError, EnvConfig
 from hrl_trpo.envs import puddle
 from hrl_trpo.envs.make import make_env
+from hrl_trpo.types import EnvSettings, UserError
 
 if TYPE_CHECKING:
     from hrl_trpo.core.policies import StackedGumbelActors
@@ -68,7 +68,7 @@ class GymVector:
         self.action_space = self.envs[0].action_space
 
     @classmethod
-    def make(cls, cfg: EnvConfig, seeds: Sequence[int]) -> GymVector:
+    def make(cls, cfg: EnvSettings, seeds: Sequence[int]) -> GymVector:
         """Sub-env ``i`` is ``make_env(cfg)`` seeded once with ``seeds[i]``; that first reset's
         state is discarded, as a single run always did."""
         envs: list[gym.Env] = []
@@ -112,7 +112,7 @@ def _kernel(name: str) -> Callable | int:
     try:
         from hrl_trpo.envs import kernels
     except ImportError as e:
-        raise ConfigError(
+        raise UserError(
             f"several sub-envs (env.num_envs > 1, or a seed group) need the package numba, which "
             f"this Python cannot import ({e}): reinstall the project (make setup, or pip install "
             f"-e .)"
@@ -408,7 +408,7 @@ ARRAY_BACKENDS: dict[str, type[_ArrayVector] | type[SwimmerVector]] = {
 """Env ids with an array backend (used with the env's default constructor arguments only)."""
 
 
-def make_vector_env(cfg: EnvConfig, seeds: Sequence[int]) -> VectorEnv:
+def make_vector_env(cfg: EnvSettings, seeds: Sequence[int]) -> VectorEnv:
     """``len(seeds)`` sub-envs of ``cfg``: the array backend for several sub-envs of an env it
     covers, else :class:`GymVector` (one env is always gymnasium's own, the fastest for one)."""
     backend = ARRAY_BACKENDS.get(cfg.id)

@@ -15,7 +15,6 @@ import numpy as np
 import torch
 from omegaconf import DictConfig
 
-from hrl_trpo.config import ConfigError
 from hrl_trpo.core import softmax_trpo
 from hrl_trpo.core.baselines import Baseline, KNNBaseline, explained_variance, make_baseline
 from hrl_trpo.core.distances import get_divergence
@@ -24,8 +23,8 @@ from hrl_trpo.core.returns import discounted_returns, normalize
 from hrl_trpo.core.softmax_trpo import SoftmaxBatches, SoftmaxMemory
 from hrl_trpo.core.update import WGPPISettings, policy_update
 from hrl_trpo.core.wgppi import GradientMemory
-from hrl_trpo.envs.sampler import Episodes
 from hrl_trpo.learners.base import Progress, Record, Update, env_policy, trust_region
+from hrl_trpo.types import Episodes, UserError
 
 
 def advantages(
@@ -53,7 +52,7 @@ def _knn_baseline(algo: DictConfig) -> KNNBaseline:
     try:
         import pynanoflann  # noqa: F401  # the search itself imports it (hrl_trpo.core.baselines)
     except ImportError as e:
-        raise ConfigError(
+        raise UserError(
             f"algo.baseline=knn needs the package pynanoflann, which this Python cannot import "
             f"({e}): reinstall the project (make setup, or pip install -e .)"
         ) from None
@@ -94,7 +93,7 @@ class TRPOLearner:
             try:
                 divergence = get_divergence(algo.distance, self.policy)
             except ValueError as e:
-                raise ConfigError(f"algo.distance={algo.distance!r}: {e}") from None
+                raise UserError(f"algo.distance={algo.distance!r}: {e}") from None
             self.lean &= algo.distance == "symmetric_kl"
             if self.lean:
                 self.lean_memory = SoftmaxMemory(algo.memory)

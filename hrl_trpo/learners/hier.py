@@ -25,8 +25,8 @@ from hrl_trpo.core.hierarchy import (
 from hrl_trpo.core.policies import BatchActor, SingleEnv
 from hrl_trpo.core.returns import discounted_returns, normalize
 from hrl_trpo.core.update import policy_update
-from hrl_trpo.envs.sampler import Episodes
 from hrl_trpo.learners.base import Progress, Record, Update, env_policy, trust_region
+from hrl_trpo.types import Episodes
 
 
 class HierLearner:

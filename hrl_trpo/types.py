@@ -1,0 +1,93 @@
+"""What every layer shares, in a module that imports nothing of the project: the error of a
+value no run can use, the batch of episodes, the env settings the envs read, the log topics.
+
+The maths (:mod:`hrl_trpo.core`), the envs and the learners take these from here rather than
+from each other or from the config (which is Hydra's), so each layer imports only those below
+it (docs/architecture.md).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Any, ClassVar, Protocol
+
+import numpy as np
+
+
+class UserError(ValueError):
+    """A value no run can use (a setting, an env that cannot be made, a missing package): the
+    CLI prints its message as one line and exits 2. The maths, the envs and the learners raise
+    it; :class:`hrl_trpo.config.ConfigError`, Hydra's, is one too."""
+
+    raised_as: ClassVar[type[UserError] | None] = None
+    """The subclass ``UserError(...)`` makes instead, once the app names one: the config names
+    its ``ConfigError``, so code that catches that (the CLI, the launchers) catches these too."""
+
+    def __new__(cls, *args: object) -> UserError:
+        made = UserError.raised_as if cls is UserError and UserError.raised_as else cls
+        return super().__new__(made, *args)
+
+
+class EnvSettings(Protocol):
+    """The ``env`` settings an env is made from (:class:`hrl_trpo.config.EnvConfig`, or the
+    composed config's ``env`` node)."""
+
+    @property
+    def id(self) -> str: ...
+
+    @property
+    def max_episode_steps(self) -> int | None: ...
+
+    @property
+    def kwargs(self) -> Mapping[str, Any]:
+        """Passed to the env's constructor."""
+        ...
+
+
+@dataclass(frozen=True)
+class Episodes:
+    """A batch of whole episodes, concatenated in the order they were played."""
+
+    obs: np.ndarray
+    actions: np.ndarray
+    rewards: np.ndarray
+    lengths: np.ndarray
+    terminated: np.ndarray
+
+    @property
+    def steps(self) -> int:
+        return int(self.lengths.sum())
+
+    @property
+    def returns(self) -> np.ndarray:
+        """Undiscounted return of each episode (the thesis's "reward")."""
+        starts = np.concatenate([[0], np.cumsum(self.lengths)[:-1]])
+        return np.add.reduceat(self.rewards, starts) if len(self.lengths) else np.zeros(0)
+
+    @property
+    def timesteps(self) -> np.ndarray:
+        """Time index of each sample within its episode."""
+        ends = np.cumsum(self.lengths)
+        return np.arange(self.steps) - np.repeat(ends - self.lengths, self.lengths)
+
+
+def concat_episodes(parts: list[Episodes]) -> Episodes:
+    """Episodes played one after another, as one batch."""
+    return Episodes(
+        obs=np.concatenate([p.obs for p in parts]),
+        actions=np.concatenate([p.actions for p in parts]),
+        rewards=np.concatenate([p.rewards for p in parts]),
+        lengths=np.concatenate([p.lengths for p in parts]),
+        terminated=np.concatenate([p.terminated for p in parts]),
+    )
+
+
+ITERATION, EPISODE = "/iteration", "/episode"
+"""The log's topics of one record per iteration and per episode (:mod:`hrl_trpo.logs`)."""
+UPDATE, EVENT = "/update", "/event"
+"""One record per policy update of a hierarchical learner, and per pruned option."""
+FAULT = "/fault"
+"""One record per episode with a non-finite or overflowing value (:mod:`hrl_trpo.loop`)."""
+RESUME = "/resume"
+"""One record per resume: the iteration the run went on from, and the code's commit."""
