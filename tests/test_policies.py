@@ -304,13 +304,15 @@ def test_batch_actor_plays_each_state_as_the_one_state_actor(pair) -> None:
 
 def test_weighted_sum_of_a_row_does_not_depend_on_the_other_rows() -> None:
     """Each row of ``weighted_sum`` equals that row alone, bit for bit, for batch sizes where
-    BLAS's ``x @ w`` does not (its kernels block rows), and it equals ``x @ w`` to rounding."""
+    BLAS's ``x @ w`` does not (its kernels block rows), and it equals ``x @ w`` to rounding;
+    with each row's own weights (stacked) too, where a row's weights shared give its row."""
     rng = np.random.default_rng(0)
     for d, m in [(4, 2), (6, 3), (8, 10), (11, 4)]:
         w, x = rng.normal(size=(d, m)), rng.normal(size=(300, d))
         alone = np.concatenate([weighted_sum(x[i : i + 1], w) for i in range(len(x))])
         for n in (2, 3, 8, 17, 300):
             assert np.array_equal(weighted_sum(x[:n], w), alone[:n]), (d, m, n)
+            assert np.array_equal(weighted_sum(x[:n], np.stack([w] * n)), alone[:n]), (d, m, n)
         np.testing.assert_allclose(weighted_sum(x, w), x @ w, rtol=1e-12, atol=1e-14)
 
 

@@ -23,6 +23,7 @@ from hrl_trpo.core.policies import (
     OneByOne,
     Policy,
     SingleEnv,
+    gumbel_max,
 )
 
 DEAD_LOGIT = -1e30
@@ -144,8 +145,8 @@ def _gumbel(actor: object) -> GumbelActor | None:
 class StackedOptionActors:
     """Several runs' hierarchical actors (one sub-env each, ``SingleEnv``) as one call per step:
     each run's gating draw (Alg. 4) and sub-policy draw take that actor's next noise row, in the
-    order its own call takes them, and the logits of all runs come from one ``einsum`` each
-    (numpy's einsum computes each row on its own, as :class:`GumbelActor` does), so every run
+    order its own call takes them, and the actions of all runs come from one
+    :func:`hrl_trpo.core.policies.gumbel_max` each (it computes each row on its own), so every run
     gets the actions, and records the options, of its own actor. Alg. 3's run whose option is
     not yet drawn for the outer step plays that step through its own actor."""
 
@@ -168,15 +169,16 @@ class StackedOptionActors:
                 return None
         return cls(inner)
 
-    def _logits(self, key: str, gumbels: list[GumbelActor], obs: np.ndarray) -> np.ndarray:
-        """Each row's logits plus its actor's next noise row. The weights stacked for ``key``
-        are kept, with the actors they come from, while the same actors come again."""
+    def _draw(self, key: str, gumbels: list[GumbelActor], obs: np.ndarray) -> np.ndarray:
+        """Each row's action by its own actor, with that actor's next noise row. The weights
+        stacked for ``key`` are kept, with the actors they come from, while the same actors
+        come again."""
         kept = self._weights.get(key)
         if kept is None or len(kept[0]) != len(gumbels) or any(map(is_not, kept[0], gumbels)):
             w, b = np.stack([g.w for g in gumbels]), np.stack([g.b for g in gumbels])
             self._weights[key] = kept = (gumbels, w, b)
         noise = np.concatenate([g.take(1) for g in gumbels])
-        return np.einsum("nd,nda->na", obs, kept[1]) + kept[2] + noise
+        return gumbel_max(obs, kept[1], kept[2], noise)
 
     def __call__(self, obs: np.ndarray, runs: np.ndarray, bounds: np.ndarray) -> np.ndarray:
         """Actions for ``obs``, one row per playing run (``runs``, sorted; ``bounds`` as for
@@ -185,7 +187,7 @@ class StackedOptionActors:
             raise ValueError("hierarchical actors step one sub-env each")
         actors = [self.actors[r] for r in runs.tolist()]
         if isinstance(actors[0], StepOption):
-            options = self._logits("gate", [_gumbel(a.choose) for a in actors], obs).argmax(1)
+            options = self._draw("gate", [_gumbel(a.choose) for a in actors], obs)
             for a, o in zip(actors, options.tolist(), strict=True):
                 a.options.append(o)
         else:
@@ -198,7 +200,7 @@ class StackedOptionActors:
                 rest = [j for j in range(len(actors)) if options[j] is not None]
                 if rest:
                     subs = [_gumbel(actors[j].subs[options[j]]) for j in rest]
-                    actions[rest] = self._logits("sub", subs, obs[rest]).argmax(1)
+                    actions[rest] = self._draw("sub", subs, obs[rest])
                 return actions
         subs = [_gumbel(a.subs[o]) for a, o in zip(actors, options, strict=True)]
-        return self._logits("sub", subs, obs).argmax(1)
+        return self._draw("sub", subs, obs)

@@ -28,13 +28,23 @@ BatchActor = Callable[[np.ndarray], np.ndarray]
 
 
 def weighted_sum(x: np.ndarray, w: np.ndarray) -> np.ndarray:
-    """``x @ w`` for ``x (n, d)``, ``w (d, m)``, each row on its own.
+    """``x @ w`` for ``x (n, d)`` and ``w (d, m)``, or each row with its own ``w (n, d, m)``;
+    each row on its own, its products added feature by feature in order.
 
     BLAS's result for a row depends on how many rows come with it (its kernels block rows);
     numpy's own einsum loop (no BLAS) does not, so a state's action is the same whether it is
     sampled alone or with other sub-envs and seeds (tests/test_policies.py checks it).
     """
-    return np.einsum("nd,dm->nm", x, w)
+    return np.einsum("nd,dm->nm" if w.ndim == 2 else "nd,ndm->nm", x, w)
+
+
+def gumbel_max(obs: np.ndarray, w: np.ndarray, b: np.ndarray, noise: np.ndarray) -> np.ndarray:
+    """Each state's linear-softmax action: ``argmax(s w + b + g)`` with its standard Gumbel noise
+    row ``g`` (``noise (n, A)``) is an exact draw of ``softmax(s w + b)``. The weights and biases
+    are shared, ``(d, A)`` and ``(A,)``, or each row's own, ``(n, d, A)`` and ``(n, A)``. A tie
+    goes to the first maximum and a NaN logit wins, as numpy's argmax has it. Every actor's
+    draw is this one; the compiled play loop's (``kernels._gumbel_action``) is held to it."""
+    return np.argmax(weighted_sum(obs, w) + b + noise, axis=1)
 
 
 @dataclass(frozen=True)
@@ -141,14 +151,14 @@ class GumbelActor:
         return self.noise[self.used - n : self.used]
 
     def __call__(self, obs: np.ndarray) -> np.ndarray:
-        return np.argmax(weighted_sum(obs, self.w) + self.b + self.take(len(obs)), axis=1)
+        return gumbel_max(obs, self.w, self.b, self.take(len(obs)))
 
 
 class StackedGumbelActors:
     """Several runs' fresh :class:`GumbelActor` as one call: row ``j`` plays run ``runs[j]``'s
     policy with that run's next noise row, drawn from its generator block by block exactly as
-    its own actor would, so each run gets the actions its own actor gives (numpy's einsum, like
-    :func:`weighted_sum`, computes each row on its own)."""
+    its own actor would, so each run gets the actions its own actor gives (:func:`gumbel_max`
+    computes each row on its own)."""
 
     def __init__(self, actors: Sequence[GumbelActor]) -> None:
         self.rngs = [a.rng for a in actors]
@@ -183,9 +193,7 @@ class StackedGumbelActors:
         self.left -= np.where(short, 0, counts)
         for m in np.flatnonzero(short) if short.any() else ():  # a block lasts many steps
             noise[bounds[m] : bounds[m + 1]] = self._refill(m, int(counts[m]))
-        w, b = self._weights
-        logits = np.einsum("nd,nda->na", obs, w) + b + noise
-        return np.argmax(logits, axis=1)
+        return gumbel_max(obs, *self._weights, noise)
 
     def _bind(self, runs: np.ndarray, bounds: np.ndarray) -> None:
         """What follows from ``runs`` and ``bounds``, kept while the same ``runs`` array comes

@@ -216,10 +216,10 @@ CARTPOLE, ACROBOT = 0, 1
 def _gumbel_action(
     obs: np.ndarray, i: int, w: np.ndarray, b: np.ndarray, noise: np.ndarray, m: int, row: int
 ) -> int:
-    """Run ``m``'s Gumbel-max action for state ``obs[i]``: ``argmax(obs[i] w[m] + b[m] +
-    noise[m, row])`` as :class:`hrl_trpo.core.policies.StackedGumbelActors` computes it (the
-    products added feature by feature in order, as numpy's einsum adds them; numpy's argmax: the
-    first maximum, or the first NaN)."""
+    """Run ``m``'s Gumbel-max action for state ``obs[i]`` with noise row ``noise[m, row]``:
+    :func:`hrl_trpo.core.policies.gumbel_max`, every actor's draw, compiled (the products added
+    feature by feature in order, as its einsum adds them; the first maximum, or the first NaN);
+    tests/test_kernels.py holds it to that one bit for bit."""
     best, top = 0, 0.0
     for a in range(w.shape[2]):
         z = obs[i, 0] * w[m, 0, a]
