@@ -3,6 +3,7 @@ the statistics (against numpy/scipy by hand), damaged runs, figures and report.m
 
 from __future__ import annotations
 
+import json
 import math
 import re
 from collections.abc import Sequence
@@ -973,6 +974,13 @@ def test_the_claims_table_gives_seeds_iterations_effect_ci_and_p(
     text = (tmp_path / "out" / "report.md").read_text()
     assert "## Thesis claims" in text and "Holm-adjusted" in text and "*undecided*" in text
     assert "| env | converges faster: AUC (mean return) | ends better: final return |" in text
+    data = json.loads((tmp_path / "out" / "claims.json").read_text())
+    assert [t["criterion"] for t in data["tests"]] == ["converges faster", "ends better"]
+    for test, row in zip(data["tests"], rows, strict=True):  # the table's numbers, unrounded
+        assert (test["seeds"], test["margin"], test["confidence"]) == (7, 10.0, 0.975)
+        assert test["effect"] == 23.0 and test["ci_low"] <= 23.0 <= test["ci_high"]
+        assert f"{test['p_holm']:.2g}" == row[10] and test["verdict"] == "supported"
+    assert len(data["commits"]) == 1  # the runs' commit, for sittings set side by side
 
 
 def write_pairs(root: Path, figure: str, algos: tuple[str, str], offsets: Sequence[float],

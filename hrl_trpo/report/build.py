@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import math
 import textwrap
 from collections.abc import Iterable, Sequence
@@ -16,7 +17,7 @@ from hrl_trpo.report.catalog import CRITERIA, FIGURES, PRIMARY, FigureSpec, figu
 from hrl_trpo.report.config import Band, Export, ReportConfig, ReportError, checked
 from hrl_trpo.report.load import Sweep, config_value, load
 from hrl_trpo.report.markdown import claims_table, render
-from hrl_trpo.report.results import ClaimResult, ClaimTest, FigureResult, Panel
+from hrl_trpo.report.results import ClaimResult, ClaimTest, FigureResult, Panel, claims_records
 
 X_AXES = ("iteration", "env_steps")
 BAND_LABELS = {
@@ -239,6 +240,9 @@ def make_report(cfg: ReportConfig, out_dir: Path, command: str = "") -> Report:
     path = out_dir / "report.md"
     text = render(cfg, sweep, results, out_dir, command)
     (out_dir / "claims.md").write_text(claims_table(results, cfg) or "No thesis claim.\n")
+    commits = sorted({str(c) for c in sweep.runs.get("git_commit", pd.Series()).dropna()})
+    records = claims_records(results, commits)
+    (out_dir / "claims.json").write_text(json.dumps(records, indent=1, allow_nan=True) + "\n")
     path.write_text(text + grid.markdown(swept, cfg.objective, cfg.confidence, out_dir))
     return Report(out_dir, sweep, results, path, swept)
 

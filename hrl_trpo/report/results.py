@@ -64,3 +64,24 @@ class FigureResult:
     best_100_episode: pd.DataFrame | None
     files: dict[str, list[Path]] = field(default_factory=dict)
     figures: dict[str, Figure] = field(default_factory=dict)
+
+
+def claims_records(results: list[FigureResult], commits: list[str]) -> dict[str, object]:
+    """The claims table as data (``claims.json``): one record per primary test, with the run
+    commits it was computed from, so tables of other sittings or processors can be set side
+    by side (``tools/claims_levels.py``)."""
+    tests = []
+    for result in results:
+        lengths = {p.env: p.length for p in result.panels}
+        for claim in result.claims:
+            for test in claim.tests:
+                e, d = test.decision.effect, test.decision
+                tests.append(
+                    {"figure": result.spec.key, "claim": claim.text, "variant": claim.variant,
+                     "reference": claim.reference, "env": test.env, "criterion": test.criterion,
+                     "metric": e.metric, "seeds": e.n, "iterations": lengths[test.env],
+                     "margin": d.margin, "effect": e.mean, "ci_low": e.ci_low,
+                     "ci_high": e.ci_high, "confidence": e.confidence, "p_holm": d.p_holm,
+                     "verdict": d.verdict, "claim_verdict": claim.overall}
+                )  # fmt: skip
+    return {"commits": commits, "tests": tests}

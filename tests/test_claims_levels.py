@@ -1,0 +1,45 @@
+"""tools/claims_levels.py: the claims of two sittings side by side, and where they disagree."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def _test(env: str, verdict: str, effect: float) -> dict[str, object]:
+    return {"figure": "fig3_1", "claim": "KNN converges faster", "variant": "knn",
+            "reference": "vanilla", "env": env, "criterion": "converges faster", "metric": "auc",
+            "seeds": 50, "iterations": 100, "margin": 10.0, "effect": effect,
+            "ci_low": effect - 5, "ci_high": effect + 5, "confidence": 0.99,
+            "p_holm": 0.01, "verdict": verdict, "claim_verdict": verdict}  # fmt: skip
+
+
+def test_two_sittings_are_set_side_by_side_and_a_flipped_verdict_is_marked(
+    tmp_path: Path,
+) -> None:
+    for label, acrobot in (("A", "supported"), ("B", "undecided")):
+        tests = [_test("CartPole-v0", "supported", 20.0), _test("Acrobot-v1", acrobot, 12.0)]
+        (tmp_path / label / "fig3_1").mkdir(parents=True)
+        claims = {"commits": [f"{label}{'0' * 39}"], "tests": tests}
+        (tmp_path / label / "fig3_1" / "claims.json").write_text(json.dumps(claims))
+    out = tmp_path / "levels.md"
+    command = [sys.executable, str(ROOT / "tools" / "claims_levels.py"),
+               f"A={tmp_path / 'A'}", f"B={tmp_path / 'B'}", "--out", str(out)]  # fmt: skip
+    subprocess.run(command, check=True, capture_output=True)
+    text = out.read_text()
+    assert "2 primary tests, 1 with the same verdict at every level." in text
+    rows = [line for line in text.splitlines() if line.startswith("| fig3_1")]
+    assert [row.split("|")[3].strip() for row in rows] == ["Acrobot-v1", "CartPole-v0"]
+    assert rows[0].endswith("| **no** |") and rows[1].endswith("| yes |")
+    assert "12 [7, 17], p = 0.01: undecided" in rows[0]
+
+
+def test_a_directory_without_claims_is_one_line(tmp_path: Path) -> None:
+    command = [sys.executable, str(ROOT / "tools" / "claims_levels.py"), f"A={tmp_path}"]
+    done = subprocess.run(command, capture_output=True, text=True)
+    assert done.returncode != 0
+    assert done.stderr.strip() == f"claims_levels: no claims.json under {tmp_path}"
