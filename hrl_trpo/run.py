@@ -21,6 +21,7 @@ from omegaconf import DictConfig, OmegaConf
 
 from hrl_trpo.checkpoint import (
     CHECKPOINT_FILE,
+    PICKLE_FILE,
     Checkpoint,
     CheckpointError,
     check_resume,
@@ -32,7 +33,9 @@ from hrl_trpo.envs.make import make_env
 from hrl_trpo.envs.vector import VectorEnv, make_vector_env
 from hrl_trpo.learners import LEARNERS
 from hrl_trpo.learners.base import Learner
-from hrl_trpo.logs import ERROR_FILE, METRICS_FILE
+from hrl_trpo.logs import DONE_FILE, ERROR_FILE, METRICS_FILE
+from hrl_trpo.logs.done import write_done
+from hrl_trpo.logs.files import set_aside, write_atomic
 from hrl_trpo.logs.mcaplog import McapLogError, RunLog, read_run
 from hrl_trpo.logs.provenance import git_commit, package_versions
 from hrl_trpo.logs.recorder import Recorder, RunSummary
@@ -139,17 +142,22 @@ class _Member:
 def _resume_point(member: _Member) -> RunSummary | RunFault | None:
     """What ``resume=true`` finds in the run's directory: the result of a run that ended there
     (never re-run), or ``None`` with ``member.checkpoint`` set to where it goes on from (none:
-    from the start). Raises :class:`ConfigError` for a directory it must not continue."""
+    from the start, its log set aside as ``metrics.mcap.replaced-<n>``). Raises
+    :class:`ConfigError` for a directory it must not continue, having changed nothing."""
     out_dir = member.out_dir
     state = check_resume(member.cfg, out_dir)
     if state is None:  # never started, or failed before its log
-        (out_dir / CHECKPOINT_FILE).unlink(missing_ok=True)
-        (out_dir / ERROR_FILE).unlink(missing_ok=True)
+        for name in (CHECKPOINT_FILE, PICKLE_FILE, ERROR_FILE):
+            (out_dir / name).unlink(missing_ok=True)
         return None
     if state.closed:
         log.info("%s: the run ended before; not re-run", out_dir)
         # stopped after its log closed, before it removed its checkpoint: nothing to resume
-        (out_dir / CHECKPOINT_FILE).unlink(missing_ok=True)
+        for name in (CHECKPOINT_FILE, PICKLE_FILE):
+            (out_dir / name).unlink(missing_ok=True)
+        if not (out_dir / DONE_FILE).exists():  # stopped before recording its end: now
+            detail = state.detail if state.kind == "failed" else ""
+            write_done(out_dir, state.kind, state.iterations, state.summary or {}, detail)
         if state.kind == "failed":
             return RunFault(f"{state.detail} (it is not re-run)")
         s = state.summary or {}
@@ -169,10 +177,14 @@ def _resume_point(member: _Member) -> RunSummary | RunFault | None:
         member.checkpoint = load(out_dir)
     except CheckpointError as e:
         raise ConfigError(f"resume=true: {e}") from None
-    (out_dir / ERROR_FILE).unlink(missing_ok=True)
     if member.checkpoint is None:
-        log.info("%s: killed before its first checkpoint; starting it over", out_dir)
-        (out_dir / METRICS_FILE).unlink()
+        aside = set_aside(out_dir / METRICS_FILE)
+        (out_dir / ERROR_FILE).unlink(missing_ok=True)
+        log.info(
+            "%s: killed before its first checkpoint; starting it over (its log kept as %s)",
+            out_dir,
+            aside.name,
+        )
     else:
         log.info("%s: resuming after iteration %d", out_dir, member.checkpoint.iteration)
     return None
@@ -281,6 +293,7 @@ def _train_members(
         for recorder in recorders:
             (recorder.runlog.abandon if stopped else recorder.runlog.close)()
     for k, (m, recorder) in enumerate(zip(started, recorders, strict=True)):
+        _record_end(m.out_dir, recorder, failed.get(k))
         (m.out_dir / CHECKPOINT_FILE).unlink(missing_ok=True)  # the run ended: nothing to resume
         if k in failed:
             results[m.index] = failed[k]
@@ -288,6 +301,18 @@ def _train_members(
         returns, steps = (np.array(c, dtype=float) for c in zip(*recorder.curve, strict=True))
         objective = _objective(m, returns, steps)
         results[m.index] = recorder.summary(cfg0.iterations, objective)
+
+
+def _record_end(out_dir: Path, recorder: Recorder, fault: RunFault | None) -> None:
+    """``done.json`` beside the closed log (:mod:`hrl_trpo.logs.done`): the run ended."""
+    summary = {
+        "env_steps": recorder.env_steps,
+        "episodes": recorder.episodes,
+        "return_mean": recorder.last_return,
+        "wall_time": recorder.summary(len(recorder.curve)).wall_time,
+    }
+    ended, detail = ("finished", "") if fault is None else ("failed", str(fault))
+    write_done(out_dir, ended, len(recorder.curve), summary, detail)
 
 
 @functools.cache
@@ -306,7 +331,7 @@ def _objective(member: _Member, returns: np.ndarray, steps: np.ndarray) -> float
         "value": value if math.isfinite(value) else None,
         "iterations": len(returns),
     }
-    (member.out_dir / OBJECTIVE_FILE).write_text(json.dumps(record, indent=1) + "\n")
+    write_atomic(member.out_dir / OBJECTIVE_FILE, (json.dumps(record, indent=1) + "\n").encode())
     return value
 
 
@@ -343,7 +368,10 @@ class _Checkpoints:
                 self.recorders[k].state(),
                 self.venv.rng_states(envs),
             )
-            save(self.members[k].out_dir, checkpoint)
+            try:
+                save(self.members[k].out_dir, checkpoint)
+            except CheckpointError as e:
+                raise ConfigError(f"checkpoint after iteration {iteration}: {e}") from None
         self.last = time.monotonic()
 
 
@@ -354,25 +382,29 @@ def _start(
     torch_ss: np.random.SeedSequence,
 ) -> tuple[Learner, RunLog]:
     """The run's learner and open log (the learner first: one that cannot be built leaves no
-    empty log behind); a resumed run's from its checkpoint, its log cut back to it."""
+    empty log behind). A resumed run's learner is built as a new run's is, then given its
+    checkpoint's state (:meth:`hrl_trpo.checkpoint.SavedState.restore`), and its log is cut
+    back to the checkpoint."""
     cfg, out_dir = member.cfg, member.out_dir
     torch.set_num_threads(cfg.torch_threads)
+    _check_distance(cfg, env.action_space)
+    rng = np.random.default_rng(act_ss)
+    generator = torch.Generator().manual_seed(int(torch_ss.generate_state(1)[0]))
+    learner = LEARNERS[cfg.algo.name](cfg, env, rng, generator)
     if member.checkpoint is not None:
         try:
+            learner = member.checkpoint.learner.restore(learner)
             runlog = RunLog.resume(out_dir / METRICS_FILE, member.checkpoint.messages)
-        except McapLogError as e:
+        except (CheckpointError, McapLogError) as e:
             raise ConfigError(f"resume=true: {e}") from None
+        (out_dir / ERROR_FILE).unlink(missing_ok=True)
         runlog.write(
             RESUME,
             {"iteration": member.start, "env_steps": member.checkpoint.recorder["env_steps"],
              "git_commit": git_commit()},
         )  # fmt: skip
-        return member.checkpoint.learner, runlog
-    _check_distance(cfg, env.action_space)
+        return learner, runlog
     path = _prepare_out_dir(out_dir)
-    rng = np.random.default_rng(act_ss)
-    generator = torch.Generator().manual_seed(int(torch_ss.generate_state(1)[0]))
-    learner = LEARNERS[cfg.algo.name](cfg, env, rng, generator)
     metadata = {
         "algo": cfg.algo.name,
         "env": cfg.env.id,

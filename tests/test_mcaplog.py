@@ -1,4 +1,6 @@
-"""Run logs: round trip, validity for the mcap library's own reader, salvage of damaged files."""
+"""Run logs: round trip, validity for the mcap library's own reader, salvage of damaged files,
+a finished log told from a killed one when its end is lost, and how run files are written
+(atomically, never through a symlink) and replaced (set aside, never deleted)."""
 
 from __future__ import annotations
 
@@ -19,12 +21,15 @@ import yaml
 from mcap.reader import make_reader
 from mcap.writer import Writer
 
+from hrl_trpo.logs.files import UnsafePathError, set_aside, write_atomic
 from hrl_trpo.logs.mcaplog import (
     EPISODE,
     ITERATION,
+    MAGIC,
     McapLogError,
     RunLog,
     _read_finished,
+    closing_began,
     read_run,
 )
 
@@ -620,3 +625,40 @@ def test_writing_and_reading_a_log_starts_no_native_threads(tmp_path: Path) -> N
     assert proc.returncode == 0, proc.stderr
     before, after = map(int, proc.stdout.split())
     assert after == before
+
+
+def test_a_finished_log_that_lost_its_end_is_told_from_a_killed_one(tmp_path: Path) -> None:
+    """Every cut up to the last iteration's flush is what a kill can leave: not closed. Every cut
+    that keeps a record of what closing the log writes (a table's record head at least, or the
+    data end) is a finished log cut short."""
+    path = tmp_path / "metrics.mcap"
+    *_, end = write_run(path, 3)
+    data = path.read_bytes()
+    assert not any(closing_began(data[:at]) for at in range(len(MAGIC), end + 9))
+    assert all(closing_began(data[:at]) for at in range(end + 9, len(data) + 1, 7))
+    assert closing_began(data[: -len(MAGIC)]) and closing_began(data)
+
+
+def test_set_aside_keeps_every_log_and_overwrites_nothing(tmp_path: Path) -> None:
+    log = tmp_path / "metrics.mcap"
+    for n in (1, 2, 3):
+        log.write_bytes(b"log %d" % n)
+        assert set_aside(log).name == f"metrics.mcap.replaced-{n}" and not log.exists()
+    kept = [(tmp_path / f"metrics.mcap.replaced-{n}").read_bytes() for n in (1, 2, 3)]
+    assert kept == [b"log 1", b"log 2", b"log 3"]
+    log.write_bytes(b"log 4")  # about to be replaced atomically: the name stays meanwhile
+    assert set_aside(log, keep=True).read_bytes() == log.read_bytes() == b"log 4"
+
+
+def test_write_atomic_never_writes_through_a_symlink(tmp_path: Path) -> None:
+    theirs = tmp_path / "theirs"
+    theirs.write_text("theirs")
+    (tmp_path / "done.json").symlink_to(theirs)
+    with pytest.raises(UnsafePathError, match="symbolic link") as refused:
+        write_atomic(tmp_path / "done.json", b"{}")
+    assert str(tmp_path / "done.json") in str(refused.value)
+    assert theirs.read_text() == "theirs" and (tmp_path / "done.json").is_symlink()
+    write_atomic(tmp_path / "objective.json", b"{}")
+    write_atomic(tmp_path / "objective.json", b"{ }")
+    assert (tmp_path / "objective.json").read_bytes() == b"{ }"
+    assert sorted(os.listdir(tmp_path)) == ["done.json", "objective.json", "theirs"]

@@ -34,8 +34,9 @@ import hrl_trpo.run as run_module
 from hrl_trpo.callbacks import claim
 from hrl_trpo.checkpoint import CHECKPOINT_FILE, _check_same_config, inspect_run
 from hrl_trpo.config import CONF_DIR, ConfigError
-from hrl_trpo.logs import ERROR_FILE, METRICS_FILE
-from hrl_trpo.logs.mcaplog import PARQUET, RunLog, read_run
+from hrl_trpo.logs import DONE_FILE, ERROR_FILE, METRICS_FILE
+from hrl_trpo.logs.mcaplog import FOOTER_LENGTH, PARQUET, RunLog, read_run
+from hrl_trpo.logs.mcaplog import MAGIC as MCAP_MAGIC
 from hrl_trpo.logs.recorder import RunSummary
 from hrl_trpo.loop import RunFault
 from hrl_trpo.objective import OBJECTIVE_FILE
@@ -52,6 +53,12 @@ ALGOS = {
     "hier_wgppi": ("algo=hier_wgppi", "algo.sub_buffer=40", "algo.gate_buffer=30"),
     "swimmer": ("algo=wgppi", "env=swimmer", "algo.batch_steps=1000", "algo.memory=3"),
     "num_envs": ("algo=vanilla", "algo.batch_steps=300", "env.num_envs=3"),
+    "mlp": ("algo=mlp", "algo.batch_steps=300"),  # a torch module's state
+    "centred": ("algo=centred", "algo.batch_steps=300"),
+    "wasserstein2": (
+        *("algo=wgppi", "env=swimmer", "algo.batch_steps=1000", "algo.memory=3"),
+        "algo.distance=wasserstein2",
+    ),
 }
 
 
@@ -109,12 +116,15 @@ def test_a_stopped_run_resumes_to_the_records_of_an_uninterrupted_one(
         with pytest.raises(KeyboardInterrupt):
             run(make_cfg(*args), tmp_path / "cut", progress=False)
     assert (tmp_path / "cut" / CHECKPOINT_FILE).exists()
+    killed_log = (tmp_path / "cut" / METRICS_FILE).read_bytes()
     summary = run(make_cfg(*args, "resume=true"), tmp_path / "cut", progress=False)
     assert summary.iterations == 6
     assert_same_records(tmp_path / "whole", tmp_path / "cut")
     resumes = read_run(tmp_path / "cut" / METRICS_FILE).tables[RESUME]
     assert resumes["iteration"].tolist() == [4]  # the checkpoint after iteration 3
     assert not (tmp_path / "cut" / CHECKPOINT_FILE).exists()
+    # the log it continued is kept as it was
+    assert (tmp_path / "cut" / f"{METRICS_FILE}.replaced-1").read_bytes() == killed_log
 
 
 def stop_after_checkpoint(monkeypatch: pytest.MonkeyPatch, iteration: int) -> None:
@@ -210,16 +220,22 @@ def log_contents(path: Path) -> tuple[dict[str, Any], dict[str, pd.DataFrame]]:
 
 def outputs(directory: Path) -> tuple[dict[str, Any], dict[str, pd.DataFrame]]:
     """What a run wrote to ``directory``, file by file, timings and wall-clock fields aside:
-    the log as :func:`log_contents` reads it, JSON files as their values, the rest as bytes."""
+    the log as :func:`log_contents` reads it, JSON files as their values (``done.json`` but its
+    wall time and the log's size and hash, which hold timestamps), the rest as bytes. The logs
+    a resume set aside (``metrics.mcap.replaced-<n>``) are not the run's output."""
     plain: dict[str, Any] = {}
     tables: dict[str, pd.DataFrame] = {}
     for path in sorted(p for p in directory.rglob("*") if p.is_file()):
         name = str(path.relative_to(directory))
+        if name.startswith(f"{METRICS_FILE}.replaced-"):
+            continue
         if name == METRICS_FILE:
             plain[name], log_tables = log_contents(path)
             tables.update({f"{name}:{k}": v for k, v in log_tables.items()})
         elif name.endswith(".json"):  # objective.json: its values, for a readable diff
             plain[name] = json.loads(path.read_text())
+            if name == DONE_FILE:
+                del plain[name]["log"], plain[name]["summary"]["wall_time"]
         else:
             plain[name] = path.read_bytes()
     return plain, tables
@@ -377,9 +393,12 @@ def test_a_run_stopped_before_its_first_checkpoint_starts_over(
         with pytest.raises(KeyboardInterrupt):
             run(make_cfg(*args), tmp_path / "cut", progress=False)
     assert not (tmp_path / "cut" / CHECKPOINT_FILE).exists()
+    killed_log = (tmp_path / "cut" / METRICS_FILE).read_bytes()
     run(make_cfg(*args, "resume=true"), tmp_path / "cut", progress=False)
     assert_same_records(tmp_path / "whole", tmp_path / "cut")
     assert RESUME not in read_run(tmp_path / "cut" / METRICS_FILE).tables
+    # the log it started over from is moved aside, never deleted
+    assert (tmp_path / "cut" / f"{METRICS_FILE}.replaced-1").read_bytes() == killed_log
 
 
 def test_resume_refuses_another_config_and_a_damaged_log_touching_nothing(
@@ -411,6 +430,61 @@ def test_resume_refuses_another_config_and_a_damaged_log_touching_nothing(
     with pytest.raises(ConfigError, match="intact messages, its checkpoint covers"):
         run(cfg, tmp_path / "cut", progress=False)
     assert {p.name: p.read_bytes() for p in (tmp_path / "cut").iterdir()} == files
+
+
+def first_table(data: bytes) -> int:
+    """Where a finished log's first Parquet table starts: a cut there leaves what a killed run
+    leaves (every chunk, none of what closing a log writes)."""
+    pos = len(MCAP_MAGIC)
+    while pos + 9 <= len(data):
+        opcode, length = data[pos], int.from_bytes(data[pos + 1 : pos + 9], "little")
+        if opcode == 0x09 and PARQUET.encode() in data[pos : pos + 9 + length]:
+            return pos
+        pos += 9 + length
+    raise AssertionError("no Parquet table in the log")
+
+
+def flip_magic_bit(data: bytes) -> bytes:
+    damaged = bytearray(data)
+    damaged[-3] ^= 0x01
+    return bytes(damaged)
+
+
+END_DAMAGE: dict[str, Callable[[bytes], bytes]] = {
+    "cut_1_byte": lambda d: d[:-1],
+    "cut_its_magic": lambda d: d[: -len(MCAP_MAGIC)],
+    "cut_its_footer": lambda d: d[: -len(MCAP_MAGIC) - FOOTER_LENGTH],
+    "cut_half_its_tables": lambda d: d[: (first_table(d) + len(d)) // 2],
+    "cut_all_its_tables": lambda d: d[: first_table(d)],
+    "a_bit_of_its_magic": flip_magic_bit,
+}
+"""Damage to a finished log's end: cuts of several lengths (the last, the shortest of which
+leaves exactly what a killed run leaves), and one flipped bit in its trailing magic bytes."""
+
+
+def files_in(directory: Path) -> dict[str, bytes]:
+    return {str(p.relative_to(directory)): p.read_bytes() for p in directory.rglob("*")
+            if p.is_file()}  # fmt: skip
+
+
+@pytest.mark.parametrize("damage", END_DAMAGE)
+def test_a_finished_run_with_a_damaged_end_is_refused_and_kept(tmp_path: Path, damage) -> None:
+    """A finished run stays known as finished whatever happened to its log's end: ``resume=true``
+    refuses it in one line naming the directory, and changes no byte of it (it never deletes
+    or re-runs it); ``inspect_run`` (what ``status`` lists) says damaged, the run ended."""
+    args = ("iterations=3", "algo.batch_steps=200")
+    directory = tmp_path / "r"
+    run(make_cfg(*args), directory, progress=False)
+    log = directory / METRICS_FILE
+    log.write_bytes(END_DAMAGE[damage](log.read_bytes()))
+    before = files_in(directory)
+    with pytest.raises(ConfigError, match="damaged") as refused:
+        run(make_cfg(*args, "resume=true"), directory, progress=False)
+    assert files_in(directory) == before
+    message = str(refused.value)
+    assert "\n" not in message and str(directory) in message, message
+    state = inspect_run(directory)
+    assert (state.kind, state.closed, state.iterations) == ("damaged", True, 3), state
 
 
 def test_checkpoints_are_taken_at_most_as_often_as_the_interval_says(
@@ -579,6 +653,22 @@ def test_resume_refuses_a_running_run_and_another_config_touching_nothing(tmp_pa
     )
     assert files_of(tmp_path / "r") == before
     assert cli(*args, "resume=true", f"hydra.run.dir={tmp_path / 'r'}").returncode == 0
+
+
+@pytest.mark.slow
+def test_the_command_refuses_a_finished_run_cut_at_its_end_in_one_line(tmp_path) -> None:
+    args = ("iterations=2", "algo.batch_steps=100", f"hydra.run.dir={tmp_path / 'r'}")
+    assert cli(*args).returncode == 0
+    log = tmp_path / "r" / METRICS_FILE
+    log.write_bytes(log.read_bytes()[:-20])
+    before = files_of(tmp_path / "r")
+    proc = cli(*args, "resume=true")
+    assert proc.returncode == 2, proc.stderr
+    lines = proc.stderr.strip().splitlines()
+    assert lines[-1].startswith("hrl_trpo: error: resume=true: ") and "damaged" in lines[-1]
+    assert str(tmp_path / "r") in lines[-1] and "Traceback" not in proc.stderr
+    assert files_of(tmp_path / "r") == before
+    assert status(tmp_path / "r")[2].split()[1] == "damaged"
 
 
 @pytest.mark.slow

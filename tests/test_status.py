@@ -1,4 +1,5 @@
-"""``python -m hrl_trpo.status``: its help, and what it lists for a search directory."""
+"""``python -m hrl_trpo.status``: its help, what it lists for a search directory, and a finished
+run whose log's end is damaged."""
 
 from __future__ import annotations
 
@@ -13,6 +14,7 @@ import pytest
 from omegaconf import OmegaConf
 
 from hrl_trpo import status
+from hrl_trpo.logs import DONE_FILE, METRICS_FILE
 from hrl_trpo.search import STUDY_FILE, search_space
 from hrl_trpo.status import job_dirs
 
@@ -62,15 +64,16 @@ def overrides(trial: optuna.trial.FrozenTrial) -> str:
 
 @pytest.mark.slow
 def test_a_search_lists_its_trials_with_their_params_values_and_jobs(search, tmp_path) -> None:
-    """Job 2 killed mid-run (its log cut), job 3 never started, and a trial asked but never told
-    (trial 2, as a search stopped while its jobs ran leaves it): each trial with its state,
-    parameters and value, its seeds' jobs with theirs, then the fresh seeds' jobs and the
-    command that continues the search."""
+    """Job 2 killed mid-run (its log cut, no done.json), job 3 never started, and a trial
+    asked but never told (trial 2, as a search stopped while its jobs ran leaves it): each
+    trial with its state, parameters and value, its seeds' jobs with theirs, then the fresh
+    seeds' jobs and the command that continues the search."""
     sweep = tmp_path / "search"
     shutil.copytree(search, sweep)
     dirs = job_dirs(sweep)
-    log = dirs[2] / "metrics.mcap"
-    log.write_bytes(log.read_bytes()[: log.stat().st_size // 2])
+    log = dirs[2] / "metrics.mcap"  # as a kill leaves it: cut before its tables, no done.json
+    log.write_bytes(log.read_bytes()[: log.read_bytes().find(b"PAR1") // 2])
+    (dirs[2] / DONE_FILE).unlink()
     shutil.rmtree(dirs[3])
     study = study_of(sweep)
     space = {
@@ -146,3 +149,26 @@ def test_a_multirun_yaml_it_cannot_list_is_one_error_line(tmp_path, text: str, r
     assert proc.returncode == 2
     (line,) = proc.stderr.splitlines()
     assert line.startswith(f"hrl_trpo.status: error: {str(tmp_path / 'multirun.yaml')!r}{reason}")
+
+
+@pytest.mark.parametrize("cut", [1, 8, 200], ids=["1_byte", "its_magic", "its_summary"])
+def test_a_finished_run_whose_log_lost_its_end_is_listed_damaged(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], cut: int
+) -> None:
+    """Not partial, with no command to resume it (resume=true refuses it): damaged, its
+    iterations on record, and what is wrong with it."""
+    from hydra import compose, initialize_config_dir
+
+    from hrl_trpo.config import CONF_DIR
+    from hrl_trpo.run import run
+
+    with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
+        cfg = compose("config", overrides=["iterations=2", "algo.batch_steps=100"])
+    run(cfg, tmp_path, progress=False)
+    log = tmp_path / METRICS_FILE
+    log.write_bytes(log.read_bytes()[:-cut])
+    status.main([str(tmp_path)])
+    lines = capsys.readouterr().out.splitlines()
+    row = lines[2].split()
+    assert row[1] == "damaged" and row[2].startswith("2/"), lines
+    assert METRICS_FILE in lines[3] and "resume it:" not in lines, lines

@@ -44,6 +44,8 @@ from mcap.records import Attachment, Channel, DataEnd, Footer, Message, Metadata
 from mcap.stream_reader import CRCValidationError, StreamReader
 from mcap.writer import CompressionType, Writer
 
+from hrl_trpo.logs.files import set_aside
+
 if TYPE_CHECKING:  # pandas is the reader's: a run writes its tables with pyarrow alone
     import pandas as pd
 
@@ -134,8 +136,9 @@ class RunLog:
     def resume(cls, path: str | Path, messages: int) -> RunLog:
         """The killed log at ``path`` continued: its metadata, attachments and first
         ``messages`` messages (those a checkpoint covers) copied, one chunk per iteration as
-        written, into a new file that then replaces it atomically; later messages (an unfinished
-        iteration) are dropped. Raises :class:`McapLogError` if the file holds fewer intact
+        written, into a new file that then replaces it atomically (the file it continues is
+        kept, :func:`hrl_trpo.logs.files.set_aside`); later messages (an unfinished iteration)
+        are dropped. Raises :class:`McapLogError` if the file holds fewer intact
         messages, or has a footer (a finished run is never continued)."""
         path = Path(path)
         try:
@@ -195,6 +198,7 @@ class RunLog:
             if channel.topic == ITERATION:
                 log._writer.flush()
         log.sync()
+        set_aside(path, keep=True)  # the log it continues is kept, as metrics.mcap.replaced-<n>
         os.replace(temp, path)
         return log
 
@@ -344,6 +348,25 @@ def checksum_problem(data: bytes) -> str | None:
     if data_crc and zlib.crc32(data[:data_end]) != data_crc:
         return "the data section fails its CRC"
     return None
+
+
+CHUNK_OPCODE = 0x06
+
+
+def closing_began(data: bytes) -> bool:
+    """Whether a log without its footer holds what only closing it writes: an attachment after
+    its first chunk (the tables, :meth:`RunLog.close`), even one cut short, or a data end. A
+    killed run's log never does, so such a log is a finished one that lost its end."""
+    pos, chunks = len(MAGIC), False
+    while pos + 9 <= len(data):
+        opcode, length = data[pos], int.from_bytes(data[pos + 1 : pos + 9], "little")
+        if opcode == DATA_END_OPCODE or (opcode == ATTACHMENT_OPCODE and chunks):
+            return True
+        if opcode not in DATA_OPCODES:
+            return False
+        chunks |= opcode == CHUNK_OPCODE
+        pos += 9 + length
+    return False
 
 
 DATA_OPCODES = frozenset({0x01, 0x03, 0x04, 0x05, 0x06, 0x07, 0x09, 0x0C, 0x0F})
