@@ -3,8 +3,9 @@ command that resumes it.
 
 A sweep's jobs are listed from its ``multirun.yaml`` (the sweep as launched, so jobs that never
 started are listed too), each as finished, partial (killed; resumable from its checkpoint, or
-from the start without one), failed (a bad value, or its job raised: ``error.txt``), damaged or
-never started, with the iterations on record.
+from the start without one), failed (a bad value, or its job raised: ``error.txt``), damaged (a
+log or checkpoint failing its checks, or a finished run whose log is no longer what its
+``done.json`` recorded: never resumed) or never started, with the iterations on record.
 
 A search's directory (hydra/sweeper=search) is listed from its Optuna study: each trial with its
 state, its parameters and its value, then the jobs of its seeds as a sweep's are; then the

@@ -161,6 +161,14 @@ def test_a_finished_run_is_known_by_its_done_json_and_without_one_by_its_tables(
     log = tmp_path / "done" / METRICS_FILE
     data = log.read_bytes()
     assert (done["ended"], done["iterations"], done["log"]["bytes"]) == ("finished", 4, len(data))
+    log.rename(tmp_path / "elsewhere")
+    state = inspect_run(tmp_path / "done")
+    assert (state.kind, state.iterations) == ("damaged", 4) and "is missing" in state.detail
+    with pytest.raises(ConfigError, match="is missing"):
+        run(make_cfg(*TINY, "resume=true"), tmp_path / "done", progress=False)
+    assert not log.exists()  # not started again either
+    (tmp_path / "elsewhere").rename(log)
+    assert inspect_run(tmp_path / "done").kind == "finished"
     (tmp_path / "done" / DONE_FILE).unlink()
     log.write_bytes(data[:-100])
     state = inspect_run(tmp_path / "done")
