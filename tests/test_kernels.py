@@ -30,15 +30,16 @@ def test_acrobot_kernel_squares_like_gymnasiums_pow() -> None:
     states = np.column_stack([rng.uniform(-b, b, n) for b in bounds])
     actions = rng.integers(3, size=n)
     assert (np.float_power(states[:, 2], 2.0) != states[:, 2] * states[:, 2]).sum() > 5
-    torques = np.array([-1.0, 0.0, 1.0])
-    out, terminated = np.empty_like(states), np.empty(n, dtype=bool)
-    kernels.acrobot_step(states, torques[actions], 2.0, out, terminated)
+    out, obs = states.copy(), np.empty((n, 6))
+    reward, terminated = np.empty(n), np.empty(n, dtype=bool)
+    kernels.step(kernels.ACROBOT, out, np.arange(n), actions, 2.0, (obs, reward, terminated))
     env = gym.make("Acrobot-v1").unwrapped
     env.reset(seed=0)
     for i in range(n):
         env.state = states[i].copy()
-        _, _, want_terminated, _, _ = env.step(int(actions[i]))
+        want_obs, want_reward, want_terminated, _, _ = env.step(int(actions[i]))
         assert np.array_equal(out[i], env.state), (i, states[i], actions[i])
+        assert np.array_equal(obs[i], want_obs) and reward[i] == want_reward, i
         assert terminated[i] == want_terminated, (i, states[i], actions[i])
     assert terminated.any() and not terminated.all()
 

@@ -1,17 +1,21 @@
 """The steps of CartPole, Acrobot and the puddle world as compiled loops over sub-envs (numba).
 
-Each kernel is the env's ``step`` for every row: the same floating-point operations in the
-same order, so each sub-env steps bit for bit like ``gym.make(id)`` (tests/test_vector.py).
-Array code pays a numpy call per operation and step (~25 for CartPole, ~110 for Acrobot's four
-RK4 stages), a gymnasium env ~30 calls a step for each env (the puddle world); a kernel pays one
-call for all the sub-envs. Sines and cosines are the C library's, as numpy's are.
+Each env's step is defined once, for one sub-env: CartPole's and Acrobot's here (dynamics,
+observation, reward), the puddle world's in :mod:`hrl_trpo.envs.puddle` (plain Python that
+its gymnasium env runs as it is and that is compiled here). The array backends' steps and
+:func:`play_steps` call these same functions: the same floating-point operations in the same
+order, so each sub-env steps bit for bit like ``gym.make(id)`` (tests/test_vector.py). Array
+code pays a numpy call per operation and step (~25 for CartPole, ~110 for Acrobot's four RK4
+stages), a gymnasium env ~30 calls a step for each env; a kernel pays one call for all the
+sub-envs. Sines and cosines are the C library's, as numpy's are.
 :func:`play_steps` goes further for linear-softmax (Gumbel) actors on CartPole and Acrobot:
 many lockstep steps, the actions and the sampler's records included, in one call.
 Imported only by the array backends (a run with one env never imports numba). numba's import
 costs about half a second a process, and a kernel's first call as much again even when its
 compiled code comes from numba's on-disk cache (a second or so when it is compiled, once per
 machine): the backends make that call on no rows as they are built, so it is start-up, not
-part of the first iteration.
+part of the first iteration. numba's cache of a function is renewed when its own file changes
+only, so a compiled function calls only functions of its own file.
 """
 
 from __future__ import annotations
@@ -21,8 +25,9 @@ from collections.abc import Callable
 
 import numba
 import numpy as np
+from numba.extending import register_jitable
 
-from hrl_trpo.envs.puddle import GOAL_SUM, PUDDLE_RADIUS, PUDDLE_SCALE
+from hrl_trpo.envs import puddle
 
 
 def _compiled(fn: Callable) -> Callable:
@@ -44,11 +49,15 @@ _DT = 0.2
 _MAX_VEL_1, _MAX_VEL_2 = 4 * math.pi, 9 * math.pi
 
 
+CARTPOLE, ACROBOT = 0, 1
+"""The envs :func:`step` and :func:`play_steps` step (``kind``)."""
+
+
 @_compiled
-def _cartpole(s: np.ndarray, i: int, a: int, out: np.ndarray, o: int) -> bool:
+def _cartpole(s: np.ndarray, i: int, a: int) -> bool:
     """gymnasium's ``CartPoleEnv.step`` (Euler integrator) of row ``s[i]`` (``x, x_dot, theta,
-    theta_dot``) under action ``a``: the next state into ``out[o]``, and gymnasium's ``x < -2.4
-    or x > 2.4 or theta < -12 deg or theta > 12 deg`` returned (NaN: neither)."""
+    theta_dot``) under action ``a``, in place; gymnasium's ``x < -2.4 or x > 2.4 or theta <
+    -12 deg or theta > 12 deg`` returned (NaN: neither)."""
     x, x_dot, theta, theta_dot = s[i, 0], s[i, 1], s[i, 2], s[i, 3]
     force = _FORCE_MAG if a == 1 else -_FORCE_MAG
     costheta, sintheta = np.cos(theta), np.sin(theta)
@@ -58,17 +67,9 @@ def _cartpole(s: np.ndarray, i: int, a: int, out: np.ndarray, o: int) -> bool:
     )
     xacc = temp - _POLEMASS_LENGTH * thetaacc * costheta / _TOTAL_MASS
     x, theta = x + _TAU * x_dot, theta + _TAU * theta_dot
-    out[o, 0], out[o, 1] = x, x_dot + _TAU * xacc
-    out[o, 2], out[o, 3] = theta, theta_dot + _TAU * thetaacc
+    s[i, 0], s[i, 1] = x, x_dot + _TAU * xacc
+    s[i, 2], s[i, 3] = theta, theta_dot + _TAU * thetaacc
     return abs(x) > _X_THRESHOLD or abs(theta) > _THETA_THRESHOLD
-
-
-@_compiled
-def cartpole_step(s: np.ndarray, a: np.ndarray, out: np.ndarray, terminated: np.ndarray) -> None:
-    """:func:`_cartpole` for rows ``s (n, 4)`` under actions ``a (n,)``: next states into
-    ``out``, terminations into ``terminated``."""
-    for i in range(s.shape[0]):
-        terminated[i] = _cartpole(s, i, a[i], out, i)
 
 
 # Acrobot ("book" dynamics, no torque noise): one rk4 step of _dsdt over [0, 0.2], wrap of the
@@ -128,12 +129,10 @@ def _bound(x: float, m: float, big: float) -> float:
 
 
 @_compiled
-def _acrobot(
-    s: np.ndarray, i: int, a: float, two: float, k: np.ndarray, out: np.ndarray, o: int
-) -> bool:
-    """Row ``s[i]`` (``theta1, theta2, dtheta1, dtheta2``) under torque ``a``: the next state
-    into ``out[o]`` and ``_terminal`` of it returned. ``k`` is scratch of shape (5, 4); ``two``
-    must be 2.0, passed by the caller (see above)."""
+def _acrobot(s: np.ndarray, i: int, a: float, two: float, k: np.ndarray) -> bool:
+    """Row ``s[i]`` (``theta1, theta2, dtheta1, dtheta2``) under torque ``a``, in place;
+    ``_terminal`` of the next state returned. ``k`` is scratch of shape (5, 4); ``two`` must be
+    2.0, passed by the caller (see above)."""
     k1, k2, k3, k4, y = k[0], k[1], k[2], k[3], k[4]
     dt2 = _DT / 2.0
     _dsdt(s[i, 0], s[i, 1], s[i, 2], s[i, 3], a, two, k1)
@@ -148,68 +147,64 @@ def _acrobot(
     _dsdt(y[0], y[1], y[2], y[3], a, two, k4)
     for j in range(4):
         y[j] = s[i, j] + _DT / 6.0 * (k1[j] + 2 * k2[j] + 2 * k3[j] + k4[j])
-    out[o, 0], out[o, 1] = _wrap(y[0]), _wrap(y[1])
-    out[o, 2] = _bound(y[2], -_MAX_VEL_1, _MAX_VEL_1)
-    out[o, 3] = _bound(y[3], -_MAX_VEL_2, _MAX_VEL_2)
-    return -np.cos(out[o, 0]) - np.cos(out[o, 1] + out[o, 0]) > 1.0
+    s[i, 0], s[i, 1] = _wrap(y[0]), _wrap(y[1])
+    s[i, 2] = _bound(y[2], -_MAX_VEL_1, _MAX_VEL_1)
+    s[i, 3] = _bound(y[3], -_MAX_VEL_2, _MAX_VEL_2)
+    return -np.cos(s[i, 0]) - np.cos(s[i, 1] + s[i, 0]) > 1.0
 
 
 @_compiled
-def acrobot_step(
-    s: np.ndarray, torque: np.ndarray, two: float, out: np.ndarray, terminated: np.ndarray
-) -> None:
-    """:func:`_acrobot` for rows ``s (n, 4)`` under ``torque (n,)``: next states into ``out``,
-    terminations into ``terminated``."""
+def _observe(kind: int, s: np.ndarray, i: int, obs: np.ndarray, o: int) -> None:
+    """Sub-env ``i``'s observation of its state ``s[i]`` into ``obs[o]``: gymnasium's float32
+    observation, as float64. CartPole's is its state; Acrobot's the cosines and sines of its
+    angles, then its velocities (of a state in float64, as every step leaves it: the reset's
+    float32 state has float32 maths, :class:`hrl_trpo.envs.vector.AcrobotVector`)."""
+    if kind == CARTPOLE:
+        for d in range(4):
+            obs[o, d] = np.float32(s[i, d])
+    else:
+        obs[o, 0], obs[o, 1] = np.float32(np.cos(s[i, 0])), np.float32(np.sin(s[i, 0]))
+        obs[o, 2], obs[o, 3] = np.float32(np.cos(s[i, 1])), np.float32(np.sin(s[i, 1]))
+        obs[o, 4], obs[o, 5] = np.float32(s[i, 2]), np.float32(s[i, 3])
+
+
+@_compiled
+def _advance(
+    kind: int, s: np.ndarray, i: int, a: int, two: float, k: np.ndarray, obs: np.ndarray, o: int
+) -> tuple[float, bool]:
+    """One step of sub-env ``i`` under action ``a`` (state ``s[i]``, in place): its observation
+    into ``obs[o]``; its reward (CartPole: 1; Acrobot: -1, 0 on the terminal step) and
+    termination returned. ``k`` and ``two`` as for :func:`_acrobot`."""
+    if kind == CARTPOLE:
+        terminated, reward = _cartpole(s, i, a), 1.0
+    else:
+        terminated = _acrobot(s, i, a - 1.0, two, k)  # torques -1, 0, 1
+        reward = 0.0 if terminated else -1.0
+    _observe(kind, s, i, obs, o)
+    return reward, terminated
+
+
+@_compiled
+def step(kind: int, s: np.ndarray, idx: np.ndarray, a: np.ndarray, two: float, out: tuple) -> None:
+    """Sub-envs ``idx`` of ``kind`` (CartPole or Acrobot) one step each under actions ``a``
+    (:func:`_advance`): the array backends' step. Row ``j``'s observation, reward and
+    termination into row ``j`` of ``out``'s three arrays."""
+    obs, reward, terminated = out
     k = np.empty((5, 4))
-    for i in range(s.shape[0]):
-        terminated[i] = _acrobot(s, i, torque[i], two, k, out, i)
+    for j in range(idx.shape[0]):
+        reward[j], terminated[j] = _advance(kind, s, idx[j], a[j], two, k, obs, j)
 
 
 @_compiled
-def _clip01(v: float) -> float:
-    """``np.minimum(np.maximum(v, 0.0), 1.0)``, NaN kept as numpy keeps it."""
-    v = v if v >= 0.0 or np.isnan(v) else 0.0
-    return v if v <= 1.0 or np.isnan(v) else 1.0
+def observe(kind: int, s: np.ndarray, i: int, out: np.ndarray) -> None:
+    """:func:`_observe` of sub-env ``i`` into ``out[0]`` (a CartPole backend's reset)."""
+    _observe(kind, s, i, out, 0)
 
 
-@_compiled
-def puddle_step(
-    s: np.ndarray,
-    a: np.ndarray,
-    z: np.ndarray,
-    moves: np.ndarray,
-    noise_sd: float,
-    puddles: np.ndarray,
-    sum_overlap: bool,
-    out: np.ndarray,
-    reward: np.ndarray,
-    terminated: np.ndarray,
-) -> None:
-    """:class:`hrl_trpo.envs.puddle.PuddleWorld`'s ``step`` for rows ``s (n, 2)`` under actions
-    ``a (n,)`` with the standard normal draws ``z (n, 2)`` of each env's step: the clipped move
-    into ``out``, the reward into ``reward`` and whether it ends in the goal into
-    ``terminated``. ``puddles`` is :data:`hrl_trpo.envs.puddle.SEGMENTS`."""
-    for i in range(s.shape[0]):
-        for j in range(2):
-            out[i, j] = _clip01(s[i, j] + moves[a[i], j] + noise_sd * z[i, j])
-        x, y = out[i, 0], out[i, 1]
-        penalty = 0.0
-        for p in range(puddles.shape[0]):
-            apx, apy = x - puddles[p, 0], y - puddles[p, 1]
-            t = _clip01((apx * puddles[p, 2] + apy * puddles[p, 3]) / puddles[p, 4])
-            d = np.hypot(apx - t * puddles[p, 2], apy - t * puddles[p, 3])
-            depth = PUDDLE_RADIUS - d
-            depth = depth if depth >= 0.0 or np.isnan(depth) else 0.0
-            if sum_overlap:
-                penalty = penalty + depth
-            elif depth > penalty or np.isnan(depth):
-                penalty = depth
-        reward[i] = -1.0 - PUDDLE_SCALE * penalty
-        terminated[i] = x + y > GOAL_SUM
-
-
-CARTPOLE, ACROBOT = 0, 1
-"""The envs :func:`play_steps` steps (``kind``)."""
+for _scalar in (puddle.clip01, puddle.distance, puddle.penalty, puddle.goal, puddle.move):
+    register_jitable(_scalar)  # callable from compiled code, and still plain Python
+puddle_step = _compiled(puddle.step_rows)
+"""The puddle world's array step (:func:`hrl_trpo.envs.puddle.step_rows`), compiled."""
 
 
 @_compiled
@@ -258,8 +253,9 @@ def play_steps(
 ) -> int:
     """Up to ``steps`` lockstep steps of sub-envs ``idx`` (CartPole or Acrobot, ``kind``), row
     ``j`` played by run ``runs[j]``'s Gumbel actor with its noise row ``rows[j] + t *
-    per_row[j]`` at step ``t``: what the sampler's step does (record the state, the action and
-    the reward at ``pos``, step the env, round the observation through float32), in one call.
+    per_row[j]`` at step ``t``: what the sampler's step does (record the observation, the
+    action and the reward at ``pos``, step the env with :func:`_advance`, count the step
+    against the time limit as the backends do), in one call.
     Stops after the first step in which an episode ends; returns the steps taken, that step's
     ends in ``terminated`` and ``truncated``. ``two`` must be 2.0 (see Acrobot above)."""
     k = np.empty((5, 4))
@@ -271,23 +267,7 @@ def play_steps(
             for d in range(obs_now.shape[1]):
                 obs_buf[i, p, d] = obs_now[i, d]
             act_buf[i, p] = a
-            if kind == CARTPOLE:
-                term = _cartpole(state, i, a, state, i)
-                rew_buf[i, p] = 1.0
-                for d in range(4):
-                    obs_now[i, d] = np.float32(state[i, d])
-            else:
-                term = _acrobot(state, i, a - 1.0, two, k, state, i)  # torques -1, 0, 1
-                rew_buf[i, p] = 0.0 if term else -1.0
-                obs_now[i, 0], obs_now[i, 1] = (
-                    np.float32(np.cos(state[i, 0])),
-                    np.float32(np.sin(state[i, 0])),
-                )
-                obs_now[i, 2], obs_now[i, 3] = (
-                    np.float32(np.cos(state[i, 1])),
-                    np.float32(np.sin(state[i, 1])),
-                )
-                obs_now[i, 4], obs_now[i, 5] = np.float32(state[i, 2]), np.float32(state[i, 3])
+            rew_buf[i, p], term = _advance(kind, state, i, a, two, k, obs_now, i)
             pos[i] = p + 1
             elapsed[i] += 1
             terminated[j], truncated[j] = term, elapsed[i] >= max_steps

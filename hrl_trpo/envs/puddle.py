@@ -16,7 +16,7 @@ noise (sd 0.01) on both coordinates; the state is then clipped to the square. Re
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import gymnasium as gym
@@ -33,32 +33,107 @@ PUDDLE_RADIUS = 0.1
 PUDDLE_SCALE = 400.0
 PUDDLES = np.array([[[0.10, 0.75], [0.45, 0.75]], [[0.45, 0.40], [0.45, 0.80]]])
 MOVES = STEP_SIZE * np.array([[0.0, 1.0], [0.0, -1.0], [-1.0, 0.0], [1.0, 0.0]])
-_AX, _AY = PUDDLES[:, 0].T
-_ABX, _ABY = (PUDDLES[:, 1] - PUDDLES[:, 0]).T
-_AB2 = _ABX**2 + _ABY**2
-SEGMENTS = np.column_stack([_AX, _AY, _ABX, _ABY, _AB2])
-"""Each puddle's ``ax, ay, abx, aby, |ab|^2``: its segment's start, direction and squared length,
-as :func:`puddle_distances` uses them (rows of :data:`PUDDLES`)."""
-
-
-def puddle_distances(xy: np.ndarray) -> np.ndarray:
-    """Distance of each point ``(..., 2)`` to each puddle's centre segment, shape ``(..., P)``."""
-    xy = np.asarray(xy, dtype=np.float64)
-    apx, apy = xy[..., 0:1] - _AX, xy[..., 1:2] - _AY
-    t = np.minimum(np.maximum((apx * _ABX + apy * _ABY) / _AB2, 0.0), 1.0)
-    return np.hypot(apx - t * _ABX, apy - t * _ABY)
-
+_AB = PUDDLES[:, 1] - PUDDLES[:, 0]
+SEGMENTS = tuple(
+    (ax, ay, abx, aby, abx * abx + aby * aby)
+    for (ax, ay), (abx, aby) in zip(PUDDLES[:, 0].tolist(), _AB.tolist(), strict=True)
+)
+"""Each puddle's ``ax, ay, abx, aby, |ab|^2``: its segment's start, direction and squared length
+(rows of :data:`PUDDLES`), as Python floats."""
+_MOVES = tuple((dx, dy) for dx, dy in MOVES.tolist())
 
 OVERLAPS = ("sum", "max")
 """How overlapping puddles' penalties combine: added up (Sutton's, the default) or the deepest
 one only (RLPy's)."""
 
+# The dynamics and the reward, once, for one point at a time: PuddleWorld runs them as Python,
+# the puddle world's array backend compiled (hrl_trpo.envs.kernels registers them with numba,
+# so they may use only what numba compiles: floats, tuples, math and numpy's scalar functions).
+
+
+def clip01(v: float) -> float:
+    """``v`` clipped to ``[0, 1]`` as ``np.minimum(np.maximum(v, 0.0), 1.0)`` clips: NaN kept."""
+    v = v if v >= 0.0 or v != v else 0.0
+    return v if v <= 1.0 or v != v else 1.0
+
+
+def distance(x: float, y: float, segment: tuple[float, ...]) -> float:
+    """Distance of ``(x, y)`` to a puddle's centre segment (a row of :data:`SEGMENTS`)."""
+    ax, ay, abx, aby, ab2 = segment
+    apx, apy = x - ax, y - ay
+    t = clip01((apx * abx + apy * aby) / ab2)
+    return np.hypot(apx - t * abx, apy - t * aby)
+
+
+def penalty(x: float, y: float, sum_overlap: bool) -> float:
+    """``400 * max(0, 0.1 - d)`` over the puddles at ``(x, y)``, summed or (``sum_overlap``
+    false) the largest."""
+    total = 0.0
+    for segment in SEGMENTS:
+        depth = PUDDLE_RADIUS - distance(x, y, segment)
+        depth = depth if depth >= 0.0 or depth != depth else 0.0
+        if sum_overlap:
+            total = total + depth
+        elif depth > total or depth != depth:
+            total = depth
+    return PUDDLE_SCALE * total
+
+
+def goal(x: float, y: float) -> bool:
+    """Whether ``(x, y)`` lies in the goal region ``x + y > 1.9``."""
+    return x + y > GOAL_SUM
+
+
+def move(x: float, y: float, action: int, zx: float, zy: float, noise: float) -> tuple:
+    """Where ``action`` takes ``(x, y)`` with the standard normal draws ``(zx, zy)`` scaled by
+    ``noise``: the move plus the noise, clipped to the square."""
+    dx, dy = _MOVES[action]
+    return clip01(x + dx + noise * zx), clip01(y + dy + noise * zy)
+
+
+def step_rows(
+    state: np.ndarray, idx: np.ndarray, a: np.ndarray, z: np.ndarray, noise: float,
+    sum_overlap: bool, out: tuple[np.ndarray, np.ndarray, np.ndarray],
+) -> None:  # fmt: skip
+    """The array backend's step (compiled by :mod:`hrl_trpo.envs.kernels`), as
+    :meth:`PuddleWorld.step` steps one env: sub-envs ``idx`` of ``state`` moved in place under
+    actions ``a`` with their draws ``z``; row ``j``'s observation (the new state), reward and
+    goal into row ``j`` of ``out``'s three arrays."""
+    obs, reward, terminated = out
+    for j in range(idx.shape[0]):
+        i = idx[j]
+        x, y = move(state[i, 0], state[i, 1], a[j], z[j, 0], z[j, 1], noise)
+        state[i, 0], state[i, 1] = x, y
+        obs[j, 0], obs[j, 1] = x, y
+        reward[j] = -1.0 - penalty(x, y, sum_overlap)
+        terminated[j] = goal(x, y)
+
+
+def draw_start(rng: np.random.Generator, start: np.ndarray | None) -> np.ndarray:
+    """A start state: ``start``, or (``None``) a uniform draw from ``rng`` outside the goal."""
+    if start is not None:
+        return start.copy()
+    xy = rng.random(2)
+    while goal(*xy.tolist()):
+        xy = rng.random(2)
+    return xy
+
+
+def _pointwise(fn: Callable[..., Any], xy: np.ndarray, *args: object) -> np.ndarray:
+    """``fn(x, y, *args)`` at each point of ``xy (..., 2)``, shape ``(...,)`` plus its own."""
+    xy = np.asarray(xy, dtype=np.float64)
+    out = np.array([fn(x, y, *args) for x, y in xy.reshape(-1, 2).tolist()])
+    return out.reshape(xy.shape[:-1] + out.shape[1:])
+
+
+def puddle_distances(xy: np.ndarray) -> np.ndarray:
+    """Distance of each point ``(..., 2)`` to each puddle's centre segment, shape ``(..., P)``."""
+    return _pointwise(lambda x, y: [distance(x, y, s) for s in SEGMENTS], xy)
+
 
 def puddle_penalty(xy: np.ndarray, overlap: str = "sum") -> np.ndarray:
-    """``400 * max(0, 0.1 - d)`` over the puddles at each point ``(..., 2)``, summed or (with
-    ``overlap="max"``) the largest."""
-    depth = np.maximum(PUDDLE_RADIUS - puddle_distances(xy), 0.0)
-    return PUDDLE_SCALE * (depth.sum(-1) if overlap == "sum" else depth.max(-1))
+    """:func:`penalty` at each point ``(..., 2)``."""
+    return _pointwise(penalty, xy, overlap == "sum")
 
 
 def reward(xy: np.ndarray, overlap: str = "sum") -> np.ndarray:
@@ -67,8 +142,8 @@ def reward(xy: np.ndarray, overlap: str = "sum") -> np.ndarray:
 
 
 def in_goal(xy: np.ndarray) -> np.ndarray:
-    """Whether points ``(..., 2)`` lie in the goal region ``x + y > 1.9``."""
-    return np.asarray(xy, dtype=np.float64).sum(-1) > GOAL_SUM
+    """Whether points ``(..., 2)`` lie in the goal region (:func:`goal`)."""
+    return _pointwise(goal, xy)
 
 
 class PuddleWorld(gym.Env[np.ndarray, np.int64]):
@@ -111,21 +186,18 @@ class PuddleWorld(gym.Env[np.ndarray, np.int64]):
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
     ) -> tuple[np.ndarray, dict[str, Any]]:
         super().reset(seed=seed)
-        if self.start is not None:
-            self._state = self.start.copy()
-        else:
-            self._state = self.np_random.random(2)
-            while in_goal(self._state):
-                self._state = self.np_random.random(2)
+        self._state = draw_start(self.np_random, self.start)
         return self._state.copy(), {}
 
     def step(self, action: np.int64) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
         if not self.action_space.contains(action):
             raise ValueError(f"action={action!r} is not in {self.action_space}")
-        noise = self.noise * self.np_random.standard_normal(2)
-        self._state = np.minimum(np.maximum(self._state + MOVES[int(action)] + noise, 0.0), 1.0)
-        r = float(reward(self._state, self.overlap))
-        return self._state.copy(), r, bool(in_goal(self._state)), False, {}
+        zx, zy = self.np_random.standard_normal(2).tolist()
+        x, y = self._state.tolist()
+        x, y = move(x, y, int(action), zx, zy, self.noise)
+        self._state = np.array([x, y])
+        r = -1.0 - float(penalty(x, y, self.overlap == "sum"))
+        return self._state.copy(), r, goal(x, y), False, {}
 
 
 def register() -> None:

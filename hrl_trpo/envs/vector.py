@@ -120,9 +120,43 @@ def _kernel(name: str) -> Callable | int:
     return getattr(kernels, name)
 
 
-class _ArrayVector:
-    """Shared bookkeeping of the array backends: one ``np_random`` per sub-env (gymnasium's
-    seeding), one step counter per sub-env for the time limit."""
+class _SeededEnvs:
+    """What every backend of our own keeps: the template env's spaces and time limit, one
+    ``np_random`` per sub-env (gymnasium's seeding) and one step counter per sub-env."""
+
+    def __init__(self, template: gym.Env, seeds: Sequence[int]) -> None:
+        self.num_envs = len(seeds)
+        self.observation_space = template.observation_space
+        self.action_space = template.action_space
+        self.max_episode_steps = int(template.spec.max_episode_steps)
+        self.rngs = [np_random(int(seed))[0] for seed in seeds]
+        self.elapsed = np.zeros(self.num_envs, dtype=np.int64)
+
+    def _count(self, idx: np.ndarray) -> np.ndarray:
+        """One more step of sub-envs ``idx``: which of them reach the time limit with it."""
+        elapsed = self.elapsed[idx] + 1
+        self.elapsed[idx] = elapsed
+        return elapsed >= self.max_episode_steps
+
+    def rng_states(self, envs: Sequence[int]) -> list[dict]:
+        return [self.rngs[i].bit_generator.state for i in envs]
+
+    def set_rng_states(self, envs: Sequence[int], states: Sequence[dict]) -> None:
+        for i, state in zip(envs, states, strict=True):
+            self.rngs[i].bit_generator.state = state
+
+    def close(self) -> None:
+        pass
+
+
+StepOut = tuple[np.ndarray, np.ndarray, np.ndarray]
+"""Where a step writes the stepped sub-envs' observations, rewards and terminations."""
+
+
+class _ArrayVector(_SeededEnvs):
+    """The array backends: the sub-envs' states in one array, a step one compiled call over the
+    stepped sub-envs (:meth:`_advance`), with the env's dynamics, observation and reward as
+    :mod:`hrl_trpo.envs.kernels` defines them once for every caller."""
 
     state_dim: int
     reset_bound: float
@@ -131,15 +165,11 @@ class _ArrayVector:
     steps it plays together with Gumbel actors (:meth:`play`); ``None``: no such steps."""
 
     def __init__(self, template: gym.Env, seeds: Sequence[int]) -> None:
-        self.num_envs = len(seeds)
-        self.observation_space = template.observation_space
-        self.action_space = template.action_space
-        self.max_episode_steps = int(template.spec.max_episode_steps)
-        self.rngs = [np_random(int(seed))[0] for seed in seeds]
+        super().__init__(template, seeds)
         self.state = np.zeros((self.num_envs, self.state_dim))
-        self.elapsed = np.zeros(self.num_envs, dtype=np.int64)
         for i in range(self.num_envs):  # the discarded first reset of a seeded gymnasium env
             self._draw(i)
+        self.step(self.elapsed[:0], self.elapsed[:0])  # load the kernel: see kernels
 
     def _draw(self, i: int) -> None:
         b = self.reset_bound
@@ -148,17 +178,23 @@ class _ArrayVector:
     def reset(self, i: int) -> np.ndarray:
         self._draw(i)
         self.elapsed[i] = 0
-        return self._obs(self.state[i : i + 1])[0]
+        return self._first_obs(i)
+
+    def _first_obs(self, i: int) -> np.ndarray:
+        """The observation of sub-env ``i``'s reset state."""
+        raise NotImplementedError
 
     def step(self, idx: np.ndarray, actions: np.ndarray) -> Step:
-        state, reward, terminated = self._dynamics(idx, self.state[idx], np.asarray(actions))
-        self.state[idx] = state
-        elapsed = self.elapsed[idx] + 1
-        self.elapsed[idx] = elapsed
-        return self._obs(state), reward, terminated, elapsed >= self.max_episode_steps
+        idx = np.asarray(idx, dtype=np.int64)
+        n = len(idx)
+        out = np.empty((n, self.observation_space.shape[0])), np.empty(n), np.empty(n, bool)
+        self._advance(idx, np.asarray(actions, dtype=np.int64), out)
+        return *out, self._count(idx)
 
-    def _obs(self, state: np.ndarray) -> np.ndarray:
-        return state.astype(np.float32).astype(np.float64)
+    def _advance(self, idx: np.ndarray, actions: np.ndarray, out: StepOut) -> None:
+        """Sub-envs ``idx`` one step each under ``actions``, their states in place: row ``j``'s
+        observation, reward and termination into row ``j`` of ``out``'s arrays."""
+        raise NotImplementedError
 
     def play(
         self,
@@ -208,87 +244,61 @@ class _ArrayVector:
         bufs = (np.zeros((0, 0, dim)), np.zeros((0, 0), dtype=np.intp), np.zeros((0, 0)))
         self._steps(none, none, weights, 0, np.zeros((0, dim)), none, bufs)
 
-    def rng_states(self, envs: Sequence[int]) -> list[dict]:
-        return [self.rngs[i].bit_generator.state for i in envs]
 
-    def set_rng_states(self, envs: Sequence[int], states: Sequence[dict]) -> None:
-        for i, state in zip(envs, states, strict=True):
-            self.rngs[i].bit_generator.state = state
+class _KernelVector(_ArrayVector):
+    """An env :func:`hrl_trpo.envs.kernels.step` steps and
+    :func:`hrl_trpo.envs.kernels.play_steps` plays (``kind``): CartPole and Acrobot."""
 
-    def _dynamics(
-        self, idx: np.ndarray, s: np.ndarray, a: np.ndarray
-    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Next states, rewards and terminations of sub-envs ``idx``, in states ``s``."""
-        raise NotImplementedError
+    kind_name: str
 
-    def close(self) -> None:
-        pass
+    def __init__(self, template: gym.Env, seeds: Sequence[int]) -> None:
+        self._kernel, self._play = _kernel("step"), _kernel("play_steps")
+        self.play_kind = _kernel(self.kind_name)
+        super().__init__(template, seeds)
+        self._load_play()
+
+    def _advance(self, idx: np.ndarray, actions: np.ndarray, out: StepOut) -> None:
+        self._kernel(self.play_kind, self.state, idx, actions, 2.0, out)
 
 
-class CartPoleVector(_ArrayVector):
+class CartPoleVector(_KernelVector):
     """gymnasium's ``CartPoleEnv`` (Euler integrator, reward 1 per step, v0 and v1), each step
-    one compiled loop over the sub-envs (:func:`hrl_trpo.envs.kernels.cartpole_step`)."""
+    one compiled loop over the sub-envs (:func:`hrl_trpo.envs.kernels.step`)."""
 
-    state_dim, reset_bound = 4, 0.05
+    state_dim, reset_bound, kind_name = 4, 0.05, "CARTPOLE"
 
     def __init__(self, template: gym.Env, seeds: Sequence[int]) -> None:
-        self._kernel, self._play = _kernel("cartpole_step"), _kernel("play_steps")
-        self.play_kind = _kernel("CARTPOLE")
+        self._observe = _kernel("observe")
         super().__init__(template, seeds)
-        self._dynamics(self.elapsed[:0], self.state[:0], self.elapsed[:0])  # load it: see kernels
-        self._load_play()
+        self._first_obs(0)  # load it: see kernels
 
-    def _dynamics(
-        self, idx: np.ndarray, s: np.ndarray, a: np.ndarray
-    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        ns, terminated = np.empty_like(s), np.empty(len(s), dtype=bool)
-        self._kernel(s, a, ns, terminated)
-        return ns, np.ones(len(s)), terminated
+    def _first_obs(self, i: int) -> np.ndarray:
+        out = np.empty((1, 4))
+        self._observe(self.play_kind, self.state, i, out)
+        return out[0]
 
 
-class AcrobotVector(_ArrayVector):
+class AcrobotVector(_KernelVector):
     """gymnasium's ``AcrobotEnv`` ("book" dynamics, one RK4 step of 0.2 s, no torque noise),
-    each step one compiled loop over the sub-envs (:func:`hrl_trpo.envs.kernels.acrobot_step`)."""
+    each step one compiled loop over the sub-envs (:func:`hrl_trpo.envs.kernels.step`)."""
 
-    state_dim, reset_bound = 4, 0.1
-    torques = np.array([-1.0, 0.0, 1.0])
-
-    def __init__(self, template: gym.Env, seeds: Sequence[int]) -> None:
-        self._kernel, self._play = _kernel("acrobot_step"), _kernel("play_steps")
-        self.play_kind = _kernel("ACROBOT")
-        super().__init__(template, seeds)
-        self._dynamics(self.elapsed[:0], self.state[:0], self.elapsed[:0])  # load it: see kernels
-        self._load_play()
+    state_dim, reset_bound, kind_name = 4, 0.1, "ACROBOT"
 
     def _draw(self, i: int) -> None:  # gymnasium keeps the reset state in float32
         super()._draw(i)
         self.state[i] = self.state[i].astype(np.float32)
 
-    def _obs(self, state: np.ndarray) -> np.ndarray:
-        s0, s1, s2, s3 = state.T
-        obs = np.empty((len(state), 6), dtype=np.float32)
-        obs[:, 0], obs[:, 1], obs[:, 2], obs[:, 3] = np.cos(s0), np.sin(s0), np.cos(s1), np.sin(s1)
-        obs[:, 4], obs[:, 5] = s2, s3
-        return obs.astype(np.float64)
-
-    def reset(self, i: int) -> np.ndarray:
-        self._draw(i)
-        self.elapsed[i] = 0
-        s = self.state[i].astype(np.float32)  # gymnasium's reset observation is float32 maths
+    def _first_obs(self, i: int) -> np.ndarray:
+        """gymnasium's ``_get_ob`` of its float32 reset state: float32 maths (numpy's float32
+        sines and cosines), unlike a stepped state's observation (the kernel's, in float64)."""
+        s = self.state[i].astype(np.float32)
         obs = np.array([np.cos(s[0]), np.sin(s[0]), np.cos(s[1]), np.sin(s[1]), s[2], s[3]])
         return obs.astype(np.float32).astype(np.float64)
-
-    def _dynamics(
-        self, idx: np.ndarray, s: np.ndarray, a: np.ndarray
-    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        ns, terminated = np.empty_like(s), np.empty(len(s), dtype=bool)
-        self._kernel(s, self.torques[a], 2.0, ns, terminated)  # x**2 is pow(x, 2.0)
-        return ns, np.where(terminated, 0.0, -1.0), terminated
 
 
 class PuddleVector(_ArrayVector):
     """:class:`hrl_trpo.envs.puddle.PuddleWorld` (its settings taken from the template env),
-    each step one compiled loop over the sub-envs (:func:`hrl_trpo.envs.kernels.puddle_step`)
+    each step one compiled loop over the sub-envs (:func:`hrl_trpo.envs.puddle.step_rows`)
     after each stepped sub-env's two standard normal draws from its own generator, as its
     ``step`` draws them."""
 
@@ -299,35 +309,21 @@ class PuddleVector(_ArrayVector):
         self._kernel = _kernel("puddle_step")
         self.start, self.noise, self.sum_overlap = env.start, env.noise, env.overlap == "sum"
         super().__init__(template, seeds)
-        self._dynamics(self.elapsed[:0], self.state[:0], self.elapsed[:0])  # load it: see kernels
 
-    def _draw(self, i: int) -> None:  # PuddleWorld.reset
-        if self.start is not None:
-            self.state[i] = self.start
-            return
-        xy = self.rngs[i].random(2)
-        while puddle.in_goal(xy):
-            xy = self.rngs[i].random(2)
-        self.state[i] = xy
+    def _draw(self, i: int) -> None:
+        self.state[i] = puddle.draw_start(self.rngs[i], self.start)
 
-    def _obs(self, state: np.ndarray) -> np.ndarray:
-        return state.copy()
+    def _first_obs(self, i: int) -> np.ndarray:
+        return self.state[i].copy()
 
-    def _dynamics(
-        self, idx: np.ndarray, s: np.ndarray, a: np.ndarray
-    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        z = np.empty_like(s)
-        for j, i in enumerate(np.asarray(idx).tolist()):
+    def _advance(self, idx: np.ndarray, actions: np.ndarray, out: StepOut) -> None:
+        z = np.empty((len(idx), 2))
+        for j, i in enumerate(idx.tolist()):
             z[j] = self.rngs[i].standard_normal(2)
-        ns, reward, terminated = np.empty_like(s), np.empty(len(s)), np.empty(len(s), dtype=bool)
-        self._kernel(
-            s, a, z, puddle.MOVES, self.noise, puddle.SEGMENTS, self.sum_overlap,
-            ns, reward, terminated,
-        )  # fmt: skip
-        return ns, reward, terminated
+        self._kernel(self.state, idx, actions, z, self.noise, self.sum_overlap, out)
 
 
-class SwimmerVector:
+class SwimmerVector(_SeededEnvs):
     """gymnasium's ``SwimmerEnv`` (v5, default arguments): per sub-env the ``mj_step`` of
     ``frame_skip`` substeps gymnasium calls, its reset noise from a generator seeded like
     gymnasium's, and its reward ``x velocity - 1e-4 |a|^2`` computed for all stepped sub-envs at
@@ -346,18 +342,13 @@ class SwimmerVector:
             mujoco.mj_forward,
             mujoco.mj_resetData,
         )
+        super().__init__(template, seeds)
         env = template.unwrapped
         self.model = env.model
         self.dt = self.model.opt.timestep * self.frame_skip  # gymnasium's MujocoEnv.dt
         self.init_qpos, self.init_qvel = env.init_qpos.copy(), env.init_qvel.copy()
-        self.num_envs = len(seeds)
-        self.observation_space = template.observation_space
-        self.action_space = template.action_space
-        self.max_episode_steps = int(template.spec.max_episode_steps)
         self.datas = [mujoco.MjData(self.model) for _ in seeds]
         self._views = [(d, d.qpos, d.qvel, d.ctrl) for d in self.datas]  # each access costs
-        self.rngs = [np_random(int(seed))[0] for seed in seeds]
-        self.elapsed = np.zeros(self.num_envs, dtype=np.int64)
         for i in range(self.num_envs):  # the discarded first reset of a seeded gymnasium env
             self.reset(i)
 
@@ -383,19 +374,8 @@ class SwimmerVector:
             qpos[j], qvel[j] = data_qpos, data_qvel
         forward = self.forward_reward_weight * ((qpos[:, 0] - x_before) / self.dt)
         reward = forward - self.ctrl_cost_weight * np.sum(np.square(actions), axis=1)
-        self.elapsed[idx] += 1
-        truncated = self.elapsed[idx] >= self.max_episode_steps
-        return np.concatenate([qpos[:, 2:], qvel], axis=1), reward, np.zeros(n, bool), truncated
-
-    def rng_states(self, envs: Sequence[int]) -> list[dict]:
-        return [self.rngs[i].bit_generator.state for i in envs]
-
-    def set_rng_states(self, envs: Sequence[int], states: Sequence[dict]) -> None:
-        for i, state in zip(envs, states, strict=True):
-            self.rngs[i].bit_generator.state = state
-
-    def close(self) -> None:
-        pass
+        obs = np.concatenate([qpos[:, 2:], qvel], axis=1)
+        return obs, reward, np.zeros(n, bool), self._count(idx)
 
 
 ARRAY_BACKENDS: dict[str, type[_ArrayVector] | type[SwimmerVector]] = {
