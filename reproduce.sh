@@ -2,6 +2,7 @@
 # Reproduce the thesis's experiments and regenerate their figures and statistics.
 #
 #   ./reproduce.sh [PROFILE] [FIGURE ...]
+#   ./reproduce.sh --help     this text
 #
 # PROFILE  full   the presets as they are: the thesis's seed counts and our iteration counts
 #          quick  6 paired seeds (2 for fig2_3) and fewer iterations, the same code paths:
@@ -17,6 +18,14 @@
 # to every sweep. RESUME=1 continues the sweeps already there (killed ones go on from their
 # checkpoints, finished jobs are kept) instead of moving them aside. Stops at the first failure.
 set -euo pipefail
+
+usage() {  # the comment above, without its '#'
+  sed -n '2,/^set -euo/{/^set -euo/d; s/^# \{0,1\}//; s/^#$//; p;}' "$0"
+}
+case "${1:-}" in
+  -h|--help) usage; exit 0 ;;
+  -*) echo "reproduce.sh: unknown option '$1' (./reproduce.sh --help gives the usage)" >&2; exit 2 ;;
+esac
 cd "$(dirname "$0")"
 
 PY=${PYTHON:-python}

@@ -1,5 +1,6 @@
-"""A wheel built from the repository carries its configs: installed (not editable) and run from
-another directory, ``python -m hrl_trpo iterations=1`` works."""
+"""A wheel built from the repository carries its configs and its console scripts: installed (not
+editable) and run from another directory, ``python -m hrl_trpo iterations=1`` works and
+``hrl-trpo``, ``hrl-trpo-report`` and ``hrl-trpo-status`` answer ``--help``."""
 
 from __future__ import annotations
 
@@ -12,6 +13,26 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 pytestmark = pytest.mark.slow  # builds a wheel: `pytest -m "not slow"` skips it
+
+SCRIPTS = {
+    "hrl-trpo": "python -m hrl_trpo [group=option ...]",
+    "hrl-trpo-report": "usage: hrl-trpo-report DIR... [key=value ...]",
+    "hrl-trpo-status": "usage: hrl_trpo.status [-h] directory",
+}
+"""Each console script and a line of its ``--help``."""
+
+
+def check_scripts(bin_dir: Path, cwd: Path, env: dict[str, str]) -> None:
+    """Every script of :data:`SCRIPTS` is in ``bin_dir`` and prints its help, writing nothing."""
+    for script, line in SCRIPTS.items():
+        path = bin_dir / script
+        assert path.is_file(), path
+        proc = subprocess.run(
+            [str(path), "--help"], cwd=cwd, env=env, capture_output=True, text=True, timeout=120
+        )
+        assert proc.returncode == 0, proc.stderr
+        assert line in proc.stdout, (script, proc.stdout)
+    assert list(cwd.iterdir()) == []
 
 
 def pip(*args: str, cwd: Path) -> None:
@@ -33,6 +54,7 @@ def test_a_built_wheel_runs_from_another_directory(tmp_path: Path) -> None:
     elsewhere.mkdir()
     env = {**os.environ, "PYTHONPATH": str(target)}  # the installed copy before the checkout
     env.pop("HYDRA_FULL_ERROR", None)
+    check_scripts(target / "bin", elsewhere, env)
     where = subprocess.run(
         [sys.executable, "-c", "import hrl_trpo.config as c; print(c.__file__, c.CONF_DIR)"],
         cwd=elsewhere, env=env, capture_output=True, text=True, check=True,
@@ -47,3 +69,9 @@ def test_a_built_wheel_runs_from_another_directory(tmp_path: Path) -> None:
     )  # fmt: skip
     assert proc.returncode == 0, proc.stderr
     assert len(list(elsewhere.glob("runs/*/*/metrics.mcap"))) == 1
+
+
+def test_the_editable_install_has_the_console_scripts(tmp_path: Path) -> None:
+    """``pip install -e .`` (make setup) puts the three scripts beside this interpreter."""
+    env = {k: v for k, v in os.environ.items() if k != "HYDRA_FULL_ERROR"}
+    check_scripts(Path(sys.executable).parent, tmp_path, env)

@@ -3,6 +3,7 @@ the statistics (against numpy/scipy by hand), damaged runs, figures and report.m
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import re
@@ -1046,3 +1047,14 @@ def test_a_claim_over_three_envs_is_one_holm_family(tmp_path: Path) -> None:
     rows = claims_rows(tmp_path / "out")
     assert [r[3] for r in rows] == [env for env in envs for _ in range(2)]
     assert all(r[10] == "0.094" and "(99.2% CI)" in r[9] for r in rows)
+
+
+def test_the_schema_defaults_are_conf_report_yaml() -> None:
+    """``ReportConfig()`` (the Python API, ``--help``) has the defaults the CLI composes."""
+    with initialize_config_dir(str(CONF_DIR), version_base="1.3"):
+        composed = OmegaConf.to_container(compose("report", ["sweep_dirs=x"]))
+    for f in dataclasses.fields(ReportConfig):
+        if f.name == "sweep_dirs":
+            continue
+        default = getattr(ReportConfig(), f.name)
+        assert composed[f.name] == default, f.name

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import re
 import subprocess
 import sys
@@ -81,3 +82,47 @@ def test_cli_user_mistakes_give_one_line(override: str, message: str, tmp_path: 
     assert len(lines) == 1 and lines[0].startswith("hrl_trpo.report: error:"), done.stderr
     assert message in lines[0]
     assert not (tmp_path / "reports").exists()
+
+
+def test_directories_on_the_command_line_are_the_sweep_dirs(
+    real_sweep: Path, tmp_path: Path
+) -> None:
+    """``hrl_trpo.report DIR...``: a sweep root and a job directory (its name holds ``=`` and
+    ``,``) beside overrides, as ``sweep_dirs=[...]``; a missing one is named in one line."""
+    job = next(p for p in real_sweep.iterdir() if p.name.startswith("0_"))
+    assert "=" in job.name
+    done = run(["hrl_trpo.report", str(real_sweep), "name=both"], tmp_path)
+    assert done.returncode == 0, done.stderr
+    text = (tmp_path / "reports" / "both" / "report.md").read_text()
+    assert "Runs per method: vanilla: 2." in text
+    done = run(["hrl_trpo.report", "name=one", str(job)], tmp_path)
+    assert done.returncode == 0, done.stderr
+    one = (tmp_path / "reports" / "one" / "report.md").read_text()
+    assert "Runs per method: vanilla: 1." in one
+    for args, message in [
+        (["no/such/dir"], "sweep_dirs='no/such/dir' is invalid: no such directory"),
+        ([str(real_sweep), f"sweep_dirs=[{real_sweep}]"], "both name sweeps: give one of them"),
+    ]:
+        done = run(["hrl_trpo.report", *args, "name=bad"], tmp_path)
+        lines = done.stderr.strip().splitlines()
+        assert done.returncode == 2 and len(lines) == 1, done.stderr
+        assert lines[0].startswith("hrl_trpo.report: error:") and message in lines[0]
+    assert not (tmp_path / "reports" / "bad").exists()
+
+
+def test_help_is_written_for_users(tmp_path: Path) -> None:
+    """What the report does, its usage, every key of the schema with its default, examples;
+    none of Hydra's internal ``*_schema`` entries; nothing written."""
+    done = run(["hrl_trpo.report", "--help"], tmp_path)
+    assert done.returncode == 0, done.stderr
+    out = done.stdout
+    assert out.startswith("usage: hrl-trpo-report DIR... [key=value ...]")
+    assert "_schema" not in out and "Examples:" in out and "powered by Hydra" not in out
+    for f in dataclasses.fields(ReportConfig):
+        assert re.search(rf"^  {f.name}=\S", out, re.M), f.name
+    for default in ("name=report", "band=sd", "sweep_dirs=(required)",
+                    "return_bounds={CartPole-v0: [0, 200]"):  # fmt: skip
+        assert default in out, default
+    assert max(len(line) for line in out.splitlines()) <= 100
+    assert run(["hrl_trpo.report", "figure=fig3_1", "-h"], tmp_path).stdout == out
+    assert list(tmp_path.iterdir()) == []

@@ -52,6 +52,27 @@ def test_unknown_figure_is_refused_before_anything_runs(tmp_path: Path) -> None:
     assert not (tmp_path / "runs").exists()
 
 
+@pytest.mark.parametrize("flag", ["--help", "-h"])
+def test_help_prints_the_usage_and_runs_nothing(tmp_path: Path, flag: str) -> None:
+    proc = reproduce(tmp_path, flag)
+    assert proc.returncode == 0 and proc.stderr == ""
+    lines = proc.stdout.splitlines()
+    assert lines[0].startswith("Reproduce the thesis's experiments")
+    assert "  ./reproduce.sh [PROFILE] [FIGURE ...]" in lines
+    assert any(line.startswith("PROFILE  full") for line in lines)
+    assert not any(line.startswith("#") or "set -euo" in line for line in lines)
+    assert not (tmp_path / "runs").exists() and not (tmp_path / "rep").exists()
+
+
+def test_an_unknown_option_is_refused_in_one_line(tmp_path: Path) -> None:
+    proc = reproduce(tmp_path, "--quick")
+    assert proc.returncode == 2 and proc.stdout == ""
+    assert proc.stderr.splitlines() == [
+        "reproduce.sh: unknown option '--quick' (./reproduce.sh --help gives the usage)"
+    ]
+    assert not (tmp_path / "runs").exists()
+
+
 @pytest.mark.parametrize("extra", ["algo.delta=-1", "algo.nonsense=1"])
 def test_first_failure_stops_the_script_with_its_message(tmp_path: Path, extra: str) -> None:
     proc = reproduce(tmp_path, "smoke", "fig3_2", "fig4_2", EXTRA=extra)

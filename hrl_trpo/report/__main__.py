@@ -1,4 +1,5 @@
-"""``python -m hrl_trpo.report sweep_dirs=[...] name=NAME``: the report stage as a Hydra app.
+"""``hrl-trpo-report DIR... [key=value ...]`` (or ``python -m hrl_trpo.report``): the report
+stage as a Hydra app. ``DIR...`` is short for ``sweep_dirs=[DIR,...]``; ``--help`` lists the keys.
 
 User mistakes (a missing sweep dir, a bad option) end in one ``hrl_trpo.report: error: ...``
 line and exit status 2; set ``HYDRA_FULL_ERROR=1`` for the full traceback.
@@ -6,21 +7,38 @@ line and exit status 2; set ``HYDRA_FULL_ERROR=1`` for the full traceback.
 
 from __future__ import annotations
 
+import dataclasses
 import logging
+import re
 import shlex
+import sys
+import textwrap
+from enum import Enum
 from pathlib import Path
+from typing import Any
 
 import hydra
 from hydra.core.hydra_config import HydraConfig
-from omegaconf import DictConfig, OmegaConf
+from omegaconf import MISSING, DictConfig, OmegaConf
 from omegaconf.errors import OmegaConfBaseException
 
 from hrl_trpo.config import CONF_DIR
 from hrl_trpo.errors import fail, one_line, run_app
-from hrl_trpo.report.config import ReportError, checked
+from hrl_trpo.report.config import KEY_HELP, ReportConfig, ReportError, checked
 
 PROG = "hrl_trpo.report"
 log = logging.getLogger("hrl_trpo.report")
+
+PLAIN = re.compile(r"[\w./-]+")
+"""A path Hydra's override grammar takes unquoted."""
+
+EXAMPLES = """\
+Examples:
+  hrl-trpo-report runs/multirun/2017-06-01/10-00-00_ab12cd       one sweep: reports/report/
+  hrl-trpo-report runs/reproduce/quick/fig3_2 name=quick/fig3_2  into reports/quick/fig3_2/
+  hrl-trpo-report runs/a runs/b figure=fig3_1 band=ci smooth=5   two sweeps as one figure
+  python -m hrl_trpo.report sweep_dirs=[runs/a,runs/b]           the sweeps as an override
+"""
 
 
 @hydra.main(version_base="1.3", config_path=str(CONF_DIR), config_name="report")
@@ -48,7 +66,108 @@ def app(cfg: DictConfig) -> None:
             log.info("%s: %s: %s", result.spec.key, claim.text, claim.overall)
 
 
+def _shown(value: Any) -> str:
+    """A default as a user writes it on the command line."""
+    if value is MISSING:
+        return "(required)"
+    if isinstance(value, Enum):
+        return str(value.value)
+    if value is None:
+        return "null"
+    if isinstance(value, dict):
+        return "{" + ", ".join(f"{k}: {_shown(v)}" for k, v in value.items()) + "}"
+    if isinstance(value, list | tuple):
+        return "[" + ", ".join(_shown(v) for v in value) + "]"
+    if isinstance(value, float):
+        return f"{value:g}"
+    return str(value)
+
+
+def _default(f: dataclasses.Field) -> Any:
+    if f.default_factory is not dataclasses.MISSING:
+        return f.default_factory()
+    return f.default
+
+
+def usage() -> str:
+    """What ``--help`` prints: what the report does, its usage, every key of
+    :class:`ReportConfig` with its default, and examples."""
+    keys = []
+    for f in dataclasses.fields(ReportConfig):
+        keys.append(f"  {f.name}={_shown(_default(f))}")
+        keys += textwrap.wrap(
+            KEY_HELP[f.name], 88, initial_indent=" " * 6, subsequent_indent=" " * 6
+        )
+    return "\n".join(
+        [
+            "usage: hrl-trpo-report DIR... [key=value ...]",
+            "       python -m hrl_trpo.report DIR... [key=value ...]",
+            "       python -m hrl_trpo.report sweep_dirs=[DIR,...] [key=value ...]",
+            "",
+            "The report of one or more sweeps: each thesis figure's learning curves (return vs",
+            "iteration and vs env steps, PNG and PDF), its tables (final return, AUC, iterations",
+            "to threshold), the paired tests of its thesis claim, the experiments' commands and",
+            "configs, and every run left out and why. Writes out_dir/report.md (and claims.md,",
+            "claims.json when a figure has a claim); reads the runs only. A DIR is a sweep's",
+            "directory, a parent of sweeps, or one run's; several are reported together.",
+            "",
+            "Keys (key=value; conf/report.yaml, schema hrl_trpo/report/config.py):",
+            *keys,
+            "",
+            EXAMPLES.rstrip(),
+            "",
+            "HYDRA_FULL_ERROR=1 shows the traceback of an error; --hydra-help lists Hydra's flags;",
+            "docs/configuration.md describes every key.",
+        ]
+    )
+
+
+def _quoted(path: str) -> str:
+    """``path`` as an element of a Hydra list override, quoted if the grammar needs it (a job
+    directory's name holds ``=`` and ``,``)."""
+    if PLAIN.fullmatch(path):
+        return path
+    return "'" + path.replace("\\", "\\\\").replace("'", "\\'") + "'"
+
+
+def with_sweep_dirs(argv: list[str]) -> list[str]:
+    """``argv`` with its positional directories as one ``sweep_dirs=[...]`` override: an
+    argument is a directory if it is one, or if it holds no ``=`` and is no flag (a mistyped
+    directory is then named as missing). Hydra's flags and their values are left as they are."""
+    from hydra._internal.utils import get_args_parser
+
+    actions = {s: a for a in get_args_parser()._actions for s in a.option_strings}
+    out: list[str] = []
+    dirs: list[str] = []
+    i = 0
+    while i < len(argv):
+        token = argv[i]
+        i += 1
+        action = actions.get(token)
+        if action is not None:
+            out.append(token)
+            takes_value = action.nargs is None or (
+                action.nargs == "?" and i < len(argv) and argv[i] in (action.choices or ())
+            )
+            if takes_value and i < len(argv):  # the flag's value (-cd DIR, --cfg job)
+                out.append(argv[i])
+                i += 1
+        elif token.startswith("-") or ("=" in token and not Path(token).is_dir()):
+            out.append(token)
+        else:
+            dirs.append(token)
+    if not dirs:
+        return out
+    if any(t.split("=", 1)[0].lstrip("+~") == "sweep_dirs" for t in out):
+        fail(PROG, f"{shlex.join(dirs)} and sweep_dirs=... both name sweeps: give one of them")
+    return [*out, f"sweep_dirs=[{','.join(_quoted(d) for d in dirs)}]"]
+
+
 def main() -> None:
+    if any(a in ("-h", "--help") for a in sys.argv[1:]):
+        print(usage())
+        return
+    sys.argv[1:] = with_sweep_dirs(sys.argv[1:])
     run_app(app, PROG)
 
 

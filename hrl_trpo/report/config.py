@@ -12,7 +12,22 @@ from omegaconf import MISSING
 
 from hrl_trpo.config import ConfigError
 from hrl_trpo.objective import OBJECTIVES, env_threshold
-from hrl_trpo.report.catalog import FIGURES
+from hrl_trpo.report.catalog import FIGURES, RETURN_RANGES
+
+THRESHOLDS: dict[str, float] = {
+    "CartPole-v0": 195.0,
+    "CartPole-v1": 475.0,
+    "Acrobot-v1": -100.0,
+    "Swimmer-v5": 360.0,
+}
+"""The gym "solved" levels: ``thresholds``' default."""
+
+BOUNDED_ENVS = ("CartPole-v0", "CartPole-v1", "Acrobot-v1")
+"""The envs whose returns cannot leave their :data:`RETURN_RANGES` entry (Swimmer's and the
+puddle world's ranges are readings, not bounds)."""
+
+RETURN_BOUNDS: dict[str, tuple[float, float]] = {env: RETURN_RANGES[env] for env in BOUNDED_ENVS}
+"""The least and the most an episode can return: ``return_bounds``' default."""
 
 
 class ReportError(ConfigError):
@@ -52,7 +67,7 @@ class ReportConfig:
     export: Export = Export.none
     incomplete: Incomplete = Incomplete.exclude
     threshold: float | None = None
-    thresholds: dict[str, float] = field(default_factory=dict)
+    thresholds: dict[str, float] = field(default_factory=lambda: dict(THRESHOLDS))
     last_fraction: float = 0.1
     bootstrap_resamples: int = 2000
     confidence: float = 0.95
@@ -61,11 +76,37 @@ class ReportConfig:
     workers: int = 1
     objective: str = "auc"  # grid sweeps: auc | final | iters_to_threshold | steps_to_threshold
     band: Band = Band.sd
-    return_bounds: dict[str, list[float]] = field(default_factory=dict)
+    return_bounds: dict[str, list[float]] = field(
+        default_factory=lambda: {env: list(b) for env, b in RETURN_BOUNDS.items()}
+    )
 
     def threshold_for(self, env: str) -> float:
         """``threshold`` if set, else the per-env default, else NaN (no threshold metric)."""
         return env_threshold(env, self.threshold, self.thresholds)
+
+
+KEY_HELP: dict[str, str] = {
+    "sweep_dirs": "sweep roots, parents of sweeps, or single runs (or give them as DIR...)",
+    "name": "the report's name",
+    "out_dir": "where report.md, claims.md, the figures and exports go (relative to the cwd)",
+    "figure": "auto (each run's experiment=... override), or a figure: " + ", ".join(FIGURES),
+    "export": "none | csv | parquet: the tidy per-iteration table and the run list",
+    "incomplete": "salvaged or incomplete runs: exclude, or truncate (the panel cut to the "
+    "shortest run)",
+    "threshold": "one iterations-to-threshold level for every env; null: thresholds",
+    "thresholds": "per env: the level iterations-to-threshold counts to (gym's 'solved')",
+    "last_fraction": "final return = the mean over this last fraction of the iterations",
+    "bootstrap_resamples": "resamples of each bootstrap CI",
+    "confidence": "the level of the tables' CIs",
+    "alpha": "the family-wise level of each claim's tests",
+    "seed": "the bootstrap's seed",
+    "workers": "processes reading runs (0: one per core)",
+    "objective": "grid sweeps: the metric by swept value (" + ", ".join(OBJECTIVES) + ")",
+    "band": "the curves' bands: sd (mean ± 1 sd over seeds), clipped (the same within "
+    "return_bounds), ci (bootstrap CI of the mean)",
+    "return_bounds": "per env: [least, most] an episode can return (band=clipped)",
+}
+"""What each key of :class:`ReportConfig` does, one line each (``--help``)."""
 
 
 def register_configs() -> None:
