@@ -3,22 +3,28 @@
 User mistakes (a bad key, type, option or value, an output directory that cannot be written)
 end in one ``hrl_trpo: error: ...`` line and exit status 2, a run stopped by a faulty episode
 (:class:`hrl_trpo.loop.RunFault`) in one such line and exit status 1; set ``HYDRA_FULL_ERROR=1``
-for the full traceback.
+for the full traceback. A mistyped key's line names the nearest valid keys, and a preset that
+defines a sweep (``experiment=fig3_2``) run without ``-m`` is refused before anything is
+written.
 """
 
 from __future__ import annotations
 
+import dataclasses
+import difflib
 import logging
 import sys
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
 import hydra
 from hydra._internal.hydra import Hydra
 from hydra.core.hydra_config import HydraConfig
+from hydra.errors import ConfigCompositionException
 from hydra.types import RunMode
-from omegaconf import DictConfig
+from omegaconf import DictConfig, OmegaConf
+from omegaconf.errors import ConfigAttributeError, ConfigKeyError
 
 from hrl_trpo.config import CONF_DIR, ConfigError
 from hrl_trpo.errors import RunFault, fail, run_app, traceback_requested
@@ -100,6 +106,97 @@ def mode_from_flags(compose_mode: Any) -> Any:
     return get_mode
 
 
+def sweep_preset(cfg: DictConfig) -> str | None:
+    """The error of a single run of a preset that defines a sweep (``hydra.sweeper.params``):
+    its jobs are what the preset means, so one run of its base config is refused. None when
+    ``cfg`` picks no preset, or one that sweeps nothing."""
+    preset = OmegaConf.select(cfg, "hydra.runtime.choices.experiment")
+    params = OmegaConf.select(cfg, "hydra.sweeper.params")
+    if preset is None or not params:
+        return None
+    swept = " ".join(f"{k}={v}" for k, v in params.items())
+    return (
+        f"experiment={preset} defines a sweep ({swept}): add -m to run it, "
+        f"e.g. python -m hrl_trpo -m experiment={preset}; nothing was written"
+    )
+
+
+def refuse_sweep_presets(run: Callable[..., Any]) -> Callable[..., Any]:
+    """Hydra's ``run`` (a single run), made to check the config it composes with
+    :func:`sweep_preset` before any callback or job writes a file."""
+
+    def checked_run(self: Hydra, *args: Any, **kwargs: Any) -> Any:
+        compose = self.compose_config
+
+        def composed(*c_args: Any, **c_kwargs: Any) -> DictConfig:
+            cfg = compose(*c_args, **c_kwargs)
+            error = sweep_preset(cfg)
+            if error is not None:
+                raise ConfigError(error)
+            return cfg
+
+        self.compose_config = composed  # type: ignore[method-assign]  # this run's only
+        try:
+            return run(self, *args, **kwargs)
+        finally:
+            del self.compose_config
+
+    return checked_run
+
+
+def _keys(node: Any, schema: Any) -> list[str]:
+    """The keys a config node may hold: its schema's fields, else the node's own keys."""
+    if dataclasses.is_dataclass(schema):
+        return [f.name for f in dataclasses.fields(schema)]
+    return [str(k) for k in node] if isinstance(node, DictConfig) else []
+
+
+def unknown_key(error: ConfigCompositionException) -> str | None:
+    """Hydra's "Could not override 'algo.dleta'" as one line that names the nearest valid
+    keys (:func:`difflib.get_close_matches`) and the schema's keys; None for another error.
+    A key at the top level is matched against the sections' keys too (``delta`` ->
+    ``algo.delta``)."""
+    cause = error.__cause__
+    if not str(error).startswith("Could not override") or not isinstance(
+        cause, ConfigAttributeError | ConfigKeyError
+    ):
+        return None
+    full_key, key, node = str(cause.full_key), str(cause.key), cause.parent_node
+    prefix = full_key[: -len(key)] if full_key.endswith(key) else ""
+    schema = cause.object_type
+    keys = _keys(node, schema)
+    candidates = {k: prefix + k for k in keys}
+    if not prefix and isinstance(node, DictConfig):  # a top-level key: also the sections' keys
+        for section in keys:
+            child = node._get_node(section)
+            if isinstance(child, DictConfig):
+                for k in _keys(child, OmegaConf.get_type(child)):
+                    candidates.setdefault(k, f"{section}.{k}")
+    close = difflib.get_close_matches(key, list(candidates), n=3, cutoff=0.6)
+    name = getattr(schema, "__name__", prefix.rstrip(".") or "the config")
+    hint = f"; did you mean {' or '.join(candidates[c] for c in close)}? Its" if close else "; its"
+    where = f"{prefix.rstrip('.')} ({name})" if prefix else name
+    return (
+        f"Could not override {full_key!r}: {where} has no key {key!r}{hint} keys: {', '.join(keys)}"
+    )
+
+
+def with_key_hints(app_function: Callable[[], Any]) -> Callable[[], Any]:
+    """``app_function`` with Hydra's unknown-key errors rewritten by :func:`unknown_key`."""
+
+    def hinted() -> Any:
+        try:
+            return app_function()
+        except ConfigCompositionException as ex:
+            message = unknown_key(ex)
+            if message is None:
+                raise
+            raise ConfigError(message) from ex
+
+    return hinted
+
+
 def main() -> None:
     Hydra.get_mode = mode_from_flags(Hydra.get_mode)
-    run_app(app, PROG, user_errors=(OSError, ConfigError, RunFault))
+    Hydra.run = refuse_sweep_presets(Hydra.run)
+    run_app(with_key_hints(app), PROG, user_errors=(OSError, ConfigError, RunFault))

@@ -320,6 +320,43 @@ def test_bad_input_exits_with_one_clear_line(tmp_path, override: str, needle: st
     assert not (tmp_path / "metrics.mcap").exists()
 
 
+@pytest.mark.parametrize(
+    ("preset", "swept"), [("fig3_2", "algo=vanilla,wgppi seed=range(50)"), ("tune_knn", "algo.k=")]
+)
+def test_a_sweep_preset_without_m_is_refused_and_writes_nothing(
+    tmp_path, preset: str, swept: str
+) -> None:
+    """Run from an empty directory with the default output directories (tune_knn's is
+    runs/search/tune_knn): one line naming the preset and -m, exit 2, the directory empty."""
+    proc = cli(f"experiment={preset}", *TINY, cwd=tmp_path)
+    assert proc.returncode == 2
+    (line,) = proc.stderr.strip().splitlines()
+    assert line.startswith(f"hrl_trpo: error: experiment={preset} defines a sweep ({swept}")
+    assert f"add -m to run it, e.g. python -m hrl_trpo -m experiment={preset};" in line
+    assert list(tmp_path.iterdir()) == []
+    shown = cli(f"experiment={preset}", "--cfg", "job", cwd=tmp_path)  # showing it is no run
+    assert shown.returncode == 0 and "iterations:" in shown.stdout, shown.stderr
+
+
+@pytest.mark.parametrize(
+    ("override", "hint", "keys"),
+    [
+        ("algo.dleta=0.1", "did you mean algo.delta?", "Its keys: name, delta, gamma,"),
+        ("env.mx_episode_steps=3", "did you mean env.max_episode_steps?", "Its keys: id,"),
+        ("delta=0.1", "did you mean algo.delta?", "Its keys: algo, env,"),
+        ("algo.k=5", "has no key 'k'; its keys:", "its keys: name, delta, gamma,"),
+    ],
+)
+def test_a_mistyped_key_names_the_nearest_keys(tmp_path, override: str, hint: str, keys: str):
+    proc = cli(*TINY, override, f"hydra.run.dir={tmp_path / 'run'}")
+    assert proc.returncode == 2
+    (line,) = proc.stderr.strip().splitlines()
+    key = override.split("=")[0]
+    assert line.startswith(f"hrl_trpo: error: Could not override '{key}': "), line
+    assert hint in line and keys in line, line
+    assert not (tmp_path / "run").exists()
+
+
 def test_unwritable_output_directory(tmp_path) -> None:
     blocker = tmp_path / "file"
     blocker.write_text("not a directory")
