@@ -22,7 +22,7 @@ from omegaconf import OmegaConf
 from hrl_trpo.cli import CONF_DIR
 from hrl_trpo.logs.mcaplog import EPISODE, ITERATION, RunLog
 from hrl_trpo.report.build import make_report
-from hrl_trpo.report.config import Export, Incomplete, ReportConfig, ReportError, checked
+from hrl_trpo.report.config import Band, Export, Incomplete, ReportConfig, ReportError, checked
 from hrl_trpo.report.figures import band_by_env_steps, plot_curves
 from hrl_trpo.report.load import (
     DUPLICATE,
@@ -869,7 +869,7 @@ def test_no_grid_section_without_swept_values(sweep_dir: Path, tmp_path: Path) -
 
 def test_a_clipped_band_stays_within_the_returns_bounds(tmp_path: Path) -> None:
     """CartPole-v0 returns at most 200: runs at 180 and 200 give a band of 190 ± 11.5 that
-    crosses 200 as ± sd, not when clipped, nor as a CI of the mean."""
+    crosses 200 as a raw ± sd, not as the default sd band (clipped), nor as a CI of the mean."""
     frame = pd.DataFrame(
         [
             {
@@ -891,8 +891,8 @@ def test_a_clipped_band_stays_within_the_returns_bounds(tmp_path: Path) -> None:
         (band,) = fig.axes[0].collections
         return max(path.vertices[:, 1].max() for path in band.get_paths())
 
-    assert top("sd") == pytest.approx(190 + np.std([180, 200, 180, 200], ddof=1))
-    assert top("clipped") == 200.0
+    assert top("raw") == pytest.approx(190 + np.std([180, 200, 180, 200], ddof=1))
+    assert top("sd") == top("clipped") == 200.0
     assert 190 < top("ci") <= 200.0  # a CI of the mean: within the runs' range
 
 
@@ -1058,3 +1058,141 @@ def test_the_schema_defaults_are_conf_report_yaml() -> None:
             continue
         default = getattr(ReportConfig(), f.name)
         assert composed[f.name] == default, f.name
+
+
+def suptitle(fig: Any) -> str:
+    """A figure's title and caption as one line (unwrapped)."""
+    return " ".join(fig._suptitle.get_text().split())
+
+
+def test_a_reused_name_replaces_the_earlier_report_and_keeps_other_files(
+    tmp_path: Path,
+) -> None:
+    """A grid sweep's report, then a report without grids (and without a claim) of the same
+    name: none of the first one's figures, grids or claims are left; a file of the user's and
+    a report below it are kept; no staging directory is left beside it."""
+    grid_runs = tmp_path / "grid"
+    for beta, seed in [(b, s) for b in (50.0, 500.0) for s in (0, 1)]:
+        write_run(grid_runs / f"b{beta}_s{seed}", "wgppi", seed, np.full(ITERATIONS, beta),
+                  extra={"beta": beta}, experiment="fig3_2")  # fmt: skip
+        write_run(grid_runs / f"v{beta}_s{seed}", "vanilla", seed, np.full(ITERATIONS, 1.0),
+                  experiment="fig3_2")  # fmt: skip
+    out = tmp_path / "reports" / "same"
+    first = make_report(options(grid_runs), out)
+    assert first.grids and list(out.glob("grid_*.png")) and (out / "claims.md").is_file()
+    (out / "notes.txt").write_text("mine")
+    (out / "below").mkdir()
+    (out / "below" / "report.md").write_text("another report")
+    plain = tmp_path / "plain"
+    write_run(plain / "0_v", "vanilla", 0, np.arange(3.0), iterations=3, experiment="demo")
+    second = make_report(options(plain), out)
+    names = sorted(p.name for p in out.iterdir())
+    assert names == sorted(
+        ["below", "notes.txt", "report.md"]
+        + [f"demo_return_vs_{x}.{e}" for x in ("iteration", "env_steps") for e in ("png", "pdf")]
+    )
+    assert (out / "below" / "report.md").read_text() == "another report"
+    assert [p.name for p in out.parent.iterdir()] == ["same"]
+    assert second.markdown == out / "report.md" and second.markdown.is_file()
+    assert all(
+        p.parent == out and p.is_file() for ps in second.results[0].files.values() for p in ps
+    )
+    assert "No thesis claim" not in second.markdown.read_text()
+
+
+def test_a_failed_report_leaves_the_earlier_one_and_writes_nothing(
+    sweep_dir: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    out = tmp_path / "reports" / "r"
+    make_report(options(sweep_dir), out)
+    before = {p.name: p.read_bytes() for p in out.iterdir()}
+
+    def broken(*args: Any, **kwargs: Any) -> None:
+        raise RuntimeError("disk full")
+
+    monkeypatch.setattr("hrl_trpo.report.build.render", broken)
+    with pytest.raises(RuntimeError, match="disk full"):
+        make_report(options(sweep_dir), out)
+    assert {p.name: p.read_bytes() for p in out.iterdir()} == before
+    assert [p.name for p in out.parent.iterdir()] == ["r"]
+    with pytest.raises(RuntimeError, match="disk full"):
+        make_report(options(sweep_dir), tmp_path / "new" / "deep" / "r")
+    assert not (tmp_path / "new").exists()
+
+
+def test_report_md_shows_directories_relative_to_the_cwd(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.chdir(tmp_path)
+    write_sweep(tmp_path / "runs" / "sweep")
+    write_run(tmp_path / "runs" / "sweep" / "99_broken", "vanilla", 99, [1.0, 2.0], iterations=5)
+    report = make_report(options(tmp_path / "runs" / "sweep"), tmp_path / "reports" / "r")
+    text = report.markdown.read_text()
+    assert re.search(r"^### `runs/sweep`$", text, re.M), text
+    assert "| runs/sweep/99_broken |" in text
+    assert str(tmp_path) not in text
+
+
+def test_one_iteration_and_one_run_are_drawn_and_said_as_such(tmp_path: Path) -> None:
+    """Runs of one iteration: "1 iteration", each method a marker (its sd an error bar);
+    one run per method: no "mean ± 1 sd" in the caption."""
+    for algo in ("vanilla", "knn"):
+        for seed in (0, 1):
+            write_run(tmp_path / "two" / f"{algo}{seed}", algo, seed, [10.0 + 5 * seed],
+                      iterations=1)  # fmt: skip
+        write_run(tmp_path / "one" / algo, algo, 0, [10.0, 20.0], iterations=2)
+    report = make_report(options(tmp_path / "two"), tmp_path / "out2")
+    text = report.markdown.read_text()
+    assert "1 iteration per run;" in text and "1 iterations" not in text
+    (result,) = report.results
+    for fig in result.figures.values():
+        (ax,) = fig.axes
+        points = [c for c in ax.containers if c.get_label().endswith("(n=2)")]
+        assert len(points) == 2  # an error bar each: the point and its ± 1 sd
+        for point in points:
+            line, _, (bar,) = point.lines
+            assert line.get_marker() == "o" and len(line.get_xdata()) == 1
+            (segment,) = bar.get_segments()
+            assert np.ptp(segment[:, 1]) == pytest.approx(2 * np.std([10, 15], ddof=1))
+        assert "mean ± 1 sd over seeds" in suptitle(fig)
+    (result,) = make_report(options(tmp_path / "one"), tmp_path / "out1").results
+    for fig in result.figures.values():
+        caption = suptitle(fig)
+        assert "one run per method (no band)" in caption and "± 1 sd" not in caption
+
+
+def test_the_caption_names_the_clipping_and_the_smoothing(sweep_dir: Path, tmp_path: Path) -> None:
+    """The sd band is clipped to CartPole-v0's bounds by default (the caption says so), not
+    with band=raw; smooth=3 plots each run's trailing 3-iteration mean and says so."""
+    (result,) = make_report(options(sweep_dir), tmp_path / "sd").results
+    clip = "mean ± 1 sd over seeds, clipped to the return's bounds (CartPole-v0 [0, 200])"
+    assert clip in suptitle(result.figures["iteration"])
+    (result,) = make_report(options(sweep_dir, band=Band.raw), tmp_path / "raw").results
+    assert "clipped" not in suptitle(result.figures["iteration"])
+    (result,) = make_report(options(sweep_dir, smooth=3), tmp_path / "smooth").results
+    fig = result.figures["iteration"]
+    assert "each run smoothed over a trailing window of 3 iterations" in suptitle(fig)
+    (line,) = [ln for ln in fig.axes[0].get_lines() if ln.get_label().startswith("vanilla")]
+    raw = np.stack([returns_of("vanilla", s) for s in SEEDS])
+    expected = pd.DataFrame(raw.T).rolling(3, min_periods=1).mean().mean(axis=1).to_numpy()
+    np.testing.assert_allclose(line.get_ydata(), expected)
+    with pytest.raises(ReportError, match="smooth=-1"):
+        checked(options(sweep_dir, smooth=-1))
+
+
+def test_long_titles_fit_the_canvas(sweep_dir: Path) -> None:
+    """Fig. 4.2's title on a one-panel figure: every line of the title within the figure."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+
+    from hrl_trpo.report.catalog import FIGURES
+
+    curves = load([sweep_dir]).curves()
+    for title in (FIGURES["fig4_2"].title, FIGURES["puddle"].title):
+        fig = plot_curves(curves, "iteration", ["CartPole-v0"], ["knn", "vanilla"], title,
+                          "batch 100; δ 0.001; mean ± 1 sd over seeds, clipped to the return's "
+                          "bounds (CartPole-v0 [0, 200])")  # fmt: skip
+        canvas = FigureCanvasAgg(fig)
+        canvas.draw()
+        box = fig._suptitle.get_window_extent(canvas.get_renderer())
+        assert box.x0 >= 0 and box.x1 <= fig.bbox.width, (title, box)
+        assert suptitle(fig).startswith(title)

@@ -120,7 +120,7 @@ def test_help_is_written_for_users(tmp_path: Path) -> None:
     assert "_schema" not in out and "Examples:" in out and "powered by Hydra" not in out
     for f in dataclasses.fields(ReportConfig):
         assert re.search(rf"^  {f.name}=\S", out, re.M), f.name
-    for default in ("name=report", "band=sd", "sweep_dirs=(required)",
+    for default in ("name=report", "band=sd", "smooth=0", "sweep_dirs=(required)",
                     "return_bounds={CartPole-v0: [0, 200]"):  # fmt: skip
         assert default in out, default
     assert max(len(line) for line in out.splitlines()) <= 100

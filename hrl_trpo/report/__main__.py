@@ -53,13 +53,15 @@ def app(cfg: DictConfig) -> None:
         report = make_report(options, Path(cfg.out_dir), command)
     except (ReportError, OmegaConfBaseException) as ex:
         fail(PROG, one_line(ex))  # exit here: past this point Hydra adds an "Error executing" line
+    from hrl_trpo.report.markdown import plural, shown_path
+
     runs = report.sweep.runs
     log.info(
-        "%d runs (%d used), %d figures -> %s",
-        len(runs),
+        "%s (%d used), %s -> %s",
+        plural(len(runs), "run"),
         int(runs["included"].sum()),
-        len(report.results),
-        report.markdown,
+        plural(len(report.results), "figure"),
+        shown_path(report.markdown),
     )
     for result in report.results:
         for claim in result.claims:

@@ -2,9 +2,12 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
-import textwrap
+import os
+import secrets
+import shutil
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -20,11 +23,13 @@ from hrl_trpo.report.markdown import claims_table, render
 from hrl_trpo.report.results import ClaimResult, ClaimTest, FigureResult, Panel, claims_records
 
 X_AXES = ("iteration", "env_steps")
-BAND_LABELS = {
-    Band.sd: "mean ± 1 sd over seeds",
-    Band.clipped: "mean ± 1 sd over seeds, within the return's bounds",
-    Band.ci: "mean and its {}% bootstrap CI over seeds",
-}
+OWNED = (
+    "report.md", "claims.md", "claims.json", "iterations.csv", "iterations.parquet", "runs.csv",
+    "runs.parquet", *(f"*_return_vs_{x}.{ext}" for x in X_AXES for ext in ("png", "pdf")),
+    "grid_*.png", "grid_*.pdf",
+)  # fmt: skip
+"""The files a report writes into its directory (glob patterns): what a new report of the same
+name removes before it moves its own in; anything else there is kept."""
 
 
 @dataclass
@@ -199,18 +204,53 @@ def figure_result(sweep: Sweep, key: str, curves: pd.DataFrame, cfg: ReportConfi
         best_100_episode=best,
     )
     shown = [f"{label} {value}" for label, value, _ in result.parameters if value != "–"]
-    what = BAND_LABELS[cfg.band].format(int(cfg.confidence * 100))
-    subtitle = textwrap.fill("; ".join([*shown, what]), 55 * len(envs))
+    subtitle = "; ".join([*shown, band_caption(cfg, curves, envs)])
     for x in X_AXES:
         result.figures[x] = figures.plot_curves(
             curves, x, envs, methods, spec.title, subtitle, cfg.band.value, cfg.return_bounds,
-            cfg.confidence,
+            cfg.confidence, cfg.smooth,
         )  # fmt: skip
     return result
 
 
+def band_caption(cfg: ReportConfig, curves: pd.DataFrame, envs: Sequence[str]) -> str:
+    """What a figure's curves and bands show: the mean and its band (clipped to which envs'
+    return bounds), or only the mean where too few runs give no band (one run per method, or
+    fewer than 3 for a CI); and the smoothing window, if any."""
+    counts = curves.groupby(["env", "method"])["run_dir"].nunique()
+    fewest, most = int(counts.min()), int(counts.max())
+    if cfg.band is Band.ci:
+        level = f"{100 * cfg.confidence:g}%"
+        if most < stats.MIN_CI_RUNS:
+            text = f"mean over seeds (no CI band: fewer than {stats.MIN_CI_RUNS} runs)"
+        else:
+            text = f"mean and its {level} bootstrap CI over seeds"
+            if fewest < stats.MIN_CI_RUNS:
+                text += f" (none below {stats.MIN_CI_RUNS} runs)"
+    elif most == 1:
+        text = "one run per method (no band)"
+    else:
+        text = "mean ± 1 sd over seeds"
+        clipped = [env for env in envs if env in cfg.return_bounds]
+        if cfg.band is not Band.raw and clipped:
+            where = ", ".join(
+                f"{env} [{cfg.return_bounds[env][0]:g}, {cfg.return_bounds[env][1]:g}]"
+                for env in clipped
+            )
+            text += f", clipped to the return's bounds ({where})"
+        if fewest == 1:
+            text += " (no band for one run)"
+    if cfg.smooth > 1:
+        text = f"each run smoothed over a trailing window of {cfg.smooth} iterations; {text}"
+    return text
+
+
 def make_report(cfg: ReportConfig, out_dir: Path, command: str = "") -> Report:
-    """Build ``out_dir/report.md`` with its figures (and the tidy data if ``cfg.export``)."""
+    """Build ``out_dir/report.md`` with its figures (and the tidy data if ``cfg.export``).
+
+    The report is written into a new directory beside ``out_dir`` and moved in once complete:
+    a report that fails leaves ``out_dir`` as it was, and one that replaces an earlier report of
+    the same name leaves none of the earlier one's files (:data:`OWNED`) behind."""
     cfg = checked(cfg)
     sweep = load(cfg.sweep_dirs, cfg.figure, cfg.incomplete, cfg.workers)
     curves = sweep.curves()
@@ -222,7 +262,32 @@ def make_report(cfg: ReportConfig, out_dir: Path, command: str = "") -> Report:
             f"no usable run among the {len(sweep.runs)} found under "
             f"{', '.join(map(str, cfg.sweep_dirs))} ({reasons})"
         )
-    out_dir.mkdir(parents=True, exist_ok=True)
+    if out_dir.exists() and not out_dir.is_dir():
+        raise ReportError(f"out_dir={str(out_dir)!r} is a file, not a directory")
+    made = [d for d in (out_dir.parent, *out_dir.parent.parents) if not d.exists()]
+    try:
+        out_dir.parent.mkdir(parents=True, exist_ok=True)
+        staging = out_dir.parent / f".{out_dir.name or 'report'}.{secrets.token_hex(4)}.new"
+        staging.mkdir()
+    except OSError as e:
+        raise ReportError(f"out_dir={str(out_dir)!r} cannot be created: {e.strerror}") from None
+    try:
+        report = _write(cfg, sweep, curves, staging, command)
+        _move_in(staging, out_dir)
+    except BaseException:
+        shutil.rmtree(staging, ignore_errors=True)
+        for d in made:  # the directories made for it, deepest first, if still empty
+            with contextlib.suppress(OSError):
+                d.rmdir()
+        raise
+    return _moved(report, staging, out_dir)
+
+
+def _write(
+    cfg: ReportConfig, sweep: Sweep, curves: pd.DataFrame, out_dir: Path, command: str
+) -> Report:
+    """Every file of the report, into ``out_dir``; ``claims.md`` and ``claims.json`` only when
+    a figure has a claim."""
     results = []
     for key in sorted(curves["figure"].unique(), key=lambda k: (k not in FIGURES, k)):
         result = figure_result(sweep, key, curves[curves["figure"] == key], cfg)
@@ -239,12 +304,43 @@ def make_report(cfg: ReportConfig, out_dir: Path, command: str = "") -> Report:
         _export(sweep, out_dir, cfg.export)
     path = out_dir / "report.md"
     text = render(cfg, sweep, results, out_dir, command)
-    (out_dir / "claims.md").write_text(claims_table(results, cfg) or "No thesis claim.\n")
-    commits = sorted({str(c) for c in sweep.runs.get("git_commit", pd.Series()).dropna()})
-    records = claims_records(results, commits)
-    (out_dir / "claims.json").write_text(json.dumps(records, indent=1, allow_nan=True) + "\n")
+    claims = claims_table(results, cfg)
+    if claims:
+        (out_dir / "claims.md").write_text(claims)
+        commits = sorted({str(c) for c in sweep.runs.get("git_commit", pd.Series()).dropna()})
+        records = claims_records(results, commits)
+        (out_dir / "claims.json").write_text(json.dumps(records, indent=1, allow_nan=True) + "\n")
     path.write_text(text + grid.markdown(swept, cfg.objective, cfg.confidence, out_dir))
     return Report(out_dir, sweep, results, path, swept)
+
+
+def _move_in(staging: Path, out_dir: Path) -> None:
+    """The finished report in ``staging`` made ``out_dir``: renamed if there is none yet, else
+    the earlier report's files (:data:`OWNED`) removed and the new ones moved in, anything
+    else in ``out_dir`` (a user's notes, other reports below it) kept."""
+    if not out_dir.exists():
+        staging.rename(out_dir)
+        return
+    for pattern in OWNED:
+        for old in out_dir.glob(pattern):
+            if old.is_file() or old.is_symlink():
+                old.unlink()
+    for new in staging.iterdir():
+        os.replace(new, out_dir / new.name)
+    staging.rmdir()
+
+
+def _moved(report: Report, staging: Path, out_dir: Path) -> Report:
+    """``report`` with its paths in ``staging`` made the same paths in ``out_dir``."""
+
+    def move(path: Path) -> Path:
+        return out_dir / path.relative_to(staging)
+
+    for result in report.results:
+        result.files = {x: [move(p) for p in paths] for x, paths in result.files.items()}
+    for g in report.grids:
+        g.files = {k: move(p) for k, p in g.files.items()}
+    return Report(out_dir, report.sweep, report.results, move(report.markdown), report.grids)
 
 
 def _export(sweep: Sweep, out_dir: Path, how: Export) -> None:

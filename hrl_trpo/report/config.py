@@ -27,7 +27,8 @@ BOUNDED_ENVS = ("CartPole-v0", "CartPole-v1", "Acrobot-v1")
 puddle world's ranges are readings, not bounds)."""
 
 RETURN_BOUNDS: dict[str, tuple[float, float]] = {env: RETURN_RANGES[env] for env in BOUNDED_ENVS}
-"""The least and the most an episode can return: ``return_bounds``' default."""
+"""The least and the most an episode can return: ``return_bounds``' default, to which the sd
+bands are clipped."""
 
 
 class ReportError(ConfigError):
@@ -43,8 +44,9 @@ class Export(Enum):
 class Band(Enum):
     """The band around each mean curve."""
 
-    sd = "sd"  # mean ± 1 sd over seeds (the thesis's)
-    clipped = "clipped"  # the same, clipped to the env's return_bounds
+    sd = "sd"  # mean ± 1 sd over seeds (the thesis's), clipped to the env's return_bounds
+    clipped = "clipped"  # the same as sd (the name it had when sd was never clipped)
+    raw = "raw"  # mean ± 1 sd over seeds, never clipped
     ci = "ci"  # the bootstrap CI of the mean at each point
 
 
@@ -79,6 +81,7 @@ class ReportConfig:
     return_bounds: dict[str, list[float]] = field(
         default_factory=lambda: {env: list(b) for env, b in RETURN_BOUNDS.items()}
     )
+    smooth: int = 0
 
     def threshold_for(self, env: str) -> float:
         """``threshold`` if set, else the per-env default, else NaN (no threshold metric)."""
@@ -102,9 +105,10 @@ KEY_HELP: dict[str, str] = {
     "seed": "the bootstrap's seed",
     "workers": "processes reading runs (0: one per core)",
     "objective": "grid sweeps: the metric by swept value (" + ", ".join(OBJECTIVES) + ")",
-    "band": "the curves' bands: sd (mean ± 1 sd over seeds), clipped (the same within "
-    "return_bounds), ci (bootstrap CI of the mean)",
-    "return_bounds": "per env: [least, most] an episode can return (band=clipped)",
+    "band": "the curves' bands: sd (mean ± 1 sd over seeds, clipped to return_bounds), raw "
+    "(never clipped), ci (bootstrap CI of the mean); clipped = sd",
+    "return_bounds": "per env: [least, most] an episode can return (the sd bands' clip)",
+    "smooth": "curves only: each run's mean over a trailing window of this many points (0: raw)",
 }
 """What each key of :class:`ReportConfig` does, one line each (``--help``)."""
 
@@ -151,6 +155,7 @@ def checked(cfg: ReportConfig) -> ReportConfig:
     _check(0 < cfg.confidence < 1, "confidence", cfg.confidence, "must be in (0, 1)")
     _check(0 < cfg.alpha < 1, "alpha", cfg.alpha, "must be in (0, 1)")
     _check(cfg.workers >= 0, "workers", cfg.workers, "must be >= 0 (0 = one per core)")
+    _check(cfg.smooth >= 0, "smooth", cfg.smooth, "must be >= 0 (0 = the raw curves)")
     for env, bounds in cfg.return_bounds.items():
         _check(
             len(bounds) == 2 and bounds[0] < bounds[1],

@@ -2,7 +2,9 @@
 
 Figures are built as ``matplotlib.figure.Figure`` objects (no pyplot, so no global state and
 no display backend; PNG is rendered by Agg). Against env steps, each run is first linearly
-interpolated onto a common grid, since runs differ in steps per iteration.
+interpolated onto a common grid, since runs differ in steps per iteration. A curve of one point
+(runs of one iteration) is a marker with its band as an error bar; titles are wrapped to the
+figure's width.
 """
 
 from __future__ import annotations
@@ -13,11 +15,54 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import seaborn as sns
+from matplotlib.backends.backend_agg import RendererAgg
 from matplotlib.figure import Figure
+from matplotlib.font_manager import FontProperties
 from matplotlib.ticker import EngFormatter, MaxNLocator
 
 GRID_POINTS = 200
 X_LABELS = {"iteration": "iteration", "env_steps": "env steps"}
+
+
+TITLE_SIZE = "medium"
+TITLE_WIDTH = 0.94
+"""The share of the figure's width a title line may take."""
+
+
+def smoothed(curves: pd.DataFrame, window: int) -> pd.DataFrame:
+    """``curves`` with each run's ``return_mean`` replaced by its mean over a trailing window of
+    ``window`` iterations (fewer at a run's start); unchanged for ``window`` <= 1."""
+    if window <= 1:
+        return curves
+    out = curves.sort_values(["run_dir", "iteration"], kind="stable").copy()
+    out["return_mean"] = out.groupby("run_dir", sort=False)["return_mean"].transform(
+        lambda s: s.rolling(window, min_periods=1).mean()
+    )
+    return out
+
+
+def wrap_to_width(text: str, width_in: float, dpi: float, size: str | float = TITLE_SIZE) -> str:
+    """``text`` with each of its lines broken at spaces so that none is wider than
+    ``width_in`` inches in matplotlib's default font at ``size`` (measured by Agg)."""
+    renderer = RendererAgg(1, 1, dpi)
+    font = FontProperties(size=size)
+    limit = width_in * dpi
+
+    def width(s: str) -> float:
+        return renderer.get_text_width_height_descent(s, font, ismath=False)[0]
+
+    lines = []
+    for paragraph in text.split("\n"):
+        line = ""
+        for word in paragraph.split(" "):
+            trial = f"{line} {word}" if line else word
+            if line and width(trial) > limit:
+                lines.append(line)
+                line = word
+            else:
+                line = trial
+        lines.append(line)
+    return "\n".join(lines)
 
 
 def band_by_iteration(runs: pd.DataFrame) -> pd.DataFrame:
@@ -75,15 +120,19 @@ def plot_curves(
     kind: str = "sd",
     bounds: Mapping[str, Sequence[float]] | None = None,
     confidence: float = 0.95,
+    smooth: int = 0,
 ) -> Figure:
     """One panel per env (in ``envs`` order), one line per method present, its mean and a band:
-    ``kind`` ``sd`` (± 1 sd), ``clipped`` (± 1 sd within the env's ``bounds``, the least and
-    most a return can be) or ``ci`` (the bootstrap CI of the mean, :func:`ci_band`).
+    ``kind`` ``sd`` or ``clipped`` (± 1 sd within the env's ``bounds``, the least and most a
+    return can be, where known), ``raw`` (± 1 sd, never clipped) or ``ci`` (the bootstrap CI of
+    the mean, :func:`ci_band`). ``smooth`` > 1 first averages each run over a trailing window of
+    that many iterations (:func:`smoothed`).
 
     ``curves`` holds rows ``run_dir, env, method, iteration, env_steps, return_mean``. The legend
     gives each method's number of seeds.
     """
     bounds = bounds or {}
+    curves = smoothed(curves, smooth)
     fig = Figure(figsize=(5.0 * len(envs), 4.0), layout="constrained")
     axes = fig.subplots(1, len(envs), squeeze=False)[0]
     colors = dict(zip(methods, sns.color_palette("colorblind", len(methods)), strict=True))
@@ -96,12 +145,19 @@ def plot_curves(
                 continue
             b = band(runs)
             n = runs["run_dir"].nunique()
-            ax.plot(b["x"], b["mean"], color=colors[method], label=f"{method} (n={n})")
             low, high = b["mean"] - b["sd"], b["mean"] + b["sd"]
-            if kind == "clipped" and env in bounds:
+            if kind in ("sd", "clipped") and env in bounds:
                 low, high = (np.clip(v, *bounds[env]) for v in (low, high))
             elif kind == "ci":
                 low, high = ci_band(matrix(runs, x), confidence)
+            label = f"{method} (n={n})"
+            if len(b) == 1:  # one point: a marker, its band an error bar
+                mean = b["mean"].to_numpy()
+                spread = np.nan_to_num([mean - np.asarray(low), np.asarray(high) - mean])
+                ax.errorbar(b["x"], mean, yerr=spread, fmt="o", capsize=4,
+                            color=colors[method], label=label)  # fmt: skip
+                continue
+            ax.plot(b["x"], b["mean"], color=colors[method], label=label)
             ax.fill_between(b["x"], low, high, color=colors[method], alpha=0.2)
         ax.set_title(env)
         ax.set_xlabel(X_LABELS[x])
@@ -109,10 +165,14 @@ def plot_curves(
             ax.xaxis.set_major_formatter(EngFormatter(sep=""))
         else:
             ax.xaxis.set_major_locator(MaxNLocator(integer=True))
+        if panel[x].nunique() == 1:  # runs of one iteration: one tick, at their point
+            ax.set_xticks(panel[x].unique()[:1])
         ax.set_ylabel("batch mean return")
         ax.grid(alpha=0.3)
         ax.legend(loc="best", fontsize="small")
-    fig.suptitle(f"{title}\n{subtitle}" if subtitle else title, fontsize="medium")
+    text = f"{title}\n{subtitle}" if subtitle else title
+    width = fig.get_figwidth() * TITLE_WIDTH
+    fig.suptitle(wrap_to_width(text, width, fig.dpi), fontsize=TITLE_SIZE)
     return fig
 
 

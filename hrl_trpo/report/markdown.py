@@ -4,6 +4,7 @@ package versions, and every run left out of (or cut in) the curves with its reas
 from __future__ import annotations
 
 import math
+import os
 from collections.abc import Iterable, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -31,6 +32,17 @@ def num(x: Any, digits: int = 1) -> str:
     if x is None or (isinstance(x, float) and not math.isfinite(x)):
         return "–"
     return f"{x:.{digits}f}"
+
+
+def plural(n: int, word: str) -> str:
+    """``1 iteration``, ``2 iterations``."""
+    return f"{n} {word}" if n == 1 else f"{n} {word}s"
+
+
+def shown_path(path: str | Path) -> str:
+    """``path`` relative to the current directory (``runs/multirun/...``), as report.md shows
+    every directory: the report reads the same wherever the runs' checkout lives."""
+    return Path(os.path.relpath(Path(path).absolute())).as_posix()
 
 
 def pval(p: float) -> str:
@@ -115,7 +127,7 @@ def _censored(r: pd.Series) -> str:
         return "–"
     missed = int(r["n"]) - int(r["reached"])
     if missed == int(r["n"]):
-        return f"censored: none reached it in {int(r['mean'])} iterations"
+        return f"censored: none reached it in {plural(int(r['mean']), 'iteration')}"
     if missed:
         return f"{_estimate(r)} ({missed} censored at their length: a lower bound)"
     return _estimate(r)
@@ -185,7 +197,7 @@ def _figure_section(result: FigureResult, out_dir: Path) -> str:
         lines += [
             f"### {panel.env}",
             "",
-            f"{panel.length} iterations per run; threshold {thr}.",
+            f"{plural(panel.length, 'iteration')} per run; threshold {thr}.",
             "",
             _summary_table(panel),
             "",
@@ -214,7 +226,8 @@ def _best_100(result: FigureResult) -> list[str]:
     per_run = [
         f"- {method}, by seed: "
         + ", ".join(f"{int(r.seed)}: {num(r.best_100_episode, 2)}" for r in g.itertuples())
-        + f" ({reaching(g['best_100_episode'], thesis)} of {len(g)} runs reach {num(thesis, 2)})"
+        + f" ({reaching(g['best_100_episode'], thesis)} of {plural(len(g), 'run')} reach "
+        + f"{num(thesis, 2)})"
         for method, g in best.sort_values("seed").groupby("method")
     ]
     return [
@@ -239,9 +252,9 @@ def _experiments(sweep: Sweep) -> str:
     for exp in sweep.experiments:
         here = runs.loc[list(exp.run_dirs)]
         lines += [
-            f"### `{exp.root}`",
+            f"### `{shown_path(exp.root)}`",
             "",
-            f"{len(here)} run{'s' if len(here) != 1 else ''}; command:",
+            f"{plural(len(here), 'run')}; command:",
             "",
             "```sh",
             exp.command,
@@ -284,7 +297,8 @@ def _versions(sweep: Sweep) -> str:
             [
                 key.removeprefix("version."),
                 ", ".join(
-                    f"{v} ({n} runs)" if len(counts) > 1 else str(v) for v, n in counts.items()
+                    f"{v} ({plural(n, 'run')})" if len(counts) > 1 else str(v)
+                    for v, n in counts.items()
                 ),
             ]
         )
@@ -296,7 +310,9 @@ def _versions(sweep: Sweep) -> str:
 def _use(included: bool, truncated_to: float) -> str:
     if not included:
         return "excluded"
-    return "used" if pd.isna(truncated_to) else f"truncated to {int(truncated_to)} iterations"
+    if pd.isna(truncated_to):
+        return "used"
+    return f"truncated to {plural(int(truncated_to), 'iteration')}"
 
 
 def _problems(sweep: Sweep) -> str:
@@ -306,7 +322,7 @@ def _problems(sweep: Sweep) -> str:
         return "\n".join([*lines, "None: every run found is complete and used.", ""])
     rows = [
         [
-            r.run_dir,
+            shown_path(r.run_dir),
             r.status,
             _use(r.included, r.truncated_to),
             r.reason,
@@ -403,8 +419,9 @@ def _best_100_claims(result: FigureResult, cfg: ReportConfig) -> list[list[str]]
         if not len(values):
             continue
         k = reaching(g["best_100_episode"], thesis)
+        runs = plural(len(values), "run")
         verdict = "**reproduced**" if values.mean() >= thesis else (
-            f"**reached by {k} of {len(values)} runs**" if k else "**not reproduced**")  # fmt: skip
+            f"**reached by {k} of {runs}**" if k else "**not reproduced**")  # fmt: skip
         effect = f"best 100-episode average {num(values.mean(), 2)}"
         if len(values) >= stats.MIN_CI_RUNS:
             low, high = stats.bootstrap_ci(
@@ -447,7 +464,8 @@ def render(
         f"# Report `{cfg.name}`",
         "",
         *([f"Made by `{command}`.", ""] if command else []),
-        f"{len(runs)} runs found under {', '.join(f'`{d}`' for d in cfg.sweep_dirs)}; "
+        f"{plural(len(runs), 'run')} found under "
+        f"{', '.join(f'`{shown_path(d)}`' for d in cfg.sweep_dirs)}; "
         f"{used} used in the curves and statistics, "
         f"{int((runs['status'] != OK).sum())} left out "
         "(see [Excluded or truncated runs](#excluded-or-truncated-runs)).",
