@@ -125,6 +125,9 @@ def refuse_sweep_presets(run: Callable[..., Any]) -> Callable[..., Any]:
     """Hydra's ``run`` (a single run), made to check the config it composes with
     :func:`sweep_preset` before any callback or job writes a file."""
 
+    if getattr(run, "refuses_sweep_presets", False):  # main() called again in this process
+        return run
+
     def checked_run(self: Hydra, *args: Any, **kwargs: Any) -> Any:
         compose = self.compose_config
 
@@ -141,6 +144,7 @@ def refuse_sweep_presets(run: Callable[..., Any]) -> Callable[..., Any]:
         finally:
             del self.compose_config
 
+    checked_run.refuses_sweep_presets = True  # type: ignore[attr-defined]
     return checked_run
 
 

@@ -338,6 +338,16 @@ def test_a_sweep_preset_without_m_is_refused_and_writes_nothing(
     assert shown.returncode == 0 and "iterations:" in shown.stdout, shown.stderr
 
 
+def test_the_sweep_preset_check_wraps_hydras_run_once() -> None:
+    """``main()`` called twice in one process (a test, a wrapper script) checks once."""
+    from hydra._internal.hydra import Hydra
+
+    from hrl_trpo.cli import refuse_sweep_presets
+
+    once = refuse_sweep_presets(Hydra.run)
+    assert once is not Hydra.run and refuse_sweep_presets(once) is once
+
+
 @pytest.mark.parametrize(
     ("override", "hint", "keys"),
     [
