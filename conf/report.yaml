@@ -17,8 +17,8 @@ thresholds:              # per env: the gym "solved" levels
   CartPole-v1: 475.0
   Acrobot-v1: -100.0
   Swimmer-v5: 360.0
-band: sd                 # curves' bands: sd (mean ± 1 sd, as the thesis), clipped (to return_bounds), ci (bootstrap CI of the mean)
-return_bounds:           # per env: the least and the most an episode can return (band=clipped)
+band: sd                 # curves' bands: sd (mean ± 1 sd, clipped to return_bounds where known), raw (never clipped), ci (bootstrap CI of the mean); clipped = sd
+return_bounds:           # per env: the least and the most an episode can return (the sd band's clip)
   CartPole-v0: [0.0, 200.0]
   CartPole-v1: [0.0, 500.0]
   Acrobot-v1: [-500.0, 0.0]
