@@ -21,7 +21,7 @@ from hydra_plugins.hydra_submitit_launcher.config import LocalQueueConf, SlurmQu
 from omegaconf import MISSING, SI, DictConfig, OmegaConf
 
 from hrl_trpo.objective import OBJECTIVES
-from hrl_trpo.types import UserError
+from hrl_trpo.shared import UserError
 
 ADVANTAGE_NORMS = ("none", "center", "standardize")
 BASELINES = ("none", "knn", "linear", "mlp")
@@ -50,7 +50,7 @@ CONF_DIR = _conf_dir()
 
 class ConfigError(CompactHydraException, UserError):
     """A user mistake in the configuration: Hydra prints just this message and exits 1. The
-    Hydra edge's :class:`hrl_trpo.types.UserError`: what the maths, the envs and the learners
+    Hydra edge's :class:`hrl_trpo.shared.UserError`: what the maths, the envs and the learners
     raise as ``UserError(...)`` is made one of these (``UserError.raised_as``), so every
     ``except ConfigError`` catches it."""
 

@@ -16,7 +16,7 @@ from typing import NoReturn
 from hydra.errors import HydraException, MissingConfigException, OverrideParseException
 from omegaconf.errors import OmegaConfBaseException
 
-from hrl_trpo.types import UserError
+from hrl_trpo.shared import UserError
 
 INTERRUPTED = (
     "interrupted: every finished iteration is kept; the same command with resume=true goes on "
@@ -84,7 +84,7 @@ def flags_first(argv: list[str]) -> list[str]:
 def run_app(
     app: Callable[[], object], prog: str, user_errors: tuple[type[BaseException], ...] = ()
 ) -> None:
-    """Run a ``@hydra.main`` app; composition errors, :class:`hrl_trpo.types.UserError` and
+    """Run a ``@hydra.main`` app; composition errors, :class:`hrl_trpo.shared.UserError` and
     ``user_errors`` become one line."""
     full_error = os.environ.get("HYDRA_FULL_ERROR") == "1"
     os.environ[TRACEBACK_ENV] = "1" if full_error else "0"

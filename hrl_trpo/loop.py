@@ -16,7 +16,7 @@ from hrl_trpo.envs.vector import VectorEnv
 from hrl_trpo.errors import RunFault
 from hrl_trpo.learners.base import Learner, Progress, Update
 from hrl_trpo.logs.recorder import Recorder
-from hrl_trpo.types import FAULT, Episodes, concat_episodes
+from hrl_trpo.shared import FAULT, Episodes, concat_episodes
 
 MAX_DROPPED = 100
 """With ``drop``, a run that drops more episodes than this in one iteration fails."""

@@ -340,12 +340,12 @@ def test_random_overrides_run_or_are_refused_in_one_line(tmp_path, algo, env, ov
 
 
 def test_a_user_error_of_the_maths_is_the_clis_config_error() -> None:
-    """The envs and learners raise :class:`hrl_trpo.types.UserError` (they import no Hydra); in
+    """The envs and learners raise :class:`hrl_trpo.shared.UserError` (they import no Hydra); in
     the app it is made a ``ConfigError``, which every ``except ConfigError`` of the CLI and the
     launchers catches, and a ConfigError is a UserError, so ``except UserError`` catches both."""
     import pickle
 
-    from hrl_trpo.types import UserError
+    from hrl_trpo.shared import UserError
 
     error = UserError("env.id='Nope-v0' cannot be made")
     assert type(error) is ConfigError and isinstance(error, ValueError)

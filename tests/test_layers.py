@@ -1,6 +1,6 @@
 """The layers point one way (docs/architecture.md): the maths (``hrl_trpo/core``) imports no env,
 learner, config, Hydra or OmegaConf; the envs no learner, config, Hydra or OmegaConf; the
-shared types (``hrl_trpo/types.py``) nothing of the project."""
+shared types (``hrl_trpo/shared.py``) nothing of the project."""
 
 from __future__ import annotations
 
@@ -57,7 +57,7 @@ def test_a_layer_imports_nothing_above_it(layer: str) -> None:
 
 
 def test_the_shared_types_import_nothing_of_the_project() -> None:
-    names = imported((PACKAGE / "types.py").read_text(), "hrl_trpo")
+    names = imported((PACKAGE / "shared.py").read_text(), "hrl_trpo")
     assert not [n for n in names if n.split(".")[0] == "hrl_trpo"]
 
 
@@ -96,7 +96,7 @@ def load(package):
 n = load(hrl_trpo.core)
 envs = sorted(m for m in sys.modules if m.startswith("hrl_trpo.envs."))
 n += load(hrl_trpo.envs)
-from hrl_trpo.types import UserError
+from hrl_trpo.shared import UserError
 assert type(UserError("x")) is UserError  # no app has named its error: the plain one
 bad = ("hydra", "omegaconf", "hrl_trpo.config", "hrl_trpo.learners")
 print(n, envs, sorted({b for b in bad for m in sys.modules if m == b or m.startswith(b + ".")}))

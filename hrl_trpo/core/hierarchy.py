@@ -17,7 +17,7 @@ from hrl_trpo.core.policies import DTYPE, Policy
 from hrl_trpo.core.trust_region import STEP_METRICS
 from hrl_trpo.core.update import PolicyUpdate
 from hrl_trpo.core.wgppi import WGPPI_METRICS
-from hrl_trpo.types import EVENT, UPDATE, Episodes
+from hrl_trpo.shared import EVENT, UPDATE, Episodes
 
 GATE = "gate"
 NO_UPDATE: dict[str, Any] = {

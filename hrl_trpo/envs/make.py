@@ -7,7 +7,7 @@ import warnings
 import gymnasium as gym
 
 from hrl_trpo.envs import faulty, puddle  # noqa: F401 - register their envs
-from hrl_trpo.types import EnvSettings, UserError
+from hrl_trpo.shared import EnvSettings, UserError
 
 
 def make_env(cfg: EnvSettings) -> gym.Env:

@@ -18,8 +18,8 @@ from hrl_trpo.core.policies import (
     StackedGumbelActors,
 )
 from hrl_trpo.envs.vector import GymVector, VectorEnv
-from hrl_trpo.types import Episodes
-from hrl_trpo.types import concat_episodes as concat_episodes  # its home now; kept importable
+from hrl_trpo.shared import Episodes
+from hrl_trpo.shared import concat_episodes as concat_episodes  # its home now; kept importable
 
 VALUE_LIMIT = 1e100
 """Largest magnitude a reward or observation may have: beyond it, the returns, the gradient's

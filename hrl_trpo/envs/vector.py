@@ -26,7 +26,7 @@ from gymnasium.utils.seeding import np_random
 
 from hrl_trpo.envs import puddle
 from hrl_trpo.envs.make import make_env
-from hrl_trpo.types import EnvSettings, UserError
+from hrl_trpo.shared import EnvSettings, UserError
 
 if TYPE_CHECKING:
     from hrl_trpo.core.policies import StackedGumbelActors

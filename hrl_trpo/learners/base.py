@@ -14,7 +14,7 @@ from omegaconf import DictConfig
 from hrl_trpo.config import StepConfig, VanillaConfig
 from hrl_trpo.core.policies import BatchActor, Policy, PolicySpec, make_policy
 from hrl_trpo.core.trust_region import TrustRegion
-from hrl_trpo.types import Episodes
+from hrl_trpo.shared import Episodes
 
 Record = tuple[str, dict[str, Any]]
 """An extra log record: its topic (e.g. ``/update``) and its fields."""

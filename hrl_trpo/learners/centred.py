@@ -13,7 +13,7 @@ from hrl_trpo.core.policies import BatchActor
 from hrl_trpo.core.returns import discounted_returns
 from hrl_trpo.core.update import policy_update
 from hrl_trpo.learners.base import Progress, Record, Update, env_policy, trust_region
-from hrl_trpo.types import Episodes
+from hrl_trpo.shared import Episodes
 
 
 class CentredLearner:

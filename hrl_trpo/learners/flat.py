@@ -24,7 +24,7 @@ from hrl_trpo.core.softmax_trpo import SoftmaxBatches, SoftmaxMemory
 from hrl_trpo.core.update import WGPPISettings, policy_update
 from hrl_trpo.core.wgppi import GradientMemory
 from hrl_trpo.learners.base import Progress, Record, Update, env_policy, trust_region
-from hrl_trpo.types import Episodes, UserError
+from hrl_trpo.shared import Episodes, UserError
 
 
 def advantages(

@@ -26,7 +26,7 @@ from hrl_trpo.core.policies import BatchActor, SingleEnv
 from hrl_trpo.core.returns import discounted_returns, normalize
 from hrl_trpo.core.update import policy_update
 from hrl_trpo.learners.base import Progress, Record, Update, env_policy, trust_region
-from hrl_trpo.types import Episodes
+from hrl_trpo.shared import Episodes
 
 
 class HierLearner:

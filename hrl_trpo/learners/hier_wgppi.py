@@ -31,7 +31,7 @@ from hrl_trpo.core.returns import discounted_returns, normalize
 from hrl_trpo.core.update import WGPPISettings, policy_update
 from hrl_trpo.core.wgppi import GradientMemory
 from hrl_trpo.learners.base import Progress, Record, Update, env_policy, trust_region
-from hrl_trpo.types import Episodes
+from hrl_trpo.shared import Episodes
 
 
 class HierWGPPILearner:
