@@ -31,11 +31,26 @@ def test_two_sittings_are_set_side_by_side_and_a_flipped_verdict_is_marked(
                f"A={tmp_path / 'A'}", f"B={tmp_path / 'B'}", "--out", str(out)]  # fmt: skip
     subprocess.run(command, check=True, capture_output=True)
     text = out.read_text()
-    assert "2 primary tests, 1 with the same verdict at every level." in text
+    assert "2 primary tests, 2 of them run at every level, 1 of those with the same" in text
     rows = [line for line in text.splitlines() if line.startswith("| fig3_1")]
     assert [row.split("|")[3].strip() for row in rows] == ["Acrobot-v1", "CartPole-v0"]
     assert rows[0].endswith("| **no** |") and rows[1].endswith("| yes |")
     assert "12 [7, 17], p = 0.01: undecided" in rows[0]
+
+
+def test_a_test_one_sitting_lacks_is_not_compared(tmp_path: Path) -> None:
+    for label, envs in (("A", ("CartPole-v0", "Acrobot-v1")), ("B", ("CartPole-v0",))):
+        (tmp_path / label).mkdir()
+        tests = [_test(env, "supported", 20.0) for env in envs]
+        (tmp_path / label / "claims.json").write_text(json.dumps({"commits": [], "tests": tests}))
+    out = tmp_path / "levels.md"
+    command = [sys.executable, str(ROOT / "tools" / "claims_levels.py"),
+               f"A={tmp_path / 'A'}", f"B={tmp_path / 'B'}", "--out", str(out)]  # fmt: skip
+    subprocess.run(command, check=True, capture_output=True)
+    text = out.read_text()
+    assert "2 primary tests, 1 of them run at every level, 1 of those with the same" in text
+    acrobot = next(line for line in text.splitlines() if "Acrobot-v1" in line)
+    assert acrobot.endswith("| – | – |") and "50/–" in acrobot
 
 
 def test_a_directory_without_claims_is_one_line(tmp_path: Path) -> None:
