@@ -54,30 +54,36 @@ def traceback_requested() -> bool:
     return os.environ.get(TRACEBACK_ENV) == "1"
 
 
+def hydra_units(argv: list[str]) -> list[tuple[bool, list[str]]]:
+    """``argv`` cut into Hydra's flags, each with the value it takes (``-cd DIR``, ``--cfg
+    job``), and the other arguments one by one: ``(is_flag, tokens)`` in order."""
+    from hydra._internal.utils import get_args_parser
+
+    actions = {s: a for a in get_args_parser()._actions for s in a.option_strings}
+    units: list[tuple[bool, list[str]]] = []
+    i = 0
+    while i < len(argv):
+        token, action = argv[i], actions.get(argv[i])
+        i += 1
+        takes_value = action is not None and (
+            action.nargs is None
+            or (action.nargs == "?" and i < len(argv) and argv[i] in (action.choices or ()))
+        )
+        if takes_value and i < len(argv):
+            units.append((True, [token, argv[i]]))
+            i += 1
+        else:
+            units.append((action is not None, [token]))
+    return units
+
+
 def flags_first(argv: list[str]) -> list[str]:
     """``argv`` with Hydra's flags (``-m``, ``--cfg job``, ...) and their values moved before the
     overrides, so they work anywhere on the line: hydra-core 1.3's argparse takes the overrides
     as one positional list and rejects any override written after a flag."""
-    from hydra._internal.utils import get_args_parser
-
-    actions = {s: a for a in get_args_parser()._actions for s in a.option_strings}
-    flags: list[str] = []
-    overrides: list[str] = []
-    i = 0
-    while i < len(argv):
-        token = argv[i]
-        action = actions.get(token)
-        i += 1
-        if action is None:
-            (flags if token.startswith("-") else overrides).append(token)
-            continue
-        flags.append(token)
-        takes_value = action.nargs is None or (
-            action.nargs == "?" and i < len(argv) and argv[i] in (action.choices or ())
-        )
-        if takes_value and i < len(argv):
-            flags.append(argv[i])
-            i += 1
+    units = hydra_units(argv)
+    flags = [t for is_flag, ts in units if is_flag or ts[0].startswith("-") for t in ts]
+    overrides = [ts[0] for is_flag, ts in units if not is_flag and not ts[0].startswith("-")]
     return flags + overrides
 
 

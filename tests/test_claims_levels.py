@@ -8,6 +8,7 @@ import sys
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
+TOOL = ROOT / "tools" / "claims_levels.py"
 
 
 def _test(env: str, verdict: str, effect: float) -> dict[str, object]:
@@ -18,19 +19,25 @@ def _test(env: str, verdict: str, effect: float) -> dict[str, object]:
             "p_holm": 0.01, "verdict": verdict, "claim_verdict": verdict}  # fmt: skip
 
 
-def test_two_sittings_are_set_side_by_side_and_a_flipped_verdict_is_marked(
-    tmp_path: Path,
-) -> None:
-    for label, acrobot in (("A", "supported"), ("B", "undecided")):
-        tests = [_test("CartPole-v0", "supported", 20.0), _test("Acrobot-v1", acrobot, 12.0)]
+def _levels(tmp_path: Path, sittings: dict[str, list[dict[str, object]]]) -> str:
+    """Write each sitting's ``claims.json`` under ``tmp_path/LABEL/fig3_1``; the tool's page."""
+    for label, tests in sittings.items():
         (tmp_path / label / "fig3_1").mkdir(parents=True)
         claims = {"commits": [f"{label}{'0' * 39}"], "tests": tests}
         (tmp_path / label / "fig3_1" / "claims.json").write_text(json.dumps(claims))
     out = tmp_path / "levels.md"
-    command = [sys.executable, str(ROOT / "tools" / "claims_levels.py"),
-               f"A={tmp_path / 'A'}", f"B={tmp_path / 'B'}", "--out", str(out)]  # fmt: skip
-    subprocess.run(command, check=True, capture_output=True)
-    text = out.read_text()
+    labels = [f"{label}={tmp_path / label}" for label in sittings]
+    subprocess.run([sys.executable, str(TOOL), *labels, "--out", str(out)], check=True)
+    return out.read_text()
+
+
+def test_two_sittings_are_set_side_by_side_and_a_flipped_verdict_is_marked(
+    tmp_path: Path,
+) -> None:
+    text = _levels(tmp_path, {
+        label: [_test("CartPole-v0", "supported", 20.0), _test("Acrobot-v1", acrobot, 12.0)]
+        for label, acrobot in (("A", "supported"), ("B", "undecided"))
+    })  # fmt: skip
     assert "2 primary tests, 2 of them run at every level, 1 of those with the same" in text
     rows = [line for line in text.splitlines() if line.startswith("| fig3_1")]
     assert [row.split("|")[3].strip() for row in rows] == ["Acrobot-v1", "CartPole-v0"]
@@ -39,22 +46,17 @@ def test_two_sittings_are_set_side_by_side_and_a_flipped_verdict_is_marked(
 
 
 def test_a_test_one_sitting_lacks_is_not_compared(tmp_path: Path) -> None:
-    for label, envs in (("A", ("CartPole-v0", "Acrobot-v1")), ("B", ("CartPole-v0",))):
-        (tmp_path / label).mkdir()
-        tests = [_test(env, "supported", 20.0) for env in envs]
-        (tmp_path / label / "claims.json").write_text(json.dumps({"commits": [], "tests": tests}))
-    out = tmp_path / "levels.md"
-    command = [sys.executable, str(ROOT / "tools" / "claims_levels.py"),
-               f"A={tmp_path / 'A'}", f"B={tmp_path / 'B'}", "--out", str(out)]  # fmt: skip
-    subprocess.run(command, check=True, capture_output=True)
-    text = out.read_text()
+    text = _levels(tmp_path, {
+        "A": [_test("CartPole-v0", "supported", 20.0), _test("Acrobot-v1", "supported", 20.0)],
+        "B": [_test("CartPole-v0", "supported", 20.0)],
+    })  # fmt: skip
     assert "2 primary tests, 1 of them run at every level, 1 of those with the same" in text
     acrobot = next(line for line in text.splitlines() if "Acrobot-v1" in line)
     assert acrobot.endswith("| – | – |") and "50/–" in acrobot
 
 
 def test_a_directory_without_claims_is_one_line(tmp_path: Path) -> None:
-    command = [sys.executable, str(ROOT / "tools" / "claims_levels.py"), f"A={tmp_path}"]
-    done = subprocess.run(command, capture_output=True, text=True)
+    done = subprocess.run([sys.executable, str(TOOL), f"A={tmp_path}"], capture_output=True,
+                          text=True)  # fmt: skip
     assert done.returncode != 0
     assert done.stderr.strip() == f"claims_levels: no claims.json under {tmp_path}"

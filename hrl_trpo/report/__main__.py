@@ -23,7 +23,7 @@ from omegaconf import MISSING, DictConfig, OmegaConf
 from omegaconf.errors import OmegaConfBaseException
 
 from hrl_trpo.config import CONF_DIR
-from hrl_trpo.errors import fail, one_line, run_app
+from hrl_trpo.errors import fail, hydra_units, one_line, run_app
 from hrl_trpo.report.config import KEY_HELP, ReportConfig, ReportError, checked
 
 PROG = "hrl_trpo.report"
@@ -136,26 +136,12 @@ def with_sweep_dirs(argv: list[str]) -> list[str]:
     """``argv`` with its positional directories as one ``sweep_dirs=[...]`` override: an
     argument is a directory if it is one, or if it holds no ``=`` and is no flag (a mistyped
     directory is then named as missing). Hydra's flags and their values are left as they are."""
-    from hydra._internal.utils import get_args_parser
-
-    actions = {s: a for a in get_args_parser()._actions for s in a.option_strings}
     out: list[str] = []
     dirs: list[str] = []
-    i = 0
-    while i < len(argv):
-        token = argv[i]
-        i += 1
-        action = actions.get(token)
-        if action is not None:
-            out.append(token)
-            takes_value = action.nargs is None or (
-                action.nargs == "?" and i < len(argv) and argv[i] in (action.choices or ())
-            )
-            if takes_value and i < len(argv):  # the flag's value (-cd DIR, --cfg job)
-                out.append(argv[i])
-                i += 1
-        elif token.startswith("-") or ("=" in token and not Path(token).is_dir()):
-            out.append(token)
+    for is_flag, tokens in hydra_units(argv):
+        token = tokens[0]
+        if is_flag or token.startswith("-") or ("=" in token and not Path(token).is_dir()):
+            out.extend(tokens)
         else:
             dirs.append(token)
     if not dirs:
