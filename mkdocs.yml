@@ -12,6 +12,7 @@ nav:
   - The thesis:
       - Reproducing the thesis: reproduction.md
       - Claims at full scale: claims_full.md
+      - Claims at two dispatch levels: claims_levels.md
       - How claims are decided: statistics.md
       - Readings: readings.md
       - Thesis specification: thesis_spec.md
