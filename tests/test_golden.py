@@ -48,17 +48,17 @@ ITERATIONS = 3
 MAX_BATCH = 500
 BATCH_KEYS = ("batch_steps", "record_steps")  # Alg. 4's record_steps was its batch_steps
 
-# Another processor's records: at this scale no count, action or decision differs between the
-# levels recorded, and floats by at most ~1e-4 relative (the conjugate gradients amplify last
-# bits, most in Acrobot and the puddle world); a number that really moves, such as a discount of
-# 0.98 for 0.99, moves by more than 1e-2.
+# Another processor's records: no count, action or decision differs between the levels recorded
+# at this scale, and floats only in their last digits, amplified most by the conjugate gradients
+# of Acrobot and the puddle world; RTOL sits well above that and well below what a real change
+# moves (a discount of 0.98 for 0.99: the tolerance test below).
 RTOL = 1e-3
 ATOL = 1e-12
-# Swimmer's float32 MLP (torch's DEFAULT kernels against AVX2) differs by 1e-7 in the first
-# batch's returns and 1.3e-3 in its step's KL (a difference of float32 log-probabilities), and
-# MuJoCo's dynamics amplify that to 4% in the third batch's returns: on another platform its
-# records are compared within 1e-2 for the first iteration, then in structure only (topics,
-# record counts, keys). Preset -> (the first iteration compared in structure only, rtol).
+# Swimmer's float32 MLP under torch's DEFAULT kernels moves its first step's KL (a difference of
+# float32 log-probabilities) by more than RTOL, and MuJoCo's dynamics amplify that into other
+# returns within a few batches: on another platform its records are compared within a looser
+# rtol for the first iteration, then in structure only (topics, record counts, keys).
+# Preset -> (the first iteration compared in structure only, rtol).
 LOOSE = {"fig2_3": (1, 1e-2)}
 
 _AVX512 = "X86_V4 AVX512_ICL AVX512_SPR"
