@@ -20,7 +20,7 @@ CHILD = """
 import json, sys, tempfile, time
 from pathlib import Path
 from hydra import compose, initialize_config_dir
-from hrl_trpo.run import run_group
+from hrl_trpo.app.run import run_group
 conf, figure, algo, size, iterations = sys.argv[1:6]
 with initialize_config_dir(config_dir=conf, version_base="1.3"):
     cfgs = [

@@ -22,8 +22,8 @@ from pathlib import Path
 import torch
 from hydra import compose, initialize_config_dir
 
+from hrl_trpo.app.run import run_group
 from hrl_trpo.config import CONF_DIR
-from hrl_trpo.run import run_group
 
 BATCH = 5000
 

@@ -24,9 +24,9 @@ from hydra import compose, initialize_config_dir
 from hydra.errors import HydraException
 from omegaconf.errors import OmegaConfBaseException
 
+from hrl_trpo.app.errors import one_line
+from hrl_trpo.app.run import run_group
 from hrl_trpo.config import CONF_DIR
-from hrl_trpo.errors import one_line
-from hrl_trpo.run import run_group
 
 SAMPLER = ("sampler.py", "play_group")
 ENV_CALLS = {"step", "reset"}

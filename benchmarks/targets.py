@@ -41,9 +41,9 @@ import bench_peer
 import bench_sampling
 import bench_sweep
 
+from hrl_trpo.app.run import run_group
 from hrl_trpo.config import CONF_DIR, KNNConfig
 from hrl_trpo.core.baselines import knn_baseline
-from hrl_trpo.run import run_group
 
 Row = tuple[str, str, str, str, str, bool | None]  # met: None without a target
 

@@ -19,7 +19,7 @@ progress_interval_s: 10.0   # at most one progress line this often (single runs 
 hydra:
   callbacks:
     guard:  # checks every value and claims the run or sweep directory before Hydra writes
-      _target_: hrl_trpo.callbacks.RunGuard
+      _target_: hrl_trpo.app.callbacks.RunGuard
   job:
     name: hrl_trpo
     chdir: false

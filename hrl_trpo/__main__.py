@@ -1,6 +1,6 @@
 """``python -m hrl_trpo``: compose the config and run one job (or a ``-m`` sweep)."""
 
-from hrl_trpo.cli import main
+from hrl_trpo.app.cli import main
 
 if __name__ == "__main__":
     main()

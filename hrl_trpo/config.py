@@ -20,15 +20,15 @@ from hydra.errors import CompactHydraException
 from hydra_plugins.hydra_submitit_launcher.config import LocalQueueConf, SlurmQueueConf
 from omegaconf import MISSING, SI, DictConfig, OmegaConf
 
-from hrl_trpo.objective import OBJECTIVES
 from hrl_trpo.shared import UserError
+from hrl_trpo.sweeps.objective import OBJECTIVES
 
 ADVANTAGE_NORMS = ("none", "center", "standardize")
 BASELINES = ("none", "knn", "linear", "mlp")
 DISTANCES = ("symmetric_kl", "jensen_shannon", "total_variation", "wasserstein2")
 OPTION_CHOICES = ("first_episode", "every_episode")
 M_COUNTS = ("episodes", "steps")  # algo.m_counts of Alg. 3
-ON_FAULT = ("fail", "drop")  # env.on_fault (hrl_trpo.loop)
+ON_FAULT = ("fail", "drop")  # env.on_fault (hrl_trpo.learners.loop)
 RECORD_FREE = ("progress_interval_s", "checkpoint_interval_s", "resume", "objective")
 """Top-level keys that never change a run's records: a resumed run may differ from its start in
 these, and the report never tells runs apart by them (conf/config.yaml keeps them out of job
@@ -285,7 +285,7 @@ class GridSweeperConf(BasicSweeperConf):
 @dataclass
 class SearchSweeperConf:
     """``hydra/sweeper=search``: Bayesian search (TPE) with seed-averaged trials
-    (:mod:`hrl_trpo.search`)."""
+    (:mod:`hrl_trpo.sweeps.search`)."""
 
     _target_: str = "hydra_plugins.hrl_trpo_sweeper.search_sweeper.SearchSweeper"
     n_trials: int = 20  # trials this invocation adds to the study

@@ -72,6 +72,11 @@ class Episodes:
         return np.arange(self.steps) - np.repeat(ends - self.lengths, self.lengths)
 
 
+class RunFault(RuntimeError):
+    """A run stopped by a faulty episode (``env.on_fault=fail``, or too many dropped); raised
+    by the loop (:mod:`hrl_trpo.learners.loop`), named by the CLI without importing torch."""
+
+
 def concat_episodes(parts: list[Episodes]) -> Episodes:
     """Episodes played one after another, as one batch."""
     return Episodes(
@@ -88,6 +93,6 @@ ITERATION, EPISODE = "/iteration", "/episode"
 UPDATE, EVENT = "/update", "/event"
 """One record per policy update of a hierarchical learner, and per pruned option."""
 FAULT = "/fault"
-"""One record per episode with a non-finite or overflowing value (:mod:`hrl_trpo.loop`)."""
+"""One record per episode with a non-finite or overflowing value (:mod:`hrl_trpo.learners.loop`)."""
 RESUME = "/resume"
 """One record per resume: the iteration the run went on from, and the code's commit."""

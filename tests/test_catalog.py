@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 from hydra import compose, initialize_config_dir
 
-from hrl_trpo.cli import CONF_DIR
+from hrl_trpo.app.cli import CONF_DIR
 from hrl_trpo.envs import puddle
 from hrl_trpo.report import stats
 from hrl_trpo.report.build import _pairs

@@ -18,7 +18,10 @@ import pytest
 import torch
 from hydra import compose, initialize_config_dir
 
-from hrl_trpo.checkpoint import (
+from hrl_trpo.app.run import run
+from hrl_trpo.config import CONF_DIR, ConfigError
+from hrl_trpo.logs import DONE_FILE, ERROR_FILE, METRICS_FILE
+from hrl_trpo.logs.checkpoint import (
     CHECKPOINT_FILE,
     Checkpoint,
     CheckpointError,
@@ -27,9 +30,6 @@ from hrl_trpo.checkpoint import (
     peek,
     save,
 )
-from hrl_trpo.config import CONF_DIR, ConfigError
-from hrl_trpo.logs import DONE_FILE, ERROR_FILE, METRICS_FILE
-from hrl_trpo.run import run
 
 
 def make_cfg(*overrides: str):
@@ -181,7 +181,7 @@ def test_a_finished_run_is_known_by_its_done_json_and_without_one_by_its_tables(
 
 
 def test_inspect_names_a_run_stopped_at_a_bad_value_failed(tmp_path: Path) -> None:
-    from hrl_trpo.loop import RunFault
+    from hrl_trpo.shared import RunFault
 
     args = ("env.id=FaultyCartPole-v1", "+env.kwargs.p=0.5", *TINY)
     with pytest.raises(RunFault), warnings.catch_warnings():

@@ -14,8 +14,8 @@ from pathlib import Path
 
 import pytest
 
-from hrl_trpo.cli import CONF_DIR, mode_from_flags
-from hrl_trpo.errors import INTERRUPTED
+from hrl_trpo.app.cli import CONF_DIR, mode_from_flags
+from hrl_trpo.app.errors import INTERRUPTED
 from hrl_trpo.logs.mcaplog import read_run
 
 pytestmark = pytest.mark.slow  # subprocesses: `pytest -m "not slow"` skips them
@@ -172,9 +172,9 @@ def test_a_worker_killed_mid_sweep_ends_it_in_one_line_that_says_how_to_finish(
     assert stderr.strip().splitlines()[-1] == (
         "hrl_trpo: error: a worker process died (exit codes {SIGKILL(-9)}: killed, or out of "
         "memory); every finished iteration is kept, and "
-        f"`python -m hrl_trpo.status {sweep}` prints the command that finishes the sweep"
+        f"`python -m hrl_trpo.sweeps.status {sweep}` prints the command that finishes the sweep"
     )
-    status = subprocess.run([sys.executable, "-m", "hrl_trpo.status", str(sweep)],
+    status = subprocess.run([sys.executable, "-m", "hrl_trpo.sweeps.status", str(sweep)],
                             capture_output=True, text=True, timeout=120)  # fmt: skip
     assert status.returncode == 0, status.stderr
     assert status.stdout.splitlines()[0] == f"sweep {sweep}: 2 jobs: 2 partial"
@@ -231,7 +231,8 @@ def test_the_card_command_as_written_with_m_after_the_overrides(tmp_path) -> Non
 
 
 def test_no_config_sets_hydra_mode() -> None:
-    """What lets start-up skip Hydra's composition for the mode (``hrl_trpo.cli.mode_from_flags``):
+    """What lets start-up skip Hydra's composition for the mode
+    (``hrl_trpo.app.cli.mode_from_flags``):
     no config file has a ``mode:`` key, and neither the primary config nor any experiment preset
     composes to a ``hydra.mode``."""
     from hydra import compose, initialize_config_dir
@@ -342,7 +343,7 @@ def test_the_sweep_preset_check_wraps_hydras_run_once() -> None:
     """``main()`` called twice in one process (a test, a wrapper script) checks once."""
     from hydra._internal.hydra import Hydra
 
-    from hrl_trpo.cli import refuse_sweep_presets
+    from hrl_trpo.app.cli import refuse_sweep_presets
 
     once = refuse_sweep_presets(Hydra.run)
     assert once is not Hydra.run and refuse_sweep_presets(once) is once

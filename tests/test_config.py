@@ -15,7 +15,7 @@ from hypothesis import strategies as st
 from omegaconf import OmegaConf
 from omegaconf.errors import ConfigAttributeError, ValidationError
 
-from hrl_trpo.cli import CONF_DIR
+from hrl_trpo.app.cli import CONF_DIR
 from hrl_trpo.config import ALGO_SCHEMAS, ConfigError, validate
 from hrl_trpo.envs.make import make_env
 from hrl_trpo.learners import LEARNERS
@@ -312,9 +312,9 @@ def test_random_overrides_run_or_are_refused_in_one_line(tmp_path, algo, env, ov
     from hydra.errors import HydraException
     from omegaconf.errors import OmegaConfBaseException
 
-    from hrl_trpo.errors import one_line
-    from hrl_trpo.loop import RunFault
-    from hrl_trpo.run import preflight, run
+    from hrl_trpo.app.errors import one_line
+    from hrl_trpo.app.run import preflight, run
+    from hrl_trpo.shared import RunFault
 
     small = ["iterations=1", "env.max_episode_steps=30"]
     small += [] if algo == "hier_wgppi" else ["algo.batch_steps=40"]

@@ -8,7 +8,7 @@ import sys
 
 import pytest
 
-from hrl_trpo.errors import TRACKER_WARNINGS, flags_first, quiet_worker_cleanup
+from hrl_trpo.app.errors import TRACKER_WARNINGS, flags_first, quiet_worker_cleanup
 
 
 @pytest.mark.parametrize(

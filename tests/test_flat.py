@@ -12,7 +12,8 @@ from hydra import compose, initialize_config_dir
 from hydra.errors import ConfigCompositionException
 from omegaconf import DictConfig
 
-from hrl_trpo.cli import CONF_DIR
+from hrl_trpo.app.cli import CONF_DIR
+from hrl_trpo.app.run import METRICS_FILE, run
 from hrl_trpo.config import ConfigError
 from hrl_trpo.core.baselines import KNNBaseline
 from hrl_trpo.core.distances import get_divergence, policy_distance
@@ -29,10 +30,9 @@ from hrl_trpo.envs.sampler import Episodes
 from hrl_trpo.envs.vector import GymVector
 from hrl_trpo.learners.base import default_trust_region as region
 from hrl_trpo.learners.flat import TRPOLearner
+from hrl_trpo.learners.loop import train
 from hrl_trpo.logs.mcaplog import RunLog, read_run
 from hrl_trpo.logs.recorder import Recorder
-from hrl_trpo.loop import train
-from hrl_trpo.run import METRICS_FILE, run
 
 CORE = [
     "return_mean",

@@ -152,7 +152,7 @@ def job_records(
     from hydra import compose, initialize_config_dir
     from mcap.reader import make_reader
 
-    from hrl_trpo.run import METRICS_FILE, run
+    from hrl_trpo.app.run import METRICS_FILE, run
 
     overrides = [f"experiment={preset}", *job, f"iterations={ITERATIONS}", *extra]
     with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):

@@ -10,7 +10,8 @@ import pytest
 import torch
 from hydra import compose, initialize_config_dir
 
-from hrl_trpo.cli import CONF_DIR
+from hrl_trpo.app.cli import CONF_DIR
+from hrl_trpo.app.run import METRICS_FILE, run
 from hrl_trpo.config import ConfigError
 from hrl_trpo.core.distances import get_divergence, policy_distance
 from hrl_trpo.core.hier_policy import GatingSoftmax
@@ -40,10 +41,9 @@ from hrl_trpo.learners import LEARNERS
 from hrl_trpo.learners import base as learner_base
 from hrl_trpo.learners import hier_wgppi as alg4
 from hrl_trpo.learners.base import default_trust_region as region
+from hrl_trpo.learners.loop import train as loop_train
 from hrl_trpo.logs.mcaplog import RunData, RunLog, read_run
 from hrl_trpo.logs.recorder import Recorder
-from hrl_trpo.loop import train as loop_train
-from hrl_trpo.run import METRICS_FILE, run
 
 CORE = ("return_mean", "kl", "surrogate_before", "surrogate_after", "step_size", "entropy")
 
@@ -765,7 +765,7 @@ def test_alg3s_m_counts_whole_episodes_by_default(tmp_path) -> None:
     run(make_cfg(*args, "seed=1"), tmp_path / "h", progress=False)
     it = read_run(tmp_path / "h" / METRICS_FILE).iterations
     assert (it["batch_episodes"] == 3).all() and it["batch_steps"].nunique() > 1
-    from hrl_trpo.run import run_group
+    from hrl_trpo.app.run import run_group
 
     run_group([make_cfg(*args, f"seed={s}") for s in (0, 1)], [tmp_path / "g0", tmp_path / "g1"])
     grouped = read_run(tmp_path / "g1" / METRICS_FILE).iterations

@@ -11,7 +11,7 @@ from hydra.errors import ConfigCompositionException
 from omegaconf import OmegaConf, open_dict
 
 from hrl_trpo.config import CONF_DIR, ConfigError
-from hrl_trpo.launch import SweepComposer, seed_groups, start_job, task_config
+from hrl_trpo.sweeps.launch import SweepComposer, seed_groups, start_job, task_config
 
 
 def sweep(algos: list[str], seeds: int) -> list[list[str]]:
@@ -90,7 +90,7 @@ def test_a_group_size_below_one_is_refused() -> None:
 def test_the_failure_summary_names_every_failed_job() -> None:
     from hydra.core.utils import JobReturn, JobStatus
 
-    from hrl_trpo.launch import failure_summary
+    from hrl_trpo.sweeps.launch import failure_summary
 
     ok = JobReturn(overrides=["seed=0"], status=JobStatus.COMPLETED, _return_value=1.0)
     bad = [

@@ -1,6 +1,7 @@
 """The layers point one way (docs/architecture.md): the maths (``hrl_trpo/core``) imports no env,
 learner, config, Hydra or OmegaConf; the envs no learner, config, Hydra or OmegaConf; the
-shared types (``hrl_trpo/shared.py``) nothing of the project."""
+learners and the logs nothing of the app, the sweeps or the report; the shared types
+(``hrl_trpo/shared.py``) nothing of the project; and no module imports itself through others."""
 
 from __future__ import annotations
 
@@ -15,7 +16,15 @@ PACKAGE = Path(__file__).resolve().parent.parent / "hrl_trpo"
 
 FORBIDDEN = {
     "core": ("hrl_trpo.envs", "hrl_trpo.learners", "hrl_trpo.config", "hydra", "omegaconf"),
-    "envs": ("hrl_trpo.learners", "hrl_trpo.config", "hrl_trpo.loop", "hydra", "omegaconf"),
+    "envs": (
+        "hrl_trpo.learners",
+        "hrl_trpo.config",
+        "hrl_trpo.learners.loop",
+        "hydra",
+        "omegaconf",
+    ),
+    "learners": ("hrl_trpo.app", "hrl_trpo.sweeps", "hrl_trpo.report"),
+    "logs": ("hrl_trpo.app", "hrl_trpo.sweeps", "hrl_trpo.report", "hrl_trpo.learners"),
 }
 """What the modules of each layer may not import, at run time or for type checking alike."""
 
@@ -59,6 +68,60 @@ def test_a_layer_imports_nothing_above_it(layer: str) -> None:
 def test_the_shared_types_import_nothing_of_the_project() -> None:
     names = imported((PACKAGE / "shared.py").read_text(), "hrl_trpo")
     assert not [n for n in names if n.split(".")[0] == "hrl_trpo"]
+
+
+def module_graph() -> dict[str, set[str]]:
+    """Each module of the package and the modules of the package it imports (anywhere in it)."""
+    sources = {}
+    for path in sorted(PACKAGE.rglob("*.py")):
+        parts = path.relative_to(PACKAGE.parent).with_suffix("").parts
+        name = ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
+        sources[name] = (
+            path.read_text(),
+            name if parts[-1] == "__init__" else name.rsplit(".", 1)[0],
+        )
+    return {
+        name: {n for n in imported(text, package) if n in sources and n != name}
+        for name, (text, package) in sources.items()
+    }
+
+
+def cycles(graph: dict[str, set[str]]) -> list[list[str]]:
+    """The strongly connected components of ``graph`` with more than one module (Tarjan's)."""
+    index: dict[str, int] = {}
+    low: dict[str, int] = {}
+    stack: list[str] = []
+    found: list[list[str]] = []
+
+    def visit(v: str) -> None:
+        index[v] = low[v] = len(index)
+        stack.append(v)
+        for w in sorted(graph[v]):
+            if w not in index:
+                visit(w)
+                low[v] = min(low[v], low[w])
+            elif w in stack:
+                low[v] = min(low[v], index[w])
+        if low[v] == index[v]:
+            component = stack[stack.index(v) :]
+            del stack[stack.index(v) :]
+            if len(component) > 1:
+                found.append(sorted(component))
+
+    for v in sorted(graph):
+        if v not in index:
+            visit(v)
+    return found
+
+
+def test_no_module_imports_itself_through_others() -> None:
+    graph = module_graph()
+    assert len(graph) > 40 and cycles(graph) == []
+
+
+def test_the_cycle_check_finds_a_cycle() -> None:
+    graph = {"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": {"a"}, "e": set()}
+    assert cycles(graph) == [["a", "b", "c"]]
 
 
 def test_the_check_finds_an_import_however_it_is_written() -> None:

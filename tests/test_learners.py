@@ -6,9 +6,9 @@ from __future__ import annotations
 import pandas as pd
 from hydra import compose, initialize_config_dir
 
+from hrl_trpo.app.run import METRICS_FILE, run
 from hrl_trpo.config import CONF_DIR
 from hrl_trpo.logs.mcaplog import read_run
-from hrl_trpo.run import METRICS_FILE, run
 
 SAME = ["return_mean", "surrogate_before", "surrogate_after", "kl", "step_size", "grad_norm",
         "accepted", "backtracks", "entropy", "env_steps", "step_status"]  # fmt: skip

@@ -13,9 +13,9 @@ import pytest
 from hrl_trpo.envs.sampler import Episodes
 from hrl_trpo.envs.vector import GymVector
 from hrl_trpo.learners.base import Progress, Record, Update
+from hrl_trpo.learners.loop import train, train_group
 from hrl_trpo.logs.mcaplog import RunLog, read_run
 from hrl_trpo.logs.recorder import Recorder
-from hrl_trpo.loop import train, train_group
 
 
 class Scripted:

@@ -10,11 +10,11 @@ import numpy as np
 import pytest
 from hydra import compose, initialize_config_dir
 
+from hrl_trpo.app.run import run
 from hrl_trpo.config import CONF_DIR, ConfigError
-from hrl_trpo.objective import OBJECTIVE_FILE, OBJECTIVES, ReportSettings, curve_metrics
 from hrl_trpo.report import stats
 from hrl_trpo.report.load import load
-from hrl_trpo.run import run
+from hrl_trpo.sweeps.objective import OBJECTIVE_FILE, OBJECTIVES, ReportSettings, curve_metrics
 
 
 def make_cfg(*overrides: str):

@@ -17,7 +17,7 @@ pytestmark = pytest.mark.slow  # builds a wheel: `pytest -m "not slow"` skips it
 SCRIPTS = {
     "hrl-trpo": "python -m hrl_trpo [group=option ...]",
     "hrl-trpo-report": "usage: hrl-trpo-report DIR... [key=value ...]",
-    "hrl-trpo-status": "usage: hrl_trpo.status [-h] directory",
+    "hrl-trpo-status": "usage: hrl_trpo.sweeps.status [-h] directory",
 }
 """Each console script and a line of its ``--help``."""
 

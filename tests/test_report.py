@@ -19,7 +19,8 @@ import yaml
 from hydra import compose, initialize_config_dir
 from omegaconf import OmegaConf
 
-from hrl_trpo.cli import CONF_DIR
+from hrl_trpo.app.cli import CONF_DIR
+from hrl_trpo.app.run import run
 from hrl_trpo.logs.mcaplog import EPISODE, ITERATION, RunLog
 from hrl_trpo.report.build import make_report
 from hrl_trpo.report.config import Band, Export, Incomplete, ReportConfig, ReportError, checked
@@ -39,7 +40,6 @@ from hrl_trpo.report.load import (
     read_one,
 )
 from hrl_trpo.report.markdown import CLAIMS_HEADER
-from hrl_trpo.run import run
 
 ITERATIONS = 10
 SEEDS = range(7)
@@ -65,7 +65,7 @@ def write_run(
     extra: dict[str, Any] | None = None,
     top: dict[str, Any] | None = None,
 ) -> Path:
-    """A run dir as Hydra and hrl_trpo.run leave it: .hydra/{config,overrides}.yaml and the log."""
+    """A run dir as Hydra and hrl_trpo.app.run leave it: .hydra/{config,overrides}.yaml, the log."""
     config = {
         "algo": {"name": algo, "batch_steps": steps_per_iteration, "delta": 0.01, **(extra or {})},
         "env": {"id": env},
@@ -431,7 +431,7 @@ def test_the_best_100_episode_claim_counts_the_runs_reaching_it(
 
 
 def test_the_config_logged_in_the_mcap_file_wins_over_hydra_files(tmp_path: Path) -> None:
-    """A real run of ``hrl_trpo.run`` whose ``.hydra/config.yaml`` is then edited to claim
+    """A real run of ``hrl_trpo.app.run`` whose ``.hydra/config.yaml`` is then edited to claim
     another algo, seed and batch size: the report reads the resolved config of the MCAP log."""
     with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
         cfg = compose("config", ["seed=3", "iterations=2", "algo.batch_steps=100"])

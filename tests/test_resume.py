@@ -2,7 +2,7 @@
 (every record, attachment and table of its log, its ``objective.json``, the summary and so a
 search trial's value; timings aside); a finished run is never re-run; a directory of another
 run, a running one or a damaged one is refused, touching nothing. In-process, then through
-kill -9 and the command line, with ``python -m hrl_trpo.status`` naming each job's state and
+kill -9 and the command line, with ``python -m hrl_trpo.sweeps.status`` naming each job's state and
 printing the command that resumes it.
 """
 
@@ -29,19 +29,19 @@ from hydra.core.utils import JobReturn, JobStatus
 from mcap.records import Attachment, Channel, Header, Message, Metadata, Schema, Statistics
 from mcap.stream_reader import StreamReader
 
+import hrl_trpo.app.run as run_module
 import hrl_trpo.logs.recorder as recorder
-import hrl_trpo.run as run_module
-from hrl_trpo.callbacks import claim
-from hrl_trpo.checkpoint import CHECKPOINT_FILE, _check_same_config, inspect_run
+from hrl_trpo.app.callbacks import claim
+from hrl_trpo.app.run import RESUME, run, run_group
 from hrl_trpo.config import CONF_DIR, ConfigError
 from hrl_trpo.logs import DONE_FILE, ERROR_FILE, METRICS_FILE
+from hrl_trpo.logs.checkpoint import CHECKPOINT_FILE, _check_same_config, inspect_run
 from hrl_trpo.logs.mcaplog import FOOTER_LENGTH, PARQUET, RunLog, read_run
 from hrl_trpo.logs.mcaplog import MAGIC as MCAP_MAGIC
 from hrl_trpo.logs.recorder import RunSummary
-from hrl_trpo.loop import RunFault
-from hrl_trpo.objective import OBJECTIVE_FILE
-from hrl_trpo.run import RESUME, run, run_group
-from hrl_trpo.search import _mean_objective
+from hrl_trpo.shared import RunFault
+from hrl_trpo.sweeps.objective import OBJECTIVE_FILE
+from hrl_trpo.sweeps.search import _mean_objective
 
 TIMING = ("wall_time", "sample_seconds", "update_seconds")
 
@@ -490,7 +490,7 @@ def test_a_finished_run_with_a_damaged_end_is_refused_and_kept(tmp_path: Path, d
 def test_checkpoints_are_taken_at_most_as_often_as_the_interval_says(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    import hrl_trpo.run as run_module
+    import hrl_trpo.app.run as run_module
 
     saved: list[int] = []
     real = run_module.save
@@ -533,7 +533,7 @@ recorder.Recorder.record = record
 CartPoleEnv.step = stepping(CartPoleEnv.step)
 vector._ArrayVector.step = stepping(vector._ArrayVector.step)
 sys.argv = ["hrl_trpo", *sys.argv[1:]]
-from hrl_trpo.cli import main
+from hrl_trpo.app.cli import main
 main()
 """
 
@@ -556,7 +556,7 @@ def killed(tmp_path: Path, after_records: int, *args: str) -> None:
 
 
 def status(directory: Path) -> list[str]:
-    proc = subprocess.run([sys.executable, "-m", "hrl_trpo.status", str(directory)],
+    proc = subprocess.run([sys.executable, "-m", "hrl_trpo.sweeps.status", str(directory)],
                           capture_output=True, text=True, timeout=120)  # fmt: skip
     assert proc.returncode == 0, proc.stderr
     return proc.stdout.splitlines()
@@ -689,10 +689,11 @@ def test_status_of_a_failed_job_and_of_something_else(tmp_path) -> None:
     assert proc.returncode != 0
     lines = status(tmp_path / "s")
     assert lines[0].endswith("2 jobs: 1 finished, 1 failed")
-    proc = subprocess.run([sys.executable, "-m", "hrl_trpo.status", str(tmp_path / "nothing")],
+    proc = subprocess.run([sys.executable, "-m", "hrl_trpo.sweeps.status",
+                           str(tmp_path / "nothing")],
                           capture_output=True, text=True, timeout=60)  # fmt: skip
     assert proc.returncode == 2
     assert proc.stderr.splitlines() == [
-        f"hrl_trpo.status: error: {str(tmp_path / 'nothing')!r} is not a run or sweep directory "
+        f"hrl-trpo-status: error: {str(tmp_path / 'nothing')!r} is not a run or sweep directory "
         "(no multirun.yaml, .hydra)"
     ]

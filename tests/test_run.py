@@ -15,13 +15,13 @@ import pytest
 import torch
 from hydra import compose, initialize_config_dir
 
-from hrl_trpo.cli import CONF_DIR
+from hrl_trpo.app.cli import CONF_DIR
+from hrl_trpo.app.run import METRICS_FILE, env_seeds, run, run_group
 from hrl_trpo.config import ConfigError
 from hrl_trpo.core.policies import LinearSoftmax
 from hrl_trpo.envs.sampler import sample_episodes
 from hrl_trpo.logs.mcaplog import read_run
-from hrl_trpo.loop import RunFault
-from hrl_trpo.run import METRICS_FILE, env_seeds, run, run_group
+from hrl_trpo.shared import RunFault
 
 TIMING = ("wall_time", "sample_seconds", "update_seconds")
 ITERATION_FIELDS = {

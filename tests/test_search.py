@@ -12,9 +12,9 @@ import optuna
 import pytest
 
 from hrl_trpo.config import ConfigError
-from hrl_trpo.objective import OBJECTIVE_FILE
-from hrl_trpo.search import STUDY_FILE, extremes, search_space
-from hrl_trpo.status import job_dirs
+from hrl_trpo.sweeps.objective import OBJECTIVE_FILE
+from hrl_trpo.sweeps.search import STUDY_FILE, extremes, search_space
+from hrl_trpo.sweeps.status import job_dirs
 
 
 def test_search_spaces_in_hydras_override_syntax() -> None:

@@ -1,5 +1,5 @@
-"""``python -m hrl_trpo.status``: its help, what it lists for a search directory, and a finished
-run whose log's end is damaged."""
+"""``hrl-trpo-status``: its help, what it lists for a search directory, and a finished run whose
+log's end is damaged."""
 
 from __future__ import annotations
 
@@ -13,10 +13,10 @@ import optuna
 import pytest
 from omegaconf import OmegaConf
 
-from hrl_trpo import status
 from hrl_trpo.logs import DONE_FILE, METRICS_FILE
-from hrl_trpo.search import STUDY_FILE, search_space
-from hrl_trpo.status import job_dirs
+from hrl_trpo.sweeps import status
+from hrl_trpo.sweeps.search import STUDY_FILE, search_space
+from hrl_trpo.sweeps.status import job_dirs
 
 
 def test_help_shows_the_whole_description(capsys: pytest.CaptureFixture[str]) -> None:
@@ -47,7 +47,7 @@ def search(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 
 def status_of(directory: Path) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "hrl_trpo.status", str(directory)],
+    return subprocess.run([sys.executable, "-m", "hrl_trpo.sweeps.status", str(directory)],
                           capture_output=True, text=True, timeout=120)  # fmt: skip
 
 
@@ -56,7 +56,7 @@ def study_of(sweep: Path) -> optuna.Study:
 
 
 def overrides(trial: optuna.trial.FrozenTrial) -> str:
-    """A trial's parameters as its jobs' overrides (as hrl_trpo.search writes them)."""
+    """A trial's parameters as its jobs' overrides (as hrl_trpo.sweeps.search writes them)."""
     return " ".join(
         f"{k}={v!r}" if isinstance(v, float) else f"{k}={v}" for k, v in trial.params.items()
     )
@@ -148,7 +148,7 @@ def test_a_multirun_yaml_it_cannot_list_is_one_error_line(tmp_path, text: str, r
     proc = status_of(tmp_path)
     assert proc.returncode == 2
     (line,) = proc.stderr.splitlines()
-    assert line.startswith(f"hrl_trpo.status: error: {str(tmp_path / 'multirun.yaml')!r}{reason}")
+    assert line.startswith(f"hrl-trpo-status: error: {str(tmp_path / 'multirun.yaml')!r}{reason}")
 
 
 @pytest.mark.parametrize("cut", [1, 8, 200], ids=["1_byte", "its_magic", "its_summary"])
@@ -159,8 +159,8 @@ def test_a_finished_run_whose_log_lost_its_end_is_listed_damaged(
     iterations on record, and what is wrong with it."""
     from hydra import compose, initialize_config_dir
 
+    from hrl_trpo.app.run import run
     from hrl_trpo.config import CONF_DIR
-    from hrl_trpo.run import run
 
     with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
         cfg = compose("config", overrides=["iterations=2", "algo.batch_steps=100"])

@@ -1,4 +1,5 @@
-"""The algorithms, each a learner plugged into :func:`hrl_trpo.loop.train`, by ``algo.name``."""
+"""The algorithms, each a learner plugged into the one loop (:func:`hrl_trpo.learners.loop.train`),
+by ``algo.name``."""
 
 from __future__ import annotations
 

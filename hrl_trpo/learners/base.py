@@ -1,7 +1,7 @@
-"""What a learner is: the part of an algorithm the one iteration loop (:mod:`hrl_trpo.loop`)
-does not own. The loop samples whole episodes with the learner's actor, hands each finished
-episode to :meth:`Learner.observe` and the iteration's batch to :meth:`Learner.update`, and
-records what they return."""
+"""What a learner is: the part of an algorithm the one iteration loop
+(:mod:`hrl_trpo.learners.loop`) does not own. The loop samples whole episodes with the learner's
+actor, hands each finished episode to :meth:`Learner.observe` and the iteration's batch to
+:meth:`Learner.update`, and records what they return."""
 
 from __future__ import annotations
 

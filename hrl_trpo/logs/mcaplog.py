@@ -16,7 +16,7 @@ copy. Any mismatch makes the run ``salvaged`` with the reason, never silently re
 Arrow runs single-threaded here (``use_threads=False``; pandas' ``read_parquet`` would start
 Arrow's thread pools even so). The tables are a few hundred rows, and a process whose Arrow
 thread pool is alive at exit can abort after its work is done ("terminate called without an
-active exception", exit -6), as ``python -m hrl_trpo.status`` once did in CI.
+active exception", exit -6), as ``python -m hrl_trpo.sweeps.status`` once did in CI.
 """
 
 from __future__ import annotations

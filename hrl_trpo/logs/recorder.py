@@ -23,7 +23,7 @@ class RunSummary:
     episodes: int
     final_return_mean: float
     wall_time: float
-    objective: float = float("nan")  # the config's objective (hrl_trpo.objective)
+    objective: float = float("nan")  # the config's objective (hrl_trpo.sweeps.objective)
 
     @property
     def steps_per_second(self) -> float:

@@ -22,8 +22,8 @@ from hydra.core.hydra_config import HydraConfig
 from omegaconf import MISSING, DictConfig, OmegaConf
 from omegaconf.errors import OmegaConfBaseException
 
+from hrl_trpo.app.errors import fail, hydra_units, one_line, run_app
 from hrl_trpo.config import CONF_DIR
-from hrl_trpo.errors import fail, hydra_units, one_line, run_app
 from hrl_trpo.report.config import KEY_HELP, ReportConfig, ReportError, checked
 
 PROG = "hrl_trpo.report"

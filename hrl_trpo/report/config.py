@@ -11,8 +11,8 @@ from hydra.core.config_store import ConfigStore
 from omegaconf import MISSING
 
 from hrl_trpo.config import ConfigError
-from hrl_trpo.objective import OBJECTIVES, env_threshold
 from hrl_trpo.report.catalog import FIGURES, RETURN_RANGES
+from hrl_trpo.sweeps.objective import OBJECTIVES, env_threshold
 
 THRESHOLDS: dict[str, float] = {
     "CartPole-v0": 195.0,

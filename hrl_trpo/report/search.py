@@ -16,8 +16,8 @@ from typing import Any
 
 import numpy as np
 
-from hrl_trpo.errors import fail
-from hrl_trpo.objective import OBJECTIVE_FILE, OBJECTIVES
+from hrl_trpo.app.errors import fail
+from hrl_trpo.sweeps.objective import OBJECTIVE_FILE, OBJECTIVES
 
 PROG = "hrl_trpo.report.search"
 REPORT_FILE, HISTORY_PLOT, IMPORTANCE_PLOT = "search.md", "history.png", "importances.png"
@@ -26,7 +26,7 @@ RESAMPLES, CONFIDENCE = 2000, 0.95
 
 def _fresh_values(sweep_dir: Path, jobs: list[int]) -> list[float]:
     """Each fresh run's objective, in seed order (NaN for a run without one)."""
-    from hrl_trpo.status import job_dirs
+    from hrl_trpo.sweeps.status import job_dirs
 
     dirs = job_dirs(sweep_dir)
     values = []
@@ -181,7 +181,7 @@ def _importances(study: Any, complete: int) -> dict[str, float]:
 
 
 def main(argv: list[str] | None = None) -> None:
-    from hrl_trpo.search import STUDY_FILE
+    from hrl_trpo.sweeps.objective import STUDY_FILE
 
     parser = argparse.ArgumentParser(
         prog="hrl_trpo.report.search", description=__doc__.split("\n")[0]

@@ -29,7 +29,7 @@ import numpy as np
 import pandas as pd
 import scipy.stats
 
-from hrl_trpo.objective import curve_metrics
+from hrl_trpo.sweeps.objective import curve_metrics
 
 METRICS = {
     "final": "final return",
@@ -48,7 +48,8 @@ def run_metrics(curves: pd.DataFrame, last_fraction: float, threshold: float) ->
     """One row per run (index ``run_dir``) with ``method``, ``seed``, ``final``, ``auc``,
     ``iters_to_threshold``, ``reached`` (and ``steps_to_threshold`` when ``curves`` has
     ``env_steps``), from rows ``run_dir, method, seed, iteration, return_mean`` of runs of one
-    equal length L (:func:`hrl_trpo.objective.curve_metrics`, which a run's objective uses)."""
+    equal length L (:func:`hrl_trpo.sweeps.objective.curve_metrics`, which a run's objective
+    uses)."""
     index = ["run_dir", "method", "seed"]
     wide = curves.pivot_table(index=index, columns="iteration", values="return_mean")
     steps = None

@@ -1,5 +1,5 @@
 """Seed-group launchers: a sweep's jobs that differ only in ``seed`` and ``algo`` are trained
-together in one process (``hrl_trpo.run.run_group``), the groups handed to joblib
+together in one process (``hrl_trpo.app.run.run_group``), the groups handed to joblib
 (``hydra/launcher=groups``, the default of ``-m``) or to submitit, one array task per group
 (``groups_submitit_local``, ``groups_slurm``). Every job keeps its own directory, ``.hydra/``
 files and ``metrics.mcap``.
@@ -51,7 +51,7 @@ class GroupsLauncher(Launcher):
     ) -> Sequence[JobReturn]:
         import joblib
 
-        from hrl_trpo.launch import run_jobs_together, seed_groups
+        from hrl_trpo.sweeps.launch import run_jobs_together, seed_groups
 
         assert self.config is not None and self.hydra_context is not None
         setup_globals()
@@ -75,7 +75,7 @@ def _in_sweep_order(
 ) -> list[JobReturn]:
     """The jobs' returns in sweep order, after a summary naming every failed job (Hydra then
     stops at the first of them)."""
-    from hrl_trpo.launch import failure_summary
+    from hrl_trpo.sweeps.launch import failure_summary
 
     by_num = {
         num: ret
@@ -101,7 +101,7 @@ class _GroupsSubmitit(BaseSubmititLauncher):
     ) -> list[JobReturn]:
         import submitit
 
-        from hrl_trpo.launch import run_jobs_together
+        from hrl_trpo.sweeps.launch import run_jobs_together
 
         assert self.hydra_context is not None and self.config is not None
         assert self.task_function is not None
@@ -117,7 +117,7 @@ class _GroupsSubmitit(BaseSubmititLauncher):
         from hydra_plugins.hydra_submitit_launcher.config import BaseQueueConf
         from omegaconf import OmegaConf
 
-        from hrl_trpo.launch import seed_groups
+        from hrl_trpo.sweeps.launch import seed_groups
 
         assert self.config is not None
         workers = int(self.params.get("array_parallelism", 1))

@@ -2,8 +2,8 @@
 name of Hydra's own): Hydra's basic sweeper (the same grid, batches and ``multirun.yaml``),
 except that before launching it checks a batch by composing one job per family of jobs that
 differ only in ``seed`` and applying the others' seeds to a copy of it
-(:meth:`hrl_trpo.launch.SweepComposer.check`), not by composing every job: ~70 ms a job, 7 s for
-Fig. 3.2's 100 jobs, otherwise spent before the first one starts.
+(:meth:`hrl_trpo.sweeps.launch.SweepComposer.check`), not by composing every job, which would
+spend a Hydra composition per job before the first one starts.
 """
 
 from collections.abc import Sequence
@@ -16,7 +16,7 @@ from hrl_trpo.config import GridSweeperConf
 
 class GridSweeper(BasicSweeper):
     def validate_batch_is_legal(self, batch: Sequence[Sequence[str]]) -> None:
-        from hrl_trpo.launch import SweepComposer
+        from hrl_trpo.sweeps.launch import SweepComposer
 
         assert self.hydra_context is not None and self.config is not None
         compose = SweepComposer(self.hydra_context.config_loader, self.config)

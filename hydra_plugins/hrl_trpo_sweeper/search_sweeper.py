@@ -1,5 +1,5 @@
 """``hydra/sweeper=search``: a Hydra sweeper over Optuna's ask-and-tell API (the search itself
-is :mod:`hrl_trpo.search`; Optuna does all the sampling and storage). Its config schema is
+is :mod:`hrl_trpo.sweeps.search`; Optuna does all the sampling and storage). Its config schema is
 registered by ``hrl_trpo.config`` (``SearchSweeperConf``). Imports of hrl_trpo and Optuna are
 deferred: Hydra imports every plugin module at start-up.
 """
@@ -39,7 +39,7 @@ class SearchSweeper(Sweeper):
         return OmegaConf.masked_copy(cfg, [k for k in cfg if k != "hydra"])
 
     def sweep(self, arguments: list[str]) -> Sequence[Sequence[JobReturn]]:
-        from hrl_trpo.search import SearchSettings, run_search
+        from hrl_trpo.sweeps.search import SearchSettings, run_search
 
         assert self.config is not None
         params = {str(k): str(v) for k, v in (self.settings.get("params") or {}).items()}

@@ -15,13 +15,13 @@ template: |
     python -m hrl_trpo -m experiment=fig3_2                      a thesis figure's sweep
     python -m hrl_trpo -m experiment=tune_wgppi                  a hyperparameter search (TPE)
     python -m hrl_trpo.report DIR [key=value ...]                the report of a sweep (--help: its keys)
-    python -m hrl_trpo.status DIR                                a run's or sweep's state, how to resume
+    python -m hrl_trpo.sweeps.status DIR                                a run's or sweep's state, how to resume
     python -m hrl_trpo ... resume=true hydra.run.dir=DIR         continue a killed run (a sweep:
                                                                  -m ... hydra.sweep.dir=DIR)
     ./reproduce.sh [quick|full|smoke] [FIGURE ...]               regenerate the thesis's figures
 
     hrl-trpo, hrl-trpo-report and hrl-trpo-status (installed with the package) are the same
-    commands as python -m hrl_trpo, python -m hrl_trpo.report and python -m hrl_trpo.status.
+    commands as python -m hrl_trpo, python -m hrl_trpo.report and python -m hrl_trpo.sweeps.status.
 
   Choices (group=option):
     algo:            vanilla, knn, linear, mlp, wgppi, centred, hier, hier_wgppi,

@@ -1,6 +1,6 @@
 """What the seed-group launchers (``hydra/launcher=groups``, ``groups_slurm``, ...) run: a sweep's
 jobs split into groups of jobs that differ only in ``seed`` and ``algo``, and a group trained in
-one process (:func:`hrl_trpo.run.run_group`). The launcher classes themselves are in
+one process (:func:`hrl_trpo.app.run.run_group`). The launcher classes themselves are in
 ``hydra_plugins/hrl_trpo_launcher``; they hand the groups to joblib or submitit.
 """
 
@@ -54,7 +54,7 @@ def check_group_size(group_size: int | None) -> None:
 
 def _playing_together(overrides: Sequence[str]) -> tuple[str, ...]:
     """The overrides but ``seed`` and ``algo`` (its choice and its keys): jobs that agree on
-    these step one vector env (:func:`hrl_trpo.run.run_group`)."""
+    these step one vector env (:func:`hrl_trpo.app.run.run_group`)."""
     return tuple(o for o in _without_seed(overrides) if _key(o) != "algo")
 
 
@@ -262,9 +262,9 @@ def run_jobs_together(
     """Each job's directory, ``.hydra/`` files and :class:`JobReturn` as Hydra's ``run_job``
     makes them (:func:`start_job`), then the jobs trained together and each job's
     ``on_job_end`` callbacks; a job that fails carries its error. A job with an invalid value
-    fails before anything of it is written (:func:`hrl_trpo.run.preflight`)."""
-    from hrl_trpo.checkpoint import check_resume
-    from hrl_trpo.run import preflight, run_group
+    fails before anything of it is written (:func:`hrl_trpo.app.run.preflight`)."""
+    from hrl_trpo.app.run import preflight, run_group
+    from hrl_trpo.logs.checkpoint import check_resume
 
     setup_globals()
     Singleton.set_state(singleton_state)

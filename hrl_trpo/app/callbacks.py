@@ -19,10 +19,10 @@ from typing import Any
 from hydra.experimental.callback import Callback
 from omegaconf import DictConfig, OmegaConf, open_dict
 
+from hrl_trpo.app.errors import SWEEP_DIR_ENV, fail, quiet_worker_cleanup, traceback_requested
 from hrl_trpo.config import ConfigError
-from hrl_trpo.errors import SWEEP_DIR_ENV, fail, quiet_worker_cleanup, traceback_requested
-from hrl_trpo.launch import check_group_size
 from hrl_trpo.logs import METRICS_FILE
+from hrl_trpo.sweeps.launch import check_group_size
 
 PROG = "hrl_trpo"
 
@@ -109,8 +109,8 @@ class RunGuard(Callback):
         self.claims: list[int] = []  # held open (and locked) until the process exits
 
     def on_run_start(self, config: DictConfig, **kwargs: Any) -> None:
-        from hrl_trpo.checkpoint import check_resume
-        from hrl_trpo.run import preflight
+        from hrl_trpo.app.run import preflight
+        from hrl_trpo.logs.checkpoint import check_resume
 
         task = OmegaConf.masked_copy(config, [k for k in config if k != "hydra"])
         try:

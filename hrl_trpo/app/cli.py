@@ -2,10 +2,10 @@
 
 User mistakes (a bad key, type, option or value, an output directory that cannot be written)
 end in one ``hrl_trpo: error: ...`` line and exit status 2, a run stopped by a faulty episode
-(:class:`hrl_trpo.loop.RunFault`) in one such line and exit status 1; set ``HYDRA_FULL_ERROR=1``
-for the full traceback. A mistyped key's line names the nearest valid keys, and a preset that
-defines a sweep (``experiment=fig3_2``) run without ``-m`` is refused before anything is
-written.
+(:class:`hrl_trpo.shared.RunFault`) in one such line and exit status 1; set
+``HYDRA_FULL_ERROR=1`` for the full traceback. A mistyped key's line names the nearest valid
+keys, and a preset that defines a sweep (``experiment=fig3_2``) run without ``-m`` is refused
+before anything is written.
 """
 
 from __future__ import annotations
@@ -26,8 +26,9 @@ from hydra.types import RunMode
 from omegaconf import DictConfig, OmegaConf
 from omegaconf.errors import ConfigAttributeError, ConfigKeyError
 
+from hrl_trpo.app.errors import fail, run_app, traceback_requested
 from hrl_trpo.config import CONF_DIR, ConfigError
-from hrl_trpo.errors import RunFault, fail, run_app, traceback_requested
+from hrl_trpo.shared import RunFault
 
 log = logging.getLogger("hrl_trpo")
 PROG = "hrl_trpo"
@@ -37,7 +38,7 @@ PROG = "hrl_trpo"
 def app(cfg: DictConfig) -> float:
     """One run; returns its ``objective`` (also in its directory's ``objective.json``). Training
     is imported here: a sweep's launching process never needs torch, only its workers do."""
-    from hrl_trpo.run import run
+    from hrl_trpo.app.run import run
 
     hc = HydraConfig.get()
     multirun = hc.mode == RunMode.MULTIRUN
@@ -55,7 +56,7 @@ def app(cfg: DictConfig) -> float:
         fail(PROG, f"the run failed at {ex} (its records so far are kept)", status=1)
     label = hc.job.override_dirname or f"{cfg.algo.name} {cfg.env.id} seed={cfg.seed}"
     if finished:  # run() read its summary from its log: say so, not "done" as if it trained
-        from hrl_trpo.launch import skipped_line
+        from hrl_trpo.sweeps.launch import skipped_line
 
         log.info("%s", skipped_line(label, summary, hc.runtime.output_dir))
         return summary.objective
@@ -69,14 +70,14 @@ def app(cfg: DictConfig) -> float:
         summary.steps_per_second,
         hc.runtime.output_dir,
     )
-    return summary.objective  # what a sweeper optimises (objective=..., hrl_trpo.objective)
+    return summary.objective  # what a sweeper optimises (objective=..., hrl_trpo.sweeps.objective)
 
 
 def finished_already(cfg: DictConfig, out_dir: Path) -> bool:
     """Whether ``resume=true`` finds a finished run in ``out_dir``, which :func:`run` then does
     not re-run. Only the line printed depends on it: anything wrong with the directory is left
     for :func:`run` to raise."""
-    from hrl_trpo.checkpoint import check_resume
+    from hrl_trpo.logs.checkpoint import check_resume
 
     try:
         state = check_resume(cfg, out_dir)

@@ -26,11 +26,6 @@ TRACEBACK_ENV = "HRL_TRPO_TRACEBACK"  # "1" when the user asked for HYDRA_FULL_E
 SWEEP_DIR_ENV = "HRL_TRPO_SWEEP_DIR"  # the running sweep's directory, once it is claimed
 
 
-class RunFault(RuntimeError):
-    """A run stopped by a faulty episode (``env.on_fault=fail``, or too many dropped); raised
-    by :mod:`hrl_trpo.loop`, defined here so that the CLI can name it without importing torch."""
-
-
 def one_line(ex: BaseException) -> str:
     """The first line of a Hydra/OmegaConf error, with its cause and the valid options."""
     text = str(ex).strip().splitlines()[0] if str(ex).strip() else type(ex).__name__
@@ -114,7 +109,7 @@ def run_app(
         if full_error:
             raise
         fail(prog, one_line(ex))
-    except KeyboardInterrupt:  # Ctrl-C, or SIGTERM (hrl_trpo.errors.stop_on_sigterm)
+    except KeyboardInterrupt:  # Ctrl-C, or SIGTERM (hrl_trpo.app.errors.stop_on_sigterm)
         if full_error:
             raise
         fail(prog, INTERRUPTED, 130)
@@ -128,13 +123,12 @@ def worker_died(error: BaseException) -> str:
     how = f"exit codes {codes.group(1)}" if codes else type(error).__name__
     return (
         f"a worker process died ({how}: killed, or out of memory); every finished iteration is "
-        f"kept, and `python -m hrl_trpo.status {_sweep_dir()}` prints the command that finishes "
-        "the sweep"
+        f"kept, and `hrl-trpo-status {_sweep_dir()}` prints the command that finishes the sweep"
     )
 
 
 def _sweep_dir() -> str:
-    """The running sweep's directory, as :class:`hrl_trpo.callbacks.RunGuard` pinned it."""
+    """The running sweep's directory, as :class:`hrl_trpo.app.callbacks.RunGuard` pinned it."""
     return os.environ.get(SWEEP_DIR_ENV, "<sweep dir>")
 
 

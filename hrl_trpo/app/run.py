@@ -19,7 +19,14 @@ import torch
 from gymnasium.spaces import Box, Space
 from omegaconf import DictConfig, OmegaConf
 
-from hrl_trpo.checkpoint import (
+from hrl_trpo.config import CONF_DIR, ConfigError, validate
+from hrl_trpo.envs.make import make_env
+from hrl_trpo.envs.vector import VectorEnv, make_vector_env
+from hrl_trpo.learners import LEARNERS
+from hrl_trpo.learners.base import Learner
+from hrl_trpo.learners.loop import train_group
+from hrl_trpo.logs import DONE_FILE, ERROR_FILE, METRICS_FILE
+from hrl_trpo.logs.checkpoint import (
     CHECKPOINT_FILE,
     PICKLE_FILE,
     Checkpoint,
@@ -28,19 +35,13 @@ from hrl_trpo.checkpoint import (
     load,
     save,
 )
-from hrl_trpo.config import CONF_DIR, ConfigError, validate
-from hrl_trpo.envs.make import make_env
-from hrl_trpo.envs.vector import VectorEnv, make_vector_env
-from hrl_trpo.learners import LEARNERS
-from hrl_trpo.learners.base import Learner
-from hrl_trpo.logs import DONE_FILE, ERROR_FILE, METRICS_FILE
 from hrl_trpo.logs.done import write_done
 from hrl_trpo.logs.files import set_aside, write_atomic
 from hrl_trpo.logs.mcaplog import McapLogError, RunLog, read_run
 from hrl_trpo.logs.provenance import git_commit, package_versions
 from hrl_trpo.logs.recorder import Recorder, RunSummary
-from hrl_trpo.loop import RunFault, train_group
-from hrl_trpo.objective import OBJECTIVE_FILE, OBJECTIVES, ReportSettings, run_objective
+from hrl_trpo.shared import RunFault
+from hrl_trpo.sweeps.objective import OBJECTIVE_FILE, OBJECTIVES, ReportSettings, run_objective
 
 log = logging.getLogger("hrl_trpo")
 
@@ -95,8 +96,8 @@ def run_group(
     what it logs alone (:func:`run`). Runs whose configs differ only in ``seed`` and ``algo``
     train together: their sub-envs step as one vector env. Others train in turn, in the order
     they come. A run that cannot start (an invalid value, a directory that holds a log) or fails
-    (:class:`hrl_trpo.loop.RunFault`) gets its error and the others go on. ``overrides``: each
-    run's command line, attached to its log (``None``: nothing attached).
+    (:class:`hrl_trpo.shared.RunFault`) gets its error and the others go on. ``overrides``:
+    each run's command line, attached to its log (``None``: nothing attached).
 
     With ``resume=true`` a run whose directory holds a finished run is not re-run (its summary
     is read from its log), a killed one goes on from its checkpoint, and one killed before its
@@ -322,7 +323,7 @@ def _report_settings() -> ReportSettings:
 
 
 def _objective(member: _Member, returns: np.ndarray, steps: np.ndarray) -> float:
-    """The run's ``objective`` (:mod:`hrl_trpo.objective`), also written to its directory."""
+    """The run's ``objective`` (:mod:`hrl_trpo.sweeps.objective`), also written to its directory."""
     cfg = member.cfg
     value = run_objective(cfg.objective, returns, steps, cfg.env.id, _report_settings())
     record = {
@@ -336,7 +337,7 @@ def _objective(member: _Member, returns: np.ndarray, steps: np.ndarray) -> float
 
 
 class _Checkpoints:
-    """After an iteration, each playing run's checkpoint (:mod:`hrl_trpo.checkpoint`), at most
+    """After an iteration, each playing run's checkpoint (:mod:`hrl_trpo.logs.checkpoint`), at most
     every ``checkpoint_interval_s`` seconds, never after the last iteration."""
 
     def __init__(
@@ -383,7 +384,7 @@ def _start(
 ) -> tuple[Learner, RunLog]:
     """The run's learner and open log (the learner first: one that cannot be built leaves no
     empty log behind). A resumed run's learner is built as a new run's is, then given its
-    checkpoint's state (:meth:`hrl_trpo.checkpoint.SavedState.restore`), and its log is cut
+    checkpoint's state (:meth:`hrl_trpo.logs.checkpoint.SavedState.restore`), and its log is cut
     back to the checkpoint."""
     cfg, out_dir = member.cfg, member.out_dir
     torch.set_num_threads(cfg.torch_threads)

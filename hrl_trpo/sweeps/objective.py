@@ -22,6 +22,8 @@ OBJECTIVES = {
 """Each objective and the direction a search optimises it in."""
 
 OBJECTIVE_FILE = "objective.json"
+STUDY_FILE = "study.db"
+"""A search's Optuna study, in its sweep directory (the default storage)."""
 
 
 def curve_metrics(

@@ -13,10 +13,9 @@ from omegaconf import OmegaConf
 from hrl_trpo.config import ON_FAULT
 from hrl_trpo.envs.sampler import fault, play_episodes, play_group
 from hrl_trpo.envs.vector import VectorEnv
-from hrl_trpo.errors import RunFault
 from hrl_trpo.learners.base import Learner, Progress, Update
 from hrl_trpo.logs.recorder import Recorder
-from hrl_trpo.shared import FAULT, Episodes, concat_episodes
+from hrl_trpo.shared import FAULT, Episodes, RunFault, concat_episodes
 
 MAX_DROPPED = 100
 """With ``drop``, a run that drops more episodes than this in one iteration fails."""
@@ -56,7 +55,7 @@ def train_group(
     ``dropped_episodes``, and replaced. Returns the runs that failed, with why.
 
     ``after_iteration(it, runs)`` is called once the runs ``runs`` (those still playing) have
-    recorded iteration ``it`` (:mod:`hrl_trpo.checkpoint` takes its checkpoints there)."""
+    recorded iteration ``it`` (:mod:`hrl_trpo.logs.checkpoint` takes its checkpoints there)."""
     if on_fault not in ON_FAULT:
         raise ValueError(f"on_fault={on_fault!r}: choose one of {', '.join(ON_FAULT)}")
     episodes_quota = [getattr(learner, "batch_episodes", None) for learner in learners]

@@ -241,7 +241,7 @@ def _code_name(value: Any) -> str | None:
 
 def _torch() -> Any:
     """torch if it is imported (no value can be a tensor otherwise): ``python -m
-    hrl_trpo.status`` reads checkpoints without importing it."""
+    hrl_trpo.sweeps.status`` reads checkpoints without importing it."""
     return sys.modules.get("torch")
 
 

@@ -25,11 +25,10 @@ from hydra.core.utils import JobReturn, JobStatus
 from omegaconf import DictConfig
 
 from hrl_trpo.config import ConfigError
-from hrl_trpo.objective import OBJECTIVES
+from hrl_trpo.sweeps.objective import OBJECTIVES, STUDY_FILE
 
 log = logging.getLogger("hrl_trpo")
 
-STUDY_FILE = "study.db"
 FRESH_BEST, FRESH_BASELINE = 1_000_000, 900_000
 """Job numbers of the fresh-seed runs: the baseline's ``900000 + i``, trial t's best
 ``1000000 + t * fresh_seeds + i`` (so a re-evaluation of the same trial finds its runs)."""
@@ -119,7 +118,7 @@ def extremes(space: dict[str, Any]) -> list[dict[str, Any]]:
 def check_space(space: dict[str, Any], compose: Callable[[list[str]], DictConfig]) -> None:
     """Refuse, before any trial, a space one of whose bounds or choices no run can use: every
     corner (:func:`extremes`) is composed and checked as a run would be."""
-    from hrl_trpo.run import preflight
+    from hrl_trpo.app.run import preflight
 
     for point in extremes(space):
         try:

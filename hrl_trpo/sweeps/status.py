@@ -1,5 +1,5 @@
-"""``python -m hrl_trpo.status DIR``: what a run or sweep directory holds, job by job, and the
-command that resumes it.
+"""``hrl-trpo-status DIR`` (``python -m hrl_trpo.sweeps.status``): what a run or sweep directory
+holds, job by job, and the command that resumes it.
 
 A sweep's jobs are listed from its ``multirun.yaml`` (the sweep as launched, so jobs that never
 started are listed too), each as finished, partial (killed; resumable from its checkpoint, or
@@ -27,10 +27,10 @@ from hydra.errors import HydraException
 from omegaconf import DictConfig, OmegaConf
 from omegaconf.errors import OmegaConfBaseException
 
-from hrl_trpo.checkpoint import RunState, inspect_run
-from hrl_trpo.errors import fail, one_line
+from hrl_trpo.app.errors import fail, one_line
+from hrl_trpo.logs.checkpoint import RunState, inspect_run
 
-PROG = "hrl_trpo.status"
+PROG = "hrl-trpo-status"
 LABELS = {"new": "never started"}
 
 
@@ -139,7 +139,7 @@ def sweep_status(sweep: Path, multirun: DictConfig | None = None) -> list[str]:
 
 
 SEARCH_SWEEPER = ".SearchSweeper"
-"""How ``hydra.sweeper._target_`` of a search ends (as :class:`hrl_trpo.callbacks.RunGuard`
+"""How ``hydra.sweeper._target_`` of a search ends (as :class:`hrl_trpo.app.callbacks.RunGuard`
 tells one)."""
 TRIAL_STATES = {"COMPLETE": "complete", "FAIL": "failed", "RUNNING": "unfinished"}
 """Optuna's trial states as listed; ``unfinished``: asked but never told (the search was
@@ -156,7 +156,7 @@ def study_storage(sweep: Path, multirun: DictConfig) -> str:
     path taken from the directory the search ran in), else ``study.db`` in the sweep directory.
     Raises :class:`FileNotFoundError` for a SQLite file that is not there: opening it would
     create an empty one."""
-    from hrl_trpo.search import STUDY_FILE
+    from hrl_trpo.sweeps.objective import STUDY_FILE
 
     url = OmegaConf.select(multirun, "hydra.sweeper.storage")
     prefix, query = "sqlite:///", ""

@@ -1,0 +1,2 @@
+"""Sweeps: seed groups launched together, the hyperparameter search and its objective, and the
+status of a sweep directory."""
