@@ -15,7 +15,7 @@ from pathlib import Path
 from typing import Any
 
 from hydra.core.singleton import Singleton
-from hydra.core.utils import JobReturn, configure_log, filter_overrides, setup_globals
+from hydra.core.utils import JobReturn, JobStatus, configure_log, filter_overrides, setup_globals
 from hydra.plugins.launcher import Launcher
 from hydra.types import HydraContext, TaskFunction
 from hydra_plugins.hydra_submitit_launcher.submitit_launcher import BaseSubmititLauncher
@@ -138,7 +138,46 @@ class _GroupsSubmitit(BaseSubmititLauncher):
         _announce(self.config, groups)
         state = Singleton.get_state()
         tasks = executor.map_array(self, groups, [state] * len(groups))
-        return _in_sweep_order(groups, [t.results()[0] for t in tasks])
+        return _in_sweep_order(
+            groups, [self._returns(t, g) for t, g in zip(tasks, groups, strict=True)]
+        )
+
+    def checkpoint(self, jobs: list[tuple[int, list[str]]], singleton_state: Any) -> Any:
+        """What a requeued task runs (Slurm's requeue on preemption, or on a timeout within
+        ``max_num_timeout``): its jobs with ``resume=true``, so each goes on from its last
+        checkpoint (``resume`` is not part of a job's directory name)."""
+        import submitit
+
+        again = [
+            (num, [o for o in overrides if not o.startswith("resume=")] + ["resume=true"])
+            for num, overrides in jobs
+        ]
+        return submitit.helpers.DelayedSubmission(self, again, singleton_state)
+
+    def _returns(self, task: Any, group: Sequence[tuple[int, list[str]]]) -> list[JobReturn]:
+        """A task's job returns. A task that ended without any (cancelled, killed) or was
+        stopped by Slurm's signal without a requeue (out of time) fails each of its jobs with
+        one line naming the task and how to go on."""
+        from submitit.core.utils import UncompletedJobError
+
+        from hrl_trpo.shared import RunFault
+
+        try:
+            returns = task.results()[0]
+        except UncompletedJobError:
+            returns = [JobReturn(overrides=list(o), status=JobStatus.FAILED) for _, o in group]
+        for ret in returns:
+            error = ret._return_value
+            if ret.status == JobStatus.FAILED and not isinstance(error, Exception):
+                error = UncompletedJobError(f"ended without a result: {task.state}")
+            if isinstance(error, UncompletedJobError):
+                where = "Slurm" if self._EXECUTOR == "slurm" else "submitit"
+                ret._return_value = RunFault(
+                    f"{where} job {task.job_id} stopped ({str(error).rstrip('.')}): every "
+                    "finished iteration is kept; the same command with resume=true goes on "
+                    "from the last checkpoint"
+                )
+        return returns
 
 
 class GroupsLocalLauncher(_GroupsSubmitit):
@@ -147,3 +186,11 @@ class GroupsLocalLauncher(_GroupsSubmitit):
 
 class GroupsSlurmLauncher(_GroupsSubmitit):
     _EXECUTOR = "slurm"
+
+    def launch(
+        self, job_overrides: Sequence[Sequence[str]], initial_job_idx: int
+    ) -> Sequence[JobReturn]:
+        from ._slurm_queue import watch_queue
+
+        watch_queue()  # a cluster without accounting: job states from squeue, not sacct
+        return super().launch(job_overrides, initial_job_idx)
