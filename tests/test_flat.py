@@ -19,12 +19,8 @@ from hrl_trpo.core.baselines import KNNBaseline
 from hrl_trpo.core.distances import get_divergence, policy_distance
 from hrl_trpo.core.policies import DTYPE, LinearSoftmax
 from hrl_trpo.core.returns import discounted_returns
-from hrl_trpo.core.trust_region import (
-    StepResult,
-    make_policy_batch,
-    surrogate_grad,
-    trpo_step,
-)
+from hrl_trpo.core.step import StepResult
+from hrl_trpo.core.trust_region import make_policy_batch, surrogate_grad, trpo_step
 from hrl_trpo.envs.make import make_env
 from hrl_trpo.envs.sampler import Episodes
 from hrl_trpo.envs.vector import GymVector

@@ -12,6 +12,7 @@ from torch.autograd.functional import hessian
 
 from hrl_trpo.core import softmax_trpo as lean
 from hrl_trpo.core.policies import LinearSoftmax
+from hrl_trpo.core.step import RESIDUAL_TOL
 from hrl_trpo.core.trust_region import (
     fisher_vector_product,
     make_policy_batch,
@@ -295,7 +296,7 @@ def test_cg_stops_each_run_on_its_own() -> None:
     x = lean.conjugate_gradients(b, rhs, iters=50, damping=0.1)
     assert np.array_equal(x[0], np.zeros(15))  # residual 0: CG stops at once
     fx = lean.fisher_vector_products(b, x, 0.1)[1]  # CG stops at |r|^2 <= 1e-10
-    assert 1e-12 < np.sum((fx - rhs[1]) ** 2) <= lean.RESIDUAL_TOL
+    assert 1e-12 < np.sum((fx - rhs[1]) ** 2) <= RESIDUAL_TOL
     alone = lean.conjugate_gradients(batches([CASES[1]])[1], rhs[1:], 50, 0.1)
     assert np.array_equal(x[1], alone[0])
 

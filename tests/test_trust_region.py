@@ -11,10 +11,10 @@ from torch.autograd.functional import hessian, jacobian
 
 from hrl_trpo.core.policies import DTYPE, GaussianMLP, LinearSoftmax, Policy
 from hrl_trpo.core.returns import discounted_returns
+from hrl_trpo.core.step import TrustRegion
+from hrl_trpo.core.step import conjugate_gradient as batch_cg
 from hrl_trpo.core.trust_region import (
     PolicyBatch,
-    TrustRegion,
-    conjugate_gradient,
     fisher_vector_product,
     make_policy_batch,
     mean_kl,
@@ -107,6 +107,21 @@ def test_surrogate_and_gradient_at_theta_old(kind: str) -> None:
     )
     expected = grads.T @ batch.advantages / batch.size
     torch.testing.assert_close(surrogate_grad(policy, theta, batch), expected)
+
+
+def conjugate_gradient(
+    avp, b: torch.Tensor, iters: int, residual_tol: float = 1e-10
+) -> torch.Tensor:
+    """:func:`hrl_trpo.core.step.conjugate_gradient` of one run, with torch's products."""
+
+    def product(v: np.ndarray, rows: np.ndarray) -> np.ndarray:
+        return avp(torch.from_numpy(v[0]).clone()).numpy()[None]
+
+    def dot(x: np.ndarray, y: np.ndarray) -> np.ndarray:
+        return np.array([float(torch.from_numpy(x[0]) @ torch.from_numpy(y[0]))])
+
+    x = batch_cg(product, dot, b.numpy()[None], iters, residual_tol=residual_tol)
+    return torch.from_numpy(x[0])
 
 
 def spd_matrix(n: int, seed: int) -> torch.Tensor:

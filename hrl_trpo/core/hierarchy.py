@@ -14,7 +14,7 @@ from torch import Tensor
 
 from hrl_trpo.core.hier_policy import GatingSoftmax
 from hrl_trpo.core.policies import DTYPE, Policy
-from hrl_trpo.core.trust_region import STEP_METRICS
+from hrl_trpo.core.step import STEP_METRICS
 from hrl_trpo.core.update import PolicyUpdate
 from hrl_trpo.core.wgppi import WGPPI_METRICS
 from hrl_trpo.shared import EVENT, UPDATE, Episodes

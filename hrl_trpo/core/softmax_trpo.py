@@ -23,12 +23,9 @@ from functools import cached_property
 import numpy as np
 import torch
 
-from hrl_trpo.core.trust_region import StepResult, TrustRegion
+from hrl_trpo.core import step
+from hrl_trpo.core.step import StepResult, TrustRegion, conjugate_gradient
 from hrl_trpo.core.wgppi import WGPPI_METRICS
-
-RESIDUAL_TOL = 1e-10
-"""CG stops for a run once its residual's squared norm is at most this
-(:func:`hrl_trpo.core.trust_region.conjugate_gradient`'s default)."""
 
 STATE_CHUNK = 512
 """States per block of :func:`_outer_mean`: its products are summed a block at a time, so
@@ -199,115 +196,48 @@ def fisher_vector_products(b: SoftmaxBatches, v: np.ndarray, damping: float) -> 
 
 
 def conjugate_gradients(b: SoftmaxBatches, g: np.ndarray, iters: int, damping: float) -> np.ndarray:
-    """``(F + damping I)^-1 g`` per run by CG, each run stopping on its own (residual at most
-    :data:`RESIDUAL_TOL`, or a curvature ``p^T F p`` that is not positive and finite)."""
-    with np.errstate(all="ignore"):  # a stopped run's quotients are computed, then discarded
-        return _conjugate_gradients(b, g, iters, damping)
+    """``(F + damping I)^-1 g`` per run by :func:`hrl_trpo.core.step.conjugate_gradient`."""
+    maths = ClosedFormMaths(b, np.zeros_like(g))
+    return conjugate_gradient(lambda v, rows: maths.fvp(v, damping, rows), maths.dot, g, iters)
 
 
-def _conjugate_gradients(
-    b: SoftmaxBatches, g: np.ndarray, iters: int, damping: float
-) -> np.ndarray:
-    x = np.zeros_like(g)
-    r, p = g.copy(), g.copy()
-    rdotr = _sum(r * r)
-    active = np.ones(len(g), dtype=bool)
-    for _ in range(iters):
-        active &= ~(rdotr <= RESIDUAL_TOL)
-        if not active.any():
-            break
-        z = fisher_vector_products(b, p, damping)
-        pz = _sum(p * z)
-        active &= np.isfinite(pz) & (pz > 0)
-        alpha = (rdotr / pz)[:, None]
-        x = np.where(active[:, None], x + alpha * p, x)
-        r_next = r - alpha * z
-        new_rdotr = _sum(r_next * r_next)
-        p = np.where(active[:, None], r_next + (new_rdotr / rdotr)[:, None] * p, p)
-        r = np.where(active[:, None], r_next, r)
-        rdotr = np.where(active, new_rdotr, rdotr)
-    return x
+class ClosedFormMaths:
+    """The closed-form backend of :func:`hrl_trpo.core.step.trpo_steps` for linear-softmax runs:
+    every run's maths in one numpy call, its sums added in order. The line search evaluates the
+    full step first, then all backtracks of the runs it fails."""
+
+    phases = (slice(0, 1), slice(1, None))
+
+    def __init__(self, b: SoftmaxBatches, thetas: np.ndarray) -> None:
+        self.b, self.thetas = b, thetas
+
+    def dot(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        return _sum(a * b)
+
+    def norm(self, g: np.ndarray) -> np.ndarray:
+        return np.sqrt(_sum(g * g))
+
+    def fvp(self, v: np.ndarray, damping: float, rows: np.ndarray) -> np.ndarray:
+        return fisher_vector_products(self.b, v, damping)  # every run: one call
+
+    def surrogate_before(self) -> np.ndarray:
+        return _prefix_mean(self.b.advantages, self.b.lengths)  # the ratio is exactly 1 at pi_old
+
+    def gradients(self) -> np.ndarray:
+        return raw_gradients(self.b)
+
+    def evaluate(self, rows: np.ndarray, candidates: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        return _surrogate_and_kl(self.b, rows, candidates)
+
+    def theta(self, run: int) -> torch.Tensor:
+        return torch.from_numpy(self.thetas[run].copy())
 
 
 def trpo_steps(
     thetas: np.ndarray, b: SoftmaxBatches, tr: TrustRegion, grads: np.ndarray | None = None
 ) -> list[StepResult]:
-    """:func:`hrl_trpo.core.trust_region.trpo_step` for every run at once: the natural-gradient
-    step along ``grads`` (default: each batch's own gradient), ``beta = sqrt(2 delta / s^T F
-    s)``, and the first of ``theta + r^k beta s`` with a better surrogate and mean KL <= delta;
-    a run with no such point, or any non-finite quantity, keeps its parameters."""
-    with np.errstate(all="ignore"):
-        return _trpo_steps(thetas, b, tr, raw_gradients(b) if grads is None else grads)
-
-
-def _trpo_steps(
-    thetas: np.ndarray, b: SoftmaxBatches, tr: TrustRegion, g: np.ndarray
-) -> list[StepResult]:
-    before = _prefix_mean(b.advantages, b.lengths)  # the ratio is exactly 1 at pi_old
-    grad_norm = np.sqrt(_sum(g * g))
-    reason = np.full(len(g), "", dtype=object)
-    reason[grad_norm == 0.0] = "zero_gradient"
-    reason[~np.isfinite(g).all(axis=1)] = "nonfinite_gradient"
-    reason[~np.isfinite(before)] = "nonfinite_surrogate"
-
-    s = conjugate_gradients(b, g, tr.cg_iters, tr.cg_damping)
-    sfs = _sum(s * fisher_vector_products(b, s, tr.cg_damping))
-    curved = np.isfinite(s).all(axis=1) & np.isfinite(sfs) & (sfs > 0)
-    reason[(reason == "") & ~curved] = "nonpositive_curvature"
-    beta = np.sqrt(2.0 * tr.delta / sfs)
-    full_step = beta[:, None] * s
-    expected = _sum(g * full_step)
-
-    fracs = np.array([tr.backtrack_ratio**k for k in range(tr.max_backtracks)])
-    candidates = thetas[:, None] + fracs[None, :, None] * full_step[:, None]  # (R, K, P)
-    after = np.full(candidates.shape[:2], math.nan)
-    kl = np.full(candidates.shape[:2], math.nan)
-    # The full step first, the backtracks only for the runs it fails: each (run, candidate)
-    # value is computed on its own, so which others are computed changes none of them.
-    for ks in (slice(0, 1), slice(1, None))[: min(2, tr.max_backtracks)]:  # no backtracks: 1
-        rows = np.flatnonzero((reason == "") & ~_acceptable(after, kl, before, tr.delta).any(1))
-        if len(rows):
-            after[rows, ks], kl[rows, ks] = _surrogate_and_kl(b, rows, candidates[rows, ks])
-    ok = _acceptable(after, kl, before, tr.delta) & (reason == "")[:, None]
-    reason[(reason == "") & ~ok.any(axis=1)] = "line_search_failed"
-
-    results = []
-    for r, why in enumerate(reason):
-        l0, norm = float(before[r]), float(grad_norm[r])
-        if why == "":
-            k = int(np.argmax(ok[r]))
-            frac = float(fracs[k])
-            results.append(
-                StepResult(
-                    torch.from_numpy(candidates[r, k].copy()),
-                    True,
-                    l0,
-                    float(after[r, k]),
-                    float(kl[r, k]),
-                    float(beta[r]) * frac,
-                    k,
-                    norm,
-                    float(expected[r]) * frac,
-                    "accepted",
-                )
-            )
-            continue
-        searched = why == "line_search_failed"
-        results.append(
-            StepResult(
-                torch.from_numpy(thetas[r].copy()),
-                False,
-                l0,
-                l0,
-                0.0,
-                0.0,
-                tr.max_backtracks if searched else 0,
-                norm,
-                float(expected[r]) if searched else 0.0,
-                why,
-            )
-        )
-    return results
+    """:func:`hrl_trpo.core.step.trpo_steps` of every run at once, in closed form."""
+    return step.trpo_steps(ClosedFormMaths(b, thetas), thetas, tr, grads)
 
 
 def softmax_step(
@@ -325,11 +255,6 @@ def softmax_step(
     grads = None if grad is None else grad.detach().numpy()[None]
     (step,) = trpo_steps(thetas, b, tr, grads)
     return step, float(entropies(b)[0])
-
-
-def _acceptable(after: np.ndarray, kl: np.ndarray, before: np.ndarray, delta: float) -> np.ndarray:
-    """Candidates that improve the surrogate within the trust region (NaN: not evaluated)."""
-    return np.isfinite(after) & np.isfinite(kl) & (after > before[:, None]) & (kl <= delta)
 
 
 def _surrogate_and_kl(

@@ -1,32 +1,22 @@
-"""The TRPO step (thesis 2.2.2, Alg. 1): CG on Fisher-vector products, then a backtracking line
-search on the surrogate under the exact mean-KL bound.
+"""The autograd backend of the TRPO step (thesis 2.2.2, Alg. 1, eq. 2.11): the surrogate, the
+mean KL, the gradient and Fisher-vector products of any policy by autograd, the reference every
+closed-form backend is tested against. The step itself (CG, line search) is
+:func:`hrl_trpo.core.step.trpo_steps`.
 
-Every function here is pure: flat parameter vectors and batch tensors in, tensors out. Nothing is
-cached between calls, so many runs can share this code.
+The functions are pure: flat parameter vectors and batch tensors in, tensors out.
 """
 
 from __future__ import annotations
 
-import math
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
+import numpy as np
 import torch
 from torch import Tensor
 
 from hrl_trpo.core.policies import DTYPE, Policy
-
-
-@dataclass(frozen=True)
-class TrustRegion:
-    """Step hyperparameters (SPEC 1). No defaults here: they live once, in the config schema
-    (``hrl_trpo.config.StepConfig``); :func:`hrl_trpo.learners.base.trust_region` builds one."""
-
-    delta: float
-    cg_iters: int
-    cg_damping: float
-    backtrack_ratio: float
-    max_backtracks: int
+from hrl_trpo.core.step import StepResult, TrustRegion, trpo_steps
 
 
 @dataclass(frozen=True)
@@ -92,78 +82,66 @@ def fisher_vector_product(
     return fvp
 
 
-def conjugate_gradient(
-    avp: Callable[[Tensor], Tensor], b: Tensor, iters: int, residual_tol: float = 1e-10
-) -> Tensor:
-    """Approximately solve ``A x = b`` for symmetric positive-definite ``A`` given ``v -> A v``."""
-    x = torch.zeros_like(b)
-    r = b.clone()
-    p = b.clone()
-    rdotr = r @ r
-    for _ in range(iters):
-        if rdotr <= residual_tol:
-            break
-        z = avp(p)
-        pz = p @ z
-        if not torch.isfinite(pz) or pz <= 0:
-            break
-        alpha = rdotr / pz
-        x = x + alpha * p
-        r = r - alpha * z
-        new_rdotr = r @ r
-        p = r + (new_rdotr / rdotr) * p
-        rdotr = new_rdotr
-    return x
+def _tensor(a: np.ndarray) -> Tensor:
+    """A run's row as a fresh tensor (torch's own allocation, as its autograd results are)."""
+    return torch.from_numpy(a).clone()
 
 
-@dataclass(frozen=True)
-class StepResult:
-    """The new parameters and what the step did; when rejected, ``theta`` is the input detached
-    (a view of the same storage, so bit-identical)."""
+class AutogradMaths:
+    """The autograd backend of :func:`hrl_trpo.core.step.trpo_steps`: the reference for any
+    policy, one run's batch at a time. Products, sums and norms are torch's on each run's
+    tensors; the Fisher-vector product is built once per run, when first needed."""
 
-    theta: Tensor
-    accepted: bool
-    surrogate_before: float
-    surrogate_after: float
-    kl: float
-    step_size: float
-    backtracks: int
-    grad_norm: float
-    expected_improvement: float
-    reason: str
+    phases: tuple[slice, ...]
 
-    def metrics(self) -> dict[str, float | int | bool | str]:
-        """The step's log fields, named by :data:`STEP_METRICS`."""
-        values = (
-            self.surrogate_before,
-            self.surrogate_after,
-            self.kl,
-            self.step_size,
-            self.backtracks,
-            self.accepted,
-            self.grad_norm,
-            self.expected_improvement,
-            self.reason,
-        )
-        return dict(zip(STEP_METRICS, values, strict=True))
+    def __init__(
+        self,
+        policy: Policy,
+        thetas: Sequence[Tensor],
+        batches: Sequence[PolicyBatch],
+        tr: TrustRegion,
+    ) -> None:
+        self.policy, self.batches = policy, batches
+        self.thetas = [t.detach() for t in thetas]
+        self.runs = list(zip(self.thetas, batches, strict=True))
+        self.phases = tuple(slice(k, k + 1) for k in range(tr.max_backtracks))  # in turn
+        self._fvps: dict[tuple[int, float], Callable[[Tensor], Tensor]] = {}
 
+    def dot(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        return np.array([float(_tensor(x) @ _tensor(y)) for x, y in zip(a, b, strict=True)])
 
-STEP_METRICS = (
-    "surrogate_before",
-    "surrogate_after",
-    "kl",
-    "step_size",
-    "backtracks",
-    "accepted",
-    "grad_norm",
-    "expected_improvement",
-    "step_status",
-)
-"""The log fields of a step (``step_status`` is :attr:`StepResult.reason`)."""
+    def norm(self, g: np.ndarray) -> np.ndarray:
+        return np.array([float(torch.linalg.vector_norm(_tensor(x))) for x in g])
 
+    def fvp(self, v: np.ndarray, damping: float, rows: np.ndarray) -> np.ndarray:
+        out = np.zeros_like(v)
+        for r in np.flatnonzero(rows):
+            fvp = self._fvps.get((r, damping))
+            if fvp is None:
+                fvp = fisher_vector_product(self.policy, *self.runs[r], damping)
+                self._fvps[r, damping] = fvp
+            out[r] = fvp(_tensor(v[r])).numpy()
+        return out
 
-def _finite(x: Tensor) -> bool:
-    return bool(torch.isfinite(x).all())
+    def surrogate_before(self) -> np.ndarray:
+        with torch.no_grad():
+            return np.array([float(surrogate(self.policy, t, b)) for t, b in self.runs])
+
+    def gradients(self) -> np.ndarray:
+        return np.stack([surrogate_grad(self.policy, t, b).numpy() for t, b in self.runs])
+
+    def evaluate(self, rows: np.ndarray, candidates: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        after, kl = np.empty(candidates.shape[:2]), np.empty(candidates.shape[:2])
+        with torch.no_grad():
+            for i, r in enumerate(rows):
+                for k, candidate in enumerate(candidates[i]):
+                    theta, batch = _tensor(candidate), self.batches[r]
+                    after[i, k] = float(surrogate(self.policy, theta, batch))
+                    kl[i, k] = float(mean_kl(self.policy, theta, batch))
+        return after, kl
+
+    def theta(self, run: int) -> Tensor:
+        return self.thetas[run]
 
 
 def trpo_step(
@@ -173,56 +151,14 @@ def trpo_step(
     tr: TrustRegion,
     grad: Tensor | None = None,
 ) -> StepResult:
-    """One natural-gradient step with line search (Alg. 1, steps 4-5).
+    """One natural-gradient step with line search (Alg. 1, steps 4-5) by autograd:
+    :func:`hrl_trpo.core.step.trpo_steps` of one run.
 
     ``grad`` replaces the batch gradient (WGPPI, eq. 3.9); the Fisher matrix, surrogate and KL are
-    always those of ``batch``. The first point on ``theta + r^k beta s`` (``beta =
-    sqrt(2 delta / s^T F s)``) that improves the surrogate with mean KL <= delta is taken; if none
-    is, or any quantity is non-finite, ``theta`` is returned unchanged.
+    always those of ``batch``. When rejected, ``theta`` is returned detached (a view of the same
+    storage, so bit-identical).
     """
-    theta = theta.detach()
-    with torch.no_grad():
-        before = surrogate(policy, theta, batch)
-    g = surrogate_grad(policy, theta, batch) if grad is None else grad.to(DTYPE)
-    grad_norm = float(torch.linalg.vector_norm(g))
-    l0 = float(before)
-
-    def reject(reason: str, backtracks: int = 0, expected: float = 0.0) -> StepResult:
-        return StepResult(theta, False, l0, l0, 0.0, 0.0, backtracks, grad_norm, expected, reason)
-
-    if not _finite(before):
-        return reject("nonfinite_surrogate")
-    if not _finite(g):
-        return reject("nonfinite_gradient")
-    if grad_norm == 0.0:
-        return reject("zero_gradient")
-
-    fvp = fisher_vector_product(policy, theta, batch, tr.cg_damping)
-    s = conjugate_gradient(fvp, g, tr.cg_iters)
-    sfs = s @ fvp(s)
-    if not _finite(s) or not _finite(sfs) or sfs <= 0:
-        return reject("nonpositive_curvature")
-    beta = math.sqrt(2.0 * tr.delta / float(sfs))
-    full_step = beta * s
-    expected = float(g @ full_step)
-
-    with torch.no_grad():
-        for k in range(tr.max_backtracks):
-            frac = tr.backtrack_ratio**k
-            candidate = theta + frac * full_step
-            after = surrogate(policy, candidate, batch)
-            kl = mean_kl(policy, candidate, batch)
-            if _finite(after) and _finite(kl) and after > before and kl <= tr.delta:
-                return StepResult(
-                    candidate,
-                    True,
-                    l0,
-                    float(after),
-                    float(kl),
-                    beta * frac,
-                    k,
-                    grad_norm,
-                    expected * frac,
-                    "accepted",
-                )
-    return reject("line_search_failed", tr.max_backtracks, expected)
+    maths = AutogradMaths(policy, [theta], [batch], tr)
+    grads = None if grad is None else grad.detach().to(DTYPE).numpy()[None]
+    (step,) = trpo_steps(maths, theta.detach().numpy()[None], tr, grads)
+    return step

@@ -14,13 +14,8 @@ from torch import Tensor
 from hrl_trpo.core.distances import Divergence
 from hrl_trpo.core.policies import DTYPE, Policy
 from hrl_trpo.core.softmax_trpo import softmax_step
-from hrl_trpo.core.trust_region import (
-    PolicyBatch,
-    StepResult,
-    TrustRegion,
-    make_policy_batch,
-    trpo_step,
-)
+from hrl_trpo.core.step import StepResult, TrustRegion
+from hrl_trpo.core.trust_region import PolicyBatch, make_policy_batch, trpo_step
 from hrl_trpo.core.wgppi import GradientMemory, observe_and_weight
 
 

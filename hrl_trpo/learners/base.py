@@ -13,7 +13,7 @@ from omegaconf import DictConfig
 
 from hrl_trpo.config import StepConfig, VanillaConfig
 from hrl_trpo.core.policies import BatchActor, Policy, PolicySpec, make_policy
-from hrl_trpo.core.trust_region import TrustRegion
+from hrl_trpo.core.step import TrustRegion
 from hrl_trpo.shared import Episodes
 
 Record = tuple[str, dict[str, Any]]
