@@ -2,6 +2,7 @@
 #   make demo   set up .venv, run the default 3-seed experiment, write its report
 #   make test   set up .venv, lint, run the whole test suite
 #   make test-fast   everyday work: the tests not marked slow (1-2 min on 2 cores)
+#   make docs   build the docs/ site with mkdocs --strict into build/site (what CI checks)
 # On demand:
 #   make mutate [MODULES="hrl_trpo/core/wgppi.py ..."]   mutation testing (mutmut) of the core
 #               modules with the fast tests; prints the mutation score per module
@@ -10,7 +11,7 @@ VENV   ?= .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 
-.PHONY: setup test test-fast demo lint bench mutate clean
+.PHONY: setup test test-fast demo lint bench mutate docs clean
 
 # editable_mode=compat: Hydra finds our launchers (hydra_plugins/) by listing the hydra_plugins
 # package, which setuptools' default editable install hides behind an import hook.
@@ -61,6 +62,15 @@ $(MUTATE_STAMP): $(STAMP)
 mutate: setup $(MUTATE_STAMP)
 	$(VENV)/bin/mutmut run --max-children $(MUTATE_JOBS) $(MUTANT_GLOBS)
 	$(PY) tools/mutation_score.py $(MODULES)
+
+DOCS_STAMP := $(VENV)/.installed-docs
+
+$(DOCS_STAMP): $(STAMP)
+	$(PY) -m pip install --disable-pip-version-check $(EDITABLE) -e ".[dev,docs]"
+	touch $(DOCS_STAMP)
+
+docs: setup $(DOCS_STAMP)
+	$(VENV)/bin/mkdocs build --strict --site-dir build/site
 
 clean:
 	rm -rf runs reports mutants

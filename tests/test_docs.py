@@ -1,12 +1,15 @@
 """The documentation: README.md stays a short user guide, every relative link in it and in
-docs/*.md resolves to a file of the repository, no page names a commit, and mkdocs.yml's nav
-lists exactly the pages in docs/."""
+docs/*.md resolves to a file of the repository, no page names a commit, mkdocs.yml's nav
+lists exactly the pages in docs/, and the site builds with ``mkdocs build --strict``."""
 
 from __future__ import annotations
 
 import re
+import subprocess
+import sys
 from pathlib import Path
 
+import pytest
 import yaml
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -112,3 +115,37 @@ def test_mkdocs_nav_lists_exactly_the_docs_pages() -> None:
 def test_nav_pages_reads_nested_navs() -> None:
     nav = [{"Home": "index.md"}, {"Guide": [{"A": "a.md"}, "b.md", {"Sub": [{"C": "c/c.md"}]}]}]
     assert nav_pages(nav) == ["index.md", "a.md", "b.md", "c/c.md"]
+
+
+def test_the_sites_hook_turns_links_outside_docs_into_paths() -> None:
+    """On the site (docs/ only) a link to a repository file outside docs/ becomes its path in
+    code; links inside docs/, external links, anchors, images and code blocks are kept."""
+    sys.path.insert(0, str(ROOT / "tools"))
+    from mkdocs_hooks import rewrite
+
+    text = (
+        "[`hrl_trpo/config.py`](../hrl_trpo/config.py) [README](../README.md) "
+        "[`benchmarks/`](../benchmarks/) [s](sweeps.md#grid) [w](https://x.org/a) [t](#top) "
+        "![f](fig3_1_full.png)\n```\n[c](../c.py)\n```\n[d](../d/e.py#L3)"
+    )
+    assert rewrite(text, "algorithms.md") == (
+        "`hrl_trpo/config.py` README (`README.md`) `benchmarks/` [s](sweeps.md#grid) "
+        "[w](https://x.org/a) [t](#top) ![f](fig3_1_full.png)\n```\n[c](../c.py)\n```\n"
+        "d (`d/e.py`)"
+    )
+    assert rewrite("[r](../reproduction.md)", "search_tune_wgppi/search.md") == (
+        "[r](../reproduction.md)"
+    )
+
+
+@pytest.mark.slow
+def test_the_site_builds_with_mkdocs_strict(tmp_path) -> None:
+    """``mkdocs build --strict`` (what ``make docs`` and CI run): no warning. Skipped where
+    the ``docs`` extra is not installed."""
+    pytest.importorskip("mkdocs")
+    done = subprocess.run(
+        [sys.executable, "-m", "mkdocs", "build", "--strict", "--site-dir", str(tmp_path)],
+        cwd=ROOT, capture_output=True, text=True, timeout=300,
+    )  # fmt: skip
+    assert done.returncode == 0, done.stderr
+    assert (tmp_path / "api" / "index.html").is_file()

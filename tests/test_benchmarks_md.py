@@ -1,0 +1,154 @@
+"""The generated pages: tools/bench_record.py records a script's output with its machine, commit
+and date; tools/benchmarks_md.py and tools/reproduction_md.py write docs/benchmarks.md and
+docs/reproduction.md from such records and the report's claims.json, and the committed pages
+are what they write from the committed files."""
+
+from __future__ import annotations
+
+import json
+import re
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT / "tools"))
+import bench_record  # noqa: E402
+import benchmarks_md  # noqa: E402
+import reproduction_md  # noqa: E402
+
+COMMIT = "0123456789abcdef0123456789abcdef01234567"
+
+
+def _record(script: str, output: str, **changes: object) -> dict[str, object]:
+    record = {"script": script, "args": ["--reps", "2"], "command": f"python {script} --reps 2",
+              "output": output, "seconds": 12.5, "date": "2030-01-02T03:04:05+00:00",
+              "commit": COMMIT, "local_changes": False,
+              "machine": {"cpu": "Test CPU 9000", "cores": 3, "memory_gib": 7.5,
+                          "load_1min": 0.25, "python": "3.11.7"},
+              "versions": {"numpy": "9.9.9"}}  # fmt: skip
+    return record | changes
+
+
+def test_the_scripts_make_bench_runs_are_read_from_the_makefile(tmp_path) -> None:
+    scripts = bench_record.make_bench_scripts()
+    assert scripts[0] == "benchmarks/targets.py" and len(scripts) == len(set(scripts)) >= 8
+    assert all((ROOT / s).is_file() for s in scripts)
+    makefile = tmp_path / "Makefile"
+    makefile.write_text(
+        "x:\n\t$(PY) benchmarks/no.py\n\nbench: setup\n\t$(PY) -m pip install q\n"
+        "\t$(PY) benchmarks/a.py\n\t$(PY) benchmarks/b.py --fast\n\n"
+        "mutate:\n\t$(PY) benchmarks/c.py\n"
+    )
+    assert bench_record.make_bench_scripts(makefile) == ["benchmarks/a.py", "benchmarks/b.py"]
+
+
+def test_a_record_holds_the_output_machine_commit_and_date(tmp_path, capsys) -> None:
+    script = tmp_path / "bench_x.py"
+    script.write_text("import sys\nprint('rows', sys.argv[1:])\nprint('ms 4.25')\n")
+    path = bench_record.record(str(script), ["--n", "3"], tmp_path / "results")
+    assert path == tmp_path / "results" / "bench_x.json"
+    rec = json.loads(path.read_text())
+    assert rec["output"] == "rows ['--n', '3']\nms 4.25"
+    assert "ms 4.25" in capsys.readouterr().out  # echoed as it ran
+    assert rec["command"] == f"python {script} --n 3" and rec["args"] == ["--n", "3"]
+    assert re.fullmatch(r"[0-9a-f]{40}", rec["commit"]) and isinstance(rec["local_changes"], bool)
+    assert re.fullmatch(r"\d{4}-\d\d-\d\dT\d\d:\d\d:\d\d\+00:00", rec["date"])
+    assert rec["machine"]["cores"] >= 1 and rec["machine"]["cpu"]
+    assert rec["versions"]["numpy"]
+    failing = tmp_path / "bench_fail.py"
+    failing.write_text("raise SystemExit(3)\n")
+    with pytest.raises(SystemExit, match="exit status 3"):
+        bench_record.record(str(failing), [], tmp_path / "results")
+    assert not (tmp_path / "results" / "bench_fail.json").exists()
+
+
+def test_the_benchmarks_page_shows_each_record_and_says_what_is_missing(tmp_path) -> None:
+    (tmp_path / "benchmarks").mkdir()
+    for name in ("a", "b"):
+        (tmp_path / "benchmarks" / f"{name}.py").write_text(
+            f'"""Times {name} against\nits peer.\n\nMore."""\n'
+        )
+    found = {"benchmarks/a.py": _record("benchmarks/a.py", "ours 812,345 steps/s")}
+    scripts = ["benchmarks/a.py", "benchmarks/b.py"]
+    sections = [benchmarks_md.section(s, found.get(s), tmp_path) for s in scripts]
+    assert sections[0].splitlines()[:3] == ["## `a.py`", "", "Times a against its peer."]
+    assert "```text\nours 812,345 steps/s\n```" in sections[0]
+    assert (
+        f"Recorded 2030-01-02T03:04:05+00:00 on Test CPU 9000 (3 cores, 7.5 GiB, load 0.25 as it "
+        f"started), commit {COMMIT}, in 12.5 s; `python benchmarks/a.py --reps 2`; numpy 9.9.9."
+    ) in sections[0]
+    assert "Not recorded: `python tools/bench_record.py benchmarks/b.py`" in sections[1]
+    assert "812,345" not in sections[1]
+    dirty = benchmarks_md.provenance(_record("benchmarks/a.py", "", local_changes=True))
+    assert f"commit {COMMIT} with local changes" in dirty
+    page = benchmarks_md.render(["benchmarks/targets.py"], {}, "benchmarks/results")
+    assert "from `benchmarks/results/*.json` (0 of 1 scripts recorded)" in page
+
+
+def test_the_benchmarks_page_is_what_its_generator_writes() -> None:
+    results = bench_record.RESULTS
+    expected = benchmarks_md.render(
+        bench_record.make_bench_scripts(), benchmarks_md.records(results), "benchmarks/results"
+    )
+    assert (ROOT / "docs" / "benchmarks.md").read_text() == expected, (
+        "docs/benchmarks.md is stale: run python tools/benchmarks_md.py"
+    )
+
+
+def _test(figure: str, claim: str, variant: str, verdict: str, effect: float) -> dict[str, object]:
+    return {"figure": figure, "claim": claim, "variant": variant, "reference": "vanilla",
+            "env": "CartPole-v0", "criterion": "converges faster", "metric": "auc",
+            "seeds": 7, "iterations": 11, "margin": 10.0, "effect": effect,
+            "ci_low": effect - 2.5, "ci_high": effect + 2.5, "confidence": 0.95,
+            "p_holm": 0.0123, "verdict": verdict, "claim_verdict": verdict}  # fmt: skip
+
+
+def test_the_claims_tables_come_from_the_claims_file(tmp_path) -> None:
+    tests = [
+        _test("fig3_2", "WGPPI is faster", "wgppi", "supported", 24.25),
+        _test("fig4_2", "A helps", "hier_wgppi", "undecided", -3.5),
+        _test("fig4_2", "B helps", "hier_wgppi_control", "not supported", float("nan")),
+    ]
+    (tmp_path / "fig3_2_full.png").write_bytes(b"png")
+    (tmp_path / "fig2_3_full.png").write_bytes(b"png")
+    page = reproduction_md.figures({"commits": [COMMIT], "tests": tests}, tmp_path)
+    assert page.count("### ") == 3  # the two figures of the file, and Fig. 2.3's image
+    assert "![Fig. 3.2: WGPPI vs vanilla TRPO on CartPole-v0, regenerated](fig3_2_full.png)" in page
+    assert (
+        "| wgppi vs vanilla | CartPole-v0 | 7 | 11 | converges faster | auc | 10 | "
+        "24.2 [21.8, 26.8] (95% CI) | 0.0123 | **supported** | **supported** |"
+    ) in page
+    fig4_2 = page.split("### Fig. 4.2")[1].split("### ")[0]
+    assert fig4_2.index("*A helps*") < fig4_2.index("*B helps*") and "_full.png" not in fig4_2
+    assert "| – [–, –] (95% CI) |" in fig4_2 and "**not supported**" in fig4_2
+    assert "No primary test of a claim in this file." in page.split("### Fig. 2.3")[1]
+    source = reproduction_md.provenance({"commits": [COMMIT]}, "x/claims.json")
+    assert source.startswith(f"From `x/claims.json`: runs at commit {COMMIT}")
+    named = reproduction_md.provenance({"commits": [], "machine": "M", "date": "D"}, "y")
+    assert named == "From `y`: runs at commit unknown, on M on D."
+
+
+def test_a_presets_description_is_its_opening_comment(tmp_path) -> None:
+    preset = tmp_path / "p.yaml"
+    preset.write_text(
+        "# @package _global_\n# Search over Alg. 4's k\n# and |b|; then more.\nx: 1\n"
+    )
+    assert reproduction_md._comment(preset) == "Search over Alg. 4's k and \\|b\\|"
+
+
+def test_the_reproduction_page_is_what_its_generator_writes() -> None:
+    claims = json.loads(reproduction_md.CLAIMS.read_text())
+    expected = reproduction_md.render(
+        claims,
+        "docs/claims_full.json",
+        [],
+        reproduction_md.presets(ROOT / "conf"),
+        reproduction_md.usage(),
+        ROOT / "docs",
+    )
+    page = (ROOT / "docs" / "reproduction.md").read_text()
+    assert page == expected, "docs/reproduction.md is stale: run python tools/reproduction_md.py"
+    assert "`fig3_1` | Fig. 3.1: KNN baseline vs vanilla TRPO |" in page
+    assert page.count("| knn vs vanilla |") == sum(t["variant"] == "knn" for t in claims["tests"])
