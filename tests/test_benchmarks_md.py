@@ -140,6 +140,8 @@ def test_a_presets_description_is_its_opening_comment(tmp_path) -> None:
 
 def test_the_reproduction_page_is_what_its_generator_writes() -> None:
     claims = json.loads(reproduction_md.CLAIMS.read_text())
+    if any(reproduction_md._commit_date(c) is None for c in claims["commits"]):
+        pytest.skip("the runs' commit is not in this clone's history (a shallow clone)")
     expected = reproduction_md.render(
         claims,
         "docs/claims_full.json",
