@@ -7,6 +7,7 @@ from __future__ import annotations
 import os
 import subprocess
 import sys
+import tomllib
 from pathlib import Path
 
 import pytest
@@ -17,7 +18,7 @@ pytestmark = pytest.mark.slow  # builds a wheel: `pytest -m "not slow"` skips it
 SCRIPTS = {
     "hrl-trpo": "python -m hrl_trpo [group=option ...]",
     "hrl-trpo-report": "usage: hrl-trpo-report DIR... [key=value ...]",
-    "hrl-trpo-status": "usage: hrl_trpo.sweeps.status [-h] directory",
+    "hrl-trpo-status": "usage: hrl-trpo-status [-h] directory",
 }
 """Each console script and a line of its ``--help``."""
 
@@ -33,6 +34,19 @@ def check_scripts(bin_dir: Path, cwd: Path, env: dict[str, str]) -> None:
         assert proc.returncode == 0, proc.stderr
         assert line in proc.stdout, (script, proc.stdout)
     assert list(cwd.iterdir()) == []
+
+
+def test_every_package_of_the_repository_is_in_the_wheel() -> None:
+    """Each folder with an ``__init__.py`` under hrl_trpo/ and hydra_plugins/ is one of
+    pyproject's ``packages`` (setuptools ships only those)."""
+    with open(ROOT / "pyproject.toml", "rb") as f:
+        listed = set(tomllib.load(f)["tool"]["setuptools"]["packages"])
+    found = {
+        ".".join(p.parent.relative_to(ROOT).parts)
+        for top in ("hrl_trpo", "hydra_plugins")
+        for p in (ROOT / top).rglob("__init__.py")
+    }
+    assert found and found <= listed, sorted(found - listed)
 
 
 def pip(*args: str, cwd: Path) -> None:
