@@ -28,7 +28,7 @@ import torch
 
 from hrl_trpo.config import EnvConfig
 from hrl_trpo.core.policies import GaussianMLP, LinearSoftmax
-from hrl_trpo.envs.sampler import play_episodes
+from hrl_trpo.envs.sampler import Sampler
 from hrl_trpo.envs.vector import make_vector_env
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -58,7 +58,7 @@ def sampler(env_id: str, n: int, steps: int) -> Callable[[], int]:
         theta = torch.tensor(THETAS[env_id], dtype=torch.float64)
     venv = make_vector_env(EnvConfig(id=env_id), list(range(n)))
     rng = np.random.default_rng(0)
-    return lambda: sum(e.steps for e in play_episodes(venv, policy.batch_actor(theta, rng), steps))
+    return lambda: sum(e.steps for _, e in Sampler(venv, [policy.batch_actor(theta, rng)], steps))
 
 
 def mujoco_rate(steps: int = 20_000) -> float:

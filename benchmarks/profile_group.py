@@ -1,5 +1,5 @@
 """Where a seed group's time goes: one group of a figure's runs trained under cProfile, with the
-share of its time in the lockstep sampler (``play_group``), split into the compiled play loop
+share of its time in the lockstep sampler (``Sampler``), split into the compiled play loop
 (the actors and the sub-envs' steps of CartPole and Acrobot runs, many steps a call), the
 actors' calls and the sub-envs' steps and resets outside it, and the sampler's own
 bookkeeping, then the functions with the most time of their own.
@@ -28,7 +28,8 @@ from hrl_trpo.app.errors import one_line
 from hrl_trpo.app.run import run_group
 from hrl_trpo.config import CONF_DIR
 
-SAMPLER = ("sampler.py", "play_group")
+SAMPLER = ("sampler.py", "__iter__")
+"""The sampler's file, and its one entry (iterating a ``Sampler``)."""
 ENV_CALLS = {"step", "reset"}
 """The sampler's calls into its sub-envs."""
 ACTOR_CALLS = {"__call__", "<lambda>"}
@@ -70,8 +71,10 @@ def sampler_split(stats: pstats.Stats) -> dict[str, float]:
         raise SystemExit("profile_group: the sampler never ran")
     total = sum(table[k][3] for k in keys)
     envs = actors = play = 0.0
-    for (_, _, name), (_, _, _, _, callers) in table.items():
-        into = sum(callers[k][3] for k in keys if k in callers)
+    for (file, _, name), (_, _, _, _, callers) in table.items():
+        if file.endswith(SAMPLER[0]):  # the sampler's own functions: inside its total already
+            continue
+        into = sum(c[3] for k, c in callers.items() if k[0].endswith(SAMPLER[0]))
         if name in ENV_CALLS:
             envs += into
         elif name in ACTOR_CALLS:
@@ -105,7 +108,7 @@ def main() -> None:
     )
     split = sampler_split(stats)
     labels = {
-        "sampler": "the lockstep sampler (play_group), in all",
+        "sampler": "the lockstep sampler (Sampler), in all",
         "play": "  its compiled play loop (actors and steps)",
         "actors": "  its actors' calls",
         "envs": "  its sub-envs' steps and resets",

@@ -11,17 +11,9 @@ import torch
 
 from hrl_trpo.config import EnvConfig
 from hrl_trpo.core.policies import Actor, GaussianMLP, LinearSoftmax
-from hrl_trpo.envs.sampler import (
-    VALUE_LIMIT,
-    Episodes,
-    concat_episodes,
-    fault,
-    play_episodes,
-    play_group,
-    play_together,
-    sample_episodes,
-)
+from hrl_trpo.envs.sampler import VALUE_LIMIT, Sampler, fault, sample_episodes
 from hrl_trpo.envs.vector import GymVector, make_vector_env
+from hrl_trpo.shared import Episodes, concat_episodes
 
 CARTPOLE_V0_LIMIT = 200
 
@@ -138,26 +130,60 @@ def test_empty_episodes_have_empty_summaries() -> None:
     assert empty.returns.shape == (0,) and empty.timesteps.shape == (0,)
 
 
-def batch_of(venv, act, min_steps: int, play=play_episodes) -> Episodes:
-    return concat_episodes(list(play(venv, act, min_steps)))
+def play_episodes(venv, act, min_steps: int) -> list[Episodes]:
+    """One run's episodes on all of ``venv``'s sub-envs, as the sampler yields them."""
+    return [episode for _, episode in Sampler(venv, [act], min_steps)]
+
+
+def batch_of(venv, act, min_steps: int) -> Episodes:
+    return concat_episodes(play_episodes(venv, act, min_steps))
+
+
+def in_turn(env: gym.Env, act: Actor, min_steps: int) -> Episodes:
+    """The reference: whole episodes of one env played in turn, step by step, until they hold
+    ``min_steps`` steps."""
+    obs_buf, act_buf, rew_buf, lengths, terminated = [], [], [], [], []
+    while len(rew_buf) < min_steps:
+        obs, _ = env.reset()
+        term = trunc = False
+        start = len(rew_buf)
+        while not (term or trunc):
+            obs = np.asarray(obs, dtype=np.float64)
+            action = act(obs)
+            obs_buf.append(obs)
+            act_buf.append(action)
+            obs, reward, term, trunc, _ = env.step(action)
+            rew_buf.append(float(reward))
+        lengths.append(len(rew_buf) - start)
+        terminated.append(bool(term))
+    return Episodes(np.stack(obs_buf), np.stack(act_buf), np.asarray(rew_buf),
+                    np.asarray(lengths), np.asarray(terminated))  # fmt: skip
 
 
 @pytest.mark.parametrize("env_id", ["CartPole-v0", "Pendulum-v1"])
 def test_one_sub_env_plays_what_one_env_plays(make_cartpole, env_id: str) -> None:
-    """``play_together`` on one sub-env with the batch actor gives the batch ``sample_episodes``
-    gives on the same seeded env with the one-state actor (which ``play_episodes`` then uses):
-    the same numbers, bit for bit."""
-    env = make_cartpole(4) if env_id == "CartPole-v0" else gym.make(env_id)
-    if env_id != "CartPole-v0":
-        env.reset(seed=4)
+    """One gymnasium sub-env gives the batch one env played in turn gives, bit for bit: played
+    alone (the env's and the actor's one-state calls, as ``sample_episodes`` plays) and beside
+    a run that plays nothing (the vector env's step with the batch actor)."""
+
+    def make() -> gym.Env:
+        env = make_cartpole(4) if env_id == "CartPole-v0" else gym.make(env_id)
+        if env_id != "CartPole-v0":
+            env.reset(seed=4)
+        return env
+
     policy = LinearSoftmax(4, 2) if env_id == "CartPole-v0" else GaussianMLP(3, 1)
     theta = policy.init_params(torch.Generator().manual_seed(0)) + 0.3
-    one = sample_episodes(env, policy.actor(theta, np.random.default_rng(9)), 1000)
-    for play in (play_together, play_episodes):
-        venv = GymVector.make(EnvConfig(id=env_id), [4])
-        many = batch_of(venv, policy.batch_actor(theta, np.random.default_rng(9)), 1000, play)
-        for field in ("obs", "actions", "rewards", "lengths", "terminated"):
-            np.testing.assert_array_equal(getattr(many, field), getattr(one, field))
+    want = in_turn(make(), policy.actor(theta, np.random.default_rng(9)), 1000)
+    alone = sample_episodes(make(), policy.actor(theta, np.random.default_rng(9)), 1000)
+    act = policy.batch_actor(theta, np.random.default_rng(9))
+    idle = policy.batch_actor(theta, np.random.default_rng(0))
+    sampler = Sampler(GymVector([make(), make()]), [act, idle], [1000, 0], np.array([0, 1]))
+    beside = concat_episodes([episode for _, episode in sampler])
+    for got in (alone, beside):
+        for name in ("obs", "actions", "rewards", "lengths", "terminated"):
+            np.testing.assert_array_equal(getattr(got, name), getattr(want, name))
+            assert getattr(got, name).dtype == getattr(want, name).dtype
 
 
 class ScriptedLengths:
@@ -265,7 +291,7 @@ def test_runs_played_together_play_what_they_play_alone(env_id: str, per_run: in
     for _ in range(3):
         acts = [policy.batch_actor(thetas[r], rngs[r]) for r in range(5)]
         parts: list[list[Episodes]] = [[] for _ in range(5)]
-        for r, episode in play_group(venv, acts, owner, 700):
+        for r, episode in Sampler(venv, acts, 700, owner):
             parts[r].append(episode)
         for r in range(5):
             together[r].append(concat_episodes(parts[r]))
@@ -382,16 +408,25 @@ def test_faulty_episodes_leave_no_bias_towards_short_ones() -> None:
     assert abs(z) < 4, f"{long} of {good} good episodes are long: {z:+.1f} standard errors"
 
 
-def test_a_quota_set_to_zero_stops_its_run_at_once() -> None:
+def test_a_stopped_run_plays_no_more_at_once() -> None:
+    """Run 0 stopped after its first episode: it yields no other (its second, which ended at
+    the same step, included), and run 1 plays its quota."""
     venv = ScriptedLengths(4, [7] * 100)
-    quotas = np.array([50, 50], dtype=np.int64)
-    owner = np.array([0, 0, 1, 1])
     act = lambda obs: np.zeros(len(obs), np.int64)  # noqa: E731
+    sampler = Sampler(venv, [act, act], 50, np.array([0, 0, 1, 1]))
     seen = {0: 0, 1: 0}
-    for r, episode in play_group(venv, [act, act], owner, quotas):
+    for r, episode in sampler:
         seen[r] += episode.steps
-        quotas[0] = 0  # run 0 fails after its first episode
+        sampler.stop(0)  # run 0 fails after its first episode
     assert seen == {0: 7, 1: 56}
+
+
+def test_a_run_that_counts_episodes_plays_on_one_sub_env() -> None:
+    act = lambda obs: np.zeros(len(obs), np.int64)  # noqa: E731
+    with pytest.raises(ValueError, match="one sub-env"):
+        Sampler(ScriptedLengths(2, [7] * 10), [act], 3, count_episodes=[True])
+    sampler = Sampler(ScriptedLengths(1, [7, 3, 9, 4]), [act], 3, count_episodes=[True])
+    assert [episode.steps for _, episode in sampler] == [7, 3, 9]
 
 
 @pytest.mark.parametrize(
@@ -433,12 +468,12 @@ def test_the_compiled_loop_plays_the_steps_played_here(
         yielded, steps = [], 0
         for it in range(3):
             acts = [policy.batch_actor(thetas[r], rngs[r], block) for r in range(4)]
-            quotas = np.array([300, 500, 800, 200], dtype=np.int64)
-            for r, episode in play_group(venv, acts, owner, quotas, fused=fused):
+            sampler = Sampler(venv, acts, [300, 500, 800, 200], owner, fused=fused)
+            for r, episode in sampler:
                 yielded.append((r, episode))
                 steps += episode.steps
                 if r == 2 and it == 1:
-                    quotas[2] = 0
+                    sampler.stop(2)
         rng_states = [rng.bit_generator.state for rng in rngs]
         env_state = [venv.state.copy(), venv.elapsed.copy(), venv.rng_states(range(4 * per_run))]
         return yielded, rng_states, env_state, steps, compiled[1]

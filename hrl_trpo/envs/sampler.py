@@ -1,4 +1,6 @@
-"""Single-path sampling of whole episodes (Alg. 1, step 2), one env or many stepped together."""
+"""Whole episodes (Alg. 1, step 2) for one run or several sharing one vector env: the
+:class:`Sampler`, its one bookkeeping of episode starts, ends, faults, pauses and quotas, and
+its two ways to step the sub-envs (Python, or a compiled loop)."""
 
 from __future__ import annotations
 
@@ -18,8 +20,7 @@ from hrl_trpo.core.policies import (
     StackedGumbelActors,
 )
 from hrl_trpo.envs.vector import GymVector, VectorEnv
-from hrl_trpo.shared import Episodes
-from hrl_trpo.shared import concat_episodes as concat_episodes  # its home now; kept importable
+from hrl_trpo.shared import Episodes, concat_episodes
 
 VALUE_LIMIT = 1e100
 """Largest magnitude a reward or observation may have: beyond it, the returns, the gradient's
@@ -40,72 +41,13 @@ def fault(episode: Episodes) -> str | None:
 
 
 def sample_episodes(env: gym.Env, act: Actor, min_steps: int) -> Episodes:
-    """Play whole episodes with ``act`` until they hold at least ``min_steps`` steps.
-
-    No episode is cut at the batch edge; a time-limit truncation ends an episode like a terminal
-    state (SPEC 1). Seed ``env`` once with ``env.reset(seed=...)`` before the first call.
-    """
-    obs_buf: list[np.ndarray] = []
-    act_buf: list[np.ndarray] = []
-    rew_buf: list[float] = []
-    lengths: list[int] = []
-    terminated: list[bool] = []
-    while len(rew_buf) < min_steps:
-        obs, _ = env.reset()
-        n = 0
-        while True:
-            obs = np.asarray(obs, dtype=np.float64)
-            action = act(obs)
-            obs_buf.append(obs)
-            act_buf.append(action)
-            obs, reward, term, trunc, _ = env.step(action)
-            rew_buf.append(float(reward))
-            n += 1
-            if term or trunc:
-                break
-        lengths.append(n)
-        terminated.append(bool(term))
-    return Episodes(
-        obs=np.stack(obs_buf),
-        actions=np.stack(act_buf),
-        rewards=np.asarray(rew_buf),
-        lengths=np.asarray(lengths, dtype=np.int64),
-        terminated=np.asarray(terminated),
-    )
-
-
-def play_episodes(
-    venv: VectorEnv, act: BatchActor, min_steps: int, episodes: bool = False
-) -> Iterator[Episodes]:
-    """Whole episodes until they hold at least ``min_steps`` steps (with ``episodes``: until
-    there are ``min_steps`` of them), yielded one by one: one gymnasium env plays them in turn
-    (:func:`sample_episodes`, the fastest for one), several sub-envs together
-    (:func:`play_together`, which gives the same batch for one). An episode with a
-    :func:`fault` is yielded too but does not count: another is played in its place."""
-    if isinstance(venv, GymVector) and venv.num_envs == 1:
-        return _play_in_turn(venv.envs[0], OneByOne(act), min_steps, episodes)
-    return play_together(venv, act, min_steps, episodes)
-
-
-def _play_in_turn(
-    env: gym.Env, act: Actor, min_steps: int, episodes: bool = False
-) -> Iterator[Episodes]:
-    done = 0
-    while done < min_steps:
-        episode = sample_episodes(env, act, 1)
-        if fault(episode) is None:
-            done += 1 if episodes else episode.steps
-        yield episode
-
-
-def play_together(
-    venv: VectorEnv, act: BatchActor, min_steps: int, episodes: bool = False
-) -> Iterator[Episodes]:
-    """Whole episodes on all of ``venv``'s sub-envs for one run: :func:`play_group` with one
-    member."""
-    owner = np.zeros(venv.num_envs, dtype=np.int64)
-    counts = np.array([episodes])
-    return (episode for _, episode in play_group(venv, [act], owner, min_steps, counts))
+    """Whole episodes of ``env`` played with the one-state actor ``act`` until their good ones
+    (no :func:`fault`) hold at least ``min_steps`` steps, as one batch: a :class:`Sampler` on
+    one env. No episode is cut at the batch edge; a time-limit truncation ends an episode like
+    a terminal state (SPEC 1). Seed ``env`` once with ``env.reset(seed=...)`` before the first
+    call."""
+    sampler = Sampler(GymVector([env]), [SingleEnv(act)], min_steps)
+    return concat_episodes([episode for _, episode in sampler])
 
 
 @dataclass
@@ -121,180 +63,334 @@ class _Batch:
     yielded: int = 0
 
 
-def play_group(
-    venv: VectorEnv,
-    acts: Sequence[BatchActor],
-    owner: np.ndarray,
-    min_steps: int | np.ndarray,
-    episodes: np.ndarray | None = None,
-    fused: bool = True,
-) -> Iterator[tuple[int, Episodes]]:
+@dataclass(frozen=True)
+class Rows:
+    """The sub-envs that play the next steps (``idx``) and their runs (``runs``, sorted: run
+    ``m``'s rows are ``bounds[m]:bounds[m + 1]``), what a step adds to each run's count
+    (``step_counts``) and which runs play several episodes at once (``several``: those may turn
+    out unneeded). Kept, the same arrays, while no episode starts, ends or stops."""
+
+    idx: np.ndarray
+    runs: np.ndarray
+    bounds: np.ndarray
+    step_counts: np.ndarray
+    several: np.ndarray
+    drops: bool
+    """Whether any run plays several episodes at once."""
+
+
+class Tape:
+    """What the running episodes have played so far: each sub-env's current observation
+    (``obs_now``) and step (``pos``), and its episode's observations, actions and rewards
+    (``obs``, ``actions``, ``rewards``, ``(num_envs, steps, ...)``, grown as episodes grow)."""
+
+    def __init__(self, num_envs: int, shape: tuple[int, ...], action_dtype: type | None) -> None:
+        self.obs_now = np.zeros((num_envs, *shape))
+        self.pos = np.zeros(num_envs, dtype=np.int64)
+        self.obs = np.zeros((num_envs, 0, *shape))
+        self.rewards = np.zeros((num_envs, 0))
+        self.actions = None if action_dtype is None else np.zeros((num_envs, 0), action_dtype)
+
+    def room(self, idx: np.ndarray) -> int:
+        """Steps sub-envs ``idx`` may take before the tape is full, at least 1 (it doubles)."""
+        longest = int(self.pos[idx].max())
+        if longest >= self.rewards.shape[1]:
+            self.obs, self.rewards = _longer(self.obs), _longer(self.rewards)
+            self.actions = None if self.actions is None else _longer(self.actions)
+        return self.rewards.shape[1] - longest
+
+    def fit(self, actions: np.ndarray) -> np.ndarray:
+        """The actions' tape, made for ``actions``' shape and dtype on their first step."""
+        if self.actions is None:
+            shape = (*self.rewards.shape, *actions.shape[1:])
+            self.actions = np.zeros(shape, dtype=actions.dtype)
+        return self.actions
+
+    def episode(self, i: int, terminated: bool) -> Episodes:
+        """Sub-env ``i``'s episode, as long as it has played."""
+        n = int(self.pos[i])
+        assert self.actions is not None  # an episode has at least one step
+        return Episodes(
+            obs=self.obs[i, :n].copy(),
+            actions=self.actions[i, :n].copy(),
+            rewards=self.rewards[i, :n].copy(),
+            lengths=np.array([n]),
+            terminated=np.array([terminated]),
+        )
+
+
+def _longer(buf: np.ndarray) -> np.ndarray:
+    """``buf`` with room for twice as many steps per sub-env (at least 64)."""
+    extra = np.zeros((buf.shape[0], max(buf.shape[1], 64), *buf.shape[2:]), dtype=buf.dtype)
+    return np.concatenate([buf, extra], axis=1)
+
+
+Played = tuple[int, np.ndarray, np.ndarray]
+"""What a stretch of steps gives: the steps taken, and the last step's terminations and
+truncations of the rows (an episode ends only at a stretch's last step)."""
+
+
+class Sampler:
     """Whole episodes for several runs at once: sub-env ``i`` belongs to run ``owner[i]`` (each
-    run's sub-envs contiguous), every step calls each run's actor on its own sub-envs (one call
-    for all when they stack, :func:`_one_call`) and steps all sub-envs together, and
-    each run's episodes are yielded as ``(run, episode)`` until they hold at least ``min_steps``
-    steps. A run whose batch is complete waits for the others without playing, so each run
-    plays exactly what it plays alone.
+    run's sub-envs contiguous; all of them to run 0 by default), and iterating yields each
+    run's episodes as ``(run, episode)`` until they hold at least ``quotas[run]`` steps (an int:
+    for every run). A run whose batch is complete waits for the others without playing, so
+    each run plays exactly what it plays alone.
 
     A run's episodes are numbered in the order they start, and its batch is episodes ``0..E-1``
-    with ``E`` the first count whose lengths reach ``min_steps``: what one env playing them in
-    turn gives (with one sub-env, exactly that). Whether episode ``e`` belongs to the batch
-    depends only on the lengths of the episodes before it, never on its own, so the batch is
-    unbiased, faults or not. An episode that is started while it may still be needed and turns
-    out not to be (:func:`_reconsider`) is paused, its sub-env idle with its state kept: if an
-    episode before it then turns out faulty and it is needed after all, it plays on from where
-    it stopped; else it is dropped whole, never cut, and the sub-env's next episode starts with
-    a reset. Episode ``e`` is yielded once it and every episode before it are finished. An
+    with ``E`` the first count whose lengths reach its quota: what one env playing them in turn
+    gives (with one sub-env, exactly that). Whether episode ``e`` belongs to the batch depends
+    only on the lengths of the episodes before it, never on its own, so the batch is unbiased,
+    faults or not. An episode that is started while it may still be needed and turns out not
+    to be (:meth:`_reconsider`) is paused, its sub-env idle with its state kept: if an episode
+    before it then turns out faulty and it is needed after all, it plays on from where it
+    stopped; else it is dropped whole, never cut, and the sub-env's next episode starts with a
+    reset. Episode ``e`` is yielded once it and every episode before it are finished. An
     episode with a :func:`fault` is yielded but counts as no steps, so the batch plays on in
-    its place. ``min_steps`` may differ per run: an int64 array is read at
-    every step, so setting a run's entry to 0 stops it at once (the loop does so for a run that
-    fails), its running episodes unfinished and unyielded.
+    its place. :meth:`stop` ends a run at once (the loop does so for a run that fails).
 
-    A run whose ``episodes`` entry is true counts episodes instead of steps: its batch is its
-    first ``min_steps`` good episodes (Alg. 3's M, read literally). It must play on one sub-env
-    (then no episode is ever started that the batch may not need).
+    A run whose ``count_episodes`` entry is true counts episodes instead of steps: its batch is
+    its first ``quotas[run]`` good episodes (Alg. 3's M, read literally). It must play on one
+    sub-env (then no episode is ever started that the batch may not need).
 
-    Gumbel actors on CartPole or Acrobot play stretches of steps in one compiled call
-    (:func:`_compiled_actors`), the same steps bit for bit; ``fused=False`` plays every step
-    here (the reference the tests hold the compiled loop to).
+    Steps are taken in stretches, each up to the next step at which an episode ends or a run
+    with several sub-envs reaches its quota, by one of two strategies: Gumbel actors on
+    CartPole or Acrobot in one compiled call per stretch (:class:`CompiledSteps`), any others
+    in Python (:class:`PythonSteps`); ``fused=False`` plays every step in Python (the
+    reference the tests hold the compiled loop to).
     """
-    n_envs, shape, n_runs = venv.num_envs, venv.observation_space.shape, len(acts)
-    if not isinstance(min_steps, np.ndarray):
-        min_steps = np.full(n_runs, min_steps, dtype=np.int64)
-    counts = np.zeros(n_runs, dtype=bool) if episodes is None else np.asarray(episodes, bool)
-    if counts.any() and (np.bincount(owner, minlength=n_runs)[counts] > 1).any():
-        raise ValueError("a run that counts episodes plays on one sub-env")
-    per_step = (~counts).astype(np.int64)  # what a step adds to a run's count: 1, or 0
-    batches = [_Batch() for _ in acts]
-    played = np.zeros(n_runs, dtype=np.int64)  # steps (or episodes) of episodes not dropped
-    kept = np.zeros(n_runs, dtype=np.int64)  # steps (or episodes) yielded
-    together = _one_call(acts)
-    compiled = _compiled_actors(venv, acts, together, counts) if fused else None
-    obs_now = np.zeros((n_envs, *shape))
-    obs_buf, act_buf, rew_buf = np.zeros((n_envs, 0, *shape)), None, np.zeros((n_envs, 0))
-    if compiled is not None:
-        together, act_buf = compiled, np.zeros((n_envs, 0), dtype=np.intp)  # argmax's dtype
-    pos = np.zeros(n_envs, dtype=np.int64)  # steps of the episode running in each sub-env
-    running = np.full(n_envs, -1)  # its number in its run, -1 when the sub-env is idle
-    paused = np.full(n_envs, -1)  # the number of the episode an idle sub-env holds paused, or -1
-    changed = True  # sub-envs started, ended or stopped, or the caller ran: re-read who plays
-    run_numbers = np.arange(n_runs + 1)
-    while (kept < min_steps).any():
-        if changed:  # else the sub-envs that play and their runs are the last step's
-            running[(running >= 0) & (min_steps[owner] == 0)] = -1  # stopped runs
-            free = (running < 0) & (paused < 0)  # a paused episode's sub-env waits for it
-            for i in np.flatnonzero(free & (played[owner] < min_steps[owner])):
-                b = batches[owner[i]]
-                obs_now[i], running[i], pos[i] = venv.reset(int(i)), len(b.lengths), 0
-                b.lengths.append(0)
-                played[owner[i]] += counts[owner[i]]  # an episode counted as it starts
-            idx = np.flatnonzero(running >= 0)
-            runs = owner[idx]
-            bounds = np.searchsorted(runs, run_numbers)
-            per_run = bounds[1:] - bounds[:-1]
-            step_counts = per_run * per_step
-            several = per_run > 1  # runs with episodes that may turn out unneeded
-            may_drop = several.any()
-            changed = False
-        steps = 0
-        if compiled is not None:
-            longest = int(pos[idx].max())
-            if longest >= rew_buf.shape[1]:  # longer episodes than any so far: double
-                obs_buf, act_buf, rew_buf = (_longer(b) for b in (obs_buf, act_buf, rew_buf))
-            quota = several if may_drop else None
-            room = rew_buf.shape[1] - longest
-            steps = _stretch(compiled, runs, bounds, room, played, min_steps, quota, step_counts)
-        if steps:  # several steps in one compiled call, exactly as the steps below take them
-            bufs = (obs_buf, act_buf, rew_buf)
-            taken, terminated, truncated = venv.play(idx, runs, compiled, steps, obs_now, pos, bufs)
-            played += step_counts * taken
-        else:
-            current = obs_now[idx]
-            actions = together(current, runs, bounds)
-            if act_buf is None:
-                act_buf = np.zeros((n_envs, 0, *actions.shape[1:]), dtype=actions.dtype)
-            t = pos[idx]
-            if t.max() >= rew_buf.shape[1]:  # longer episodes than any so far: double the buffers
-                obs_buf, act_buf, rew_buf = (_longer(b) for b in (obs_buf, act_buf, rew_buf))
-            obs, reward, terminated, truncated = venv.step(idx, actions)
-            obs_buf[idx, t], act_buf[idx, t], rew_buf[idx, t] = current, actions, reward
-            pos[idx] = t + 1
-            obs_now[idx] = obs
-            played += step_counts
-        ended = np.flatnonzero(terminated | truncated)
-        faulted: set[int] = set()  # runs with an episode found faulty: paused ones may be due
-        for j in ended:
-            i, n = idx[j], int(pos[idx[j]])
-            b, e = batches[owner[i]], int(running[i])
-            episode = Episodes(
-                obs=obs_buf[i, :n].copy(),
-                actions=act_buf[i, :n].copy(),
-                rewards=rew_buf[i, :n].copy(),
-                lengths=np.array([n]),
-                terminated=np.array([bool(terminated[j])]),
-            )
+
+    def __init__(
+        self,
+        venv: VectorEnv,
+        acts: Sequence[BatchActor],
+        quotas: int | Sequence[int] | np.ndarray,
+        owner: np.ndarray | None = None,
+        count_episodes: Sequence[bool] | np.ndarray | None = None,
+        fused: bool = True,
+    ) -> None:
+        n_runs = len(acts)
+        self.venv = venv
+        self.owner = np.zeros(venv.num_envs, np.int64) if owner is None else np.asarray(owner)
+        self.quotas = np.array(np.broadcast_to(quotas, (n_runs,)), dtype=np.int64)
+        counts = np.zeros(n_runs, bool) if count_episodes is None else count_episodes
+        self.counts = np.asarray(counts, dtype=bool)
+        if self.counts.any() and (np.bincount(self.owner, minlength=n_runs)[self.counts] > 1).any():
+            raise ValueError("a run that counts episodes plays on one sub-env")
+        self.per_step = (~self.counts).astype(np.int64)  # what a step adds to a run's count
+        self.batches = [_Batch() for _ in acts]
+        self.played = np.zeros(n_runs, dtype=np.int64)  # steps (or episodes), none dropped
+        self.kept = np.zeros(n_runs, dtype=np.int64)  # steps (or episodes) yielded
+        self.running = np.full(venv.num_envs, -1)  # each sub-env's episode number, -1: idle
+        self.paused = np.full(venv.num_envs, -1)  # the episode an idle sub-env holds, or -1
+        self.steps = _strategy(venv, acts, self.counts, fused)
+        self.tape = Tape(venv.num_envs, venv.observation_space.shape, self.steps.action_dtype)
+        self._rows: Rows | None = None  # None: re-read who plays
+        self._run_numbers = np.arange(n_runs + 1)
+
+    def stop(self, run: int) -> None:
+        """Run ``run`` plays no more: its running episodes stay unfinished and unyielded."""
+        self.quotas[run] = 0
+        self._rows = None
+
+    def __iter__(self) -> Iterator[tuple[int, Episodes]]:
+        while (self.kept < self.quotas).any():
+            rows = self._rows = self._rows or self._start()
+            taken, terminated, truncated = self.steps.play(rows, self._limit(rows), self.tape)
+            self.played += rows.step_counts * taken
+            ended = np.flatnonzero(terminated | truncated)
+            faulted = self._finish(rows, ended, terminated)
+            if rows.drops:
+                full = rows.several[rows.runs] & (self.played[rows.runs] >= self.quotas[rows.runs])
+                done = rows.runs[full]
+            else:
+                done = rows.runs[:0]
+            if len(ended) or len(done):  # as Python ints: cheaper than np.unique of so few
+                for m in sorted({*rows.runs[ended].tolist(), *done.tolist()}):
+                    self._settle(rows, m, faulted)
+                    yield from self._ready(m)
+
+    def _start(self) -> Rows:
+        """Start an episode on every free sub-env whose run needs more, and read who plays."""
+        running, owner = self.running, self.owner
+        running[(running >= 0) & (self.quotas[owner] == 0)] = -1  # stopped runs
+        free = (running < 0) & (self.paused < 0)  # a paused episode's sub-env waits for it
+        for i in np.flatnonzero(free & (self.played[owner] < self.quotas[owner])):
+            b = self.batches[owner[i]]
+            self.tape.obs_now[i], self.tape.pos[i] = self.venv.reset(int(i)), 0
+            running[i] = len(b.lengths)
+            b.lengths.append(0)
+            self.played[owner[i]] += self.counts[owner[i]]  # an episode counted as it starts
+        idx = np.flatnonzero(running >= 0)
+        runs = owner[idx]
+        bounds = np.searchsorted(runs, self._run_numbers)
+        per_run = bounds[1:] - bounds[:-1]
+        several = per_run > 1
+        return Rows(idx, runs, bounds, per_run * self.per_step, several, bool(several.any()))
+
+    def _limit(self, rows: Rows) -> int:
+        """The most steps the next stretch may take: while the tape has room, and up to the
+        step at which a run with several sub-envs reaches its quota (its unneeded episodes are
+        paused then)."""
+        room = self.tape.room(rows.idx)
+        if not rows.drops:
+            return room
+        m = np.flatnonzero(rows.several)
+        due = -((self.played[m] - self.quotas[m]) // rows.step_counts[m])  # ceil
+        return min(room, max(int(due.min()), 1))
+
+    def _finish(self, rows: Rows, ended: np.ndarray, terminated: np.ndarray) -> set[int]:
+        """Take the episodes that ended on rows ``ended``; returns the runs of the faulty ones
+        (paused episodes of theirs may be needed after all)."""
+        faulted: set[int] = set()
+        for j in ended.tolist():
+            i = int(rows.idx[j])
+            m, e = int(self.owner[i]), int(self.running[i])
+            b, episode = self.batches[m], self.tape.episode(i, bool(terminated[j]))
             b.finished[e] = episode
             if fault(episode) is None:
-                b.lengths[e] = n
+                b.lengths[e] = episode.steps
             else:  # it fills no part of the batch: another one is played in its place
-                b.lengths[e] = 0
                 b.faulty.add(e)
-                played[owner[i]] -= 1 if counts[owner[i]] else n
-                faulted.add(int(owner[i]))
-            running[i] = -1
-            changed = True
-        full = runs[several[runs] & (played[runs] >= min_steps[runs])] if may_drop else runs[:0]
-        # the few runs whose episodes ended, as Python ints: cheaper than np.unique of so few
-        for m in sorted({*runs[ended].tolist(), *full.tolist()}) if len(ended) or len(full) else ():
-            b, quota = batches[m], int(min_steps[m])
-            if (played[m] >= quota and several[m]) or (b.paused and m in faulted):
-                envs = idx[runs == m]
-                played[m] += _reconsider(b, envs[running[envs] >= 0], running, paused, pos, quota)
-                changed = True
-            while b.yielded in b.finished and kept[m] < min_steps[m]:  # read live
-                episode = b.finished.pop(b.yielded)
-                good = b.yielded not in b.faulty
-                kept[m] += (1 if counts[m] else episode.steps) if good else 0
-                b.yielded += 1
-                changed = True  # the caller may stop a run (min_steps[m] = 0)
-                yield int(m), episode
+                self.played[m] -= 1 if self.counts[m] else episode.steps
+                faulted.add(m)
+            self.running[i] = -1
+            self._rows = None
+        return faulted
+
+    def _settle(self, rows: Rows, m: int, faulted: set[int]) -> None:
+        """Pause run ``m``'s unneeded episodes once its quota is reached, and resume paused
+        ones when one before them turned out faulty."""
+        b, quota = self.batches[m], int(self.quotas[m])
+        if (self.played[m] >= quota and rows.several[m]) or (b.paused and m in faulted):
+            envs = rows.idx[rows.runs == m]
+            self.played[m] += self._reconsider(b, envs[self.running[envs] >= 0], quota)
+            self._rows = None
+
+    def _ready(self, m: int) -> Iterator[tuple[int, Episodes]]:
+        """Run ``m``'s finished episodes whose predecessors are all yielded, in order, while
+        its quota (read at each, :meth:`stop` may set it) is not reached."""
+        b = self.batches[m]
+        while b.yielded in b.finished and self.kept[m] < self.quotas[m]:
+            episode = b.finished.pop(b.yielded)
+            if b.yielded not in b.faulty:
+                self.kept[m] += 1 if self.counts[m] else episode.steps
+            b.yielded += 1
+            yield m, episode
+
+    def _reconsider(self, b: _Batch, envs: np.ndarray, quota: int) -> int:
+        """Pause the run's running episodes (on ``envs``) whose predecessors already hold
+        ``quota`` steps, and resume its paused ones whose predecessors no longer do (one of
+        them turned out faulty), counting unfinished episodes at their length so far. A paused
+        episode is not lost: it plays on, from where it stopped, as soon as the batch may need
+        it, so the batch is the episodes one env playing them in turn gives, faults or not.
+        Returns the change in the run's steps played (of episodes not paused)."""
+        running, paused, pos = self.running, self.paused, self.tape.pos
+        held = np.fromiter(b.paused.values(), np.int64, len(b.paused))
+        current = np.array(b.lengths)
+        current[running[envs]] = pos[envs]
+        current[paused[held]] = pos[held]
+        before = np.cumsum(current) - current
+        stop = envs[before[running[envs]] >= quota]
+        due = held[before[paused[held]] < quota]
+        for e, i in zip(running[stop].tolist(), stop.tolist(), strict=True):
+            b.paused[e] = i
+        for e in paused[due].tolist():
+            del b.paused[e]
+        paused[stop], running[stop] = running[stop], -1
+        running[due], paused[due] = paused[due], -1
+        return int(pos[due].sum() - pos[stop].sum())
 
 
-def _compiled_actors(
-    venv: VectorEnv, acts: Sequence[BatchActor], together: StepActor, counts: np.ndarray
-) -> StackedGumbelActors | None:
-    """The runs' actors as one stack when the backend can play them in its compiled loop
-    (the ``play`` of :class:`hrl_trpo.envs.vector.CartPoleVector` and ``AcrobotVector``):
-    Gumbel actors (a linear softmax) on CartPole or Acrobot, every run counting steps.
-    ``None`` otherwise."""
-    if getattr(venv, "play_kind", None) is None or counts.any():
-        return None
-    if isinstance(together, StackedGumbelActors):
-        return together
-    return StackedGumbelActors.of(acts) if len(acts) == 1 else None
+class PythonSteps:
+    """Steps taken here, one call of every run's actor (:func:`_one_call`) and one of the
+    vector env per step; a run alone with one gymnasium sub-env playing calls that env and the
+    actor's one-state form (:func:`_one_state`) directly, as fast as one env played in turn."""
+
+    def __init__(self, venv: VectorEnv, call: StepActor, alone: BatchActor | None = None) -> None:
+        self.venv, self.call = venv, call
+        self.one = _one_state(alone) if alone is not None and isinstance(venv, GymVector) else None
+
+    action_dtype = None
+    """The actions' dtype, known once the first actions are drawn."""
+
+    def play(self, rows: Rows, steps: int, tape: Tape) -> Played:
+        """Up to ``steps`` steps of ``rows``, recorded on ``tape``; stops after a step that ends
+        an episode."""
+        if self.one is not None and len(rows.idx) == 1:
+            return self._play_one(int(rows.idx[0]), steps, tape)
+        idx, runs, bounds = rows.idx, rows.runs, rows.bounds
+        for t in range(steps):
+            current, p = tape.obs_now[idx], tape.pos[idx]
+            actions = self.call(current, runs, bounds)
+            obs, reward, terminated, truncated = self.venv.step(idx, actions)
+            tape.obs[idx, p], tape.rewards[idx, p] = current, reward
+            tape.fit(actions)[idx, p] = actions
+            tape.pos[idx], tape.obs_now[idx] = p + 1, obs
+            if (terminated | truncated).any():
+                return t + 1, terminated, truncated
+        return steps, terminated, truncated
+
+    def _play_one(self, i: int, steps: int, tape: Tape) -> Played:
+        """Up to ``steps`` steps of sub-env ``i`` alone: its gymnasium env's own step."""
+        assert self.one is not None and isinstance(self.venv, GymVector)
+        env, obs, p = self.venv.envs[i], tape.obs_now[i].copy(), int(tape.pos[i])
+        observed, acted, rewards = tape.obs[i], None, tape.rewards[i]
+        for t in range(steps):
+            action = self.one(obs)
+            if acted is None:
+                acted = tape.fit(np.asarray(action)[None])[i]
+            observed[p + t], acted[p + t] = obs, action
+            obs, reward, term, trunc, _ = env.step(action)
+            obs = np.asarray(obs, dtype=np.float64)
+            rewards[p + t] = reward
+            if term or trunc:
+                break
+        tape.obs_now[i], tape.pos[i] = obs, p + t + 1
+        return t + 1, np.array([term]), np.array([trunc])
 
 
-def _stretch(
-    actor: StackedGumbelActors,
-    runs: np.ndarray,
-    bounds: np.ndarray,
-    room: int,
-    played: np.ndarray,
-    min_steps: np.ndarray,
-    several: np.ndarray | None,
-    step_counts: np.ndarray,
-) -> int:
-    """How many steps the compiled loop may take before the sampler must look again (it stops
-    itself after a step that ends an episode): while every run's noise block lasts, the buffers
-    have room, and up to the step at which a run with several sub-envs reaches its quota (the
-    sampler then drops its unneeded episodes; ``several``: those runs, ``None`` if there are
-    none). 0: the next step is the sampler's own."""
-    steps = min(actor.steps_left(runs, bounds), room)
-    if steps and several is not None:
-        m = np.flatnonzero(several)
-        due = -((played[m] - min_steps[m]) // step_counts[m])  # steps until the quota: ceil
-        steps = min(steps, max(int(due.min()), 1))
-    return steps
+def _one_state(act: BatchActor) -> Actor:
+    """A batch actor's one-state form: a one-state actor made a batch one (:class:`SingleEnv`)
+    is itself again, any other a batch of one (:class:`OneByOne`)."""
+    return act.actor if isinstance(act, SingleEnv) else OneByOne(act)
+
+
+class CompiledSteps:
+    """Stretches of steps of Gumbel actors (a linear softmax, stacked: :class:`StackedGumbelActors`)
+    on CartPole or Acrobot in one compiled call each (the backend's ``play``,
+    :func:`hrl_trpo.envs.kernels.play_steps`), the steps :class:`PythonSteps` takes with the
+    same stack, bit for bit; a step when a run's noise block is used up is taken there (it
+    draws the next block)."""
+
+    action_dtype = np.intp  # argmax's
+
+    def __init__(self, venv: VectorEnv, stack: StackedGumbelActors) -> None:
+        self.venv, self.stack, self.python = venv, stack, PythonSteps(venv, stack)
+
+    def play(self, rows: Rows, steps: int, tape: Tape) -> Played:
+        """As :meth:`PythonSteps.play`."""
+        steps = min(steps, self.stack.steps_left(rows.runs, rows.bounds))
+        if not steps:
+            return self.python.play(rows, 1, tape)
+        bufs = (tape.obs, tape.actions, tape.rewards)
+        return self.venv.play(rows.idx, rows.runs, self.stack, steps, tape.obs_now, tape.pos, bufs)
+
+
+def _strategy(
+    venv: VectorEnv, acts: Sequence[BatchActor], counts: np.ndarray, fused: bool
+) -> PythonSteps | CompiledSteps:
+    """How the runs' steps are taken: compiled when the backend can play the runs' actors in
+    its compiled loop (the ``play`` of :class:`hrl_trpo.envs.vector.CartPoleVector` and
+    ``AcrobotVector``: Gumbel actors of one shape, every run counting steps), else in Python."""
+    call = _one_call(acts)
+    if fused and getattr(venv, "play_kind", None) is not None and not counts.any():
+        stack = call if isinstance(call, StackedGumbelActors) else None
+        if stack is None and len(acts) == 1:
+            stack = StackedGumbelActors.of(acts)
+        if stack is not None:
+            return CompiledSteps(venv, stack)
+    return PythonSteps(venv, call, acts[0] if len(acts) == 1 else None)
 
 
 StepActor = Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray]
@@ -384,39 +480,3 @@ class _Parts:
             out[rows] = actions
         assert out is not None  # the sampler calls with at least one playing run
         return out
-
-
-def _reconsider(
-    b: _Batch,
-    envs: np.ndarray,
-    running: np.ndarray,
-    paused: np.ndarray,
-    pos: np.ndarray,
-    min_steps: int,
-) -> int:
-    """Pause the run's running episodes (on ``envs``) whose predecessors already hold
-    ``min_steps`` steps, and resume its paused ones whose predecessors no longer do (one of them
-    turned out faulty), counting unfinished episodes at their length so far. A paused episode is
-    not lost: it plays on, from where it stopped, as soon as the batch may need it, so the batch
-    is the episodes one env playing them in turn gives, faults or not. Returns the change in the
-    run's steps played (of episodes not paused)."""
-    held = np.fromiter(b.paused.values(), np.int64, len(b.paused))
-    current = np.array(b.lengths)
-    current[running[envs]] = pos[envs]
-    current[paused[held]] = pos[held]
-    before = np.cumsum(current) - current
-    stop = envs[before[running[envs]] >= min_steps]
-    due = held[before[paused[held]] < min_steps]
-    for e, i in zip(running[stop].tolist(), stop.tolist(), strict=True):
-        b.paused[e] = i
-    for e in paused[due].tolist():
-        del b.paused[e]
-    paused[stop], running[stop] = running[stop], -1
-    running[due], paused[due] = paused[due], -1
-    return int(pos[due].sum() - pos[stop].sum())
-
-
-def _longer(buf: np.ndarray) -> np.ndarray:
-    """``buf`` with room for twice as many steps per sub-env (at least 64)."""
-    extra = np.zeros((buf.shape[0], max(buf.shape[1], 64), *buf.shape[2:]), dtype=buf.dtype)
-    return np.concatenate([buf, extra], axis=1)

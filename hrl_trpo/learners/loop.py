@@ -6,12 +6,13 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 
 import numpy as np
 from omegaconf import OmegaConf
 
 from hrl_trpo.config import ON_FAULT
-from hrl_trpo.envs.sampler import fault, play_episodes, play_group
+from hrl_trpo.envs.sampler import Sampler, fault
 from hrl_trpo.envs.vector import VectorEnv
 from hrl_trpo.learners.base import Learner, Progress, Update
 from hrl_trpo.logs.recorder import Recorder
@@ -66,63 +67,78 @@ def train_group(
     for it in range(start, iterations):
         if len(failed) == len(learners):
             break
-        start = time.perf_counter()
-        update_seconds = np.zeros(len(learners))
-        parts: list[list[Episodes]] = [[] for _ in learners]
-        steps = np.zeros(len(learners), dtype=np.int64)
-        dropped = np.zeros(len(learners), dtype=np.int64)
-        quotas = np.array([0 if r in failed else q for r, q in enumerate(quota)], dtype=np.int64)
-        acts = [learner.actor() for learner in learners]
-        if len(learners) == 1:
-            played = ((0, e) for e in play_episodes(venv, acts[0], quota[0], bool(counts[0])))
-        else:
-            played = play_group(venv, acts, owner, quotas, counts)  # reads quotas at every step
-        for r, episode in played:
-            if r in failed:
-                continue
-            why = fault(episode)
-            if why is not None:
-                dropped[r] += 1
-                progress = recorders[r].env_steps + int(steps[r])
-                error = _fault(recorders[r], it, progress, episode, why, on_fault, dropped[r])
-                if error is not None:
-                    failed[r], quotas[r] = error, 0
-                    if len(learners) == 1:
-                        break
-                elif (discard := getattr(learners[r], "discard", None)) is not None:
-                    discard(episode)
-                continue
-            parts[r].append(episode)
-            steps[r] += episode.steps
-            t = time.perf_counter()
-            progress = Progress(it, recorders[r].env_steps + int(steps[r]))
-            for topic, record in learners[r].observe(episode, progress):
-                recorders[r].runlog.write(topic, record)
-            update_seconds[r] += time.perf_counter() - t
+        begun = time.perf_counter()
+        quotas = [0 if r in failed else q for r, q in enumerate(quota)]
+        sampler = Sampler(venv, [learner.actor() for learner in learners], quotas, owner, counts)
+        played = _observe(sampler, learners, recorders, it, on_fault, failed)
         alive = [r for r in range(len(learners)) if r not in failed]
         if not alive:
             break
-        sample_seconds = (time.perf_counter() - start - update_seconds.sum()) / len(alive)
+        seconds = played.seconds
+        sample_seconds = (time.perf_counter() - begun - seconds.sum()) / len(alive)
+        parts = played.parts
         batches = {
             r: parts[r][0] if len(parts[r]) == 1 else concat_episodes(parts[r]) for r in alive
         }
-        progress = {r: Progress(it, recorders[r].env_steps + int(steps[r])) for r in alive}
-        updates = _update_all(learners, kinds, batches, progress, update_seconds)
-        for r, update in updates.items():
+        progress = {r: Progress(it, recorders[r].env_steps + int(played.steps[r])) for r in alive}
+        for r, update in _update_all(learners, kinds, batches, progress, seconds).items():
             t = time.perf_counter()
             for topic, record in update.records:
                 recorders[r].runlog.write(topic, record)
-            update_seconds[r] += time.perf_counter() - t
-            metrics = {
-                **update.metrics,
-                **({"dropped_episodes": int(dropped[r])} if on_fault == "drop" else {}),
-                "sample_seconds": sample_seconds,
-                "update_seconds": float(update_seconds[r]),
-            }
-            recorders[r].record(it, batches[r], metrics)
+            seconds[r] += time.perf_counter() - t
+            drops = {"dropped_episodes": int(played.dropped[r])} if on_fault == "drop" else {}
+            times = {"sample_seconds": sample_seconds, "update_seconds": float(seconds[r])}
+            recorders[r].record(it, batches[r], {**update.metrics, **drops, **times})
         if after_iteration is not None:
             after_iteration(it, alive)
     return failed
+
+
+@dataclass
+class _Played:
+    """One iteration's episodes as the learners observed them: each run's good episodes
+    (``parts``) and their steps, its faulty episodes dropped, and its learner's time in
+    ``observe``."""
+
+    parts: list[list[Episodes]]
+    steps: np.ndarray
+    dropped: np.ndarray
+    seconds: np.ndarray
+
+
+def _observe(
+    sampler: Sampler,
+    learners: Sequence[Learner],
+    recorders: Sequence[Recorder],
+    it: int,
+    on_fault: str,
+    failed: dict[int, RunFault],
+) -> _Played:
+    """The sampler's episodes, each given to its run's learner; a faulty one logged and
+    dropped (the learner may ``discard`` it), or its run failed (into ``failed``) and stopped."""
+    n = len(learners)
+    played = _Played([[] for _ in learners], np.zeros(n, np.int64), np.zeros(n, np.int64),
+                     np.zeros(n))  # fmt: skip
+    for r, episode in sampler:
+        why = fault(episode)
+        if why is not None:
+            played.dropped[r] += 1
+            progress = recorders[r].env_steps + int(played.steps[r])
+            error = _fault(recorders[r], it, progress, episode, why, on_fault, played.dropped[r])
+            if error is not None:
+                failed[r] = error
+                sampler.stop(r)
+            elif (discard := getattr(learners[r], "discard", None)) is not None:
+                discard(episode)
+            continue
+        played.parts[r].append(episode)
+        played.steps[r] += episode.steps
+        t = time.perf_counter()
+        progress = Progress(it, recorders[r].env_steps + int(played.steps[r]))
+        for topic, record in learners[r].observe(episode, progress):
+            recorders[r].runlog.write(topic, record)
+        played.seconds[r] += time.perf_counter() - t
+    return played
 
 
 def _fault(
