@@ -383,8 +383,11 @@ def test_hier_wgppi_statistics_follow_the_configured_distance_and_beta(
         assert 3 <= len(entries) == len(mine) < memory.capacity
         for n, (_, u) in enumerate(mine.iterrows()):
             now = entries[n]
+            theta_n, obs_n = torch.from_numpy(now.theta), torch.from_numpy(now.obs)
             d = [
-                policy_distance(policy, divergence, now.theta, now.obs, e.theta, e.obs)
+                policy_distance(
+                    policy, divergence, theta_n, obs_n, *map(torch.from_numpy, (e.theta, e.obs))
+                )
                 for e in entries[:n]
             ]
             d = torch.stack([*d, torch.zeros((), dtype=DTYPE)]).clamp(min=0)

@@ -1,4 +1,4 @@
-"""The lean closed-form step of linear-softmax runs against the autograd step it replaces, and
+"""The closed-form step of linear-softmax runs against the autograd step it replaces, and
 each run's numbers independent of the runs it is grouped with."""
 
 from __future__ import annotations
@@ -10,7 +10,7 @@ import pytest
 import torch
 from torch.autograd.functional import hessian
 
-from hrl_trpo.core import softmax_trpo as lean
+from hrl_trpo.core import softmax_trpo as closed_form
 from hrl_trpo.core.policies import LinearSoftmax
 from hrl_trpo.core.step import RESIDUAL_TOL
 from hrl_trpo.core.trust_region import (
@@ -39,7 +39,7 @@ def case(seed: int, n: int, obs_dim: int = 4, n_actions: int = 3, scale: float =
 
 def batches(cases):
     thetas = np.stack([c[1] for c in cases])
-    return thetas, lean.SoftmaxBatches.of(
+    return thetas, closed_form.SoftmaxBatches.of(
         thetas, [c[2] for c in cases], [c[3] for c in cases], [c[4] for c in cases]
     )
 
@@ -61,21 +61,21 @@ CASES = [case(0, 37), case(1, 250), case(2, 5), case(3, 120)]
     "sizes",
     [
         [1],
-        [lean.STATE_CHUNK],
-        [lean.STATE_CHUNK + 1, 3],
-        [2 * lean.STATE_CHUNK + 7, 1, lean.STATE_CHUNK, 40],
+        [closed_form.STATE_CHUNK],
+        [closed_form.STATE_CHUNK + 1, 3],
+        [2 * closed_form.STATE_CHUNK + 7, 1, closed_form.STATE_CHUNK, 40],
     ],
 )
-@pytest.mark.parametrize("blocked_from", [lean.BLOCKED_FROM, 0, 10**9])
+@pytest.mark.parametrize("blocked_from", [closed_form.BLOCKED_FROM, 0, 10**9])
 def test_outer_means_add_each_run_s_states_in_order(sizes, blocked_from, monkeypatch) -> None:
     """The sums over states, blocked or by cumsum, are each run's prefix sums over its own
     states, bit for bit: the order of a plain cumsum, whatever the padding, block boundary or
     group size."""
-    monkeypatch.setattr(lean, "BLOCKED_FROM", blocked_from)
+    monkeypatch.setattr(closed_form, "BLOCKED_FROM", blocked_from)
     _, b = batches([case(10 + i, n) for i, n in enumerate(sizes)])
     rng = np.random.default_rng(0)
     dz = rng.standard_normal(b.prob_old.shape) * 10.0 ** rng.integers(-8, 8, b.prob_old.shape)
-    got = lean._outer_mean(b, dz)
+    got = closed_form._outer_mean(b, dz)
     for r, n in enumerate(sizes):
         products = b.feats[:, None, r, :n] * dz[None, :, r, :n]  # (D+1, A, n)
         want = np.cumsum(products, axis=-1)[..., -1] / n
@@ -85,8 +85,8 @@ def test_outer_means_add_each_run_s_states_in_order(sizes, blocked_from, monkeyp
 def test_gradient_and_fisher_products_equal_autograd_and_the_exact_hessian() -> None:
     thetas, b = batches(CASES)
     v = np.random.default_rng(9).standard_normal(thetas.shape)
-    grads = lean.raw_gradients(b)
-    fv = lean.fisher_vector_products(b, v, damping=0.1)
+    grads = closed_form.raw_gradients(b)
+    fv = closed_form.fisher_vector_products(b, v, damping=0.1)
     for r, (policy, theta, *data) in enumerate(CASES):
         tb = torch_batch(policy, theta, *data)
         t = torch.as_tensor(theta)
@@ -104,7 +104,7 @@ def test_steps_equal_the_autograd_step(delta: float) -> None:
     tr = region(delta)
     thetas, b = batches(CASES)
     for r, (step, (policy, theta, *data)) in enumerate(
-        zip(lean.trpo_steps(thetas, b, tr), CASES, strict=True)
+        zip(closed_form.trpo_steps(thetas, b, tr), CASES, strict=True)
     ):
         ref = trpo_step(policy, torch.as_tensor(theta), torch_batch(policy, theta, *data), tr)
         assert (step.accepted, step.reason, step.backtracks) == (
@@ -132,10 +132,10 @@ def test_rejections_match_the_autograd_step() -> None:
         (theta, adv, "accepted"),
     ]
     thetas = np.stack([r[0] for r in runs])
-    b = lean.SoftmaxBatches.of(thetas, [obs] * 3, [actions] * 3, [r[1] for r in runs])
-    grads = lean.raw_gradients(b)
+    b = closed_form.SoftmaxBatches.of(thetas, [obs] * 3, [actions] * 3, [r[1] for r in runs])
+    grads = closed_form.raw_gradients(b)
     grads[2] = np.nan  # a non-finite gradient handed in (WGPPI's)
-    steps = lean.trpo_steps(thetas, b, tr, grads)
+    steps = closed_form.trpo_steps(thetas, b, tr, grads)
     assert [s.reason for s in steps] == [
         "zero_gradient",
         "nonfinite_surrogate",
@@ -155,8 +155,8 @@ def test_a_failed_line_search_keeps_theta_and_counts_every_backtrack(max_backtra
     policy, theta, obs, actions, adv = case(5, 40)
     tr = region(0.01, max_backtracks=max_backtracks)
     thetas, b = batches([(policy, theta, obs, actions, adv)])
-    grads = -lean.raw_gradients(b)  # uphill on -L: no candidate improves L
-    (step,) = lean.trpo_steps(thetas, b, tr, grads)
+    grads = -closed_form.raw_gradients(b)  # uphill on -L: no candidate improves L
+    (step,) = closed_form.trpo_steps(thetas, b, tr, grads)
     ref = trpo_step(
         policy, torch.as_tensor(theta), torch_batch(policy, theta, obs, actions, adv), tr,
         grad=torch.as_tensor(grads[0]),
@@ -174,22 +174,22 @@ def test_a_run_computes_the_same_bits_alone_and_in_any_group() -> None:
     """Padding and company never enter a run's numbers: step, gradient, entropy."""
     tr = region(0.01)
     thetas, b = batches(CASES)
-    together = lean.trpo_steps(thetas, b, tr)
+    together = closed_form.trpo_steps(thetas, b, tr)
     for r, c in enumerate(CASES):
         for group in ([c], [c, CASES[1]], [CASES[(r + 1) % 4], c, CASES[1], CASES[0]]):
             th, bb = batches(group)
             k = next(i for i, g in enumerate(group) if g is c)
-            alone = lean.trpo_steps(th, bb, tr)[k]
+            alone = closed_form.trpo_steps(th, bb, tr)[k]
             assert alone.metrics() == together[r].metrics()
             assert np.array_equal(alone.theta.numpy(), together[r].theta.numpy())
-            assert lean.entropies(bb)[k] == lean.entropies(b)[r]
+            assert closed_form.entropies(bb)[k] == closed_form.entropies(b)[r]
 
 
 @pytest.mark.parametrize("beta", [0.0, 50.0, 500.0, math.inf])
 def test_wgppi_gradients_equal_the_autograd_weighting(beta: float) -> None:
     capacity, steps = 4, 7
     for seed in (0, 1):
-        memory, ref = lean.SoftmaxMemory(capacity), GradientMemory(capacity)
+        memory, ref = GradientMemory(capacity), GradientMemory(capacity)
         rng = np.random.default_rng(seed)
         policy, theta, *_ = case(seed, 10)
         for i in range(steps):
@@ -197,8 +197,8 @@ def test_wgppi_gradients_equal_the_autograd_weighting(beta: float) -> None:
                 theta = theta + 0.05 * rng.standard_normal(theta.shape)
             _, _, obs, actions, adv = case(100 * seed + i, int(rng.integers(5, 60)))
             thetas, b = batches([(policy, theta, obs, actions, adv)])
-            g = lean.raw_gradients(b)
-            grad, (stats,) = lean.wgppi_gradients(thetas, b, g, [memory], beta)
+            g = closed_form.raw_gradients(b)
+            grad, (stats,), _ = closed_form.wgppi_gradients(thetas, b, g, [memory], beta)
             t = torch.as_tensor(theta)
             tb = torch_batch(policy, theta, obs, actions, adv)
             ref.append(t, surrogate_grad(policy, t, tb), tb.obs)
@@ -213,16 +213,18 @@ def test_wgppi_gradients_equal_the_autograd_weighting(beta: float) -> None:
 
 def test_wgppi_gradients_are_the_same_bits_alone_and_grouped() -> None:
     def feed(seeds: list[int]) -> list[tuple[np.ndarray, dict]]:
-        memories = [lean.SoftmaxMemory(3) for _ in seeds]
+        memories = [GradientMemory(3) for _ in seeds]
         out = []
         thetas = np.stack([case(s, 10)[1] for s in seeds])
         for i in range(5):
             data = [case(100 * s + i, 7 + 13 * ((s + i) % 4)) for s in seeds]
             thetas = thetas + 0.05 * (i % 2)
-            b = lean.SoftmaxBatches.of(
+            b = closed_form.SoftmaxBatches.of(
                 thetas, [d[2] for d in data], [d[3] for d in data], [d[4] for d in data]
             )
-            grad, stats = lean.wgppi_gradients(thetas, b, lean.raw_gradients(b), memories, 500.0)
+            grad, stats, _ = closed_form.wgppi_gradients(
+                thetas, b, closed_form.raw_gradients(b), memories, 500.0
+            )
             out.append((grad[0], stats[0]))
         return out
 
@@ -241,50 +243,40 @@ def test_a_non_finite_raw_gradient_is_never_stored() -> None:
 
     def weigh(memories, i, spoil):
         data = [feed[i], feed[(i + 1) % 4]]
-        b = lean.SoftmaxBatches.of(thetas, [d[2] for d in data], [d[3] for d in data],
+        b = closed_form.SoftmaxBatches.of(thetas, [d[2] for d in data], [d[3] for d in data],
                                    [d[4] for d in data])  # fmt: skip
-        raw = lean.raw_gradients(b)
+        raw = closed_form.raw_gradients(b)
         if spoil:
             raw[0, 3] = np.nan
-        return raw, lean.wgppi_gradients(thetas, b, raw, memories, 50.0)
+        return raw, closed_form.wgppi_gradients(thetas, b, raw, memories, 50.0)[:2]
 
     spoilt, clean = (
-        [lean.SoftmaxMemory(5) for _ in range(2)],
-        [lean.SoftmaxMemory(5) for _ in range(2)],
+        [GradientMemory(5) for _ in range(2)],
+        [GradientMemory(5) for _ in range(2)],
     )
     raw, (grad, stats) = weigh(spoilt, 0, spoil=True)
     assert len(spoilt[0]) == 0 and len(spoilt[1]) == 1
     assert np.array_equal(grad[0], raw[0], equal_nan=True)
     assert all(math.isnan(stats[0][k]) for k in stats[0] if k != "wgppi_memory")
     assert stats[0]["wgppi_memory"] == 0
-    (steps,) = [lean.trpo_steps(thetas, lean.SoftmaxBatches.of(
+    (steps,) = [closed_form.trpo_steps(thetas, closed_form.SoftmaxBatches.of(
         thetas, [feed[0][2], feed[1][2]], [feed[0][3], feed[1][3]], [feed[0][4], feed[1][4]]
     ), region(0.01), grad)]  # fmt: skip
     assert steps[0].reason == "nonfinite_gradient" and steps[1].accepted
     weigh(clean, 0, spoil=False)
-    clean[0] = lean.SoftmaxMemory(5)  # run 0 as if batch 0 had never been stored
+    clean[0] = GradientMemory(5)  # run 0 as if batch 0 had never been stored
     for i in (1, 2):  # memories of sizes 1 and 2 side by side, padded: the same bits as alone
         _, (g_spoilt, s_spoilt) = weigh(spoilt, i, spoil=False)
         _, (g_clean, s_clean) = weigh(clean, i, spoil=False)
         assert np.array_equal(g_spoilt, g_clean) and s_spoilt == s_clean
-        alone = lean.SoftmaxMemory(5)
+        alone = GradientMemory(5)
         for e in spoilt[0].entries[:-1]:
-            alone.append(e.theta, e.grad, e.feats, e.dist)
+            alone.append(e.theta, e.grad, e.obs, e.own)
         data = feed[i]
-        b1 = lean.SoftmaxBatches.of(thetas[:1], [data[2]], [data[3]], [data[4]])
-        g1, (st1,) = lean.wgppi_gradients(thetas[:1], b1, lean.raw_gradients(b1),
-                                          [alone], 50.0)  # fmt: skip
+        b1 = closed_form.SoftmaxBatches.of(thetas[:1], [data[2]], [data[3]], [data[4]])
+        raw1 = closed_form.raw_gradients(b1)
+        g1, (st1,), _ = closed_form.wgppi_gradients(thetas[:1], b1, raw1, [alone], 50.0)
         assert np.array_equal(g1[0], g_spoilt[0]) and st1 == s_spoilt[0]
-
-
-def test_the_memory_keeps_the_last_capacity_batches() -> None:
-    memory = lean.SoftmaxMemory(2)
-    for i in range(3):
-        memory.append(np.full(2, float(i)), np.zeros(2), np.zeros((1, 2)), np.zeros((1, 2)))
-    assert len(memory) == 2
-    assert [e.theta[0] for e in memory.entries] == [1.0, 2.0]
-    with pytest.raises(ValueError, match="capacity=0"):
-        lean.SoftmaxMemory(0)
 
 
 def test_cg_stops_each_run_on_its_own() -> None:
@@ -293,11 +285,11 @@ def test_cg_stops_each_run_on_its_own() -> None:
     thetas, b = batches([CASES[0], CASES[1]])
     rhs = np.random.default_rng(3).standard_normal(thetas.shape)
     rhs[0] = 0.0
-    x = lean.conjugate_gradients(b, rhs, iters=50, damping=0.1)
+    x = closed_form.conjugate_gradients(b, rhs, iters=50, damping=0.1)
     assert np.array_equal(x[0], np.zeros(15))  # residual 0: CG stops at once
-    fx = lean.fisher_vector_products(b, x, 0.1)[1]  # CG stops at |r|^2 <= 1e-10
+    fx = closed_form.fisher_vector_products(b, x, 0.1)[1]  # CG stops at |r|^2 <= 1e-10
     assert 1e-12 < np.sum((fx - rhs[1]) ** 2) <= RESIDUAL_TOL
-    alone = lean.conjugate_gradients(batches([CASES[1]])[1], rhs[1:], 50, 0.1)
+    alone = closed_form.conjugate_gradients(batches([CASES[1]])[1], rhs[1:], 50, 0.1)
     assert np.array_equal(x[1], alone[0])
 
 
@@ -307,7 +299,7 @@ def test_a_step_whose_curvature_overflows_is_refused_as_the_autograd_step_refuse
     policy, theta, obs, actions, adv = case(6, 40)
     adv = 1e200 * (1.0 + adv**2)
     tr = region(0.01)
-    (step,) = lean.trpo_steps(*batches([(policy, theta, obs, actions, adv)]), tr)
+    (step,) = closed_form.trpo_steps(*batches([(policy, theta, obs, actions, adv)]), tr)
     ref = trpo_step(
         policy, torch.as_tensor(theta), torch_batch(policy, theta, obs, actions, adv), tr
     )

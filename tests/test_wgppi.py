@@ -27,6 +27,11 @@ def randn(*shape, seed):
     return torch.randn(*shape, generator=torch.Generator().manual_seed(seed), dtype=DTYPE)
 
 
+def tensors(entry):
+    """A memory entry's parameters, gradient and states as tensors (they share its storage)."""
+    return tuple(torch.from_numpy(x) for x in (entry.theta, entry.grad, entry.obs))
+
+
 def filled_memory(policy, n_entries, capacity=50, step=0.05, seed=0):
     """A memory of a drifting policy: entry i sampled at theta_i with its own batch size."""
     memory = GradientMemory(capacity)
@@ -72,7 +77,7 @@ def test_memory_rejects_bad_capacity_and_shapes():
 def test_infinite_beta_gives_exactly_the_current_gradient(policy):
     memory = filled_memory(policy, 12)
     result = wgppi_gradient(policy, memory, math.inf)
-    assert torch.equal(result.grad, memory.entries[-1].grad)
+    assert torch.equal(result.grad, tensors(memory.entries[-1])[1])
     assert torch.equal(result.weights, torch.eye(12, dtype=DTYPE)[-1])
 
 
@@ -85,14 +90,14 @@ def test_memory_of_one_gives_exactly_the_current_gradient(policy):
             randn(policy.num_params, seed=10 + i), randn(policy.num_params, seed=20 + i), obs
         )
     result = wgppi_gradient(policy, memory, 500.0)
-    assert torch.equal(result.grad, memory.entries[0].grad)
+    assert torch.equal(result.grad, tensors(memory.entries[0])[1])
     assert result.metrics()["wgppi_current_weight"] == 1.0
 
 
 def test_infinite_beta_gives_exactly_the_vanilla_trpo_update():
     policy = LinearSoftmax(4, 2)
     memory = filled_memory(policy, 6)
-    theta = memory.entries[-1].theta + 0.05 * randn(10, seed=4)
+    theta = tensors(memory.entries[-1])[0] + 0.05 * randn(10, seed=4)
     obs = randn(40, 4, seed=5)
     actions = torch.randint(0, 2, (40,), generator=torch.Generator().manual_seed(6))
     batch = make_policy_batch(policy, theta, obs, actions, randn(40, seed=7).abs())
@@ -123,7 +128,7 @@ def test_identical_entries_get_equal_weights(policy):
 def test_entries_at_the_current_parameters_share_its_weight(policy):
     """After rejected steps theta is unchanged: those batches are at distance exactly 0."""
     memory = filled_memory(policy, 3)
-    theta = memory.entries[-1].theta
+    theta = tensors(memory.entries[-1])[0]
     for i in range(2):
         obs = randn(8 + i, policy.obs_dim, seed=40 + i)
         memory.append(theta.clone(), randn(policy.num_params, seed=50 + i), obs)
@@ -133,7 +138,7 @@ def test_entries_at_the_current_parameters_share_its_weight(policy):
         assert torch.equal(result.weights[2:], result.weights[-1].expand(3))
     result = wgppi_gradient(policy, memory, math.inf)
     assert result.weights[:2].tolist() == [0.0, 0.0]
-    expected = torch.stack([e.grad for e in memory.entries[2:]]).mean(0)
+    expected = torch.stack([tensors(e)[1] for e in memory.entries[2:]]).mean(0)
     torch.testing.assert_close(result.grad, expected, rtol=1e-14, atol=1e-15)
 
 
@@ -144,7 +149,8 @@ def test_weights_sum_to_one_and_gradient_is_their_combination(policy, beta):
     result = wgppi_gradient(policy, memory, beta)
     assert float(result.weights.sum()) == pytest.approx(1.0, abs=1e-14)
     assert (result.weights >= 0).all()
-    expected = sum(float(w) * e.grad for w, e in zip(result.weights, memory.entries, strict=True))
+    grads = [tensors(e)[1] for e in memory.entries]
+    expected = sum(float(w) * g for w, g in zip(result.weights, grads, strict=True))
     torch.testing.assert_close(result.grad, expected, rtol=1e-12, atol=1e-14)
     if beta == 0.0:
         torch.testing.assert_close(result.weights, torch.full((7,), 1 / 7, dtype=DTYPE))
@@ -159,9 +165,9 @@ def test_distances_are_the_pairwise_policy_distances(policy, name):
     div = D.get_divergence(name, policy)
     memory = filled_memory(policy, 5)
     result = wgppi_gradient(policy, memory, 500.0, div)
-    current = memory.entries[-1]
+    theta_n, _, obs_n = tensors(memory.entries[-1])
     expected = [
-        float(D.policy_distance(policy, div, current.theta, current.obs, e.theta, e.obs))
+        float(D.policy_distance(policy, div, theta_n, obs_n, *tensors(e)[::2]))
         for e in memory.entries[:-1]
     ]
     np.testing.assert_allclose(result.distances[:-1].numpy(), expected, rtol=1e-12)
@@ -231,8 +237,9 @@ def test_memory_stores_float64_whatever_it_is_given():
     theta32, grad32 = torch.tensor([0.1, -0.2]), torch.tensor([1.3, 0.7])
     memory.append(theta32, grad32, torch.tensor([[0.3], [0.9]]))
     entry = memory.entries[-1]
-    assert entry.theta.dtype == entry.grad.dtype == entry.obs.dtype == DTYPE
-    assert torch.equal(entry.grad, grad32.double()) and torch.equal(entry.theta, theta32.double())
+    theta, grad, obs = tensors(entry)
+    assert theta.dtype == grad.dtype == obs.dtype == DTYPE
+    assert torch.equal(grad, grad32.double()) and torch.equal(theta, theta32.double())
     assert memory.stacked().grads.dtype == DTYPE
 
 
@@ -247,7 +254,7 @@ def test_a_non_finite_raw_gradient_is_never_stored():
     policy = LinearSoftmax(4, 2)
     memory = filled_memory(policy, 3)
     before = memory.entries
-    theta = memory.entries[-1].theta + 0.05 * randn(10, seed=4)
+    theta = tensors(memory.entries[-1])[0] + 0.05 * randn(10, seed=4)
     obs = randn(30, 4, seed=5)
     actions = torch.randint(0, 2, (30,), generator=torch.Generator().manual_seed(6))
     adv = randn(30, seed=7)

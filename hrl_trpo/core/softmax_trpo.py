@@ -15,7 +15,6 @@ element alone. So a run logs the same bits alone as in a group.
 from __future__ import annotations
 
 import math
-from collections import deque
 from collections.abc import Sequence
 from dataclasses import dataclass
 from functools import cached_property
@@ -24,8 +23,16 @@ import numpy as np
 import torch
 
 from hrl_trpo.core import step
-from hrl_trpo.core.step import StepResult, TrustRegion, conjugate_gradient
-from hrl_trpo.core.wgppi import WGPPI_METRICS
+from hrl_trpo.core.step import StepResult, TrustRegion, conjugate_gradient, ordered_sum
+from hrl_trpo.core.wgppi import (
+    GradientMemory,
+    MemoryEntry,
+    no_weighting,
+    proximity,
+    proximity_weights,
+    weighted_gradient,
+    weighting_metrics,
+)
 
 STATE_CHUNK = 512
 """States per block of :func:`_outer_mean`: its products are summed a block at a time, so
@@ -34,11 +41,6 @@ they stay in the cache rather than fill a (features, actions, runs, states) arra
 BLOCKED_FROM = 32
 """Rows of at least this many (feature, action, run) sums are added in blocks; shorter ones
 (a run alone) by one cumsum per sum, which is faster for them. Both add in the same order."""
-
-
-def _sum(x: np.ndarray, axis: int = -1) -> np.ndarray:
-    """The sum along ``axis``, added strictly in order (the last entry of a cumsum)."""
-    return np.take(np.cumsum(x, axis=axis), -1, axis=axis)
 
 
 def _plane_sum(planes: np.ndarray) -> np.ndarray:
@@ -212,10 +214,10 @@ class ClosedFormMaths:
         self.b, self.thetas = b, thetas
 
     def dot(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:
-        return _sum(a * b)
+        return ordered_sum(a * b)
 
     def norm(self, g: np.ndarray) -> np.ndarray:
-        return np.sqrt(_sum(g * g))
+        return np.sqrt(ordered_sum(g * g))
 
     def fvp(self, v: np.ndarray, damping: float, rows: np.ndarray) -> np.ndarray:
         return fisher_vector_products(self.b, v, damping)  # every run: one call
@@ -278,83 +280,55 @@ def entropies(b: SoftmaxBatches) -> np.ndarray:
     return _prefix_mean(-_plane_sum(b.prob_old * b.dist_old), b.lengths)
 
 
-@dataclass(frozen=True)
-class _Entry:
-    theta: np.ndarray
-    grad: np.ndarray
-    feats: np.ndarray  # (D+1, n)
-    dist: np.ndarray  # (A, n): pi_theta on its own batch, fixed once stored
-    prob: np.ndarray
-
-
-class SoftmaxMemory:
-    """One run's WGPPI memory for the lean path (Alg. 2's M): FIFO of the last ``capacity``
-    batches, each with its parameters, raw gradient, features and own log-probabilities."""
-
-    def __init__(self, capacity: int) -> None:
-        if capacity < 1:
-            raise ValueError(f"memory capacity={capacity!r} must be >= 1")
-        self._entries: deque[_Entry] = deque(maxlen=capacity)
-
-    def __len__(self) -> int:
-        return len(self._entries)
-
-    def append(
-        self, theta: np.ndarray, grad: np.ndarray, feats: np.ndarray, dist: np.ndarray
-    ) -> None:
-        """Store a batch: ``theta`` and its raw gradient (P,), feature planes (D+1, n) and the
-        policy's log-probability planes on them (A, n)."""
-        self._entries.append(_Entry(theta, grad, feats, dist, np.exp(dist)))
-
-    @property
-    def entries(self) -> tuple[_Entry, ...]:
-        """Oldest first; the last one is the newest."""
-        return tuple(self._entries)
-
-
 def wgppi_gradients(
     thetas: np.ndarray,
     b: SoftmaxBatches,
     grads: np.ndarray,
-    memories: Sequence[SoftmaxMemory],
+    memories: Sequence[GradientMemory],
     beta: float,
-) -> tuple[np.ndarray, list[dict[str, float | int]]]:
+) -> tuple[np.ndarray, list[dict[str, float | int]], list[np.ndarray]]:
     """Alg. 2 lines 3-7 for every run: store each batch with its raw gradient, then ``g_WGPPI =
     sum_j w_j g_j``, ``w = softmax(-beta d(n, j))`` with ``d`` the symmetric KL of eq. 3.8 over
-    both batches' states (:func:`hrl_trpo.core.wgppi.wgppi_gradient`).
+    both batches' states in closed form (the weighting of :mod:`hrl_trpo.core.wgppi`). Returns
+    the gradients, each run's statistics and its weights over its memory, oldest first.
 
     A non-finite raw gradient is never stored: that run's result is its raw gradient (so its
-    step is rejected) with NaN statistics. Memories may therefore hold different numbers of
-    entries; the shorter ones are padded on the oldest side with entries of weight 0."""
+    step is rejected) with NaN statistics and weights. Memories may therefore hold different
+    numbers of entries; the shorter ones are padded on the oldest side with entries of weight 0."""
     stored = np.isfinite(grads).all(axis=1)
     for r in np.flatnonzero(stored):
-        n = b.lengths[r]
-        memories[r].append(
-            thetas[r].copy(), grads[r], b.feats[:, r, :n].copy(), b.dist_old[:, r, :n]
-        )
+        n, dim = b.lengths[r], b.obs_dim
+        dist = b.dist_old[:, r, :n]
+        own = (dist, np.exp(dist))  # pi_j on its own states, fixed once stored
+        memories[r].append(thetas[r].copy(), grads[r], b.feats[:dim, r, :n].T.copy(), own)
+    unweighted = [np.full(max(len(m), 1), math.nan) for m in memories]
     if not stored.any():
-        return grads, [_no_weighting(len(m)) for m in memories]
+        return grads, [no_weighting(len(m)) for m in memories], unweighted
     with np.errstate(all="ignore"):
-        grad, stats = _wgppi_gradients(thetas, b, [m.entries for m in memories], beta)
-    for r in np.flatnonzero(~stored):
-        grad[r], stats[r] = grads[r], _no_weighting(len(memories[r]))
-    return grad, stats
-
-
-def _no_weighting(size: int) -> dict[str, float | int]:
-    """The statistics of a weighting that did not happen (a non-finite raw gradient)."""
-    return dict(zip(WGPPI_METRICS, (math.nan,) * 4 + (size,), strict=True))
+        grad, w, d, first = _wgppi_gradients(thetas, b, [m.entries for m in memories], beta)
+    stats, ws = [], []
+    for r, m in enumerate(memories):
+        if stored[r]:
+            stats.append(weighting_metrics(w[r, first[r] :], d[r, first[r] :]))
+            ws.append(w[r, first[r] :])
+        else:
+            grad[r] = grads[r]
+            stats.append(no_weighting(len(m)))
+            ws.append(unweighted[r])
+    return grad, stats, ws
 
 
 def _wgppi_gradients(
-    thetas: np.ndarray, b: SoftmaxBatches, stores: list[tuple[_Entry, ...]], beta: float
-) -> tuple[np.ndarray, list[dict[str, float | int]]]:
+    thetas: np.ndarray, b: SoftmaxBatches, stores: list[tuple[MemoryEntry, ...]], beta: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[int]]:
+    """The weighted gradients (R, P), weights and distances (R, M) of every run's memory
+    padded to the longest at its oldest side, and the slot of each run's oldest entry."""
     runs, size = len(stores), max(len(s) for s in stores)
-    first = [size - len(s) for s in stores]  # the slot of each run's oldest entry
+    first = [size - len(s) for s in stores]
     valid = np.arange(size) >= np.array(first)[:, None]  # (R, M)
     lengths = np.ones((runs, size), dtype=np.int64)  # padding: one zero state
     for r, store in enumerate(stores):
-        lengths[r, first[r] :] = [e.feats.shape[1] for e in store]
+        lengths[r, first[r] :] = [len(e.obs) for e in store]
     n, dims, actions = int(lengths.max()), b.feats.shape[0], b.dist_old.shape[0]
     feats = np.zeros((dims, runs, size, n))
     own = np.zeros((actions, runs, size, n))
@@ -363,8 +337,9 @@ def _wgppi_gradients(
     mem_grads = np.zeros((runs, size, thetas.shape[1]))
     for r, store in enumerate(stores):
         for j, e in enumerate(store, start=first[r]):
-            k = e.feats.shape[1]
-            feats[:, r, j, :k], own[:, r, j, :k], own_prob[:, r, j, :k] = e.feats, e.dist, e.prob
+            k = len(e.obs)
+            feats[: dims - 1, r, j, :k], feats[dims - 1, r, j, :k] = e.obs.T, 1.0
+            own[:, r, j, :k], own_prob[:, r, j, :k] = e.own
             mem_thetas[r, j], mem_grads[r, j] = e.theta, e.grad
 
     w_all = weights(mem_thetas, dims - 1)[:, :, None]  # (R, M, 1, D+1, A)
@@ -373,27 +348,6 @@ def _wgppi_gradients(
     term_n = _prefix_mean(_kl(on_n, j_on_n, b.prob_old[:, :, None]), b.lengths[:, None])
     n_on_j = _log_softmax(_logits(weights(thetas, dims - 1)[:, None, None], feats))
     term_j = _prefix_mean(_kl(own, n_on_j, own_prob), lengths)  # (R, M)
-    d = 0.5 * (term_n + term_j)
-    same = (mem_thetas == thetas[:, None]).all(axis=2)
-    d = np.where(same, 0.0, np.maximum(d, 0.0))
-
-    logits = np.where(d == 0, 0.0, -beta * d)
-    logits = np.where(np.isfinite(d) & valid, logits, -math.inf)
-    e = np.exp(logits - logits.max(axis=1, keepdims=True))
-    w = e / _sum(e)[:, None]
-    grad = _sum(np.where(w[..., None] > 0, w[..., None] * mem_grads, 0.0), axis=1)
-
-    ess = 1.0 / _sum(w * w)
-    others = np.where(valid, d, 0.0)[:, :-1]
-    stats = []
-    for r, store in enumerate(stores):
-        count = max(len(store) - 1, 0)
-        values = (
-            float(ess[r]),
-            float(w[r, -1]),
-            float(others[r, first[r] :].min()) if count else math.nan,
-            float(_sum(others[r]) / count) if count else math.nan,
-            len(store),
-        )
-        stats.append(dict(zip(WGPPI_METRICS, values, strict=True)))
-    return grad, stats
+    d = proximity(0.5 * (term_n + term_j), (mem_thetas == thetas[:, None]).all(-1))
+    w = proximity_weights(d, beta, valid)
+    return weighted_gradient(w, mem_grads), w, np.where(valid, d, 0.0), first

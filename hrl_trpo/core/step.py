@@ -80,6 +80,12 @@ STEP_METRICS = (
 """The log fields of a step (``step_status`` is :attr:`StepResult.reason`)."""
 
 
+def ordered_sum(x: np.ndarray, axis: int = -1) -> np.ndarray:
+    """The sum along ``axis``, added strictly in order (the last entry of a cumsum): the same
+    bits for a row whatever rows come with it."""
+    return np.take(np.cumsum(x, axis=axis), -1, axis=axis)
+
+
 class StepMaths(Protocol):
     """A backend: the maths of one policy kind on R runs' batches, ``pi_old`` frozen."""
 

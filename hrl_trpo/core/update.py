@@ -1,9 +1,10 @@
 """One TRPO update of one policy on its ``(s, a, A)`` samples, with or without WGPPI: the step
 every learner takes (Alg. 1 steps 4-5; Alg. 2 with a gradient memory; eq. 4.1 / 4.2 for the
-hierarchical policies)."""
+hierarchical policies), and the one place a step's backend is chosen (:func:`step_maths`)."""
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -13,9 +14,9 @@ from torch import Tensor
 
 from hrl_trpo.core.distances import Divergence
 from hrl_trpo.core.policies import DTYPE, Policy
-from hrl_trpo.core.softmax_trpo import softmax_step
-from hrl_trpo.core.step import StepResult, TrustRegion
-from hrl_trpo.core.trust_region import PolicyBatch, make_policy_batch, trpo_step
+from hrl_trpo.core.softmax_trpo import ClosedFormMaths, SoftmaxBatches, entropies, wgppi_gradients
+from hrl_trpo.core.step import StepMaths, StepResult, TrustRegion, trpo_steps
+from hrl_trpo.core.trust_region import AutogradMaths, PolicyBatch, make_policy_batch
 from hrl_trpo.core.wgppi import GradientMemory, observe_and_weight
 
 
@@ -26,6 +27,9 @@ class WGPPISettings:
     memory: GradientMemory
     beta: float
     divergence: Divergence
+    closed_form: bool = False
+    """Weigh in closed form when the step is (symmetric KL only: flat WGPPI's); else autograd's
+    distances (Alg. 4's weighting takes these for every policy)."""
 
 
 @dataclass(frozen=True)
@@ -49,6 +53,86 @@ def policy_batch(
     return make_policy_batch(policy, theta, obs_t, act_t, torch.as_tensor(advantages))
 
 
+@dataclass(frozen=True)
+class RunSamples:
+    """Several runs' samples for one policy kind: per run, its states, actions and advantages."""
+
+    obs: Sequence[np.ndarray]
+    actions: Sequence[np.ndarray]
+    advantages: Sequence[np.ndarray]
+
+
+def step_maths(
+    policy: Policy, thetas: Sequence[Tensor], samples: RunSamples, tr: TrustRegion
+) -> tuple[StepMaths, np.ndarray]:
+    """The step's backend for runs of ``policy`` at ``thetas``, and each run's mean entropy of
+    ``pi_old`` on its states: the closed form of :mod:`hrl_trpo.core.softmax_trpo` when the
+    policy has one (``policy.closed_form``: a linear softmax with every option alive), else the
+    autograd reference of :mod:`hrl_trpo.core.trust_region`. The one place the backend is
+    chosen."""
+    if policy.closed_form:
+        stacked = np.stack([t.detach().numpy() for t in thetas])
+        b = SoftmaxBatches.of(stacked, samples.obs, samples.actions, samples.advantages)
+        return ClosedFormMaths(b, stacked), entropies(b)
+    runs = zip(thetas, samples.obs, samples.actions, samples.advantages, strict=True)
+    batches = [policy_batch(policy, *run) for run in runs]
+    entropy = np.array([float(policy.entropy(b.dist_old).mean()) for b in batches])
+    return AutogradMaths(policy, thetas, batches, tr), entropy
+
+
+def policy_updates(
+    policy: Policy,
+    thetas: Sequence[Tensor],
+    samples: RunSamples,
+    tr: TrustRegion,
+    wgppi: Sequence[WGPPISettings] | None = None,
+    grad_mask: Tensor | None = None,
+) -> list[PolicyUpdate]:
+    """One trust-region step per run on ``L = mean[pi/pi_old * A]`` (eq. 2.11), all runs by one
+    backend (:func:`step_maths`); each run's numbers are those it gets alone. With ``wgppi`` (one
+    per run) it is Alg. 2: each raw gradient joins its run's memory and the step follows
+    ``g_WGPPI`` (eq. 3.9); ``grad_mask`` zeroes the coordinates of pruned options."""
+    maths, entropy = step_maths(policy, thetas, samples, tr)
+    grads, stats = None, [{} for _ in thetas]
+    if wgppi is not None:
+        grads, stats = _weigh(policy, maths, thetas, samples, wgppi, grad_mask)
+    steps = trpo_steps(maths, np.stack([t.detach().numpy() for t in thetas]), tr, grads)
+    return [
+        PolicyUpdate(step, float(h), s) for step, h, s in zip(steps, entropy, stats, strict=True)
+    ]
+
+
+def _weigh(
+    policy: Policy,
+    maths: StepMaths,
+    thetas: Sequence[Tensor],
+    samples: RunSamples,
+    wgppi: Sequence[WGPPISettings],
+    grad_mask: Tensor | None,
+) -> tuple[np.ndarray, list[dict[str, Any]]]:
+    """Each run's WGPPI gradient and statistics: in closed form when the step is and every
+    run's settings ask for it, else with autograd's distances (any divergence)."""
+    if isinstance(maths, ClosedFormMaths) and all(w.closed_form for w in wgppi):
+        memories = [w.memory for w in wgppi]
+        grads, stats, _ = wgppi_gradients(
+            maths.thetas, maths.b, maths.gradients(), memories, wgppi[0].beta
+        )
+        return grads, stats
+    grads, stats = [], []
+    for r, (theta, w) in enumerate(zip(thetas, wgppi, strict=True)):
+        if isinstance(maths, AutogradMaths):
+            batch = maths.batches[r]
+        else:
+            batch = policy_batch(
+                policy, theta, samples.obs[r], samples.actions[r], samples.advantages[r]
+            )
+        weighted = observe_and_weight(policy, theta, batch, w.memory, w.beta, w.divergence)
+        grad = weighted.grad if grad_mask is None else weighted.grad * grad_mask
+        grads.append(grad.detach().to(DTYPE).numpy())
+        stats.append(weighted.metrics())
+    return np.stack(grads), stats
+
+
 def policy_update(
     policy: Policy,
     theta: Tensor,
@@ -59,21 +143,7 @@ def policy_update(
     wgppi: WGPPISettings | None = None,
     grad_mask: Tensor | None = None,
 ) -> PolicyUpdate:
-    """One trust-region step on ``L = mean[pi/pi_old * A]`` (eq. 2.11). With ``wgppi`` it is
-    Alg. 2: the raw gradient joins the policy's memory and the step follows ``g_WGPPI``
-    (eq. 3.9); ``grad_mask`` zeroes the coordinates of pruned options. A linear softmax steps
-    in closed form (:mod:`hrl_trpo.core.softmax_trpo`), as in a seed group."""
-    batch = policy_batch(policy, theta, obs, actions, advantages)
-    grad, stats = None, {}
-    if wgppi is not None:
-        weighted = observe_and_weight(
-            policy, theta, batch, wgppi.memory, wgppi.beta, wgppi.divergence
-        )
-        grad, stats = weighted.grad, weighted.metrics()
-        if grad_mask is not None:
-            grad = grad * grad_mask
-    if policy.closed_form:  # every softmax policy without pruned options
-        step, entropy = softmax_step(theta, obs, actions, advantages, tr, grad)
-        return PolicyUpdate(step, entropy, stats)
-    step = trpo_step(policy, theta, batch, tr, grad=grad)
-    return PolicyUpdate(step, float(policy.entropy(batch.dist_old).mean()), stats)
+    """:func:`policy_updates` of one run."""
+    samples = RunSamples([obs], [actions], [advantages])
+    settings = None if wgppi is None else [wgppi]
+    return policy_updates(policy, [theta], samples, tr, settings, grad_mask)[0]

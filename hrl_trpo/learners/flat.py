@@ -8,20 +8,17 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from typing import Any
 
 import gymnasium as gym
 import numpy as np
 import torch
 from omegaconf import DictConfig
 
-from hrl_trpo.core import softmax_trpo
 from hrl_trpo.core.baselines import Baseline, KNNBaseline, explained_variance, make_baseline
 from hrl_trpo.core.distances import get_divergence
 from hrl_trpo.core.policies import BatchActor
 from hrl_trpo.core.returns import discounted_returns, normalize
-from hrl_trpo.core.softmax_trpo import SoftmaxBatches, SoftmaxMemory
-from hrl_trpo.core.update import WGPPISettings, policy_update
+from hrl_trpo.core.update import RunSamples, WGPPISettings, policy_updates
 from hrl_trpo.core.wgppi import GradientMemory
 from hrl_trpo.learners.base import Progress, Record, Update, env_policy, trust_region
 from hrl_trpo.shared import Episodes, UserError
@@ -62,11 +59,11 @@ def _knn_baseline(algo: DictConfig) -> KNNBaseline:
 class TRPOLearner:
     """Alg. 1 with an optional baseline, and Alg. 2 when ``algo.name == "wgppi"``.
 
-    A linear-softmax policy takes the closed-form step of :mod:`hrl_trpo.core.softmax_trpo`
-    (``lean``): a seed group's runs update in one call (:meth:`update_together`), WGPPI's default
-    symmetric KL included. WGPPI's other distances weight the memory by autograd, and the
-    Gaussian MLP steps by autograd, one run at a time
-    (:func:`hrl_trpo.core.update.policy_update`).
+    A seed group's runs update in one call (:meth:`update_together`) through
+    :func:`hrl_trpo.core.update.policy_updates`: a linear-softmax policy steps in closed form
+    (:mod:`hrl_trpo.core.softmax_trpo`), WGPPI's default symmetric KL weighted in closed form
+    too; WGPPI's other distances weight the memory by autograd, and the Gaussian MLP steps by
+    autograd.
     """
 
     def __init__(
@@ -86,19 +83,15 @@ class TRPOLearner:
         self.baseline = make_baseline(
             baseline, env.observation_space.shape[0], knn=knn, generator=generator
         )
-        self.wgppi: WGPPISettings | None = None  # the autograd path's WGPPI
-        self.lean_memory: SoftmaxMemory | None = None  # the lean path's
-        self.lean = self.policy.closed_form
+        self.wgppi: WGPPISettings | None = None
         if algo.name == "wgppi":
             try:
                 divergence = get_divergence(algo.distance, self.policy)
             except ValueError as e:
                 raise UserError(f"algo.distance={algo.distance!r}: {e}") from None
-            self.lean &= algo.distance == "symmetric_kl"
-            if self.lean:
-                self.lean_memory = SoftmaxMemory(algo.memory)
-            else:
-                self.wgppi = WGPPISettings(GradientMemory(algo.memory), algo.beta, divergence)
+            closed_form = algo.distance == "symmetric_kl"
+            memory = GradientMemory(algo.memory)
+            self.wgppi = WGPPISettings(memory, algo.beta, divergence, closed_form)
         self.tr = trust_region(algo)
 
     def actor(self) -> BatchActor:
@@ -114,8 +107,7 @@ class TRPOLearner:
     def update_together(
         learners: Sequence[TRPOLearner], batches: Sequence[Episodes], progress: Sequence[Progress]
     ) -> list[Update]:
-        """Every run's update of its own batch; runs on the lean path step together, each as it
-        would alone."""
+        """Every run's update of its own batch, taken together, each as it would be alone."""
         advs, metrics = [], []
         rewards = np.concatenate([batch.rewards for batch in batches])
         lengths = np.concatenate([batch.lengths for batch in batches])
@@ -127,46 +119,15 @@ class TRPOLearner:
             adv, baseline_metrics = advantages(learner.baseline, batch, q)
             advs.append(normalize(adv, learner.algo.advantage_norm))
             metrics.append(baseline_metrics)
-        if not learners[0].lean:
-            return [
-                learner._autograd_update(batch, adv, m)
-                for learner, batch, adv, m in zip(learners, batches, advs, metrics, strict=True)
-            ]
-        return _lean_updates(learners, batches, advs, metrics)
-
-    def _autograd_update(
-        self, batch: Episodes, adv: np.ndarray, baseline_metrics: dict[str, float]
-    ) -> Update:
-        done = policy_update(
-            self.policy, self.theta, batch.obs, batch.actions, adv, self.tr, self.wgppi
-        )
-        self.theta = done.step.theta
-        metrics: dict[str, Any] = {**done.step.metrics(), **baseline_metrics, **done.wgppi}
-        metrics["entropy"] = done.entropy
-        return Update(metrics)
-
-
-def _lean_updates(
-    learners: Sequence[TRPOLearner],
-    batches: Sequence[Episodes],
-    advs: Sequence[np.ndarray],
-    baseline_metrics: Sequence[dict[str, float]],
-) -> list[Update]:
-    """The closed-form steps of linear-softmax runs that share their settings, taken together."""
-    thetas = np.stack([learner.theta.numpy() for learner in learners])
-    b = SoftmaxBatches.of(thetas, [x.obs for x in batches], [x.actions for x in batches], advs)
-    grads = softmax_trpo.raw_gradients(b)
-    stats: list[dict[str, Any]] = [{} for _ in learners]
-    memories = [learner.lean_memory for learner in learners]
-    if all(m is not None for m in memories):
-        beta = learners[0].algo.beta
-        grads, stats = softmax_trpo.wgppi_gradients(thetas, b, grads, memories, beta)
-    steps = softmax_trpo.trpo_steps(thetas, b, learners[0].tr, grads)
-    entropy = softmax_trpo.entropies(b)
-    updates = []
-    for r, (learner, step) in enumerate(zip(learners, steps, strict=True)):
-        learner.theta = step.theta
-        metrics: dict[str, Any] = {**step.metrics(), **baseline_metrics[r], **stats[r]}
-        metrics["entropy"] = float(entropy[r])
-        updates.append(Update(metrics))
-    return updates
+        first = learners[0]
+        samples = RunSamples([x.obs for x in batches], [x.actions for x in batches], advs)
+        wgppi = [learner.wgppi for learner in learners if learner.wgppi is not None]
+        thetas = [learner.theta for learner in learners]
+        done = policy_updates(first.policy, thetas, samples, first.tr, wgppi or None)
+        updates = []
+        for learner, update, baseline_metrics in zip(learners, done, metrics, strict=True):
+            learner.theta = update.step.theta
+            fields = {**update.step.metrics(), **baseline_metrics, **update.wgppi}
+            fields["entropy"] = update.entropy
+            updates.append(Update(fields))
+        return updates
