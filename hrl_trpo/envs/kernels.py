@@ -230,40 +230,33 @@ def _gumbel_action(
 
 @_compiled
 def play_steps(
-    kind: int,
-    state: np.ndarray,
-    elapsed: np.ndarray,
-    max_steps: int,
-    obs_now: np.ndarray,
-    idx: np.ndarray,
-    runs: np.ndarray,
-    w: np.ndarray,
-    b: np.ndarray,
-    noise: np.ndarray,
-    rows: np.ndarray,
-    per_row: np.ndarray,
-    pos: np.ndarray,
-    obs_buf: np.ndarray,
-    act_buf: np.ndarray,
-    rew_buf: np.ndarray,
-    steps: int,
-    two: float,
-    terminated: np.ndarray,
-    truncated: np.ndarray,
+    envs: tuple, rows: tuple, actors: tuple, tape: tuple, steps: int, ends: tuple
 ) -> int:
-    """Up to ``steps`` lockstep steps of sub-envs ``idx`` (CartPole or Acrobot, ``kind``), row
-    ``j`` played by run ``runs[j]``'s Gumbel actor with its noise row ``rows[j] + t *
-    per_row[j]`` at step ``t``: what the sampler's step does (record the observation, the
-    action and the reward at ``pos``, step the env with :func:`_advance`, count the step
-    against the time limit as the backends do), in one call.
-    Stops after the first step in which an episode ends; returns the steps taken, that step's
-    ends in ``terminated`` and ``truncated``. ``two`` must be 2.0 (see Acrobot above)."""
+    """Up to ``steps`` lockstep steps of CartPole or Acrobot sub-envs, each row played by its
+    run's Gumbel actor: what the sampler's step does (record the observation, the action and
+    the reward at the sub-env's position, step the env with :func:`_advance`, count the step
+    against the time limit as the backends do), in one call. Stops after the first step in
+    which an episode ends; returns the steps taken, that step's ends in ``ends``.
+
+    - ``envs``: ``kind, state, elapsed, max_steps, two`` (``two`` must be 2.0: see Acrobot
+      above), the backend's;
+    - ``rows``: ``idx, runs``, the sub-envs stepped and the run of each;
+    - ``actors``: ``w, b, noise, first, stride``, the runs' stacked weights and noise blocks,
+      row ``j`` taking noise row ``first[j] + t * stride[j]`` of its run at step ``t``;
+    - ``tape``: ``obs_now, pos, obs, actions, rewards``, each sub-env's current observation and
+      step, and its episode's records;
+    - ``ends``: ``terminated, truncated``, one entry per row."""
+    kind, state, elapsed, max_steps, two = envs
+    idx, runs = rows
+    w, b, noise, first, stride = actors
+    obs_now, pos, obs_buf, act_buf, rew_buf = tape
+    terminated, truncated = ends
     k = np.empty((5, 4))
     for t in range(steps):
         ended = False
         for j in range(idx.shape[0]):
             i, p = idx[j], pos[idx[j]]
-            a = _gumbel_action(obs_now, i, w, b, noise, runs[j], rows[j] + t * per_row[j])
+            a = _gumbel_action(obs_now, i, w, b, noise, runs[j], first[j] + t * stride[j])
             for d in range(obs_now.shape[1]):
                 obs_buf[i, p, d] = obs_now[i, d]
             act_buf[i, p] = a

@@ -373,8 +373,8 @@ class CompiledSteps:
         steps = min(steps, self.stack.steps_left(rows.runs, rows.bounds))
         if not steps:
             return self.python.play(rows, 1, tape)
-        bufs = (tape.obs, tape.actions, tape.rewards)
-        return self.venv.play(rows.idx, rows.runs, self.stack, steps, tape.obs_now, tape.pos, bufs)
+        records = (tape.obs_now, tape.pos, tape.obs, tape.actions, tape.rewards)
+        return self.venv.play(rows.idx, rows.runs, self.stack, steps, records)
 
 
 def _strategy(

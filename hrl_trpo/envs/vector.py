@@ -202,47 +202,33 @@ class _ArrayVector(_SeededEnvs):
         runs: np.ndarray,
         actor: StackedGumbelActors,
         steps: int,
-        obs_now: np.ndarray,
-        pos: np.ndarray,
-        bufs: tuple[np.ndarray, np.ndarray, np.ndarray],
+        tape: tuple[np.ndarray, ...],
     ) -> tuple[int, np.ndarray, np.ndarray]:
         """Up to ``steps`` steps of sub-envs ``idx`` (row ``j`` played by ``actor``'s run
         ``runs[j]``) in one compiled call (:func:`hrl_trpo.envs.kernels.play_steps`), each
-        recorded into ``bufs`` (states, actions, rewards) at ``pos`` as the sampler records it;
-        stops after the first step that ends an episode. Returns the steps taken and that
+        recorded on ``tape`` (``obs_now, pos, obs, actions, rewards``) as the sampler records
+        it; stops after the first step that ends an episode. Returns the steps taken and that
         step's terminations and truncations. The actor must have the noise rows for them."""
-        rows, per_row = actor.rows(runs)
-        weights = (actor.w, actor.b, actor.noise, rows, per_row)
-        taken, terminated, truncated = self._steps(idx, runs, weights, steps, obs_now, pos, bufs)
+        first, stride = actor.rows(runs)
+        actors = (actor.w, actor.b, actor.noise, first, stride)
+        ends = np.empty(len(idx), bool), np.empty(len(idx), bool)
+        taken = self._play(self._sub_envs(), (idx, runs), actors, tape, steps, ends)
         actor.advance(taken)
-        return taken, terminated, truncated
+        return taken, *ends
 
-    def _steps(
-        self,
-        idx: np.ndarray,
-        runs: np.ndarray,
-        weights: tuple[np.ndarray, ...],
-        steps: int,
-        obs_now: np.ndarray,
-        pos: np.ndarray,
-        bufs: tuple[np.ndarray, np.ndarray, np.ndarray],
-    ) -> tuple[int, np.ndarray, np.ndarray]:
-        """The kernel's call: ``weights`` are the actor's ``w``, ``b``, noise blocks, rows and
-        per-row moves (:meth:`play`)."""
-        terminated, truncated = np.empty(len(idx), bool), np.empty(len(idx), bool)
-        taken = self._play(
-            self.play_kind, self.state, self.elapsed, self.max_episode_steps, obs_now, idx,
-            runs, *weights, pos, *bufs, steps, 2.0, terminated, truncated,
-        )  # fmt: skip
-        return taken, terminated, truncated
+    def _sub_envs(self) -> tuple:
+        """The sub-envs as :func:`hrl_trpo.envs.kernels.play_steps` takes them."""
+        return self.play_kind, self.state, self.elapsed, self.max_episode_steps, 2.0
 
     def _load_play(self) -> None:
         """:meth:`play`'s kernel called on no rows, with the argument types of a real call: its
         load is start-up, not part of the first iteration (see kernels)."""
         none, dim = np.zeros(0, dtype=np.int64), self.observation_space.shape[0]
-        weights = (np.zeros((0, dim, 1)), np.zeros((0, 1)), np.zeros((0, 1, 1)), none, none)
-        bufs = (np.zeros((0, 0, dim)), np.zeros((0, 0), dtype=np.intp), np.zeros((0, 0)))
-        self._steps(none, none, weights, 0, np.zeros((0, dim)), none, bufs)
+        actors = (np.zeros((0, dim, 1)), np.zeros((0, 1)), np.zeros((0, 1, 1)), none, none)
+        tape = (np.zeros((0, dim)), none, np.zeros((0, 0, dim)), np.zeros((0, 0), dtype=np.intp),
+                np.zeros((0, 0)))  # fmt: skip
+        ends = np.empty(0, bool), np.empty(0, bool)
+        self._play(self._sub_envs(), (none, none), actors, tape, 0, ends)
 
 
 class _KernelVector(_ArrayVector):
