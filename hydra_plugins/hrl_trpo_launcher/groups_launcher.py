@@ -172,8 +172,9 @@ class _GroupsSubmitit(BaseSubmititLauncher):
                 error = UncompletedJobError(f"ended without a result: {task.state}")
             if isinstance(error, UncompletedJobError):
                 where = "Slurm" if self._EXECUTOR == "slurm" else "submitit"
+                reason = (str(error).strip().splitlines() or ["no result"])[0].rstrip(".")
                 ret._return_value = RunFault(
-                    f"{where} job {task.job_id} stopped ({str(error).rstrip('.')}): every "
+                    f"{where} job {task.job_id} stopped ({reason}): every "
                     "finished iteration is kept; the same command with resume=true goes on "
                     "from the last checkpoint"
                 )
