@@ -20,9 +20,8 @@ from hrl_trpo.config import KNNConfig
 from hrl_trpo.core.baselines import KNNBaseline, make_baseline
 from hrl_trpo.core.policies import make_policy
 from hrl_trpo.core.returns import discounted_returns
-from hrl_trpo.core.softmax_trpo import softmax_step
 from hrl_trpo.core.trust_region import trpo_step
-from hrl_trpo.core.update import policy_batch
+from hrl_trpo.core.update import policy_batch, policy_update
 from hrl_trpo.envs.sampler import sample_episodes
 from hrl_trpo.learners.base import default_trust_region as region
 
@@ -64,7 +63,7 @@ def main() -> None:
     tr = region(0.01)
 
     def update(adv: np.ndarray) -> None:
-        softmax_step(theta, batch.obs, batch.actions, adv, tr)
+        policy_update(policy, theta, batch.obs, batch.actions, adv, tr)
 
     def autograd_update(adv: np.ndarray) -> None:
         trpo_step(policy, theta, policy_batch(policy, theta, batch.obs, batch.actions, adv), tr)

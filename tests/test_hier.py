@@ -13,6 +13,7 @@ from hydra import compose, initialize_config_dir
 from hrl_trpo.app.cli import CONF_DIR
 from hrl_trpo.app.run import METRICS_FILE, run
 from hrl_trpo.config import ConfigError
+from hrl_trpo.core import softmax_trpo
 from hrl_trpo.core.distances import get_divergence, policy_distance
 from hrl_trpo.core.hier_policy import GatingSoftmax
 from hrl_trpo.core.hierarchy import (
@@ -30,7 +31,6 @@ from hrl_trpo.core.hierarchy import (
 )
 from hrl_trpo.core.policies import DTYPE, LinearSoftmax
 from hrl_trpo.core.returns import discounted_returns, normalize
-from hrl_trpo.core.softmax_trpo import softmax_step
 from hrl_trpo.core.trust_region import surrogate_grad
 from hrl_trpo.core.update import WGPPISettings, policy_batch, policy_update
 from hrl_trpo.core.wgppi import GradientMemory
@@ -521,12 +521,18 @@ def test_wgppi_policy_update_steps_along_the_weighted_memory_gradient(distance: 
         obs = torch.randn(n, 4, generator=g, dtype=DTYPE).numpy()
         return obs, (obs[:, 0] + obs[:, 1] > 0).astype(np.int64), 1 + obs[:, 2] ** 2
 
+    def closed_form_step(theta, obs, actions, adv, grad=None):
+        thetas = theta.numpy()[None]
+        b = softmax_trpo.SoftmaxBatches.of(thetas, [obs], [actions], [adv])
+        grads = None if grad is None else grad.numpy()[None]
+        return softmax_trpo.trpo_steps(thetas, b, tr, grads)[0]
+
     theta0 = torch.zeros(policy.num_params, dtype=DTYPE)
     data0, data1 = samples(50), samples(60)
     batch0 = policy_batch(policy, theta0, *data0)
     step0, _, stats0 = update(policy, theta0, *data0, tr, settings)
     assert stats0["wgppi_memory"] == 1 and step0.accepted
-    plain0 = softmax_step(theta0, *data0, tr)[0].theta  # the autograd gradient, to rounding
+    plain0 = closed_form_step(theta0, *data0).theta  # the autograd gradient, to rounding
     torch.testing.assert_close(step0.theta, plain0, rtol=0, atol=1e-12)
     theta1 = step0.theta
     batch1 = policy_batch(policy, theta1, *data1)
@@ -536,7 +542,7 @@ def test_wgppi_policy_update_steps_along_the_weighted_memory_gradient(distance: 
     weighted = w[0] * surrogate_grad(policy, theta0, batch0) + w[1] * surrogate_grad(
         policy, theta1, batch1
     )
-    expected, plain = (softmax_step(theta1, *data1, tr, grad=x)[0] for x in (weighted, None))
+    expected, plain = (closed_form_step(theta1, *data1, grad=x) for x in (weighted, None))
     assert 0.2 < float(w[0]) < 0.5 and expected.accepted and step1.accepted
     torch.testing.assert_close(step1.theta, expected.theta, rtol=0, atol=1e-12)
     assert step1.grad_norm == pytest.approx(float(weighted.norm()), rel=1e-12)

@@ -242,23 +242,6 @@ def trpo_steps(
     return step.trpo_steps(ClosedFormMaths(b, thetas), thetas, tr, grads)
 
 
-def softmax_step(
-    theta: torch.Tensor,
-    obs: np.ndarray,
-    actions: np.ndarray,
-    advantages: np.ndarray,
-    tr: TrustRegion,
-    grad: torch.Tensor | None = None,
-) -> tuple[StepResult, float]:
-    """One policy's closed-form step (:func:`trpo_steps` of one run) along ``grad`` (default:
-    the batch's own gradient), and ``pi_old``'s mean entropy on the states."""
-    thetas = theta.detach().numpy()[None]
-    b = SoftmaxBatches.of(thetas, [obs], [actions], [advantages])
-    grads = None if grad is None else grad.detach().numpy()[None]
-    (step,) = trpo_steps(thetas, b, tr, grads)
-    return step, float(entropies(b)[0])
-
-
 def _surrogate_and_kl(
     b: SoftmaxBatches, rows: np.ndarray, candidates: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray]:
