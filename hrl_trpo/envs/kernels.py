@@ -153,19 +153,27 @@ def _acrobot(s: np.ndarray, i: int, a: float, two: float, k: np.ndarray) -> bool
     return -np.cos(s[i, 0]) - np.cos(s[i, 1] + s[i, 0]) > 1.0
 
 
+@register_jitable
+def acrobot_observation(theta1: float, theta2: float, dtheta1: float, dtheta2: float) -> tuple:
+    """gymnasium's ``AcrobotEnv._get_ob`` before its cast to float32: the cosines and sines of
+    the two angles, then the two velocities, in the precision of the arguments. The play loop
+    and the backends' steps call it compiled on a stepped state (float64 maths, :func:`_observe`);
+    :class:`hrl_trpo.envs.vector.AcrobotVector` calls it as Python on a reset's float32 state
+    (numpy's float32 maths, as gymnasium computes that observation)."""
+    return np.cos(theta1), np.sin(theta1), np.cos(theta2), np.sin(theta2), dtheta1, dtheta2
+
+
 @_compiled
 def _observe(kind: int, s: np.ndarray, i: int, obs: np.ndarray, o: int) -> None:
     """Sub-env ``i``'s observation of its state ``s[i]`` into ``obs[o]``: gymnasium's float32
-    observation, as float64. CartPole's is its state; Acrobot's the cosines and sines of its
-    angles, then its velocities (of a state in float64, as every step leaves it: the reset's
-    float32 state has float32 maths, :class:`hrl_trpo.envs.vector.AcrobotVector`)."""
+    observation, as float64. CartPole's is its state; Acrobot's :func:`acrobot_observation`."""
     if kind == CARTPOLE:
         for d in range(4):
             obs[o, d] = np.float32(s[i, d])
     else:
-        obs[o, 0], obs[o, 1] = np.float32(np.cos(s[i, 0])), np.float32(np.sin(s[i, 0]))
-        obs[o, 2], obs[o, 3] = np.float32(np.cos(s[i, 1])), np.float32(np.sin(s[i, 1]))
-        obs[o, 4], obs[o, 5] = np.float32(s[i, 2]), np.float32(s[i, 3])
+        ob = acrobot_observation(s[i, 0], s[i, 1], s[i, 2], s[i, 3])
+        for d in range(6):
+            obs[o, d] = np.float32(ob[d])
 
 
 @_compiled
@@ -201,7 +209,8 @@ def observe(kind: int, s: np.ndarray, i: int, out: np.ndarray) -> None:
     _observe(kind, s, i, out, 0)
 
 
-for _scalar in (puddle.clip01, puddle.distance, puddle.penalty, puddle.goal, puddle.move):
+_PUDDLE = (puddle.clip01, puddle.distance, puddle.penalty, puddle.goal, puddle.move)
+for _scalar in (*_PUDDLE, puddle.step_reward, puddle.transition):
     register_jitable(_scalar)  # callable from compiled code, and still plain Python
 puddle_step = _compiled(puddle.step_rows)
 """The puddle world's array step (:func:`hrl_trpo.envs.puddle.step_rows`), compiled."""

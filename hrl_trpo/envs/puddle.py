@@ -91,6 +91,20 @@ def move(x: float, y: float, action: int, zx: float, zy: float, noise: float) ->
     return clip01(x + dx + noise * zx), clip01(y + dy + noise * zy)
 
 
+def step_reward(x: float, y: float, sum_overlap: bool) -> float:
+    """The reward of a step that lands at ``(x, y)``: ``-1`` minus the puddles' penalty there."""
+    return -1.0 - penalty(x, y, sum_overlap)
+
+
+def transition(
+    x: float, y: float, action: int, zx: float, zy: float, noise: float, sum_overlap: bool
+) -> tuple:
+    """One step from ``(x, y)`` (:func:`move`): the new ``x, y``, the step's reward
+    (:func:`step_reward`) and whether it ends in the goal (:func:`goal`)."""
+    x, y = move(x, y, action, zx, zy, noise)
+    return x, y, step_reward(x, y, sum_overlap), goal(x, y)
+
+
 def step_rows(
     state: np.ndarray, idx: np.ndarray, a: np.ndarray, z: np.ndarray, noise: float,
     sum_overlap: bool, out: tuple[np.ndarray, np.ndarray, np.ndarray],
@@ -102,11 +116,11 @@ def step_rows(
     obs, reward, terminated = out
     for j in range(idx.shape[0]):
         i = idx[j]
-        x, y = move(state[i, 0], state[i, 1], a[j], z[j, 0], z[j, 1], noise)
+        x, y, reward[j], terminated[j] = transition(
+            state[i, 0], state[i, 1], a[j], z[j, 0], z[j, 1], noise, sum_overlap
+        )
         state[i, 0], state[i, 1] = x, y
         obs[j, 0], obs[j, 1] = x, y
-        reward[j] = -1.0 - penalty(x, y, sum_overlap)
-        terminated[j] = goal(x, y)
 
 
 def draw_start(rng: np.random.Generator, start: np.ndarray | None) -> np.ndarray:
@@ -137,8 +151,8 @@ def puddle_penalty(xy: np.ndarray, overlap: str = "sum") -> np.ndarray:
 
 
 def reward(xy: np.ndarray, overlap: str = "sum") -> np.ndarray:
-    """Reward of a step that lands at ``xy``: ``-1 - puddle_penalty(xy, overlap)``."""
-    return -1.0 - puddle_penalty(xy, overlap)
+    """:func:`step_reward` at each point ``(..., 2)``: ``-1 - puddle_penalty(xy, overlap)``."""
+    return _pointwise(step_reward, xy, overlap == "sum")
 
 
 def in_goal(xy: np.ndarray) -> np.ndarray:
@@ -194,10 +208,9 @@ class PuddleWorld(gym.Env[np.ndarray, np.int64]):
             raise ValueError(f"action={action!r} is not in {self.action_space}")
         zx, zy = self.np_random.standard_normal(2).tolist()
         x, y = self._state.tolist()
-        x, y = move(x, y, int(action), zx, zy, self.noise)
+        x, y, r, done = transition(x, y, int(action), zx, zy, self.noise, self.overlap == "sum")
         self._state = np.array([x, y])
-        r = -1.0 - float(penalty(x, y, self.overlap == "sum"))
-        return self._state.copy(), r, goal(x, y), False, {}
+        return self._state.copy(), float(r), done, False, {}
 
 
 def register() -> None:

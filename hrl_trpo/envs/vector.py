@@ -274,12 +274,16 @@ class AcrobotVector(_KernelVector):
         super()._draw(i)
         self.state[i] = self.state[i].astype(np.float32)
 
+    def __init__(self, template: gym.Env, seeds: Sequence[int]) -> None:
+        self._observation = _kernel("acrobot_observation")
+        super().__init__(template, seeds)
+
     def _first_obs(self, i: int) -> np.ndarray:
-        """gymnasium's ``_get_ob`` of its float32 reset state: float32 maths (numpy's float32
-        sines and cosines), unlike a stepped state's observation (the kernel's, in float64)."""
-        s = self.state[i].astype(np.float32)
-        obs = np.array([np.cos(s[0]), np.sin(s[0]), np.cos(s[1]), np.sin(s[1]), s[2], s[3]])
-        return obs.astype(np.float32).astype(np.float64)
+        """:func:`hrl_trpo.envs.kernels.acrobot_observation` of the float32 reset state, as
+        Python: float32 maths (numpy's float32 sines and cosines), as gymnasium's ``_get_ob``
+        computes it, unlike a stepped state's observation (the kernel's, in float64)."""
+        obs = self._observation(*self.state[i].astype(np.float32))
+        return np.array(obs, dtype=np.float32).astype(np.float64)
 
 
 class PuddleVector(_ArrayVector):
@@ -345,7 +349,14 @@ class SwimmerVector(_SeededEnvs):
         data.qvel[:] = self.init_qvel + rng.uniform(low=-b, high=b, size=self.model.nv)
         self._mj_forward(self.model, data)
         self.elapsed[i] = 0
-        return np.concatenate([data.qpos[2:], data.qvel])
+        return self._observe(data.qpos, data.qvel)
+
+    @staticmethod
+    def _observe(qpos: np.ndarray, qvel: np.ndarray) -> np.ndarray:
+        """gymnasium's observation of positions and velocities (one sub-env's, or rows of
+        several): the positions but the first two (the x and y of the front tip), then the
+        velocities."""
+        return np.concatenate([qpos[..., 2:], qvel], axis=-1)
 
     def step(self, idx: np.ndarray, actions: np.ndarray) -> Step:
         actions = np.asarray(actions, dtype=np.float64)
@@ -360,8 +371,7 @@ class SwimmerVector(_SeededEnvs):
             qpos[j], qvel[j] = data_qpos, data_qvel
         forward = self.forward_reward_weight * ((qpos[:, 0] - x_before) / self.dt)
         reward = forward - self.ctrl_cost_weight * np.sum(np.square(actions), axis=1)
-        obs = np.concatenate([qpos[:, 2:], qvel], axis=1)
-        return obs, reward, np.zeros(n, bool), self._count(idx)
+        return self._observe(qpos, qvel), reward, np.zeros(n, bool), self._count(idx)
 
 
 ARRAY_BACKENDS: dict[str, type[_ArrayVector] | type[SwimmerVector]] = {
