@@ -1,6 +1,6 @@
 """``hydra/launcher=groups_slurm`` on a real Slurm cluster (``tools/slurm_cluster.sh`` starts a
 one-node one; ``.ci/run`` does so before the tests): the seeds run as Slurm array tasks and log
-exactly what they log under the local launcher; a cancelled task and a preempted one (requeued
+exactly what they log under the local launcher; a killed task and a preempted one (requeued
 by Slurm) both end in the records of an uninterrupted run, through ``resume=true``.
 
 Skipped where no cluster answers ``sinfo``.
