@@ -15,8 +15,14 @@
 # defaults to runs/reproduce), reports to $REPORTS/PROFILE/FIG/report.md (REPORTS defaults to
 # reports). Seeds run as seed groups (hydra/launcher=groups: the seeds of a configuration trained
 # together, JOBS=N processes, default one per core). EXTRA="key=value ..." adds Hydra overrides
-# to every sweep. RESUME=1 continues the sweeps already there (killed ones go on from their
+# to every sweep, REPORT_EXTRA="key=value ..." to every report. RESUME=1 continues the sweeps already there (killed ones go on from their
 # checkpoints, finished jobs are kept) instead of moving them aside. Stops at the first failure.
+#
+# At full scale a figure's claims follow the sequential rule (docs/statistics.md): tested at
+# the thesis's seed count, and while one is undecided, seeds are added up to the next look (50,
+# then 100, the cap) as a sweep of their own, $RUNS/full/FIG.seedsLO-HI, and the report is
+# made again over every block, each look at its share of alpha. SEQUENTIAL=0 stops at the
+# thesis's seeds.
 set -euo pipefail
 
 usage() {  # the comment above, without its '#'
@@ -85,28 +91,59 @@ done_cost=0
 start=$(date +%s)
 n=${#figures[@]}
 i=0
+# One sweep into $2 with the extra overrides $3 (resumed with RESUME=1, else moved aside).
+sweep_into() {  # $1 = figure, $2 = sweep dir, $3 = extra overrides
+  local resume=
+  if [[ -d $2 && -n ${RESUME:-} ]]; then
+    echo "[$i/$n] $1: $2 exists; resuming it (RESUME=1)"
+    resume=resume=true
+  elif [[ -d $2 ]]; then
+    echo "[$i/$n] $1: $2 exists; moving it to $2.old.$(date +%s)"
+    mv "$2" "$2.old.$(date +%s)"
+  fi
+  echo "[$i/$n] $1 ($profile): python -m hrl_trpo -m experiment=$1 $(overrides "$1") $3"
+  # shellcheck disable=SC2046  # the overrides are words, quoted for Hydra above
+  eval "$PY" -m hrl_trpo -m "experiment=$1" $(overrides "$1") "${EXTRA:-}" "$3" $resume \
+    hydra/launcher=groups "hydra.launcher.n_jobs=$JOBS" "hydra.sweep.dir=$2" \
+    || { echo "reproduce.sh: $1 failed (exit $?); its runs so far are in $2" >&2; exit 1; }
+}
+
+# The report of figure $1 over the sweeps $3..., as $REPORTS/$2.
+report() {  # $1 = figure, $2 = name, $3... = sweep dirs
+  local fig=$1 name=$2; shift 2
+  local dirs; dirs=$(IFS=,; echo "$*")
+  # shellcheck disable=SC2086  # REPORT_EXTRA is words
+  "$PY" -m hrl_trpo.report "sweep_dirs=[$dirs]" "name=$name" "figure=$fig" \
+    "out_dir=$REPORTS/$name" ${REPORT_EXTRA:-} \
+    || { echo "reproduce.sh: the report of $fig failed (exit $?)" >&2; exit 1; }
+}
+
 for fig in "${figures[@]}"; do
   i=$((i + 1))
   name=$profile/$fig
   [[ $profile == "$fig" ]] && name=$profile   # demo: runs/reproduce/demo, reports/demo
   sweep=$RUNS/$name
-  resume=
-  if [[ -d $sweep && -n ${RESUME:-} ]]; then
-    echo "[$i/$n] $fig: $sweep exists; resuming it (RESUME=1)"
-    resume=resume=true
-  elif [[ -d $sweep ]]; then
-    echo "[$i/$n] $fig: $sweep exists; moving it to $sweep.old.$(date +%s)"
-    mv "$sweep" "$sweep.old.$(date +%s)"
-  fi
-  echo "[$i/$n] $fig ($profile): python -m hrl_trpo -m experiment=$fig $(overrides "$fig")"
   t0=$(date +%s)
-  # shellcheck disable=SC2046  # the overrides are words, quoted for Hydra above
-  eval "$PY" -m hrl_trpo -m "experiment=$fig" $(overrides "$fig") "${EXTRA:-}" $resume \
-    hydra/launcher=groups "hydra.launcher.n_jobs=$JOBS" "hydra.sweep.dir=$sweep" \
-    || { echo "reproduce.sh: $fig failed (exit $?); its runs so far are in $sweep" >&2; exit 1; }
-  "$PY" -m hrl_trpo.report "sweep_dirs=[$sweep]" "name=$name" "figure=$fig" \
-    "out_dir=$REPORTS/$name" \
-    || { echo "reproduce.sh: the report of $fig failed (exit $?)" >&2; exit 1; }
+  sweep_into "$fig" "$sweep" ""
+  dirs=("$sweep")
+  report "$fig" "$name" "${dirs[@]}"
+  # The sequential rule (docs/statistics.md): while a claim is undecided at a look, the seeds
+  # up to the next look, as their own sweep, then the report over every block.
+  while [[ $profile == full && ${SEQUENTIAL:-1} != 0 ]]; do
+    [[ -f $REPORTS/$name/claims.json ]] || break
+    look=$("$PY" -m hrl_trpo.report.looks "$REPORTS/$name/claims.json") || exit 1
+    [[ -n $look ]] || break
+    read -r lo hi <<<"$look"
+    block=$sweep.seeds$lo-$((hi - 1))
+    if [[ " ${dirs[*]} " == *" $block "* ]]; then
+      echo "reproduce.sh: $fig: $block ran and its claims still need it; see its failed runs" >&2
+      exit 1
+    fi
+    echo "[$i/$n] $fig: a claim is undecided at $lo seeds; adding seeds $lo-$((hi - 1)) (the next look)"
+    sweep_into "$fig" "$block" "seed='range($lo,$hi)'"
+    dirs+=("$block")
+    report "$fig" "$name" "${dirs[@]}"
+  done
   now=$(date +%s)
   done_cost=$((done_cost + $(cost "$fig")))
   elapsed=$((now - start))

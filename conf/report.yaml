@@ -25,7 +25,8 @@ return_bounds:           # per env: the least and the most an episode can return
 last_fraction: 0.1       # final performance = mean over the last 10% of iterations
 bootstrap_resamples: 2000
 confidence: 0.95
-alpha: 0.05              # significance level of the paired Wilcoxon tests
+alpha: 0.05              # the family-wise level of each claim's tests
+sequential: true         # claims tested at looks (thesis seeds, then 50, 100), alpha spent over them
 seed: 0                  # of the bootstrap
 workers: 1               # processes reading runs (0: one per core); 1 reads 50 x 1000 in ~2 s
 objective: auc           # grid sweeps: the metric by swept value (auc, final, iters_to_threshold, steps_to_threshold)

@@ -961,17 +961,18 @@ def test_the_claims_table_gives_seeds_iterations_effect_ci_and_p(
     for row, metric in zip(rows, ("AUC (mean return)", "final return"), strict=True):
         assert row[:6] == ["fig3_1", row[1], "knn vs vanilla", "CartPole-v0", "7", "10"]
         assert row[7:9] == [metric, "10.0"]
-        assert row[11:13] == ["**supported**", "**supported**"]
+        assert row[10] == "0.05"  # 7 seeds: before the plan's first look (50), a = alpha
+        assert row[12:14] == ["**supported**", "**supported**"]
         cell = re.fullmatch(r"([\d.]+) \[([\d.]+), ([\d.]+)\] \(97\.5% CI\): (.*)", row[9])
         effect, low, high = (float(v) for v in cell.groups()[:3])
         assert effect == 23.0 and 20 <= low < 23 < high <= 26
         assert cell.group(4) == "above the margin"
-        assert float(row[10]) == pytest.approx(4 / 2**7, abs=1e-3)
+        assert float(row[11]) == pytest.approx(4 / 2**7, abs=1e-3)
     # the secondary metric of "converges faster": iterations to threshold, unadjusted
     assert re.fullmatch(
-        r"iterations to threshold -[\d.]+ \[-[\d.]+, -[\d.]+\], p = .+", rows[0][13]
+        r"iterations to threshold -[\d.]+ \[-[\d.]+, -[\d.]+\], p = .+", rows[0][14]
     )
-    assert rows[1][13] == "–"
+    assert rows[1][14] == "–"
     text = (tmp_path / "out" / "report.md").read_text()
     assert "## Thesis claims" in text and "Holm-adjusted" in text and "*undecided*" in text
     assert "| env | converges faster: AUC (mean return) | ends better: final return |" in text
@@ -980,7 +981,9 @@ def test_the_claims_table_gives_seeds_iterations_effect_ci_and_p(
     for test, row in zip(data["tests"], rows, strict=True):  # the table's numbers, unrounded
         assert (test["seeds"], test["margin"], test["confidence"]) == (7, 10.0, 0.975)
         assert test["effect"] == 23.0 and test["ci_low"] <= 23.0 <= test["ci_high"]
-        assert f"{test['p_holm']:.2g}" == row[10] and test["verdict"] == "supported"
+        assert f"{test['p_holm']:.2g}" == row[11] and test["verdict"] == "supported"
+        assert (test["alpha"], test["look"], test["looks"]) == (0.05, None, [50, 100])
+        assert test["next_seeds"] == 50  # the plan's first look
     assert len(data["commits"]) == 1  # the runs' commit, for sittings set side by side
 
 
@@ -995,6 +998,34 @@ def write_pairs(root: Path, figure: str, algos: tuple[str, str], offsets: Sequen
                 write_run(root / f"{env}_{algo}_{seed}", algo, seed, base + lift, env,
                           experiment=figure)  # fmt: skip
     return root
+
+
+SPREAD = np.round(8 + 25 * np.random.default_rng(1).normal(size=50), 1)
+"""50 per-seed AUC differences with mean 7.1 and Wilcoxon p = 0.012: below alpha = 0.05,
+above the first look's O'Brien-Fleming level (0.0056 at 50 of 50, 100 seeds)."""
+
+
+@pytest.mark.parametrize(
+    ("sequential", "verdict", "level", "next_seeds"),
+    [(True, "undecided", "0.00557 (look 1 of 50/100; undecided: 100 seeds next)", 100),
+     (False, "supported", "0.05", None)],
+)  # fmt: skip
+def test_a_claim_is_tested_at_its_look_and_says_how_many_seeds_it_needs_next(
+    tmp_path: Path, sequential: bool, verdict: str, level: str, next_seeds: int | None
+) -> None:
+    """Fig. 3.2's claim at its thesis's 50 seeds: at the first look's level the effect is not
+    significant, so it is undecided and needs 100 seeds; one fixed-sample test at 0.05 calls
+    it supported."""
+    write_pairs(tmp_path / "runs", "fig3_2", ("wgppi", "vanilla"), SPREAD)
+    opts = options(tmp_path / "runs", sequential=sequential)
+    (claim,) = make_report(opts, tmp_path / "out").results[0].claims
+    assert claim.overall == verdict and claim.look.next_seeds == next_seeds
+    (row,) = claims_rows(tmp_path / "out")
+    assert row[10] == level
+    (test,) = json.loads((tmp_path / "out" / "claims.json").read_text())["tests"]
+    assert test["next_seeds"] == next_seeds and test["look"] == (0 if sequential else None)
+    method = "O'Brien-Fleming spending" if sequential else "One fixed-sample test per claim"
+    assert method in (tmp_path / "out" / "report.md").read_text()
 
 
 @pytest.mark.parametrize(
@@ -1022,7 +1053,7 @@ def test_a_claim_is_supported_not_supported_or_undecided_against_its_margin(
     assert test.decision.effect.mean == pytest.approx(np.mean(offsets))
     assert claim.overall == test.decision.verdict == verdict
     (row,) = claims_rows(tmp_path / "out")
-    assert row[9].endswith(f": {where}") and row[11] == row[12] == f"**{verdict}**"
+    assert row[9].endswith(f": {where}") and row[12] == row[13] == f"**{verdict}**"
     assert f"(wgppi vs vanilla): **{verdict}**." in report.markdown.read_text()
 
 
@@ -1046,7 +1077,7 @@ def test_a_claim_over_three_envs_is_one_holm_family(tmp_path: Path) -> None:
     assert claim.per_env == dict.fromkeys(envs, "undecided") and claim.overall == "undecided"
     rows = claims_rows(tmp_path / "out")
     assert [r[3] for r in rows] == [env for env in envs for _ in range(2)]
-    assert all(r[10] == "0.094" and "(99.2% CI)" in r[9] for r in rows)
+    assert all(r[11] == "0.094" and "(99.2% CI)" in r[9] for r in rows)
 
 
 def test_the_schema_defaults_are_conf_report_yaml() -> None:

@@ -609,6 +609,21 @@ def test_sequential_plan_adds_seeds_while_undecided_up_to_the_cap() -> None:
     )
 
 
+def test_a_figures_plan_starts_at_its_thesis_seeds() -> None:
+    """Fig. 4.2 (25 seeds) looks at 25, 50, 100; Figs. 3.x (50) at 50, 100; a level before the
+    first look is the plain alpha (a fixed-sample test), at a look the look's spent alpha."""
+    four, three = stats.SequentialPlan.starting_at(25), stats.SequentialPlan.starting_at(50)
+    assert four.looks == (25, 50, 100) and three.looks == (50, 100)
+    assert stats.SequentialPlan.starting_at(120, alpha=0.01).looks == (120,)
+    assert three.level(6) == (0.05, None)
+    alpha, look = three.level(50)
+    assert look == 0 and alpha == pytest.approx(three.alphas[0]) and 0.005 < alpha < 0.006
+    assert three.level(100)[1] == 1 and sum(three.alphas) == pytest.approx(0.05)
+    assert four.level(25)[0] < 1e-4  # O'Brien-Fleming spends little at the first of 3 looks
+    tiny = stats.SequentialPlan.starting_at(25, alpha=1e-300).alphas[0]  # underflows to 0
+    assert tiny == 0 and stats.min_pairs(tiny) > 1000  # no pair count can reach it
+
+
 def sequential_decided(plan_alphas: Sequence[float], claims: int, seed: int) -> float:
     """Under the null, the fraction of single-test claims the sequential rule decides by a
     significant test at some look (25, 50, 100 seeds), each look at its alpha. No margin (NaN),

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import os
 import subprocess
 import sys
@@ -79,6 +80,29 @@ def test_first_failure_stops_the_script_with_its_message(tmp_path: Path, extra: 
     assert proc.returncode == 1
     assert "fig3_2 failed" in proc.stderr and "hrl_trpo: error:" in proc.stderr
     assert "fig4_2" not in proc.stdout
+
+
+def test_an_undecided_claim_gets_seeds_up_to_the_next_look_and_stops_at_the_cap(
+    tmp_path: Path,
+) -> None:
+    """Fig. 3.2 at its 50 seeds (tiny runs) with alpha = 1e-12: at the first look no outcome of
+    50 pairs can reach its level, so the claim is undecided whatever the runs give; seeds 50-99
+    run as their own sweep, the report is made over both at the last look, and the script stops
+    there (100 seeds is the cap)."""
+    tiny = "iterations=2 algo.batch_steps=60 env.max_episode_steps=30"
+    proc = reproduce(tmp_path, "full", "fig3_2", EXTRA=tiny, REPORT_EXTRA="alpha=1e-12")
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    assert proc.stdout.count("a claim is undecided") == 1
+    assert "fig3_2: a claim is undecided at 50 seeds; adding seeds 50-99" in proc.stdout
+    block = tmp_path / "runs" / "full" / "fig3_2.seeds50-99"
+    assert len(list(block.glob("*/metrics.mcap"))) == 100  # wgppi and vanilla, 50 seeds each
+    seeds = {p.parent.name.rsplit("seed=", 1)[1] for p in block.glob("*/metrics.mcap")}
+    assert seeds == {str(s) for s in range(50, 100)}
+    (test,) = json.loads((tmp_path / "rep" / "full" / "fig3_2" / "claims.json").read_text())[
+        "tests"
+    ]
+    assert (test["seeds"], test["look"], test["next_seeds"]) == (100, 1, None)
+    assert test["looks"] == [50, 100] and test["alpha"] < 1e-12
 
 
 def test_resume_keeps_a_finished_sweep_and_a_new_run_moves_it_aside(tmp_path: Path) -> None:

@@ -20,7 +20,14 @@ from hrl_trpo.report.catalog import CRITERIA, FIGURES, PRIMARY, FigureSpec, figu
 from hrl_trpo.report.config import Band, Export, ReportConfig, ReportError, checked
 from hrl_trpo.report.load import Sweep, config_value, load
 from hrl_trpo.report.markdown import claims_table, render
-from hrl_trpo.report.results import ClaimResult, ClaimTest, FigureResult, Panel, claims_records
+from hrl_trpo.report.results import (
+    ClaimResult,
+    ClaimTest,
+    FigureResult,
+    Look,
+    Panel,
+    claims_records,
+)
 
 X_AXES = ("iteration", "env_steps")
 OWNED = (
@@ -110,22 +117,28 @@ def _claims(
     metrics' effects at the report's confidence, unadjusted."""
     if spec.claim is None:
         return []
+    plan = None
+    if cfg.sequential and spec.thesis_seeds:
+        plan = stats.SequentialPlan.starting_at(spec.thesis_seeds, cfg.alpha)
     out = []
     for variant, reference in pairs:
         claim = spec.claim
         if spec.control_claim is not None and base_method(reference) == spec.control:
             claim = spec.control_claim
         family = [(panel, name) for panel in panels for name in claim.criteria]
+        differences = [
+            stats.paired_differences(panel.per_run, variant, reference, PRIMARY[name])
+            .sort_index()
+            .to_numpy()
+            for panel, name in family
+        ]
+        seeds = min(len(d) for d in differences)
+        alpha, look = plan.level(seeds) if plan else (cfg.alpha, None)
         decisions = stats.decide_family(
-            [
-                stats.paired_differences(panel.per_run, variant, reference, PRIMARY[name])
-                .sort_index()
-                .to_numpy()
-                for panel, name in family
-            ],
+            differences,
             [PRIMARY[name] for _, name in family],
             [claim.margin(panel.env, _bounds(cfg, panel.env)) for panel, _ in family],
-            cfg.alpha,
+            alpha,
             cfg.bootstrap_resamples,
             cfg.seed,
         )
@@ -143,6 +156,10 @@ def _claims(
             panel.env: _effects(panel, variant, reference, dict.fromkeys(secondary), cfg)
             for panel in panels
         }
+        overall = stats.all_of(list(per_env.values()))
+        at = Look(alpha)
+        if plan is not None:
+            at = Look(alpha, look, plan.looks, plan.next_seeds(overall, seeds))
         out.append(
             ClaimResult(
                 claim.text,
@@ -150,9 +167,10 @@ def _claims(
                 reference,
                 criteria,
                 per_env,
-                stats.all_of(list(per_env.values())),
+                overall,
                 tests,
                 effects,
+                at,
             )
         )
     return out

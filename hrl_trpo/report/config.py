@@ -74,6 +74,7 @@ class ReportConfig:
     bootstrap_resamples: int = 2000
     confidence: float = 0.95
     alpha: float = 0.05
+    sequential: bool = True
     seed: int = 0
     workers: int = 1
     objective: str = "auc"  # grid sweeps: auc | final | iters_to_threshold | steps_to_threshold
@@ -102,6 +103,8 @@ KEY_HELP: dict[str, str] = {
     "bootstrap_resamples": "resamples of each bootstrap CI",
     "confidence": "the level of the tables' CIs",
     "alpha": "the family-wise level of each claim's tests",
+    "sequential": "claims are tested at looks (the thesis's seeds, then 50, 100), alpha spent "
+    "over them; false: one fixed-sample test at alpha",
     "seed": "the bootstrap's seed",
     "workers": "processes reading runs (0: one per core)",
     "objective": "grid sweeps: the metric by swept value (" + ", ".join(OBJECTIVES) + ")",

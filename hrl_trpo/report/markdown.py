@@ -96,21 +96,36 @@ def definitions(cfg: ReportConfig) -> str:
 - **Claims** (the repository's docs/statistics.md):
   - Each criterion is decided on one primary metric, fixed in advance:
     {primaries}. The other metrics are shown, not tested for the verdict.
-  - A claim's primary tests (each criterion in each environment, m in all) form one family:
-    their Wilcoxon p-values are Holm-adjusted (step-down: the family-wise error rate stays
-    <= {cfg.alpha}), and their CIs (BCa bootstrap of the mean paired difference) are at level
-    1 - {cfg.alpha}/m (Bonferroni).
+  - A claim's primary tests (each criterion in each environment, m in all) form one family
+    tested at a level a (below): their Wilcoxon p-values are Holm-adjusted (step-down: the
+    family-wise error rate stays <= a), and their CIs (BCa bootstrap of the mean paired
+    difference) are at level 1 - a/m (Bonferroni).
+  - {_levels(cfg)}
   - Each test is judged against the claim's smallest effect of interest, the *margin*
     ({100 * SESOI_FRACTION:g}% of the env's return range): *supported* if the Holm-adjusted
-    p < {cfg.alpha} with the variant ahead; *not supported* if it is < {cfg.alpha} with the
-    reference ahead, or if the CI's better-side bound is below the margin (the effect is
-    reliably smaller than the margin); *undecided* otherwise: the CI holds both 0 and the
-    margin, or the test cannot confirm what the CI shows (at n pairs the smallest two-sided
-    Wilcoxon p is 2/2^n, which Holm multiplies by up to m), and with fewer than
-    {stats.min_pairs(cfg.alpha)} pairs.
+    p < a with the variant ahead; *not supported* if it is < a with the reference ahead, or
+    if the CI's better-side bound is below the margin (the effect is reliably smaller than the
+    margin); *undecided* otherwise: the CI holds both 0 and the margin, or the test cannot
+    confirm what the CI shows (at n pairs the smallest two-sided Wilcoxon p is 2/2^n, which
+    Holm multiplies by up to m, so n must exceed log2(2m/a)).
   - A claim is supported if all its tests are, not supported if any is not, undecided
     otherwise.
 """
+
+
+def _levels(cfg: ReportConfig) -> str:
+    """The method section's sentence on the level ``a`` a claim is tested at."""
+    if not cfg.sequential:
+        return f"One fixed-sample test per claim: a = {cfg.alpha}."
+    return (
+        "Seeds come in looks: a claim is tested at the thesis's seed count and, while it is "
+        f"undecided, again at {' and '.join(map(str, stats.LOOKS[1:]))} paired seeds (the "
+        f"cap). Look k is tested at a = alpha_k, O'Brien-Fleming spending of alpha = "
+        f"{cfg.alpha} over the planned looks (the alpha_k sum to alpha), so testing at every "
+        "look keeps the chance of a false *supported* <= alpha; the claims table gives each "
+        "claim's a and look. With fewer seeds than the first look, a = alpha (a fixed-sample "
+        "test, no look)."
+    )
 
 
 def _estimate(r: pd.Series) -> str:
@@ -334,8 +349,8 @@ def _problems(sweep: Sweep) -> str:
 
 CLAIMS_HEADER = (
     "figure", "claim", "pair", "env", "seeds", "iterations", "criterion", "primary metric",
-    "margin", "effect (variant - reference) [CI] against 0 and the margin", "Holm p", "verdict",
-    "claim verdict",
+    "margin", "effect (variant - reference) [CI] against 0 and the margin", "level (look)",
+    "Holm p", "verdict", "claim verdict",
 )  # fmt: skip
 
 
@@ -353,7 +368,7 @@ def claims_table(results: Sequence[FigureResult], cfg: ReportConfig) -> str:
                 [result.spec.key, claim.text, f"{claim.variant} vs {claim.reference}", test.env,
                  str(test.decision.effect.n), str(lengths[test.env]), test.criterion,
                  stats.METRICS[test.decision.effect.metric], num(test.decision.margin),
-                 _primary_effect(test.decision), _p(test.decision.p_holm),
+                 _primary_effect(test.decision), _level(claim), _p(test.decision.p_holm),
                  VERDICT_MARK[test.decision.verdict], VERDICT_MARK[claim.overall],
                  _secondary(claim, test)]
                 for test in claim.tests
@@ -364,6 +379,16 @@ def claims_table(results: Sequence[FigureResult], cfg: ReportConfig) -> str:
         return ""
     level = f"{100 * cfg.confidence:g}%"
     return table([*CLAIMS_HEADER, f"secondary (variant - reference) [{level} CI], p"], rows)
+
+
+def _level(claim: ClaimResult) -> str:
+    """``a (look k of K, next: n seeds)``: the level the claim was tested at."""
+    at = claim.look
+    if at.index is None:
+        return f"{at.alpha:.3g}"
+    seeds = "/".join(map(str, at.looks))
+    nxt = f"; undecided: {at.next_seeds} seeds next" if at.next_seeds else ""
+    return f"{at.alpha:.3g} (look {at.index + 1} of {seeds}{nxt})"
 
 
 def _primary_effect(decision: stats.Decision) -> str:

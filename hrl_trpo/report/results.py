@@ -37,6 +37,19 @@ class ClaimTest:
     decision: stats.Decision
 
 
+@dataclass(frozen=True)
+class Look:
+    """The level a claim was decided at: ``alpha`` of look ``index`` (0-based) of the planned
+    seed counts ``looks`` (:class:`stats.SequentialPlan`), or the report's ``alpha`` with no
+    plan or before its first look (``index`` None); ``next_seeds``: the seeds the claim needs
+    next while it is undecided, None once it is decided or at the cap."""
+
+    alpha: float
+    index: int | None = None
+    looks: tuple[int, ...] = ()
+    next_seeds: int | None = None
+
+
 @dataclass
 class ClaimResult:
     """A thesis claim for one variant/reference pair: per env and criterion, then overall;
@@ -50,6 +63,7 @@ class ClaimResult:
     overall: str
     tests: list[ClaimTest] = field(default_factory=list)
     secondary: dict[str, list[stats.Effect]] = field(default_factory=dict)  # env -> effects
+    look: Look = Look(0.05)
 
 
 @dataclass
@@ -82,6 +96,8 @@ def claims_records(results: list[FigureResult], commits: list[str]) -> dict[str,
                      "metric": e.metric, "seeds": e.n, "iterations": lengths[test.env],
                      "margin": d.margin, "effect": e.mean, "ci_low": e.ci_low,
                      "ci_high": e.ci_high, "confidence": e.confidence, "p_holm": d.p_holm,
+                     "alpha": claim.look.alpha, "look": claim.look.index,
+                     "looks": list(claim.look.looks), "next_seeds": claim.look.next_seeds,
                      "verdict": d.verdict, "claim_verdict": claim.overall}
                 )  # fmt: skip
     return {"commits": commits, "tests": tests}

@@ -21,6 +21,7 @@ Definitions (the report repeats them):
 from __future__ import annotations
 
 import math
+import sys
 import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -124,8 +125,9 @@ def summarize(per_run: pd.DataFrame, resamples: int, confidence: float, seed: in
 
 
 def min_pairs(alpha: float) -> int:
-    """Fewest pairs at which the exact two-sided Wilcoxon test can give p < alpha: 2^(1-n)."""
-    return math.floor(1 + math.log2(1 / alpha)) + 1
+    """Fewest pairs at which the exact two-sided Wilcoxon test can give p < alpha: 2^(1-n) (an
+    early look's level may underflow to 0: the smallest positive float stands in for it)."""
+    return math.floor(1 + math.log2(1 / max(alpha, sys.float_info.min))) + 1
 
 
 @dataclass(frozen=True)
@@ -392,6 +394,18 @@ class SequentialPlan:
         if k < 0:
             raise ValueError(f"{seeds} seeds: the first look is at {self.looks[0]}")
         return float(self.alphas[k])
+
+    @classmethod
+    def starting_at(cls, first: int, alpha: float = 0.05) -> SequentialPlan:
+        """The plan of a claim first tested at ``first`` paired seeds (its thesis's count):
+        that look, then each of :data:`LOOKS` above it (25 -> 50 -> 100, 50 -> 100)."""
+        return cls((first, *(n for n in LOOKS if n > first)), alpha)
+
+    def level(self, seeds: int) -> tuple[float, int | None]:
+        """The significance level of a verdict at ``seeds`` paired seeds and the look it is
+        (0-based); before the first look, ``alpha`` and None: a fixed-sample test, not a look."""
+        k = self.look(seeds)
+        return (self.alpha, None) if k < 0 else (float(self.alphas[k]), k)
 
     def next_seeds(self, verdict: str, seeds: int) -> int | None:
         """How many seeds the claim needs next: the first look's count before it, the next
