@@ -6,6 +6,8 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+import os
+import platform
 import re
 from collections.abc import Sequence
 from pathlib import Path
@@ -985,6 +987,8 @@ def test_the_claims_table_gives_seeds_iterations_effect_ci_and_p(
         assert (test["alpha"], test["look"], test["looks"]) == (0.05, None, [50, 100])
         assert test["next_seeds"] == 50  # the plan's first look
     assert len(data["commits"]) == 1  # the runs' commit, for sittings set side by side
+    assert data["machine"].endswith(f"({platform.machine()}, {os.cpu_count()} cores)")
+    assert re.fullmatch(r"\d{4}-\d\d-\d\d", data["date"])
 
 
 def write_pairs(root: Path, figure: str, algos: tuple[str, str], offsets: Sequence[float],

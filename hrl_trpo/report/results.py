@@ -3,6 +3,9 @@
 
 from __future__ import annotations
 
+import datetime
+import os
+import platform
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -80,10 +83,22 @@ class FigureResult:
     figures: dict[str, Figure] = field(default_factory=dict)
 
 
+def machine() -> str:
+    """This machine's CPU model and architecture, as ``/proc/cpuinfo`` and the platform name
+    them (the machine a report, and the runs it reads when made where they ran, came from)."""
+    model = platform.processor() or "unknown CPU"
+    cpuinfo = Path("/proc/cpuinfo")
+    if cpuinfo.exists():
+        names = [line for line in cpuinfo.read_text().splitlines() if line.startswith("model name")]
+        if names:
+            model = names[0].split(":", 1)[1].strip()
+    return f"{model} ({platform.machine()}, {os.cpu_count()} cores)"
+
+
 def claims_records(results: list[FigureResult], commits: list[str]) -> dict[str, object]:
     """The claims table as data (``claims.json``): one record per primary test, with the run
-    commits it was computed from, so tables of other sittings or processors can be set side
-    by side (``tools/claims_levels.py``)."""
+    commits it was computed from and the machine and date (UTC) of the report, so tables of
+    other sittings or processors can be set side by side (``tools/claims_levels.py``)."""
     tests = []
     for result in results:
         lengths = {p.env: p.length for p in result.panels}
@@ -100,4 +115,5 @@ def claims_records(results: list[FigureResult], commits: list[str]) -> dict[str,
                      "looks": list(claim.look.looks), "next_seeds": claim.look.next_seeds,
                      "verdict": d.verdict, "claim_verdict": claim.overall}
                 )  # fmt: skip
-    return {"commits": commits, "tests": tests}
+    date = datetime.datetime.now(datetime.UTC).date().isoformat()
+    return {"commits": commits, "machine": machine(), "date": date, "tests": tests}
