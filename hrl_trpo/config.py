@@ -1,7 +1,8 @@
 """Typed config schemas (registered in Hydra's ConfigStore) and the checks types cannot express.
 
 A wrong key, a wrong type or an unknown group option fails at composition; a wrong *value*
-(``algo.delta=-1``) fails in :func:`validate` with one line naming it.
+(``algo.delta=-1``) fails in :func:`validate` with one line naming it. The launchers' and the
+sweepers' schemas are their plugins' (``hydra_plugins/*/config.py``).
 """
 
 from __future__ import annotations
@@ -14,10 +15,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from hydra._internal.core_plugins.basic_sweeper import BasicSweeperConf
 from hydra.core.config_store import ConfigStore
 from hydra.errors import CompactHydraException
-from hydra_plugins.hydra_submitit_launcher.config import LocalQueueConf, SlurmQueueConf
 from omegaconf import MISSING, SI, DictConfig, OmegaConf
 
 from hrl_trpo.shared import UserError
@@ -49,13 +48,10 @@ CONF_DIR = _conf_dir()
 
 
 class ConfigError(CompactHydraException, UserError):
-    """A user mistake in the configuration: Hydra prints just this message and exits 1. The
-    Hydra edge's :class:`hrl_trpo.shared.UserError`: what the maths, the envs and the learners
-    raise as ``UserError(...)`` is made one of these (``UserError.raised_as``), so every
-    ``except ConfigError`` catches it."""
-
-
-UserError.raised_as = ConfigError
+    """A value of the configuration no run can use, found by :func:`validate` or at the Hydra
+    edge (the CLI, the callbacks, the launchers, the search): a
+    :class:`hrl_trpo.shared.UserError` that Hydra, reporting it, prints as just this message.
+    The edges catch ``UserError``, so they catch these and what the lower layers raise alike."""
 
 
 @dataclass
@@ -245,76 +241,19 @@ class Config:
     objective: str = "auc"  # auc | final | iters_to_threshold | steps_to_threshold
 
 
-_LAUNCHERS = "hydra_plugins.hrl_trpo_launcher.groups_launcher"
-
-
-@dataclass
-class GroupsLauncherConf:
-    """``hydra/launcher=groups`` (the default of ``-m``): seed groups as joblib tasks."""
-
-    _target_: str = f"{_LAUNCHERS}.GroupsLauncher"
-    n_jobs: int = -1  # worker processes; -1: one per core
-    group_size: int | None = None  # seeds per group; default: a family's seeds over n_jobs
-
-
-@dataclass
-class GroupsLocalConf(LocalQueueConf):
-    """``hydra/launcher=groups_submitit_local``: a seed group per submitit task, here."""
-
-    _target_: str = f"{_LAUNCHERS}.GroupsLocalLauncher"
-    group_size: int | None = None  # seeds per task; default: a family's over array_parallelism
-
-
-@dataclass
-class GroupsSlurmConf(SlurmQueueConf):
-    """``hydra/launcher=groups_slurm``: a seed group per Slurm array task."""
-
-    _target_: str = f"{_LAUNCHERS}.GroupsSlurmLauncher"
-    group_size: int | None = None  # seeds per task; default: a family's over array_parallelism
-
-
-@dataclass
-class GridSweeperConf(BasicSweeperConf):
-    """``hydra/sweeper=basic`` (the default of ``-m``): Hydra's basic sweeper, each family of
-    seeds composed once to check a batch. Stored by its plugin module, in place of Hydra's: Hydra
-    executes the plugin modules, its own first, whenever it scans them."""
-
-    _target_: str = "hydra_plugins.hrl_trpo_sweeper.grid_sweeper.GridSweeper"
-
-
-@dataclass
-class SearchSweeperConf:
-    """``hydra/sweeper=search``: Bayesian search (TPE) with seed-averaged trials
-    (:mod:`hrl_trpo.sweeps.search`)."""
-
-    _target_: str = "hydra_plugins.hrl_trpo_sweeper.search_sweeper.SearchSweeper"
-    n_trials: int = 20  # trials this invocation adds to the study
-    n_jobs: int = 2  # trials launched together
-    seeds: int = 3  # seeds 0..seeds-1 per trial; the trial's value is their mean objective
-    fresh_seeds: int = 10  # then the best and the baseline on this many seeds never searched on
-    fresh_seed_start: int = 1000  # the first fresh seed
-    sampler_seed: int = 0  # TPE's seed (plus the trials the study already has)
-    study_name: str = "search"
-    storage: str | None = None  # default: sqlite:///<hydra.sweep.dir>/study.db
-    params: dict[str, str] = field(default_factory=dict)  # key: interval(a, b), choice(...), ...
-
-
 def register_configs() -> None:
-    """The schemas above, in Hydra's ConfigStore. The launchers' are registered here rather
-    than by their plugin module, so the configs compose even where an editable install hides
-    the plugin from Hydra's discovery."""
+    """The schemas above, in Hydra's ConfigStore; and the plugins' (``hydra/launcher=groups``,
+    ``hydra/sweeper=search``, ...), which each plugin's ``config`` module registers as it is
+    imported: importing them here makes the configs compose even where an install hides the
+    plugins from Hydra's discovery (docs/sweeps.md)."""
+    import hydra_plugins.hrl_trpo_launcher.config
+    import hydra_plugins.hrl_trpo_sweeper.config  # noqa: F401
+
     cs = ConfigStore.instance()
     cs.store(name="base_config", node=Config)
     for name, schema in ALGO_SCHEMAS.items():
         cs.store(group="algo", name=f"{name}_schema", node=schema)
     cs.store(group="env", name="env_schema", node=EnvConfig)
-    cs.store(group="hydra/launcher", name="groups", node=GroupsLauncherConf, provider="hrl_trpo")
-    cs.store(group="hydra/sweeper", name="search", node=SearchSweeperConf, provider="hrl_trpo")
-    for name, node in (
-        ("groups_submitit_local", GroupsLocalConf),
-        ("groups_slurm", GroupsSlurmConf),
-    ):
-        cs.store(group="hydra/launcher", name=name, node=node, provider="hrl_trpo")
 
 
 if not OmegaConf.has_resolver("uid"):

@@ -10,23 +10,16 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Any, ClassVar, Protocol
+from typing import Any, Protocol
 
 import numpy as np
 
 
 class UserError(ValueError):
     """A value no run can use (a setting, an env that cannot be made, a missing package): the
-    CLI prints its message as one line and exits 2. The maths, the envs and the learners raise
-    it; :class:`hrl_trpo.config.ConfigError`, Hydra's, is one too."""
-
-    raised_as: ClassVar[type[UserError] | None] = None
-    """The subclass ``UserError(...)`` makes instead, once the app names one: the config names
-    its ``ConfigError``, so code that catches that (the CLI, the launchers) catches these too."""
-
-    def __new__(cls, *args: object) -> UserError:
-        made = UserError.raised_as if cls is UserError and UserError.raised_as else cls
-        return super().__new__(made, *args)
+    CLI prints its message as one line and exits 2. Every layer raises it, and the app's edges
+    (the CLI, the callbacks, the launchers, the search) catch it; the config's
+    :class:`hrl_trpo.config.ConfigError`, which Hydra prints compactly, is one too."""
 
 
 class EnvSettings(Protocol):

@@ -19,7 +19,7 @@ import torch
 from hydra import compose, initialize_config_dir
 
 from hrl_trpo.app.run import run
-from hrl_trpo.config import CONF_DIR, ConfigError
+from hrl_trpo.config import CONF_DIR
 from hrl_trpo.logs import DONE_FILE, ERROR_FILE, METRICS_FILE
 from hrl_trpo.logs.checkpoint import (
     CHECKPOINT_FILE,
@@ -30,6 +30,7 @@ from hrl_trpo.logs.checkpoint import (
     peek,
     save,
 )
+from hrl_trpo.shared import UserError
 
 
 def make_cfg(*overrides: str):
@@ -164,7 +165,7 @@ def test_a_finished_run_is_known_by_its_done_json_and_without_one_by_its_tables(
     log.rename(tmp_path / "elsewhere")
     state = inspect_run(tmp_path / "done")
     assert (state.kind, state.iterations) == ("damaged", 4) and "is missing" in state.detail
-    with pytest.raises(ConfigError, match="is missing"):
+    with pytest.raises(UserError, match="is missing"):
         run(make_cfg(*TINY, "resume=true"), tmp_path / "done", progress=False)
     assert not log.exists()  # not started again either
     (tmp_path / "elsewhere").rename(log)
@@ -226,7 +227,7 @@ def test_a_pickle_checkpoint_is_refused_in_one_line_and_runs_nothing(tmp_path: P
     legacy = cut / "checkpoint.pkl"
     legacy.write_bytes(pickle_checkpoint(pickle.dumps(RunsAShellCommand(marker))))
     before = files_in(cut)
-    with pytest.raises(ConfigError) as refused:
+    with pytest.raises(UserError) as refused:
         run(make_cfg(*TINY, "resume=true"), cut, progress=False)
     assert not marker.exists(), "the checkpoint ran a command"
     message = str(refused.value)
@@ -301,7 +302,7 @@ def class_named(name: str, attrs: dict) -> Callable[[dict, dict, Path], None]:
     """The learner's trust region made an object of class ``name``, with ``attrs``."""
 
     def craft(state: dict, members: dict, marker: Path) -> None:
-        node = learner_node(state, "hrl_trpo.core.trust_region:TrustRegion")
+        node = learner_node(state, "hrl_trpo.core.step:TrustRegion")
         node["class"], node["attrs"] = name, attrs
 
     return craft
@@ -314,7 +315,7 @@ def pickled_array(state: dict, members: dict, marker: Path) -> None:
 
 def code_named(state: dict, members: dict, marker: Path) -> None:
     """``os.system`` named as the code at the learner's trust region."""
-    node = learner_node(state, "hrl_trpo.core.trust_region:TrustRegion")
+    node = learner_node(state, "hrl_trpo.core.step:TrustRegion")
     node.clear()
     node.update({"t": "code", "id": 5, "what": "function posix:system"})
 
@@ -324,7 +325,7 @@ def generator_named(state: dict, members: dict, marker: Path) -> None:
 
 
 def dunder_attribute(state: dict, members: dict, marker: Path) -> None:
-    node = learner_node(state, "hrl_trpo.core.trust_region:TrustRegion")
+    node = learner_node(state, "hrl_trpo.core.step:TrustRegion")
     node["attrs"]["__class__"] = {"t": "code", "id": 99, "what": "class os:_wrap_close"}
 
 
@@ -357,7 +358,7 @@ def test_a_crafted_checkpoint_of_this_format_runs_nothing_and_is_refused(
     CRAFTS[craft](state, members, marker)
     path.write_bytes(with_crc(archive(state, members), iteration, messages))
     before = files_in(cut)
-    with pytest.raises(ConfigError) as refused:
+    with pytest.raises(UserError) as refused:
         run(make_cfg(*TINY, "resume=true"), cut, progress=False)
     assert not marker.exists(), "the checkpoint ran a command"
     message = str(refused.value)

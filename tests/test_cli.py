@@ -14,7 +14,7 @@ from pathlib import Path
 
 import pytest
 
-from hrl_trpo.app.cli import CONF_DIR, mode_from_flags
+from hrl_trpo.app.cli import CONF_DIR, mode_needs_composing
 from hrl_trpo.app.errors import INTERRUPTED
 from hrl_trpo.logs.mcaplog import read_run
 
@@ -172,7 +172,7 @@ def test_a_worker_killed_mid_sweep_ends_it_in_one_line_that_says_how_to_finish(
     assert stderr.strip().splitlines()[-1] == (
         "hrl_trpo: error: a worker process died (exit codes {SIGKILL(-9)}: killed, or out of "
         "memory); every finished iteration is kept, and "
-        f"`python -m hrl_trpo.sweeps.status {sweep}` prints the command that finishes the sweep"
+        f"`hrl-trpo-status {sweep}` prints the command that finishes the sweep"
     )
     status = subprocess.run([sys.executable, "-m", "hrl_trpo.sweeps.status", str(sweep)],
                             capture_output=True, text=True, timeout=120)  # fmt: skip
@@ -232,7 +232,7 @@ def test_the_card_command_as_written_with_m_after_the_overrides(tmp_path) -> Non
 
 def test_no_config_sets_hydra_mode() -> None:
     """What lets start-up skip Hydra's composition for the mode
-    (``hrl_trpo.app.cli.mode_from_flags``):
+    (``hrl_trpo.app.cli.mode_needs_composing``):
     no config file has a ``mode:`` key, and neither the primary config nor any experiment preset
     composes to a ``hydra.mode``."""
     from hydra import compose, initialize_config_dir
@@ -248,19 +248,15 @@ def test_no_config_sets_hydra_mode() -> None:
 
 
 def test_the_mode_is_composed_only_when_the_command_line_may_set_it(monkeypatch) -> None:
-    calls: list[list[str]] = []
-    get_mode = mode_from_flags(lambda self, name, overrides: calls.append(overrides) or "MULTI")
     monkeypatch.setattr(sys, "argv", ["hrl_trpo", "-m", "seed=0,1"])
-    assert get_mode(None, "config", ["seed=0,1", "experiment=fig3_1"]) is None
-    assert calls == []
-    assert get_mode(None, "config", ["hydra.mode=MULTIRUN"]) == "MULTI"
-    assert get_mode(None, "config", ["+hydra.searchpath=[file://x]"]) == "MULTI"
+    assert not mode_needs_composing(["seed=0,1", "experiment=fig3_1"])
+    assert mode_needs_composing(["hydra.mode=MULTIRUN"])
+    assert mode_needs_composing(["+hydra.searchpath=[file://x]"])
     for flag in (["--config-dir=elsewhere"], ["-cd", "elsewhere"], ["-cdelsewhere"], ["-cn", "x"]):
         monkeypatch.setattr(sys, "argv", ["hrl_trpo", *flag, "seed=1"])
-        assert get_mode(None, "config", ["seed=1"]) == "MULTI", flag
+        assert mode_needs_composing(["seed=1"]), flag
     monkeypatch.setattr(sys, "argv", ["hrl_trpo", "-c", "job", "seed=1"])  # --cfg: no config
-    assert get_mode(None, "config", ["seed=1"]) is None
-    assert len(calls) == 6
+    assert not mode_needs_composing(["seed=1"])
 
 
 def test_hydra_mode_on_the_command_line_still_sweeps(tmp_path) -> None:
@@ -337,16 +333,6 @@ def test_a_sweep_preset_without_m_is_refused_and_writes_nothing(
     assert list(tmp_path.iterdir()) == []
     shown = cli(f"experiment={preset}", "--cfg", "job", cwd=tmp_path)  # showing it is no run
     assert shown.returncode == 0 and "iterations:" in shown.stdout, shown.stderr
-
-
-def test_the_sweep_preset_check_wraps_hydras_run_once() -> None:
-    """``main()`` called twice in one process (a test, a wrapper script) checks once."""
-    from hydra._internal.hydra import Hydra
-
-    from hrl_trpo.app.cli import refuse_sweep_presets
-
-    once = refuse_sweep_presets(Hydra.run)
-    assert once is not Hydra.run and refuse_sweep_presets(once) is once
 
 
 @pytest.mark.parametrize(

@@ -19,6 +19,7 @@ from hrl_trpo.app.cli import CONF_DIR
 from hrl_trpo.config import ALGO_SCHEMAS, ConfigError, validate
 from hrl_trpo.envs.make import make_env
 from hrl_trpo.learners import LEARNERS
+from hrl_trpo.shared import UserError
 
 
 def options(group: str) -> list[str]:
@@ -135,15 +136,15 @@ def test_gamma_one_is_allowed() -> None:
     validate(compose("config", overrides=["algo.gamma=1"]))
 
 
-def test_unknown_env_id_is_a_config_error() -> None:
+def test_unknown_env_id_is_a_user_error() -> None:
     cfg = compose("config", overrides=["env.id=NoSuchEnv-v3"])
-    with pytest.raises(ConfigError, match=r"env\.id='NoSuchEnv-v3'"):
+    with pytest.raises(UserError, match=r"env\.id='NoSuchEnv-v3'"):
         make_env(cfg.env)
 
 
 def test_env_without_a_time_limit_is_refused() -> None:
     cfg = compose("config", overrides=["env.id=CartPole-v1", "env.max_episode_steps=-1"])
-    with pytest.raises(ConfigError, match="no time limit"):
+    with pytest.raises(UserError, match="no time limit"):
         make_env(cfg.env)
 
 
@@ -326,7 +327,7 @@ def test_random_overrides_run_or_are_refused_in_one_line(tmp_path, algo, env, ov
         return
     try:
         preflight(cfg)
-    except ConfigError as e:
+    except UserError as e:
         assert "\n" not in str(e) and str(e)
         event("refused by validation")
         return
@@ -334,23 +335,24 @@ def test_random_overrides_run_or_are_refused_in_one_line(tmp_path, algo, env, ov
     try:
         run(cfg, out, progress=False)
         event("ran")
-    except (ConfigError, RunFault) as e:
+    except (UserError, RunFault) as e:
         assert "\n" not in str(e)
         event("refused or failed in one line")
 
 
-def test_a_user_error_of_the_maths_is_the_clis_config_error() -> None:
-    """The envs and learners raise :class:`hrl_trpo.shared.UserError` (they import no Hydra); in
-    the app it is made a ``ConfigError``, which every ``except ConfigError`` of the CLI and the
-    launchers catches, and a ConfigError is a UserError, so ``except UserError`` catches both."""
+def test_a_user_error_stays_plain_and_a_config_error_is_one() -> None:
+    """The envs and learners raise the plain :class:`hrl_trpo.shared.UserError`, whatever the app
+    has imported; the config's ``ConfigError`` is a UserError too (and Hydra's compact
+    exception), so the edges' ``except UserError`` catches both."""
     import pickle
 
-    from hrl_trpo.shared import UserError
+    from hydra.errors import CompactHydraException
 
     error = UserError("env.id='Nope-v0' cannot be made")
-    assert type(error) is ConfigError and isinstance(error, ValueError)
-    assert str(error) == "env.id='Nope-v0' cannot be made"
-    assert isinstance(ConfigError("x"), UserError)
-    assert type(pickle.loads(pickle.dumps(error))) is ConfigError
-    with pytest.raises(ConfigError, match="Nope-v9"):
+    assert type(error) is UserError and isinstance(error, ValueError)
+    assert type(pickle.loads(pickle.dumps(error))) is UserError
+    assert isinstance(ConfigError("x"), UserError) and isinstance(ConfigError("x"), ValueError)
+    assert isinstance(ConfigError("x"), CompactHydraException)
+    with pytest.raises(UserError, match="Nope-v9") as made:
         make_env(OmegaConf.create({"id": "Nope-v9", "max_episode_steps": None, "kwargs": {}}))
+    assert type(made.value) is UserError

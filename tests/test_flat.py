@@ -14,7 +14,6 @@ from omegaconf import DictConfig
 
 from hrl_trpo.app.cli import CONF_DIR
 from hrl_trpo.app.run import METRICS_FILE, run
-from hrl_trpo.config import ConfigError
 from hrl_trpo.core.baselines import KNNBaseline
 from hrl_trpo.core.distances import get_divergence, policy_distance
 from hrl_trpo.core.policies import DTYPE, LinearSoftmax
@@ -29,6 +28,7 @@ from hrl_trpo.learners.flat import TRPOLearner
 from hrl_trpo.learners.loop import train
 from hrl_trpo.logs.mcaplog import RunLog, read_run
 from hrl_trpo.logs.recorder import Recorder
+from hrl_trpo.shared import UserError
 
 CORE = [
     "return_mean",
@@ -278,7 +278,7 @@ def learner_for(*overrides: str) -> TRPOLearner:
 def test_wasserstein2_weights_a_gaussian_policy_and_is_refused_for_softmax() -> None:
     gauss = learner_for("algo=wgppi", "env=swimmer", "algo.distance=wasserstein2")
     assert gauss.wgppi is not None and gauss.wgppi.divergence.__name__ == "wasserstein2"
-    with pytest.raises(ConfigError, match=r"algo\.distance='wasserstein2': distance"):
+    with pytest.raises(UserError, match=r"algo\.distance='wasserstein2': distance"):
         learner_for("algo=wgppi", "algo.distance=wasserstein2")
 
 
@@ -299,6 +299,6 @@ def test_a_knn_run_without_its_search_library_is_refused_before_it_plays(
         cfg = compose("config", overrides=overrides)
     env = GymVector.make(cfg.env, [0])
     monkeypatch.setitem(sys.modules, "pynanoflann", None)  # its import fails
-    with pytest.raises(ConfigError, match=r"needs the package pynanoflann.*pip install -e \."):
+    with pytest.raises(UserError, match=r"needs the package pynanoflann.*pip install -e \."):
         TRPOLearner(cfg, env, np.random.default_rng(0), torch.Generator().manual_seed(0))
     env.close()

@@ -10,8 +10,9 @@ import pytest
 from hydra.errors import ConfigCompositionException
 from omegaconf import OmegaConf, open_dict
 
+from hrl_trpo.app.hydra_adapter import Callbacks, start_job
 from hrl_trpo.config import CONF_DIR, ConfigError
-from hrl_trpo.sweeps.launch import SweepComposer, seed_groups, start_job, task_config
+from hrl_trpo.sweeps.launch import SweepComposer, seed_groups, task_config
 
 
 def sweep(algos: list[str], seeds: int) -> list[list[str]]:
@@ -198,7 +199,6 @@ def test_starting_a_job_writes_and_returns_what_hydras_run_job_does(
     """:func:`start_job` against Hydra's ``run_job`` on the same job: the same directory and
     files, byte for byte, and the same return (its task and hydra configs key for key, their
     schema and struct flag, working directory, task name, status), the cwd left as it was."""
-    from hydra._internal.callbacks import Callbacks
     from hydra.core.global_hydra import GlobalHydra
     from hydra.core.utils import JobStatus, run_job
     from hydra.types import HydraContext

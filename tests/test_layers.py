@@ -160,7 +160,7 @@ n = load(hrl_trpo.core)
 envs = sorted(m for m in sys.modules if m.startswith("hrl_trpo.envs."))
 n += load(hrl_trpo.envs)
 from hrl_trpo.shared import UserError
-assert type(UserError("x")) is UserError  # no app has named its error: the plain one
+assert type(UserError("x")) is UserError  # the plain error, with or without the app
 bad = ("hydra", "omegaconf", "hrl_trpo.config", "hrl_trpo.learners")
 print(n, envs, sorted({b for b in bad for m in sys.modules if m == b or m.startswith(b + ".")}))
 """

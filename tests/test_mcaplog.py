@@ -23,8 +23,6 @@ from mcap.writer import Writer
 
 from hrl_trpo.logs.files import UnsafePathError, set_aside, write_atomic
 from hrl_trpo.logs.mcaplog import (
-    EPISODE,
-    ITERATION,
     MAGIC,
     McapLogError,
     RunLog,
@@ -32,6 +30,7 @@ from hrl_trpo.logs.mcaplog import (
     closing_began,
     read_run,
 )
+from hrl_trpo.shared import EPISODE, ITERATION
 
 METADATA = {"algo": "vanilla", "env": "CartPole-v0", "seed": 3}
 CONFIG_YAML = "algo:\n  name: vanilla\n  delta: 0.01\nenv:\n  id: CartPole-v0\nseed: 3\n"
@@ -591,7 +590,8 @@ def test_resume_after_a_resume_killed_before_its_rename(tmp_path: Path) -> None:
 THREADS_SCRIPT = """
 import os, sys, warnings
 from pathlib import Path
-from hrl_trpo.logs.mcaplog import ITERATION, RunLog, read_run
+from hrl_trpo.logs.mcaplog import RunLog, read_run
+from hrl_trpo.shared import ITERATION
 
 def threads():  # jemalloc's background threads (Arrow's allocator) come and go on their own
     tasks = Path("/proc/self/task")

@@ -32,14 +32,14 @@ from mcap.stream_reader import StreamReader
 import hrl_trpo.app.run as run_module
 import hrl_trpo.logs.recorder as recorder
 from hrl_trpo.app.callbacks import claim
-from hrl_trpo.app.run import RESUME, run, run_group
-from hrl_trpo.config import CONF_DIR, ConfigError
+from hrl_trpo.app.run import run, run_group
+from hrl_trpo.config import CONF_DIR
 from hrl_trpo.logs import DONE_FILE, ERROR_FILE, METRICS_FILE
 from hrl_trpo.logs.checkpoint import CHECKPOINT_FILE, _check_same_config, inspect_run
 from hrl_trpo.logs.mcaplog import FOOTER_LENGTH, PARQUET, RunLog, read_run
 from hrl_trpo.logs.mcaplog import MAGIC as MCAP_MAGIC
 from hrl_trpo.logs.recorder import RunSummary
-from hrl_trpo.shared import RunFault
+from hrl_trpo.shared import RESUME, RunFault, UserError
 from hrl_trpo.sweeps.objective import OBJECTIVE_FILE
 from hrl_trpo.sweeps.search import _mean_objective
 
@@ -410,7 +410,7 @@ def test_resume_refuses_another_config_and_a_damaged_log_touching_nothing(
         with pytest.raises(KeyboardInterrupt):
             run(make_cfg(*args), tmp_path / "cut", progress=False)
     files = {p.name: p.read_bytes() for p in (tmp_path / "cut").iterdir()}
-    with pytest.raises(ConfigError, match=r"another config \(algo.delta=0.01 there, 0.02 now\)"):
+    with pytest.raises(UserError, match=r"another config \(algo.delta=0.01 there, 0.02 now\)"):
         run(make_cfg(*args, "algo.delta=0.02", "resume=true"), tmp_path / "cut", progress=False)
     # a setting the log predates counts as at its default: at it the run resumes, not off it
     with pytest.warns(UserWarning, match="salvaged"):
@@ -418,7 +418,7 @@ def test_resume_refuses_another_config_and_a_damaged_log_touching_nothing(
     del logged["policy"]["init_scale"]
     old = yaml.safe_dump(logged)
     _check_same_config(make_cfg(*args, "resume=true"), old, tmp_path / "cut")
-    with pytest.raises(ConfigError, match=r"\(policy.init_scale=0.0 there, 0.1 now\)"):
+    with pytest.raises(UserError, match=r"\(policy.init_scale=0.0 there, 0.1 now\)"):
         _check_same_config(make_cfg(*args, "policy.init_scale=0.1"), old, tmp_path / "cut")
     # what never changes a record may change
     cfg = make_cfg(*args, "checkpoint_interval_s=5", "progress_interval_s=1", "resume=true")
@@ -427,7 +427,7 @@ def test_resume_refuses_another_config_and_a_damaged_log_touching_nothing(
     data[data.find(b'"return_mean"')] ^= 0x04  # iteration 0's record (chunks are uncompressed)
     log.write_bytes(bytes(data))
     files[METRICS_FILE] = bytes(data)
-    with pytest.raises(ConfigError, match="intact messages, its checkpoint covers"):
+    with pytest.raises(UserError, match="intact messages, its checkpoint covers"):
         run(cfg, tmp_path / "cut", progress=False)
     assert {p.name: p.read_bytes() for p in (tmp_path / "cut").iterdir()} == files
 
@@ -478,7 +478,7 @@ def test_a_finished_run_with_a_damaged_end_is_refused_and_kept(tmp_path: Path, d
     log = directory / METRICS_FILE
     log.write_bytes(END_DAMAGE[damage](log.read_bytes()))
     before = files_in(directory)
-    with pytest.raises(ConfigError, match="damaged") as refused:
+    with pytest.raises(UserError, match="damaged") as refused:
         run(make_cfg(*args, "resume=true"), directory, progress=False)
     assert files_in(directory) == before
     message = str(refused.value)

@@ -17,11 +17,10 @@ from hydra import compose, initialize_config_dir
 
 from hrl_trpo.app.cli import CONF_DIR
 from hrl_trpo.app.run import METRICS_FILE, env_seeds, run, run_group
-from hrl_trpo.config import ConfigError
 from hrl_trpo.core.policies import LinearSoftmax
 from hrl_trpo.envs.sampler import sample_episodes
 from hrl_trpo.logs.mcaplog import read_run
-from hrl_trpo.shared import RunFault
+from hrl_trpo.shared import RunFault, UserError
 
 TIMING = ("wall_time", "sample_seconds", "update_seconds")
 ITERATION_FIELDS = {
@@ -126,14 +125,14 @@ def test_existing_log_is_never_overwritten(tmp_path) -> None:
     cfg = make_cfg("iterations=1", "algo.batch_steps=100")
     run(cfg, tmp_path, progress=False)
     before = (tmp_path / METRICS_FILE).read_bytes()
-    with pytest.raises(ConfigError, match="already exists"):
+    with pytest.raises(UserError, match="already exists"):
         run(cfg, tmp_path, progress=False)
     assert (tmp_path / METRICS_FILE).read_bytes() == before
 
 
 def test_bad_values_fail_before_anything_is_written(tmp_path) -> None:
     for override in ("algo.delta=-1", "env.id=Nope-v9", "algo.gamma=2"):
-        with pytest.raises(ConfigError):
+        with pytest.raises(UserError):
             run(make_cfg(override), tmp_path / "x", progress=False)
     assert not (tmp_path / "x" / METRICS_FILE).exists()
 
@@ -226,7 +225,7 @@ def test_a_run_that_cannot_start_leaves_the_group_going(tmp_path) -> None:
     (tmp_path / "b" / METRICS_FILE).write_bytes(b"someone's log")
     cfgs = [make_cfg(f"seed={s}", *args) for s in (0, 1, 2)]
     results = run_group(cfgs, [tmp_path / d for d in "abc"])
-    assert isinstance(results[1], ConfigError) and "already exists" in str(results[1])
+    assert isinstance(results[1], UserError) and "already exists" in str(results[1])
     assert [r.iterations for r in (results[0], results[2])] == [2, 2]
     assert (tmp_path / "b" / METRICS_FILE).read_bytes() == b"someone's log"
     for configs, dirs in (([cfgs[0]], []), ([], [])):
@@ -234,7 +233,7 @@ def test_a_run_that_cannot_start_leaves_the_group_going(tmp_path) -> None:
             run_group(configs, dirs)
         assert str(mismatch.value) == f"{len(configs)} configs for {len(dirs)} output directories"
     none = run_group([cfgs[1], cfgs[1]], [tmp_path / "b", tmp_path / "b"])  # none can start
-    assert all(isinstance(r, ConfigError) for r in none)
+    assert all(isinstance(r, UserError) for r in none)
 
 
 def test_a_run_that_cannot_start_leaves_the_others_records_as_alone_with_sub_envs(
@@ -248,7 +247,7 @@ def test_a_run_that_cannot_start_leaves_the_others_records_as_alone_with_sub_env
     (tmp_path / "g1" / METRICS_FILE).write_bytes(b"someone's log")
     cfgs = [make_cfg(f"seed={s}", *args) for s in (0, 1, 2)]
     results = run_group(cfgs, [tmp_path / f"g{s}" for s in (0, 1, 2)])
-    assert isinstance(results[1], ConfigError) and "already exists" in str(results[1])
+    assert isinstance(results[1], UserError) and "already exists" in str(results[1])
     for s in (0, 2):
         assert not isinstance(results[s], BaseException), results[s]
         alone = run_records(tmp_path, f"a{s}", f"seed={s}", *args)
@@ -281,14 +280,14 @@ def test_output_directory_errors_name_the_directory(tmp_path) -> None:
     nested = tmp_path / "a" / "b" / "c"
     run(cfg, nested, progress=False)
     assert (nested / METRICS_FILE).exists()
-    with pytest.raises(ConfigError) as exists:
+    with pytest.raises(UserError) as exists:
         run(cfg, nested, progress=False)
     assert str(exists.value) == (
         f"{str(nested / METRICS_FILE)!r} already exists: pick a new hydra.run.dir, nothing was "
         "overwritten"
     )
     (tmp_path / "file").write_text("x")
-    with pytest.raises(ConfigError) as through_file:
+    with pytest.raises(UserError) as through_file:
         run(cfg, tmp_path / "file" / "run", progress=False)
     assert str(through_file.value).startswith(
         f"output directory {str(tmp_path / 'file' / 'run')!r} cannot be created: "
@@ -298,7 +297,7 @@ def test_output_directory_errors_name_the_directory(tmp_path) -> None:
     locked.chmod(0o500)
     try:
         if not os.access(locked, os.W_OK):  # root can write anyway
-            with pytest.raises(ConfigError) as read_only:
+            with pytest.raises(UserError) as read_only:
                 run(cfg, locked, progress=False)
             assert str(read_only.value) == f"output directory {str(locked)!r} is not writable"
     finally:
@@ -307,7 +306,7 @@ def test_output_directory_errors_name_the_directory(tmp_path) -> None:
 
 def test_wasserstein_needs_continuous_actions(tmp_path) -> None:
     cfg = make_cfg("algo=wgppi", "algo.distance=wasserstein2", "iterations=1")
-    with pytest.raises(ConfigError) as discrete:
+    with pytest.raises(UserError) as discrete:
         run(cfg, tmp_path / "w", progress=False)
     assert str(discrete.value) == (
         "algo.distance='wasserstein2' needs continuous actions; CartPole-v0 has Discrete(2)"

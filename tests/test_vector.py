@@ -295,15 +295,15 @@ def test_swimmer_first_observations_are_gymnasiums() -> None:
 
 def test_without_numba_several_sub_envs_are_refused_in_one_line(monkeypatch) -> None:
     """A venv made before the project needed numba: building an array backend names the missing
-    package in one line (a ConfigError: the CLI's exit 2), one env still runs gymnasium's."""
+    package in one line (a UserError: the CLI's exit 2), one env still runs gymnasium's."""
     import sys
 
     import hrl_trpo.envs
-    from hrl_trpo.config import ConfigError
+    from hrl_trpo.shared import UserError
 
     monkeypatch.setitem(sys.modules, "hrl_trpo.envs.kernels", None)  # import fails
     monkeypatch.delattr(hrl_trpo.envs, "kernels", raising=False)
-    with pytest.raises(ConfigError, match="need the package numba") as info:
+    with pytest.raises(UserError, match="need the package numba") as info:
         make_vector_env(EnvConfig(id="CartPole-v1"), [1, 2])
     assert "\n" not in str(info.value)
     assert isinstance(make_vector_env(EnvConfig(id="CartPole-v1"), [1]), GymVector)

@@ -14,7 +14,7 @@ import fcntl
 import os
 import traceback
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from hydra.experimental.callback import Callback
 from omegaconf import DictConfig, OmegaConf, open_dict
@@ -22,12 +22,27 @@ from omegaconf import DictConfig, OmegaConf, open_dict
 from hrl_trpo.app.errors import SWEEP_DIR_ENV, fail, quiet_worker_cleanup, traceback_requested
 from hrl_trpo.config import ConfigError
 from hrl_trpo.logs import METRICS_FILE
+from hrl_trpo.shared import UserError
 from hrl_trpo.sweeps.launch import check_group_size
+
+if TYPE_CHECKING:
+    from hrl_trpo.app.run import Checked
 
 PROG = "hrl_trpo"
 
 CLAIM = ".hrl_trpo-claimed"
 """Created exclusively in a run or sweep directory by the first process to use it."""
+
+_CHECKED: dict[Path, Checked] = {}
+"""The single runs :class:`RunGuard` checked in this process, by directory, until each run
+takes its checks (:func:`checks_made`)."""
+
+
+def checks_made(out_dir: Path | str) -> Checked | None:
+    """What :class:`RunGuard` found checking the run in ``out_dir`` before Hydra wrote in it
+    (:func:`hrl_trpo.app.run.preflight`), taken by the run so it checks nothing twice; None when
+    no guard checked it (``hydra.callbacks`` without it, or a sweep's job)."""
+    return _CHECKED.pop(Path(out_dir).resolve(), None)
 
 
 def claim(directory: Path, key: str, what: str, resume: bool = False) -> int:
@@ -95,7 +110,7 @@ def _pin(config: DictConfig, key: str) -> Path:
     return Path(directory)
 
 
-def _refuse(e: ConfigError) -> None:
+def _refuse(e: UserError) -> None:
     if traceback_requested():  # HYDRA_FULL_ERROR=1
         traceback.print_exception(e)
     fail(PROG, str(e))
@@ -103,24 +118,23 @@ def _refuse(e: ConfigError) -> None:
 
 class RunGuard(Callback):
     """A single run: every value checked and the run directory claimed, before any file; with
-    ``resume=true``, the directory's run checked to be this command's."""
+    ``resume=true``, the directory's run checked to be this command's. The run takes these
+    checks rather than making them again (:func:`checks_made`)."""
 
     def __init__(self) -> None:
         self.claims: list[int] = []  # held open (and locked) until the process exits
 
     def on_run_start(self, config: DictConfig, **kwargs: Any) -> None:
         from hrl_trpo.app.run import preflight
-        from hrl_trpo.logs.checkpoint import check_resume
 
         task = OmegaConf.masked_copy(config, [k for k in config if k != "hydra"])
         try:
-            preflight(task)
             directory = _pin(config, "hydra.run.dir")
-            if task.resume:  # read-only: a refusal leaves no claim file behind either
-                check_resume(task, directory)
+            checked = preflight(task, directory)  # read-only: a refusal leaves no claim behind
             self.claims.append(claim(directory, "hydra.run.dir", "run", bool(task.resume)))
-        except ConfigError as e:
+        except UserError as e:
             _refuse(e)
+        _CHECKED[directory.resolve()] = checked
 
     def on_multirun_start(self, config: DictConfig, **kwargs: Any) -> None:
         try:
@@ -133,5 +147,5 @@ class RunGuard(Callback):
             self.claims.append(claim(directory, "hydra.sweep.dir", "sweep", resume))
             os.environ[SWEEP_DIR_ENV] = str(directory)  # for the error of a worker that dies
             quiet_worker_cleanup()  # before the pool starts its resource tracker
-        except ConfigError as e:
+        except UserError as e:
             _refuse(e)

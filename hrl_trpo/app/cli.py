@@ -19,16 +19,16 @@ from pathlib import Path
 from typing import Any
 
 import hydra
-from hydra._internal.hydra import Hydra
 from hydra.core.hydra_config import HydraConfig
 from hydra.errors import ConfigCompositionException
 from hydra.types import RunMode
 from omegaconf import DictConfig, OmegaConf
 from omegaconf.errors import ConfigAttributeError, ConfigKeyError
 
+from hrl_trpo.app import hydra_adapter
 from hrl_trpo.app.errors import fail, run_app, traceback_requested
 from hrl_trpo.config import CONF_DIR, ConfigError
-from hrl_trpo.shared import RunFault
+from hrl_trpo.shared import RunFault, UserError
 
 log = logging.getLogger("hrl_trpo")
 PROG = "hrl_trpo"
@@ -37,16 +37,19 @@ PROG = "hrl_trpo"
 @hydra.main(version_base="1.3", config_path=str(CONF_DIR), config_name="config")
 def app(cfg: DictConfig) -> float:
     """One run; returns its ``objective`` (also in its directory's ``objective.json``). Training
-    is imported here: a sweep's launching process never needs torch, only its workers do."""
-    from hrl_trpo.app.run import run
+    is imported here: a sweep's launching process never needs torch, only its workers do. The
+    checks :class:`hrl_trpo.app.callbacks.RunGuard` made before Hydra wrote in the run's
+    directory are not made again."""
+    from hrl_trpo.app.callbacks import checks_made
+    from hrl_trpo.app.run import preflight, run
 
     hc = HydraConfig.get()
     multirun = hc.mode == RunMode.MULTIRUN
     try:
         out_dir, overrides = Path(hc.runtime.output_dir), list(hc.overrides.task)
-        finished = bool(cfg.resume) and finished_already(cfg, out_dir)
-        summary = run(cfg, out_dir, progress=not multirun, overrides=overrides)
-    except ConfigError as ex:
+        checked = checks_made(out_dir) or preflight(cfg, out_dir)
+        summary = run(cfg, out_dir, not multirun, overrides=overrides, checked=checked)
+    except UserError as ex:
         if multirun or traceback_requested():
             raise  # a sweep names the failing job's overrides before the error line
         fail(PROG, str(ex))
@@ -55,7 +58,7 @@ def app(cfg: DictConfig) -> float:
             raise
         fail(PROG, f"the run failed at {ex} (its records so far are kept)", status=1)
     label = hc.job.override_dirname or f"{cfg.algo.name} {cfg.env.id} seed={cfg.seed}"
-    if finished:  # run() read its summary from its log: say so, not "done" as if it trained
+    if checked.finished:  # run() read its summary from its log: say so, not "done" as if it trained
         from hrl_trpo.sweeps.launch import skipped_line
 
         log.info("%s", skipped_line(label, summary, hc.runtime.output_dir))
@@ -73,38 +76,19 @@ def app(cfg: DictConfig) -> float:
     return summary.objective  # what a sweeper optimises (objective=..., hrl_trpo.sweeps.objective)
 
 
-def finished_already(cfg: DictConfig, out_dir: Path) -> bool:
-    """Whether ``resume=true`` finds a finished run in ``out_dir``, which :func:`run` then does
-    not re-run. Only the line printed depends on it: anything wrong with the directory is left
-    for :func:`run` to raise."""
-    from hrl_trpo.logs.checkpoint import check_resume
-
-    try:
-        state = check_resume(cfg, out_dir)
-    except Exception:  # run() makes the same checks and raises its own error
-        return False
-    return state is not None and state.kind == "finished"
-
-
 _OTHER_CONFIGS = ("-cd", "--config-dir", "-cp", "--config-path", "-cn", "--config-name")
 """Hydra's flags that bring another config (as ``-cd x``, ``-cdx`` or ``--config-dir=x``)."""
 _MODE_KEYS = {"hydra.mode", "hydra.searchpath"}
 
 
-def mode_from_flags(compose_mode: Any) -> Any:
-    """Hydra's ``get_mode``, which composes the whole config only to read ``hydra.mode`` before
-    composing it again for the run (~0.2 s of start-up), made to skip that composition when the
-    answer is None: no config in ``conf/`` sets ``hydra.mode`` (tests/test_cli.py checks every
-    file), so it is None unless the command line sets it or brings other configs. Hydra then
-    takes the mode from ``-m``, as it does after composing."""
-
-    def get_mode(self: Hydra, config_name: str | None, overrides: Sequence[str]) -> Any:
-        keys = {o.split("=", 1)[0].lstrip("+~") for o in overrides}
-        if keys & _MODE_KEYS or any(a.startswith(_OTHER_CONFIGS) for a in sys.argv[1:]):
-            return compose_mode(self, config_name, overrides)
-        return None
-
-    return get_mode
+def mode_needs_composing(overrides: Sequence[str]) -> bool:
+    """Whether Hydra must compose the whole config to read ``hydra.mode`` before composing it
+    again for the run (~0.2 s of start-up): no config in ``conf/`` sets ``hydra.mode``
+    (tests/test_cli.py checks every file), so only a command line that sets it or brings
+    other configs can. Otherwise Hydra takes the mode from ``-m``, as it does after composing
+    (:func:`hrl_trpo.app.hydra_adapter.compose_mode_only_if`)."""
+    keys = {o.split("=", 1)[0].lstrip("+~") for o in overrides}
+    return bool(keys & _MODE_KEYS) or any(a.startswith(_OTHER_CONFIGS) for a in sys.argv[1:])
 
 
 def sweep_preset(cfg: DictConfig) -> str | None:
@@ -122,31 +106,13 @@ def sweep_preset(cfg: DictConfig) -> str | None:
     )
 
 
-def refuse_sweep_presets(run: Callable[..., Any]) -> Callable[..., Any]:
-    """Hydra's ``run`` (a single run), made to check the config it composes with
-    :func:`sweep_preset` before any callback or job writes a file."""
-
-    if getattr(run, "refuses_sweep_presets", False):  # main() called again in this process
-        return run
-
-    def checked_run(self: Hydra, *args: Any, **kwargs: Any) -> Any:
-        compose = self.compose_config
-
-        def composed(*c_args: Any, **c_kwargs: Any) -> DictConfig:
-            cfg = compose(*c_args, **c_kwargs)
-            error = sweep_preset(cfg)
-            if error is not None:
-                raise ConfigError(error)
-            return cfg
-
-        self.compose_config = composed  # type: ignore[method-assign]  # this run's only
-        try:
-            return run(self, *args, **kwargs)
-        finally:
-            del self.compose_config
-
-    checked_run.refuses_sweep_presets = True  # type: ignore[attr-defined]
-    return checked_run
+def refuse_sweep_preset(cfg: DictConfig) -> None:
+    """Raise :func:`sweep_preset`'s error for a single run's composed config: checked by
+    Hydra's ``run`` before any callback or job writes a file
+    (:func:`hrl_trpo.app.hydra_adapter.check_composed_runs`)."""
+    error = sweep_preset(cfg)
+    if error is not None:
+        raise ConfigError(error)
 
 
 def _keys(node: Any, schema: Any) -> list[str]:
@@ -202,6 +168,6 @@ def with_key_hints(app_function: Callable[[], Any]) -> Callable[[], Any]:
 
 
 def main() -> None:
-    Hydra.get_mode = mode_from_flags(Hydra.get_mode)
-    Hydra.run = refuse_sweep_presets(Hydra.run)
-    run_app(with_key_hints(app), PROG, user_errors=(OSError, ConfigError, RunFault))
+    hydra_adapter.compose_mode_only_if(mode_needs_composing)
+    hydra_adapter.check_composed_runs(refuse_sweep_preset)
+    run_app(with_key_hints(app), PROG, user_errors=(OSError, RunFault))

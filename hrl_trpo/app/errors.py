@@ -52,9 +52,9 @@ def traceback_requested() -> bool:
 def hydra_units(argv: list[str]) -> list[tuple[bool, list[str]]]:
     """``argv`` cut into Hydra's flags, each with the value it takes (``-cd DIR``, ``--cfg
     job``), and the other arguments one by one: ``(is_flag, tokens)`` in order."""
-    from hydra._internal.utils import get_args_parser
+    from hrl_trpo.app.hydra_adapter import flag_actions
 
-    actions = {s: a for a in get_args_parser()._actions for s in a.option_strings}
+    actions = flag_actions()
     units: list[tuple[bool, list[str]]] = []
     i = 0
     while i < len(argv):

@@ -19,7 +19,7 @@ import torch
 from gymnasium.spaces import Box, Space
 from omegaconf import DictConfig, OmegaConf
 
-from hrl_trpo.config import CONF_DIR, ConfigError, validate
+from hrl_trpo.config import CONF_DIR, validate
 from hrl_trpo.envs.make import make_env
 from hrl_trpo.envs.vector import VectorEnv, make_vector_env
 from hrl_trpo.learners import LEARNERS
@@ -31,6 +31,7 @@ from hrl_trpo.logs.checkpoint import (
     PICKLE_FILE,
     Checkpoint,
     CheckpointError,
+    RunState,
     check_resume,
     load,
     save,
@@ -40,29 +41,26 @@ from hrl_trpo.logs.files import set_aside, write_atomic
 from hrl_trpo.logs.mcaplog import McapLogError, RunLog, read_run
 from hrl_trpo.logs.provenance import git_commit, package_versions
 from hrl_trpo.logs.recorder import Recorder, RunSummary
-from hrl_trpo.shared import RunFault
+from hrl_trpo.shared import RESUME, RunFault, UserError
 from hrl_trpo.sweeps.objective import OBJECTIVE_FILE, OBJECTIVES, ReportSettings, run_objective
 
 log = logging.getLogger("hrl_trpo")
-
-RESUME = "/resume"
-"""Topic of one record per resume: the iteration the run went on from, and the code's commit."""
 
 
 def _prepare_out_dir(out_dir: Path) -> Path:
     try:
         out_dir.mkdir(parents=True, exist_ok=True)
     except OSError as e:
-        raise ConfigError(
+        raise UserError(
             f"output directory {str(out_dir)!r} cannot be created: {e.strerror}"
         ) from None
     path = out_dir / METRICS_FILE
     if path.exists():
-        raise ConfigError(
+        raise UserError(
             f"{str(path)!r} already exists: pick a new hydra.run.dir, nothing was overwritten"
         )
     if not os.access(out_dir, os.W_OK):
-        raise ConfigError(f"output directory {str(out_dir)!r} is not writable")
+        raise UserError(f"output directory {str(out_dir)!r} is not writable")
     return path
 
 
@@ -71,16 +69,18 @@ def run(
     out_dir: str | Path,
     progress: bool = True,
     overrides: Sequence[str] | None = None,
+    checked: Checked | None = None,
 ) -> RunSummary:
-    """Validate ``cfg``, seed everything from ``cfg.seed``, train, and log every iteration.
+    """Check ``cfg``, seed everything from ``cfg.seed``, train, and log every iteration.
 
     Seeds: one ``SeedSequence(seed)`` spawns the env's, the action sampler's and torch's streams,
     so a seed reproduces a run bit for bit and paired seeds pair across algorithms. ``progress``
     prints a line every ``cfg.progress_interval_s`` seconds (sweeps turn it off). ``overrides``
     (the command line's) are attached to the log with the resolved config, so the log alone
-    says what produced it.
+    says what produced it. ``checked``: what :func:`preflight` found, where the caller ran it
+    (then ``cfg`` is not checked again).
     """
-    (result,) = run_group([cfg], [out_dir], progress, [overrides])
+    (result,) = run_group([cfg], [out_dir], progress, [overrides], [checked])
     if isinstance(result, BaseException):
         raise result
     return result
@@ -91,13 +91,15 @@ def run_group(
     out_dirs: Sequence[str | Path],
     progress: bool = False,
     overrides: Sequence[Sequence[str] | None] | None = None,
+    checked: Sequence[Checked | None] | None = None,
 ) -> list[RunSummary | BaseException]:
     """Runs trained in one process, each logging to its own ``out_dir/metrics.mcap`` exactly
     what it logs alone (:func:`run`). Runs whose configs differ only in ``seed`` and ``algo``
     train together: their sub-envs step as one vector env. Others train in turn, in the order
     they come. A run that cannot start (an invalid value, a directory that holds a log) or fails
     (:class:`hrl_trpo.shared.RunFault`) gets its error and the others go on. ``overrides``:
-    each run's command line, attached to its log (``None``: nothing attached).
+    each run's command line, attached to its log (``None``: nothing attached). ``checked``:
+    each run's :func:`preflight`, where its caller made it (``None``: the checks are made here).
 
     With ``resume=true`` a run whose directory holds a finished run is not re-run (its summary
     is read from its log), a killed one goes on from its checkpoint, and one killed before its
@@ -106,13 +108,14 @@ def run_group(
         raise ValueError(f"{len(cfgs)} configs for {len(out_dirs)} output directories")
     results: list[RunSummary | BaseException | None] = [None] * len(cfgs)
     given = overrides or [None] * len(cfgs)
+    checks = checked or [None] * len(cfgs)
     members: list[_Member] = []
     for r, cfg in enumerate(cfgs):
-        member = _Member(r, cfg, Path(out_dirs[r]), given[r])
+        member = _Member(r, cfg, Path(out_dirs[r]), given[r], checks[r] is not None)
         try:
-            validate(cfg)
-            results[r] = _resume_point(member) if cfg.resume else None
-        except ConfigError as e:
+            check = checks[r] or _checks(cfg, member.out_dir)
+            results[r] = _resume_point(member, check.resume) if cfg.resume else None
+        except UserError as e:
             results[r] = e
         if results[r] is None:
             members.append(member)
@@ -132,6 +135,7 @@ class _Member:
     cfg: DictConfig
     out_dir: Path
     overrides: Sequence[str] | None
+    checked: bool  # its caller ran preflight(), which checked its distance too
     checkpoint: Checkpoint | None = None
 
     @property
@@ -140,13 +144,12 @@ class _Member:
         return 0 if self.checkpoint is None else self.checkpoint.iteration + 1
 
 
-def _resume_point(member: _Member) -> RunSummary | RunFault | None:
-    """What ``resume=true`` finds in the run's directory: the result of a run that ended there
-    (never re-run), or ``None`` with ``member.checkpoint`` set to where it goes on from (none:
-    from the start, its log set aside as ``metrics.mcap.replaced-<n>``). Raises
-    :class:`ConfigError` for a directory it must not continue, having changed nothing."""
+def _resume_point(member: _Member, state: RunState | None) -> RunSummary | RunFault | None:
+    """What ``resume=true`` does with what it found in the run's directory (``state``, from
+    :func:`hrl_trpo.logs.checkpoint.check_resume`): the result of a run that ended there (never
+    re-run), or ``None`` with ``member.checkpoint`` set to where it goes on from (none: from the
+    start, its log set aside as ``metrics.mcap.replaced-<n>``)."""
     out_dir = member.out_dir
-    state = check_resume(member.cfg, out_dir)
     if state is None:  # never started, or failed before its log
         for name in (CHECKPOINT_FILE, PICKLE_FILE, ERROR_FILE):
             (out_dir / name).unlink(missing_ok=True)
@@ -177,7 +180,7 @@ def _resume_point(member: _Member) -> RunSummary | RunFault | None:
     try:
         member.checkpoint = load(out_dir)
     except CheckpointError as e:
-        raise ConfigError(f"resume=true: {e}") from None
+        raise UserError(f"resume=true: {e}") from None
     if member.checkpoint is None:
         aside = set_aside(out_dir / METRICS_FILE)
         (out_dir / ERROR_FILE).unlink(missing_ok=True)
@@ -191,20 +194,46 @@ def _resume_point(member: _Member) -> RunSummary | RunFault | None:
     return None
 
 
-def preflight(cfg: DictConfig) -> None:
+@dataclass(frozen=True)
+class Checked:
+    """A run that passed its checks (:func:`preflight`), and what ``resume=true`` found in its
+    directory (``None``: nothing, or ``resume=false``). Made once per run, by the first edge
+    that checks it (the single run's callback, the seed-group launcher), and handed to
+    :func:`run_group`, which then checks nothing again."""
+
+    resume: RunState | None = None
+
+    @property
+    def finished(self) -> bool:
+        """``resume=true`` found the run finished: it is not re-run."""
+        return self.resume is not None and self.resume.kind == "finished"
+
+
+def preflight(cfg: DictConfig, out_dir: Path | None = None) -> Checked:
     """Every check a run makes before it writes anything: the values (:func:`validate`), an env
-    that can be made, and a WGPPI distance its action space has. Raises :class:`ConfigError`."""
+    that can be made, a WGPPI distance its action space has and, with ``resume=true``, a run in
+    ``out_dir`` it may continue (:func:`hrl_trpo.logs.checkpoint.check_resume`; no ``out_dir``:
+    not checked). Raises :class:`hrl_trpo.shared.UserError`, having written nothing."""
     validate(cfg)
     env = make_env(cfg.env)
     try:
         _check_distance(cfg, env.action_space)
     finally:
         env.close()
+    resume = cfg.resume and out_dir is not None
+    return Checked(check_resume(cfg, out_dir) if resume else None)
+
+
+def _checks(cfg: DictConfig, out_dir: Path) -> Checked:
+    """What :func:`run_group` checks of a run its caller did not (:func:`preflight`): the values
+    and, with ``resume=true``, its directory; the distance is checked on its vector env."""
+    validate(cfg)
+    return Checked(check_resume(cfg, out_dir) if cfg.resume else None)
 
 
 def _check_distance(cfg: DictConfig, action_space: Space) -> None:
     if cfg.algo.get("distance") == "wasserstein2" and not isinstance(action_space, Box):
-        raise ConfigError(
+        raise UserError(
             f"algo.distance='wasserstein2' needs continuous actions; {cfg.env.id} has "
             f"{action_space}"
         )
@@ -259,7 +288,7 @@ def _train_members(
         for m in members:
             try:
                 learner, runlog = _start(m, venv, *streams[m.index][1:])
-            except ConfigError as e:
+            except UserError as e:
                 results[m.index] = e
                 continue
             started.append(m)
@@ -372,7 +401,7 @@ class _Checkpoints:
             try:
                 save(self.members[k].out_dir, checkpoint)
             except CheckpointError as e:
-                raise ConfigError(f"checkpoint after iteration {iteration}: {e}") from None
+                raise UserError(f"checkpoint after iteration {iteration}: {e}") from None
         self.last = time.monotonic()
 
 
@@ -388,7 +417,8 @@ def _start(
     back to the checkpoint."""
     cfg, out_dir = member.cfg, member.out_dir
     torch.set_num_threads(cfg.torch_threads)
-    _check_distance(cfg, env.action_space)
+    if not member.checked:
+        _check_distance(cfg, env.action_space)
     rng = np.random.default_rng(act_ss)
     generator = torch.Generator().manual_seed(int(torch_ss.generate_state(1)[0]))
     learner = LEARNERS[cfg.algo.name](cfg, env, rng, generator)
@@ -397,7 +427,7 @@ def _start(
             learner = member.checkpoint.learner.restore(learner)
             runlog = RunLog.resume(out_dir / METRICS_FILE, member.checkpoint.messages)
         except (CheckpointError, McapLogError) as e:
-            raise ConfigError(f"resume=true: {e}") from None
+            raise UserError(f"resume=true: {e}") from None
         (out_dir / ERROR_FILE).unlink(missing_ok=True)
         runlog.write(
             RESUME,

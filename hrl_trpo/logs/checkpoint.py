@@ -56,9 +56,10 @@ from typing import Any
 import numpy as np
 from omegaconf import DictConfig, ListConfig, OmegaConf
 
-from hrl_trpo.config import RECORD_FREE, ConfigError, flatten_config, with_schema_defaults
+from hrl_trpo.config import RECORD_FREE, flatten_config, with_schema_defaults
 from hrl_trpo.logs import DONE_FILE, ERROR_FILE, METRICS_FILE
 from hrl_trpo.logs.files import UnsafePathError, write_atomic
+from hrl_trpo.shared import FAULT, UserError
 
 CHECKPOINT_FILE = "checkpoint.ckpt"
 PICKLE_FILE = "checkpoint.pkl"
@@ -750,7 +751,7 @@ def inspect_run(directory: Path) -> RunState:
     if footer:
         if data.salvaged:
             return RunState("damaged", detail=data.problem or "", closed=True, **state)
-        faults = data.tables.get("/fault")
+        faults = data.tables.get(FAULT)
         if faults is not None and len(faults) and (faults["action"] == "failed").any():
             last = faults[faults["action"] == "failed"].iloc[-1]
             why = f"iteration {int(last['iteration'])}: bad value in an episode: {last['detail']}"
@@ -770,8 +771,9 @@ def inspect_run(directory: Path) -> RunState:
 
 def check_resume(cfg: DictConfig, out_dir: Path) -> RunState | None:
     """What ``resume=true`` would continue in ``out_dir`` (``None``: nothing there, a fresh
-    start), touching nothing. Raises :class:`ConfigError` for a run of another config, or a
-    damaged one (one that ended included: it is never re-run, its log never replaced)."""
+    start), touching nothing. Raises :class:`hrl_trpo.shared.UserError` for a run of another
+    config, or a damaged one (one that ended included: it is never re-run, its log never
+    replaced)."""
     if not (out_dir / METRICS_FILE).exists() and not (out_dir / DONE_FILE).exists():
         return None
     state = inspect_run(out_dir)
@@ -780,7 +782,7 @@ def check_resume(cfg: DictConfig, out_dir: Path) -> RunState | None:
         try:
             peek(out_dir)
         except PickleCheckpointError as e:
-            raise ConfigError(f"resume=true: {e}; nothing was changed") from None
+            raise UserError(f"resume=true: {e}; nothing was changed") from None
         except CheckpointError:
             pass
     if state.kind == "damaged":
@@ -790,7 +792,7 @@ def check_resume(cfg: DictConfig, out_dir: Path) -> RunState | None:
             if state.closed
             else "move it away to run it again"
         )
-        raise ConfigError(
+        raise UserError(
             f"resume=true: the run in {str(out_dir)!r} is damaged ({state.detail}); nothing in "
             f"it was changed: {what}"
         )
@@ -808,7 +810,7 @@ def _check_same_config(cfg: DictConfig, logged: str | None, out_dir: Path) -> No
     now = flatten_config(OmegaConf.to_container(cfg, resolve=True))
     for key in sorted(then.keys() | now.keys()):
         if key not in RECORD_FREE and then.get(key) != now.get(key):
-            raise ConfigError(
+            raise UserError(
                 f"resume=true: {str(out_dir)!r} holds a run of another config ({key}="
                 f"{then.get(key)!r} there, {now.get(key)!r} now): resume it with its own command"
             )

@@ -45,12 +45,12 @@ from mcap.stream_reader import CRCValidationError, StreamReader
 from mcap.writer import CompressionType, Writer
 
 from hrl_trpo.logs.files import set_aside
+from hrl_trpo.shared import EPISODE, ITERATION
 
 if TYPE_CHECKING:  # pandas is the reader's: a run writes its tables with pyarrow alone
     import pandas as pd
 
 MAGIC = b"\x89MCAP0\r\n"
-ITERATION, EPISODE = "/iteration", "/episode"
 PARQUET = "application/vnd.apache.parquet"
 METADATA_COPY = "metadata.json"
 """The run's metadata as an attachment: the metadata record has no CRC, its copy does."""

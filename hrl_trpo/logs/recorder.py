@@ -11,7 +11,8 @@ from typing import Any
 import numpy as np
 
 from hrl_trpo.envs.sampler import Episodes
-from hrl_trpo.logs.mcaplog import EPISODE, ITERATION, RunLog
+from hrl_trpo.logs.mcaplog import RunLog
+from hrl_trpo.shared import EPISODE, ITERATION
 
 log = logging.getLogger("hrl_trpo")
 

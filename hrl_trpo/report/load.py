@@ -27,6 +27,7 @@ from hrl_trpo.config import RECORD_FREE, flatten_config, with_schema_defaults
 from hrl_trpo.logs import METRICS_FILE
 from hrl_trpo.logs.mcaplog import McapLogError, read_run
 from hrl_trpo.report.config import Incomplete, ReportError
+from hrl_trpo.shared import FAULT
 
 HYDRA_DIR = ".hydra"
 MULTIRUN_FILE = "multirun.yaml"
@@ -176,7 +177,7 @@ def read_one(run_dir: Path, figure: str = "auto") -> RunFile:
     elif configured is not None and logged < configured:
         run.status = INCOMPLETE
         run.reason = f"{logged} of {configured} iterations (the run stopped early)"
-        faults = data.tables.get("/fault")
+        faults = data.tables.get(FAULT)
         if faults is not None and "action" in faults and (faults["action"] == "failed").any():
             detail = faults.loc[faults["action"] == "failed", "detail"].iloc[0]
             run.reason = f"{logged} of {configured} iterations (failed at a bad value: {detail})"

@@ -10,7 +10,6 @@ import copy
 import itertools
 import logging
 import math
-import os
 import traceback
 from collections.abc import Sequence
 from pathlib import Path
@@ -19,19 +18,14 @@ from typing import TYPE_CHECKING, Any
 from hydra.core.config_loader import ConfigLoader
 from hydra.core.hydra_config import HydraConfig
 from hydra.core.singleton import Singleton
-from hydra.core.utils import (
-    JobReturn,
-    JobRuntime,
-    JobStatus,
-    configure_log,
-    env_override,
-    setup_globals,
-)
+from hydra.core.utils import JobReturn, JobStatus, configure_log, setup_globals
 from hydra.types import HydraContext, TaskFunction
-from omegaconf import DictConfig, OmegaConf, open_dict, read_write
+from omegaconf import DictConfig, open_dict, read_write
 
+from hrl_trpo.app.hydra_adapter import apply_overrides, overrides_dirname, start_job
 from hrl_trpo.config import ConfigError
 from hrl_trpo.logs import ERROR_FILE
+from hrl_trpo.shared import UserError
 
 if TYPE_CHECKING:
     from hrl_trpo.logs.recorder import RunSummary
@@ -132,30 +126,17 @@ class SweepComposer:
         if len(seeds) != 1 or family not in self._first:
             self(overrides)
             return
-        from hydra._internal.config_loader_impl import ConfigLoaderImpl
-        from hydra.core.override_parser.overrides_parser import OverridesParser
-
         if family not in self._scratch:
             self._scratch[family] = copy.deepcopy(self._first[family][0])
-        seed = OverridesParser.create().parse_overrides(seeds)
-        ConfigLoaderImpl._apply_overrides_to_config(seed, self._scratch[family])
+        apply_overrides(self._scratch[family], seeds)
 
     def _with_seed(self, first: DictConfig, first_seed: str, seed: str) -> DictConfig:
-        from hydra._internal.config_loader_impl import ConfigLoaderImpl, get_overrides_dirname
-        from hydra.core.override_parser.overrides_parser import OverridesParser
-
-        parser = OverridesParser.create()
         cfg = copy.deepcopy(first)
-        ConfigLoaderImpl._apply_overrides_to_config(parser.parse_overrides([seed]), cfg)
+        apply_overrides(cfg, [seed])
         task = [seed if line == first_seed else line for line in cfg.hydra.overrides.task]
         cfg.hydra.overrides.task = task
         dirname = cfg.hydra.job.config.override_dirname
-        cfg.hydra.job.override_dirname = get_overrides_dirname(
-            overrides=parser.parse_overrides(task),
-            kv_sep=dirname.kv_sep,
-            item_sep=dirname.item_sep,
-            exclude_keys=dirname.exclude_keys,
-        )
+        cfg.hydra.job.override_dirname = overrides_dirname(task, dirname)
         return cfg  # the copy keeps the resolver cache Hydra copied from the master
 
 
@@ -182,62 +163,12 @@ def failure_summary(returns: Sequence[JobReturn]) -> list[str]:
 
 
 def task_config(sweep_config: DictConfig) -> DictConfig:
-    """A job's config without its hydra node, as ``run_job`` makes it: a copy with the schema's
-    root type and struct flag (which a masked copy would lose)."""
+    """A job's config without its hydra node, as Hydra's ``run_job`` makes it: a copy with the
+    schema's root type and struct flag (which a masked copy would lose)."""
     task = copy.deepcopy(sweep_config)
     with read_write(task), open_dict(task):
         del task["hydra"]
     return task
-
-
-def start_job(
-    hydra_context: HydraContext, task_function: TaskFunction, config: DictConfig, task: DictConfig
-) -> JobReturn:
-    """What Hydra's ``run_job`` does for a sweep's job before its task function returns: the
-    job's directory, its ``.hydra/`` files, its :class:`JobReturn` (completed; its value is set
-    when the group has trained) and the ``on_job_start`` callbacks; ``task`` is ``config`` without
-    its hydra node. The job's hydra node is copied once, where ``run_job`` makes four copies of the
-    config or its hydra node (~20 ms a job). tests/test_launch.py compares every file and field
-    with ``run_job``'s."""
-    holder = HydraConfig.instance()
-    before, before_dir = holder.cfg, os.getcwd()
-    OmegaConf.set_readonly(config.hydra, True)
-    holder.cfg = config  # type: ignore[assignment]  # ${hydra:...} in the job's directory resolve
-    try:
-        out_dir = str(OmegaConf.select(config, "hydra.sweep.dir"))
-        out_dir = os.path.abspath(
-            os.path.join(out_dir, str(OmegaConf.select(config, "hydra.sweep.subdir")))
-        )
-        with read_write(config.hydra.runtime), open_dict(config.hydra.runtime):
-            config.hydra.runtime.output_dir = out_dir
-        holder.set_config(config)
-        hydra_cfg = holder.cfg
-        assert isinstance(hydra_cfg, DictConfig)
-        overrides = OmegaConf.to_container(config.hydra.overrides.task)
-        assert isinstance(overrides, list)
-        Path(out_dir).mkdir(parents=True, exist_ok=True)
-        chdir = bool(config.hydra.job.chdir)  # None is False under version_base 1.3
-        working_dir = out_dir if chdir else before_dir
-        ret = JobReturn(overrides=overrides, cfg=task, hydra_cfg=hydra_cfg, working_dir=working_dir)
-        if config.hydra.output_subdir is not None:
-            files = Path(out_dir) / str(config.hydra.output_subdir)
-            files.mkdir(parents=True, exist_ok=True)
-            for name, cfg in (
-                ("config.yaml", task),
-                ("hydra.yaml", hydra_cfg),
-                ("overrides.yaml", config.hydra.overrides.task),
-            ):
-                (files / name).write_text(OmegaConf.to_yaml(cfg), encoding="utf-8")
-        os.chdir(working_dir)  # where run_job calls the callbacks
-        try:
-            with env_override(hydra_cfg.hydra.job.env_set):
-                hydra_context.callbacks.on_job_start(config=config, task_function=task_function)
-        finally:
-            os.chdir(before_dir)
-        ret.status, ret.task_name = JobStatus.COMPLETED, JobRuntime.instance().get("name")
-        return ret
-    finally:
-        holder.cfg = before
 
 
 def skipped_line(label: str, summary: RunSummary, out_dir: Path | str) -> str:
@@ -260,16 +191,16 @@ def run_jobs_together(
     job_id: str | None = None,
 ) -> list[JobReturn]:
     """Each job's directory, ``.hydra/`` files and :class:`JobReturn` as Hydra's ``run_job``
-    makes them (:func:`start_job`), then the jobs trained together and each job's
-    ``on_job_end`` callbacks; a job that fails carries its error. A job with an invalid value
-    fails before anything of it is written (:func:`hrl_trpo.app.run.preflight`)."""
-    from hrl_trpo.app.run import preflight, run_group
-    from hrl_trpo.logs.checkpoint import check_resume
+    makes them (:func:`hrl_trpo.app.hydra_adapter.start_job`), then the jobs trained together
+    and each job's ``on_job_end`` callbacks; a job that fails carries its error. A job with an
+    invalid value, or a directory ``resume=true`` may not continue, fails before anything of it
+    is written (:func:`hrl_trpo.app.run.preflight`, once a job: the group trusts its checks)."""
+    from hrl_trpo.app.run import Checked, preflight, run_group
 
     setup_globals()
     Singleton.set_state(singleton_state)
-    # each job's return and sweep config, and whether resume=true found it finished already
-    prepared: list[tuple[JobReturn, DictConfig, bool]] = []
+    # each job's return, sweep config and checks (with what resume=true found in its directory)
+    prepared: list[tuple[JobReturn, DictConfig, Checked]] = []
     refused: dict[int, JobReturn] = {}  # position in jobs -> the failed return of an invalid job
     compose = SweepComposer(hydra_context.config_loader, config)
     for position, (num, overrides) in enumerate(jobs):
@@ -278,30 +209,29 @@ def run_jobs_together(
             sweep_config.hydra.job.id = job_id or f"{sweep_config.hydra.job.name}_{num}"
             sweep_config.hydra.job.num = num
         task = task_config(sweep_config)
-        finished = False
-        try:
-            preflight(task)
-            if task.resume:  # before start_job rewrites the job's .hydra/ files
-                hydra = sweep_config.hydra
-                state = check_resume(task, Path(hydra.sweep.dir) / str(hydra.sweep.subdir))
-                finished = state is not None and state.kind == "finished"
-        except ConfigError as e:
+        hydra = sweep_config.hydra  # its directory: read for resume=true only, as start_job does
+        job_dir = Path(hydra.sweep.dir) / str(hydra.sweep.subdir) if task.resume else None
+        try:  # before start_job rewrites the job's .hydra/ files
+            checked = preflight(task, job_dir)
+        except UserError as e:
             refused[position] = JobReturn(
                 overrides=list(overrides), cfg=task, status=JobStatus.FAILED, _return_value=e
             )
             log.error("failed %s: %s", ",".join(overrides), e)
             continue
         ret = start_job(hydra_context, task_function, sweep_config, task)
-        prepared.append((ret, sweep_config, finished))
+        prepared.append((ret, sweep_config, checked))
     if not prepared:
         return [refused[i] for i in range(len(jobs))]
     rets = [ret for ret, _, _ in prepared]
     dirs = [Path(ret.hydra_cfg.hydra.runtime.output_dir) for ret in rets]  # type: ignore[union-attr]
     try:
-        results = run_group([r.cfg for r in rets], dirs, overrides=[r.overrides for r in rets])
+        lines = [r.overrides for r in rets]
+        checks = [checked for _, _, checked in prepared]
+        results = run_group([r.cfg for r in rets], dirs, overrides=lines, checked=checks)
     except Exception as e:  # the group's training failed: every job of it did
         results = [e] * len(prepared)
-    for (ret, sweep_config, finished), out_dir, result in zip(prepared, dirs, results, strict=True):
+    for (ret, sweep_config, checked), out_dir, result in zip(prepared, dirs, results, strict=True):
         HydraConfig.instance().cfg = ret.hydra_cfg  # type: ignore[assignment]  # as run_job did
         hydra, cfg = sweep_config.hydra, ret.cfg
         assert cfg is not None
@@ -311,7 +241,7 @@ def run_jobs_together(
             ret.status, ret.return_value = JobStatus.FAILED, result
             log.error("failed %s: %s", label, result)
             _record_failure(out_dir, result)
-        elif finished:  # run_group read its summary from its log: say so, not "done"
+        elif checked.finished:  # run_group read its summary from its log: say so, not "done"
             ret.return_value = result.objective
             log.info("%s", skipped_line(label, result, out_dir))
         else:

@@ -25,6 +25,7 @@ from hydra.core.utils import JobReturn, JobStatus
 from omegaconf import DictConfig
 
 from hrl_trpo.config import ConfigError
+from hrl_trpo.shared import UserError
 from hrl_trpo.sweeps.objective import OBJECTIVES, STUDY_FILE
 
 log = logging.getLogger("hrl_trpo")
@@ -123,7 +124,7 @@ def check_space(space: dict[str, Any], compose: Callable[[list[str]], DictConfig
     for point in extremes(space):
         try:
             preflight(compose(_overrides(point)))
-        except ConfigError as e:
+        except UserError as e:
             raise ConfigError(f"the search space reaches a value no run can use: {e}") from None
 
 

@@ -37,14 +37,11 @@ LABELS = {"new": "never started"}
 def sweep_jobs(multirun: DictConfig) -> list[list[str]]:
     """Every job's overrides, in job-number order, as Hydra's basic sweeper expands the sweep
     (its ``hydra.sweeper.params``, then the command line's)."""
-    from hydra._internal.core_plugins.basic_sweeper import BasicSweeper
-    from hydra.core.override_parser.overrides_parser import OverridesParser
+    from hrl_trpo.app.hydra_adapter import expand_sweep
 
     params = OmegaConf.select(multirun, "hydra.sweeper.params") or {}
     arguments = [f"{k}={v}" for k, v in params.items()]
-    arguments += [str(o) for o in multirun.hydra.overrides.task]
-    parsed = OverridesParser.create().parse_overrides(arguments)
-    return [job for batch in BasicSweeper.split_arguments(parsed, None) for job in batch]
+    return expand_sweep(arguments + [str(o) for o in multirun.hydra.overrides.task])
 
 
 def job_dirs(sweep: Path) -> dict[int, Path]:

@@ -3,7 +3,7 @@ together in one process (``hrl_trpo.app.run.run_group``), the groups handed to j
 (``hydra/launcher=groups``, the default of ``-m``) or to submitit, one array task per group
 (``groups_submitit_local``, ``groups_slurm``). Every job keeps its own directory, ``.hydra/``
 files and ``metrics.mcap``.
-Their config schemas are registered by ``hrl_trpo.config`` (``GroupsLauncherConf``, ...).
+Their config schemas are this plugin's ``config`` module's (``GroupsLauncherConf``, ...).
 
 Imports of hrl_trpo, joblib and submitit are deferred: Hydra imports every plugin module at
 start-up.

@@ -1,17 +1,19 @@
-"""The sweeper of ``-m`` (``hydra/sweeper=basic``: ``hrl_trpo.config`` registers it under the
-name of Hydra's own): Hydra's basic sweeper (the same grid, batches and ``multirun.yaml``),
-except that before launching it checks a batch by composing one job per family of jobs that
-differ only in ``seed`` and applying the others' seeds to a copy of it
+"""The sweeper of ``-m`` (``hydra/sweeper=basic``: its schema, ``config.GridSweeperConf``, is
+stored under the name of Hydra's own): Hydra's basic sweeper (the same grid, batches and
+``multirun.yaml``), except that before launching it checks a batch by composing one job per
+family of jobs that differ only in ``seed`` and applying the others' seeds to a copy of it
 (:meth:`hrl_trpo.sweeps.launch.SweepComposer.check`), not by composing every job, which would
 spend a Hydra composition per job before the first one starts.
 """
 
 from collections.abc import Sequence
 
-from hydra._internal.core_plugins.basic_sweeper import BasicSweeper
-from hydra.core.config_store import ConfigStore
+import hrl_trpo.config  # noqa: F401  # the app's schemas: see below
+from hrl_trpo.app.hydra_adapter import BasicSweeper
 
-from hrl_trpo.config import GridSweeperConf
+# Hydra's plugin scan imports this module in every Hydra process, so importing the config here
+# registers the app's schemas (base_config, algo/*_schema, env/env_schema) wherever Hydra runs:
+# conf/ then composes by Hydra's compose API in a process that imported nothing of hrl_trpo.
 
 
 class GridSweeper(BasicSweeper):
@@ -22,9 +24,3 @@ class GridSweeper(BasicSweeper):
         compose = SweepComposer(self.hydra_context.config_loader, self.config)
         for overrides in batch:
             compose.check(list(overrides))
-
-
-# Hydra's plugin scan executes this module after its own basic sweeper's, which it replaces.
-ConfigStore.instance().store(
-    group="hydra/sweeper", name="basic", node=GridSweeperConf, provider="hrl_trpo"
-)

@@ -1,6 +1,6 @@
 """``hydra/sweeper=search``: a Hydra sweeper over Optuna's ask-and-tell API (the search itself
 is :mod:`hrl_trpo.sweeps.search`; Optuna does all the sampling and storage). Its config schema is
-registered by ``hrl_trpo.config`` (``SearchSweeperConf``). Imports of hrl_trpo and Optuna are
+this plugin's ``config`` module's (``SearchSweeperConf``). Imports of hrl_trpo and Optuna are
 deferred: Hydra imports every plugin module at start-up.
 """
 
