@@ -170,10 +170,13 @@ def line_search(
     changes none of them. The first acceptable candidate of a run is its step."""
     after = np.full(candidates.shape[:2], math.nan)
     kl = np.full(candidates.shape[:2], math.nan)
+    todo = np.flatnonzero(rows)
     for ks in maths.phases:
-        todo = np.flatnonzero(rows & ~acceptable(after, kl, before, delta).any(1))
-        if len(todo) and after[:, ks].size:  # a phase past the last backtrack has none
-            after[todo, ks], kl[todo, ks] = maths.evaluate(todo, candidates[todo, ks])
+        if not len(todo) or not after[:, ks].size:  # a phase past the last backtrack has none
+            break
+        after[todo, ks], kl[todo, ks] = maths.evaluate(todo, candidates[todo, ks])
+        found = acceptable(after[todo, ks], kl[todo, ks], before[todo], delta).any(1)
+        todo = todo[~found]
     return after, kl, acceptable(after, kl, before, delta) & rows[:, None]
 
 
