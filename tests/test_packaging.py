@@ -1,6 +1,7 @@
 """A wheel built from the repository carries its configs and its console scripts: installed (not
 editable) and run from another directory, ``python -m hrl_trpo iterations=1`` works and
-``hrl-trpo``, ``hrl-trpo-report`` and ``hrl-trpo-status`` answer ``--help``."""
+``hrl-trpo``, ``hrl-trpo-report``, ``hrl-trpo-status`` and ``hrl-trpo-export`` answer
+``--help``."""
 
 from __future__ import annotations
 
@@ -19,6 +20,7 @@ SCRIPTS = {
     "hrl-trpo": "python -m hrl_trpo [group=option ...]",
     "hrl-trpo-report": "usage: hrl-trpo-report DIR... [key=value ...]",
     "hrl-trpo-status": "usage: hrl-trpo-status [-h] directory",
+    "hrl-trpo-export": "usage: hrl-trpo-export [-h]",
 }
 """Each console script and a line of its ``--help``."""
 
