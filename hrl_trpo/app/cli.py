@@ -83,10 +83,10 @@ _MODE_KEYS = {"hydra.mode", "hydra.searchpath"}
 
 def mode_needs_composing(overrides: Sequence[str]) -> bool:
     """Whether Hydra must compose the whole config to read ``hydra.mode`` before composing it
-    again for the run (~0.2 s of start-up): no config in ``conf/`` sets ``hydra.mode``
-    (tests/test_cli.py checks every file), so only a command line that sets it or brings
-    other configs can. Otherwise Hydra takes the mode from ``-m``, as it does after composing
-    (:func:`hrl_trpo.app.hydra_adapter.compose_mode_only_if`)."""
+    again for the run (a second composition at every start): no config in ``conf/`` sets
+    ``hydra.mode`` (tests/test_cli.py checks every file), so only a command line that sets it
+    or brings other configs can. Otherwise Hydra takes the mode from ``-m``, as it does after
+    composing (:func:`hrl_trpo.app.hydra_adapter.compose_mode_only_if`)."""
     keys = {o.split("=", 1)[0].lstrip("+~") for o in overrides}
     return bool(keys & _MODE_KEYS) or any(a.startswith(_OTHER_CONFIGS) for a in sys.argv[1:])
 

@@ -130,8 +130,8 @@ def start_job(
     Kept here rather than calling ``run_job`` because a seed group starts every job before any
     trains, and ``run_job`` runs the task function and ``on_job_end`` in the same call; and the
     job's hydra node is copied once, where ``run_job`` makes four copies of the config or its
-    hydra node (~20 ms a job). It follows ``run_job``'s code of :data:`HYDRA_VERSION`;
-    tests/test_launch.py compares every file and field with ``run_job``'s."""
+    hydra node. It follows ``run_job``'s code of :data:`HYDRA_VERSION`; tests/test_launch.py
+    compares every file and field with ``run_job``'s."""
     holder = HydraConfig.instance()
     before, before_dir = holder.cfg, os.getcwd()
     OmegaConf.set_readonly(config.hydra, True)
