@@ -40,6 +40,20 @@ def cli(*args: str, cwd: Path | None = None, timeout: float = 240) -> subprocess
     )
 
 
+def test_a_sweep_prints_each_groups_progress_and_ends_on_what_to_run_next(tmp_path: Path) -> None:
+    """Two seed groups, a progress line at most every 0.2 s: each group names itself while it
+    trains, and the sweep's last line counts its jobs and gives the report's command."""
+    proc = cli("-m", "seed=range(4)", "iterations=40", "algo.batch_steps=500",
+               "progress_interval_s=0.2", f"hydra.sweep.dir={tmp_path / 's'}")  # fmt: skip
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    text = proc.stdout + proc.stderr
+    for group in ("group 0", "group 1"):
+        assert re.search(rf"{group}: \d+/80 iterations, [0-2]/2 runs finished, \d+s, ", text)
+    last, where = text.strip().splitlines()[-1], re.escape(str(tmp_path / "s"))
+    assert re.search(rf"sweep: 4 jobs finished in \d+s -> {where}; report them: "
+                     rf"hrl-trpo-report {where}$", last)  # fmt: skip
+
+
 def done_lines(proc: subprocess.CompletedProcess) -> list[str]:
     return [
         ln for ln in (proc.stdout + proc.stderr).splitlines() if "][hrl_trpo][INFO] - done" in ln

@@ -106,6 +106,23 @@ def test_the_failure_summary_names_every_failed_job() -> None:
     ]
 
 
+def test_a_sweep_ends_on_one_line_with_what_to_run_next() -> None:
+    from hydra.core.utils import JobReturn, JobStatus
+
+    from hrl_trpo.sweeps.launch import closing_line
+
+    ok = [JobReturn(overrides=[f"seed={s}"], status=JobStatus.COMPLETED) for s in range(3)]
+    bad = JobReturn(overrides=["seed=3"], status=JobStatus.FAILED, _return_value=ValueError("x"))
+    assert closing_line(ok, 12.4, "runs/my sweep") == (
+        "sweep: 3 jobs finished in 12s -> runs/my sweep; report them: "
+        "hrl-trpo-report 'runs/my sweep'"
+    )
+    assert closing_line([*ok, bad], 61.0, "runs/s") == (
+        "sweep: 3 of 4 jobs finished in 61s, 1 failed -> runs/s; what to resume: "
+        "hrl-trpo-status runs/s"
+    )
+
+
 @pytest.fixture
 def loader_and_master():
     """Hydra's config loader and a multirun's master config, as a sweeper holds them."""

@@ -81,6 +81,14 @@ def test_a_search_runs_stores_its_study_and_the_same_command_continues_it(tmp_pa
     first = {n: (d / "metrics.mcap").read_bytes() for n, d in dirs.items() if n < 6}
     report = (sweep / "search.md").read_text()
     assert "## Re-evaluated on 3 fresh seeds (1000..1002" in report
+    text = proc.stdout + proc.stderr
+    best = study.best_trial
+    assert f"(best so far: trial {best.number}, " in text  # each trial's line
+    assert (
+        text.strip()
+        .splitlines()[-1]
+        .endswith(f"search: 3 trials, best trial {best.number} -> {sweep / 'search.md'}")
+    )
     assert (sweep / "history.png").is_file()
 
     proc = cli(*SEARCH, f"hydra.sweep.dir={sweep}")  # the same command: the search goes on

@@ -40,7 +40,7 @@ from hrl_trpo.logs.done import write_done
 from hrl_trpo.logs.files import set_aside, write_atomic
 from hrl_trpo.logs.mcaplog import McapLogError, RunLog, read_run
 from hrl_trpo.logs.provenance import git_commit, package_versions
-from hrl_trpo.logs.recorder import Recorder, RunSummary
+from hrl_trpo.logs.recorder import GroupProgress, Recorder, RunSummary
 from hrl_trpo.shared import RESUME, RunFault, UserError
 from hrl_trpo.sweeps.objective import OBJECTIVE_FILE, OBJECTIVES, ReportSettings, run_objective
 
@@ -92,6 +92,7 @@ def run_group(
     progress: bool = False,
     overrides: Sequence[Sequence[str] | None] | None = None,
     checked: Sequence[Checked | None] | None = None,
+    label: str | None = None,
 ) -> list[RunSummary | BaseException]:
     """Runs trained in one process, each logging to its own ``out_dir/metrics.mcap`` exactly
     what it logs alone (:func:`run`). Runs whose configs differ only in ``seed`` and ``algo``
@@ -100,6 +101,8 @@ def run_group(
     (:class:`hrl_trpo.shared.RunFault`) gets its error and the others go on. ``overrides``:
     each run's command line, attached to its log (``None``: nothing attached). ``checked``:
     each run's :func:`preflight`, where its caller made it (``None``: the checks are made here).
+    ``label``: a sweep's name of the group, which then prints one progress line for all its
+    runs every ``progress_interval_s`` (:class:`GroupProgress`) instead of one per run.
 
     With ``resume=true`` a run whose directory holds a finished run is not re-run (its summary
     is read from its log), a killed one goes on from its checkpoint, and one killed before its
@@ -123,7 +126,7 @@ def run_group(
     for m in members:
         together.setdefault((_shared(m.cfg), m.start), []).append(m)
     for key in sorted(together, key=lambda k: k[1]):  # stable: in the order the runs come
-        _train_members(together[key], results, progress)
+        _train_members(together[key], results, progress, label)
     return [r for r in results if r is not None]  # every run has one by now
 
 
@@ -268,9 +271,15 @@ def _train_members(
     members: Sequence[_Member],
     results: list[RunSummary | BaseException | None],
     progress: bool,
+    label: str | None = None,
 ) -> None:
     """Train runs that start at the same iteration together, each from its checkpoint if it
     has one."""
+    group = None
+    if label is not None and members[0].cfg.progress_interval_s is not None:
+        totals = [m.cfg.iterations for m in members]
+        group = GroupProgress(label, totals, [m.start for m in members],
+                              members[0].cfg.progress_interval_s)  # fmt: skip
     cfg0, per_run = members[0].cfg, members[0].cfg.env.num_envs
     streams = {m.index: np.random.SeedSequence(m.cfg.seed).spawn(3) for m in members}
 
@@ -294,7 +303,8 @@ def _train_members(
             started.append(m)
             learners.append(learner)
             interval = m.cfg.progress_interval_s if progress else None
-            recorders.append(Recorder(runlog, m.cfg.iterations, interval))
+            place = (group, members.index(m)) if group is not None else None
+            recorders.append(Recorder(runlog, m.cfg.iterations, interval, place))
             if m.checkpoint is not None:
                 recorders[-1].restore(m.checkpoint.recorder)
         if started and len(started) < len(members):  # only the runs that started play

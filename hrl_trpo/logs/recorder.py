@@ -31,14 +31,50 @@ class RunSummary:
         return self.env_steps / self.wall_time if self.wall_time > 0 else float("nan")
 
 
+class GroupProgress:
+    """One progress line for the runs a sweep trains together (a seed group) every ``interval``
+    seconds: iterations done of all, runs finished, the time so far and about how long remains
+    at the pace so far. Each run's :class:`Recorder` reports its iterations."""
+
+    def __init__(self, label: str, totals: list[int], done: list[int], interval: float) -> None:
+        self.label, self.totals, self.done = label, list(totals), list(done)
+        self.interval = interval
+        self.begun = sum(self.done)  # iterations a resumed run had done before this process
+        self.start = time.perf_counter()
+        self._last_print = 0.0
+
+    def tick(self, run: int, iteration: int) -> None:
+        """Run ``run`` finished ``iteration``; print the line if ``interval`` has passed."""
+        self.done[run] = iteration + 1
+        wall = time.perf_counter() - self.start
+        if wall - self._last_print < self.interval:
+            return
+        self._last_print = wall
+        done, total = sum(self.done), sum(self.totals)
+        pace = (done - self.begun) / wall if wall > 0 else 0.0
+        left = f"about {(total - done) / pace:.0f}s remain" if pace > 0 else "starting"
+        finished = sum(d >= t for d, t in zip(self.done, self.totals, strict=True))
+        log.info(
+            "%s: %d/%d iterations, %d/%d runs finished, %.0fs, %s",
+            self.label, done, total, finished, len(self.totals), wall, left,
+        )  # fmt: skip
+
+
 class Recorder:
     """Turns each iteration's episodes and update metrics into ``/episode`` and ``/iteration``
     records, flushes the log after every iteration and prints progress at most every
     ``progress_interval_s`` seconds (first and last iteration always; never if ``None``)."""
 
-    def __init__(self, runlog: RunLog, iterations: int, progress_interval_s: float | None) -> None:
+    def __init__(
+        self,
+        runlog: RunLog,
+        iterations: int,
+        progress_interval_s: float | None,
+        group: tuple[GroupProgress, int] | None = None,
+    ) -> None:
         self.runlog, self.iterations = runlog, iterations
         self.interval = progress_interval_s
+        self.group = group  # the seed group's progress line and this run's place in it
         self.env_steps = self.episodes = 0
         self.last_return = float("nan")
         self.curve: list[tuple[float, int]] = []  # each iteration's mean return and env steps
@@ -79,6 +115,8 @@ class Recorder:
         self.runlog.write(ITERATION, record)
         self.runlog.flush()
         self._progress(iteration, record, wall)
+        if self.group is not None:
+            self.group[0].tick(self.group[1], iteration)
 
     def _progress(self, iteration: int, rec: Mapping[str, Any], wall: float) -> None:
         last = iteration == self.iterations - 1

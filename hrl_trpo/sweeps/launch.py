@@ -10,6 +10,7 @@ import copy
 import itertools
 import logging
 import math
+import shlex
 import traceback
 from collections.abc import Sequence
 from pathlib import Path
@@ -162,6 +163,22 @@ def failure_summary(returns: Sequence[JobReturn]) -> list[str]:
     return lines
 
 
+def closing_line(returns: Sequence[JobReturn], seconds: float, sweep_dir: str | Path) -> str:
+    """The line a grid sweep ends on: how many jobs finished, in how long, where, and the
+    command to run next (the report, or, with failures, the status that says how to resume)."""
+    failed = sum(r.status == JobStatus.FAILED for r in returns)
+    where = shlex.quote(str(sweep_dir))
+    if not failed:
+        return (
+            f"sweep: {len(returns)} jobs finished in {seconds:.0f}s -> {sweep_dir}; "
+            f"report them: hrl-trpo-report {where}"
+        )
+    return (
+        f"sweep: {len(returns) - failed} of {len(returns)} jobs finished in {seconds:.0f}s, "
+        f"{failed} failed -> {sweep_dir}; what to resume: hrl-trpo-status {where}"
+    )
+
+
 def task_config(sweep_config: DictConfig) -> DictConfig:
     """A job's config without its hydra node, as Hydra's ``run_job`` makes it: a copy with the
     schema's root type and struct flag (which a masked copy would lose)."""
@@ -189,16 +206,19 @@ def run_jobs_together(
     jobs: Sequence[Job],
     singleton_state: dict[Any, Any],
     job_id: str | None = None,
+    label: str | None = None,
 ) -> list[JobReturn]:
     """Each job's directory, ``.hydra/`` files and :class:`JobReturn` as Hydra's ``run_job``
     makes them (:func:`hrl_trpo.app.hydra_adapter.start_job`), then the jobs trained together
     and each job's ``on_job_end`` callbacks; a job that fails carries its error. A job with an
     invalid value, or a directory ``resume=true`` may not continue, fails before anything of it
-    is written (:func:`hrl_trpo.app.run.preflight`, once a job: the group trusts its checks)."""
+    is written (:func:`hrl_trpo.app.run.preflight`, once a job: the group trusts its checks).
+    ``label`` names the group in its progress lines."""
     from hrl_trpo.app.run import Checked, preflight, run_group
 
     setup_globals()
     Singleton.set_state(singleton_state)
+    configure_log(config.hydra.hydra_logging, config.hydra.verbose)  # the group's progress lines
     # each job's return, sweep config and checks (with what resume=true found in its directory)
     prepared: list[tuple[JobReturn, DictConfig, Checked]] = []
     refused: dict[int, JobReturn] = {}  # position in jobs -> the failed return of an invalid job
@@ -228,7 +248,9 @@ def run_jobs_together(
     try:
         lines = [r.overrides for r in rets]
         checks = [checked for _, _, checked in prepared]
-        results = run_group([r.cfg for r in rets], dirs, overrides=lines, checked=checks)
+        results = run_group(
+            [r.cfg for r in rets], dirs, overrides=lines, checked=checks, label=label
+        )
     except Exception as e:  # the group's training failed: every job of it did
         results = [e] * len(prepared)
     for (ret, sweep_config, checked), out_dir, result in zip(prepared, dirs, results, strict=True):

@@ -221,13 +221,18 @@ def run_search(
                 log.warning("trial %d failed: %s", trial.number, _overrides(trial.params))
             else:
                 study.tell(trial, value)
-                log.info("trial %d: %s %s = %.4g", trial.number, _overrides(trial.params),
-                         objective, value)  # fmt: skip
+                best = study.best_trial
+                log.info("trial %d: %s %s = %.4g (best so far: trial %d, %.4g)", trial.number,
+                         _overrides(trial.params), objective, value, best.number,
+                         best.value)  # fmt: skip
     if settings.fresh_seeds:
         returns.append(_fresh(study, settings, fixed, launch))
     from hrl_trpo.report.search import write_search_report
 
-    write_search_report(sweep_dir, storage, settings.study_name)
+    path = write_search_report(sweep_dir, storage, settings.study_name)
+    finished = [t for t in study.trials if t.state == optuna.trial.TrialState.COMPLETE]
+    best = f"best trial {study.best_trial.number}" if finished else "no trial finished"
+    log.info("search: %d trials, %s -> %s", len(study.trials), best, path)
     return returns
 
 

@@ -63,9 +63,9 @@ class GroupsLauncher(Launcher):
         state = Singleton.get_state()
         done = joblib.Parallel(n_jobs=min(workers, len(groups)), backend="loky")(
             joblib.delayed(run_jobs_together)(
-                self.hydra_context, self.task_function, self.config, g, state
+                self.hydra_context, self.task_function, self.config, g, state, label=f"group {k}"
             )
-            for g in groups
+            for k, g in enumerate(groups)
         )
         return _in_sweep_order(groups, done)
 

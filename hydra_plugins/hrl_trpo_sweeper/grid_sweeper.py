@@ -6,7 +6,10 @@ family of jobs that differ only in ``seed`` and applying the others' seeds to a 
 spend a Hydra composition per job before the first one starts.
 """
 
+import logging
+import time
 from collections.abc import Sequence
+from typing import Any
 
 import hrl_trpo.config  # noqa: F401  # the app's schemas: see below
 from hrl_trpo.app.hydra_adapter import BasicSweeper
@@ -16,7 +19,21 @@ from hrl_trpo.app.hydra_adapter import BasicSweeper
 # conf/ then composes by Hydra's compose API in a process that imported nothing of hrl_trpo.
 
 
+log = logging.getLogger("hrl_trpo")
+
+
 class GridSweeper(BasicSweeper):
+    def sweep(self, arguments: list[str]) -> Any:
+        """Hydra's sweep, then one closing line: jobs finished, time, where, what next."""
+        from hrl_trpo.sweeps.launch import closing_line
+
+        start = time.perf_counter()
+        batches = super().sweep(arguments)
+        assert self.config is not None
+        returns = [r for batch in batches for r in batch]
+        log.info(closing_line(returns, time.perf_counter() - start, self.config.hydra.sweep.dir))
+        return batches
+
     def validate_batch_is_legal(self, batch: Sequence[Sequence[str]]) -> None:
         from hrl_trpo.sweeps.launch import SweepComposer
 
