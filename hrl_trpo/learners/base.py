@@ -48,7 +48,7 @@ class Learner(Protocol):
 
     def actor(self) -> BatchActor:
         """The behaviour policy for this iteration's episodes, over a batch of states (one per
-        sub-env, :func:`hrl_trpo.envs.sampler.play_episodes`)."""
+        sub-env, :class:`hrl_trpo.envs.sampler.Sampler`)."""
         ...
 
     def observe(self, episode: Episodes, progress: Progress) -> list[Record]:
