@@ -19,7 +19,8 @@ EDITABLE := --config-settings editable_mode=compat
 
 $(STAMP): pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
-	$(PY) -m pip install --quiet --disable-pip-version-check $(EDITABLE) -e ".[dev]"
+	@echo "make: installing hrl_trpo with its dev extra into $(VENV) (pip prints each package)"
+	$(PY) -m pip install --progress-bar off --disable-pip-version-check $(EDITABLE) -e ".[dev]"
 	touch $(STAMP)
 
 setup: $(STAMP)

@@ -41,7 +41,7 @@ from hrl_trpo.report.load import (
     read_all,
     read_one,
 )
-from hrl_trpo.report.markdown import CLAIMS_HEADER
+from hrl_trpo.report.markdown import CLAIMS_HEADER, shown_path
 
 ITERATIONS = 10
 SEEDS = range(7)
@@ -245,7 +245,7 @@ def test_damaged_runs_are_named_and_left_out(sweep_dir: Path, tmp_path: Path) ->
     )
     text = mixed.markdown.read_text()
     section = text[text.index("## Excluded or truncated runs") :]
-    assert str(cut.resolve()) in section and str(garbage.resolve()) in section
+    assert shown_path(cut) in section and shown_path(garbage) in section  # wherever the cwd is
     assert "not an MCAP file" in section and "salvaged" in section
 
 

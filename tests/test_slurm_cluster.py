@@ -157,7 +157,8 @@ def test_a_sweep_runs_as_slurm_tasks_and_logs_what_it_logs_locally(
     assert_same_runs(sweep, local)
 
 
-LONG = ["iterations=150", "algo.batch_steps=60", "torch_threads=1", "checkpoint_interval_s=0"]
+# long enough that a kill after the first checkpoint lands mid-run on a fast, idle machine too
+LONG = ["iterations=2000", "algo.batch_steps=60", "torch_threads=1", "checkpoint_interval_s=0"]
 
 
 def test_a_killed_and_a_preempted_task_end_in_the_records_of_an_uninterrupted_sweep(
