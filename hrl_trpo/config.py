@@ -12,6 +12,7 @@ import math
 import secrets
 from collections.abc import Mapping
 from dataclasses import dataclass, field
+from enum import Enum
 from pathlib import Path
 from typing import Any
 
@@ -52,6 +53,24 @@ class ConfigError(CompactHydraException, UserError):
     edge (the CLI, the callbacks, the launchers, the search): a
     :class:`hrl_trpo.shared.UserError` that Hydra, reporting it, prints as just this message.
     The edges catch ``UserError``, so they catch these and what the lower layers raise alike."""
+
+
+def typed(value: Any) -> str:
+    """A default as a user types it in an override (``key=<this>``): YAML's spellings, every
+    digit of a float kept, ``(required)`` for a key without one."""
+    if value is MISSING or value == MISSING:
+        return "(required)"
+    if isinstance(value, Enum):
+        return str(value.value)
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if value is None:
+        return "null"
+    if isinstance(value, dict):
+        return "{" + ", ".join(f"{k}: {typed(v)}" for k, v in value.items()) + "}"
+    if isinstance(value, list | tuple):
+        return "[" + ", ".join(typed(v) for v in value) + "]"
+    return str(value)
 
 
 @dataclass

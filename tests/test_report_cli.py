@@ -121,7 +121,7 @@ def test_help_is_written_for_users(tmp_path: Path) -> None:
     for f in dataclasses.fields(ReportConfig):
         assert re.search(rf"^  {f.name}=\S", out, re.M), f.name
     for default in ("name=report", "band=sd", "smooth=0", "sweep_dirs=(required)",
-                    "return_bounds={CartPole-v0: [0, 200]"):  # fmt: skip
+                    "return_bounds={CartPole-v0: [0.0, 200.0]"):  # fmt: skip
         assert default in out, default
     assert max(len(line) for line in out.splitlines()) <= 100
     assert run(["hrl_trpo.report", "figure=fig3_1", "-h"], tmp_path).stdout == out

@@ -129,21 +129,7 @@ def default_text(f: dataclasses.Field[Any]) -> str:
     value = _default(f)
     if value == "???":
         return "(required)"
-    return f"`{_yaml(value)}`"
-
-
-def _yaml(value: Any) -> str:
-    if isinstance(value, Enum):
-        return str(value.value)
-    if isinstance(value, bool):
-        return "true" if value else "false"
-    if value is None:
-        return "null"
-    if isinstance(value, dict):
-        return "{" + ", ".join(f"{k}: {_yaml(v)}" for k, v in value.items()) + "}"
-    if isinstance(value, list | tuple):
-        return "[" + ", ".join(_yaml(v) for v in value) + "]"
-    return str(value)
+    return f"`{config.typed(value)}`"
 
 
 def _cell(text: str) -> str:

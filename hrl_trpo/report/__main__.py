@@ -13,17 +13,16 @@ import re
 import shlex
 import sys
 import textwrap
-from enum import Enum
 from pathlib import Path
 from typing import Any
 
 import hydra
 from hydra.core.hydra_config import HydraConfig
-from omegaconf import MISSING, DictConfig, OmegaConf
+from omegaconf import DictConfig, OmegaConf
 from omegaconf.errors import OmegaConfBaseException
 
 from hrl_trpo.app.errors import fail, hydra_units, one_line, run_app
-from hrl_trpo.config import CONF_DIR
+from hrl_trpo.config import CONF_DIR, typed
 from hrl_trpo.report.config import KEY_HELP, ReportConfig, ReportError, checked
 
 PROG = "hrl_trpo.report"
@@ -68,23 +67,6 @@ def app(cfg: DictConfig) -> None:
             log.info("%s: %s: %s", result.spec.key, claim.text, claim.overall)
 
 
-def _shown(value: Any) -> str:
-    """A default as a user writes it on the command line."""
-    if value is MISSING:
-        return "(required)"
-    if isinstance(value, Enum):
-        return str(value.value)
-    if value is None:
-        return "null"
-    if isinstance(value, dict):
-        return "{" + ", ".join(f"{k}: {_shown(v)}" for k, v in value.items()) + "}"
-    if isinstance(value, list | tuple):
-        return "[" + ", ".join(_shown(v) for v in value) + "]"
-    if isinstance(value, float):
-        return f"{value:g}"
-    return str(value)
-
-
 def _default(f: dataclasses.Field) -> Any:
     if f.default_factory is not dataclasses.MISSING:
         return f.default_factory()
@@ -96,7 +78,7 @@ def usage() -> str:
     :class:`ReportConfig` with its default, and examples."""
     keys = []
     for f in dataclasses.fields(ReportConfig):
-        keys.append(f"  {f.name}={_shown(_default(f))}")
+        keys.append(f"  {f.name}={typed(_default(f))}")
         keys += textwrap.wrap(
             KEY_HELP[f.name], 88, initial_indent=" " * 6, subsequent_indent=" " * 6
         )
