@@ -154,3 +154,36 @@ def test_the_reproduction_page_is_what_its_generator_writes() -> None:
     assert page == expected, "docs/reproduction.md is stale: run python tools/reproduction_md.py"
     assert "`fig3_1` | Fig. 3.1: KNN baseline vs vanilla TRPO |" in page
     assert page.count("| knn vs vanilla |") == sum(t["variant"] == "knn" for t in claims["tests"])
+
+
+def test_the_readmes_claims_table_is_the_generators() -> None:
+    claims = json.loads(reproduction_md.CLAIMS.read_text())
+    readme = reproduction_md.README.read_text()
+    table = reproduction_md.headline(claims["tests"])
+    assert reproduction_md.with_headline(readme, table) == readme, (
+        "README.md's claims table is stale: run python tools/reproduction_md.py"
+    )
+    claims_named = {(t["figure"], t["claim"]) for t in claims["tests"]}
+    assert table.count("\n| Fig. ") == len(claims_named) >= 5  # one row per claim
+
+
+def test_the_headline_has_one_row_per_claim_with_its_verdict() -> None:
+    tests = [
+        _test("fig3_2", "WGPPI is faster", "wgppi", "supported", 24.25),
+        _test("fig4_2", "A helps", "hier_wgppi", "undecided", -3.5),
+        _test("fig4_2", "A helps", "hier_wgppi", "undecided", -1.0),
+        _test("fig4_2", "B helps", "hier_wgppi_control", "not supported", float("nan")),
+    ]
+    rows = reproduction_md.headline(tests).splitlines()[2:]
+    assert rows == [
+        "| Fig. 3.2 | WGPPI is faster | 7 | **supported** |",
+        "| Fig. 4.2 | A helps | 7 | undecided |",
+        "| Fig. 4.2 | B helps | 7 | **not supported** |",
+    ]
+    start, end = reproduction_md.README_MARKS
+    assert (
+        reproduction_md.with_headline(f"a\n{start}\nold\n{end}\nb", "T")
+        == f"a\n{start}\nT\n{end}\nb"
+    )
+    with pytest.raises(SystemExit, match="lacks the lines"):
+        reproduction_md.with_headline("no marks", "T")
