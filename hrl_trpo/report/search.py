@@ -54,114 +54,155 @@ def _g(v: float) -> str:
     return "–" if not math.isfinite(v) else f"{v:.4g}"
 
 
+IMPORTANCE_TRIALS = 10
+"""Below this many complete trials the importances come with a caveat: fANOVA's forest is fitted
+to those trials alone."""
+
+
 def write_search_report(sweep_dir: Path, storage: str, study_name: str) -> Path:
     """Write ``search.md`` and its plots into ``sweep_dir``; returns the report's path."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
     import optuna
-
-    from hrl_trpo.report.stats import wilcoxon_p
 
     optuna.logging.set_verbosity(optuna.logging.WARNING)
     study = optuna.load_study(study_name=study_name, storage=storage)
-    attrs = study.user_attrs
-    objective = attrs.get("objective", "?")
-    direction = OBJECTIVES.get(objective, "maximize")
-    trials = study.trials
-    complete = [t for t in trials if t.value is not None]
-    failed = [t for t in trials if t.state == optuna.trial.TrialState.FAIL]
-    lines = [
+    objective = study.user_attrs.get("objective", "?")
+    complete = [t for t in study.trials if t.value is not None]
+    lines = _summary(study, study_name, objective, len(complete))
+    if complete:
+        params = sorted(study.best_trial.params)
+        lines += _best(study.best_trial, params)
+        if study.user_attrs.get("fresh"):
+            lines += _fresh(sweep_dir, study.user_attrs["fresh"], objective)
+        lines += _trials(complete, params, objective)
+        lines += _history(sweep_dir, complete, objective)
+        lines += _importance(sweep_dir, study, len(complete))
+    else:
+        lines.append("No trial completed.")
+    path = sweep_dir / REPORT_FILE
+    path.write_text("\n".join(lines) + "\n")
+    return path
+
+
+def _direction(objective: str) -> str:
+    return OBJECTIVES.get(objective, "maximize")
+
+
+def _summary(study: Any, study_name: str, objective: str, complete: int) -> list[str]:
+    """The title and what was searched: objective, seeds, trial counts, fixed overrides."""
+    import optuna
+
+    attrs, trials = study.user_attrs, study.trials
+    failed = sum(t.state == optuna.trial.TrialState.FAIL for t in trials)
+    seeds = attrs.get("seeds")
+    last = seeds - 1 if isinstance(seeds, int) else "?"
+    return [
         f"# Search `{study_name}`",
         "",
-        f"Objective: `{objective}` ({direction}), each trial the mean over seeds "
-        f"0..{attrs.get('seeds', '?') - 1 if isinstance(attrs.get('seeds'), int) else '?'}; "
-        f"{len(trials)} trials, {len(complete)} complete, {len(failed)} failed. Fixed overrides: "
-        f"`{' '.join(attrs.get('fixed', [])) or '-'}`.",
+        f"Objective: `{objective}` ({_direction(objective)}), each trial the mean over seeds "
+        f"0..{last}; {len(trials)} trials, {complete} complete, {failed} failed. Fixed "
+        f"overrides: `{' '.join(attrs.get('fixed', [])) or '-'}`.",
         "",
     ]
-    if not complete:
-        lines.append("No trial completed.")
-        path = sweep_dir / REPORT_FILE
-        path.write_text("\n".join(lines) + "\n")
-        return path
-    best = study.best_trial
-    params = sorted(best.params)
-    lines += [f"## Best configuration: trial {best.number}", ""]
+
+
+def _best(best: Any, params: list[str]) -> list[str]:
+    lines = [f"## Best configuration: trial {best.number}", ""]
     lines += [f"- `{k}` = {best.params[k]!r}" for k in params]
-    lines += ["", f"Search objective (mean over its seeds): {_g(best.value)}", ""]
+    return [*lines, "", f"Search objective (mean over its seeds): {_g(best.value)}", ""]
 
-    fresh = attrs.get("fresh")
-    if fresh:
-        seeds = fresh["seeds"]
-        b = np.array(_fresh_values(sweep_dir, fresh["best_jobs"]))
-        r = np.array(_fresh_values(sweep_dir, fresh["baseline_jobs"]))
-        d = b - r
-        rows = [
-            (f"best (trial {fresh['trial']})", _describe(b)),
-            ("baseline", _describe(r)),
-            ("best - baseline (paired)", _describe(d)),
-        ]
-        lines += [
-            f"## Re-evaluated on {len(seeds)} fresh seeds ({seeds[0]}..{seeds[-1]}, never "
-            "used by the search)",
-            "",
-            f"The baseline is the preset's own configuration (the fixed overrides only). "
-            f"{int(CONFIDENCE * 100)}% CIs: BCa bootstrap of the mean, {RESAMPLES} resamples.",
-            "",
-            f"| configuration | n | mean {objective} | sd | {int(CONFIDENCE * 100)}% CI |",
-            "|---|---|---|---|---|",
-        ]
-        for label, s in rows:
-            lines.append(f"| {label} | {s['n']} | {_g(s['mean'])} | {_g(s['sd'])} | "
-                         f"[{_g(s['low'])}, {_g(s['high'])}] |")  # fmt: skip
-        p = wilcoxon_p(d[np.isfinite(d)])
-        lines += ["", f"Paired Wilcoxon signed-rank test, best against baseline: p = {_g(p)}.", ""]
 
-    lines += ["## Trials", "", "| trial | " + " | ".join(f"`{k}`" for k in params)
-              + f" | {objective} |", "|---" * (len(params) + 2) + "|"]  # fmt: skip
-    ranked = sorted(complete, key=lambda t: t.value, reverse=direction == "maximize")
+def _fresh(sweep_dir: Path, fresh: dict[str, Any], objective: str) -> list[str]:
+    """The best configuration and the baseline re-run on fresh seeds, and their paired test."""
+    from hrl_trpo.report.stats import wilcoxon_p
+
+    seeds, level = fresh["seeds"], int(CONFIDENCE * 100)
+    b = np.array(_fresh_values(sweep_dir, fresh["best_jobs"]))
+    r = np.array(_fresh_values(sweep_dir, fresh["baseline_jobs"]))
+    d = b - r
+    rows = [(f"best (trial {fresh['trial']})", b), ("baseline", r), ("best - baseline (paired)", d)]
+    lines = [
+        f"## Re-evaluated on {len(seeds)} fresh seeds ({seeds[0]}..{seeds[-1]}, never used by "
+        "the search)",
+        "",
+        f"The baseline is the preset's own configuration (the fixed overrides only). {level}% "
+        f"CIs: BCa bootstrap of the mean, {RESAMPLES} resamples.",
+        "",
+        f"| configuration | n | mean {objective} | sd | {level}% CI |",
+        "|---|---|---|---|---|",
+    ]
+    for label, x in rows:
+        s = _describe(x)
+        lines.append(f"| {label} | {s['n']} | {_g(s['mean'])} | {_g(s['sd'])} | "
+                     f"[{_g(s['low'])}, {_g(s['high'])}] |")  # fmt: skip
+    p = wilcoxon_p(d[np.isfinite(d)])
+    return [
+        *lines,
+        "",
+        f"Paired Wilcoxon signed-rank test, best against baseline: p = {_g(p)}.",
+        "",
+    ]
+
+
+def _trials(complete: list[Any], params: list[str], objective: str) -> list[str]:
+    """The best 10 complete trials, best first."""
+    lines = ["## Trials", "", "| trial | " + " | ".join(f"`{k}`" for k in params)
+             + f" | {objective} |", "|---" * (len(params) + 2) + "|"]  # fmt: skip
+    ranked = sorted(complete, key=lambda t: t.value, reverse=_direction(objective) == "maximize")
     for t in ranked[:10]:
         cells = " | ".join(_cell(t.params.get(k)) for k in params)
         lines.append(f"| {t.number} | {cells} | {_g(t.value)} |")
-    lines += ["", f"(the best 10 of {len(complete)} complete trials)", ""]
+    return [*lines, "", f"(the best 10 of {len(complete)} complete trials)", ""]
 
-    numbers = [t.number for t in complete]
+
+def _history(sweep_dir: Path, complete: list[Any], objective: str) -> list[str]:
+    """Each trial's objective and the best so far, as a plot."""
+    plt = _pyplot()
     values = np.array([t.value for t in complete])
-    running = (np.maximum if direction == "maximize" else np.minimum).accumulate(values)
+    best = np.maximum if _direction(objective) == "maximize" else np.minimum
+    numbers = [t.number for t in complete]
     fig, ax = plt.subplots(figsize=(6, 3.5))
     ax.plot(numbers, values, "o", alpha=0.6, label="trial")
-    ax.step(numbers, running, where="post", label="best so far")
+    ax.step(numbers, best.accumulate(values), where="post", label="best so far")
     ax.set_xlabel("trial")
     ax.set_ylabel(objective)
     ax.legend()
     fig.tight_layout()
     fig.savefig(sweep_dir / HISTORY_PLOT, dpi=120)
     plt.close(fig)
-    lines += ["## Optimisation history", "", f"![history]({HISTORY_PLOT})", ""]
+    return ["## Optimisation history", "", f"![history]({HISTORY_PLOT})", ""]
 
-    importances = _importances(study, len(complete))
-    if importances:
+
+def _importance(sweep_dir: Path, study: Any, complete: int) -> list[str]:
+    """fANOVA's parameter importances, as a table and a plot, with a caveat for few trials."""
+    importances = _importances(study, complete)
+    if not importances:
+        return ["Parameter importances need at least 2 complete trials.", ""]
+    lines = ["## Parameter importances (fANOVA)", ""]
+    if complete < IMPORTANCE_TRIALS:
         lines += [
-            "## Parameter importances (fANOVA)",
+            f"Fitted to {complete} complete trials only: importances need at least "
+            f"{IMPORTANCE_TRIALS} to mean much.",
             "",
-            "| parameter | importance |",
-            "|---|---|",
         ]
-        lines += [f"| `{k}` | {v:.3f} |" for k, v in importances.items()]
-        fig, ax = plt.subplots(figsize=(6, 0.6 + 0.5 * len(importances)))
-        ax.barh(list(importances)[::-1], list(importances.values())[::-1])
-        ax.set_xlabel("importance")
-        fig.tight_layout()
-        fig.savefig(sweep_dir / IMPORTANCE_PLOT, dpi=120)
-        plt.close(fig)
-        lines += ["", f"![importances]({IMPORTANCE_PLOT})", ""]
-    else:
-        lines += ["Parameter importances need at least 2 complete trials.", ""]
-    path = sweep_dir / REPORT_FILE
-    path.write_text("\n".join(lines) + "\n")
-    return path
+    lines += ["| parameter | importance |", "|---|---|"]
+    lines += [f"| `{k}` | {v:.3f} |" for k, v in importances.items()]
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(6, 0.6 + 0.5 * len(importances)))
+    ax.barh(list(importances)[::-1], list(importances.values())[::-1])
+    ax.set_xlabel("importance")
+    fig.tight_layout()
+    fig.savefig(sweep_dir / IMPORTANCE_PLOT, dpi=120)
+    plt.close(fig)
+    return [*lines, "", f"![importances]({IMPORTANCE_PLOT})", ""]
+
+
+def _pyplot() -> Any:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
 
 
 def _cell(value: Any) -> str:
