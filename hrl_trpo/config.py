@@ -10,15 +10,18 @@ from __future__ import annotations
 import dataclasses
 import math
 import secrets
-from collections.abc import Mapping
+import typing
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from enum import Enum
 from pathlib import Path
 from typing import Any
 
 from hydra.core.config_store import ConfigStore
-from hydra.errors import CompactHydraException
+from hydra.core.override_parser.overrides_parser import OverridesParser
+from hydra.errors import CompactHydraException, OverrideParseException
 from omegaconf import MISSING, SI, DictConfig, OmegaConf
+from omegaconf.errors import OmegaConfBaseException
 
 from hrl_trpo.shared import UserError
 from hrl_trpo.sweeps.objective import OBJECTIVES
@@ -328,13 +331,21 @@ def _check_choice(value: str, key: str, choices: tuple[str, ...]) -> None:
 
 
 def _check_keys(node: DictConfig, prefix: str) -> None:
-    """Keys forced in with ``+key=...`` bypass the schema; reject those the schema lacks."""
+    """Keys forced in with ``+key=...`` bypass the schema, as ``~key`` deletes one of its
+    keys: reject both."""
     schema = OmegaConf.get_type(node)
     if dataclasses.is_dataclass(schema):
-        known = {f.name for f in dataclasses.fields(schema)}
+        known = [f.name for f in dataclasses.fields(schema)]
         for key in node:
             if key not in known:
                 raise ConfigError(f"{prefix}{key} is not a known key of {schema.__name__}")
+        present = set(node.keys())  # a key at ??? is there, though ``in`` says not
+        for key in known:
+            if key not in present:
+                raise ConfigError(
+                    f"{prefix}{key} is missing: {schema.__name__}'s keys cannot be deleted "
+                    f"(~{prefix}{key})"
+                )
 
 
 def _positive_int(a: DictConfig, key: str, least: int = 1) -> None:
@@ -413,16 +424,25 @@ EPISODEWISE = ("hier", "hier_wgppi", "hier_wgppi_control")
 Alg. 4's option per step and its updates between episodes): one sub-env only."""
 
 
-def validate(cfg: DictConfig) -> None:
-    """Reject keys and values no run can use, naming the key and the value."""
+def validate(cfg: DictConfig, overrides: Sequence[str] = ()) -> None:
+    """Reject keys and values no run can use, naming the key and the value; ``overrides``: the
+    command line that made ``cfg``, whose typed values are checked too (:func:`check_overrides`)."""
+    _check_keys(cfg, "")
     for name in ("algo", "env", "policy"):
         _check_keys(cfg[name], f"{name}.")
-    _check_keys(cfg, "")
+    _check_resolves(cfg)
+    check_overrides(cfg, overrides)
     _check_algo(cfg.algo)
     _check(cfg.iterations >= 1, "iterations", cfg.iterations, "must be >= 1")
     _check(cfg.seed >= 0, "seed", cfg.seed, "must be >= 0 (numpy's seed sequences take no sign)")
     _check(cfg.torch_threads >= 1, "torch_threads", cfg.torch_threads, "must be >= 1")
     _check_choice(cfg.objective, "objective", tuple(OBJECTIVES))
+    _check(
+        0 < cfg.progress_interval_s < math.inf,
+        "progress_interval_s",
+        cfg.progress_interval_s,
+        "must be finite and > 0 (seconds between progress lines)",
+    )
     interval = cfg.checkpoint_interval_s
     _check(
         interval is None or 0 <= interval < math.inf,
@@ -430,6 +450,8 @@ def validate(cfg: DictConfig) -> None:
         interval,
         "must be finite and >= 0 (0: after every iteration), or null (never)",
     )
+    steps = cfg.env.max_episode_steps
+    _check(steps is None or steps >= 1, "env.max_episode_steps", steps, "must be >= 1, or null")
     _check(cfg.env.num_envs >= 1, "env.num_envs", cfg.env.num_envs, "must be >= 1")
     _check_choice(cfg.env.on_fault, "env.on_fault", ON_FAULT)
     _check(
@@ -451,3 +473,49 @@ def validate(cfg: DictConfig) -> None:
         cfg.policy.init_log_std,
         "must be finite",
     )
+
+
+def _check_resolves(cfg: DictConfig) -> None:
+    """Every interpolation resolves (``objective=${nosuch}`` does not), to a value of its key's
+    type: what the checks below read must be a value."""
+    try:
+        OmegaConf.to_container(cfg, resolve=True, throw_on_missing=True)
+    except OmegaConfBaseException as e:
+        key = getattr(e, "full_key", None)
+        value = OmegaConf.to_container(cfg, resolve=False)
+        for part in str(key or "").split("."):
+            value = value.get(part) if isinstance(value, dict) else None
+        where = f"{key}={value}" if key else "the config"
+        first = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
+        raise ConfigError(f"{where} is invalid: {first}") from None
+
+
+def _schema_type(cfg: DictConfig, key: str) -> Any:
+    """The schema's type of the field ``key`` (``algo.leave_one_out``) in ``cfg``, or None for a
+    key no dataclass schema types (a dict entry, a group choice, a key ``cfg`` lacks)."""
+    parent_key, _, leaf = key.rpartition(".")
+    parent = OmegaConf.select(cfg, parent_key) if parent_key else cfg
+    schema = OmegaConf.get_type(parent) if isinstance(parent, DictConfig) else None
+    if not dataclasses.is_dataclass(schema):
+        return None
+    return typing.get_type_hints(schema).get(leaf)
+
+
+def check_overrides(cfg: DictConfig, overrides: Sequence[str]) -> None:
+    """A bool key takes only a bool: OmegaConf turns any other number into one (``7`` becomes
+    true), so ``algo.leave_one_out=7`` is refused here, from the command line that typed it."""
+    try:
+        parsed = OverridesParser.create().parse_overrides(list(overrides))
+    except OverrideParseException:  # not Hydra's overrides (an API caller's note): nothing typed
+        return
+    for override in parsed:
+        key = override.key_or_group
+        if override.is_delete() or override.is_sweep_override() or key.startswith("hydra."):
+            continue
+        kind = _schema_type(cfg, key)
+        value = override.value()
+        if kind in (bool, bool | None) and not isinstance(value, bool):
+            if value is None and kind is not bool:
+                continue
+            typed_value = override.get_value_element_as_str()
+            raise ConfigError(f"{key}={typed_value} is invalid: must be true or false")

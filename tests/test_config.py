@@ -222,12 +222,42 @@ def test_keys_of_another_algorithm_fail_at_composition(algo: str, override: str)
         (["env.num_envs=0"], "env.num_envs=0 is invalid: must be >= 1"),
         (["algo=hier", "env.num_envs=2"], "env.num_envs=2 is invalid: must be 1 for algo=hier"),
         (["algo=hier_wgppi", "env.num_envs=4"], "must be 1 for algo=hier_wgppi"),
+        (["progress_interval_s=-1"], "progress_interval_s=-1.0 is invalid: must be finite and > 0"),
+        (["progress_interval_s=nan"], "progress_interval_s=nan is invalid: must be finite"),
+        (["progress_interval_s=inf"], "progress_interval_s=inf is invalid: must be finite"),
+        (["progress_interval_s=0"], "progress_interval_s=0.0 is invalid: must be finite and > 0"),
+        (["env.max_episode_steps=0"], "env.max_episode_steps=0 is invalid: must be >= 1, or null"),
+        (["~seed"], "seed is missing: Config's keys cannot be deleted (~seed)"),
+        (["objective=${nosuch}"], "objective=${nosuch} is invalid: Interpolation key 'nosuch'"),
+        (["env.id=???"], "env.id=??? is invalid: Missing mandatory value"),
     ],
 )
 def test_values_that_mean_nothing_are_refused(overrides: list[str], needle: str) -> None:
     cfg = compose("config", overrides=overrides)
     with pytest.raises(ConfigError, match=re.escape(needle)):
         validate(cfg)
+
+
+@pytest.mark.parametrize(
+    ("override", "typed"),
+    [("algo.leave_one_out=7", "7"), ("algo.leave_one_out=0", "0"),
+     ("algo.leave_one_out='true'", "'true'"), ("resume=1", "1")],
+)  # fmt: skip
+def test_a_bool_key_takes_only_true_or_false(override: str, typed: str) -> None:
+    """OmegaConf turns any number into a bool (7 becomes true): the command line that typed it
+    is refused, naming the value as typed."""
+    overrides = ["algo=knn", override]
+    cfg = compose("config", overrides=overrides)
+    validate(cfg)  # the config alone holds a bool by now
+    key = override.split("=")[0]
+    with pytest.raises(ConfigError, match=re.escape(f"{key}={typed} is invalid: must be true")):
+        validate(cfg, overrides)
+
+
+@pytest.mark.parametrize("value", ["true", "false", "True", "FALSE"])
+def test_a_bool_key_takes_true_and_false(value: str) -> None:
+    overrides = ["algo=knn", f"algo.leave_one_out={value}", f"resume={value}"]
+    validate(compose("config", overrides=overrides), overrides)
 
 
 def test_wgppi_takes_knn_settings_with_the_knn_baseline() -> None:
