@@ -69,3 +69,40 @@ def test_the_resource_tracker_filter_silences_only_the_trackers_warnings(tracker
     assert proc.returncode == 0, proc.stderr
     assert "resource_tracker: elsewhere" in proc.stderr
     assert "a: b" not in proc.stderr and "Invalid" not in proc.stderr
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(
+    ("override", "needle"),
+    [
+        ("env.id=FrozenLake-v1", "env.id='FrozenLake-v1' cannot be learned here"),
+        ("env.id=nosuchmod:X-v0", "env.id='nosuchmod:X-v0' cannot be made: No module named"),
+        ("+env.kwargs.render_mode=human", "fails on its first step"),
+        ("algo.leave_one_out=7", "algo.leave_one_out=7 is invalid: must be true or false"),
+        ("progress_interval_s=-1", "progress_interval_s=-1.0 is invalid"),
+        ("progress_interval_s=nan", "progress_interval_s=nan is invalid"),
+        ("env.num_envs=3000000", "env.num_envs=3000000 is invalid: its sub-envs may need"),
+        ("objective=${nosuch}", "objective=${nosuch} is invalid"),
+    ],
+)
+def test_the_probes_mistakes_end_in_one_line_and_write_nothing(tmp_path, override, needle):
+    """Each of issue 30's tracebacks and silently accepted values: exit status 2, one line
+    naming the value, and no run directory."""
+    if override.startswith("+env.kwargs.render") and _has("pygame"):
+        pytest.skip("pygame is installed: render_mode=human would open a window")
+    algo = ["algo=knn"] if "leave_one_out" in override else []
+    env = {k: v for k, v in os.environ.items() if k != "HYDRA_FULL_ERROR"}
+    proc = subprocess.run(
+        [sys.executable, "-m", "hrl_trpo", *algo, override, f"hydra.run.dir={tmp_path / 'r'}"],
+        capture_output=True, text=True, env=env, timeout=240,
+    )  # fmt: skip
+    assert proc.returncode == 2, proc.stderr
+    assert proc.stderr.strip().splitlines() == [proc.stderr.strip()]
+    assert proc.stderr.startswith("hrl_trpo: error: ") and needle in proc.stderr
+    assert not (tmp_path / "r").exists()
+
+
+def _has(module: str) -> bool:
+    import importlib.util
+
+    return importlib.util.find_spec(module) is not None

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import importlib.util
 import logging
 import os
 import re
@@ -466,3 +467,90 @@ def test_an_interrupted_run_leaves_its_log_as_a_killed_one(tmp_path, monkeypatch
     with pytest.warns(UserWarning, match="salvaged 2 iterations"):
         data = read_run(tmp_path / "r" / METRICS_FILE)
     assert data.salvaged and data.problem.startswith("no footer")
+
+
+@pytest.mark.parametrize(
+    ("overrides", "needle"),
+    [
+        (["env.id=FrozenLake-v1"], "env.id='FrozenLake-v1' cannot be learned here: only flat Box"),
+        (["env.id=Blackjack-v1", "env.max_episode_steps=20"], "env.id='Blackjack-v1' cannot be"),
+        (["env.id=nosuchmod:X-v0"], "env.id='nosuchmod:X-v0' cannot be made: No module named"),
+        (["env.id=FaultyCartPole-v1", "+env.kwargs.p=abc"], "p='abc': expected a probability"),
+        (["env.id=FaultyCartPole-v1", "+env.kwargs.at=0"], "at=0: expected a step number"),
+        (["env.id=FaultyCartPole-v1", "+env.kwargs.value=x"], "value='x': expected a number"),
+        (["algo=knn", "algo.leave_one_out=7"], "algo.leave_one_out=7 is invalid"),
+    ],
+)
+def test_preflight_refuses_what_no_run_can_use_in_one_line(overrides, needle) -> None:
+    """Envs no policy takes, modules that cannot be imported, kwargs the env cannot use, a bool
+    key given a number: one line naming the value, before anything is written."""
+    from hrl_trpo.app.run import preflight
+
+    with pytest.raises(UserError, match=re.escape(needle)) as refused:
+        preflight(make_cfg(*overrides), overrides=overrides)
+    assert "\n" not in str(refused.value)
+
+
+def test_an_env_that_fails_on_its_first_step_is_refused_before_the_run(tmp_path) -> None:
+    """``render_mode=human`` without pygame renders at the first reset and fails there: refused
+    with the env's own reason, and the run writes nothing."""
+    from hrl_trpo.app.run import preflight
+
+    if importlib.util.find_spec("pygame") is not None:
+        pytest.skip("pygame is installed: render_mode=human would open a window")
+    cfg = make_cfg("+env.kwargs.render_mode=human")
+    with pytest.raises(UserError, match=r"fails on its first step: DependencyNotInstalled"):
+        preflight(cfg)
+    with pytest.raises(UserError):
+        run(cfg, tmp_path / "x", progress=False)
+    assert not (tmp_path / "x").exists()
+
+
+def test_sub_envs_beyond_the_memory_are_refused_before_any_is_built() -> None:
+    """The estimate is at least the env and a whole episode's tape per sub-env; a count past
+    the available memory is refused naming it, one within it passes."""
+    from hrl_trpo.app.run import SUBENV_BYTES, check_memory, memory_needed
+
+    cfg = make_cfg("env.num_envs=3000000")
+    env = gym.make("CartPole-v0")
+    need = memory_needed(cfg, env)
+    assert need >= 3_000_000 * (SUBENV_BYTES + 200 * 6 * 8)
+    with pytest.raises(UserError, match=r"env.num_envs=3000000 is invalid: .* GiB available"):
+        check_memory(cfg, env, available=need - 1)
+    check_memory(cfg, env, available=need)
+    check_memory(make_cfg("env.num_envs=1000"), env, available=2**30)
+    env.close()
+
+
+@pytest.mark.parametrize(
+    ("override", "status", "key"),
+    [
+        ("algo.delta=1e308", "line_search_failed", "algo.delta=1e+308"),
+        ("policy.init_scale=1e300", "zero_gradient", "policy.init_scale=1e+300"),
+    ],
+)
+def test_a_run_whose_first_steps_all_fail_says_so_and_names_the_key(
+    tmp_path, caplog, override: str, status: str, key: str
+) -> None:
+    """Every step of the first iterations rejected: one warning naming the reason and the key;
+    a run that takes its steps says nothing."""
+    with caplog.at_level(logging.WARNING, logger="hrl_trpo"):
+        run(make_cfg("iterations=4", "algo.batch_steps=60", override), tmp_path / "bad",
+            progress=False)  # fmt: skip
+        warned = [r.getMessage() for r in caplog.records if r.levelno == logging.WARNING]
+        assert len(warned) == 1 and "\n" not in warned[0]
+        assert f"its first 3 iterations was rejected (step_status {status})" in warned[0]
+        assert key in warned[0] and key in warned[0] and str(tmp_path / "bad") in warned[0]
+        caplog.clear()
+        run(make_cfg("iterations=4", "algo.batch_steps=60"), tmp_path / "good", progress=False)
+        assert not [r for r in caplog.records if r.levelno == logging.WARNING]
+
+
+def test_a_group_refuses_a_run_whose_command_line_gave_a_bool_key_a_number(tmp_path) -> None:
+    """A run handed to :func:`run_group` with its command line (a sweep's job): a bool key
+    typed as a number is that run's error; the other run trains."""
+    bad, good = ["algo=knn", "algo.leave_one_out=7"], ["algo=knn", "algo.leave_one_out=true"]
+    cfgs = [make_cfg("iterations=1", "algo.batch_steps=60", *o) for o in (bad, good)]
+    results = run_group(cfgs, [tmp_path / "a", tmp_path / "b"], overrides=[bad, good])
+    assert isinstance(results[0], UserError) and "leave_one_out=7" in str(results[0])
+    assert not (tmp_path / "a").exists() and (tmp_path / "b" / METRICS_FILE).exists()

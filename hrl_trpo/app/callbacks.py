@@ -130,7 +130,9 @@ class RunGuard(Callback):
         task = OmegaConf.masked_copy(config, [k for k in config if k != "hydra"])
         try:
             directory = _pin(config, "hydra.run.dir")
-            checked = preflight(task, directory)  # read-only: a refusal leaves no claim behind
+            # as typed: an override's ${...} is the user's text, not resolved
+            overrides = OmegaConf.to_container(config.hydra.overrides.task, resolve=False)
+            checked = preflight(task, directory, overrides)  # read-only: a refusal claims nothing
             self.claims.append(claim(directory, "hydra.run.dir", "run", bool(task.resume)))
         except UserError as e:
             _refuse(e)

@@ -10,20 +10,22 @@ import math
 import os
 import time
 import warnings
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
+import gymnasium as gym
 import numpy as np
 import torch
 from gymnasium.spaces import Box, Space
 from omegaconf import DictConfig, OmegaConf
 
-from hrl_trpo.config import CONF_DIR, validate
-from hrl_trpo.envs.make import make_env
+from hrl_trpo.config import CONF_DIR, ConfigError, check_overrides, validate
+from hrl_trpo.envs.make import check_first_step, make_env
 from hrl_trpo.envs.vector import VectorEnv, make_vector_env
 from hrl_trpo.learners import LEARNERS
-from hrl_trpo.learners.base import Learner
+from hrl_trpo.learners.base import Learner, env_policy
 from hrl_trpo.learners.loop import train_group
 from hrl_trpo.logs import DONE_FILE, ERROR_FILE, METRICS_FILE
 from hrl_trpo.logs.checkpoint import (
@@ -41,7 +43,7 @@ from hrl_trpo.logs.files import set_aside, write_atomic
 from hrl_trpo.logs.mcaplog import McapLogError, RunLog, read_run
 from hrl_trpo.logs.provenance import git_commit, package_versions
 from hrl_trpo.logs.recorder import GroupProgress, Recorder, RunSummary
-from hrl_trpo.shared import RESUME, RunFault, UserError
+from hrl_trpo.shared import RESUME, Episodes, RunFault, UserError
 from hrl_trpo.sweeps.objective import OBJECTIVE_FILE, OBJECTIVES, ReportSettings, run_objective
 
 log = logging.getLogger("hrl_trpo")
@@ -116,7 +118,11 @@ def run_group(
     for r, cfg in enumerate(cfgs):
         member = _Member(r, cfg, Path(out_dirs[r]), given[r], checks[r] is not None)
         try:
-            check = checks[r] or _checks(cfg, member.out_dir)
+            check = checks[r]
+            if check is None:
+                check = preflight(cfg, member.out_dir, given[r] or ())
+            else:  # its caller's preflight may not have had the command line
+                check_overrides(cfg, given[r] or ())
             results[r] = _resume_point(member, check.resume) if cfg.resume else None
         except UserError as e:
             results[r] = e
@@ -212,14 +218,21 @@ class Checked:
         return self.resume is not None and self.resume.kind == "finished"
 
 
-def preflight(cfg: DictConfig, out_dir: Path | None = None) -> Checked:
-    """Every check a run makes before it writes anything: the values (:func:`validate`), an env
-    that can be made, a WGPPI distance its action space has and, with ``resume=true``, a run in
-    ``out_dir`` it may continue (:func:`hrl_trpo.logs.checkpoint.check_resume`; no ``out_dir``:
-    not checked). Raises :class:`hrl_trpo.shared.UserError`, having written nothing."""
-    validate(cfg)
+def preflight(
+    cfg: DictConfig, out_dir: Path | None = None, overrides: Sequence[str] = ()
+) -> Checked:
+    """Every check a run makes before it writes anything: the values (:func:`validate`, with the
+    command line's ``overrides``), an env that can be made and plays a first step, spaces a
+    policy takes, sub-envs that fit in memory (:func:`check_memory`), a WGPPI distance its
+    action space has and, with ``resume=true``, a run in ``out_dir`` it may continue
+    (:func:`hrl_trpo.logs.checkpoint.check_resume`; no ``out_dir``: not checked). Raises
+    :class:`hrl_trpo.shared.UserError`, having written nothing."""
+    validate(cfg, overrides)
     env = make_env(cfg.env)
     try:
+        check_memory(cfg, env)
+        env_policy(cfg, env)
+        check_first_step(env, cfg.env)
         _check_distance(cfg, env.action_space)
     finally:
         env.close()
@@ -227,11 +240,47 @@ def preflight(cfg: DictConfig, out_dir: Path | None = None) -> Checked:
     return Checked(check_resume(cfg, out_dir) if resume else None)
 
 
-def _checks(cfg: DictConfig, out_dir: Path) -> Checked:
-    """What :func:`run_group` checks of a run its caller did not (:func:`preflight`): the values
-    and, with ``resume=true``, its directory; the distance is checked on its vector env."""
-    validate(cfg)
-    return Checked(check_resume(cfg, out_dir) if cfg.resume else None)
+SUBENV_BYTES = 16 * 1024
+"""The memory of one sub-env besides its episode, rounded up from what a run's peak resident
+memory grows by per sub-env: about 9 KB for a gymnasium CartPole (:class:`GymVector`), about
+4 KB in the array backends."""
+
+
+def memory_needed(cfg: DictConfig, env: gym.Env) -> int:
+    """Bytes a run's ``env.num_envs`` sub-envs may hold at once: each its env and a whole
+    episode on the sampler's tape (observation, reward and action of every step, 8 bytes each,
+    twice over for the tape's growth by copying)."""
+    steps = env.spec.max_episode_steps if env.spec is not None else None
+    width = math.prod(env.observation_space.shape or (1,)) + 1
+    width += math.prod(env.action_space.shape or (1,))
+    return cfg.env.num_envs * (SUBENV_BYTES + 2 * 8 * width * (steps or 1))
+
+
+def available_memory() -> int | None:
+    """The memory this machine has available (``MemAvailable`` of ``/proc/meminfo``), in bytes;
+    None where it is not known."""
+    try:
+        with open("/proc/meminfo") as f:
+            for line in f:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        pass
+    return None
+
+
+def check_memory(cfg: DictConfig, env: gym.Env, available: int | None = None) -> None:
+    """Refuse an ``env.num_envs`` whose sub-envs would not fit in ``available`` memory (default:
+    :func:`available_memory`), before any is built."""
+    available = available_memory() if available is None else available
+    need = memory_needed(cfg, env)
+    if available is not None and need > available:
+        each = need / cfg.env.num_envs
+        raise ConfigError(
+            f"env.num_envs={cfg.env.num_envs} is invalid: its sub-envs may need about "
+            f"{need / 2**30:.1f} GiB (about {each / 1024:.0f} KiB each), and this machine has "
+            f"{available / 2**30:.1f} GiB available"
+        )
 
 
 def _check_distance(cfg: DictConfig, action_space: Space) -> None:
@@ -304,7 +353,7 @@ def _train_members(
             learners.append(learner)
             interval = m.cfg.progress_interval_s if progress else None
             place = (group, members.index(m)) if group is not None else None
-            recorders.append(Recorder(runlog, m.cfg.iterations, interval, place))
+            recorders.append(_WatchedRecorder(runlog, m.cfg.iterations, interval, place, m))
             if m.checkpoint is not None:
                 recorders[-1].restore(m.checkpoint.recorder)
         if started and len(started) < len(members):  # only the runs that started play
@@ -456,3 +505,61 @@ def _start(
     config = OmegaConf.to_yaml(cfg, resolve=True)
     listed = None if member.overrides is None else list(member.overrides)
     return learner, RunLog(path, metadata, config, overrides=listed)
+
+
+WATCHED = 3
+"""The first iterations whose steps :class:`_WatchedRecorder` watches."""
+
+LIKELY_KEY = {
+    "line_search_failed": ("algo.delta", "algo.max_backtracks"),
+    "zero_gradient": ("policy.init_scale",),
+    "nonfinite_gradient": ("policy.init_scale", "policy.init_log_std"),
+    "nonfinite_surrogate": ("policy.init_scale", "policy.init_log_std"),
+    "nonpositive_curvature": ("algo.cg_damping", "algo.cg_iters"),
+}
+"""The keys that most often make every step fail for a reason (``step_status``)."""
+
+
+class _WatchedRecorder(Recorder):
+    """A run's recorder that warns, in one line, when every policy step of the run's first
+    :data:`WATCHED` iterations was rejected: a run that trains on without learning anything
+    (``algo.delta=1e308`` fails every line search, ``policy.init_scale=1e300`` saturates the
+    softmax to a zero gradient) then says so and names the likely key."""
+
+    def __init__(
+        self,
+        runlog: RunLog,
+        iterations: int,
+        progress_interval_s: float | None,
+        group: tuple[GroupProgress, int] | None,
+        member: _Member,
+    ) -> None:
+        super().__init__(runlog, iterations, progress_interval_s, group)
+        self.member = member
+        self.rejected: list[str] | None = []  # None once a step was accepted
+
+    def record(self, iteration: int, batch: Episodes, metrics: Mapping[str, Any]) -> None:
+        super().record(iteration, batch, metrics)
+        status = metrics.get("step_status")
+        if iteration >= WATCHED or self.rejected is None or status in (None, "none"):
+            return
+        if metrics.get("accepted"):
+            self.rejected = None  # the run takes steps
+            return
+        self.rejected.append(str(status))
+        if len(self.rejected) == min(WATCHED, self.iterations):
+            log.warning("%s", rejected_line(self.member.cfg, self.member.out_dir, self.rejected))
+
+
+def rejected_line(cfg: DictConfig, out_dir: Path, statuses: Sequence[str]) -> str:
+    """The warning of a run whose first steps were all rejected: why, and the likely keys with
+    their values."""
+    reasons = sorted(set(statuses))
+    keys = [k for reason in reasons for k in LIKELY_KEY.get(reason, ())]
+    named = ", ".join(f"{k}={OmegaConf.select(cfg, k)}" for k in dict.fromkeys(keys))
+    hint = f"; check {named}" if named else ""
+    which = "its first iteration" if len(statuses) == 1 else f"its first {len(statuses)} iterations"
+    return (
+        f"{out_dir}: every policy step of {which} was rejected (step_status "
+        f"{', '.join(reasons)}): the run trains on without learning{hint}"
+    )

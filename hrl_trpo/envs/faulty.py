@@ -28,7 +28,13 @@ class FaultyCartPole(CartPoleEnv):
         super().__init__()
         if where not in ("reward", "observation"):
             raise ValueError(f"where={where!r}: choose reward or observation")
-        self.p, self.at, self.value, self.where = p, at, value, where
+        if not (isinstance(p, int | float) and 0 <= p <= 1):
+            raise ValueError(f"p={p!r}: expected a probability in [0, 1]")
+        if isinstance(at, bool) or not isinstance(at, int) or at < 1:
+            raise ValueError(f"at={at!r}: expected a step number >= 1")
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            raise ValueError(f"value={value!r}: expected a number (nan and inf too)")
+        self.p, self.at, self.value, self.where = float(p), at, float(value), where
         self._faulty, self._t = False, 0
 
     def reset(self, **kwargs: Any) -> tuple[np.ndarray, dict[str, Any]]:
