@@ -18,7 +18,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from hrl_trpo.logs import DONE_FILE, METRICS_FILE
-from hrl_trpo.logs.files import write_atomic
+from hrl_trpo.logs.files import WriteError, write_atomic
 
 FORMAT = "hrl_trpo done"
 VERSION = 1
@@ -58,11 +58,16 @@ def write_done(
     detail: str = "",
 ) -> Done:
     """Record that the run in ``directory`` ended (``ended``: ``finished`` or ``failed``), its
-    closed log as it is now; a counter missing from ``summary`` is NaN."""
+    closed log as it is now; a counter missing from ``summary`` is NaN. Raises
+    :class:`hrl_trpo.logs.files.WriteError` if the log is gone: its run is not recorded as
+    ended."""
     log = directory / METRICS_FILE
     counters = {k: float(summary.get(k, math.nan)) for k in SUMMARY_KEYS}
-    done = Done(ended, iterations, counters, detail,
-                log.stat().st_size, _sha256(log))  # fmt: skip
+    try:
+        done = Done(ended, iterations, counters, detail,
+                    log.stat().st_size, _sha256(log))  # fmt: skip
+    except FileNotFoundError:
+        raise WriteError(log) from None
     record = {
         "format": FORMAT,
         "version": VERSION,

@@ -3,9 +3,13 @@
 The files open in Foxglove (``jsonschema`` schemas, ``json`` messages, ns timestamps). Every
 iteration's records go to disk as one chunk with its CRC, so a killed run (no footer) is
 salvaged by :func:`read_run` up to its last complete iteration, saying so, and a damaged chunk
-is found by its checksum. A run that finishes also attaches each topic's table as Parquet
-(``<topic>.parquet``): the messages stay the record Foxglove and salvage read, and the
-attachments let a report load a finished run in milliseconds instead of parsing every message.
+is found by its checksum. A write that fails (a full disk) is cut off, so the file is left as
+it was after its last whole iteration (a killed run's log, which ``resume=true`` continues), and
+a log deleted or replaced while its run writes it stops the run: both as one line naming the
+file (:class:`hrl_trpo.logs.files.WriteError`). A run that finishes also attaches each topic's
+table as Parquet (``<topic>.parquet``): the messages stay the record Foxglove and salvage read,
+and the attachments let a report load a finished run in milliseconds instead of parsing every
+message.
 
 Every byte is verifiable. A finished file carries the CRC of its data section (every record
 before the summary) and of its summary and footer; every attachment (the config, the run's
@@ -21,6 +25,7 @@ active exception", exit -6), as ``python -m hrl_trpo.sweeps.status`` once did in
 
 from __future__ import annotations
 
+import contextlib
 import io
 import json
 import math
@@ -30,7 +35,7 @@ import time
 import warnings
 import zlib
 from collections import defaultdict
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -44,7 +49,7 @@ from mcap.records import Attachment, Channel, DataEnd, Footer, Message, Metadata
 from mcap.stream_reader import CRCValidationError, StreamReader
 from mcap.writer import CompressionType, Writer
 
-from hrl_trpo.logs.files import set_aside
+from hrl_trpo.logs.files import WriteError, set_aside
 from hrl_trpo.shared import EPISODE, ITERATION
 
 if TYPE_CHECKING:  # pandas is the reader's: a run writes its tables with pyarrow alone
@@ -86,6 +91,52 @@ def _clean(value: Any) -> Any:
     return value
 
 
+class _Sink:
+    """A log's file written straight to the OS, with no buffer of its own: after a write that
+    failed the file can be cut back (:meth:`cut`) to a known end, and no buffer left behind
+    writes more when the file is closed."""
+
+    def __init__(self, file: Path) -> None:
+        self.fd = os.open(file, os.O_WRONLY | os.O_CREAT | os.O_EXCL | os.O_CLOEXEC, 0o666)
+        self.position = 0
+        self.closed = False
+
+    def write(self, data: bytes | memoryview) -> int:
+        view = memoryview(data)
+        while view:
+            written = os.write(self.fd, view)
+            self.position += written
+            view = view[written:]
+        return len(data)
+
+    def tell(self) -> int:
+        return self.position
+
+    def flush(self) -> None:
+        """Nothing is buffered here: every write is already the OS's."""
+
+    def cut(self, size: int) -> None:
+        """Drop what was written after ``size`` bytes (best effort: truncating frees space)."""
+        with contextlib.suppress(OSError):
+            os.ftruncate(self.fd, size)
+            self.position = size
+
+    def same_file(self, path: Path) -> bool:
+        """Whether ``path`` still names this file (not deleted, not replaced)."""
+        try:
+            named = os.stat(path)
+        except FileNotFoundError:
+            return False
+        mine = os.fstat(self.fd)
+        return (named.st_dev, named.st_ino) == (mine.st_dev, mine.st_ino)
+
+    def close(self) -> None:
+        if not self.closed:
+            self.closed = True
+            with contextlib.suppress(OSError):  # nothing is buffered: nothing is lost
+                os.close(self.fd)
+
+
 class RunLog:
     """Append-only log of one run. Use as a context manager; call :meth:`flush` per iteration."""
 
@@ -96,29 +147,44 @@ class RunLog:
         config_yaml: str,
         overrides: Sequence[str] | None = None,
     ) -> None:
-        self._open(Path(path), Path(path))
+        path = Path(path)
+        try:
+            self._open(path, path)
+        except FileExistsError:
+            raise  # never overwrite a log, or anything else
+        except OSError as e:
+            raise WriteError(path, e) from e
         now = time.time_ns()
         run = {k: str(v) for k, v in metadata.items()}
-        self._writer.add_metadata("run", run)
-        self._writer.add_attachment(
-            now, now, METADATA_COPY, "application/json", json.dumps({"run": run}).encode()
-        )
-        self._writer.add_attachment(
-            now, now, "config.yaml", "application/yaml", config_yaml.encode("utf-8")
-        )
-        if overrides is not None:  # the command line's, as Hydra's .hydra/overrides.yaml
-            text = json.dumps(list(overrides))  # JSON is YAML: one flow list, quoted
-            self._writer.add_attachment(
-                now, now, "overrides.yaml", "application/yaml", text.encode("utf-8")
-            )
-        self._writer.flush()
+        try:
+            with self._writing():
+                self._writer.add_metadata("run", run)
+                self._writer.add_attachment(
+                    now, now, METADATA_COPY, "application/json", json.dumps({"run": run}).encode()
+                )
+                self._writer.add_attachment(
+                    now, now, "config.yaml", "application/yaml", config_yaml.encode("utf-8")
+                )
+                if overrides is not None:  # the command line's, as Hydra's .hydra/overrides.yaml
+                    text = json.dumps(list(overrides))  # JSON is YAML: one flow list, quoted
+                    self._writer.add_attachment(
+                        now, now, "overrides.yaml", "application/yaml", text.encode("utf-8")
+                    )
+                self._writer.flush()
+        except WriteError:
+            self._sink.close()
+            path.unlink(missing_ok=True)  # our own file, begun just now: it holds no record
+            raise
 
     def _open(self, path: Path, file: Path) -> None:
         """Start an empty MCAP file at ``file`` (new: never overwrite), the log of ``path``."""
         self.path = path
-        self._file = open(file, "xb")  # noqa: SIM115 - closed in close(); never overwrite a log
+        self._sink = _Sink(file)  # closed in close() or abandon(); never overwrites a log
+        self._watch = file == path  # whether path must still name it (not while resuming)
+        self._failed: WriteError | None = None
+        self._whole = 0  # the file's size after its last whole write (flush)
         self._writer = Writer(
-            self._file,
+            self._sink,  # type: ignore[arg-type]  # what the writer uses of a file
             use_chunking=True,  # flush() closes a chunk: one CRC-checked chunk per iteration
             compression=CompressionType.NONE,
             enable_crcs=True,
@@ -173,7 +239,30 @@ class RunLog:
         log = cls.__new__(cls)
         temp = path.with_name(path.name + ".resuming")
         temp.unlink(missing_ok=True)  # a resume killed before its rename
-        log._open(path, temp)
+        try:
+            log._open(path, temp)
+            with log._writing():
+                log._copy(head, kept, schemas, channels)
+            log.sync()
+        except (OSError, WriteError) as e:
+            if hasattr(log, "_sink"):
+                log._sink.close()
+            temp.unlink(missing_ok=True)  # our own copy, cut short: the log is untouched
+            raise e if isinstance(e, WriteError) else WriteError(path, e) from e
+        set_aside(path, keep=True)  # the log it continues is kept, as metrics.mcap.replaced-<n>
+        os.replace(temp, path)
+        log._watch = True  # path names it now
+        return log
+
+    def _copy(
+        self,
+        head: list[Metadata | Attachment],
+        kept: list[Message],
+        schemas: dict[int, Schema],
+        channels: dict[int, Channel],
+    ) -> None:
+        """A killed log's metadata, attachments and messages written again (:meth:`resume`)."""
+        log = self
         for record in head:
             if isinstance(record, Metadata):
                 log._writer.add_metadata(record.name, dict(record.metadata))
@@ -197,10 +286,6 @@ class RunLog:
             log._add(channel.topic, ids[message.channel_id], raw, json.loads(raw), message.log_time)
             if channel.topic == ITERATION:
                 log._writer.flush()
-        log.sync()
-        set_aside(path, keep=True)  # the log it continues is kept, as metrics.mcap.replaced-<n>
-        os.replace(temp, path)
-        return log
 
     def _channel(self, topic: str, record: Mapping[str, Any]) -> int:
         if topic not in self._channels:
@@ -220,10 +305,31 @@ class RunLog:
         return self._channels[topic]
 
     def write(self, topic: str, record: Mapping[str, Any]) -> None:
-        channel = self._channel(topic, record)
-        clean = {k: _clean(v) for k, v in record.items()}
-        data = json.dumps(clean, allow_nan=False).encode()
-        self._add(topic, channel, data, clean, time.time_ns())
+        with self._writing():  # a full chunk goes to the file here
+            channel = self._channel(topic, record)
+            clean = {k: _clean(v) for k, v in record.items()}
+            data = json.dumps(clean, allow_nan=False).encode()
+            self._add(topic, channel, data, clean, time.time_ns())
+
+    @contextlib.contextmanager
+    def _writing(self) -> Iterator[None]:
+        """Writes to the file: once one fails (:class:`WriteError`), the file is cut back to its
+        end after its last whole write and nothing more is written to it."""
+        if self._failed is not None:
+            raise self._failed
+        try:
+            yield
+        except OSError as e:
+            self._sink.cut(self._whole)
+            self._failed = WriteError(self.path, e)
+            raise self._failed from e
+
+    def _check_in_place(self) -> None:
+        """Raise :class:`WriteError` if ``path`` no longer names the file written (deleted or
+        replaced): its records would go nowhere, and its run must not look finished."""
+        if self._watch and not self._sink.same_file(self.path):
+            self._failed = WriteError(self.path)
+            raise self._failed
 
     def _add(self, topic: str, channel: int, data: bytes, fields: Mapping, now: int) -> None:
         self._rows[topic].append(data)
@@ -232,34 +338,49 @@ class RunLog:
         self.messages += 1
 
     def flush(self) -> None:
-        """Push everything written so far to disk: a kill after this loses none of it."""
-        self._writer.flush()
+        """Push everything written so far to the OS: a kill after this loses none of it.
+        Raises :class:`WriteError` if it cannot be written, or the file is not at ``path``."""
+        with self._writing():
+            self._writer.flush()
+        self._whole = self._sink.position
+        self._check_in_place()
 
     def sync(self) -> None:
         """:meth:`flush`, and ask the OS to put it on the disk (``fsync``): a power cut after
         this loses none of it (a checkpoint, which refers to the log, comes after)."""
         self.flush()
-        os.fsync(self._file.fileno())
+        with self._writing():
+            os.fsync(self._sink.fd)
 
     def close(self) -> None:
-        """Attach every topic's table as Parquet, then write the summary and footer."""
-        if self._file.closed:
+        """Attach every topic's table as Parquet, then write the summary and footer. One that
+        cannot be written (:class:`WriteError`) leaves the log as a killed run's, and a log
+        that is no longer at ``path`` is not finished."""
+        if self._sink.closed:
             return
-        now = time.time_ns()
-        for topic, rows in self._rows.items():
-            table = _arrow_table(rows, self._numbers[topic]).select(list(self._keys[topic]))
-            buf = io.BytesIO()
-            pq.write_table(table, buf)
-            self._writer.add_attachment(now, now, _parquet_name(topic), PARQUET, buf.getvalue())
-        self._writer.finish()
-        self._file.close()
+        if self._failed is not None:
+            self.abandon()
+            raise self._failed
+        try:
+            self._check_in_place()
+            with self._writing():
+                now = time.time_ns()
+                for topic, rows in self._rows.items():
+                    table = _arrow_table(rows, self._numbers[topic]).select(list(self._keys[topic]))
+                    buf = io.BytesIO()
+                    pq.write_table(table, buf)
+                    name = _parquet_name(topic)
+                    self._writer.add_attachment(now, now, name, PARQUET, buf.getvalue())
+                self._writer.finish()
+            self._check_in_place()
+        finally:
+            self._sink.close()
 
     def abandon(self) -> None:
         """Close the file as a killed run leaves it (no tables, no footer): for a run stopped
-        from outside (Ctrl-C, SIGTERM), which :func:`read_run` then reads as salvaged, its
-        iterations kept and the one in progress dropped."""
-        if not self._file.closed:
-            self._file.close()
+        from outside (Ctrl-C, SIGTERM) or by a write that failed, which :func:`read_run` then
+        reads as salvaged, its iterations kept and the one in progress dropped."""
+        self._sink.close()
 
     def __enter__(self) -> RunLog:
         return self
