@@ -12,7 +12,7 @@ from omegaconf import OmegaConf, open_dict
 
 from hrl_trpo.app.hydra_adapter import Callbacks, start_job
 from hrl_trpo.config import CONF_DIR, ConfigError
-from hrl_trpo.sweeps.launch import SweepComposer, seed_groups, task_config
+from hrl_trpo.sweeps.launch import SweepComposer, check_launcher, seed_groups, task_config
 
 
 def sweep(algos: list[str], seeds: int) -> list[list[str]]:
@@ -86,6 +86,17 @@ def test_a_group_size_below_one_is_refused() -> None:
     with pytest.raises(ConfigError) as bad:
         seed_groups(sweep(["knn"], 3), first=0, workers=2, group_size=0)
     assert str(bad.value) == "hydra.launcher.group_size=0 is invalid: must be >= 1"
+
+
+@pytest.mark.parametrize("n_jobs", [0, -2, 1.5, "2"])
+def test_a_launcher_n_jobs_other_than_minus_one_or_positive_is_refused(n_jobs) -> None:
+    with pytest.raises(ConfigError, match=f"hydra.launcher.n_jobs={n_jobs} is invalid"):
+        check_launcher(OmegaConf.create({"n_jobs": n_jobs, "group_size": None}))
+
+
+@pytest.mark.parametrize("settings", [{"n_jobs": -1}, {"n_jobs": 3, "group_size": 2}, {}])
+def test_the_launchers_settings_that_run(settings) -> None:
+    check_launcher(OmegaConf.create(settings))  # no n_jobs: a submitit launcher's settings
 
 
 def test_the_failure_summary_names_every_failed_job() -> None:

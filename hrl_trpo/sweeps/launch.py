@@ -2,6 +2,10 @@
 jobs split into groups of jobs that differ only in ``seed`` and ``algo``, and a group trained in
 one process (:func:`hrl_trpo.app.run.run_group`). The launcher classes themselves are in
 ``hydra_plugins/hrl_trpo_launcher``; they hand the groups to joblib or submitit.
+
+A worker process stops within a second of its sweep's main process dying (:func:`follow_parent`):
+killed with it, as by ``kill -9``, so the sweep resumes with ``resume=true`` and no worker goes
+on writing in its directories meanwhile.
 """
 
 from __future__ import annotations
@@ -10,7 +14,11 @@ import copy
 import itertools
 import logging
 import math
+import os
 import shlex
+import signal
+import threading
+import time
 import traceback
 from collections.abc import Sequence
 from pathlib import Path
@@ -26,6 +34,7 @@ from omegaconf import DictConfig, open_dict, read_write
 from hrl_trpo.app.hydra_adapter import apply_overrides, overrides_dirname, start_job
 from hrl_trpo.config import ConfigError
 from hrl_trpo.logs import ERROR_FILE
+from hrl_trpo.logs.files import write_atomic
 from hrl_trpo.shared import UserError
 
 if TYPE_CHECKING:
@@ -45,6 +54,46 @@ def check_group_size(group_size: int | None) -> None:
     """``hydra.launcher.group_size`` is None (the default) or at least 1."""
     if group_size is not None and group_size < 1:
         raise ConfigError(f"hydra.launcher.group_size={group_size} is invalid: must be >= 1")
+
+
+def check_launcher(launcher: Any) -> None:
+    """The seed-group launcher's settings (``hydra.launcher``): ``group_size``
+    (:func:`check_group_size`) and, for joblib's, ``n_jobs`` -1 (one worker per core) or at
+    least 1."""
+    check_group_size(launcher.get("group_size"))
+    n_jobs = launcher.get("n_jobs")
+    if n_jobs is not None and (not isinstance(n_jobs, int) or n_jobs == 0 or n_jobs < -1):
+        raise ConfigError(
+            f"hydra.launcher.n_jobs={n_jobs} is invalid: must be >= 1, or -1 for one worker "
+            "per core"
+        )
+
+
+PARENT_POLL_S = 0.2
+"""How often a sweep's worker looks whether its main process is alive (:func:`follow_parent`)."""
+
+_followed: list[int] = []  # the parent this process follows, once it does
+
+
+def follow_parent(parent: int) -> None:
+    """Kill this process (SIGKILL) as soon as its parent ``parent`` is gone (the sweep's main
+    process killed, even by ``kill -9``, which leaves it no way to stop its workers): a thread
+    looks every :data:`PARENT_POLL_S` seconds whether this process was handed to another parent.
+    Its runs are then left as killed runs are, which ``resume=true`` continues; left running,
+    they would write beside the resumed sweep. Started once a process; nothing in ``parent``
+    itself (joblib runs one worker's tasks there)."""
+    if _followed or os.getpid() == parent:
+        return
+    _followed.append(parent)
+
+    def watch() -> None:
+        while os.getppid() == parent:
+            time.sleep(PARENT_POLL_S)
+        os.kill(os.getpid(), signal.SIGKILL)
+
+    threading.Thread(target=watch, name="follow-parent", daemon=True).start()
+    if os.getppid() != parent:  # gone before the thread started
+        os.kill(os.getpid(), signal.SIGKILL)
 
 
 def _playing_together(overrides: Sequence[str]) -> tuple[str, ...]:
@@ -142,10 +191,11 @@ class SweepComposer:
 
 
 def _record_failure(out_dir: Path, error: BaseException) -> None:
+    """The job's traceback in its ``error.txt``, whole or not at all (a full disk)."""
     try:
         text = "".join(traceback.format_exception(error))
-        (out_dir / ERROR_FILE).write_text(text, encoding="utf-8")
-    except OSError:  # the directory itself is the problem: the sweep's summary still names it
+        write_atomic(out_dir / ERROR_FILE, text.encode("utf-8"))
+    except (OSError, UserError):  # the directory is the problem: the sweep's summary names it
         pass
 
 
@@ -219,6 +269,7 @@ def run_jobs_together(
     setup_globals()
     Singleton.set_state(singleton_state)
     configure_log(config.hydra.hydra_logging, config.hydra.verbose)  # the group's progress lines
+    logging.raiseExceptions = False  # a job's .log on a full disk: no traceback per line
     # each job's return, sweep config and checks (with what resume=true found in its directory)
     prepared: list[tuple[JobReturn, DictConfig, Checked]] = []
     refused: dict[int, JobReturn] = {}  # position in jobs -> the failed return of an invalid job
@@ -280,3 +331,10 @@ def run_jobs_together(
         hydra_context.callbacks.on_job_end(config=sweep_config, job_return=ret)
     done = iter(rets)
     return [refused[i] if i in refused else next(done) for i in range(len(jobs))]
+
+
+def run_in_worker(parent: int, *args: Any, **kwargs: Any) -> list[JobReturn]:
+    """:func:`run_jobs_together` in a joblib worker of the sweep's main process ``parent``,
+    which it does not outlive (:func:`follow_parent`)."""
+    follow_parent(parent)
+    return run_jobs_together(*args, **kwargs)

@@ -10,6 +10,7 @@ start-up.
 """
 
 import logging
+import os
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -33,7 +34,9 @@ def _announce(config: DictConfig, groups: Sequence[Sequence[tuple[int, list[str]
 
 
 class GroupsLauncher(Launcher):
-    """Seed groups as joblib tasks, one process per core (loky, as Hydra's joblib launcher)."""
+    """Seed groups as joblib tasks, one process per core (loky, as Hydra's joblib launcher),
+    each of which dies with the sweep's main process
+    (:func:`hrl_trpo.sweeps.launch.follow_parent`)."""
 
     def __init__(self, n_jobs: int = -1, group_size: int | None = None) -> None:
         self.n_jobs, self.group_size = n_jobs, group_size
@@ -51,9 +54,10 @@ class GroupsLauncher(Launcher):
     ) -> Sequence[JobReturn]:
         import joblib
 
-        from hrl_trpo.sweeps.launch import run_jobs_together, seed_groups
+        from hrl_trpo.sweeps.launch import check_launcher, run_in_worker, seed_groups
 
         assert self.config is not None and self.hydra_context is not None
+        check_launcher(self.config.hydra.launcher)
         setup_globals()
         configure_log(self.config.hydra.hydra_logging, self.config.hydra.verbose)
         workers = joblib.cpu_count() if self.n_jobs < 0 else self.n_jobs
@@ -61,9 +65,16 @@ class GroupsLauncher(Launcher):
         Path(str(self.config.hydra.sweep.dir)).mkdir(parents=True, exist_ok=True)
         _announce(self.config, groups)
         state = Singleton.get_state()
+        main = os.getpid()  # each worker dies with this process, even killed by kill -9
         done = joblib.Parallel(n_jobs=min(workers, len(groups)), backend="loky")(
-            joblib.delayed(run_jobs_together)(
-                self.hydra_context, self.task_function, self.config, g, state, label=f"group {k}"
+            joblib.delayed(run_in_worker)(
+                main,
+                self.hydra_context,
+                self.task_function,
+                self.config,
+                g,
+                state,
+                label=f"group {k}",
             )
             for k, g in enumerate(groups)
         )
