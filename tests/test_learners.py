@@ -31,7 +31,10 @@ def test_centred_learner_is_vanilla_trpo_with_centred_advantages(tmp_path) -> No
 
 def test_readme_examples_are_the_code() -> None:
     """The README's worked example is ``centred.py``'s class line for line (signatures aside,
-    which the README shortens), and its Learner interface names ``base.py``'s methods."""
+    which the README shortens), and its account of the interface names every member of
+    ``base.Learner``."""
+    from hrl_trpo.learners.base import Learner
+
     root = CONF_DIR.parent
     readme = (root / "README.md").read_text()
     example = readme.split("```python\nclass CentredLearner:\n", 1)[1].split("```", 1)[0]
@@ -40,9 +43,8 @@ def test_readme_examples_are_the_code() -> None:
     for line in example.splitlines():
         if line.strip() and not line.lstrip().startswith("def "):
             assert line.strip() in code_lines, line
-    protocol = readme.split("```python\nclass Learner(Protocol):\n", 1)[1].split("```", 1)[0]
-    base = (root / "hrl_trpo" / "learners" / "base.py").read_text()
-    for line in protocol.splitlines():
-        signature = line.split("...")[0].strip()
-        if signature:
-            assert signature in base, signature
+    section = readme.split("## Adding an algorithm", 1)[1].split("\n## ", 1)[0]
+    members = [m for m in vars(Learner) if not m.startswith("_")] + list(Learner.__annotations__)
+    assert sorted(set(members)) == ["actor", "batch_steps", "observe", "update"]
+    for member in members:
+        assert f"`{member}" in section, member
