@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from hrl_trpo.core.returns import discounted_returns, normalize
+from hrl_trpo.core.returns import discounted_returns, gae, normalize
 
 
 def brute_force_q(rewards: np.ndarray, lengths: np.ndarray, gamma: float) -> np.ndarray:
@@ -74,3 +74,32 @@ def test_an_episode_q_does_not_depend_on_the_rest_of_the_batch() -> None:
     ]
     assert np.array_equal(q, np.concatenate(alone))
     assert discounted_returns(np.zeros(0), np.zeros(0, dtype=np.int64), 0.99).shape == (0,)
+
+
+def brute_force_gae(r: np.ndarray, v: np.ndarray, lengths: np.ndarray, gamma: float, lam: float):
+    adv, start = np.zeros(len(r)), 0
+    for n in lengths:
+        for t in range(start, start + n):
+            for u in range(t, start + n):
+                v_next = v[u + 1] if u + 1 < start + n else 0.0
+                adv[t] += (gamma * lam) ** (u - t) * (r[u] + gamma * v_next - v[u])
+        start += n
+    return adv
+
+
+@pytest.mark.parametrize(("gamma", "lam"), [(0.99, 0.95), (0.9, 0.0), (1.0, 0.5), (0.98, 1.0)])
+def test_gae_matches_brute_force_and_its_limits(gamma: float, lam: float) -> None:
+    rng = np.random.default_rng(1)
+    lengths = np.array([1, 6, 13, 2, 30])
+    rewards, values = rng.normal(size=(2, lengths.sum()))
+    adv = gae(rewards, values, lengths, gamma, lam)
+    expected = brute_force_gae(rewards, values, lengths, gamma, lam)
+    np.testing.assert_allclose(adv, expected, rtol=1e-11, atol=1e-11)
+    if lam == 1.0:  # Q - V
+        q = discounted_returns(rewards, lengths, gamma)
+        np.testing.assert_allclose(adv, q - values, rtol=1e-11, atol=1e-11)
+    if lam == 0.0:  # the one-step TD error; an episode's last state bootstraps from nothing
+        ends = np.cumsum(lengths) - 1
+        np.testing.assert_allclose(adv[ends], rewards[ends] - values[ends], rtol=1e-12)
+    assert np.array_equal(gae(rewards, np.zeros_like(values), lengths, gamma, 1.0),
+                          discounted_returns(rewards, lengths, gamma))  # fmt: skip

@@ -28,6 +28,21 @@ def discounted_returns(rewards: np.ndarray, lengths: np.ndarray, gamma: float) -
     return q[inside]
 
 
+def gae(
+    rewards: np.ndarray, values: np.ndarray, lengths: np.ndarray, gamma: float, lam: float
+) -> np.ndarray:
+    """Generalised advantage estimates ``A_t = sum_l (gamma lam)^l delta_{t+l}`` with
+    ``delta_t = r_t + gamma V(s_{t+1}) - V(s_t)`` (Schulman et al. 2016), ``V`` zero past each
+    episode's end (its end is terminal, as for Q). ``lam = 1`` is ``Q - V`` and ``lam = 0`` the
+    one-step TD error; ``values`` are ``V`` at every state of the batch, episode after episode."""
+    rewards = np.asarray(rewards, dtype=np.float64)
+    values = np.asarray(values, dtype=np.float64)
+    following = np.append(values[1:], 0.0)
+    following[np.cumsum(lengths) - 1] = 0.0  # an episode's last state has no successor in it
+    deltas = rewards + gamma * following - values
+    return discounted_returns(deltas, lengths, gamma * lam)
+
+
 def normalize(adv: np.ndarray, how: str) -> np.ndarray:
     """``none`` keeps ``A = Q`` (vanilla TRPO); ``center``, ``standardize`` are options."""
     if how == "center":
