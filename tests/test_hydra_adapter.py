@@ -6,7 +6,9 @@ from __future__ import annotations
 import ast
 import dataclasses
 import inspect
+import re
 from pathlib import Path
+from typing import Any
 
 import hydra
 import pytest
@@ -20,6 +22,9 @@ ROOT = Path(__file__).resolve().parent.parent
 PRIVATE = {
     "hydra._internal.hydra.Hydra.get_mode": "(self, config_name, overrides)",
     "hydra._internal.hydra.Hydra.run": (
+        "(self, config_name, task_function, overrides, with_log_configuration=True)"
+    ),
+    "hydra._internal.hydra.Hydra.multirun": (
         "(self, config_name, task_function, overrides, with_log_configuration=True)"
     ),
     "hydra._internal.hydra.Hydra.compose_config": (
@@ -175,6 +180,89 @@ def test_each_composed_single_run_is_checked_once(monkeypatch: pytest.MonkeyPatc
     hydra_adapter.check_composed_runs(refuse)
     with pytest.raises(ValueError, match="refused cfg"):
         Hydra.run(fake)
+
+
+def test_each_composed_sweep_is_checked_with_its_config_loader(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """The patched ``multirun`` hands the config it composes and the instance's config loader
+    to the check before the sweep starts; a second patch replaces the check."""
+    from hydra._internal.hydra import Hydra
+
+    started: list[object] = []
+
+    class Fake:
+        config_loader = "loader"
+
+        def compose_config(self, *args: object) -> str:
+            return "cfg"
+
+    def multirun(self: Fake, *args: object) -> str:
+        cfg = self.compose_config()
+        started.append(cfg)
+        return cfg
+
+    checked: list[tuple[object, object]] = []
+    monkeypatch.setattr(Hydra, "multirun", multirun)
+    hydra_adapter.check_composed_sweeps(lambda cfg, loader: checked.append(("first", cfg)))
+    hydra_adapter.check_composed_sweeps(lambda cfg, loader: checked.append((cfg, loader)))
+    fake = Fake()
+    assert Hydra.multirun(fake) == "cfg" and checked == [("cfg", "loader")]
+    assert "compose_config" not in vars(fake)
+
+    def refuse(cfg: object, loader: object) -> None:
+        raise ValueError(f"refused {cfg}")
+
+    hydra_adapter.check_composed_sweeps(refuse)
+    with pytest.raises(ValueError, match="refused cfg"):
+        Hydra.multirun(fake)
+    assert started == ["cfg"]  # the refused sweep never started
+
+
+@pytest.fixture
+def sweep_config() -> Any:
+    """``overrides -> (the composed config of -m with them, Hydra's config loader)``."""
+    from hydra import initialize_config_dir
+    from hydra.core.global_hydra import GlobalHydra
+    from hydra.types import RunMode
+
+    from hrl_trpo.config import CONF_DIR
+
+    GlobalHydra.instance().clear()
+    with initialize_config_dir(str(CONF_DIR), version_base="1.3"):
+        hydra_ = GlobalHydra.instance().hydra
+        assert hydra_ is not None
+
+        def compose(overrides: list[str]) -> tuple[Any, Any]:
+            cfg = hydra_.compose_config("config", overrides, run_mode=RunMode.MULTIRUN)
+            return cfg, hydra_.config_loader
+
+        yield compose
+    GlobalHydra.instance().clear()
+
+
+def test_a_sweeps_jobs_are_its_params_then_its_command_line(sweep_config: Any) -> None:
+    """As Hydra's basic sweeper: ``hydra.sweeper.params`` (a preset's) before the command
+    line's overrides, a glob over a config group's options."""
+    jobs = hydra_adapter.sweep_jobs(*sweep_config(["experiment=fig3_2", "iterations=3"]))
+    assert len(jobs) == 100
+    assert jobs[0] == ["algo=vanilla", "seed=0", "experiment=fig3_2", "iterations=3"]
+    assert jobs[-1] == ["algo=wgppi", "seed=49", "experiment=fig3_2", "iterations=3"]
+    jobs = hydra_adapter.sweep_jobs(*sweep_config(["algo=glob(hier*,exclude=*_schema)", "seed=0"]))
+    assert [j[0] for j in jobs] == ["algo=hier", "algo=hier_wgppi", "algo=hier_wgppi_control"]
+
+
+@pytest.mark.parametrize(
+    ("override", "message"),
+    [
+        ("seed=range(5,1)", "seed=range(5,1) sweeps no value"),
+        ("seed=glob(*)", "seed=glob(*) sweeps no value"),
+        ("seed=range(0,3,0)", "seed=range(0,3,0) cannot be expanded: range() arg 3"),
+    ],
+)
+def test_a_sweep_of_no_value_is_named(sweep_config: Any, override: str, message: str) -> None:
+    with pytest.raises(ValueError, match=re.escape(message)):
+        hydra_adapter.sweep_jobs(*sweep_config([override, "algo=knn,vanilla"]))
 
 
 def test_after_hydras_plugin_scan_the_grid_sweeper_extends_hydras_basic_sweeper() -> None:

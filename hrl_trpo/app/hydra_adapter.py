@@ -20,6 +20,7 @@ from hydra._internal.config_loader_impl import ConfigLoaderImpl, get_overrides_d
 from hydra._internal.core_plugins import basic_sweeper
 from hydra._internal.hydra import Hydra
 from hydra._internal.utils import get_args_parser
+from hydra.core.config_loader import ConfigLoader
 from hydra.core.hydra_config import HydraConfig
 from hydra.core.override_parser.overrides_parser import OverridesParser
 from hydra.core.utils import JobReturn, JobRuntime, JobStatus, env_override
@@ -31,11 +32,13 @@ __all__ = [
     "Callbacks",
     "apply_overrides",
     "check_composed_runs",
+    "check_composed_sweeps",
     "compose_mode_only_if",
     "expand_sweep",
     "flag_actions",
     "overrides_dirname",
     "start_job",
+    "sweep_jobs",
 ]
 
 HYDRA_VERSION = "1.3.8"
@@ -99,24 +102,59 @@ def compose_mode_only_if(needed: Callable[[Sequence[str]], bool]) -> None:
 def check_composed_runs(check: Callable[[DictConfig], None]) -> None:
     """Make Hydra's ``run`` (a single run) pass the config it composes to ``check``, which may
     raise, before any callback or job writes a file. Calling this again replaces the check."""
-    run = getattr(Hydra.run, "__wrapped__", Hydra.run)
+    _check_composed("run", lambda hydra, cfg: check(cfg))
 
-    def checked_run(self: Hydra, *args: Any, **kwargs: Any) -> Any:
+
+def check_composed_sweeps(check: Callable[[DictConfig, ConfigLoader], None]) -> None:
+    """Make Hydra's ``multirun`` (a sweep) pass the config it composes and its config loader
+    (which composes the jobs) to ``check``, which may raise, before any callback, sweeper or
+    launcher writes a file. Calling this again replaces the check."""
+    _check_composed("multirun", lambda hydra, cfg: check(cfg, hydra.config_loader))
+
+
+def _check_composed(method: str, check: Callable[[Hydra, DictConfig], None]) -> None:
+    """Wrap ``Hydra.<method>`` so the config it composes goes to ``check`` first."""
+    original = getattr(Hydra, method)
+    original = getattr(original, "__wrapped__", original)
+
+    def checked(self: Hydra, *args: Any, **kwargs: Any) -> Any:
         compose = self.compose_config
 
         def composed(*c_args: Any, **c_kwargs: Any) -> DictConfig:
             cfg = compose(*c_args, **c_kwargs)
-            check(cfg)
+            check(self, cfg)
             return cfg
 
-        self.compose_config = composed  # type: ignore[method-assign]  # this run's only
+        self.compose_config = composed  # type: ignore[method-assign]  # this call's only
         try:
-            return run(self, *args, **kwargs)
+            return original(self, *args, **kwargs)
         finally:
             del self.compose_config
 
-    checked_run.__wrapped__ = run  # type: ignore[attr-defined]
-    Hydra.run = checked_run  # type: ignore[method-assign]
+    checked.__wrapped__ = original  # type: ignore[attr-defined]
+    setattr(Hydra, method, checked)
+
+
+def sweep_jobs(config: DictConfig, loader: ConfigLoader) -> list[list[str]]:
+    """Every job's overrides, in job-number order, of the sweep Hydra's basic sweeper would run
+    for ``config`` (its ``hydra.sweeper.params``, then the command line's overrides), without
+    writing anything. Raises ``ValueError`` naming an override that sweeps no value
+    (``seed=range(5,1)``, ``seed=glob(*)``) or cannot be expanded (``range(0,3,0)``)."""
+    params = OmegaConf.select(config, "hydra.sweeper.params") or {}
+    lines = [f"{k}={v}" for k, v in params.items()]
+    lines += [str(o) for o in config.hydra.overrides.task]
+    parsed = OverridesParser.create(config_loader=loader).parse_overrides(lines)
+    for override in parsed:
+        if not override.is_sweep_override() or not override.is_discrete_sweep():
+            continue  # an interval: the basic sweeper's own error names it
+        try:
+            values = list(override.sweep_string_iterator())
+        except ValueError as e:
+            raise ValueError(f"{override.input_line} cannot be expanded: {e}") from None
+        if not values:
+            raise ValueError(f"{override.input_line} sweeps no value: its sweep is empty")
+    batches = basic_sweeper.BasicSweeper.split_arguments(parsed, None)
+    return [job for batch in batches for job in batch]
 
 
 def start_job(
