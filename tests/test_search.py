@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import subprocess
 import sys
 
@@ -13,7 +14,13 @@ import pytest
 
 from hrl_trpo.config import ConfigError
 from hrl_trpo.sweeps.objective import OBJECTIVE_FILE
-from hrl_trpo.sweeps.search import STUDY_FILE, extremes, search_space
+from hrl_trpo.sweeps.search import (
+    STUDY_FILE,
+    check_search,
+    extremes,
+    search_settings,
+    search_space,
+)
 from hrl_trpo.sweeps.status import job_dirs
 
 
@@ -40,11 +47,67 @@ def test_search_spaces_in_hydras_override_syntax() -> None:
 @pytest.mark.parametrize(
     ("text", "needle"),
     [("5", "is not a search space"), ("interval(3, 1)", "needs low < high"),
-     ("range(5, 5)", "needs an integer range"), ("interval(", "cannot be parsed")],
+     ("range(5, 5)", "needs an integer range"), ("interval(", "cannot be parsed"),
+     ("tag(log, interval(0, 1))", "a log scale needs low > 0"),
+     ("interval(0, inf)", "both finite")],
 )  # fmt: skip
 def test_a_bad_search_space_is_named(text: str, needle: str) -> None:
     with pytest.raises(ConfigError, match=needle.replace("(", r"\(")):
         search_space({"algo.beta": text})
+
+
+def test_the_seed_is_no_search_space() -> None:
+    with pytest.raises(ConfigError, match="seed is set by the search"):
+        search_space({"algo.beta": "interval(1, 2)", "seed": "range(0, 3)"})
+
+
+SETTINGS = {"n_trials": 2, "n_jobs": 1, "seeds": 2, "fresh_seeds": 0, "fresh_seed_start": 1000,
+            "sampler_seed": 0, "study_name": "s", "storage": None,
+            "params": {"algo.beta": "interval(1, 2)"}}  # fmt: skip
+
+
+@pytest.mark.parametrize(
+    ("key", "value", "needle"),
+    [("n_trials", 0, "n_trials=0 is invalid: must be >= 1"),
+     ("seeds", 0, "seeds=0 is invalid: must be >= 1"),
+     ("fresh_seeds", -1, "fresh_seeds=-1 is invalid: must be >= 0"),
+     ("fresh_seed_start", 1, "fresh_seed_start=1 overlaps the search's seeds 0..1"),
+     ("sampler_seed", -1, "sampler_seed=-1 is invalid: must be in 0..4294967295"),
+     ("sampler_seed", 2**32, "sampler_seed=4294967296 is invalid"),
+     ("study_name", " ", "study_name=' ' is invalid"),
+     ("bogus", 1, "bogus is not a key of the search sweeper: its keys are n_trials")],
+)  # fmt: skip
+def test_a_bad_setting_of_the_search_is_named(key: str, value: object, needle: str) -> None:
+    assert search_settings(SETTINGS).params == SETTINGS["params"]
+    with pytest.raises(ConfigError, match=re.escape(f"hydra.sweeper.{needle}")):
+        search_settings({**SETTINGS, key: value})
+
+
+def test_a_search_is_checked_once_per_process(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The Hydra edge checks a search before its directory is claimed, then the sweeper runs
+    it: the same settings and command line are not checked again; a refused one is, each time,
+    and another command line is checked anew."""
+    import hrl_trpo.sweeps.search as search
+
+    checks: list[list[str]] = []
+
+    def check_space(space: object, compose: object) -> None:
+        checks.append(list(space))  # type: ignore[call-overload]
+        if "algo.alpha" in space:  # type: ignore[operator]
+            raise ConfigError("refused")
+
+    monkeypatch.setattr(search, "check_space", check_space)
+    settings = search_settings({**SETTINGS, "study_name": "checked-once"})
+    space = check_search(settings, ["iterations=3"], lambda o: None)
+    assert check_search(settings, ["iterations=3"], lambda o: None) == space
+    assert checks == [["algo.beta"]]
+    check_search(settings, ["iterations=4"], lambda o: None)
+    assert len(checks) == 2
+    refused = search_settings({**SETTINGS, "params": {"algo.alpha": "interval(1, 2)"}})
+    for _ in range(2):
+        with pytest.raises(ConfigError, match="refused"):
+            check_search(refused, [], lambda o: None)
+    assert len(checks) == 4
 
 
 def test_extremes_reach_every_bound_and_choice() -> None:

@@ -12,17 +12,19 @@ search's report.
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import math
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from hydra.core.config_loader import ConfigLoader
 from hydra.core.override_parser.overrides_parser import OverridesParser
 from hydra.core.override_parser.types import ChoiceSweep, IntervalSweep, Override, RangeSweep
 from hydra.core.utils import JobReturn, JobStatus
-from omegaconf import DictConfig
+from omegaconf import DictConfig, OmegaConf
 
 from hrl_trpo.config import ConfigError
 from hrl_trpo.shared import UserError
@@ -53,6 +55,44 @@ class SearchSettings:
     params: dict[str, str]
 
 
+SEED_LIMIT = 2**32
+"""TPE's seed (``sampler_seed`` plus the study's trials) is numpy's: below 2**32."""
+
+
+def search_settings(sweeper: Mapping[str, Any]) -> SearchSettings:
+    """``hydra.sweeper.*`` (without ``_target_``) as :class:`SearchSettings`, each value checked:
+    a key the search does not have, a count below its least, a TPE seed numpy refuses or an
+    empty study name is a :class:`ConfigError` naming it."""
+    keys = [f.name for f in dataclasses.fields(SearchSettings)]
+    for key in sweeper:
+        if key not in keys:
+            raise ConfigError(
+                f"hydra.sweeper.{key} is not a key of the search sweeper: its keys are "
+                f"{', '.join(keys)}"
+            )
+    params = {str(k): str(v) for k, v in (sweeper.get("params") or {}).items()}
+    settings = SearchSettings(**{**sweeper, "params": params})
+    for key, least in (("n_trials", 1), ("n_jobs", 1), ("seeds", 1), ("fresh_seeds", 0)):
+        value = getattr(settings, key)
+        if value < least:
+            raise ConfigError(f"hydra.sweeper.{key}={value} is invalid: must be >= {least}")
+    if settings.fresh_seed_start < settings.seeds:
+        raise ConfigError(
+            f"hydra.sweeper.fresh_seed_start={settings.fresh_seed_start} overlaps the search's "
+            f"seeds 0..{settings.seeds - 1}"
+        )
+    if not 0 <= settings.sampler_seed < SEED_LIMIT:
+        raise ConfigError(
+            f"hydra.sweeper.sampler_seed={settings.sampler_seed} is invalid: must be in "
+            f"0..{SEED_LIMIT - 1} (TPE's seed)"
+        )
+    if not settings.study_name.strip():
+        raise ConfigError(
+            f"hydra.sweeper.study_name={settings.study_name!r} is invalid: name the study"
+        )
+    return settings
+
+
 def search_space(params: dict[str, str]) -> dict[str, Any]:
     """``hydra.sweeper.params`` (Hydra's override syntax: ``interval(a, b)`` (floats),
     ``tag(log, interval(a, b))``, ``tag(int, interval(a, b))``, ``range(a, b[, step])`` (the
@@ -69,7 +109,17 @@ def search_space(params: dict[str, str]) -> dict[str, Any]:
             raise ConfigError(
                 f"hydra.sweeper.params.{key}={text!r} cannot be parsed: {e}"
             ) from None
-        space[key] = _distribution(key, text, override, d)
+        if key == "seed":
+            raise ConfigError(
+                f"hydra.sweeper.params.seed={text!r}: seed is set by the search (seeds "
+                "0..seeds-1 per trial: hydra.sweeper.seeds), not searched"
+            )
+        try:
+            space[key] = _distribution(key, text, override, d)
+        except ConfigError:
+            raise
+        except ValueError as e:  # Optuna's own refusal of a distribution
+            raise ConfigError(f"hydra.sweeper.params.{key}={text!r}: {e}") from None
     if not space:
         raise ConfigError("hydra.sweeper.params is empty: give the search space to search")
     return space
@@ -80,8 +130,10 @@ def _distribution(key: str, text: str, override: Override, d: Any) -> Any:
     log_scale = "log" in getattr(value, "tags", set())
     if isinstance(value, IntervalSweep):
         low, high = value.start, value.end
-        if low is None or high is None or not low < high:
-            raise ConfigError(f"hydra.sweeper.params.{key}={text!r}: needs low < high")
+        if low is None or high is None or not -math.inf < low < high < math.inf:
+            raise ConfigError(f"hydra.sweeper.params.{key}={text!r}: needs low < high, both finite")
+        if log_scale and low <= 0:
+            raise ConfigError(f"hydra.sweeper.params.{key}={text!r}: a log scale needs low > 0")
         if "int" in value.tags:  # Hydra's intervals are floats: tag(int, ...) makes integers
             return d.IntDistribution(int(low), int(high), log=log_scale)
         return d.FloatDistribution(float(low), float(high), log=log_scale)
@@ -128,6 +180,26 @@ def check_space(space: dict[str, Any], compose: Callable[[list[str]], DictConfig
             raise ConfigError(f"the search space reaches a value no run can use: {e}") from None
 
 
+def job_config(loader: ConfigLoader, master: DictConfig, overrides: list[str]) -> DictConfig:
+    """A job's run config composed from the sweep's ``master`` config: without its hydra node,
+    with the schema's type (as Hydra's ``run_job`` hands it to the run)."""
+    from hrl_trpo.sweeps.launch import task_config
+
+    return task_config(loader.load_sweep_config(master, overrides))
+
+
+def check_search_config(config: DictConfig, loader: ConfigLoader) -> None:
+    """The checks of the search a composed ``hydra/sweeper=search`` config starts
+    (:func:`search_settings`, :func:`check_search`), made from the config alone: the Hydra edge
+    makes them before the sweep's directory is claimed, so a refused search writes nothing."""
+    sweeper = OmegaConf.to_container(config.hydra.sweeper, resolve=True)
+    assert isinstance(sweeper, dict)
+    sweeper.pop("_target_", None)
+    settings = search_settings({str(k): v for k, v in sweeper.items()})
+    arguments = [str(o) for o in config.hydra.overrides.task]
+    check_search(settings, arguments, lambda overrides: job_config(loader, config, overrides))
+
+
 def _overrides(params: dict[str, Any]) -> list[str]:
     return [f"{k}={v!r}" if isinstance(v, float) else f"{k}={v}" for k, v in params.items()]
 
@@ -146,20 +218,17 @@ def _mean_objective(returns: Sequence[JobReturn]) -> float | None:
     return sum(values) / len(values)
 
 
-def run_search(
-    settings: SearchSettings,
-    arguments: Sequence[str],
-    objective: str,
-    sweep_dir: Path,
-    launch: Launch,
-    compose: Callable[[list[str]], DictConfig],
-    started: Callable[[], None] = lambda: None,
-) -> list[Sequence[JobReturn]]:
-    """Run ``settings.n_trials`` more trials of the study in ``sweep_dir``, then the fresh-seed
-    re-evaluation and the report. ``arguments``: the command line's (fixed) overrides;
-    ``started`` is called once every check has passed, before the study is opened."""
-    import optuna
-
+def check_search(
+    settings: SearchSettings, arguments: Sequence[str], compose: Callable[[list[str]], DictConfig]
+) -> dict[str, Any]:
+    """Every check of a search before anything is written: its space (:func:`search_space`,
+    each corner composed and checked as a run: :func:`check_space`), the command line's fixed
+    overrides (no sweep, nothing the search sets) and a given storage opened once. Returns the
+    space; a search already checked in this process (the Hydra edge checks it before the
+    sweep's directory is claimed, then the sweeper runs it) is not checked again."""
+    key = repr((settings, list(arguments)))
+    if key in _CHECKED:
+        return _CHECKED[key]
     space = search_space(settings.params)
     fixed = list(arguments)
     for override in OverridesParser.create().parse_overrides(fixed):
@@ -172,26 +241,40 @@ def run_search(
             raise ConfigError(
                 f"{override.input_line}: {override.get_key_element()} is set by the search"
             )
-    for key, value in (("n_trials", settings.n_trials), ("n_jobs", settings.n_jobs),
-                       ("seeds", settings.seeds)):  # fmt: skip
-        if value < 1:
-            raise ConfigError(f"hydra.sweeper.{key}={value} is invalid: must be >= 1")
-    if settings.fresh_seeds < 0:
-        raise ConfigError(f"hydra.sweeper.fresh_seeds={settings.fresh_seeds}: must be >= 0")
-    if settings.fresh_seed_start < settings.seeds:
-        raise ConfigError(
-            f"hydra.sweeper.fresh_seed_start={settings.fresh_seed_start} overlaps the search's "
-            f"seeds 0..{settings.seeds - 1}"
-        )
     check_space(space, lambda params: compose(fixed + params + ["seed=0"]))
-    optuna.logging.set_verbosity(optuna.logging.WARNING)
-    if settings.storage is not None:  # the default is made in the sweep directory, next
+    if settings.storage is not None:  # the default is made in the sweep directory, later
         _check_storage(settings.storage)
+    _CHECKED[key] = space
+    return space
+
+
+_CHECKED: dict[str, dict[str, Any]] = {}
+"""The searches :func:`check_search` passed in this process, by settings and command line."""
+
+
+def run_search(
+    settings: SearchSettings,
+    arguments: Sequence[str],
+    objective: str,
+    sweep_dir: Path,
+    launch: Launch,
+    compose: Callable[[list[str]], DictConfig],
+    started: Callable[[], None] = lambda: None,
+) -> list[Sequence[JobReturn]]:
+    """Run ``settings.n_trials`` more trials of the study in ``sweep_dir``, then the fresh-seed
+    re-evaluation and the report. ``arguments``: the command line's (fixed) overrides;
+    ``started`` is called once every check (:func:`check_search`) has passed, before the study
+    is opened."""
+    import optuna
+
+    space = check_search(settings, arguments, compose)
+    fixed = list(arguments)
+    optuna.logging.set_verbosity(optuna.logging.WARNING)
     started()
 
     storage = settings.storage or f"sqlite:///{(sweep_dir / STUDY_FILE).resolve()}"
     existing = _trial_count(storage, settings.study_name)
-    sampler = optuna.samplers.TPESampler(seed=settings.sampler_seed + existing)
+    sampler = optuna.samplers.TPESampler(seed=(settings.sampler_seed + existing) % SEED_LIMIT)
     study = optuna.create_study(
         storage=storage,
         study_name=settings.study_name,

@@ -34,16 +34,16 @@ class SearchSweeper(Sweeper):
         )
 
     def _compose(self, overrides: list[str]) -> DictConfig:
+        from hrl_trpo.sweeps.search import job_config
+
         assert self.hydra_context is not None and self.config is not None
-        cfg = self.hydra_context.config_loader.load_sweep_config(self.config, overrides)
-        return OmegaConf.masked_copy(cfg, [k for k in cfg if k != "hydra"])
+        return job_config(self.hydra_context.config_loader, self.config, overrides)
 
     def sweep(self, arguments: list[str]) -> Sequence[Sequence[JobReturn]]:
-        from hrl_trpo.sweeps.search import SearchSettings, run_search
+        from hrl_trpo.sweeps.search import run_search, search_settings
 
         assert self.config is not None
-        params = {str(k): str(v) for k, v in (self.settings.get("params") or {}).items()}
-        settings = SearchSettings(**{**self.settings, "params": params})
+        settings = search_settings(self.settings)
         sweep_dir = Path(str(self.config.hydra.sweep.dir))
         config = self.config
 
