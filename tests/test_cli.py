@@ -426,8 +426,7 @@ def test_an_invalid_value_writes_nothing(tmp_path) -> None:
     assert not run_dir.exists()
     proc = cli("-m", *TINY, "algo.delta=0.01,-1", f"hydra.sweep.dir={sweep_dir}")
     assert proc.returncode == 2 and "algo.delta=-1.0 is invalid" in proc.stderr.splitlines()[-1]
-    (job,) = [p.name for p in sweep_dir.iterdir() if p.is_dir() and p.name != ".submitit"]
-    assert job.startswith("0_") and "algo.delta=0.01" in job  # the invalid job left nothing
+    assert not sweep_dir.exists()  # one invalid job: the sweep starts none of its jobs
 
 
 def test_a_bad_group_size_claims_no_sweep_directory(tmp_path) -> None:

@@ -4,8 +4,9 @@ User mistakes (a bad key, type, option or value, an output directory that cannot
 end in one ``hrl_trpo: error: ...`` line and exit status 2, a run stopped by a faulty episode
 (:class:`hrl_trpo.shared.RunFault`) in one such line and exit status 1; set
 ``HYDRA_FULL_ERROR=1`` for the full traceback. A mistyped key's line names the nearest valid
-keys, and a preset that defines a sweep (``experiment=fig3_2``) run without ``-m`` is refused
-before anything is written.
+keys. A refusal writes nothing: a preset that defines a sweep (``experiment=fig3_2``) run
+without ``-m``, an empty output directory, and a sweep with any job or setting no run can use
+are refused from the composed config, before Hydra creates a directory.
 """
 
 from __future__ import annotations
@@ -19,6 +20,7 @@ from pathlib import Path
 from typing import Any
 
 import hydra
+from hydra.core.config_loader import ConfigLoader
 from hydra.core.hydra_config import HydraConfig
 from hydra.errors import ConfigCompositionException
 from hydra.types import RunMode
@@ -107,12 +109,82 @@ def sweep_preset(cfg: DictConfig) -> str | None:
 
 
 def refuse_sweep_preset(cfg: DictConfig) -> None:
-    """Raise :func:`sweep_preset`'s error for a single run's composed config: checked by
-    Hydra's ``run`` before any callback or job writes a file
-    (:func:`hrl_trpo.app.hydra_adapter.check_composed_runs`)."""
+    """Raise :func:`sweep_preset`'s error for a single run's composed config."""
     error = sweep_preset(cfg)
     if error is not None:
         raise ConfigError(error)
+
+
+def refuse_bad_run(cfg: DictConfig) -> None:
+    """A single run's composed config refused before any callback or job writes a file
+    (checked by Hydra's ``run``: :func:`hrl_trpo.app.hydra_adapter.check_composed_runs`): a
+    preset that defines a sweep, an empty ``hydra.run.dir``."""
+    refuse_sweep_preset(cfg)
+    refuse_empty(cfg, "hydra.run.dir", "the run's directory, e.g. hydra.run.dir=runs/first")
+
+
+def refuse_bad_sweep(cfg: DictConfig, loader: ConfigLoader) -> None:
+    """A sweep's composed config refused before its directory is claimed or any file written
+    (checked by Hydra's ``multirun``: :func:`hrl_trpo.app.hydra_adapter.check_composed_sweeps`):
+    an empty ``hydra.sweep.dir`` or ``subdir``, a search's settings and space
+    (:func:`hrl_trpo.sweeps.search.check_search_config`), every job of a grid
+    (:func:`check_grid`). Another sweeper's sweep is its own to check."""
+    refuse_empty(cfg, "hydra.sweep.dir", "the sweep's directory, e.g. hydra.sweep.dir=runs/s")
+    refuse_empty(cfg, "hydra.sweep.subdir", "each job's directory in it (the default: its number)")
+    target = str(OmegaConf.select(cfg, "hydra.sweeper._target_") or "")
+    if target.endswith(".SearchSweeper"):
+        from hrl_trpo.sweeps.search import check_search_config
+
+        check_search_config(cfg, loader)
+    elif target.endswith((".GridSweeper", ".BasicSweeper")):
+        check_grid(cfg, loader)
+
+
+def refuse_empty(cfg: DictConfig, key: str, what: str) -> None:
+    """An empty directory key would put the run (or sweep, or every job) in the directory above
+    it, the current one for a run or sweep: refused. A value made of interpolations (a job's
+    subdir, resolved per job) counts as given."""
+    parent, name = key.rsplit(".", 1)
+    node = OmegaConf.select(cfg, parent)
+    if not isinstance(node, DictConfig) or name not in node:
+        return
+    value = OmegaConf.to_container(node, resolve=False)[name]  # type: ignore[index]
+    text = "" if value is None else str(value)
+    if not text.strip():
+        raise ConfigError(f"{key}={text!r} is empty: give {what}")
+
+
+def check_grid(cfg: DictConfig, loader: ConfigLoader) -> None:
+    """Every job of a grid sweep (``-m``) expanded (:func:`hrl_trpo.app.hydra_adapter.sweep_jobs`:
+    an empty sweep is refused), composed and its values checked
+    (:func:`hrl_trpo.config.validate`), so a sweep with one bad job starts none. A family of jobs
+    that differ only in ``seed`` is composed once, each other seed applied to it as Hydra
+    applies an override. The checks that make an env or read a job's directory (torch, and
+    ``resume=true``) are each job's launcher's, before it writes in the job's directory."""
+    from hrl_trpo.config import validate
+    from hrl_trpo.sweeps.launch import task_config
+
+    size = OmegaConf.select(cfg, "hydra.sweeper.max_batch_size")
+    if size is not None and size < 1:
+        raise ConfigError(
+            f"hydra.sweeper.max_batch_size={size} is invalid: must be >= 1, or null (one batch)"
+        )
+    try:
+        jobs = hydra_adapter.sweep_jobs(cfg, loader)
+    except ValueError as e:
+        raise ConfigError(str(e)) from None
+    families: dict[tuple[str, ...], DictConfig] = {}  # a seed family's run config, by the rest
+    for job in jobs:
+        seeds = [o for o in job if o.split("=", 1)[0] == "seed"]
+        family = tuple(o for o in job if o not in seeds)
+        if len(seeds) == 1 and family in families:  # another seed: applied as Hydra would
+            task = families[family]
+            hydra_adapter.apply_overrides(task, seeds)
+        else:
+            task = task_config(loader.load_sweep_config(cfg, job))
+            if len(seeds) == 1:
+                families[family] = task
+        validate(task)
 
 
 def _keys(node: Any, schema: Any) -> list[str]:
@@ -169,5 +241,6 @@ def with_key_hints(app_function: Callable[[], Any]) -> Callable[[], Any]:
 
 def main() -> None:
     hydra_adapter.compose_mode_only_if(mode_needs_composing)
-    hydra_adapter.check_composed_runs(refuse_sweep_preset)
+    hydra_adapter.check_composed_runs(refuse_bad_run)
+    hydra_adapter.check_composed_sweeps(refuse_bad_sweep)
     run_app(with_key_hints(app), PROG, user_errors=(OSError, RunFault))

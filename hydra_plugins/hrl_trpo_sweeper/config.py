@@ -11,8 +11,8 @@ from hrl_trpo.app.hydra_adapter import BasicSweeperConf
 
 @dataclass
 class GridSweeperConf(BasicSweeperConf):
-    """``hydra/sweeper=basic`` (the default of ``-m``): Hydra's basic sweeper, each family of
-    seeds composed once to check a batch (:mod:`hydra_plugins.hrl_trpo_sweeper.grid_sweeper`)."""
+    """``hydra/sweeper=basic`` (the default of ``-m``): Hydra's basic sweeper, its jobs checked
+    before the sweep starts (:mod:`hydra_plugins.hrl_trpo_sweeper.grid_sweeper`)."""
 
     _target_: str = "hydra_plugins.hrl_trpo_sweeper.grid_sweeper.GridSweeper"
 

@@ -1,9 +1,10 @@
 """The sweeper of ``-m`` (``hydra/sweeper=basic``: its schema, ``config.GridSweeperConf``, is
 stored under the name of Hydra's own): Hydra's basic sweeper (the same grid, batches and
-``multirun.yaml``), except that before launching it checks a batch by composing one job per
-family of jobs that differ only in ``seed`` and applying the others' seeds to a copy of it
-(:meth:`hrl_trpo.sweeps.launch.SweepComposer.check`), not by composing every job, which would
-spend a Hydra composition per job before the first one starts.
+``multirun.yaml``), except that it composes no job to check a batch: ``python -m hrl_trpo``
+checks every job of the grid before the sweep's directory is claimed
+(:func:`hrl_trpo.app.cli.check_grid`, a family of jobs that differ only in ``seed`` composed
+once), and each job's launcher checks it again before writing in its directory. Hydra's own
+check composes every job, a Hydra composition per job before the first one starts.
 """
 
 import logging
@@ -35,9 +36,5 @@ class GridSweeper(BasicSweeper):
         return batches
 
     def validate_batch_is_legal(self, batch: Sequence[Sequence[str]]) -> None:
-        from hrl_trpo.sweeps.launch import SweepComposer
-
-        assert self.hydra_context is not None and self.config is not None
-        compose = SweepComposer(self.hydra_context.config_loader, self.config)
-        for overrides in batch:
-            compose.check(list(overrides))
+        """Nothing more to check: every job was checked before anything was written
+        (:func:`hrl_trpo.app.cli.check_grid`)."""
