@@ -23,7 +23,7 @@ from omegaconf.errors import OmegaConfBaseException
 
 from hrl_trpo.app.errors import fail, hydra_units, one_line, run_app
 from hrl_trpo.config import CONF_DIR, typed
-from hrl_trpo.report.config import KEY_HELP, ReportConfig, ReportError, checked
+from hrl_trpo.report.config import KEY_HELP, ReportConfig, ReportError, check_out_dir, checked
 
 PROG = "hrl_trpo.report"
 log = logging.getLogger("hrl_trpo.report")
@@ -46,6 +46,8 @@ def app(cfg: DictConfig) -> None:
     command = shlex.join(["python", "-m", "hrl_trpo.report", *hc.overrides.task])
     try:
         options = checked(OmegaConf.to_object(cfg))
+        named = any(o.split("=", 1)[0].lstrip("+~") == "out_dir" for o in hc.overrides.task)
+        check_out_dir(str(cfg.out_dir), None if named else str(cfg.name))
         # imported once the options are known good: pandas, scipy and matplotlib take seconds
         from hrl_trpo.report.build import make_report
 

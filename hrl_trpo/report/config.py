@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field, replace
 from enum import Enum
 from pathlib import Path
@@ -153,6 +154,14 @@ def checked(cfg: ReportConfig) -> ReportConfig:
         cfg.figure,
         f"must be auto or one of {', '.join(FIGURES)}",
     )
+    _check(
+        cfg.threshold is None or math.isfinite(cfg.threshold),
+        "threshold",
+        cfg.threshold,
+        "must be a finite number, or null (each env's entry of thresholds)",
+    )
+    for env, level in cfg.thresholds.items():
+        _check(math.isfinite(level), f"thresholds.{env}", level, "must be a finite number")
     _check(0 < cfg.last_fraction <= 1, "last_fraction", cfg.last_fraction, "must be in (0, 1]")
     _check(cfg.bootstrap_resamples >= 1, "bootstrap_resamples", cfg.bootstrap_resamples, ">= 1")
     _check(0 < cfg.confidence < 1, "confidence", cfg.confidence, "must be in (0, 1)")
@@ -177,6 +186,37 @@ def checked(cfg: ReportConfig) -> ReportConfig:
         sweep_dirs=tuple(Path(d) for d in dirs),
         thresholds={str(k): float(v) for k, v in cfg.thresholds.items()},
     )
+
+
+REPORTS = Path("reports")
+"""The report CLI's root (relative to the cwd): ``out_dir`` is ``reports/<name>`` unless named."""
+
+
+def check_out_dir(out_dir: str, name: str | None, root: Path = REPORTS) -> Path:
+    """Where the report CLI may write, checked before anything is read or written. ``name``:
+    the report's, when ``out_dir`` is its default ``reports/<name>``, which must lie in ``root``
+    once symlinks are resolved (a symlink under ``reports/`` leads nowhere else); None when the
+    user named ``out_dir``, which may be anywhere, but not through a symlink in the path as
+    given (below the cwd, for a relative path)."""
+    path = Path(out_dir)
+    if name is not None:
+        real, top = path.resolve(), root.resolve()
+        if not real.is_relative_to(top):
+            raise ReportError(
+                f"name={name!r} leads outside {str(root)!r}: {out_dir!r} resolves to "
+                f"{str(real)!r} through a symlink; pick another name, or name the directory "
+                "with out_dir=..."
+            )
+        return path
+    base = Path.cwd() if not path.is_absolute() else Path(path.anchor)
+    for part in path.parts[1:] if path.is_absolute() else path.parts:
+        base = base / part
+        if base.is_symlink():
+            raise ReportError(
+                f"out_dir={out_dir!r} goes through the symlink {str(base)!r} -> "
+                f"{str(base.readlink())!r}: name the directory it leads to"
+            )
+    return path
 
 
 register_configs()
