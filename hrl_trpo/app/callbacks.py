@@ -23,7 +23,7 @@ from hrl_trpo.app.errors import SWEEP_DIR_ENV, fail, quiet_worker_cleanup, trace
 from hrl_trpo.config import ConfigError
 from hrl_trpo.logs import METRICS_FILE
 from hrl_trpo.shared import UserError
-from hrl_trpo.sweeps.launch import check_group_size
+from hrl_trpo.sweeps.launch import check_group_size, task_config
 
 if TYPE_CHECKING:
     from hrl_trpo.app.run import Checked
@@ -127,7 +127,7 @@ class RunGuard(Callback):
     def on_run_start(self, config: DictConfig, **kwargs: Any) -> None:
         from hrl_trpo.app.run import preflight
 
-        task = OmegaConf.masked_copy(config, [k for k in config if k != "hydra"])
+        task = task_config(config)  # typed: a key forced in with + is refused
         try:
             directory = _pin(config, "hydra.run.dir")
             # as typed: an override's ${...} is the user's text, not resolved
