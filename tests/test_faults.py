@@ -332,9 +332,9 @@ def test_killing_a_sweeps_main_process_stops_its_workers_and_the_sweep_resumes(
 ) -> None:
     """Killed while a group is mid-run: every worker (and resource tracker) it started is
     gone within seconds, and the sweep resumes to the records of each seed run alone."""
-    args = ("iterations=20", "checkpoint_interval_s=0", "algo.batch_steps=500")
+    args = ("iterations=60", "checkpoint_interval_s=0", "algo.batch_steps=500")
     sweep = tmp_path / f"sweep-{uuid.uuid4().hex[:6]}"
-    command = ["-m", "seed=0,1,2,3", *args, "hydra.launcher.n_jobs=2"]
+    command = ["-m", "seed=0,1", *args, "hydra.launcher.n_jobs=2"]
     env = {k: v for k, v in os.environ.items() if k != "HYDRA_FULL_ERROR"}
     main = subprocess.Popen([sys.executable, "-m", "hrl_trpo", *command,
                              f"hydra.sweep.dir={sweep}"], env=env,
@@ -353,7 +353,50 @@ def test_killing_a_sweeps_main_process_stops_its_workers_and_the_sweep_resumes(
     proc = cli(*command, "resume=true", f"hydra.sweep.dir={sweep}")
     assert proc.returncode == 0, proc.stderr
     jobs = sorted((p for p in sweep.iterdir() if p.is_dir()), key=lambda p: p.name)
-    assert len(jobs) == 4
+    assert len(jobs) == 2
     for seed, directory in enumerate(jobs):
         run(make_cfg(*args, f"seed={seed}"), tmp_path / f"alone{seed}", progress=False)
         assert_same_records(tmp_path / f"alone{seed}", directory)
+
+
+# --- the sweep's resource tracker killed --------------------------------------------------------
+
+
+def cmdline(pid: int) -> str:
+    try:
+        return Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ").decode()
+    except OSError:
+        return ""
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="reads /proc")
+def test_a_killed_resource_tracker_is_one_line_and_the_sweep_finishes(tmp_path: Path) -> None:
+    """joblib's resource tracker killed as soon as the sweep's pool has one: the sweep
+    finishes every job, exit 0, with one warning line and no traceback (the tracker loky
+    starts again knew none of the resources the main process then tells it to forget)."""
+    args = ("iterations=20", "checkpoint_interval_s=0", "algo.batch_steps=500")
+    sweep = tmp_path / "sweep"
+    env = {k: v for k, v in os.environ.items() if k != "HYDRA_FULL_ERROR"}
+    main = subprocess.Popen([sys.executable, "-m", "hrl_trpo", "-m", "seed=0,1,2,3", *args,
+                             "hydra.launcher.n_jobs=2", f"hydra.sweep.dir={sweep}"], env=env,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)  # fmt: skip
+    try:
+        trackers: list[int] = []
+
+        def tracker() -> bool:
+            trackers[:] = [p for p in children(main.pid) if "loky" in cmdline(p)
+                           and "resource_tracker" in cmdline(p)]  # fmt: skip
+            return bool(trackers)
+
+        wait_for(tracker, 240, "the pool's resource tracker running")
+        os.kill(trackers[0], signal.SIGKILL)
+        stdout, stderr = main.communicate(timeout=300)
+    finally:
+        main.kill()
+        main.wait()
+    assert main.returncode == 0, stderr
+    assert "Traceback" not in stderr and "KeyError" not in stderr, stderr
+    said = [line for line in (stdout + stderr).splitlines() if "resource tracker" in line]
+    assert len(said) <= 1, said
+    assert len(list(sweep.glob(f"*/{DONE_FILE}"))) == 4

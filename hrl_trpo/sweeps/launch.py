@@ -5,7 +5,8 @@ one process (:func:`hrl_trpo.app.run.run_group`). The launcher classes themselve
 
 A worker process stops within a second of its sweep's main process dying (:func:`follow_parent`):
 killed with it, as by ``kill -9``, so the sweep resumes with ``resume=true`` and no worker goes
-on writing in its directories meanwhile.
+on writing in its directories meanwhile. A killed resource tracker of the pool is one warning
+line (:func:`quiet_tracker_restart`).
 """
 
 from __future__ import annotations
@@ -20,6 +21,7 @@ import signal
 import threading
 import time
 import traceback
+import warnings
 from collections.abc import Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -337,4 +339,56 @@ def run_in_worker(parent: int, *args: Any, **kwargs: Any) -> list[JobReturn]:
     """:func:`run_jobs_together` in a joblib worker of the sweep's main process ``parent``,
     which it does not outlive (:func:`follow_parent`)."""
     follow_parent(parent)
+    quiet_tracker_restart()
     return run_jobs_together(*args, **kwargs)
+
+
+def quiet_tracker_restart() -> None:
+    """A killed resource tracker as one warning line, not a traceback per resource.
+
+    joblib's process pool (loky) keeps a process of its own, the resource tracker, that
+    removes the semaphores and memory-mapped folders the sweep's processes share should they
+    die. Killed, it is started again at the next message, and the new one, told to forget the
+    resources only the killed one had heard of, prints a ``KeyError`` traceback for each. Here
+    those messages are not sent (this process removes those resources itself, as it always
+    does), and the restart is one line. Once a process; nothing if loky's tracker is not
+    what this expects."""
+    from joblib.externals.loky.backend import resource_tracker
+
+    tracker = getattr(resource_tracker, "_resource_tracker", None)
+    send = getattr(tracker, "_send", None)
+    teardown = getattr(tracker, "_teardown_dead_process", None)
+    if send is None or teardown is None or getattr(tracker, "_quiet_restart", False):
+        return
+    lock = threading.Lock()
+    known: set[tuple[str, str]] = set()  # registered with the tracker running now
+    lost: set[tuple[str, str]] = set()  # registered with a tracker that was killed
+
+    def quiet_send(cmd: str, name: str, rtype: str) -> None:
+        with lock:
+            if cmd == "REGISTER":
+                known.add((name, rtype))
+                lost.discard((name, rtype))
+            elif (name, rtype) in lost:
+                return  # the new tracker never heard of it
+            elif cmd == "UNREGISTER":
+                known.discard((name, rtype))
+        send(cmd, name, rtype)
+
+    def quiet_teardown() -> None:
+        pid = tracker._pid  # type: ignore[union-attr]
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # loky's own "relaunching" warning: said below
+            teardown()
+        with lock:
+            lost.update(known)
+            known.clear()
+        log.warning(
+            "the sweep's resource tracker (joblib's, process %s) died and was started again; "
+            "the sweep goes on",
+            pid,
+        )
+
+    tracker._send = quiet_send  # type: ignore[union-attr]
+    tracker._teardown_dead_process = quiet_teardown  # type: ignore[union-attr]
+    tracker._quiet_restart = True  # type: ignore[union-attr]

@@ -54,7 +54,12 @@ class GroupsLauncher(Launcher):
     ) -> Sequence[JobReturn]:
         import joblib
 
-        from hrl_trpo.sweeps.launch import check_launcher, run_in_worker, seed_groups
+        from hrl_trpo.sweeps.launch import (
+            check_launcher,
+            quiet_tracker_restart,
+            run_in_worker,
+            seed_groups,
+        )
 
         assert self.config is not None and self.hydra_context is not None
         check_launcher(self.config.hydra.launcher)
@@ -66,6 +71,7 @@ class GroupsLauncher(Launcher):
         _announce(self.config, groups)
         state = Singleton.get_state()
         main = os.getpid()  # each worker dies with this process, even killed by kill -9
+        quiet_tracker_restart()
         done = joblib.Parallel(n_jobs=min(workers, len(groups)), backend="loky")(
             joblib.delayed(run_in_worker)(
                 main,
