@@ -156,11 +156,12 @@ def refuse_empty(cfg: DictConfig, key: str, what: str) -> None:
 
 def check_grid(cfg: DictConfig, loader: ConfigLoader) -> None:
     """Every job of a grid sweep (``-m``) expanded (:func:`hrl_trpo.app.hydra_adapter.sweep_jobs`:
-    an empty sweep is refused), composed and its values checked
-    (:func:`hrl_trpo.config.validate`), so a sweep with one bad job starts none. A family of jobs
-    that differ only in ``seed`` is composed once, each other seed applied to it as Hydra
-    applies an override. The checks that make an env or read a job's directory (torch, and
-    ``resume=true``) are each job's launcher's, before it writes in the job's directory."""
+    an empty sweep is refused), composed, its values checked (:func:`hrl_trpo.config.validate`)
+    and each env it names made and played one step, so a sweep with one bad job starts none. A
+    family of jobs that differ only in ``seed`` is composed once, each other seed applied to it
+    as Hydra applies an override. The checks that need torch (a policy for the env's spaces,
+    memory) or a job's directory (``resume=true``) are each job's launcher's, made before it
+    writes in the job's directory: a sweep's launching process never imports torch."""
     from hrl_trpo.config import validate
     from hrl_trpo.sweeps.launch import task_config
 
@@ -174,6 +175,7 @@ def check_grid(cfg: DictConfig, loader: ConfigLoader) -> None:
     except ValueError as e:
         raise ConfigError(str(e)) from None
     families: dict[tuple[str, ...], DictConfig] = {}  # a seed family's run config, by the rest
+    envs: set[str] = set()  # the envs checked, as YAML
     for job in jobs:
         seeds = [o for o in job if o.split("=", 1)[0] == "seed"]
         family = tuple(o for o in job if o not in seeds)
@@ -185,6 +187,22 @@ def check_grid(cfg: DictConfig, loader: ConfigLoader) -> None:
             if len(seeds) == 1:
                 families[family] = task
         validate(task)
+        env = OmegaConf.to_yaml(task.env)
+        if env not in envs:
+            check_env(task.env)
+            envs.add(env)
+
+
+def check_env(env_cfg: DictConfig) -> None:
+    """The env ``env.*`` describes made and played one step, as a run's preflight does
+    (:func:`hrl_trpo.envs.make.make_env`, :func:`hrl_trpo.envs.make.check_first_step`)."""
+    from hrl_trpo.envs.make import check_first_step, make_env
+
+    env = make_env(env_cfg)
+    try:
+        check_first_step(env, env_cfg)
+    finally:
+        env.close()
 
 
 def _keys(node: Any, schema: Any) -> list[str]:
