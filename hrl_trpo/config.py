@@ -373,6 +373,14 @@ def _check_algo(a: DictConfig) -> None:
         0 < a.backtrack_ratio < 1, "algo.backtrack_ratio", a.backtrack_ratio, "must be in (0, 1)"
     )
     _positive_int(a, "max_backtracks")
+    most = math.ceil(math.log(2.0**-52) / math.log(a.backtrack_ratio))
+    _check(
+        a.max_backtracks <= most,
+        "algo.max_backtracks",
+        a.max_backtracks,
+        f"must be <= {most} with algo.backtrack_ratio={a.backtrack_ratio}: its {most}th power is "
+        "below float64's resolution, so more backtracks leave the parameters as they are",
+    )
     _check_choice(a.advantage_norm, "algo.advantage_norm", ADVANTAGE_NORMS)
     for key in ("batch_steps", "record_steps", "outer_steps", "sub_buffer", "gate_buffer"):
         if key in a:

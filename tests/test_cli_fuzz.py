@@ -35,12 +35,23 @@ HOSTILE = [
 """Values for any key: empty, non-finite, negative, zero, huge, strings, lists, unicode,
 quotes, interpolations."""
 
-SIZES = {"iterations", "batch_steps", "batch_episodes", "record_steps", "outer_steps",
-         "sub_buffer", "gate_buffer", "memory", "k", "options", "cg_iters", "max_backtracks",
-         "hidden_units", "max_episode_steps", "torch_threads", "prune_min_updates", "num_envs",
-         "seed"}  # fmt: skip
-"""Keys whose large valid values only make a run long (or an endless loop of CG steps): they
-draw the hostile values but the huge ones, and a small valid size."""
+SIZES = {
+    "iterations",
+    "batch_steps",
+    "batch_episodes",
+    "record_steps",
+    "outer_steps",
+    "sub_buffer",
+    "gate_buffer",
+    "memory",
+    "k",
+    "cg_iters",
+    "prune_min_updates",
+}
+"""Keys whose large valid values only make a run long: they draw the hostile values but the
+huge ones, and a small valid size. The keys that size memory or threads (``env.num_envs``,
+``policy.hidden_units``, ``algo.options``, ``algo.max_backtracks``, ``torch_threads``) draw
+them all: a run is refused past what the machine has."""
 HUGE = {"1e308", "99999999999999999999", "inf"}
 
 ENV_IDS = ["FrozenLake-v1", "Taxi-v3", "Blackjack-v1", "nosuchmod:X-v0", "ALE/Pong-v5",

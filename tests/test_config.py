@@ -230,6 +230,8 @@ def test_keys_of_another_algorithm_fail_at_composition(algo: str, override: str)
         (["~seed"], "seed is missing: Config's keys cannot be deleted (~seed)"),
         (["objective=${nosuch}"], "objective=${nosuch} is invalid: Interpolation key 'nosuch'"),
         (["env.id=???"], "env.id=??? is invalid: Missing mandatory value"),
+        (["algo.max_backtracks=163"], "algo.max_backtracks=163 is invalid: must be <= 162 with"),
+        (["algo.backtrack_ratio=0.01"], "algo.max_backtracks=15 is invalid: must be <= 8 with"),
     ],
 )
 def test_values_that_mean_nothing_are_refused(overrides: list[str], needle: str) -> None:

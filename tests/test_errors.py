@@ -81,7 +81,7 @@ def test_the_resource_tracker_filter_silences_only_the_trackers_warnings(tracker
         ("algo.leave_one_out=7", "algo.leave_one_out=7 is invalid: must be true or false"),
         ("progress_interval_s=-1", "progress_interval_s=-1.0 is invalid"),
         ("progress_interval_s=nan", "progress_interval_s=nan is invalid"),
-        ("env.num_envs=3000000", "env.num_envs=3000000 is invalid: its sub-envs may need"),
+        ("env.num_envs=3000000", "env.num_envs=3000000 is invalid: 3000000 sub-envs with"),
         ("objective=${nosuch}", "objective=${nosuch} is invalid"),
     ],
 )

@@ -509,17 +509,45 @@ def test_an_env_that_fails_on_its_first_step_is_refused_before_the_run(tmp_path)
 def test_sub_envs_beyond_the_memory_are_refused_before_any_is_built() -> None:
     """The estimate is at least the env and a whole episode's tape per sub-env; a count past
     the available memory is refused naming it, one within it passes."""
-    from hrl_trpo.app.run import SUBENV_BYTES, check_memory, memory_needed
+    from hrl_trpo.app.run import SUBENV_BYTES, check_resources, memory_needed
+    from hrl_trpo.learners.base import env_policy
 
     cfg = make_cfg("env.num_envs=3000000")
     env = gym.make("CartPole-v0")
-    need = memory_needed(cfg, env)
-    assert need >= 3_000_000 * (SUBENV_BYTES + 200 * 6 * 8)
+    policy = env_policy(cfg, env)
+    envs, policies = memory_needed(cfg, env, policy)
+    assert envs >= 3_000_000 * (SUBENV_BYTES + 200 * 6 * 8) and policies < 2**20
     with pytest.raises(UserError, match=r"env.num_envs=3000000 is invalid: .* GiB available"):
-        check_memory(cfg, env, available=need - 1)
-    check_memory(cfg, env, available=need)
-    check_memory(make_cfg("env.num_envs=1000"), env, available=2**30)
+        check_resources(cfg, env, policy, available=envs - 1)
+    check_resources(cfg, env, policy, available=envs)
+    check_resources(make_cfg("env.num_envs=1000"), env, policy, available=2**30)
     env.close()
+
+
+@pytest.mark.parametrize(
+    ("overrides", "needle"),
+    [
+        (["env=swimmer", "policy.hidden_units=1000000000"], "policy.hidden_units=1000000000"),
+        (["algo=hier", "algo.options=100000000"], "algo.options=100000000"),
+    ],
+)
+def test_a_policy_beyond_the_memory_is_refused_before_it_is_built(overrides, needle) -> None:
+    """Parameters of every policy (K sub-policies and the gating network) times the vectors a
+    step holds: past the available memory, refused naming the keys that size them."""
+    from hrl_trpo.app.run import preflight
+
+    with pytest.raises(UserError, match=rf"the policy is too large: .*{re.escape(needle)}"):
+        preflight(make_cfg(*overrides))
+
+
+def test_more_torch_threads_than_cores_are_refused() -> None:
+    """``torch_threads=1000000`` crashes torch: a count past this process's cores is refused."""
+    from hrl_trpo.app.run import preflight
+
+    cores = len(os.sched_getaffinity(0))
+    with pytest.raises(UserError, match=rf"torch_threads={cores + 1} is invalid: .* {cores} cores"):
+        preflight(make_cfg(f"torch_threads={cores + 1}"))
+    preflight(make_cfg(f"torch_threads={cores}"))
 
 
 @pytest.mark.parametrize(

@@ -22,6 +22,7 @@ from gymnasium.spaces import Box, Space
 from omegaconf import DictConfig, OmegaConf
 
 from hrl_trpo.config import CONF_DIR, ConfigError, check_overrides, validate
+from hrl_trpo.core.policies import Policy
 from hrl_trpo.envs.make import check_first_step, make_env
 from hrl_trpo.envs.vector import VectorEnv, make_vector_env
 from hrl_trpo.learners import LEARNERS
@@ -223,15 +224,15 @@ def preflight(
 ) -> Checked:
     """Every check a run makes before it writes anything: the values (:func:`validate`, with the
     command line's ``overrides``), an env that can be made and plays a first step, spaces a
-    policy takes, sub-envs that fit in memory (:func:`check_memory`), a WGPPI distance its
-    action space has and, with ``resume=true``, a run in ``out_dir`` it may continue
-    (:func:`hrl_trpo.logs.checkpoint.check_resume`; no ``out_dir``: not checked). Raises
-    :class:`hrl_trpo.shared.UserError`, having written nothing."""
+    policy takes, sub-envs, policies and threads the machine has room for
+    (:func:`check_resources`), a WGPPI distance its action space has and, with ``resume=true``,
+    a run in ``out_dir`` it may continue (:func:`hrl_trpo.logs.checkpoint.check_resume`; no
+    ``out_dir``: not checked). Raises :class:`hrl_trpo.shared.UserError`, having written
+    nothing."""
     validate(cfg, overrides)
     env = make_env(cfg.env)
     try:
-        check_memory(cfg, env)
-        env_policy(cfg, env)
+        check_resources(cfg, env, env_policy(cfg, env))
         check_first_step(env, cfg.env)
         _check_distance(cfg, env.action_space)
     finally:
@@ -245,15 +246,25 @@ SUBENV_BYTES = 16 * 1024
 memory grows by per sub-env: about 9 KB for a gymnasium CartPole (:class:`GymVector`), about
 4 KB in the array backends."""
 
+STEP_COPIES = 16
+"""Parameter vectors a trust-region step holds besides its line search's candidates (the
+gradient, conjugate gradient's vectors, the step, the memories of a few): an upper bound."""
 
-def memory_needed(cfg: DictConfig, env: gym.Env) -> int:
-    """Bytes a run's ``env.num_envs`` sub-envs may hold at once: each its env and a whole
-    episode on the sampler's tape (observation, reward and action of every step, 8 bytes each,
-    twice over for the tape's growth by copying)."""
+
+def memory_needed(cfg: DictConfig, env: gym.Env, policy: Policy) -> tuple[int, int]:
+    """Bytes a run may hold at once: ``(sub-envs, policies)``. Its ``env.num_envs`` sub-envs,
+    each its env and a whole episode on the sampler's tape (observation, reward and action of
+    every step, 8 bytes each, twice over for the tape's growth by copying); and its policies'
+    parameters (``algo.options`` sub-policies and the gating network for the hierarchical
+    algorithms), each step holding a candidate per backtrack and :data:`STEP_COPIES` more."""
     steps = env.spec.max_episode_steps if env.spec is not None else None
     width = math.prod(env.observation_space.shape or (1,)) + 1
     width += math.prod(env.action_space.shape or (1,))
-    return cfg.env.num_envs * (SUBENV_BYTES + 2 * 8 * width * (steps or 1))
+    envs = cfg.env.num_envs * (SUBENV_BYTES + 2 * 8 * width * (steps or 1))
+    params = policy.num_params
+    if "options" in cfg.algo:  # K sub-policies and the gating network's (obs_dim + 1) K
+        params = (policy.num_params + policy.obs_dim + 1) * cfg.algo.options
+    return envs, 8 * params * (cfg.algo.max_backtracks + 1 + STEP_COPIES)
 
 
 def available_memory() -> int | None:
@@ -269,17 +280,37 @@ def available_memory() -> int | None:
     return None
 
 
-def check_memory(cfg: DictConfig, env: gym.Env, available: int | None = None) -> None:
-    """Refuse an ``env.num_envs`` whose sub-envs would not fit in ``available`` memory (default:
-    :func:`available_memory`), before any is built."""
-    available = available_memory() if available is None else available
-    need = memory_needed(cfg, env)
-    if available is not None and need > available:
-        each = need / cfg.env.num_envs
+def check_resources(
+    cfg: DictConfig, env: gym.Env, policy: Policy, available: int | None = None
+) -> None:
+    """Refuse a run whose sub-envs or policies would not fit in ``available`` memory (default:
+    :func:`available_memory`) before any is built, naming the keys that size them; and more
+    torch threads than this process has cores (they only contend, and a huge count crashes
+    torch)."""
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    if cores and cfg.torch_threads > cores:
         raise ConfigError(
-            f"env.num_envs={cfg.env.num_envs} is invalid: its sub-envs may need about "
-            f"{need / 2**30:.1f} GiB (about {each / 1024:.0f} KiB each), and this machine has "
-            f"{available / 2**30:.1f} GiB available"
+            f"torch_threads={cfg.torch_threads} is invalid: this process has {cores} cores"
+        )
+    available = available_memory() if available is None else available
+    if available is None:
+        return
+    envs, policies = memory_needed(cfg, env, policy)
+    have = f"and this machine has {available / 2**30:.1f} GiB available"
+    if envs > available:
+        steps = env.spec.max_episode_steps if env.spec is not None else None
+        n = cfg.env.num_envs
+        episodes = f"episodes of up to env.max_episode_steps={steps} steps"
+        what = f"env.num_envs={n} is invalid: {n} sub-envs" if n > 1 else "one env"
+        raise ConfigError(f"{what} with {episodes} may need about {envs / 2**30:.1f} GiB, {have}")
+    if policies > available:
+        keys = ["policy.hidden_units", "algo.max_backtracks"]
+        keys += ["algo.options"] if "options" in cfg.algo else []
+        named = ", ".join(f"{k}={OmegaConf.select(cfg, k)}" for k in keys)
+        params = policies // (8 * (cfg.algo.max_backtracks + 1 + STEP_COPIES))
+        raise ConfigError(
+            f"the policy is too large: {params} parameters ({named}) may need about "
+            f"{policies / 2**30:.1f} GiB, {have}"
         )
 
 
