@@ -97,7 +97,7 @@ class _Sink:
     writes more when the file is closed."""
 
     def __init__(self, file: Path) -> None:
-        self.fd = os.open(file, os.O_WRONLY | os.O_CREAT | os.O_EXCL | os.O_CLOEXEC, 0o666)
+        self.fd = os.open(file, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666)  # never overwrite
         self.position = 0
         self.closed = False
 
@@ -135,6 +135,10 @@ class _Sink:
             self.closed = True
             with contextlib.suppress(OSError):  # nothing is buffered: nothing is lost
                 os.close(self.fd)
+
+    def __del__(self) -> None:  # a log left open by a run that stopped (its group's error)
+        if not getattr(self, "closed", True):
+            self.close()
 
 
 class RunLog:
