@@ -126,11 +126,12 @@ def refuse_bad_run(cfg: DictConfig) -> None:
 def refuse_bad_sweep(cfg: DictConfig, loader: ConfigLoader) -> None:
     """A sweep's composed config refused before its directory is claimed or any file written
     (checked by Hydra's ``multirun``: :func:`hrl_trpo.app.hydra_adapter.check_composed_sweeps`):
-    an empty ``hydra.sweep.dir`` or ``subdir``, a search's settings and space
-    (:func:`hrl_trpo.sweeps.search.check_search_config`), every job of a grid
+    an empty ``hydra.sweep.dir`` or ``subdir``, the launcher's settings, a search's settings
+    and space (:func:`hrl_trpo.sweeps.search.check_search_config`), every job of a grid
     (:func:`check_grid`). Another sweeper's sweep is its own to check."""
     refuse_empty(cfg, "hydra.sweep.dir", "the sweep's directory, e.g. hydra.sweep.dir=runs/s")
     refuse_empty(cfg, "hydra.sweep.subdir", "each job's directory in it (the default: its number)")
+    check_launcher_settings(cfg.hydra.launcher)
     target = str(OmegaConf.select(cfg, "hydra.sweeper._target_") or "")
     if target.endswith(".SearchSweeper"):
         from hrl_trpo.sweeps.search import check_search_config
@@ -138,6 +139,20 @@ def refuse_bad_sweep(cfg: DictConfig, loader: ConfigLoader) -> None:
         check_search_config(cfg, loader)
     elif target.endswith((".GridSweeper", ".BasicSweeper")):
         check_grid(cfg, loader)
+
+
+def check_launcher_settings(launcher: DictConfig) -> None:
+    """A seed-group launcher's settings (:func:`hrl_trpo.sweeps.launch.check_launcher`), and
+    Hydra's joblib launcher's ``n_jobs``, which joblib refuses only as the jobs start: 0."""
+    target = str(launcher.get("_target_", ""))
+    if target.startswith("hydra_plugins.hrl_trpo_launcher."):
+        from hrl_trpo.sweeps.launch import check_launcher
+
+        check_launcher(launcher)
+    elif target.endswith(".JoblibLauncher") and launcher.get("n_jobs") == 0:
+        raise ConfigError(
+            "hydra.launcher.n_jobs=0 is invalid: give the number of workers, or -1 for one per core"
+        )
 
 
 def refuse_empty(cfg: DictConfig, key: str, what: str) -> None:
