@@ -104,6 +104,8 @@ RUNS = [
     ("sweep_bad_choice", ["-m", "algo=vanilla,trop", "hydra.sweep.dir={D}", *TINY], "algo/trop"),
     ("sweep_bad_value", ["-m", "algo.delta=0.01,-1", "hydra.sweep.dir={D}", *TINY],
      "algo.delta=-1.0 is invalid"),
+    ("sweep_bool_typed", ["-m", "seed=0,1", "algo=knn", "algo.leave_one_out=7",
+                          "hydra.sweep.dir={D}", *TINY], "algo.leave_one_out=7 is invalid"),
     ("sweep_bad_env", ["-m", "seed=0,1", "env.id=NoSuchEnv-v0", "hydra.sweep.dir={D}", *TINY],
      "env.id='NoSuchEnv-v0' cannot be made"),
     ("sweep_plus_key", ["-m", "seed=0,1", "+foo=1", "hydra.sweep.dir={D}", *TINY],

@@ -197,11 +197,12 @@ def check_grid(cfg: DictConfig, loader: ConfigLoader) -> None:
         if len(seeds) == 1 and family in families:  # another seed: applied as Hydra would
             task = families[family]
             hydra_adapter.apply_overrides(task, seeds)
-        else:
-            task = task_config(loader.load_sweep_config(cfg, job))
-            if len(seeds) == 1:
-                families[family] = task
-        validate(task)
+            validate(task, seeds)  # the family's other overrides were checked as typed
+            continue
+        task = task_config(loader.load_sweep_config(cfg, job))
+        if len(seeds) == 1:
+            families[family] = task
+        validate(task, job)  # job: its overrides as typed (a bool given as 7 is refused)
         env = OmegaConf.to_yaml(task.env)
         if env not in envs:
             check_env(task.env)
