@@ -28,6 +28,7 @@ from hrl_trpo.sweeps.objective import OBJECTIVES
 
 ADVANTAGE_NORMS = ("none", "center", "standardize")
 BASELINES = ("none", "knn", "linear", "mlp")
+OPTIMISERS = ("adam", "sgd")  # algo.optimiser of the first-order algorithms
 DISTANCES = ("symmetric_kl", "jensen_shannon", "total_variation", "wasserstein2")
 OPTION_CHOICES = ("first_episode", "every_episode")
 M_COUNTS = ("episodes", "steps")  # algo.m_counts of Alg. 3
@@ -95,18 +96,24 @@ class PolicyConfig:
 
 
 @dataclass
-class StepConfig:
-    """Alg. 1's trust-region step (SPEC 1), shared by every algorithm. ``name`` is fixed by the
-    schema: the algorithm is chosen with ``algo=...``, never by editing ``algo.name``."""
+class AlgoConfig:
+    """What every algorithm has. ``name`` is fixed by the schema: the algorithm is chosen with
+    ``algo=...``, never by editing ``algo.name``."""
 
     name: str = MISSING
-    delta: float = 0.01
     gamma: float = 0.99  # [reading] rllab's default; the thesis does not give gamma
+    advantage_norm: str = "none"  # A = Q, as "vanilla TRPO without baseline"
+
+
+@dataclass
+class StepConfig(AlgoConfig):
+    """Alg. 1's trust-region step (SPEC 1), shared by every TRPO algorithm."""
+
+    delta: float = 0.01
     cg_iters: int = 10
     cg_damping: float = 1e-5
     backtrack_ratio: float = 0.8
     max_backtracks: int = 15
-    advantage_norm: str = "none"  # A = Q, as "vanilla TRPO without baseline"
 
 
 @dataclass
@@ -230,7 +237,59 @@ class HierWGPPIControlConfig(HierWGPPIConfig):
     memory: int = 1
 
 
-ALGO_SCHEMAS: dict[str, type[StepConfig]] = {
+@dataclass
+class FirstOrderConfig(AlgoConfig, KNNKeys):
+    """A first-order policy gradient (beyond the thesis): ``A = Q - b(s)`` with any ``baseline``
+    on whole-episode batches of >= ``batch_steps``, then ``epochs`` passes of ``optimiser``
+    (adam|sgd) at ``lr`` over minibatches of ``minibatch_size`` states (0: the whole batch).
+    Gradient-norm clipping (``max_grad_norm``) and an entropy bonus (``entropy_coef``): 0, off."""
+
+    batch_steps: int = 5000  # [reading] vanilla TRPO's batch
+    baseline: str = "none"
+    gae_lambda: float = 1.0  # 1: A = Q - b(s); < 1: GAE(lambda) with the baseline as V
+    optimiser: str = "adam"  # [reading]
+    lr: float = 0.01  # [reading]
+    epochs: int = 1
+    minibatch_size: int = 0  # 0: the whole batch
+    max_grad_norm: float = 0.0
+    entropy_coef: float = 0.0
+
+
+@dataclass
+class ReinforceConfig(FirstOrderConfig):
+    """REINFORCE (thesis 2.2.1): ascent on ``mean[log pi * A]``, one full-batch step a batch."""
+
+    name: str = "reinforce"
+
+
+@dataclass
+class PPOBaseConfig(FirstOrderConfig):
+    """What PPO's two objectives share: Stable-Baselines3's PPO optimisation **[reading]**."""
+
+    lr: float = 3e-4  # [reading] Stable-Baselines3's PPO default
+    epochs: int = 10  # [reading] Stable-Baselines3's PPO default
+    minibatch_size: int = 64  # [reading] Stable-Baselines3's PPO default
+
+
+@dataclass
+class PPOConfig(PPOBaseConfig):
+    """PPO with the clipped objective (eq. 2.15), ``clip`` its epsilon ("usually 0.1 or 0.2")."""
+
+    name: str = "ppo"
+    clip: float = 0.2
+
+
+@dataclass
+class PPOKLConfig(PPOBaseConfig):
+    """PPO with the adaptive KL penalty (eq. 2.14): ``kl_coef`` (the thesis's alpha) to start,
+    halved after a batch whose KL is below ``kl_target / 1.5``, doubled above ``1.5 kl_target``."""
+
+    name: str = "ppo_kl"
+    kl_coef: float = 1.0  # [reading] the PPO paper's
+    kl_target: float = 0.01  # [reading] the PPO paper's
+
+
+ALGO_SCHEMAS: dict[str, type[AlgoConfig]] = {
     schema.name: schema
     for schema in (
         VanillaConfig,
@@ -242,6 +301,9 @@ ALGO_SCHEMAS: dict[str, type[StepConfig]] = {
         HierConfig,
         HierWGPPIConfig,
         HierWGPPIControlConfig,
+        ReinforceConfig,
+        PPOConfig,
+        PPOKLConfig,
     )
 }
 """``algo=<name>``'s schema; ``conf/algo/<name>.yaml`` extends ``<name>_schema``."""
@@ -249,7 +311,7 @@ ALGO_SCHEMAS: dict[str, type[StepConfig]] = {
 
 @dataclass
 class Config:
-    algo: StepConfig = MISSING
+    algo: AlgoConfig = MISSING
     env: EnvConfig = MISSING
     policy: PolicyConfig = field(default_factory=PolicyConfig)
     seed: int = 0
@@ -356,17 +418,9 @@ def _finite_positive(a: DictConfig, key: str) -> None:
     _check(0 < a[key] < math.inf, f"algo.{key}", a[key], "must be finite and > 0")
 
 
-def _check_algo(a: DictConfig) -> None:
-    """The algorithm's name is its schema's, and every value is one the algorithm can use."""
-    schema = OmegaConf.get_type(a)
-    expected = getattr(schema, "name", None)
-    if a.name != expected:
-        raise ConfigError(
-            f"algo.name={a.name!r} does not match the chosen algo={expected}: choose the algorithm "
-            f"with algo={a.name}, not by renaming it"
-        )
+def _check_step(a: DictConfig) -> None:
+    """The trust-region step's values (SPEC 1)."""
     _finite_positive(a, "delta")
-    _check(0 < a.gamma <= 1, "algo.gamma", a.gamma, "must be in (0, 1]")
     _positive_int(a, "cg_iters")
     _check(0 <= a.cg_damping < math.inf, "algo.cg_damping", a.cg_damping, "must be finite, >= 0")
     _check(
@@ -381,6 +435,44 @@ def _check_algo(a: DictConfig) -> None:
         f"must be <= {most} with algo.backtrack_ratio={a.backtrack_ratio}: its {most}th power is "
         "below float64's resolution, so more backtracks leave the parameters as they are",
     )
+
+
+def _check_first_order(a: DictConfig) -> None:
+    """A first-order step's values (REINFORCE, PPO)."""
+    _check_choice(a.optimiser, "algo.optimiser", OPTIMISERS)
+    _finite_positive(a, "lr")
+    _positive_int(a, "epochs")
+    _positive_int(a, "minibatch_size", 0)
+    _check(0 <= a.gae_lambda <= 1, "algo.gae_lambda", a.gae_lambda, "must be in [0, 1]")
+    _check(
+        a.gae_lambda == 1 or a.baseline != "none",
+        "algo.gae_lambda",
+        a.gae_lambda,
+        "needs a value function: algo.baseline=linear|mlp|knn",
+    )
+    for key in ("max_grad_norm", "entropy_coef"):
+        _check(0 <= a[key] < math.inf, f"algo.{key}", a[key], "must be finite, >= 0 (0: off)")
+    for key in ("clip", "kl_target"):
+        if key in a:
+            _finite_positive(a, key)
+    if "kl_coef" in a:
+        _check(0 <= a.kl_coef < math.inf, "algo.kl_coef", a.kl_coef, "must be finite, >= 0")
+
+
+def _check_algo(a: DictConfig) -> None:
+    """The algorithm's name is its schema's, and every value is one the algorithm can use."""
+    schema = OmegaConf.get_type(a)
+    expected = getattr(schema, "name", None)
+    if a.name != expected:
+        raise ConfigError(
+            f"algo.name={a.name!r} does not match the chosen algo={expected}: choose the algorithm "
+            f"with algo={a.name}, not by renaming it"
+        )
+    _check(0 < a.gamma <= 1, "algo.gamma", a.gamma, "must be in (0, 1]")
+    if issubclass(schema, StepConfig):
+        _check_step(a)
+    if issubclass(schema, FirstOrderConfig):
+        _check_first_order(a)
     _check_choice(a.advantage_norm, "algo.advantage_norm", ADVANTAGE_NORMS)
     for key in ("batch_steps", "record_steps", "outer_steps", "sub_buffer", "gate_buffer"):
         if key in a:

@@ -44,11 +44,12 @@ def test_the_committed_page_is_what_the_generator_writes() -> None:
         ("Top level: `Config`", config.Config, ""),
         ("`policy.`: `PolicyConfig`", config.PolicyConfig, "policy."),
         ("`env.`: `EnvConfig`", config.EnvConfig, "env."),
-        ("Every `algo=`: `StepConfig`", config.StepConfig, "algo."),
+        ("Every `algo=`: `AlgoConfig`", config.AlgoConfig, "algo."),
         ("The report: `ReportConfig`", ReportConfig, ""),
     ],
 )
 def test_every_field_of_a_schema_is_in_its_section(heading, schema, prefix) -> None:
+    """A section of every key of its schema, each at its default."""
     rows = sections()[heading]
     fields = [f for f in dataclasses.fields(schema) if f.name not in ("algo", "env", "policy")]
     assert list(rows) == [prefix + f.name for f in fields]
@@ -56,11 +57,26 @@ def test_every_field_of_a_schema_is_in_its_section(heading, schema, prefix) -> N
         assert rows[prefix + f.name] == config_md.default_text(f)
 
 
+FAMILY_HEADINGS = {
+    config.AlgoConfig: "Every `algo=`: `AlgoConfig`",
+    config.StepConfig: "Every TRPO `algo=`: `StepConfig`",
+    config.FirstOrderConfig: "Every first-order `algo=`: `FirstOrderConfig`",
+}
+
+
 def section_of(found: dict[str, dict[str, str]], schema: type) -> dict[str, str]:
-    """The rows of ``schema``'s section: headed by its ``algo=`` choice, or StepConfig's."""
-    if schema is config.StepConfig:
-        return found["Every `algo=`: `StepConfig`"]
-    return next(rows for h, rows in found.items() if f"`algo={schema.name}`" in h.split(", "))
+    """The rows of ``schema``'s section: headed by its ``algo=`` choice, or its family's."""
+    if schema in FAMILY_HEADINGS:
+        return found.get(FAMILY_HEADINGS[schema], {})
+    return next((rows for h, rows in found.items() if f"`algo={schema.name}`" in h.split(", ")), {})
+
+
+def test_each_family_has_its_section() -> None:
+    found = sections()
+    for heading in FAMILY_HEADINGS.values():
+        assert heading in found, heading
+    reinforce = next(h for h in found if "`algo=reinforce`" in h)
+    assert found[reinforce] == {}  # REINFORCE: the first-order keys, none of its own
 
 
 @pytest.mark.parametrize("name", sorted(config.ALGO_SCHEMAS))
@@ -73,7 +89,7 @@ def test_every_algorithms_keys_are_its_section_and_its_bases(name: str) -> None:
     while True:
         for key, default in section_of(found, chain).items():
             keys.setdefault(key, default)
-        if chain is config.StepConfig:
+        if chain is config.AlgoConfig:
             break
         chain = config_md._base(chain)
     defaults = {f"algo.{f.name}": config_md.default_text(f) for f in dataclasses.fields(schema)}
@@ -82,7 +98,7 @@ def test_every_algorithms_keys_are_its_section_and_its_bases(name: str) -> None:
 
 
 def test_notes_and_sources_come_from_the_schemas_comments_and_docstrings() -> None:
-    step = sections()["Every `algo=`: `StepConfig`"]
+    step = sections()["Every TRPO `algo=`: `StepConfig`"]
     assert step["algo.cg_damping"] == "`1e-05`"
     gamma = next(line for line in PAGE.splitlines() if line.startswith("| `algo.gamma` |"))
     assert "the thesis does not give gamma" in gamma and "[reading](readings.md#" in gamma

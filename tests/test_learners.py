@@ -4,6 +4,7 @@ vanilla TRPO with ``algo.advantage_norm=center`` record for record."""
 from __future__ import annotations
 
 import pandas as pd
+import pytest
 from hydra import compose, initialize_config_dir
 
 from hrl_trpo.app.run import METRICS_FILE, run
@@ -48,3 +49,57 @@ def test_readme_examples_are_the_code() -> None:
     assert sorted(set(members)) == ["actor", "batch_steps", "observe", "update"]
     for member in members:
         assert f"`{member}" in section, member
+
+
+FIRST_ORDER = {
+    "reinforce": ("algo=reinforce",),
+    "ppo": ("algo=ppo", "algo.minibatch_size=50", "algo.epochs=3"),
+    "ppo_kl": ("algo=ppo_kl", "algo.minibatch_size=50", "algo.epochs=3", "algo.baseline=linear"),
+    "gae": ("algo=ppo", "algo.baseline=mlp", "algo.gae_lambda=0.9"),
+}
+
+
+@pytest.mark.parametrize("name", FIRST_ORDER)
+def test_first_order_learners_draw_trpos_first_batch_then_step_their_own_way(
+    tmp_path, name: str
+) -> None:
+    """The first batch is drawn as vanilla TRPO draws it (the minibatch shuffles have their own
+    stream); the step then differs, and the records of a step are there."""
+    ours = iterations(tmp_path, name, *FIRST_ORDER[name], "seed=2")
+    trpo = iterations(tmp_path, "v", "algo=vanilla", "seed=2")
+    first = ["return_mean", "env_steps", "entropy"]
+    pd.testing.assert_frame_equal(ours[first].iloc[:1], trpo[first].iloc[:1])
+    assert not ours["return_mean"].iloc[1:].equals(trpo["return_mean"].iloc[1:])
+    assert (ours["gradient_steps"] >= 1).all() and (ours["kl"] > 0).all()
+    assert ours["surrogate_before"].notna().all() and ours["grad_norm"].gt(0).all()
+
+
+def test_ppos_penalty_adapts_to_each_batchs_kl(tmp_path) -> None:
+    records = iterations(tmp_path, "k", "algo=ppo_kl", "algo.kl_target=0.001", "seed=1")
+    coef, kl = records["kl_coef"].to_numpy(), records["kl"].to_numpy()
+    assert coef[0] == 1.0
+    for i in range(len(coef) - 1):
+        expected = (
+            coef[i] / 2 if kl[i] < 0.001 / 1.5 else coef[i] * 2 if kl[i] > 0.0015 else coef[i]
+        )
+        assert coef[i + 1] == expected
+
+
+@pytest.mark.parametrize("name", ["reinforce", "ppo"])
+def test_a_stopped_first_order_run_resumes_to_the_uninterrupted_records(
+    tmp_path, monkeypatch, name: str
+) -> None:
+    """Adam's moments and the shuffle stream are checkpointed: a resumed run is the whole one."""
+    from hrl_trpo.logs.checkpoint import CHECKPOINT_FILE
+    from tests.test_resume import assert_same_records, make_cfg, stop_at
+
+    args = ("iterations=5", "checkpoint_interval_s=0", "seed=4", "algo.batch_steps=300")
+    args += FIRST_ORDER[name]
+    run(make_cfg(*args), tmp_path / "whole", progress=False)
+    with monkeypatch.context() as m:
+        stop_at(m, 3)
+        with pytest.raises(KeyboardInterrupt):
+            run(make_cfg(*args), tmp_path / "cut", progress=False)
+    assert (tmp_path / "cut" / CHECKPOINT_FILE).exists()
+    run(make_cfg(*args, "resume=true"), tmp_path / "cut", progress=False)
+    assert_same_records(tmp_path / "whole", tmp_path / "cut")

@@ -38,6 +38,7 @@ END = "<!-- END reference -->"
 CHOICES: dict[str, Sequence[str]] = {
     "advantage_norm": config.ADVANTAGE_NORMS,
     "baseline": config.BASELINES,
+    "optimiser": config.OPTIMISERS,
     "distance": config.DISTANCES,
     "option_choice": config.OPTION_CHOICES,
     "m_counts": config.M_COUNTS,
@@ -193,10 +194,26 @@ def _first_sentence(doc: str | None) -> str:
     return SENTENCE_END.split(text)[0].rstrip(".") + "." if text else ""
 
 
+FAMILIES = (config.StepConfig, config.FirstOrderConfig)
+"""The schemas a family of algorithms extends (TRPO's step, the first-order steps)."""
+
+
 def _base(schema: type) -> type:
-    """The nearest other algorithm schema ``schema`` extends, else ``StepConfig``."""
-    algos = set(config.ALGO_SCHEMAS.values())
-    return next((c for c in schema.__mro__[1:] if c in algos), config.StepConfig)
+    """The nearest other algorithm schema, or family, ``schema`` extends, else ``AlgoConfig``."""
+    bases = {*config.ALGO_SCHEMAS.values(), *FAMILIES}
+    return next((c for c in schema.__mro__[1:] if c in bases), config.AlgoConfig)
+
+
+def _named(schema: type) -> str:
+    """How a section names what ``schema`` extends."""
+    if schema is config.AlgoConfig:
+        return "every `algo=`"
+    if schema in FAMILIES:
+        return f"every {_FAMILY_WORDS[schema]} `algo=`"
+    return f"`algo={schema.name}`"
+
+
+_FAMILY_WORDS = {config.StepConfig: "TRPO", config.FirstOrderConfig: "first-order"}
 
 
 def _differs(schema: type, base: type) -> list[str]:
@@ -213,13 +230,21 @@ def _differs(schema: type, base: type) -> list[str]:
 
 
 def algo_sections(ref: Reference) -> list[str]:
-    """One table for the keys every algorithm has, then one per set of schemas with the same
-    keys and defaults: the keys each adds or sets differently."""
-    base = config.StepConfig
+    """One table for the keys every algorithm has, one for those of each family (TRPO's step,
+    the first-order steps), then one per set of schemas with the same keys and defaults: the
+    keys each adds or sets differently."""
+    base = config.AlgoConfig
     out = [
         f"### Every `algo=`: `{base.__name__}`\n\n{_first_sentence(base.__doc__)}\n\n"
         + _table(ref, base, "algo.")
     ]
+    for family in FAMILIES:
+        title = _named(family)
+        out.append(
+            f"### {title[0].upper()}{title[1:]}: `{family.__name__}`\n\n"
+            f"{_first_sentence(family.__doc__)} The keys of every `algo=`, and these:\n\n"
+            + _table(ref, family, "algo.", _differs(family, base))
+        )
     groups: dict[tuple[Any, ...], list[type]] = {}
     for schema in config.ALGO_SCHEMAS.values():
         shape = tuple(
@@ -231,10 +256,15 @@ def algo_sections(ref: Reference) -> list[str]:
         choices = ", ".join(f"`algo={s.name}`" for s in schemas)
         about = "\n".join(f"- `{s.__name__}`: {_first_sentence(s.__doc__)}" for s in schemas)
         parent = _base(first)
-        named = f"`algo={parent.name}`" if parent is not base else "every `algo=`"
-        extra = f"The keys of {named} (`{parent.__name__}`), and these, added or set otherwise:"
-        table = _table(ref, first, "algo.", _differs(first, parent))
-        out.append(f"### {choices}\n\n{about}\n\n{extra}\n\n{table}")
+        own = _differs(first, parent)
+        keys = f"The keys of {_named(parent)} (`{parent.__name__}`)"
+        if not own:
+            out.append(f"### {choices}\n\n{about}\n\n{keys}, and none of its own.")
+            continue
+        table = _table(ref, first, "algo.", own)
+        out.append(
+            f"### {choices}\n\n{about}\n\n{keys}, and these, added or set otherwise:\n\n{table}"
+        )
     return out
 
 

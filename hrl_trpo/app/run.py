@@ -264,7 +264,13 @@ def memory_needed(cfg: DictConfig, env: gym.Env, policy: Policy) -> tuple[int, i
     params = policy.num_params
     if "options" in cfg.algo:  # K sub-policies and the gating network's (obs_dim + 1) K
         params = (policy.num_params + policy.obs_dim + 1) * cfg.algo.options
-    return envs, 8 * params * (cfg.algo.max_backtracks + 1 + STEP_COPIES)
+    return envs, 8 * params * _copies(cfg)
+
+
+def _copies(cfg: DictConfig) -> int:
+    """Copies of the parameters a step holds at once: a candidate per backtrack of a TRPO step
+    (a first-order step has none) and :data:`STEP_COPIES` more."""
+    return cfg.algo.get("max_backtracks", 0) + 1 + STEP_COPIES
 
 
 def available_memory() -> int | None:
@@ -304,10 +310,12 @@ def check_resources(
         what = f"env.num_envs={n} is invalid: {n} sub-envs" if n > 1 else "one env"
         raise ConfigError(f"{what} with {episodes} may need about {envs / 2**30:.1f} GiB, {have}")
     if policies > available:
-        keys = ["policy.hidden_units", "algo.max_backtracks"]
+        keys = ["policy.hidden_units"] + (
+            ["algo.max_backtracks"] if "max_backtracks" in cfg.algo else []
+        )
         keys += ["algo.options"] if "options" in cfg.algo else []
         named = ", ".join(f"{k}={OmegaConf.select(cfg, k)}" for k in keys)
-        params = policies // (8 * (cfg.algo.max_backtracks + 1 + STEP_COPIES))
+        params = policies // (8 * _copies(cfg))
         raise ConfigError(
             f"the policy is too large: {params} parameters ({named}) may need about "
             f"{policies / 2**30:.1f} GiB, {have}"

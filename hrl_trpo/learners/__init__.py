@@ -12,6 +12,7 @@ from omegaconf import DictConfig
 
 from hrl_trpo.learners.base import Learner
 from hrl_trpo.learners.centred import CentredLearner
+from hrl_trpo.learners.first_order import FirstOrderLearner
 from hrl_trpo.learners.flat import TRPOLearner
 from hrl_trpo.learners.hier import HierLearner
 from hrl_trpo.learners.hier_wgppi import HierWGPPILearner
@@ -28,5 +29,8 @@ LEARNERS: dict[str, MakeLearner] = {
     "hier": HierLearner,
     "hier_wgppi": HierWGPPILearner,
     "hier_wgppi_control": HierWGPPILearner,  # memory 1: plain TRPO steps
+    "reinforce": FirstOrderLearner,
+    "ppo": FirstOrderLearner,
+    "ppo_kl": FirstOrderLearner,
 }
 """``algo.name`` -> ``(cfg, env, rng, generator) -> learner``."""

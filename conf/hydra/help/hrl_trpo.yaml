@@ -25,7 +25,8 @@ template: |
 
   Choices (group=option):
     algo:            vanilla, knn, linear, mlp, wgppi, centred, hier, hier_wgppi,
-                     hier_wgppi_control (Fig. 4.2's control: Alg. 4 with plain TRPO steps)
+                     hier_wgppi_control (Fig. 4.2's control: Alg. 4 with plain TRPO steps),
+                     reinforce, ppo, ppo_kl (beyond the thesis: first-order steps)
     env:             cartpole, cartpole_v1, acrobot, swimmer, puddle
     experiment:      demo, fig2_3, fig3_1, fig3_2, fig3_3, fig3_4, fig4_2, puddle,
                      tune_knn, tune_hier, tune_wgppi (sweeps and searches: use -m)

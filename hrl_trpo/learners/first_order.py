@@ -1,0 +1,102 @@
+"""First-order learners beyond the thesis's TRPO: REINFORCE (thesis 2.2.1) and PPO with the
+adaptive KL penalty (eq. 2.14) or the clipped objective (eq. 2.15). Each forms the batch's
+Monte Carlo Q and ``A = Q - b(s)`` with any baseline, exactly as the flat TRPO learners do, and
+then takes a first-order step (:func:`hrl_trpo.core.first_order.first_order_step`)."""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+import torch
+from omegaconf import DictConfig
+
+from hrl_trpo.core.baselines import explained_variance, make_baseline
+from hrl_trpo.core.first_order import (
+    FirstOrderSettings,
+    Optimiser,
+    adapt_kl_coef,
+    first_order_step,
+)
+from hrl_trpo.core.policies import BatchActor
+from hrl_trpo.core.returns import discounted_returns, gae, normalize
+from hrl_trpo.core.update import policy_batch
+from hrl_trpo.learners.base import Progress, Record, Update, env_policy
+from hrl_trpo.learners.flat import _knn_baseline, advantages
+from hrl_trpo.shared import Episodes
+
+OBJECTIVE_OF = {"reinforce": "reinforce", "ppo": "clip", "ppo_kl": "kl_penalty"}
+"""Each first-order algorithm's objective (:data:`hrl_trpo.core.first_order.OBJECTIVES`)."""
+
+
+def settings_of(algo: DictConfig) -> FirstOrderSettings:
+    """The first-order step of ``algo`` (its schema's keys)."""
+    return FirstOrderSettings(
+        objective=OBJECTIVE_OF[algo.name],
+        optimiser=algo.optimiser,
+        lr=algo.lr,
+        epochs=algo.epochs,
+        minibatch_size=algo.minibatch_size,
+        max_grad_norm=algo.max_grad_norm,
+        entropy_coef=algo.entropy_coef,
+        clip=algo.get("clip"),  # PPO's keys: None for the algorithms without them
+        kl_target=algo.get("kl_target"),
+    )
+
+
+class FirstOrderLearner:
+    """REINFORCE, PPO (clip) or PPO (adaptive KL), by ``algo.name``; the minibatch shuffles come
+    from their own stream (``rng.spawn``), so the episodes are drawn as a TRPO run draws them."""
+
+    def __init__(
+        self, cfg: DictConfig, env: gym.Env, rng: np.random.Generator, generator: torch.Generator
+    ) -> None:
+        algo = self.algo = cfg.algo
+        self.batch_steps = algo.batch_steps
+        self.policy = env_policy(cfg, env)
+        self.theta = self.policy.init_params(generator)
+        self.rng, self.shuffle_rng = rng, rng.spawn(1)[0]
+        knn = _knn_baseline(algo) if algo.baseline == "knn" else None
+        self.baseline = make_baseline(
+            algo.baseline, env.observation_space.shape[0], knn=knn, generator=generator
+        )
+        self.settings = settings_of(algo)
+        self.optimiser = Optimiser(algo.optimiser, algo.lr)
+        self.kl_coef = float(algo.get("kl_coef") or 0.0)  # eq. 2.14's alpha, adapted per batch
+
+    def actor(self) -> BatchActor:
+        return self.policy.batch_actor(self.theta, self.rng)
+
+    def observe(self, episode: Episodes, progress: Progress) -> list[Record]:
+        return []
+
+    def advantages(self, batch: Episodes) -> tuple[np.ndarray, dict[str, float]]:
+        """``A = Q - b(s)`` as the flat TRPO learners have it, or with ``gae_lambda < 1`` the
+        GAE(lambda) of the baseline's values (:func:`hrl_trpo.core.returns.gae`)."""
+        q = discounted_returns(batch.rewards, batch.lengths, self.algo.gamma)
+        if self.baseline is None or self.algo.gae_lambda == 1.0:
+            return advantages(self.baseline, batch, q)
+        b = self.baseline(batch.obs, batch.timesteps, q)
+        adv = gae(batch.rewards, b, batch.lengths, self.algo.gamma, self.algo.gae_lambda)
+        return adv, {"baseline_explained_variance": explained_variance(b, q)}
+
+    def update(self, batch: Episodes, progress: Progress) -> Update:
+        adv, metrics = self.advantages(batch)
+        adv = normalize(adv, self.algo.advantage_norm)
+        samples = policy_batch(self.policy, self.theta, batch.obs, batch.actions, adv)
+        entropy = float(self.policy.entropy(samples.dist_old).mean())
+        step = first_order_step(
+            self.policy,
+            self.theta,
+            samples,
+            self.settings,
+            self.optimiser,
+            self.shuffle_rng,
+            self.kl_coef,
+        )
+        self.theta = step.theta
+        fields = {**step.metrics(), **metrics, "entropy": entropy}
+        if self.settings.objective == "kl_penalty":
+            fields["kl_coef"] = self.kl_coef
+            assert self.settings.kl_target is not None
+            self.kl_coef = adapt_kl_coef(self.kl_coef, step.kl, self.settings.kl_target)
+        return Update(fields)
