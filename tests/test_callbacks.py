@@ -82,3 +82,18 @@ def test_a_refused_run_leaves_no_checks_and_nothing_written(tmp_path: Path, caps
     assert refused.value.code == 2
     assert capsys.readouterr().err.startswith("hrl_trpo: error: algo.delta=-1.0 is invalid")
     assert checks_made(directory) is None and not directory.exists()
+
+
+def test_more_seeds_extend_a_sweep_and_nothing_else_does() -> None:
+    from hrl_trpo.app.callbacks import extends_seeds
+
+    assert extends_seeds(
+        ["algo=vanilla,knn", "seed=range(2)"], ["algo=vanilla,knn", "seed=range(5)"]
+    )
+    assert extends_seeds(["seed=0,1"], ["seed=range(3)"]) and extends_seeds(
+        ["seed=3"], ["seed=1,3"]
+    )
+    assert not extends_seeds(["seed=range(3)"], ["seed=range(1,3)"])  # seed 0 dropped
+    assert not extends_seeds(["algo=vanilla", "seed=range(2)"], ["algo=knn", "seed=range(3)"])
+    assert not extends_seeds(["seed=range(2)"], ["seed=range(2)", "iterations=5"])
+    assert not extends_seeds(["seed=range(2)"], ["seed=range("])  # unreadable: not an extension

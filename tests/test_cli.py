@@ -547,3 +547,32 @@ def test_resume_of_a_finished_run_says_it_was_not_re_run(tmp_path) -> None:
     assert done_lines(proc) == []
     (skipped,) = skipped_lines(proc)
     assert "finished already, not re-run (2 iterations" in skipped
+
+
+def test_a_finished_sweep_extended_with_more_seeds_keeps_its_jobs(tmp_path) -> None:
+    """``resume=true`` with more seeds: every finished job is kept where it is, log untouched,
+    though the grid numbers its jobs anew; only the new seeds train. Other changes are refused."""
+    args = ("-m", *TINY, "algo=vanilla,centred", f"hydra.sweep.dir={tmp_path}")
+    assert cli(*args, "seed=range(2)").returncode == 0
+    before = {d.name: (d / "metrics.mcap").read_bytes() for d in job_dirs(tmp_path)}
+    assert len(before) == 4
+    proc = cli(*args, "seed=range(3)", "resume=true")
+    assert proc.returncode == 0, proc.stderr
+    assert len(skipped_lines(proc)) == 4 and len(done_lines(proc)) == 2
+    after = {d.name: (d / "metrics.mcap").read_bytes() for d in job_dirs(tmp_path)}
+    assert len(after) == 6 and all(after[name] == log for name, log in before.items())
+    status = cli_status(tmp_path)
+    assert "6 jobs: 6 finished" in status
+    fewer = cli(*args, "seed=range(1)", "resume=true")  # not an extension: seeds 1, 2 dropped
+    assert fewer.returncode == 2 and "holds the sweep" in fewer.stderr
+    other = cli("-m", *TINY, "algo=vanilla,knn", args[-1], "seed=range(3)", "resume=true")
+    assert other.returncode == 2 and "holds the sweep" in other.stderr
+
+
+def cli_status(sweep: Path) -> str:
+    proc = subprocess.run(
+        [sys.executable, "-m", "hrl_trpo.sweeps.status", str(sweep)],
+        capture_output=True, text=True, env=cli_env(), timeout=120,
+    )  # fmt: skip
+    assert proc.returncode == 0, proc.stderr
+    return proc.stdout

@@ -80,7 +80,8 @@ def claim(directory: Path, key: str, what: str, resume: bool = False) -> int:
 
 
 def check_sweep_resume(config: DictConfig, directory: Path) -> None:
-    """``resume=true`` continues a sweep only with the overrides it was started with."""
+    """``resume=true`` continues a sweep only with the overrides it was started with, or with
+    more seeds (:func:`extends_seeds`): its finished jobs are then kept, not run again."""
     stored = directory / "multirun.yaml"
     if not stored.exists():
         return
@@ -89,12 +90,40 @@ def check_sweep_resume(config: DictConfig, directory: Path) -> None:
     except Exception as e:
         raise ConfigError(f"{str(stored)!r} cannot be read: {e}") from None
     then, now = _task_overrides(before), _task_overrides(config.hydra.overrides.task)
-    if then != now:
+    if then != now and not extends_seeds(then, now):
         raise ConfigError(
             f"hydra.sweep.dir={str(directory)!r} holds the sweep "
             f"{' '.join(then)!r}, not {' '.join(now)!r}: continue it with its own overrides, or "
             "pick a new hydra.sweep.dir"
         )
+
+
+def extends_seeds(then: list[str], now: list[str]) -> bool:
+    """Whether the sweep ``now`` is ``then`` with more seeds: the same overrides but ``seed``,
+    whose values (``seed=range(10)``, ``seed=0,1,2``) include every seed of ``then``'s."""
+    others_then = [o for o in then if not o.startswith("seed=")]
+    others_now = [o for o in now if not o.startswith("seed=")]
+    if others_then != others_now:
+        return False
+    try:
+        return _seeds(then) <= _seeds(now)
+    except Exception:  # an override Hydra cannot read: not an extension (Hydra names it later)
+        return False
+
+
+def _seeds(overrides: list[str]) -> set[str]:
+    """The seeds a sweep's ``seed=...`` override expands to, as Hydra's sweeper expands them."""
+    from hydra.core.override_parser.overrides_parser import OverridesParser
+
+    seeds: set[str] = set()
+    for override in OverridesParser.create().parse_overrides(
+        [o for o in overrides if o.startswith("seed=")]
+    ):
+        if override.is_sweep_override():
+            seeds |= set(override.sweep_string_iterator())
+        else:
+            seeds.add(override.get_value_element_as_str())
+    return seeds
 
 
 def _task_overrides(overrides: Any) -> list[str]:

@@ -251,6 +251,27 @@ def skipped_line(label: str, summary: RunSummary, out_dir: Path | str) -> str:
     )
 
 
+def reuse_job_dir(sweep_config: DictConfig) -> None:
+    """A resumed job whose directory is not there takes the one directory of the sweep that
+    ran its overrides under another job number (a sweep extended with more seeds numbers its
+    jobs anew), so a finished job is kept rather than run again."""
+    hydra = sweep_config.hydra
+    sweep_dir, subdir = Path(hydra.sweep.dir), str(hydra.sweep.subdir)
+    name = hydra.job.override_dirname
+    if not name or (sweep_dir / subdir).exists() or not subdir.endswith(f"_{name}"):
+        return
+    same = [d for d in sweep_dir.iterdir() if d.is_dir() and _job_overrides(d.name) == name]
+    if len(same) == 1:
+        with open_dict(sweep_config):
+            hydra.sweep.subdir = same[0].name
+
+
+def _job_overrides(dirname: str) -> str | None:
+    """The overrides part of a job directory's name ``<num>_<overrides>``, else None."""
+    num, sep, overrides = dirname.partition("_")
+    return overrides if sep and num.isdigit() else None
+
+
 def run_jobs_together(
     hydra_context: HydraContext,
     task_function: TaskFunction,
@@ -282,6 +303,8 @@ def run_jobs_together(
             sweep_config.hydra.job.id = job_id or f"{sweep_config.hydra.job.name}_{num}"
             sweep_config.hydra.job.num = num
         task = task_config(sweep_config)
+        if task.resume:
+            reuse_job_dir(sweep_config)
         hydra = sweep_config.hydra  # its directory: read for resume=true only, as start_job does
         job_dir = Path(hydra.sweep.dir) / str(hydra.sweep.subdir) if task.resume else None
         try:  # before start_job rewrites the job's .hydra/ files
