@@ -210,12 +210,15 @@ def check_grid(cfg: DictConfig, loader: ConfigLoader) -> None:
 
 
 def check_env(env_cfg: DictConfig) -> None:
-    """The env ``env.*`` describes made and played one step, as a run's preflight does
-    (:func:`hrl_trpo.envs.make.make_env`, :func:`hrl_trpo.envs.make.check_first_step`)."""
+    """The env ``env.*`` describes made, its spaces ones a policy takes, and played one step, as
+    a run's preflight does (:func:`hrl_trpo.envs.make.make_env`,
+    :func:`hrl_trpo.core.spaces.check_learnable`, :func:`hrl_trpo.envs.make.check_first_step`)."""
+    from hrl_trpo.core.spaces import check_learnable
     from hrl_trpo.envs.make import check_first_step, make_env
 
     env = make_env(env_cfg)
     try:
+        check_learnable(env_cfg.id, env)
         check_first_step(env, env_cfg)
     finally:
         env.close()
@@ -274,6 +277,7 @@ def with_key_hints(app_function: Callable[[], Any]) -> Callable[[], Any]:
 
 
 def main() -> None:
+    logging.raiseExceptions = False  # hrl_trpo.log on a full disk: the run's one line, no traceback
     hydra_adapter.compose_mode_only_if(mode_needs_composing)
     hydra_adapter.check_composed_runs(refuse_bad_run)
     hydra_adapter.check_composed_sweeps(refuse_bad_sweep)

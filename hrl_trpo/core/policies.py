@@ -17,6 +17,8 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from hrl_trpo.core.spaces import policy_kind
+
 DTYPE = torch.float64
 """All optimisation maths runs in float64: the models are tiny and CG is then well-behaved."""
 
@@ -339,12 +341,9 @@ class PolicySpec:
 def make_policy(
     observation_space: gym.Space, action_space: gym.Space, spec: PolicySpec = PolicySpec()
 ) -> Policy:
-    """Linear softmax for discrete actions, Gaussian MLP for continuous ones (SPEC 1)."""
-    if not isinstance(observation_space, gym.spaces.Box) or len(observation_space.shape) != 1:
-        raise ValueError(f"only flat Box observations are supported, got {observation_space}")
-    obs_dim = observation_space.shape[0]
-    if isinstance(action_space, gym.spaces.Discrete):
+    """Linear softmax for discrete actions, Gaussian MLP for continuous ones (SPEC 1;
+    :func:`hrl_trpo.core.spaces.policy_kind`, which raises ValueError for any other spaces)."""
+    kind, obs_dim = policy_kind(observation_space, action_space), observation_space.shape[0]
+    if kind == "softmax":
         return LinearSoftmax(obs_dim, int(action_space.n), spec.init_scale)
-    if isinstance(action_space, gym.spaces.Box) and len(action_space.shape) == 1:
-        return GaussianMLP(obs_dim, action_space.shape[0], spec.hidden_units, spec.init_log_std)
-    raise ValueError(f"unsupported action space {action_space}")
+    return GaussianMLP(obs_dim, action_space.shape[0], spec.hidden_units, spec.init_log_std)

@@ -13,8 +13,9 @@ from omegaconf import DictConfig
 
 from hrl_trpo.config import StepConfig, VanillaConfig
 from hrl_trpo.core.policies import BatchActor, Policy, PolicySpec, make_policy
+from hrl_trpo.core.spaces import check_learnable
 from hrl_trpo.core.step import TrustRegion
-from hrl_trpo.shared import Episodes, UserError
+from hrl_trpo.shared import Episodes
 
 Record = tuple[str, dict[str, Any]]
 """An extra log record: its topic (e.g. ``/update``) and its fields."""
@@ -87,7 +88,5 @@ def default_trust_region(delta: float, **settings: Any) -> TrustRegion:
 def env_policy(cfg: DictConfig, env: gym.Env) -> Policy:
     """The run's policy for ``env``'s spaces (``policy.*``): linear softmax or Gaussian MLP."""
     spec = PolicySpec(cfg.policy.hidden_units, cfg.policy.init_log_std, cfg.policy.init_scale)
-    try:
-        return make_policy(env.observation_space, env.action_space, spec)
-    except ValueError as e:  # spaces no policy of SPEC 1 takes
-        raise UserError(f"env.id={cfg.env.id!r} cannot be learned here: {e}") from None
+    check_learnable(cfg.env.id, env)  # spaces no policy of SPEC 1 takes: one line
+    return make_policy(env.observation_space, env.action_space, spec)
