@@ -163,22 +163,24 @@ def test_the_readmes_claims_table_is_the_generators() -> None:
     assert reproduction_md.with_headline(readme, table) == readme, (
         "README.md's claims table is stale: run python tools/reproduction_md.py"
     )
-    claims_named = {(t["figure"], t["claim"]) for t in claims["tests"]}
-    assert table.count("\n| Fig. ") == len(claims_named) >= 5  # one row per claim
+    pairs = {(t["figure"], t["claim"], t["variant"]) for t in claims["tests"]}
+    assert table.count("\n| Fig. ") == len(pairs) >= 5  # one row per claim and pair
 
 
-def test_the_headline_has_one_row_per_claim_with_its_verdict() -> None:
+def test_the_headline_has_one_row_per_claim_and_pair_with_its_verdict() -> None:
     tests = [
         _test("fig3_2", "WGPPI is faster", "wgppi", "supported", 24.25),
         _test("fig4_2", "A helps", "hier_wgppi", "undecided", -3.5),
-        _test("fig4_2", "A helps", "hier_wgppi", "undecided", -1.0),
+        _test("fig4_2", "A helps", "hier_wgppi", "undecided", -1.0),  # another env or metric
+        _test("fig4_2", "A helps", "hier_wgppi_control", "not supported", 2.0),
         _test("fig4_2", "B helps", "hier_wgppi_control", "not supported", float("nan")),
     ]
     rows = reproduction_md.headline(tests).splitlines()[2:]
     assert rows == [
-        "| Fig. 3.2 | WGPPI is faster | 7 | **supported** |",
-        "| Fig. 4.2 | A helps | 7 | undecided |",
-        "| Fig. 4.2 | B helps | 7 | **not supported** |",
+        "| Fig. 3.2 | WGPPI is faster | wgppi vs vanilla | 7 | **supported** |",
+        "| Fig. 4.2 | A helps | hier_wgppi vs vanilla | 7 | undecided |",
+        "| Fig. 4.2 | A helps | hier_wgppi_control vs vanilla | 7 | **not supported** |",
+        "| Fig. 4.2 | B helps | hier_wgppi_control vs vanilla | 7 | **not supported** |",
     ]
     start, end = reproduction_md.README_MARKS
     assert (

@@ -125,16 +125,16 @@ def claims_table(tests: Sequence[dict[str, Any]]) -> str:
 
 
 def headline(tests: Sequence[dict[str, Any]]) -> str:
-    """One row per claim, in the claims file's order: its figure, words, seeds and verdict
-    (the README's table; the tests behind each are in ``docs/reproduction.md``)."""
-    rows = ["| figure | claim | seeds | verdict |", "|---|---|---|---|"]
-    for claim in dict.fromkeys((t["figure"], t["claim"]) for t in tests):
-        first = next(t for t in tests if (t["figure"], t["claim"]) == claim)
-        spec = figure_spec(first["figure"])
+    """One row per claim and pair, in the claims file's order: its figure, words, pair, seeds
+    and verdict (the README's table; the tests behind each are in ``docs/reproduction.md``)."""
+    rows = ["| figure | claim | pair | seeds | verdict |", "|---|---|---|---|---|"]
+    key = lambda t: (t["figure"], t["claim"], t["variant"], t["reference"])  # noqa: E731
+    for claim in dict.fromkeys(map(key, tests)):
+        first = next(t for t in tests if key(t) == claim)
+        figure = figure_spec(first["figure"]).title.split(":")[0]
         verdict = MARK.get(first["claim_verdict"], first["claim_verdict"])
-        rows.append(
-            f"| {spec.title.split(':')[0]} | {first['claim']} | {first['seeds']} | {verdict} |"
-        )
+        pair = f"{first['variant']} vs {first['reference']}"
+        rows.append(f"| {figure} | {first['claim']} | {pair} | {first['seeds']} | {verdict} |")
     return "\n".join(rows)
 
 
