@@ -153,7 +153,16 @@ def test_the_reproduction_page_is_what_its_generator_writes() -> None:
     page = (ROOT / "docs" / "reproduction.md").read_text()
     assert page == expected, "docs/reproduction.md is stale: run python tools/reproduction_md.py"
     assert "`fig3_1` | Fig. 3.1: KNN baseline vs vanilla TRPO |" in page
-    assert page.count("| knn vs vanilla |") == sum(t["variant"] == "knn" for t in claims["tests"])
+    results, both = page.split("## The same claims at two dispatch levels", 1)
+    knn = sum(t["variant"] == "knn" for t in claims["tests"])
+    assert results.count("| knn vs vanilla |") == both.count("| knn vs vanilla |") == knn
+    assert "| X86_V3: effect [CI], Holm p: verdict |" in both and "| agree |" in both
+
+
+def test_the_levels_section_says_when_none_is_recorded(tmp_path) -> None:
+    assert "No comparison across dispatch levels" in reproduction_md.levels(tmp_path)
+    (tmp_path / "claims_levels.md").write_text("# Title\n\nbody | agree |\n")
+    assert reproduction_md.levels(tmp_path) == "body | agree |"
 
 
 def test_the_readmes_claims_table_is_the_generators() -> None:

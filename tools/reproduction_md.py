@@ -148,6 +148,15 @@ def with_headline(readme: str, table: str) -> str:
     return f"{head}{start}\n{table}\n{end}{tail}"
 
 
+def levels(docs: Path) -> str:
+    """``claims_levels.md``'s comparison (written by ``tools/claims_levels.py``) without its
+    title, its links made relative to this page's folder (the same)."""
+    page = docs / "claims_levels.md"
+    if not page.is_file():
+        return "No comparison across dispatch levels is recorded (`tools/claims_levels.py`)."
+    return page.read_text().split("\n", 1)[1].strip()
+
+
 def figures(data: dict[str, Any], docs: Path) -> str:
     """One section per figure of a claims file: its title, its regenerated figure if the
     docs hold one, and its claims' tests."""
@@ -235,6 +244,8 @@ def render(
         "## Results",
         provenance(claims, source),
         figures(claims, docs),
+        "## The same claims at two dispatch levels",
+        levels(docs),
         "## Readings that may move the claims",
         EXTRAS,
         reading_figures(docs),
