@@ -509,7 +509,8 @@ def test_an_env_that_fails_on_its_first_step_is_refused_before_the_run(tmp_path)
 def test_sub_envs_beyond_the_memory_are_refused_before_any_is_built() -> None:
     """The estimate is at least the env and a whole episode's tape per sub-env; a count past
     the available memory is refused naming it, one within it passes."""
-    from hrl_trpo.app.run import SUBENV_BYTES, check_resources, memory_needed
+    from hrl_trpo.app.room import SUBENV_BYTES
+    from hrl_trpo.app.run import check_resources, memory_needed
     from hrl_trpo.learners.base import env_policy
 
     cfg = make_cfg("env.num_envs=3000000")

@@ -174,9 +174,9 @@ def check_grid(cfg: DictConfig, loader: ConfigLoader) -> None:
     an empty sweep is refused), composed, its values checked (:func:`hrl_trpo.config.validate`)
     and each env it names made and played one step, so a sweep with one bad job starts none. A
     family of jobs that differ only in ``seed`` is composed once, each other seed applied to it
-    as Hydra applies an override. The checks that need torch (a policy for the env's spaces,
-    memory) or a job's directory (``resume=true``) are each job's launcher's, made before it
-    writes in the job's directory: a sweep's launching process never imports torch."""
+    as Hydra applies an override. The checks that need torch (the policies' memory) or a job's
+    directory (``resume=true``) are each job's launcher's, made before it writes in the job's
+    directory: a sweep's launching process never imports torch."""
     from hrl_trpo.config import validate
     from hrl_trpo.sweeps.launch import task_config
 
@@ -203,23 +203,27 @@ def check_grid(cfg: DictConfig, loader: ConfigLoader) -> None:
         if len(seeds) == 1:
             families[family] = task
         validate(task, job)  # job: its overrides as typed (a bool given as 7 is refused)
-        env = OmegaConf.to_yaml(task.env)
+        env = OmegaConf.to_yaml({"env": task.env, "distance": task.algo.get("distance")})
         if env not in envs:
-            check_env(task.env)
+            check_env(task.env, task.algo)
             envs.add(env)
 
 
-def check_env(env_cfg: DictConfig) -> None:
-    """The env ``env.*`` describes made, its spaces ones a policy takes, and played one step, as
-    a run's preflight does (:func:`hrl_trpo.envs.make.make_env`,
-    :func:`hrl_trpo.core.spaces.check_learnable`, :func:`hrl_trpo.envs.make.check_first_step`)."""
+def check_env(env_cfg: DictConfig, algo: DictConfig) -> None:
+    """The env ``env.*`` describes made, its spaces ones a policy takes, room for its sub-envs,
+    a first step played and ``algo``'s WGPPI distance one its actions have, as a run's preflight
+    checks them (:func:`hrl_trpo.envs.make.make_env`, :mod:`hrl_trpo.core.spaces`,
+    :mod:`hrl_trpo.app.room`, :func:`hrl_trpo.envs.make.check_first_step`)."""
+    from hrl_trpo.app.room import available_memory, check_distance, check_env_room
     from hrl_trpo.core.spaces import check_learnable
     from hrl_trpo.envs.make import check_first_step, make_env
 
     env = make_env(env_cfg)
     try:
         check_learnable(env_cfg.id, env)
+        check_env_room(env_cfg, env, available_memory())
         check_first_step(env, env_cfg)
+        check_distance(algo, env_cfg.id, env.action_space)
     finally:
         env.close()
 

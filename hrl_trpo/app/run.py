@@ -18,9 +18,15 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 import torch
-from gymnasium.spaces import Box, Space
 from omegaconf import DictConfig, OmegaConf
 
+from hrl_trpo.app.room import (
+    available_memory,
+    check_distance,
+    check_env_room,
+    env_memory,
+    have_text,
+)
 from hrl_trpo.config import CONF_DIR, ConfigError, check_overrides, validate
 from hrl_trpo.core.policies import Policy
 from hrl_trpo.envs.make import check_first_step, make_env
@@ -234,17 +240,12 @@ def preflight(
     try:
         check_resources(cfg, env, env_policy(cfg, env))
         check_first_step(env, cfg.env)
-        _check_distance(cfg, env.action_space)
+        check_distance(cfg.algo, cfg.env.id, env.action_space)
     finally:
         env.close()
     resume = cfg.resume and out_dir is not None
     return Checked(check_resume(cfg, out_dir) if resume else None)
 
-
-SUBENV_BYTES = 16 * 1024
-"""The memory of one sub-env besides its episode, rounded up from what a run's peak resident
-memory grows by per sub-env: about 9 KB for a gymnasium CartPole (:class:`GymVector`), about
-4 KB in the array backends."""
 
 STEP_COPIES = 16
 """Parameter vectors a trust-region step holds besides its line search's candidates (the
@@ -257,10 +258,7 @@ def memory_needed(cfg: DictConfig, env: gym.Env, policy: Policy) -> tuple[int, i
     every step, 8 bytes each, twice over for the tape's growth by copying); and its policies'
     parameters (``algo.options`` sub-policies and the gating network for the hierarchical
     algorithms), each step holding a candidate per backtrack and :data:`STEP_COPIES` more."""
-    steps = env.spec.max_episode_steps if env.spec is not None else None
-    width = math.prod(env.observation_space.shape or (1,)) + 1
-    width += math.prod(env.action_space.shape or (1,))
-    envs = cfg.env.num_envs * (SUBENV_BYTES + 2 * 8 * width * (steps or 1))
+    envs = env_memory(cfg.env, env)
     params = policy.num_params
     if "options" in cfg.algo:  # K sub-policies and the gating network's (obs_dim + 1) K
         params = (policy.num_params + policy.obs_dim + 1) * cfg.algo.options
@@ -271,19 +269,6 @@ def _copies(cfg: DictConfig) -> int:
     """Copies of the parameters a step holds at once: a candidate per backtrack of a TRPO step
     (a first-order step has none) and :data:`STEP_COPIES` more."""
     return cfg.algo.get("max_backtracks", 0) + 1 + STEP_COPIES
-
-
-def available_memory() -> int | None:
-    """The memory this machine has available (``MemAvailable`` of ``/proc/meminfo``), in bytes;
-    None where it is not known."""
-    try:
-        with open("/proc/meminfo") as f:
-            for line in f:
-                if line.startswith("MemAvailable:"):
-                    return int(line.split()[1]) * 1024
-    except (OSError, ValueError, IndexError):
-        pass
-    return None
 
 
 def check_resources(
@@ -301,14 +286,8 @@ def check_resources(
     available = available_memory() if available is None else available
     if available is None:
         return
-    envs, policies = memory_needed(cfg, env, policy)
-    have = f"and this machine has {available / 2**30:.1f} GiB available"
-    if envs > available:
-        steps = env.spec.max_episode_steps if env.spec is not None else None
-        n = cfg.env.num_envs
-        episodes = f"episodes of up to env.max_episode_steps={steps} steps"
-        what = f"env.num_envs={n} is invalid: {n} sub-envs" if n > 1 else "one env"
-        raise ConfigError(f"{what} with {episodes} may need about {envs / 2**30:.1f} GiB, {have}")
+    check_env_room(cfg.env, env, available)
+    _, policies = memory_needed(cfg, env, policy)
     if policies > available:
         keys = ["policy.hidden_units"] + (
             ["algo.max_backtracks"] if "max_backtracks" in cfg.algo else []
@@ -318,15 +297,7 @@ def check_resources(
         params = policies // (8 * _copies(cfg))
         raise ConfigError(
             f"the policy is too large: {params} parameters ({named}) may need about "
-            f"{policies / 2**30:.1f} GiB, {have}"
-        )
-
-
-def _check_distance(cfg: DictConfig, action_space: Space) -> None:
-    if cfg.algo.get("distance") == "wasserstein2" and not isinstance(action_space, Box):
-        raise UserError(
-            f"algo.distance='wasserstein2' needs continuous actions; {cfg.env.id} has "
-            f"{action_space}"
+            f"{policies / 2**30:.1f} GiB, {have_text(available)}"
         )
 
 
@@ -516,7 +487,7 @@ def _start(
     cfg, out_dir = member.cfg, member.out_dir
     torch.set_num_threads(cfg.torch_threads)
     if not member.checked:
-        _check_distance(cfg, env.action_space)
+        check_distance(cfg.algo, cfg.env.id, env.action_space)
     rng = np.random.default_rng(act_ss)
     generator = torch.Generator().manual_seed(int(torch_ss.generate_state(1)[0]))
     learner = LEARNERS[cfg.algo.name](cfg, env, rng, generator)
