@@ -47,6 +47,7 @@ SIZES = {
     "k",
     "cg_iters",
     "prune_min_updates",
+    "epochs",
 }
 """Keys whose large valid values only make a run long: they draw the hostile values but the
 huge ones, and a small valid size. The keys that size memory or threads (``env.num_envs``,

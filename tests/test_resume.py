@@ -697,3 +697,34 @@ def test_status_of_a_failed_job_and_of_something_else(tmp_path) -> None:
         f"hrl-trpo-status: error: {str(tmp_path / 'nothing')!r} is not a run or sweep directory "
         "(no multirun.yaml, .hydra)"
     ]
+
+
+@pytest.mark.parametrize("head", [b"", b"\x89MC"])
+def test_a_run_killed_as_it_opened_its_log_starts_over(tmp_path: Path, head: bytes) -> None:
+    """A log cut before its magic bytes (a worker killed as its run opened it) holds nothing:
+    resume=true sets it aside and trains the run from the start; status calls it partial."""
+    from hrl_trpo.logs.checkpoint import inspect_run
+
+    args = ("iterations=3", "seed=2", "algo.batch_steps=300")
+    run(make_cfg(*args), tmp_path / "whole", progress=False)
+    cut = tmp_path / "cut"
+    cut.mkdir()
+    (cut / METRICS_FILE).write_bytes(head)
+    assert inspect_run(cut).kind == "partial"
+    run(make_cfg(*args, "resume=true"), cut, progress=False)
+    assert_same_records(tmp_path / "whole", cut)
+    assert (cut / f"{METRICS_FILE}.replaced-1").read_bytes() == head
+
+
+def test_a_log_whose_magic_is_damaged_is_not_taken_for_a_cut_one(tmp_path: Path) -> None:
+    from hrl_trpo.logs.checkpoint import inspect_run
+
+    run(make_cfg("iterations=2", "algo.batch_steps=300"), tmp_path / "r", progress=False)
+    log = tmp_path / "r" / METRICS_FILE
+    data = bytearray(log.read_bytes())
+    data[1] ^= 0x01  # the second magic byte
+    log.write_bytes(bytes(data))
+    assert inspect_run(tmp_path / "r").kind == "damaged"
+    (tmp_path / "s").mkdir()
+    (tmp_path / "s" / METRICS_FILE).write_bytes(b"\x89MD")  # not a prefix of the magic
+    assert inspect_run(tmp_path / "s").kind == "damaged"

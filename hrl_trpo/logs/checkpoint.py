@@ -710,6 +710,17 @@ class RunState:
     closed: bool = False
 
 
+def _cut_before_magic(path: Path, magic: bytes) -> bool:
+    """Whether the log at ``path`` holds less than its opening magic bytes, and only the start
+    of them: a run killed as it opened its log (no finished log is ever that short)."""
+    try:
+        with open(path, "rb") as f:
+            head = f.read(len(magic))
+    except OSError:
+        return False
+    return len(head) < len(magic) and magic.startswith(head)
+
+
 def inspect_run(directory: Path) -> RunState:
     """The :class:`RunState` of ``directory``, read from its ``done.json``, log, checkpoint and
     error file. A run whose ``done.json`` says it ended is finished or failed only while its log
@@ -731,6 +742,9 @@ def inspect_run(directory: Path) -> RunState:
     reason = _error_reason(error) if error.exists() else ""
     if not path.exists():
         return RunState("failed" if reason else "new", detail=reason)
+    if _cut_before_magic(path, MCAP_MAGIC):  # killed as it opened its log: nothing on record
+        detail = reason or f"{path} was cut before its first bytes"
+        return RunState("failed" if reason else "partial", detail=detail)
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
