@@ -352,10 +352,14 @@ def test_a_sweep_preset_without_m_is_refused_and_writes_nothing(
 @pytest.mark.parametrize(
     ("override", "hint", "keys"),
     [
-        ("algo.dleta=0.1", "did you mean algo.delta?", "Its keys: name, delta, gamma,"),
+        (
+            "algo.dleta=0.1",
+            "did you mean algo.delta?",
+            "Its keys: name, gamma, advantage_norm, delta,",
+        ),
         ("env.mx_episode_steps=3", "did you mean env.max_episode_steps?", "Its keys: id,"),
         ("delta=0.1", "did you mean algo.delta?", "Its keys: algo, env,"),
-        ("algo.k=5", "has no key 'k'; its keys:", "its keys: name, delta, gamma,"),
+        ("algo.k=5", "has no key 'k'; its keys:", "its keys: name, gamma, advantage_norm, delta,"),
     ],
 )
 def test_a_mistyped_key_names_the_nearest_keys(tmp_path, override: str, hint: str, keys: str):

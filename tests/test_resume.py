@@ -676,9 +676,13 @@ def test_resume_of_a_sweep_with_other_overrides_is_refused(tmp_path) -> None:
     args = ("iterations=2", "algo.batch_steps=100")
     assert cli("-m", "seed=0,1", *args, f"hydra.sweep.dir={tmp_path}").returncode == 0
     before = files_of(tmp_path)
-    proc = cli("-m", "seed=0,1,2", *args, "resume=true", f"hydra.sweep.dir={tmp_path}")
+    proc = cli("-m", "seed=0,2", *args, "resume=true", f"hydra.sweep.dir={tmp_path}")  # 1 gone
     assert proc.returncode == 2
     assert "holds the sweep 'seed=0,1 iterations=2 algo.batch_steps=100'" in proc.stderr
+    assert files_of(tmp_path) == before
+    longer = ("iterations=3", "algo.batch_steps=100")  # more seeds would be an extension
+    proc = cli("-m", "seed=0,1,2", *longer, "resume=true", f"hydra.sweep.dir={tmp_path}")
+    assert proc.returncode == 2 and "holds the sweep" in proc.stderr
     assert files_of(tmp_path) == before
 
 
