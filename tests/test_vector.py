@@ -14,6 +14,7 @@ from hrl_trpo.config import EnvConfig
 from hrl_trpo.envs import puddle
 from hrl_trpo.envs.make import make_env
 from hrl_trpo.envs.vector import (
+    COMPILED_MIN_STEPS,
     AcrobotVector,
     CartPoleVector,
     GymVector,
@@ -291,6 +292,25 @@ def test_swimmer_first_observations_are_gymnasiums() -> None:
         env = gym.make("Swimmer-v5")
         env.reset(seed=seed)  # the discarded first reset of a seeded run
         assert np.array_equal(vec.reset(i), env.reset()[0]), seed
+
+
+def test_one_env_is_compiled_for_a_long_run_of_cartpole_or_acrobot() -> None:
+    """One env of a run playing at least COMPILED_MIN_STEPS steps with a Gumbel actor is the
+    array backend for CartPole and Acrobot, gymnasium's for a shorter run, with env.kwargs, and
+    for the puddle world and Swimmer; ``one_env`` forces either."""
+    long = COMPILED_MIN_STEPS
+    for env_id, backend in [("CartPole-v0", CartPoleVector), ("Acrobot-v1", AcrobotVector)]:
+        vec = make_vector_env(EnvConfig(id=env_id), [1], steps=long)
+        assert isinstance(vec, backend) and vec.num_envs == 1
+        assert isinstance(make_vector_env(EnvConfig(id=env_id), [1], steps=long - 1), GymVector)
+        forced = make_vector_env(EnvConfig(id=env_id), [1], steps=long, one_env="gym")
+        assert isinstance(forced, GymVector)
+    kwargs = EnvConfig(id="CartPole-v1", kwargs={"sutton_barto_reward": True})
+    assert isinstance(make_vector_env(kwargs, [1], steps=long, one_env="array"), GymVector)
+    for env_id, backend in [(puddle.ENV_ID, PuddleVector), ("Swimmer-v5", SwimmerVector)]:
+        assert isinstance(make_vector_env(EnvConfig(id=env_id), [1], steps=long), GymVector)
+        assert isinstance(make_vector_env(EnvConfig(id=env_id), [1], one_env="array"), backend)
+    assert isinstance(make_vector_env(EnvConfig(id="Pendulum-v1"), [1], 0, "array"), GymVector)
 
 
 def test_without_numba_several_sub_envs_are_refused_in_one_line(monkeypatch) -> None:

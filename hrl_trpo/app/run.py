@@ -27,7 +27,7 @@ from hrl_trpo.app.room import (
     env_memory,
     have_text,
 )
-from hrl_trpo.config import CONF_DIR, ConfigError, check_overrides, validate
+from hrl_trpo.config import CONF_DIR, EPISODEWISE, ConfigError, check_overrides, validate
 from hrl_trpo.core.policies import Policy
 from hrl_trpo.envs.make import check_first_step, make_env
 from hrl_trpo.envs.vector import VectorEnv, make_vector_env
@@ -343,9 +343,8 @@ def _train_members(
     streams = {m.index: np.random.SeedSequence(m.cfg.seed).spawn(3) for m in members}
 
     def vector_env(runs: Sequence[_Member]) -> VectorEnv:
-        return make_vector_env(
-            cfg0.env, [s for m in runs for s in env_seeds(streams[m.index][0], per_run)]
-        )
+        seeds = [s for m in runs for s in env_seeds(streams[m.index][0], per_run)]
+        return make_vector_env(cfg0.env, seeds, steps=_gumbel_steps(runs[0]))
 
     venv = vector_env(members)
     started: list[_Member] = []
@@ -400,6 +399,16 @@ def _train_members(
         returns, steps = (np.array(c, dtype=float) for c in zip(*recorder.curve, strict=True))
         objective = _objective(m, returns, steps)
         results[m.index] = recorder.summary(cfg0.iterations, objective)
+
+
+def _gumbel_steps(member: _Member) -> int:
+    """The steps ``member`` has left to play with a linear-softmax (Gumbel) actor, the length
+    :func:`hrl_trpo.envs.vector.make_vector_env` decides one env's backend by: its iterations
+    left times its batch; 0 for the algorithms whose actor follows an episode (EPISODEWISE)."""
+    algo = member.cfg.algo
+    if algo.name in EPISODEWISE:
+        return 0
+    return (member.cfg.iterations - member.start) * int(algo.get("batch_steps", 0))
 
 
 def _record_end(out_dir: Path, recorder: Recorder, fault: RunFault | None) -> None:

@@ -10,7 +10,7 @@ stages), a gymnasium env ~30 calls a step for each env; a kernel pays one call f
 sub-envs. Sines and cosines are the C library's, as numpy's are.
 :func:`play_steps` goes further for linear-softmax (Gumbel) actors on CartPole and Acrobot:
 many lockstep steps, the actions and the sampler's records included, in one call.
-Imported only by the array backends (a run with one env never imports numba). numba's import
+Imported only by the array backends (a short one-env run never imports numba). numba's import
 costs about half a second a process, and a kernel's first call as much again even when its
 compiled code comes from numba's on-disk cache (a second or so when it is compiled, once per
 machine): the backends make that call on no rows as they are built, so it is start-up, not

@@ -12,7 +12,8 @@ episode there, and steps only the sub-envs it names. The backends:
   advanced by the calls gymnasium makes, without its per-step Python (bit for bit too).
 - :class:`GymVector`: a list of ``gym.make`` envs, stepped one by one (any env).
 
-:func:`make_vector_env` picks the array backend when one has the env's exact dynamics.
+:func:`make_vector_env` picks the array backend when one has the env's exact dynamics, for one
+env too where its compiled play repays numba's load (:func:`one_env_is_compiled`).
 """
 
 from __future__ import annotations
@@ -113,9 +114,9 @@ def _kernel(name: str) -> Callable | int:
         from hrl_trpo.envs import kernels
     except ImportError as e:
         raise UserError(
-            f"several sub-envs (env.num_envs > 1, or a seed group) need the package numba, which "
-            f"this Python cannot import ({e}): reinstall the project (make setup, or pip install "
-            f"-e .)"
+            f"the compiled sub-envs (env.num_envs > 1, a seed group, or one env of a long run) "
+            f"need the package numba, which this Python cannot import ({e}): reinstall the "
+            f"project (make setup, or pip install -e .)"
         ) from None
     return getattr(kernels, name)
 
@@ -384,11 +385,46 @@ ARRAY_BACKENDS: dict[str, type[_ArrayVector] | type[SwimmerVector]] = {
 """Env ids with an array backend (used with the env's default constructor arguments only)."""
 
 
-def make_vector_env(cfg: EnvSettings, seeds: Sequence[int]) -> VectorEnv:
-    """``len(seeds)`` sub-envs of ``cfg``: the array backend for several sub-envs of an env it
-    covers, else :class:`GymVector` (one env is always gymnasium's own, the fastest for one)."""
+COMPILED_MIN_STEPS = 25_000
+"""The fewest steps a one-env run plays for which it takes the compiled play
+(:func:`one_env_is_compiled`): about where the per-step saving of the compiled loop over
+gymnasium's env in Python repays loading numba and its cached kernels once per process
+(``benchmarks/bench_one_env.py`` measures both and prints the break-even)."""
+
+ONE_ENV = ("auto", "gym", "array")
+"""How :func:`make_vector_env` makes one env: by :func:`one_env_is_compiled` (``auto``), or
+always gymnasium's env or always the array backend where there is one (the tests compare the
+two)."""
+
+
+def one_env_is_compiled(cfg: EnvSettings, steps: int) -> bool:
+    """Whether one env of ``cfg`` playing ``steps`` steps with a linear-softmax (Gumbel) actor
+    takes the array backend and its compiled play: for CartPole and Acrobot (whose backends
+    play the actor and the env together in one compiled call per stretch,
+    :func:`hrl_trpo.envs.kernels.play_steps`) with no ``env.kwargs``, once the run plays at
+    least :data:`COMPILED_MIN_STEPS` steps. The puddle world's and Swimmer's backends step one
+    env no faster than gymnasium's env does (a numpy call per step either way; Swimmer's time
+    is MuJoCo's), nor does CartPole's backend with another actor (its Python steps), so those
+    stay gymnasium's; a shorter run does not repay numba's load (its import and its kernels'
+    first calls, paid once per process). Both ways play the same numbers
+    (tests/test_one_env.py)."""
     backend = ARRAY_BACKENDS.get(cfg.id)
-    if backend is None or len(seeds) == 1 or cfg.kwargs:
+    compiled = backend is not None and issubclass(backend, _KernelVector)
+    return compiled and not cfg.kwargs and steps >= COMPILED_MIN_STEPS
+
+
+def make_vector_env(
+    cfg: EnvSettings, seeds: Sequence[int], steps: int = 0, one_env: str = "auto"
+) -> VectorEnv:
+    """``len(seeds)`` sub-envs of ``cfg``: the array backend for several sub-envs of an env it
+    covers, else :class:`GymVector`. One env is the array backend where
+    :func:`one_env_is_compiled` says so for ``steps``, the steps it will play with a Gumbel
+    actor (0: unknown, or another actor), or as ``one_env`` forces (:data:`ONE_ENV`)."""
+    backend = ARRAY_BACKENDS.get(cfg.id)
+    if len(seeds) == 1 and one_env != "array":
+        alone = one_env == "auto" and one_env_is_compiled(cfg, steps)
+        backend = backend if alone else None
+    if backend is None or cfg.kwargs:
         return GymVector.make(cfg, seeds)
     template = make_env(cfg)
     try:
