@@ -29,6 +29,7 @@ from hrl_trpo.sweeps.objective import OBJECTIVES
 ADVANTAGE_NORMS = ("none", "center", "standardize")
 BASELINES = ("none", "knn", "linear", "mlp")
 OPTIMISERS = ("adam", "sgd")  # algo.optimiser of the first-order algorithms
+WGPPI_READINGS = ("gradient", "surrogate")  # algo.wgppi_reading of WGPPI's first-order algorithms
 DISTANCES = ("symmetric_kl", "jensen_shannon", "total_variation", "wasserstein2")
 OPTION_CHOICES = ("first_episode", "every_episode")
 M_COUNTS = ("episodes", "steps")  # algo.m_counts of Alg. 3
@@ -289,6 +290,33 @@ class PPOKLConfig(PPOBaseConfig):
     kl_target: float = 0.01  # [reading] the PPO paper's
 
 
+@dataclass
+class FirstOrderWGPPIKeys(WGPPIKeys):
+    """WGPPI (Alg. 2, eqs. 3.7-3.9) in a first-order step: with ``wgppi_reading=gradient`` the
+    memory's raw gradients, weighted (eq. 3.9), join the current batch's in every gradient step;
+    with ``surrogate``, each earlier batch's own objective (its ratios to its ``pi_theta_j``)
+    does, weighted (docs/readings.md)."""
+
+    wgppi_reading: str = "gradient"  # [reading] eq. 3.9's raw gradients, as Alg. 2 stores them
+
+
+@dataclass
+class WGPPIReinforceConfig(ReinforceConfig, FirstOrderWGPPIKeys):
+    """REINFORCE with WGPPI (beyond the thesis): eq. 3.9's weighted gradient in its step."""
+
+    name: str = "wgppi_reinforce"
+
+
+@dataclass
+class WGPPIPPOConfig(PPOConfig, FirstOrderWGPPIKeys):
+    """PPO (eq. 2.15) with WGPPI (beyond the thesis): every minibatch step maximises ``w_n``
+    times the minibatch's clipped surrogate plus, for each earlier batch j, ``w_j`` times its
+    whole clipped surrogate with its own ratios ``pi_theta / pi_theta_j``."""
+
+    name: str = "wgppi_ppo"
+    wgppi_reading: str = "surrogate"  # [reading] PPO's objective is its clipped surrogate
+
+
 ALGO_SCHEMAS: dict[str, type[AlgoConfig]] = {
     schema.name: schema
     for schema in (
@@ -304,6 +332,8 @@ ALGO_SCHEMAS: dict[str, type[AlgoConfig]] = {
         ReinforceConfig,
         PPOConfig,
         PPOKLConfig,
+        WGPPIReinforceConfig,
+        WGPPIPPOConfig,
     )
 }
 """``algo=<name>``'s schema; ``conf/algo/<name>.yaml`` extends ``<name>_schema``."""
@@ -492,8 +522,11 @@ def _check_algo(a: DictConfig) -> None:
                 )
     if issubclass(schema, WGPPIKeys):
         _positive_int(a, "memory")
-        _check(a.beta >= 0, "algo.beta", a.beta, "must be >= 0 (inf gives vanilla TRPO)")
+        plain = "the plain method" if issubclass(schema, FirstOrderConfig) else "vanilla TRPO"
+        _check(a.beta >= 0, "algo.beta", a.beta, f"must be >= 0 (inf gives {plain})")
         _check_choice(a.distance, "algo.distance", DISTANCES)
+    if issubclass(schema, FirstOrderWGPPIKeys):
+        _check_choice(a.wgppi_reading, "algo.wgppi_reading", WGPPI_READINGS)
     if issubclass(schema, HierKeys):
         _positive_int(a, "options")
         _finite_positive(a, "delta_sub")

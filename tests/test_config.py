@@ -232,6 +232,17 @@ def test_keys_of_another_algorithm_fail_at_composition(algo: str, override: str)
         (["env.id=???"], "env.id=??? is invalid: Missing mandatory value"),
         (["algo.max_backtracks=163"], "algo.max_backtracks=163 is invalid: must be <= 162 with"),
         (["algo.backtrack_ratio=0.01"], "algo.max_backtracks=15 is invalid: must be <= 8 with"),
+        (
+            ["algo=wgppi_ppo", "algo.wgppi_reading=both"],
+            "algo.wgppi_reading='both' is invalid: must be one of gradient, surrogate",
+        ),
+        (["algo=wgppi_reinforce", "algo.memory=0"], "algo.memory=0 is invalid: must be >= 1"),
+        (
+            ["algo=wgppi_ppo", "algo.beta=-1"],
+            "algo.beta=-1.0 is invalid: must be >= 0 (inf gives the plain method)",
+        ),
+        (["algo=wgppi_ppo", "algo.distance=l2"], "algo.distance='l2' is invalid: must be one of"),
+        (["algo=wgppi_reinforce", "algo.lr=0"], "algo.lr=0.0 is invalid: must be finite and > 0"),
     ],
 )
 def test_values_that_mean_nothing_are_refused(overrides: list[str], needle: str) -> None:

@@ -1,6 +1,7 @@
 """The first-order steps (hrl_trpo/core/first_order.py) against what they must equal: plain
 gradient ascent on the TRPO surrogate's gradient (eq. 3.1), torch's own optimiser run without
-a break, and the clip's and the penalty's defining properties (eqs. 2.14, 2.15)."""
+a break, and the clip's and the penalty's defining properties (eqs. 2.14, 2.15); WGPPI's earlier
+batches in a step (eqs. 3.8-3.9) as each reading defines them."""
 
 from __future__ import annotations
 
@@ -17,6 +18,8 @@ from hrl_trpo.core.first_order import (
     first_order_step,
     minibatches,
     objective,
+    objective_grad,
+    past_batches,
 )
 from hrl_trpo.core.trust_region import mean_kl, surrogate_grad
 from tests.test_trust_region import KINDS, synthetic_case
@@ -129,3 +132,73 @@ def test_the_penalty_adapts_by_halves_and_doubles() -> None:
 def test_an_unknown_optimiser_is_named() -> None:
     with pytest.raises(ValueError, match="'rmsprop'"):
         Optimiser("rmsprop", 0.1)
+
+
+def earlier_batches(kind: str):
+    """A current batch and two earlier ones of the same policy, each at its own theta."""
+    policy, theta, batch = synthetic_case(kind, seed=11)
+    earlier = [synthetic_case(kind, seed=s)[1:] for s in (12, 13)]
+    return policy, theta, batch, earlier
+
+
+def sgd_step(policy, theta, batch, s, past) -> torch.Tensor:
+    kept = Optimiser("sgd", s.lr)
+    rng = np.random.default_rng(0)
+    return first_order_step(policy, theta, batch, s, kept, rng, 0.0, past).theta
+
+
+def test_the_current_batch_alone_is_the_plain_step() -> None:
+    """Memory 1 (weights [1]) and beta = inf (all weight at distance 0) leave no earlier term."""
+    grads = torch.zeros(3, 5, dtype=torch.float64)
+    for weights in ([1.0], [0.0, 0.0, 1.0]):
+        w = np.array(weights)
+        assert past_batches(w, [], grads[: len(w)], "gradient") is None
+        assert past_batches(w, [], grads[: len(w)], "surrogate") is None
+    assert past_batches(np.array([0.5, 0.0, 0.5]), [], grads, "gradient").current == 0.5
+
+
+@pytest.mark.parametrize("kind", KINDS)
+def test_the_gradient_reading_steps_along_eq_3_9s_weighted_gradient(kind) -> None:
+    """One full-batch SGD step: theta + lr sum_j w_j g_j, each g_j batch j's gradient at its
+    own theta_j (Alg. 2's raw gradients); a batch of weight 0 adds nothing."""
+    policy, theta, batch, earlier = earlier_batches(kind)
+    s = settings("reinforce")
+    g = [objective_grad(policy, t, b, s, 0.0) for t, b in earlier]
+    g_n = objective_grad(policy, theta, batch, s, 0.0)
+    weights = np.array([0.2, 0.0, 0.8])
+    past = past_batches(weights, [b for _, b in earlier] + [batch], torch.stack([*g, g_n]),
+                        "gradient")  # fmt: skip
+    expected = theta + 0.05 * (0.2 * g[0] + 0.8 * g_n)
+    torch.testing.assert_close(sgd_step(policy, theta, batch, s, past), expected,
+                               rtol=1e-12, atol=1e-14)  # fmt: skip
+    torch.testing.assert_close(g_n, surrogate_grad(policy, theta, batch), rtol=1e-12, atol=1e-14)
+
+
+@pytest.mark.parametrize("kind", KINDS)
+@pytest.mark.parametrize("objective_name", ["reinforce", "clip"])
+def test_the_surrogate_reading_weights_each_batchs_own_objective(kind, objective_name) -> None:
+    """The earlier batches' term is sum_j w_j L_j(theta), L_j batch j's mean ratio term
+    (clipped for PPO) with its own pi_old: its value and gradient at a theta far from every
+    theta_j; at theta_j itself, L_j's gradient is batch j's raw gradient."""
+    policy, theta, batch, earlier = earlier_batches(kind)
+    s = settings(objective_name)
+    ratio = settings("kl_penalty") if objective_name == "reinforce" else s  # r A, or the clip
+    weights = np.array([0.3, 0.1, 0.6])
+    batches = [b for _, b in earlier] + [batch]
+    past = past_batches(weights, batches, torch.zeros(3, theta.numel()), "surrogate")
+    param = theta.clone().requires_grad_(True)
+    term = past.term(policy, param, s, 0.0)
+    rows = [torch.arange(b.size) for b in batches]
+    parts = [w * objective(policy, param, b, r, ratio, 0.0)
+             for w, b, r in zip(weights[:2], batches[:2], rows[:2], strict=True)]  # fmt: skip
+    assert float(term.detach()) == pytest.approx(float(sum(parts).detach()), rel=1e-12)
+    (got,) = torch.autograd.grad(term, param)
+    (want,) = torch.autograd.grad(sum(parts), param)
+    torch.testing.assert_close(got, want, rtol=1e-10, atol=1e-13)
+    theta_j, batch_j = earlier[0]
+    own = past_batches(np.array([1.0, 0.0]), [batch_j, batch], torch.zeros(2, 1), "surrogate")
+    at_j = theta_j.clone().requires_grad_(True)
+    (g_j,) = torch.autograd.grad(own.term(policy, at_j, s, 0.0), at_j)
+    torch.testing.assert_close(
+        g_j, surrogate_grad(policy, theta_j, batch_j), rtol=1e-10, atol=1e-13
+    )

@@ -1,8 +1,10 @@
 """Learners plugged into the loop: the README's worked example, advantage-centred TRPO, equals
-vanilla TRPO with ``algo.advantage_norm=center`` record for record."""
+vanilla TRPO with ``algo.advantage_norm=center`` record for record; the first-order learners,
+and WGPPI's first-order variants in their limits equal to the plain methods."""
 
 from __future__ import annotations
 
+import numpy as np
 import pandas as pd
 import pytest
 from hydra import compose, initialize_config_dir
@@ -13,6 +15,7 @@ from hrl_trpo.logs.mcaplog import read_run
 
 SAME = ["return_mean", "surrogate_before", "surrogate_after", "kl", "step_size", "grad_norm",
         "accepted", "backtracks", "entropy", "env_steps", "step_status"]  # fmt: skip
+TIMES = ["wall_time", "sample_seconds", "update_seconds"]
 
 
 def iterations(tmp_path, name: str, *overrides: str) -> pd.DataFrame:
@@ -56,6 +59,8 @@ FIRST_ORDER = {
     "ppo": ("algo=ppo", "algo.minibatch_size=50", "algo.epochs=3"),
     "ppo_kl": ("algo=ppo_kl", "algo.minibatch_size=50", "algo.epochs=3", "algo.baseline=linear"),
     "gae": ("algo=ppo", "algo.baseline=mlp", "algo.gae_lambda=0.9"),
+    "wgppi_ppo": ("algo=wgppi_ppo", "algo.minibatch_size=50", "algo.epochs=3", "algo.beta=0"),
+    "wgppi_reinforce": ("algo=wgppi_reinforce", "algo.wgppi_reading=surrogate", "algo.beta=0"),
 }
 
 
@@ -85,7 +90,39 @@ def test_ppos_penalty_adapts_to_each_batchs_kl(tmp_path) -> None:
         assert coef[i + 1] == expected
 
 
-@pytest.mark.parametrize("name", ["reinforce", "ppo"])
+@pytest.mark.parametrize("limit", ["algo.memory=1", "algo.beta=inf"])
+@pytest.mark.parametrize("plain", ["reinforce", "ppo"])
+def test_wgppi_in_its_limits_is_exactly_the_plain_first_order_method(
+    tmp_path, plain: str, limit: str
+) -> None:
+    """A memory of one batch, or beta = inf (every batch's parameters differ: the step always
+    moves them), leaves the current batch all the weight: every record of the whole run is the
+    plain method's, bit for bit, in both readings."""
+    args = (*FIRST_ORDER[plain][1:], "seed=6")
+    reference = iterations(tmp_path, "p", f"algo={plain}", *args)
+    for reading in ("gradient", "surrogate"):
+        ours = iterations(tmp_path, reading, f"algo=wgppi_{plain}", limit,
+                          f"algo.wgppi_reading={reading}", *args)  # fmt: skip
+        pd.testing.assert_frame_equal(ours[reference.columns].drop(columns=TIMES),
+                                      reference.drop(columns=TIMES))  # fmt: skip
+        assert (ours["wgppi_current_weight"] == 1.0).all()
+    assert list(ours["wgppi_memory"]) == [1, 1, 1, 1] if limit.endswith("=1") else [1, 2, 3, 4]
+
+
+@pytest.mark.parametrize("plain", ["reinforce", "ppo"])
+def test_wgppi_weights_every_earlier_batch_into_the_step(tmp_path, plain: str) -> None:
+    """beta = 0: equal weights over the memory, which moves the steps off the plain method's."""
+    args = (*FIRST_ORDER[plain][1:], "seed=6")
+    reference = iterations(tmp_path, "p", f"algo={plain}", *args)
+    ours = iterations(tmp_path, "w", f"algo=wgppi_{plain}", "algo.beta=0", "algo.memory=3", *args)
+    assert list(ours["wgppi_memory"]) == [1, 2, 3, 3]
+    np.testing.assert_allclose(ours["wgppi_current_weight"], 1 / ours["wgppi_memory"])
+    np.testing.assert_allclose(ours["wgppi_ess"], ours["wgppi_memory"])
+    assert ours["kl"].iloc[0] == reference["kl"].iloc[0]  # the first batch has no history
+    assert (ours["kl"].iloc[1:] != reference["kl"].iloc[1:]).all()
+
+
+@pytest.mark.parametrize("name", ["reinforce", "ppo", "wgppi_ppo"])
 def test_a_stopped_first_order_run_resumes_to_the_uninterrupted_records(
     tmp_path, monkeypatch, name: str
 ) -> None:

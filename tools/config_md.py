@@ -40,6 +40,7 @@ CHOICES: dict[str, Sequence[str]] = {
     "baseline": config.BASELINES,
     "optimiser": config.OPTIMISERS,
     "distance": config.DISTANCES,
+    "wgppi_reading": config.WGPPI_READINGS,
     "option_choice": config.OPTION_CHOICES,
     "m_counts": config.M_COUNTS,
     "on_fault": config.ON_FAULT,

@@ -3,7 +3,9 @@ Monte Carlo gradient of eq. 2.7), PPO's adaptive-KL penalty (eq. 2.14) and PPO's
 objective (eq. 2.15), each by a torch optimiser (Adam or SGD) on the flat parameter vector.
 
 Everything is a pure function of ``(policy, theta, batch)`` but the optimiser's state, which the
-caller keeps (:class:`Optimiser`) so that Adam's moments carry over from batch to batch.
+caller keeps (:class:`Optimiser`) so that Adam's moments carry over from batch to batch. WGPPI's
+earlier batches (thesis 3.3, eqs. 3.8-3.9) enter a step as :class:`PastBatches`, a weighted term
+added to the current batch's weighted objective (docs/readings.md: the two readings).
 """
 
 from __future__ import annotations
@@ -16,7 +18,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from hrl_trpo.core.policies import Policy
+from hrl_trpo.core.policies import DTYPE, Policy
 from hrl_trpo.core.trust_region import PolicyBatch
 
 OBJECTIVES = ("reinforce", "kl_penalty", "clip")
@@ -69,6 +71,105 @@ def objective(
     if settings.entropy_coef:
         value = value + settings.entropy_coef * policy.entropy(dist).mean()
     return value
+
+
+def objective_grad(
+    policy: Policy, theta: Tensor, batch: PolicyBatch, settings: FirstOrderSettings, kl_coef: float
+) -> Tensor:
+    """The gradient of the whole batch's :func:`objective` at ``theta``: at the batch's own
+    policy it is eq. 2.7's estimate (the raw gradient ``g_j`` WGPPI stores, Alg. 2 line 6)."""
+    param = theta.detach().clone().requires_grad_(True)
+    with torch.enable_grad():
+        value = objective(policy, param, batch, torch.arange(batch.size), settings, kl_coef)
+        (grad,) = torch.autograd.grad(value, param)
+    return grad
+
+
+def pooled_objective(
+    policy: Policy,
+    theta: Tensor,
+    pooled: PolicyBatch,
+    coef: Tensor,
+    settings: FirstOrderSettings,
+    kl_coef: float,
+) -> Tensor:
+    """``sum_i c_i l_i`` over earlier batches pooled in one (sample i of batch j has ``c_i =
+    w_j / N_j``, so each batch's mean is weighted by ``w_j``), each with its own ``pi_old``:
+    ``l = min(r A, clip(r) A)`` (eq. 2.15), or ``r A`` (REINFORCE: eq. 2.11's surrogate, whose
+    gradient at ``pi_old`` is the batch's REINFORCE gradient) less ``kl_coef KL`` (eq. 2.14)."""
+    dist = policy.dist(theta, pooled.obs)
+    r = torch.exp(policy.log_prob(dist, pooled.actions) - pooled.logp_old)
+    adv = pooled.advantages
+    if settings.objective == "clip":
+        assert settings.clip is not None, "the clipped objective needs its epsilon"
+        term = torch.minimum(
+            r * adv, torch.clamp(r, 1.0 - settings.clip, 1.0 + settings.clip) * adv
+        )
+    else:
+        term = r * adv
+        if settings.objective == "kl_penalty":
+            term = term - kl_coef * policy.kl(pooled.dist_old, dist)
+    return (coef * term).sum()
+
+
+@dataclass(frozen=True)
+class PastBatches:
+    """WGPPI's memory as a first-order step takes it (eq. 3.9): the current batch's weight
+    ``current`` (``w_n``) and the earlier batches of weight > 0. Reading ``surrogate``: their
+    objectives at the step's parameters, pooled (``pooled``, ``coef``: :func:`pooled_objective`);
+    reading ``gradient``: their fixed raw gradients ``grad = sum_j w_j g_j``, i.e. each earlier
+    objective's first-order expansion at its ``theta_j``."""
+
+    current: float
+    pooled: PolicyBatch | None = None
+    coef: Tensor | None = None
+    grad: Tensor | None = None
+
+    def term(
+        self, policy: Policy, theta: Tensor, settings: FirstOrderSettings, kl_coef: float
+    ) -> Tensor:
+        """The earlier batches' weighted objective at ``theta``, whose gradient the step adds."""
+        if self.grad is not None:
+            return theta @ self.grad
+        assert self.pooled is not None and self.coef is not None
+        return pooled_objective(policy, theta, self.pooled, self.coef, settings, kl_coef)
+
+
+def past_batches(
+    weights: np.ndarray, batches: list[PolicyBatch], grads: Tensor, reading: str
+) -> PastBatches | None:
+    """The earlier batches of ``weights`` (over the memory, oldest first, the last the current
+    batch; ``batches`` and ``grads`` (M, P) aligned with it) as a step takes them; ``None`` when
+    the current batch has all the weight (memory 1, ``beta = inf``): the plain step, exactly."""
+    current, earlier = float(weights[-1]), np.flatnonzero(weights[:-1] > 0)
+    if current == 1.0 and len(earlier) == 0:
+        return None
+    w = torch.as_tensor(weights[earlier], dtype=DTYPE)
+    if reading == "gradient":
+        return PastBatches(current, grad=(w[:, None] * grads[earlier]).sum(0))
+    chosen = [batches[j] for j in earlier]
+    sizes = torch.tensor([b.size for b in chosen])
+    pooled = PolicyBatch(
+        *(torch.cat([getattr(b, f) for b in chosen]) for f in PolicyBatch.__dataclass_fields__)
+    )
+    return PastBatches(current, pooled, torch.repeat_interleave(w / sizes, sizes))
+
+
+def step_objective(
+    policy: Policy,
+    theta: Tensor,
+    batch: PolicyBatch,
+    rows: Tensor,
+    settings: FirstOrderSettings,
+    kl_coef: float,
+    past: PastBatches | None,
+) -> Tensor:
+    """What one gradient step maximises: :func:`objective` of the current minibatch, or with
+    WGPPI's ``past`` (eq. 3.9) ``w_n`` times it plus the earlier batches' weighted term."""
+    value = objective(policy, theta, batch, rows, settings, kl_coef)
+    if past is None:
+        return value
+    return past.current * value + past.term(policy, theta, settings, kl_coef)
 
 
 def adapt_kl_coef(kl_coef: float, kl: float, target: float) -> float:
@@ -142,10 +243,11 @@ def first_order_step(
     optimiser: Optimiser,
     rng: np.random.Generator,
     kl_coef: float = 0.0,
+    past: PastBatches | None = None,
 ) -> FirstOrderStep:
-    """``settings.epochs`` passes of gradient ascent on :func:`objective` over the batch, from
-    ``theta``; the KL and the objectives are the whole batch's, before and after. ``grad_norm``
-    is the first minibatch's gradient norm before any clipping."""
+    """``settings.epochs`` passes of gradient ascent on :func:`step_objective` over the batch,
+    from ``theta``; the KL and the objectives are the current batch's whole :func:`objective`,
+    before and after. ``grad_norm`` is the first step's gradient norm before any clipping."""
     everything = torch.arange(batch.size)
     with torch.no_grad():
         before = float(objective(policy, theta, batch, everything, settings, kl_coef))
@@ -154,7 +256,7 @@ def first_order_step(
     for _ in range(settings.epochs):
         for rows in minibatches(batch.size, settings.minibatch_size, rng):
             opt.zero_grad(set_to_none=True)
-            (-objective(policy, param, batch, rows, settings, kl_coef)).backward()
+            (-step_objective(policy, param, batch, rows, settings, kl_coef, past)).backward()
             norm = float(torch.linalg.vector_norm(param.grad))
             first_norm = norm if steps == 0 else first_norm
             if settings.max_grad_norm > 0:

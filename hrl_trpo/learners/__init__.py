@@ -12,7 +12,7 @@ from omegaconf import DictConfig
 
 from hrl_trpo.learners.base import Learner
 from hrl_trpo.learners.centred import CentredLearner
-from hrl_trpo.learners.first_order import FirstOrderLearner
+from hrl_trpo.learners.first_order import FirstOrderLearner, FirstOrderWGPPILearner
 from hrl_trpo.learners.flat import TRPOLearner
 from hrl_trpo.learners.hier import HierLearner
 from hrl_trpo.learners.hier_wgppi import HierWGPPILearner
@@ -32,5 +32,7 @@ LEARNERS: dict[str, MakeLearner] = {
     "reinforce": FirstOrderLearner,
     "ppo": FirstOrderLearner,
     "ppo_kl": FirstOrderLearner,
+    "wgppi_reinforce": FirstOrderWGPPILearner,
+    "wgppi_ppo": FirstOrderWGPPILearner,
 }
 """``algo.name`` -> ``(cfg, env, rng, generator) -> learner``."""

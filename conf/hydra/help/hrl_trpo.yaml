@@ -19,6 +19,7 @@ template: |
     python -m hrl_trpo ... resume=true hydra.run.dir=DIR         continue a killed run (a sweep:
                                                                  -m ... hydra.sweep.dir=DIR)
     ./reproduce.sh [quick|full|smoke] [FIGURE ...]               regenerate the thesis's figures
+    ./reproduce.sh [quick|full|smoke] beyond                     chapter 3 with PPO and REINFORCE
 
     hrl-trpo, hrl-trpo-report and hrl-trpo-status (installed with the package) are the same
     commands as python -m hrl_trpo, python -m hrl_trpo.report and python -m hrl_trpo.sweeps.status.
@@ -26,9 +27,12 @@ template: |
   Choices (group=option):
     algo:            vanilla, knn, linear, mlp, wgppi, centred, hier, hier_wgppi,
                      hier_wgppi_control (Fig. 4.2's control: Alg. 4 with plain TRPO steps),
-                     reinforce, ppo, ppo_kl (beyond the thesis: first-order steps)
+                     reinforce, ppo, ppo_kl, wgppi_reinforce, wgppi_ppo
+                     (beyond the thesis: first-order steps)
     env:             cartpole, cartpole_v1, acrobot, swimmer, puddle
     experiment:      demo, fig2_3, fig3_1, fig3_2, fig3_3, fig3_4, fig4_2, puddle,
+                     beyond_ppo_knn, beyond_ppo_wgppi, beyond_reinforce_knn,
+                     beyond_reinforce_wgppi (beyond the thesis: chapter 3 with PPO, REINFORCE),
                      tune_knn, tune_hier, tune_wgppi (sweeps and searches: use -m)
     hydra/launcher:  groups (the default of -m), groups_submitit_local, groups_slurm, slurm,
                      joblib, submitit_local, submitit_slurm, basic
