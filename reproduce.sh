@@ -10,6 +10,10 @@
 #          smoke  2 seeds, 2 iterations, tiny batches: checks the pipeline end to end (CI)
 #          demo   the small default experiment only (what `make demo` runs)
 # FIGURE   fig2_3 fig3_1 fig3_2 fig3_3 fig3_4 fig4_2 puddle (default: all of them)
+#          beyond: beyond the thesis, never part of the default: chapter 3's KNN baseline and
+#                  WGPPI with PPO and REINFORCE on Fig. 3.1's and Figs. 3.2-3.4's settings,
+#                  the presets beyond_ppo_knn beyond_ppo_wgppi beyond_reinforce_knn
+#                  beyond_reinforce_wgppi (beyond_ppo, beyond_reinforce: a method's two)
 #
 # `./reproduce.sh fig3_1` runs one figure at full scale. Sweeps go to $RUNS/PROFILE/FIG (RUNS
 # defaults to runs/reproduce), reports to $REPORTS/PROFILE/FIG/report.md (REPORTS defaults to
@@ -40,18 +44,28 @@ JOBS=${JOBS:--1}
 RUNS=${RUNS:-runs/reproduce}
 REPORTS=${REPORTS:-reports}
 ALL=(fig2_3 fig3_1 fig3_2 fig3_3 fig3_4 fig4_2 puddle)
+BEYOND_PPO=(beyond_ppo_knn beyond_ppo_wgppi)
+BEYOND_REINFORCE=(beyond_reinforce_knn beyond_reinforce_wgppi)
 
 profile=full
 case "${1:-}" in
   full|quick|smoke|demo) profile=$1; shift ;;
 esac
-figures=("$@")
+figures=()
+for fig in "$@"; do  # the beyond targets name their presets
+  case $fig in
+    beyond) figures+=("${BEYOND_PPO[@]}" "${BEYOND_REINFORCE[@]}") ;;
+    beyond_ppo) figures+=("${BEYOND_PPO[@]}") ;;
+    beyond_reinforce) figures+=("${BEYOND_REINFORCE[@]}") ;;
+    *) figures+=("$fig") ;;
+  esac
+done
 if [[ ${#figures[@]} -eq 0 ]]; then
   if [[ $profile == demo ]]; then figures=(demo); else figures=("${ALL[@]}"); fi
 fi
 for fig in "${figures[@]}"; do
   if [[ ! -f conf/experiment/$fig.yaml ]]; then
-    echo "reproduce.sh: unknown figure '$fig' (one of: ${ALL[*]} demo)" >&2
+    echo "reproduce.sh: unknown figure '$fig' (one of: ${ALL[*]} demo beyond)" >&2
     exit 2
   fi
 done
@@ -68,8 +82,8 @@ overrides() {  # $1 = figure
     quick)
       case $1 in
         fig2_3) echo "seed=0,1 iterations=15" ;;
-        fig3_1) echo "seed='range(6)' iterations=30" ;;
-        fig3_2|fig3_3|fig3_4) echo "seed='range(6)' iterations=150" ;;
+        fig3_1|beyond_*_knn) echo "seed='range(6)' iterations=30" ;;
+        fig3_2|fig3_3|fig3_4|beyond_*_wgppi) echo "seed='range(6)' iterations=150" ;;
         fig4_2) echo "seed='range(6)' iterations=150" ;;
         puddle) echo "seed='range(6)' iterations=40" ;;
       esac ;;

@@ -7,6 +7,8 @@ defaults:
   - experiment: null
   # what a preset sets for one algorithm of its sweep only: experiment_algo/<preset>/<algo>.yaml
   - optional experiment_algo@algo: ${experiment}/${algo}
+  # what a preset sets for one env of its sweep only: experiment_env/<preset>/<env>.yaml
+  - optional experiment_env@algo: ${experiment}/${env}
   # -m trains the seeds of each configuration together, one process per core (README: Sweeps)
   - override hydra/launcher: groups
   - override hydra/help: hrl_trpo

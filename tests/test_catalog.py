@@ -1,6 +1,8 @@
 """The report's figure catalog against the thesis: each figure's envs, methods, which method is
 the variant (the thesis's new method) and which the reference (its baseline), the caption and its
-parameters, the number of runs, and the claim; and the experiment presets against both.
+parameters, the number of runs, and the claim; and the experiment presets against both. The
+figures beyond the thesis (chapter 3's methods with PPO and REINFORCE) against the thesis's
+settings and criteria for the same methods.
 
 The thesis's words and numbers are written here as constants, not read from the catalog."""
 
@@ -12,6 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 import pytest
 from hydra import compose, initialize_config_dir
+from omegaconf import OmegaConf
 
 from hrl_trpo.app.cli import CONF_DIR
 from hrl_trpo.envs import puddle
@@ -28,6 +31,7 @@ from hrl_trpo.report.catalog import (
     SESOI_FRACTION,
     figure_spec,
 )
+from hrl_trpo.report.load import method_label
 
 
 @dataclass(frozen=True)
@@ -222,7 +226,7 @@ def test_every_env_of_a_figure_has_a_return_range_and_each_claim_a_margin() -> N
     assert {e for spec in FIGURES.values() for e in spec.envs} | {puddle.ENV_ID} == set(RANGES)
     assert SESOI_FRACTION == 0.05
     claims = [c for spec in FIGURES.values() for c in (spec.claim, spec.control_claim) if c]
-    assert len(claims) == 6 and all(c.sesoi_fraction == SESOI_FRACTION for c in claims)
+    assert len(claims) == 10 and all(c.sesoi_fraction == SESOI_FRACTION for c in claims)
     claim = FIGURES["fig3_1"].claim
     margins = {env: claim.margin(env) for env in FIGURES["fig3_1"].envs}
     assert margins == {"CartPole-v0": 10.0, "CartPole-v1": 25.0, "Acrobot-v1": 25.0}
@@ -284,3 +288,47 @@ def test_experiment_presets_run_the_thesis_settings(key: str) -> None:
                     assert node == value, (algo, env, name, node)
     got = {e.split("-")[0] for e in envs} if key == "fig2_3" else envs
     assert got == set(thesis.envs)
+
+
+# Beyond the thesis: each arm on the setting of the thesis figure that tested it with TRPO.
+FIG3_2_TO_4_BATCH = {"CartPole-v0": 100, "CartPole-v1": 250, "Acrobot-v1": 200}
+BEYOND = {
+    f"beyond_{algo}_{arm}": (algo, arm) for algo in ("ppo", "reinforce") for arm in ("knn", "wgppi")
+}
+
+
+@pytest.mark.parametrize("key", sorted(BEYOND))
+def test_beyond_presets_pair_each_arm_with_its_plain_method_on_the_thesis_setting(
+    key: str,
+) -> None:
+    """50 paired seeds on the three envs; the KNN arm at Fig. 3.1's batch, iterations, k and
+    alpha, WGPPI at each env's Fig. 3.2-3.4 batch, beta and memory; the claim on the criteria
+    of the thesis's own claim for that method with TRPO."""
+    algo, arm = BEYOND[key]
+    spec, thesis = FIGURES[key], FIGURES["fig3_1" if arm == "knn" else "fig3_2"]
+    arm_method = f"{algo}+knn" if arm == "knn" else f"wgppi_{algo}"
+    assert (spec.reference, spec.variants, spec.thesis_seeds) == (algo, (arm_method,), 50)
+    assert spec.claim.criteria == thesis.claim.criteria and algo.upper() in spec.claim.text.upper()
+    with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
+        base = compose("config", [f"experiment={key}"], return_hydra_config=True)
+        params = {k: _sweep(str(v)) for k, v in base.hydra.sweeper.params.items()}
+        assert params["seed"] == [str(s) for s in range(50)]
+        arms = [f"{k}={v}" for k, values in params.items() if k != "seed" for v in values]
+        methods, envs = set(), set()
+        for env in params["env"]:
+            for choice in [a for a in arms if not a.startswith("env=")]:
+                cfg = compose("config", [f"experiment={key}", f"env={env}", choice])
+                method, env_id = method_label(OmegaConf.to_container(cfg)), cfg.env.id
+                methods.add(method)
+                envs.add(env_id)
+                if arm == "knn":
+                    assert (cfg.algo.batch_steps, cfg.iterations) == (5000, 100)
+                    assert (cfg.algo.k, cfg.algo.alpha) == (50, 10)
+                else:
+                    assert (cfg.algo.batch_steps, cfg.iterations) == (
+                        FIG3_2_TO_4_BATCH[env_id],
+                        500,
+                    )
+                    if method == arm_method:
+                        assert (cfg.algo.beta, cfg.algo.memory) == (500, 50)
+    assert methods == set(spec.methods) and envs == set(spec.envs) == set(FIG3_2_TO_4_BATCH)

@@ -45,6 +45,18 @@ def test_smoke_profile_regenerates_every_figure(tmp_path: Path) -> None:
         assert report.is_file() and report.read_text().startswith(f"# Report `smoke/{fig}`")
         assert list(report.parent.glob("*.png")) and list(report.parent.glob("*.pdf"))
     assert "remain" in proc.stdout and "smoke finished" in proc.stdout
+    assert "beyond" not in proc.stdout  # the beyond target is never part of the default
+
+
+def test_the_beyond_target_runs_its_presets_and_reports_their_claims(tmp_path: Path) -> None:
+    proc = reproduce(tmp_path, "smoke", "beyond_ppo")
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    for i, fig in enumerate(["beyond_ppo_knn", "beyond_ppo_wgppi"], 1):
+        assert f"[{i}/2] {fig} done" in proc.stdout
+        assert len(list((tmp_path / "runs" / "smoke" / fig).glob("*/metrics.mcap"))) == 12
+        claims = json.loads((tmp_path / "rep" / "smoke" / fig / "claims.json").read_text())
+        assert {t["env"] for t in claims["tests"]} == {"CartPole-v0", "CartPole-v1", "Acrobot-v1"}
+        assert "helps PPO" in claims["tests"][0]["claim"]
 
 
 def test_unknown_figure_is_refused_before_anything_runs(tmp_path: Path) -> None:

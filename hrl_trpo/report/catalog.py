@@ -112,6 +112,68 @@ def _wgppi(key: str, number: str, env: str, batch: int) -> FigureSpec:
     )
 
 
+_BEYOND_ENVS = ("CartPole-v0", "CartPole-v1", "Acrobot-v1")
+_BEYOND = {"ppo": "PPO", "reinforce": "REINFORCE"}
+"""The first-order methods chapter 3 says its variance reduction applies to "equally"."""
+_STEP_PARAMETERS = (
+    Parameter("lr", "algo.lr"),
+    Parameter("epochs", "algo.epochs"),
+    Parameter("minibatch", "algo.minibatch_size"),
+)
+
+
+def _beyond_knn(algo: str) -> FigureSpec:
+    """The KNN baseline against plain ``algo`` on Fig. 3.1's setting, on its claim's criteria."""
+    name = _BEYOND[algo]
+    return FigureSpec(
+        key=f"beyond_{algo}_knn",
+        title=f"Beyond the thesis: KNN baseline vs plain {name} (Fig. 3.1's setting)",
+        caption=(
+            f"{name} updated after every 5000 time steps, with the KNN baseline (k = 50, α = 10) "
+            "or none, as Fig. 3.1 compares TRPO's."
+        ),
+        parameters=(
+            Parameter("batch", "algo.batch_steps", 5000),
+            Parameter("k", "algo.k", 50),
+            Parameter("α", "algo.alpha", 10),
+            *_STEP_PARAMETERS,
+        ),
+        envs=_BEYOND_ENVS,
+        methods=(f"{algo}+knn", algo),
+        reference=algo,
+        variants=(f"{algo}+knn",),
+        thesis_seeds=50,
+        claim=Claim(f"The KNN baseline helps {name}", (FASTER, ENDS_BETTER)),
+    )
+
+
+def _beyond_wgppi(algo: str) -> FigureSpec:
+    """WGPPI against plain ``algo`` on Figs. 3.2-3.4's settings, on their claim's criterion."""
+    name = _BEYOND[algo]
+    return FigureSpec(
+        key=f"beyond_{algo}_wgppi",
+        title=f"Beyond the thesis: WGPPI-{name} vs plain {name} (Figs. 3.2-3.4's settings)",
+        caption=(
+            f"{name} updated once the collected trajectory has more than 100 (CartPole-v0), 250 "
+            "(CartPole-v1) or 200 (Acrobot-v1) time steps, with WGPPI (β = 500, memory 50) or "
+            "without, as Figs. 3.2-3.4 compare TRPO's."
+        ),
+        parameters=(
+            Parameter("batch", "algo.batch_steps"),
+            Parameter("β", "algo.beta", 500),
+            Parameter("memory", "algo.memory", 50),
+            Parameter("reading", "algo.wgppi_reading"),
+            *_STEP_PARAMETERS,
+        ),
+        envs=_BEYOND_ENVS,
+        methods=(f"wgppi_{algo}", algo),
+        reference=algo,
+        variants=(f"wgppi_{algo}",),
+        thesis_seeds=50,
+        claim=Claim(f"WGPPI helps {name}", (FASTER,)),
+    )
+
+
 FIGURES: dict[str, FigureSpec] = {
     spec.key: spec
     for spec in (
@@ -205,6 +267,7 @@ FIGURES: dict[str, FigureSpec] = {
             reference="vanilla",
             variants=("knn", "hier", "hier_wgppi"),
         ),
+        *(make(algo) for algo in _BEYOND for make in (_beyond_knn, _beyond_wgppi)),
         FigureSpec(
             key="demo",
             title="Demo: the small default experiment",
