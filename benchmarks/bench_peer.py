@@ -19,12 +19,6 @@ import tempfile
 import time
 from pathlib import Path
 
-import torch
-from hydra import compose, initialize_config_dir
-
-from hrl_trpo.app.run import run_group
-from hrl_trpo.config import CONF_DIR
-
 BATCH = 5000
 
 
@@ -51,6 +45,11 @@ def peer(iterations: int) -> float:
 
 def ours(iterations: int, seeds: int, num_envs: int) -> float:
     """Env steps per second of our vanilla TRPO: ``seeds`` runs in one process."""
+    from hydra import compose, initialize_config_dir
+
+    from hrl_trpo.app.run import run_group
+    from hrl_trpo.config import CONF_DIR
+
     overrides = [
         "env=cartpole_v1",
         "algo.batch_steps=5000",
@@ -70,6 +69,8 @@ def main() -> None:
     parser.add_argument("--iterations", type=int, default=6)
     parser.add_argument("--peer-iterations", type=int, default=3)
     args = parser.parse_args()
+    import torch  # the peer's module imports only what sb3-contrib's run needs
+
     torch.set_num_threads(1)
     rows = [("sb3-contrib 2.9.2 TRPO, linear policy and critic", peer(args.peer_iterations))]
     rows.append(("hrl_trpo vanilla TRPO, one env", ours(args.iterations, 1, 1)))

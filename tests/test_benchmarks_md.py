@@ -198,3 +198,73 @@ def test_the_headline_has_one_row_per_claim_and_pair_with_its_verdict() -> None:
     )
     with pytest.raises(SystemExit, match="lacks the lines"):
         reproduction_md.with_headline("no marks", "T")
+
+
+def _targets():
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    import targets
+
+    return targets
+
+
+def test_the_readmes_performance_table_is_the_targets_record() -> None:
+    """README.md's table is what the generator makes of the committed targets.py record (or,
+    without one, says how to make it)."""
+    rec = benchmarks_md.records(bench_record.RESULTS).get(benchmarks_md.TARGETS)
+    table = benchmarks_md.targets_table(rec)
+    readme = benchmarks_md.README.read_text()
+    assert benchmarks_md.with_targets(readme, table) == readme, (
+        "README.md's performance table is stale: run python tools/benchmarks_md.py"
+    )
+    if rec is None:
+        assert table == (
+            "Not recorded: `python tools/bench_record.py benchmarks/targets.py` runs it and "
+            "records it."
+        )
+
+
+def test_the_targets_table_becomes_a_markdown_table_row_for_row() -> None:
+    targets = _targets()
+    rows = [
+        targets.compared("default run vs sb3-contrib TRPO, in-run", 250e3, 2e3, 100, "/s", True),
+        ("  the same, whole process", "9,000 /s", "-", "-", ">= 30x", targets.SKIPPED),
+        targets.compared("start-up vs importing torch", 2.5, 2.0, 1.5, "s", rate=False),
+    ]
+    output = "some preamble\n" + targets.table(rows) + "\n\nafter the table"
+    md = benchmarks_md.targets_table(_record(benchmarks_md.TARGETS, output))
+    lines = md.splitlines()
+    assert lines[0].startswith("Speed targets (`benchmarks/targets.py`")
+    assert "2030-01-02T03:04:05+00:00 on Test CPU 9000 (3 cores)" in lines[0] and not lines[1]
+    assert lines[2:7] == [
+        "| measure | ours | peer | ratio | target | met |",
+        "|---|---|---|---|---|---|",
+        "| default run vs sb3-contrib TRPO, in-run | 250,000 /s | 2,000 /s | 125.0x | >= 100x "
+        "| yes |",
+        "| the same, whole process | 9,000 /s | - | - | >= 30x | skipped: pip install '.[bench]' |",
+        "| start-up vs importing torch | 2.50 s | 2.00 s | 1.25x | <= 1.5x | yes |",
+    ]
+    assert len(lines) == 7 and COMMIT[:7] not in md
+    start, end = benchmarks_md.README_MARKS
+    readme = f"a\n{start}\nold\n{end}\nb"
+    assert benchmarks_md.with_targets(readme, "T") == f"a\n{start}\nT\n{end}\nb"
+    with pytest.raises(SystemExit, match="lacks the lines"):
+        benchmarks_md.with_targets("no marks", "T")
+
+
+def test_a_target_row_says_whether_it_is_met() -> None:
+    targets = _targets()
+    assert targets.compared("r", 99.0, 1.0, 100, "/s", rate=True)[3:] == ("99.0x", ">= 100x", "no")
+    assert targets.compared("t", 3.0, 1.0, 3, "s", rate=False)[3:] == ("3.00x", "<= 3x", "yes")
+
+
+@pytest.mark.slow
+def test_without_sb3_the_default_run_rows_say_how_to_install_it(monkeypatch) -> None:
+    """The peer rows run without the optional peers: ours is measured (a real one-iteration
+    default run), the peer's cells say how to install it."""
+    targets = _targets()
+    monkeypatch.setitem(sys.modules, "sb3_contrib", None)  # its import fails
+    assert not targets.has_sb3()
+    rows = targets.against_sb3(iterations=1, reps=1)
+    assert [r[5] for r in rows] == [targets.SKIPPED] * 2
+    assert [r[2] for r in rows] == ["-", "-"]
+    assert all(float(r[1].split()[0].replace(",", "")) > 0 for r in rows)
