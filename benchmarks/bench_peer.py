@@ -15,6 +15,7 @@ Usage: python benchmarks/bench_peer.py [--iterations 6] [--peer-iterations 3]
 from __future__ import annotations
 
 import argparse
+import importlib.util
 import tempfile
 import time
 from pathlib import Path
@@ -72,14 +73,19 @@ def main() -> None:
     import torch  # the peer's module imports only what sb3-contrib's run needs
 
     torch.set_num_threads(1)
-    rows = [("sb3-contrib 2.9.2 TRPO, linear policy and critic", peer(args.peer_iterations))]
-    rows.append(("hrl_trpo vanilla TRPO, one env", ours(args.iterations, 1, 1)))
+    base = peer(args.peer_iterations) if importlib.util.find_spec("sb3_contrib") else None
+    rows = [("hrl_trpo vanilla TRPO, one env", ours(args.iterations, 1, 1))]
     rows.append(("hrl_trpo vanilla TRPO, env.num_envs=16", ours(args.iterations, 1, 16)))
     rows.append(("hrl_trpo vanilla TRPO, 25 seeds in one group", ours(args.iterations, 25, 1)))
     print(f"CartPole-v1, batch {BATCH}, one process, one torch thread; env steps/s of training")
-    base = rows[0][1]
+    name = "sb3-contrib 2.9.2 TRPO, linear policy and critic"
+    if base is None:
+        print(f"{name:<50}  skipped: pip install '.[bench]'")
+    else:
+        print(f"{name:<50}{base:>12,.0f}{1:>9.1f}x")
     for name, speed in rows:
-        print(f"{name:<50}{speed:>12,.0f}{speed / base:>9.1f}x")
+        ratio = "" if base is None else f"{speed / base:>9.1f}x"
+        print(f"{name:<50}{speed:>12,.0f}{ratio}")
 
 
 if __name__ == "__main__":
