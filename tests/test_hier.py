@@ -22,6 +22,7 @@ from hrl_trpo.core.hierarchy import (
     UPDATE,
     Hierarchy,
     SampleBuffer,
+    StackedGradientMemory,
     UpdateLog,
     fill_buffers,
     hier_metrics,
@@ -130,13 +131,13 @@ def spy_sub_actors(monkeypatch) -> tuple[list[torch.Tensor], list[int]]:
 def recorded_memories(monkeypatch) -> list[GradientMemory]:
     """The gradient memories the learner creates, in creation order (sub0, ..., gate)."""
     memories: list[GradientMemory] = []
-    memory = alg4.GradientMemory
+    memory = alg4.StackedGradientMemory
 
     def make(capacity: int) -> GradientMemory:
         memories.append(memory(capacity))
         return memories[-1]
 
-    monkeypatch.setattr(alg4, "GradientMemory", make)
+    monkeypatch.setattr(alg4, "StackedGradientMemory", make)
     return memories
 
 
@@ -553,6 +554,53 @@ def test_wgppi_policy_update_steps_along_the_weighted_memory_gradient(distance: 
     assert stats["wgppi_ess"] == pytest.approx(float(1 / (w**2).sum()), rel=1e-12)
     assert stats["wgppi_min_distance"] == pytest.approx(float(d), rel=1e-12)
     assert entropy == pytest.approx(float(policy.entropy(batch1.dist_old).mean()), rel=1e-12)
+
+
+def test_stacked_memory_stacks_as_the_memory_does_at_every_append() -> None:
+    """Appends of batches of random sizes (the longest evicted, a longer one arriving, one state,
+    equal sizes): after each, the kept stack is the memory's own stack of its entries, the same
+    values, dtypes and strides, padding included."""
+    rng = np.random.default_rng(0)
+    sizes = [5, 9, 1, 3, 3, 12, 2, 2, 7, 1, 1, 4, 30, 6, 6]
+    for capacity in (1, 3, 5):
+        plain, stacked = GradientMemory(capacity), StackedGradientMemory(capacity)
+        for n in sizes:
+            theta, grad, obs = rng.normal(size=7), rng.normal(size=7), rng.normal(size=(n, 4))
+            plain.append(theta, grad, obs)
+            stacked.append(torch.from_numpy(theta), grad, torch.from_numpy(obs))
+            want, got = plain.stacked(), stacked.stacked()
+            for name in ("thetas", "grads", "obs", "lengths"):
+                a, b = getattr(want, name), getattr(got, name)
+                assert torch.equal(a, b) and a.dtype == b.dtype and a.stride() == b.stride(), name
+    with pytest.raises(ValueError, match="empty"):
+        StackedGradientMemory(2).stacked()
+
+
+@pytest.mark.parametrize("distance", ["symmetric_kl", "jensen_shannon"])
+def test_stacked_memory_weighs_as_the_memory_does(distance: str) -> None:
+    """Twelve WGPPI updates of one policy through a memory of 4 (entries evicted, batches of
+    changing sizes): with the kept stack, every step and statistic has the bits it has with
+    the memory stacking its entries anew."""
+    policy, tr = LinearSoftmax(4, 2), region(0.01)
+    divergence = get_divergence(distance, policy)
+    runs = []
+    for memory in (GradientMemory(4), StackedGradientMemory(4)):
+        rng, theta, seen = np.random.default_rng(1), torch.zeros(10, dtype=DTYPE), []
+        for n in rng.integers(1, 40, size=12):
+            obs = rng.normal(size=(n, 4))
+            actions, adv = rng.integers(0, 2, size=n), rng.normal(size=n)
+            done = policy_update(
+                policy, theta, obs, actions, adv, tr, WGPPISettings(memory, 30.0, divergence)
+            )
+            theta = done.step.theta
+            seen.append((theta.numpy().copy(), done.metrics()))
+        runs.append(seen)
+    for (a, ma), (b, mb) in zip(*runs, strict=True):
+        np.testing.assert_array_equal(a, b)
+        assert ma.keys() == mb.keys()
+        for key in ma:
+            assert ma[key] == mb[key] or (ma[key] != ma[key] and mb[key] != mb[key]), key
+    assert sum(m["accepted"] for _, m in runs[1]) >= 6
 
 
 # -- pruning ------------------------------------------------------------------------------------

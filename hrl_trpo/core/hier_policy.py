@@ -148,11 +148,14 @@ class StackedOptionActors:
     order its own call takes them, and the actions of all runs come from one
     :func:`hrl_trpo.core.policies.gumbel_max` each (it computes each row on its own), so every run
     gets the actions, and records the options, of its own actor. Alg. 3's run whose option is
-    not yet drawn for the outer step plays that step through its own actor."""
+    not yet drawn for the outer step plays that step through its own actor. The weights of
+    every run's sub-policies are kept stacked while the same actors come again, so a step only
+    gathers each row's option's weights."""
 
     def __init__(self, actors: Sequence[EpisodeStartOption | StepOption]) -> None:
         self.actors = list(actors)
         self._weights: dict[str, tuple[list[GumbelActor], np.ndarray, np.ndarray]] = {}
+        self._bounds: np.ndarray | None = None  # the last bounds checked
 
     @classmethod
     def of(cls, acts: Sequence[object]) -> StackedOptionActors | None:
@@ -169,38 +172,68 @@ class StackedOptionActors:
                 return None
         return cls(inner)
 
-    def _draw(self, key: str, gumbels: list[GumbelActor], obs: np.ndarray) -> np.ndarray:
-        """Each row's action by its own actor, with that actor's next noise row. The weights
-        stacked for ``key`` are kept, with the actors they come from, while the same actors
-        come again."""
+    def _stacked(self, key: str, gumbels: list[GumbelActor]) -> tuple[np.ndarray, np.ndarray]:
+        """The weights and biases of ``gumbels`` stacked, kept for ``key`` while the same
+        actors come again."""
         kept = self._weights.get(key)
         if kept is None or len(kept[0]) != len(gumbels) or any(map(is_not, kept[0], gumbels)):
             w, b = np.stack([g.w for g in gumbels]), np.stack([g.b for g in gumbels])
             self._weights[key] = kept = (gumbels, w, b)
-        noise = np.concatenate([g.take(1) for g in gumbels])
-        return gumbel_max(obs, kept[1], kept[2], noise)
+        return kept[1], kept[2]
+
+    @staticmethod
+    def _noise(gumbels: Sequence[GumbelActor]) -> np.ndarray:
+        """Each actor's next noise row, taken as its own ``take(1)`` takes it."""
+        noise = np.empty((len(gumbels), gumbels[0].w.shape[1]))
+        for j, g in enumerate(gumbels):
+            if g.used < len(g.noise):
+                noise[j] = g.noise[g.used]
+                g.used += 1
+            else:
+                noise[j] = g.take(1)[0]
+        return noise
+
+    def _draw(self, key: str, gumbels: list[GumbelActor], obs: np.ndarray) -> np.ndarray:
+        """Each row's action by its own actor, with that actor's next noise row."""
+        w, b = self._stacked(key, gumbels)
+        return gumbel_max(obs, w, b, self._noise(gumbels))
+
+    def _draw_subs(
+        self, actors: Sequence[EpisodeStartOption | StepOption], options: list[int], obs: np.ndarray
+    ) -> np.ndarray:
+        """Each row's action by its run's sub-policy ``options[j]``: every sub-policy's
+        weights stacked per run, each row's gathered (the same values as stacked one by one)."""
+        subs = [s.batch for a in actors for s in a.subs]
+        w, b = self._stacked("subs", subs)
+        pick, first = [], 0
+        for a, o in zip(actors, options, strict=True):
+            pick.append(first + o)
+            first += len(a.subs)
+        return gumbel_max(obs, w[pick], b[pick], self._noise([subs[i] for i in pick]))
 
     def __call__(self, obs: np.ndarray, runs: np.ndarray, bounds: np.ndarray) -> np.ndarray:
         """Actions for ``obs``, one row per playing run (``runs``, sorted; ``bounds`` as for
-        :class:`hrl_trpo.core.policies.StackedGumbelActors`)."""
-        if (np.diff(bounds) > 1).any():
-            raise ValueError("hierarchical actors step one sub-env each")
+        :class:`hrl_trpo.core.policies.StackedGumbelActors`: a caller never changes them in
+        place)."""
+        if bounds is not self._bounds:
+            if (np.diff(bounds) > 1).any():
+                raise ValueError("hierarchical actors step one sub-env each")
+            self._bounds = bounds
         actors = [self.actors[r] for r in runs.tolist()]
         if isinstance(actors[0], StepOption):
-            options = self._draw("gate", [_gumbel(a.choose) for a in actors], obs)
-            for a, o in zip(actors, options.tolist(), strict=True):
+            options = self._draw("gate", [a.choose.batch for a in actors], obs).tolist()
+            for a, o in zip(actors, options, strict=True):
                 a.options.append(o)
-        else:
-            options = [a.option for a in actors]
-            fresh = [j for j, o in enumerate(options) if o is None]
-            if fresh:  # the outer step's first state: the option is drawn by the actor itself
-                actions = np.empty(len(actors), dtype=np.int64)
-                for j in fresh:
-                    actions[j] = actors[j](obs[j])
-                rest = [j for j in range(len(actors)) if options[j] is not None]
-                if rest:
-                    subs = [_gumbel(actors[j].subs[options[j]]) for j in rest]
-                    actions[rest] = self._draw("sub", subs, obs[rest])
-                return actions
-        subs = [_gumbel(a.subs[o]) for a, o in zip(actors, options, strict=True)]
-        return self._draw("sub", subs, obs)
+            return self._draw_subs(actors, options, obs)
+        options = [a.option for a in actors]
+        fresh = [j for j, o in enumerate(options) if o is None]
+        if not fresh:
+            return self._draw_subs(actors, options, obs)
+        actions = np.empty(len(actors), dtype=np.int64)
+        for j in fresh:  # the outer step's first state: the option is drawn by the actor itself
+            actions[j] = actors[j](obs[j])
+        rest = [j for j in range(len(actors)) if options[j] is not None]
+        if rest:
+            playing = [actors[j] for j in rest]
+            actions[rest] = self._draw_subs(playing, [options[j] for j in rest], obs[rest])
+        return actions

@@ -16,7 +16,7 @@ from hrl_trpo.core.hier_policy import GatingSoftmax
 from hrl_trpo.core.policies import DTYPE, Policy
 from hrl_trpo.core.step import STEP_METRICS
 from hrl_trpo.core.update import PolicyUpdate
-from hrl_trpo.core.wgppi import WGPPI_METRICS
+from hrl_trpo.core.wgppi import WGPPI_METRICS, GradientMemory, MemoryEntry, StackedMemory
 from hrl_trpo.shared import EVENT, UPDATE, Episodes
 
 GATE = "gate"
@@ -242,3 +242,48 @@ def hier_metrics(h: Hierarchy, batch: Episodes, options: np.ndarray) -> dict[str
         "options_alive": h.gating.n_alive,
         "gating_entropy": entropy,
     }
+
+
+class StackedGradientMemory(GradientMemory):
+    """Alg. 2's memory (eq. 3.7-3.9) that keeps its entries stacked as
+    :meth:`GradientMemory.stacked` makes them, updated at each append (the new entry added, an
+    evicted one dropped) rather than stacked anew for every weighting: the same values, dtype
+    and layout, so every weighting has the same bits. Alg. 4 weighs each of its K + 1 memories
+    at every update of its policy."""
+
+    def __init__(self, capacity: int) -> None:
+        super().__init__(capacity)
+        self._stack: StackedMemory | None = None
+
+    def append(
+        self,
+        theta: np.ndarray | Tensor,
+        grad: np.ndarray | Tensor,
+        obs: np.ndarray | Tensor,
+        own: tuple[np.ndarray, ...] = (),
+    ) -> None:
+        drop = int(len(self) == self.capacity)
+        super().append(theta, grad, obs, own)
+        self._stack = grown(self._stack, self.entries[-1], drop)
+
+    def stacked(self) -> StackedMemory:
+        if self._stack is None:
+            return super().stacked()  # empty: its error
+        return self._stack
+
+
+def grown(stack: StackedMemory | None, entry: MemoryEntry, drop: int) -> StackedMemory:
+    """``stack`` without its first ``drop`` entries and with ``entry`` last: the stack of
+    :meth:`GradientMemory.stacked` of those entries (states zero-padded to the longest)."""
+    theta, grad = torch.from_numpy(entry.theta)[None], torch.from_numpy(entry.grad)[None]
+    obs, n = torch.from_numpy(entry.obs), entry.obs.shape[0]
+    if stack is None:
+        return StackedMemory(theta.clone(), grad.clone(), obs[None].clone(), torch.tensor([n]))
+    lengths = torch.cat([stack.lengths[drop:], torch.tensor([n])])
+    kept = stack.obs[drop:]
+    width = int(lengths.max())
+    padded = torch.zeros((len(lengths), width, obs.shape[1]), dtype=obs.dtype)
+    padded[:-1, : kept.shape[1]] = kept[:, :width]
+    padded[-1, :n] = obs
+    thetas = torch.cat([stack.thetas[drop:], theta])
+    return StackedMemory(thetas, torch.cat([stack.grads[drop:], grad]), padded, lengths)

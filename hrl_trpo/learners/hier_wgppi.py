@@ -20,6 +20,7 @@ from hrl_trpo.core.hier_policy import StepOption
 from hrl_trpo.core.hierarchy import (
     NO_WGPPI_UPDATE,
     SampleBuffer,
+    StackedGradientMemory,
     UpdateLog,
     fill_buffers,
     hier_metrics,
@@ -29,7 +30,6 @@ from hrl_trpo.core.hierarchy import (
 from hrl_trpo.core.policies import BatchActor, SingleEnv
 from hrl_trpo.core.returns import discounted_returns, normalize
 from hrl_trpo.core.update import WGPPISettings, policy_update
-from hrl_trpo.core.wgppi import GradientMemory
 from hrl_trpo.learners.base import Progress, Record, Update, env_policy, trust_region
 from hrl_trpo.shared import Episodes
 
@@ -50,7 +50,9 @@ class HierWGPPILearner:
         self.regions = [trust_region(algo, algo.delta_sub)] * k
         self.regions.append(trust_region(algo, algo.delta_option))
         self.wgppi = [
-            WGPPISettings(GradientMemory(algo.memory), algo.beta, get_divergence(algo.distance, p))
+            WGPPISettings(
+                StackedGradientMemory(algo.memory), algo.beta, get_divergence(algo.distance, p)
+            )
             for p in [h.sub] * k + [h.gating]
         ]
         self.buffers = [SampleBuffer(algo.sub_buffer) for _ in range(k)]
