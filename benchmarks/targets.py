@@ -4,20 +4,21 @@ table: what we measured, the peer, the ratio, the target and whether it is met.
 Rows (the other scripts in this folder break each one down):
 
 - one run with the defaults (``python -m hrl_trpo algo=vanilla env=cartpole_v1
-  algo.batch_steps=5000``, one env, ``--iterations`` iterations) against sb3-contrib's TRPO on
-  the same work (``bench_peer.py``; needs the optional ``bench`` extra), each a whole process,
-  in turn, the best of ``--reps`` each: in-run (steps over the training's wall time) and whole
-  process (steps over the process's);
+  algo.batch_steps=5000``: one env, ``--iterations`` 100) against sb3-contrib's TRPO
+  (``bench_peer.py``; needs the optional ``bench`` extra), each a process of its own, in turn,
+  the best of ``--reps`` each: in-run (steps over the training's wall time) and whole process
+  (steps over the process's; the peer's on our steps is its start-up plus them at its pace,
+  measured over ``--peer-iterations`` batches);
 - the card's command as typed, ``python -m hrl_trpo algo=wgppi env=cartpole -m
   'seed=range(50)'``, against ``python -c "import torch, gymnasium"``, in turn;
 - Swimmer-v5 sampling (Fig. 2.3's batch, 10 sub-envs, the policy in the loop) against MuJoCo's
-  ``mj_step`` of the same steps in a bare loop, the ceiling of any backend with its exact
-  dynamics on one core (``bench_sampling.py``);
+  ``mj_step`` of the same steps (the same states and actions) in a bare loop, the ceiling of
+  any backend with its exact dynamics on one core (``bench_sampling.py`` breaks sampling down);
 - a Fig. 2.3 run against stepping its env alone for as many steps (random actions);
 - the KNN baseline's time on a 5000-step batch, and the start-up of a one-iteration run;
 - the peak memory of a 50-seed WGPPI group (``bench_groups.py``; no target).
 
-Usage: python benchmarks/targets.py [--iterations 10] [--reps 3]
+Usage: python benchmarks/targets.py [--iterations 100] [--peer-iterations 3] [--reps 3]
 """
 
 from __future__ import annotations
@@ -33,6 +34,7 @@ import time
 from pathlib import Path
 
 import gymnasium as gym
+import mujoco
 import numpy as np
 import torch
 from hydra import compose, initialize_config_dir
@@ -44,8 +46,11 @@ import bench_knn
 import bench_sampling
 
 from hrl_trpo.app.run import run_group
-from hrl_trpo.config import CONF_DIR, KNNConfig
+from hrl_trpo.config import CONF_DIR, EnvConfig, KNNConfig
 from hrl_trpo.core.baselines import knn_baseline
+from hrl_trpo.core.policies import GaussianMLP
+from hrl_trpo.envs.sampler import Sampler
+from hrl_trpo.envs.vector import SwimmerVector, make_vector_env
 
 Row = tuple[str, str, str, str, str, str]
 SKIPPED = "skipped: pip install '.[bench]'"
@@ -89,46 +94,54 @@ def has_sb3() -> bool:
     return True
 
 
-def default_run(iterations: int, out: Path) -> tuple[float, float]:
-    """In-run and whole-process steps/s of one run with the defaults (:data:`DEFAULT_RUN`), a
-    process of its own; in-run is its steps over its training's wall time (``done.json``)."""
+def default_run(iterations: int, out: Path) -> tuple[float, float, float]:
+    """In-run and whole-process steps/s, and the steps, of one run with the defaults
+    (:data:`DEFAULT_RUN`), a process of its own; in-run is its steps over its training's wall
+    time (``done.json``)."""
     start = time.perf_counter()
     cmd = [sys.executable, *DEFAULT_RUN, f"iterations={iterations}", f"hydra.run.dir={out}"]
     subprocess.run(cmd, cwd=bench_sampling.ROOT, check=True, capture_output=True)
     whole = time.perf_counter() - start
     summary = json.loads((out / "done.json").read_text())["summary"]
-    return summary["env_steps"] / summary["wall_time"], summary["env_steps"] / whole
+    steps = summary["env_steps"]
+    return steps / summary["wall_time"], steps / whole, steps
 
 
 def peer_run(iterations: int) -> tuple[float, float]:
-    """In-run and whole-process steps/s of sb3-contrib's TRPO on the same work, a process of
-    its own that imports only what the peer needs (``bench_peer.peer``)."""
+    """sb3-contrib's TRPO learning ``iterations`` batches in a process of its own that imports
+    only what the peer needs (``bench_peer.peer``): its in-run steps/s and the seconds of the
+    process beyond its training (start-up and exit)."""
     start = time.perf_counter()
     code = PEER.format(here=str(HERE), iterations=iterations)
     out = subprocess.run([sys.executable, "-c", code], check=True, capture_output=True, text=True)
     whole = time.perf_counter() - start
-    rate, _ = (float(x) for x in out.stdout.split())
-    return rate, iterations * 5000 / whole
+    rate = float(out.stdout.split()[0])
+    return rate, whole - iterations * 5000 / rate
 
 
-def against_sb3(iterations: int, reps: int) -> list[Row]:
+def against_sb3(iterations: int, peer_iterations: int, reps: int) -> list[Row]:
     """The default run's two rows against sb3-contrib's TRPO, each side the best of ``reps``
-    processes taken in turn; without sb3-contrib, ours alone and the peer's cells skipped."""
+    processes taken in turn. Ours runs ``iterations``; the peer ``peer_iterations`` (its pace
+    is steady), its whole process on our steps being its start-up plus those steps at its
+    pace. Without sb3-contrib: ours alone, the peer's cells skipped."""
     peer, ours = has_sb3(), []
     peers: list[tuple[float, float]] = []
     with tempfile.TemporaryDirectory() as tmp:
         for k in range(reps):
-            peers += [peer_run(iterations)] if peer else []
+            peers += [peer_run(peer_iterations)] if peer else []
             ours.append(default_run(iterations, Path(tmp) / str(k)))
-    rows = []
+    (in_run, whole, steps) = (max(o[k] for o in ours) for k in range(3))
     names = ("default run vs sb3-contrib TRPO, in-run", "  the same, whole process")
-    for k, (name, target) in enumerate(zip(names, (100, 30), strict=True)):
-        best = max(o[k] for o in ours)
-        if peer:
-            rows.append(compared(name, best, max(p[k] for p in peers), target, "/s", rate=True))
-        else:
-            rows.append((name, f"{best:,.0f} /s", "-", "-", f">= {target}x", SKIPPED))
-    return rows
+    if not peer:
+        return [
+            (name, f"{rate:,.0f} /s", "-", "-", f">= {target}x", SKIPPED)
+            for name, rate, target in zip(names, (in_run, whole), (100, 30), strict=True)
+        ]
+    pace, start = max(p[0] for p in peers), min(p[1] for p in peers)
+    return [
+        compared(names[0], in_run, pace, 100, "/s", rate=True),
+        compared(names[1], whole, steps / (start + steps / pace), 30, "/s", rate=True),
+    ]
 
 
 def fig2_3_against_env(iterations: int) -> tuple[float, float]:
@@ -180,13 +193,39 @@ def paired(
 
 
 def swimmer_against_ceiling(reps: int) -> tuple[float, float]:
-    """Steps/s of Swimmer-v5 sampling (Fig. 2.3's batch: 10000 steps on 10 sub-envs) and of its
-    ``mj_step`` in a bare loop, each the best of ``reps``, in turn."""
+    """Steps/s of Swimmer-v5 sampling (Fig. 2.3's batch: 10000 steps on 10 sub-envs, its
+    Gaussian MLP at the seed-0 initialisation) and of the same steps' ``mj_step`` calls alone:
+    the episodes' actions replayed on sub-envs reset as the sampler's were (the same states,
+    so the same physics), in a bare loop. Each the best of ``reps``, in turn."""
+    policy = GaussianMLP(8, 2)
+    theta = policy.init_params(torch.Generator().manual_seed(0))
+    cfg, seeds = EnvConfig(id="Swimmer-v5"), list(range(10))
     ours, ceiling = [], []
     for _ in range(reps):
-        ours.append(bench_sampling.best_of(bench_sampling.sampler("Swimmer-v5", 10, 10_000), 1))
-        ceiling.append(bench_sampling.mujoco_rate())
+        venv = make_vector_env(cfg, seeds)
+        act = policy.batch_actor(theta, np.random.default_rng(0))
+        start = time.perf_counter()
+        episodes = [e for _, e in Sampler(venv, [act], 10_000)]
+        ours.append(sum(e.steps for e in episodes) / (time.perf_counter() - start))
+        ceiling.append(bare_mj_steps(make_vector_env(cfg, seeds), [e.actions for e in episodes]))
     return max(ours), max(ceiling)
+
+
+def bare_mj_steps(venv: SwimmerVector, actions: list[np.ndarray]) -> float:
+    """Steps/s of replaying ``actions[i]`` (an episode each, in lockstep) on sub-env ``i`` of
+    ``venv`` from its next reset: the ``mj_step`` calls alone, each after its control is set."""
+    for i in range(len(actions)):
+        venv.reset(i)
+    step, model, skip = mujoco.mj_step, venv.model, venv.frame_skip
+    datas = venv.datas[: len(actions)]
+    steps = sum(len(a) for a in actions)
+    start = time.perf_counter()
+    for t in range(max(len(a) for a in actions)):
+        for data, played in zip(datas, actions, strict=True):
+            if t < len(played):
+                data.ctrl[:] = played[t]
+                step(model, data, skip)
+    return steps / (time.perf_counter() - start)
 
 
 def table(rows: list[Row]) -> str:
@@ -202,13 +241,14 @@ def table(rows: list[Row]) -> str:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--iterations", type=int, default=10)
+    parser.add_argument("--iterations", type=int, default=100, help="the default run's")
+    parser.add_argument("--peer-iterations", type=int, default=3)
     parser.add_argument("--reps", type=int, default=3)
     parser.add_argument("--card-runs", type=int, default=2)
     parser.add_argument("--startup-runs", type=int, default=7)
     args = parser.parse_args()
     torch.set_num_threads(1)
-    rows = against_sb3(args.iterations, args.reps)
+    rows = against_sb3(args.iterations, args.peer_iterations, args.reps)
 
     with tempfile.TemporaryDirectory() as tmp:  # the card's sweep writes runs/ where it runs
         card_s, imports_s = paired([sys.executable, *CARD],
@@ -218,7 +258,7 @@ def main() -> None:
                          rate=False))  # fmt: skip
 
     ours, ceiling = swimmer_against_ceiling(args.reps)
-    name = "Swimmer-v5 sampling vs bare mj_step"
+    name = "Swimmer-v5 sampling vs its mj_steps alone"
     rows.append(compared(name, ours, ceiling, 0.9, "/s", rate=True))
 
     run_s, env_s = fig2_3_against_env(3)

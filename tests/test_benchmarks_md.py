@@ -264,7 +264,33 @@ def test_without_sb3_the_default_run_rows_say_how_to_install_it(monkeypatch) -> 
     targets = _targets()
     monkeypatch.setitem(sys.modules, "sb3_contrib", None)  # its import fails
     assert not targets.has_sb3()
-    rows = targets.against_sb3(iterations=1, reps=1)
+    rows = targets.against_sb3(iterations=1, peer_iterations=1, reps=1)
     assert [r[5] for r in rows] == [targets.SKIPPED] * 2
     assert [r[2] for r in rows] == ["-", "-"]
     assert all(float(r[1].split()[0].replace(",", "")) > 0 for r in rows)
+
+
+def test_the_swimmer_ceiling_replays_the_sampled_steps() -> None:
+    """The Swimmer row's ceiling steps the sampler's own states and actions: replayed on sub-envs
+    seeded alike, every sub-env ends where the sampler's did."""
+    import numpy as np
+    import torch
+
+    from hrl_trpo.config import EnvConfig
+    from hrl_trpo.core.policies import GaussianMLP
+    from hrl_trpo.envs.sampler import Sampler
+    from hrl_trpo.envs.vector import make_vector_env
+
+    targets = _targets()
+    cfg, seeds = EnvConfig(id="Swimmer-v5", max_episode_steps=20), [4, 5, 6]
+    policy = GaussianMLP(8, 2)
+    act = policy.batch_actor(
+        policy.init_params(torch.Generator().manual_seed(0)), np.random.default_rng(0)
+    )
+    played = make_vector_env(cfg, seeds)
+    episodes = [e for _, e in Sampler(played, [act], 60)]
+    assert [e.steps for e in episodes] == [20, 20, 20]
+    replayed = make_vector_env(cfg, seeds)
+    assert targets.bare_mj_steps(replayed, [e.actions for e in episodes]) > 0
+    for ours, bare in zip(played.datas, replayed.datas, strict=True):
+        assert np.array_equal(ours.qpos, bare.qpos) and np.array_equal(ours.qvel, bare.qvel)
