@@ -91,11 +91,14 @@ overrides() {  # $1 = figure
 }
 
 # Relative cost of each figure (seconds of the quick profile on 2 cores, measured), for the
-# estimate of what remains; every profile scales it by the pace measured so far.
+# estimate of what remains; every profile scales it by the pace measured so far. The beyond
+# presets': one seed's CPU time at 20 (knn) or 100 (wgppi) iterations, scaled to the profile.
 cost() {
   case $1 in
     fig2_3) echo 42 ;; fig3_1) echo 254 ;; fig3_2) echo 42 ;; fig3_3) echo 54 ;;
-    fig3_4) echo 82 ;; fig4_2) echo 142 ;; puddle) echo 94 ;; *) echo 30 ;;
+    fig3_4) echo 82 ;; fig4_2) echo 142 ;; puddle) echo 94 ;;
+    beyond_ppo_knn) echo 440 ;; beyond_ppo_wgppi) echo 420 ;;
+    beyond_reinforce_knn) echo 90 ;; beyond_reinforce_wgppi) echo 64 ;; *) echo 30 ;;
   esac
 }
 

@@ -171,7 +171,10 @@ def test_the_gradient_reading_steps_along_eq_3_9s_weighted_gradient(kind) -> Non
     expected = theta + 0.05 * (0.2 * g[0] + 0.8 * g_n)
     torch.testing.assert_close(sgd_step(policy, theta, batch, s, past), expected,
                                rtol=1e-12, atol=1e-14)  # fmt: skip
-    torch.testing.assert_close(g_n, surrogate_grad(policy, theta, batch), rtol=1e-12, atol=1e-14)
+    raw = surrogate_grad(policy, theta, batch)  # eq. 3.1 at theta_old: the raw gradient
+    bonus = settings("clip", entropy_coef=0.5)  # the stored gradient leaves the bonus out
+    for got in (g_n, objective_grad(policy, theta, batch, bonus, 0.0)):
+        torch.testing.assert_close(got, raw, rtol=1e-12, atol=1e-14)
 
 
 @pytest.mark.parametrize("kind", KINDS)

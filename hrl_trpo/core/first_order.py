@@ -10,6 +10,7 @@ added to the current batch's weighted objective (docs/readings.md: the two readi
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 from typing import Any
@@ -76,11 +77,13 @@ def objective(
 def objective_grad(
     policy: Policy, theta: Tensor, batch: PolicyBatch, settings: FirstOrderSettings, kl_coef: float
 ) -> Tensor:
-    """The gradient of the whole batch's :func:`objective` at ``theta``: at the batch's own
-    policy it is eq. 2.7's estimate (the raw gradient ``g_j`` WGPPI stores, Alg. 2 line 6)."""
+    """The gradient of the whole batch's :func:`objective` at ``theta``, without the entropy
+    bonus: at the batch's own policy it is eq. 2.7's estimate (the raw gradient ``g_j`` WGPPI
+    stores, Alg. 2 line 6)."""
     param = theta.detach().clone().requires_grad_(True)
+    raw = dataclasses.replace(settings, entropy_coef=0.0)
     with torch.enable_grad():
-        value = objective(policy, param, batch, torch.arange(batch.size), settings, kl_coef)
+        value = objective(policy, param, batch, torch.arange(batch.size), raw, kl_coef)
         (grad,) = torch.autograd.grad(value, param)
     return grad
 
