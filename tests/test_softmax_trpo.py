@@ -305,3 +305,29 @@ def test_a_step_whose_curvature_overflows_is_refused_as_the_autograd_step_refuse
     )
     assert step.reason == ref.reason == "nonpositive_curvature"
     assert np.array_equal(step.theta.numpy(), theta)
+
+
+def test_prefix_mean_picks_the_in_order_sums_whatever_the_lengths() -> None:
+    """Means of the first ``lengths`` entries, lengths equal for every row (a run alone) or not,
+    shaped as the rows or broadcast to them: the bits of ``take_along_axis`` on the cumsum."""
+    rng = np.random.default_rng(0)
+
+    def reference(x: np.ndarray, lengths: np.ndarray) -> np.ndarray:
+        lengths = np.broadcast_to(lengths, x.shape[:-1])
+        sums = np.cumsum(x, axis=-1)
+        return np.take_along_axis(sums, (lengths - 1)[..., None], axis=-1)[..., 0] / lengths
+
+    uniform = 0
+    for _ in range(500):
+        rows = tuple(int(n) for n in rng.integers(1, 4, size=rng.integers(1, 4)))
+        n = int(rng.integers(1, 30))
+        x = rng.normal(size=(*rows, n)) * 10.0 ** rng.uniform(-6, 6)
+        if rng.random() < 0.5:
+            lengths = np.full(rows[-1:], rng.integers(1, n + 1))
+            uniform += 1
+        else:
+            lengths = rng.integers(1, n + 1, size=rows[-1:])
+        got, want = closed_form._prefix_mean(x, lengths), reference(x, lengths)
+        assert got.shape == want.shape and np.array_equal(got, want)
+        assert np.array_equal(closed_form._prefix_mean(x, lengths[:1]), reference(x, lengths[:1]))
+    assert 100 < uniform < 400

@@ -53,9 +53,14 @@ def _plane_sum(planes: np.ndarray) -> np.ndarray:
 
 def _prefix_mean(x: np.ndarray, lengths: np.ndarray) -> np.ndarray:
     """Mean over the last axis (states) of its first ``lengths`` entries (``lengths`` shaped
-    like ``x.shape[:-1]`` or broadcastable to it), added in order: padding never enters."""
+    like ``x.shape[:-1]`` or broadcastable to it), added in order: padding never enters. When
+    every row has one length (a run alone), its sums are picked by one index, the same entries
+    ``take_along_axis`` picks at several times its cost."""
     lengths = np.broadcast_to(lengths, x.shape[:-1])
-    last = np.take_along_axis(np.cumsum(x, axis=-1), (lengths - 1)[..., None], axis=-1)
+    sums = np.cumsum(x, axis=-1)
+    if lengths.size and (lengths == lengths.flat[0]).all():
+        return sums[..., lengths.flat[0] - 1] / lengths
+    last = np.take_along_axis(sums, (lengths - 1)[..., None], axis=-1)
     return last[..., 0] / lengths
 
 
