@@ -24,6 +24,7 @@ from omegaconf import OmegaConf
 from hrl_trpo.app.cli import CONF_DIR
 from hrl_trpo.app.run import run
 from hrl_trpo.logs.mcaplog import EPISODE, ITERATION, RunLog
+from hrl_trpo.report import stats
 from hrl_trpo.report.build import make_report
 from hrl_trpo.report.config import Band, Export, Incomplete, ReportConfig, ReportError, checked
 from hrl_trpo.report.figures import band_by_env_steps, plot_curves
@@ -202,6 +203,7 @@ def test_statistics_match_numpy_and_scipy(sweep_dir: Path, tmp_path: Path) -> No
         assert (c.variant, c.reference, c.n) == ("knn", "vanilla", len(SEEDS))
         assert c.p_value == pytest.approx(scipy.stats.wilcoxon(d).pvalue)
         assert c.mean_difference == pytest.approx(d.mean())
+        assert c.shift == pytest.approx(np.median(stats.walsh_averages(d)))
         assert c.prob_improvement == 1.0 and c.outcome == "better"
     d = expected[("knn", "iters_to_threshold")] - expected[("vanilla", "iters_to_threshold")]
     c = comparisons["iters_to_threshold"]
@@ -946,7 +948,7 @@ def claims_rows(out: Path) -> list[list[str]]:
     """The cells of ``claims.md``'s rows, its header checked."""
     lines = (out / "claims.md").read_text().splitlines()
     header = [c.strip() for c in lines[0].strip("|").split("|")]
-    assert header == [*CLAIMS_HEADER, "secondary (variant - reference) [95% CI], p"]
+    assert header == [*CLAIMS_HEADER, "secondary (variant - reference): shift [95% CI], p"]
     return [[c.strip() for c in line.strip("|").split("|")] for line in lines[2:]]
 
 
@@ -965,10 +967,12 @@ def test_the_claims_table_gives_seeds_iterations_effect_ci_and_p(
         assert row[7:9] == [metric, "10.0"]
         assert row[10] == "0.05"  # 7 seeds: before the plan's first look (50), a = alpha
         assert row[12:14] == ["**supported**", "**supported**"]
-        cell = re.fullmatch(r"([\d.]+) \[([\d.]+), ([\d.]+)\] \(97\.5% CI\): (.*)", row[9])
+        cell = re.fullmatch(
+            r"([\d.]+) \[([\d.]+), ([\d.]+)\] \(97\.5% CI\): (.*); mean (.*)", row[9]
+        )
         effect, low, high = (float(v) for v in cell.groups()[:3])
         assert effect == 23.0 and 20 <= low < 23 < high <= 26
-        assert cell.group(4) == "above the margin"
+        assert cell.group(4) == "above the margin" and cell.group(5) == "23.0"
         assert float(row[11]) == pytest.approx(4 / 2**7, abs=1e-3)
     # the secondary metric of "converges faster": iterations to threshold, unadjusted
     assert re.fullmatch(
@@ -983,6 +987,9 @@ def test_the_claims_table_gives_seeds_iterations_effect_ci_and_p(
     for test, row in zip(data["tests"], rows, strict=True):  # the table's numbers, unrounded
         assert (test["seeds"], test["margin"], test["confidence"]) == (7, 10.0, 0.975)
         assert test["effect"] == 23.0 and test["ci_low"] <= 23.0 <= test["ci_high"]
+        # the extreme Walsh averages: only 7 signs alike give p = 2/2^7 < 0.025
+        assert (test["ci_low"], test["ci_high"]) == (20.0, 26.0)
+        assert test["mean_difference"] == 23.0
         assert f"{test['p_holm']:.2g}" == row[11] and test["verdict"] == "supported"
         assert (test["alpha"], test["look"], test["looks"]) == (0.05, None, [50, 100])
         assert test["next_seeds"] == 50  # the plan's first look
@@ -1039,7 +1046,9 @@ def test_a_claim_is_tested_at_its_look_and_says_how_many_seeds_it_needs_next(
         ((30.0, -25.0, 20.0, -15.0, 40.0, -10.0), "undecided", "holds 0 and the margin"),
         # a mean of 0 within +-2: reliably smaller than the margin of 10
         ((1.0, -1.0, 0.5, -0.5, 2.0, -2.0), "not supported", "holds 0, below the margin"),
-        ((30.0, 25.0, 20.0, 15.0, 40.0, 10.0), "supported", "above the margin"),
+        # all 6 ahead (p = 2/64): the CI spans them, from the smallest, 10, the margin
+        ((30.0, 25.0, 20.0, 15.0, 40.0, 10.0), "supported", "above 0, holds the margin"),
+        ((30.0, 25.0, 20.0, 15.0, 40.0, 11.0), "supported", "above the margin"),
     ],
 )
 def test_a_claim_is_supported_not_supported_or_undecided_against_its_margin(
@@ -1057,14 +1066,49 @@ def test_a_claim_is_supported_not_supported_or_undecided_against_its_margin(
     assert test.decision.effect.mean == pytest.approx(np.mean(offsets))
     assert claim.overall == test.decision.verdict == verdict
     (row,) = claims_rows(tmp_path / "out")
-    assert row[9].endswith(f": {where}") and row[12] == row[13] == f"**{verdict}**"
+    assert row[9].endswith(f": {where}; mean {np.mean(offsets):.1f}")
+    assert row[12] == row[13] == f"**{verdict}**"
     assert f"(wgppi vs vanilla): **{verdict}**." in report.markdown.read_text()
+
+
+def test_the_arms_of_a_split_method_get_the_paired_comparison(tmp_path: Path) -> None:
+    """Fig. 2.3's vanilla at algo.gamma 0.99 and 0.9999, 8 seeds each (no reference, no claim):
+    the 0.9999 arm against the 0.99 arm, paired by seed, on each metric, as a variant against
+    its reference: its per-seed differences (the offsets, one negative) give the mean, the
+    shift, its signed-rank CI and the Wilcoxon p; the table shows them."""
+    offsets = np.array([30.0, 45, -12, 60, 25, 50, 35, 40])
+    for seed, offset in enumerate(offsets):
+        base = 10 * np.arange(ITERATIONS, dtype=float) + 5 * seed
+        for gamma, lift in ((0.99, 0.0), (0.9999, offset)):
+            write_run(tmp_path / "runs" / f"g{gamma}_{seed}", "vanilla", seed, base + lift,
+                      experiment="fig2_3", extra={"gamma": gamma})  # fmt: skip
+    report = make_report(options(tmp_path / "runs"), tmp_path / "out")
+    (result,) = report.results
+    assert result.claims == []
+    low, high = stats.signed_rank_ci(offsets, 0.95)
+    (panel,) = result.panels
+    for metric in ("final", "auc"):
+        (c,) = [c for c in panel.comparisons if c.metric == metric]
+        assert (c.variant, c.reference) == (
+            "vanilla [algo.gamma=0.9999]",
+            "vanilla [algo.gamma=0.99]",
+        )
+        assert c.n == 8 and c.mean_difference == pytest.approx(offsets.mean())
+        assert c.shift == pytest.approx(stats.hodges_lehmann(offsets))
+        assert (c.ci_low, c.ci_high) == pytest.approx((low, high)) and low > 0
+        assert c.p_value == pytest.approx(scipy.stats.wilcoxon(offsets).pvalue)
+        assert c.p_value == pytest.approx(4 / 256) and c.outcome == "better"
+        assert c.prob_improvement == 7 / 8
+    text = report.markdown.read_text()
+    row = "| vanilla [algo.gamma=0.9999] vs vanilla [algo.gamma=0.99] | final return | 8 | 34.12 |"
+    assert row in text and "shift [95% CI]" in text
 
 
 def test_a_claim_over_three_envs_is_one_holm_family(tmp_path: Path) -> None:
     """Fig. 3.1's claim in its three envs at 7 seeds: 6 primary tests, each with the smallest
     p 7 pairs can give (1/64 < 0.05), which Holm lifts to 6/64 > 0.05 for all; the CIs are at
-    1 - 0.05/6, far above each env's margin: every test is undecided, not supported."""
+    1 - 0.05/6, where 1/64 rejects no shift, so they are unbounded: every test is undecided,
+    none not supported."""
     envs = ("CartPole-v0", "CartPole-v1", "Acrobot-v1")
     write_pairs(tmp_path / "runs", "fig3_1", ("knn", "vanilla"), 100.0 + np.arange(7), envs)
     (result,) = make_report(options(tmp_path / "runs"), tmp_path / "out").results
@@ -1076,12 +1120,13 @@ def test_a_claim_over_three_envs_is_one_holm_family(tmp_path: Path) -> None:
         d = test.decision
         assert d.effect.p_value == pytest.approx(1 / 64) and d.p_holm == pytest.approx(6 / 64)
         assert d.effect.confidence == pytest.approx(1 - 0.05 / 6)
-        assert d.effect.ci_low > 100 and d.verdict == "undecided"
+        assert d.effect.shift == pytest.approx(103.0) and d.verdict == "undecided"
+        assert (d.effect.ci_low, d.effect.ci_high) == (-math.inf, math.inf)
     assert [t.decision.margin for t in claim.tests] == [10.0, 10.0, 25.0, 25.0, 25.0, 25.0]
     assert claim.per_env == dict.fromkeys(envs, "undecided") and claim.overall == "undecided"
     rows = claims_rows(tmp_path / "out")
     assert [r[3] for r in rows] == [env for env in envs for _ in range(2)]
-    assert all(r[11] == "0.094" and "(99.2% CI)" in r[9] for r in rows)
+    assert all(r[11] == "0.094" and r[9] == "103.0 [-∞, ∞] (99.2% CI); mean 103.0" for r in rows)
 
 
 def test_the_schema_defaults_are_conf_report_yaml() -> None:

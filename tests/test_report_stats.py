@@ -1,4 +1,5 @@
-"""Report statistics: per-run metrics, bootstrap CIs, paired tests and the verdict rules."""
+"""Report statistics: per-run metrics, bootstrap and signed-rank CIs, paired tests and the verdict
+rules."""
 
 from __future__ import annotations
 
@@ -250,7 +251,8 @@ def test_family_confidence_is_bonferronis() -> None:
 
 def effect(low: float, high: float, n: int = 25, favours: bool | None = True,
            metric: str = "final") -> stats.Effect:  # fmt: skip
-    return stats.Effect(metric, n, (low + high) / 2, low, high, 0.95, 0.5, favours)
+    middle = (low + high) / 2
+    return stats.Effect(metric, n, middle, middle, low, high, 0.95, 0.5, favours)
 
 
 def test_primary_verdict_against_zero_and_the_margin() -> None:
@@ -280,7 +282,7 @@ def test_primary_verdict_against_zero_and_the_margin() -> None:
     assert verdict(effect(-30, -12, **iters), 0.001) == S
 
 
-def test_decide_family_is_holm_with_bonferroni_cis() -> None:
+def test_decide_family_is_holm_with_bonferroni_signed_rank_cis() -> None:
     """Three primary tests: one strong, one at raw p = 10/256 < 0.05 that Holm's factor 2
     lifts to 0.078 (undecided: its CI reaches the margin), one that is reliably small."""
     strong = np.arange(1.0, 11.0) * 10
@@ -288,7 +290,7 @@ def test_decide_family_is_holm_with_bonferroni_cis() -> None:
     small = np.array([1.0, -1, 0.5, -0.5, 1, -1, 0.25, -0.25])
     assert stats.wilcoxon_p(marginal) == pytest.approx(10 / 256)
     decisions = stats.decide_family(
-        [strong, marginal, small], ["auc", "final", "final"], [10.0, 10.0, 25.0], 0.05, 999, 3
+        [strong, marginal, small], ["auc", "final", "final"], [10.0, 10.0, 25.0], 0.05
     )
     raw = [stats.wilcoxon_p(d) for d in (strong, marginal, small)]
     np.testing.assert_allclose([d.p_holm for d in decisions], stats.holm(raw))
@@ -296,28 +298,90 @@ def test_decide_family_is_holm_with_bonferroni_cis() -> None:
     arrays, metrics = (strong, marginal, small), ("auc", "final", "final")
     for decision, d, metric in zip(decisions, arrays, metrics, strict=True):
         e = decision.effect
-        assert e == stats.paired_effect(d, metric, 1 - 0.05 / 3, 999, 3)
+        assert e == stats.paired_effect(d, metric, 1 - 0.05 / 3)
         assert e.confidence == pytest.approx(1 - 0.05 / 3) and e.mean == pytest.approx(d.mean())
-        assert (e.ci_low, e.ci_high) == stats.bootstrap_ci(d, 999, 1 - 0.05 / 3, 3)
+        assert (e.ci_low, e.ci_high) == stats.signed_rank_ci(d, 1 - 0.05 / 3)
     assert [d.margin for d in decisions] == [10.0, 10.0, 25.0]
     assert [d.verdict for d in decisions] == [
         stats.SUPPORTED, stats.UNDECIDED, stats.NOT_SUPPORTED
     ]  # fmt: skip
-    assert stats.decide_family([], [], [], 0.05, 99, 0) == []
+    assert stats.decide_family([], [], [], 0.05) == []
 
 
 def test_paired_effect_by_hand() -> None:
     d = np.array([3.0, -1.0, 4.0, 1.0, 5.0, 9.0, 2.0])
-    e = stats.paired_effect(d, "final", 0.9, 999, 1)
+    e = stats.paired_effect(d, "final", 0.9)
     assert (e.metric, e.n, e.confidence) == ("final", 7, 0.9)
     assert e.mean == pytest.approx(d.mean()) and e.favours_variant is True
-    assert (e.ci_low, e.ci_high) == stats.bootstrap_ci(d, 999, 0.9, 1)
+    assert e.shift == 3.0  # the median of the 28 Walsh averages
+    assert (e.ci_low, e.ci_high) == stats.signed_rank_ci(d, 0.9)
     assert e.p_value == pytest.approx(scipy.stats.wilcoxon(d).pvalue)
-    assert stats.paired_effect(d, "iters_to_threshold", 0.9, 99, 1).favours_variant is False
+    assert stats.paired_effect(d, "iters_to_threshold", 0.9).favours_variant is False
     with warnings.catch_warnings():
         warnings.simplefilter("error")
-        empty = stats.paired_effect(np.array([]), "final", 0.95, 99, 0)
-    assert empty.n == 0 and math.isnan(empty.mean) and empty.favours_variant is None
+        empty = stats.paired_effect(np.array([]), "final", 0.95)
+    assert empty.n == 0 and math.isnan(empty.mean) and math.isnan(empty.shift)
+    assert empty.favours_variant is None
+
+
+def acrobot_like(rng: np.random.Generator) -> np.ndarray:
+    """100 per-seed differences shaped like Fig. 3.1's Acrobot final return at X86_V2: 89 seeds
+    ahead by about 22, 11 behind, three of them by 170-290 (runs that collapsed)."""
+    behind = [-287.0, -270, -173, -119, -109, -82, -65, -41, -20, -10, -5]
+    return rng.permutation(np.concatenate([22 + 12 * rng.standard_normal(89), behind]))
+
+
+def test_a_significant_test_has_a_ci_clear_of_zero_on_skewed_differences() -> None:
+    """The signed-rank test is far below the family's level, so the effect's CI at that level
+    excludes 0: a CI of the mean (bootstrap, as the effect's CI was) holds 0, the outliers
+    pulling the mean to 7 while the shift the test sees is 19."""
+    d = acrobot_like(np.random.default_rng(3))
+    confidence = stats.family_confidence(0.05, 6)
+    e = stats.paired_effect(d, "final", confidence)
+    assert e.p_value < 1e-6 and e.favours_variant
+    assert 0 < e.ci_low <= e.shift <= e.ci_high and 15 < e.shift < 25 and e.mean < 10
+    low, high = stats.bootstrap_ci(d, 2000, confidence, 0)
+    assert low < 0 < high  # the mean's CI: why the effect is the test's shift
+
+
+def test_signed_rank_ci_holds_exactly_the_shifts_the_test_keeps() -> None:
+    """Untied and tied differences at each of scipy's methods (exact up to 50 untied,
+    permutation up to 13 tied, normal beyond): at a shift s that is no Walsh average, s is in
+    the CI exactly when the Wilcoxon p of d - s is >= 1 - confidence; the CI's ends are Walsh
+    averages, around the Hodges-Lehmann shift. (scipy's permutation test takes seconds at 13
+    tied values: the tied small samples stay at 9.)"""
+    rng = np.random.default_rng(11)
+    cases = [(6, False), (9, True), (13, False), (14, True), (30, False), (30, True)]
+    for n, tied in [*cases, (50, False), (51, False), (120, False), (120, True)]:
+        d = rng.standard_t(3, n) * 10 + rng.normal(0, 5)
+        d = np.round(d) if tied else d
+        w = stats.walsh_averages(d)
+        shifts = rng.uniform(d.min() - 5, d.max() + 5, 20)
+        shifts = shifts[~np.isin(shifts, w)]
+        p = np.array([stats.wilcoxon_p(d - s) for s in shifts])
+        for confidence in (0.8, 0.95, 0.99):
+            low, high = stats.signed_rank_ci(d, confidence)
+            assert low <= stats.hodges_lehmann(d) <= high
+            assert all(x in w for x in (low, high) if math.isfinite(x))
+            inside = (low <= shifts) & (shifts <= high)
+            assert (inside == (p >= 1 - confidence)).all(), (n, tied, confidence)
+
+
+def test_signed_rank_ci_by_hand() -> None:
+    """n = 10 at 95%: the tables' interval [W_(9), W_(47)] of the 55 sorted Walsh averages
+    (P(T+ <= 8) = 0.024); 6 values at 95% span them all (the two extreme outcomes have p =
+    2/64); 5 values reject no shift (2/32 > 0.05); equal values give their value; 90 zeros and
+    10 positives leave no shift unrejected (the test drops the zeros: p = 0.005)."""
+    d = np.random.default_rng(5).normal(2, 3, 10)
+    w = stats.walsh_averages(d)
+    assert stats.signed_rank_ci(d, 0.95) == (w[8], w[46])
+    assert stats.signed_rank_ci(np.arange(1.0, 7.0), 0.95) == (1.0, 6.0)
+    assert stats.signed_rank_ci(np.arange(1.0, 6.0), 0.95) == (-math.inf, math.inf)
+    assert stats.signed_rank_ci(np.full(7, 2.0), 0.95) == (2.0, 2.0)
+    ties = np.concatenate([np.zeros(90), np.arange(1.0, 11.0)])
+    assert all(math.isnan(x) for x in stats.signed_rank_ci(ties, 0.95))
+    assert all(math.isnan(x) for x in stats.signed_rank_ci(np.array([]), 0.95))
+    assert stats.signed_rank_ci(np.array([1.0, np.nan, 2, 3, 4, 5, 6]), 0.95) == (1.0, 6.0)
 
 
 def test_tied_seeds_do_not_sway_the_direction() -> None:
@@ -444,18 +508,17 @@ def simulated(
     return final[0] - final[1] + effect, auc[0] - auc[1] + effect
 
 
-def new_decisions(final: np.ndarray, resamples: int) -> list[list[stats.Decision]]:
+def new_decisions(final: np.ndarray) -> list[list[stats.Decision]]:
     """The report's rule on each simulated claim: Holm over its envs' primary tests."""
     metric = PRIMARY[PERFORMS_BETTER]
     assert metric == "final"
     return [
-        stats.decide_family(list(envs), [metric] * ENVS, [MARGIN] * ENVS, ALPHA, resamples, 0)
-        for envs in final
+        stats.decide_family(list(envs), [metric] * ENVS, [MARGIN] * ENVS, ALPHA) for envs in final
     ]
 
 
-def new_verdicts(final: np.ndarray, resamples: int) -> list[list[str]]:
-    return [[d.verdict for d in claim] for claim in new_decisions(final, resamples)]
+def new_verdicts(final: np.ndarray) -> list[list[str]]:
+    return [[d.verdict for d in claim] for claim in new_decisions(final)]
 
 
 def old_outcome(d: np.ndarray, alpha: float = ALPHA) -> str:
@@ -509,10 +572,9 @@ def test_under_the_null_false_supported_verdicts_stay_below_alpha_and_the_old_ru
     false *supported* (any of a claim's tests) stays <= alpha + 3 binomial standard errors
     (0.088), and so does the rate of any significant verdict in either direction (what Holm
     bounds). The old any-one-metric rule without Holm, on the same data, exceeds alpha by
-    more than 2 of its own standard errors. A *supported* verdict does not depend on the
-    bootstrap, so its resamples are few here."""
+    more than 2 of its own standard errors."""
     final, auc = simulated(seed=1, claims=NULL_CLAIMS, seeds=25)
-    decisions = new_decisions(final, resamples=199)
+    decisions = new_decisions(final)
     new = [[d.verdict for d in claim] for claim in decisions]
     old = old_verdicts(final, auc)
     new_rate, old_rate = rate(new), rate(old)
@@ -531,7 +593,7 @@ def test_power_for_an_effect_of_three_margins_at_fifty_seeds() -> None:
     thesis's 50 seeds: the whole claim (all three tests) is supported in > 90% of 150
     simulated claims and is never not supported."""
     final, _ = simulated(seed=2, claims=150, seeds=50, effect=3 * MARGIN)
-    verdicts = new_verdicts(final, resamples=999)
+    verdicts = new_verdicts(final)
     power = np.mean([stats.all_of(v) == stats.SUPPORTED for v in verdicts])
     assert power > 0.9, power
     assert rate(verdicts, stats.NOT_SUPPORTED) == 0
@@ -542,11 +604,11 @@ def test_a_tiny_effect_at_few_seeds_is_undecided_and_none_at_many_seeds_not_supp
     undecided and almost none supported; no effect at 200 seeds: the CIs exclude the margin
     and most claims are not supported, none supported."""
     final, _ = simulated(seed=3, claims=100, seeds=10, effect=MARGIN / 2)
-    verdicts = [v for claim in new_verdicts(final, resamples=999) for v in claim]
+    verdicts = [v for claim in new_verdicts(final) for v in claim]
     assert verdicts.count(stats.UNDECIDED) / len(verdicts) > 0.8
     assert verdicts.count(stats.SUPPORTED) / len(verdicts) < ALPHA
     final, _ = simulated(seed=4, claims=60, seeds=200)
-    claims = [stats.all_of(v) for v in new_verdicts(final, resamples=999)]
+    claims = [stats.all_of(v) for v in new_verdicts(final)]
     assert claims.count(stats.NOT_SUPPORTED) / len(claims) > 0.8
     assert stats.SUPPORTED not in claims
 
@@ -556,7 +618,7 @@ def test_an_effect_at_the_margin_is_rarely_called_smaller() -> None:
     false "reliably smaller") is no more frequent than alpha + 3 standard errors over 200
     claims (the CIs are two-sided at 1 - alpha/m: one side misses alpha/(2m))."""
     final, _ = simulated(seed=5, claims=200, seeds=50, effect=MARGIN)
-    verdicts = new_verdicts(final, resamples=2000)
+    verdicts = new_verdicts(final)
     assert rate(verdicts, stats.NOT_SUPPORTED) <= upper(ALPHA, 200)
 
 
@@ -627,7 +689,7 @@ def test_a_figures_plan_starts_at_its_thesis_seeds() -> None:
 def sequential_decided(plan_alphas: Sequence[float], claims: int, seed: int) -> float:
     """Under the null, the fraction of single-test claims the sequential rule decides by a
     significant test at some look (25, 50, 100 seeds), each look at its alpha. No margin (NaN),
-    so only a significant test stops the sequence; the CIs play no part and use few resamples."""
+    so only a significant test stops the sequence; the CIs play no part."""
     final, _ = simulated(seed=seed, claims=claims, seeds=stats.LOOKS[-1])
     plan = stats.SequentialPlan()
     decided = 0
@@ -635,7 +697,7 @@ def sequential_decided(plan_alphas: Sequence[float], claims: int, seed: int) -> 
         seeds = stats.LOOKS[0]
         while seeds is not None:
             (decision,) = stats.decide_family(
-                [d[:seeds]], ["final"], [math.nan], plan_alphas[plan.look(seeds)], 49, 0
+                [d[:seeds]], ["final"], [math.nan], plan_alphas[plan.look(seeds)]
             )
             if decision.verdict != stats.UNDECIDED:
                 decided += 1

@@ -6,6 +6,7 @@ import contextlib
 import json
 import math
 import os
+import re
 import secrets
 import shutil
 from collections.abc import Iterable, Sequence
@@ -73,6 +74,25 @@ def _pairs(spec: FigureSpec, methods: Sequence[str]) -> list[tuple[str, str]]:
     return [(v, r) for v in variants for r in refs] + [(v, c) for v in treated for c in controls]
 
 
+def _natural(label: str) -> list[Any]:
+    """``label`` split into text and numbers, so that 0.99 sorts before 0.9999 and 2 before 10."""
+    parts = re.split(r"(-?\d+(?:\.\d+)?(?:e-?\d+)?)", label)
+    return [(0, float(p), "") if i % 2 else (1, 0.0, p) for i, p in enumerate(parts)]
+
+
+def _split_pairs(methods: Sequence[str]) -> list[tuple[str, str]]:
+    """(variant, reference) labels of the arms of one method split by an override
+    (``vanilla [algo.gamma=0.9999]`` vs ``vanilla [algo.gamma=0.99]``): each arm against
+    every arm before it, the overrides' values in numeric order, paired by seed as any
+    variant and its reference."""
+    arms: dict[str, list[str]] = {}
+    for m in methods:
+        if m != base_method(m):
+            arms.setdefault(base_method(m), []).append(m)
+    ordered = [sorted(split, key=_natural) for split in arms.values()]
+    return [(v, r) for split in ordered for i, v in enumerate(split) for r in split[:i]]
+
+
 def _parameters(
     spec: FigureSpec, run_dirs: Sequence[str], configs: dict[str, dict[str, Any]]
 ) -> list[tuple[str, str, str]]:
@@ -97,7 +117,7 @@ def _panel(
     rank = {m: i for i, m in enumerate(methods)}
     summary = summary.sort_values("method", key=lambda m: m.map(rank), kind="stable")
     comparisons = [
-        stats.compare(per_run, v, r, metric, cfg.alpha)
+        stats.compare(per_run, v, r, metric, cfg.alpha, cfg.confidence)
         for v, r in pairs
         for metric in stats.METRICS
         if math.isfinite(threshold) or metric != "iters_to_threshold"
@@ -139,8 +159,6 @@ def _claims(
             [PRIMARY[name] for _, name in family],
             [claim.margin(panel.env, _bounds(cfg, panel.env)) for panel, _ in family],
             alpha,
-            cfg.bootstrap_resamples,
-            cfg.seed,
         )
         tests = [
             ClaimTest(panel.env, name, decision)
@@ -185,11 +203,7 @@ def _effects(
     for metric in metrics:
         d = stats.paired_differences(panel.per_run, variant, reference, metric).sort_index()
         if len(d):
-            out.append(
-                stats.paired_effect(
-                    d.to_numpy(), metric, cfg.confidence, cfg.bootstrap_resamples, cfg.seed
-                )
-            )
+            out.append(stats.paired_effect(d.to_numpy(), metric, cfg.confidence))
     return out
 
 
@@ -205,7 +219,8 @@ def figure_result(sweep: Sweep, key: str, curves: pd.DataFrame, cfg: ReportConfi
     envs = _ordered(curves["env"].unique().tolist(), spec.envs)
     methods = _ordered(curves["method"].unique().tolist(), spec.methods, base_method)
     pairs = _pairs(spec, methods)
-    panels = [_panel(curves[curves["env"] == env], env, methods, pairs, cfg) for env in envs]
+    compared = pairs + [p for p in _split_pairs(methods) if p not in pairs]
+    panels = [_panel(curves[curves["env"] == env], env, methods, compared, cfg) for env in envs]
     run_dirs = curves["run_dir"].unique().tolist()
     runs = sweep.runs[sweep.runs["run_dir"].isin(run_dirs)]
     best = None

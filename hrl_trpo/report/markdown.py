@@ -34,6 +34,12 @@ def num(x: Any, digits: int = 1) -> str:
     return f"{x:.{digits}f}"
 
 
+def ci(low: float, high: float) -> str:
+    """``[low, high]``, an unbounded side as ``∞`` (a signed-rank CI of too few pairs)."""
+    bound = [("-∞" if x < 0 else "∞") if math.isinf(x) else num(x) for x in (low, high)]
+    return f"[{bound[0]}, {bound[1]}]"
+
+
 def plural(n: int, word: str) -> str:
     """``1 iteration``, ``2 iterations``."""
     return f"{n} {word}" if n == 1 else f"{n} {word}s"
@@ -89,17 +95,25 @@ def definitions(cfg: ReportConfig) -> str:
 - Tables give mean ± sd over runs and a {conf} bootstrap CI of the mean
   (`scipy.stats.bootstrap`, BCa, {cfg.bootstrap_resamples} resamples, seed {cfg.seed}).
 - **Paired comparison** over the seeds both methods ran: Wilcoxon signed-rank test of the
-  per-seed differences (two-sided) and P(improvement), the fraction of seeds on which the
-  variant is better (ties count 1/2). *better*/*worse*: p < {cfg.alpha} in that direction (the
-  side with the larger signed-rank sum), unadjusted for multiple tests, so descriptive; *too
-  few*: fewer than {stats.min_pairs(cfg.alpha)} pairs, where no outcome can reach p < {cfg.alpha}.
+  per-seed differences (two-sided), their mean, their *shift* (the Hodges-Lehmann estimate,
+  the median of the Walsh averages (d_i + d_j)/2: the shift the test is centred on, which a
+  few outlying seeds move far less than the mean) and P(improvement), the fraction of seeds on
+  which the variant is better (ties count 1/2); the shift's CI ({conf}) is the shifts the test
+  does not reject. The arms of one method split by an override (`vanilla [algo.gamma=0.99]`)
+  are compared so too, each against every arm listed before it. *better*/*worse*: p <
+  {cfg.alpha} in that direction (the side with the larger signed-rank sum), unadjusted for
+  multiple tests, so descriptive; *too few*: fewer than {stats.min_pairs(cfg.alpha)} pairs,
+  where no outcome can reach p < {cfg.alpha}.
 - **Claims** (the repository's docs/statistics.md):
   - Each criterion is decided on one primary metric, fixed in advance:
     {primaries}. The other metrics are shown, not tested for the verdict.
   - A claim's primary tests (each criterion in each environment, m in all) form one family
     tested at a level a (below): their Wilcoxon p-values are Holm-adjusted (step-down: the
-    family-wise error rate stays <= a), and their CIs (BCa bootstrap of the mean paired
-    difference) are at level 1 - a/m (Bonferroni).
+    family-wise error rate stays <= a), and their CIs are at level 1 - a/m (Bonferroni). The
+    effect and CI are the test's own: the shift, and the shifts s the signed-rank test of the
+    differences minus s does not reject at a/m (the Hodges-Lehmann interval), so a CI excludes 0
+    exactly when the unadjusted p < a/m (up to differences of exactly 0, which the test drops);
+    the mean difference is shown beside them.
   - {_levels(cfg)}
   - Each test is judged against the claim's smallest effect of interest, the *margin*
     ({100 * SESOI_FRACTION:g}% of the env's return range): *supported* if the Holm-adjusted
@@ -160,26 +174,26 @@ def _summary_table(panel: Panel) -> str:
     return table(["method", "runs", "final", "AUC", "iterations to threshold", "reached"], rows)
 
 
-def _comparison_table(panel: Panel) -> str:
+def _comparison_table(panel: Panel, confidence: float) -> str:
     rows = [
         [
             f"{c.variant} vs {c.reference}",
             stats.METRICS[c.metric],
             c.n,
             num(c.mean_difference, 2),
+            f"{num(c.shift, 2)} {ci(c.ci_low, c.ci_high)}",
             pval(c.p_value),
             num(c.prob_improvement, 2),
             c.outcome,
         ]
         for c in panel.comparisons
     ]
-    return table(
-        ["pair", "metric", "pairs", "mean difference", "Wilcoxon p", "P(improvement)", "outcome"],
-        rows,
-    )
+    shift = f"shift [{100 * confidence:g}% CI]"
+    head = ["pair", "metric", "pairs", "mean difference", shift, "Wilcoxon p", "P(improvement)"]
+    return table([*head, "outcome"], rows)
 
 
-def _figure_section(result: FigureResult, out_dir: Path) -> str:
+def _figure_section(result: FigureResult, out_dir: Path, confidence: float) -> str:
     spec = result.spec
     lines = [f"## {spec.title}", ""]
     if spec.caption:
@@ -218,7 +232,7 @@ def _figure_section(result: FigureResult, out_dir: Path) -> str:
             "",
         ]
         if panel.comparisons:
-            lines += [_comparison_table(panel), ""]
+            lines += [_comparison_table(panel, confidence), ""]
     return "\n".join(lines)
 
 
@@ -349,17 +363,18 @@ def _problems(sweep: Sweep) -> str:
 
 CLAIMS_HEADER = (
     "figure", "claim", "pair", "env", "seeds", "iterations", "criterion", "primary metric",
-    "margin", "effect (variant - reference) [CI] against 0 and the margin", "level (look)",
-    "Holm p", "verdict", "claim verdict",
+    "margin", "effect (variant - reference): shift [signed-rank CI] against 0 and the margin; "
+    "mean", "level (look)", "Holm p (Wilcoxon)", "verdict", "claim verdict",
 )  # fmt: skip
 
 
 def claims_table(results: Sequence[FigureResult], cfg: ReportConfig) -> str:
     """Each thesis claim's primary tests, a row each: the pair, env and criterion, the seeds
-    and iterations it was tested at, the primary metric, the margin, the paired mean difference
-    with its CI at the family's level and where it lies against 0 and the margin, the
-    Holm-adjusted p, the test's and the claim's verdict, and the criterion's secondary
-    metrics (CI at the report's confidence, unadjusted p). Written to ``claims.md`` too."""
+    and iterations it was tested at, the primary metric, the margin, the paired shift with the
+    signed-rank CI at the family's level (the test's own, on which the verdict rests) and where
+    it lies against 0 and the margin, and the mean difference; the Holm-adjusted p, the test's
+    and the claim's verdict, and the criterion's secondary metrics (CI at the report's
+    confidence, unadjusted p). Written to ``claims.md`` too."""
     rows = []
     for result in results:
         lengths = {p.env: p.length for p in result.panels}
@@ -378,7 +393,7 @@ def claims_table(results: Sequence[FigureResult], cfg: ReportConfig) -> str:
     if not rows:
         return ""
     level = f"{100 * cfg.confidence:g}%"
-    return table([*CLAIMS_HEADER, f"secondary (variant - reference) [{level} CI], p"], rows)
+    return table([*CLAIMS_HEADER, f"secondary (variant - reference): shift [{level} CI], p"], rows)
 
 
 def _level(claim: ClaimResult) -> str:
@@ -392,13 +407,13 @@ def _level(claim: ClaimResult) -> str:
 
 
 def _primary_effect(decision: stats.Decision) -> str:
-    """``mean [low, high] (level CI): where`` of a primary test's effect."""
+    """``shift [low, high] (level CI): where; mean m`` of a primary test's effect."""
     e = decision.effect
     if e.n == 0:
         return "–"
     where = _against(e, decision.margin)
     level = f"{100 * e.confidence:.3g}%"
-    return f"{num(e.mean)} [{num(e.ci_low)}, {num(e.ci_high)}] ({level} CI){where}"
+    return f"{num(e.shift)} {ci(e.ci_low, e.ci_high)} ({level} CI){where}; mean {num(e.mean)}"
 
 
 def _against(effect: stats.Effect, margin: float) -> str:
@@ -420,11 +435,11 @@ def _against(effect: stats.Effect, margin: float) -> str:
 
 
 def _secondary(claim: ClaimResult, test: ClaimTest) -> str:
-    """The test's criterion's other metrics in its env: ``metric mean [low, high], p = p``."""
+    """The test's criterion's other metrics in its env: ``metric shift [low, high], p = p``."""
     metrics = CRITERIA[test.criterion]
     return (
         "; ".join(
-            f"{stats.METRICS[e.metric]} {num(e.mean)} [{num(e.ci_low)}, {num(e.ci_high)}], "
+            f"{stats.METRICS[e.metric]} {num(e.shift)} {ci(e.ci_low, e.ci_high)}, "
             f"p = {_p(e.p_value)}"
             for e in claim.secondary.get(test.env, [])
             if e.metric in metrics
@@ -500,7 +515,7 @@ def render(
         "\n".join(header),
         _claims_summary(results, cfg),
         definitions(cfg),
-        *(_figure_section(r, out_dir) for r in results),
+        *(_figure_section(r, out_dir, cfg.confidence) for r in results),
         _experiments(sweep),
         _versions(sweep),
         _problems(sweep),

@@ -96,9 +96,10 @@ def machine() -> str:
 
 
 def claims_records(results: list[FigureResult], commits: list[str]) -> dict[str, object]:
-    """The claims table as data (``claims.json``): one record per primary test, with the run
-    commits it was computed from and the machine and date (UTC) of the report, so tables of
-    other sittings or processors can be set side by side (``tools/claims_levels.py``)."""
+    """The claims table as data (``claims.json``): one record per primary test (``effect``: the
+    Hodges-Lehmann shift, ``ci_low``/``ci_high``: its signed-rank CI), with the run commits it
+    was computed from and the machine and date (UTC) of the report, so tables of other
+    sittings or processors can be set side by side (``tools/claims_levels.py``)."""
     tests = []
     for result in results:
         lengths = {p.env: p.length for p in result.panels}
@@ -109,8 +110,9 @@ def claims_records(results: list[FigureResult], commits: list[str]) -> dict[str,
                     {"figure": result.spec.key, "claim": claim.text, "variant": claim.variant,
                      "reference": claim.reference, "env": test.env, "criterion": test.criterion,
                      "metric": e.metric, "seeds": e.n, "iterations": lengths[test.env],
-                     "margin": d.margin, "effect": e.mean, "ci_low": e.ci_low,
-                     "ci_high": e.ci_high, "confidence": e.confidence, "p_holm": d.p_holm,
+                     "margin": d.margin, "effect": e.shift, "ci_low": e.ci_low,
+                     "ci_high": e.ci_high, "mean_difference": e.mean,
+                     "confidence": e.confidence, "p_holm": d.p_holm,
                      "alpha": claim.look.alpha, "look": claim.look.index,
                      "looks": list(claim.look.looks), "next_seeds": claim.look.next_seeds,
                      "verdict": d.verdict, "claim_verdict": claim.overall}

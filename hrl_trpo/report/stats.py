@@ -8,10 +8,13 @@ Definitions (the report repeats them):
 - ``iters_to_threshold``: iterations until the batch mean return first reaches the threshold
   (1-based). A run that never reaches it is censored: it counts as L (a lower bound), and the
   tables give the fraction of runs that reached it.
-- CIs: bootstrap (``scipy.stats.bootstrap``, BCa, seeded; 95% by default) of the mean over runs.
+- CIs of a method's mean over runs: bootstrap (``scipy.stats.bootstrap``, BCa, seeded; 95% by
+  default).
 - Paired comparison of a variant and its reference over the seeds both have: the Wilcoxon
   signed-rank test (two-sided, exact for small n without ties) of the per-seed differences and
-  the probability of improvement ``P(X_variant better than X_ref)`` (ties count 1/2).
+  the probability of improvement ``P(X_variant better than X_ref)`` (ties count 1/2). Its effect
+  is the shift the test is centred on, the Hodges-Lehmann median of the Walsh averages, with the
+  CI of the same test (the shifts it does not reject); the mean difference is shown beside it.
 - Claims (docs/statistics.md): each criterion is decided on one primary metric; a claim's
   primary tests form a family, Holm-corrected, with CIs at ``1 - alpha/m``; each test is
   *supported*, *not supported* or *undecided* against the claim's smallest effect of interest.
@@ -139,6 +142,9 @@ class Comparison:
     metric: str
     n: int
     mean_difference: float
+    shift: float
+    ci_low: float
+    ci_high: float
     p_value: float
     prob_improvement: float
     outcome: str
@@ -184,11 +190,17 @@ def _favours_variant(d: np.ndarray, higher_is_better: bool) -> bool | None:
 
 
 def compare(
-    per_run: pd.DataFrame, variant: str, reference: str, metric: str, alpha: float
+    per_run: pd.DataFrame,
+    variant: str,
+    reference: str,
+    metric: str,
+    alpha: float,
+    confidence: float = 0.95,
 ) -> Comparison:
-    """Paired test of ``variant`` against ``reference``; ``outcome`` is ``better`` or ``worse``
-    (p < alpha, by the signed-rank direction), ``no significant difference``, or ``too few``
-    (fewer pairs than :func:`min_pairs`, or no finite value)."""
+    """Paired test of ``variant`` against ``reference``, its shift's signed-rank CI at
+    ``confidence``; ``outcome`` is ``better`` or ``worse`` (p < alpha, by the signed-rank
+    direction), ``no significant difference``, or ``too few`` (fewer pairs than
+    :func:`min_pairs`, or no finite value)."""
     d = paired_differences(per_run, variant, reference, metric).to_numpy()
     higher = HIGHER_IS_BETTER[metric]
     p = wilcoxon_p(d)
@@ -204,20 +216,96 @@ def compare(
         metric,
         len(d),
         float(d.mean()) if len(d) else math.nan,
+        hodges_lehmann(d),
+        *signed_rank_ci(d, confidence),
         p,
         prob_improvement(d, higher),
         outcome,
     )
 
 
+def walsh_averages(d: np.ndarray) -> np.ndarray:
+    """The ``n(n+1)/2`` averages ``(d_i + d_j)/2``, ``i <= j``, sorted: the signed-rank statistic of
+    ``d - theta`` counts those above ``theta``."""
+    d = np.asarray(d, dtype=float)
+    i, j = np.triu_indices(len(d))
+    return np.sort((d[i] + d[j]) / 2)
+
+
+def hodges_lehmann(d: np.ndarray) -> float:
+    """The median of the Walsh averages (Hodges & Lehmann, 1963): the shift of ``d`` the
+    signed-rank test is centred on; NaN for no value."""
+    return float(np.median(walsh_averages(d))) if len(d) else math.nan
+
+
+def _signed_rank_null(n: int) -> np.ndarray:
+    """P(T+ = t), t = 0..n(n+1)/2, of n untied signed ranks under the null (the counts of the
+    subsets of 1..n summing to t, over 2^n)."""
+    counts = np.zeros(n * (n + 1) // 2 + 1)
+    counts[0] = 1.0
+    for i in range(1, n + 1):
+        counts[i:] = counts[i:] + counts[:-i].copy()
+    return counts / 2.0**n
+
+
+def _probe_p(d: np.ndarray, probes: np.ndarray, above: np.ndarray) -> np.ndarray:
+    """:func:`wilcoxon_p` of ``d - theta`` at each theta of ``probes``, none a Walsh average
+    (so no difference is 0 and ties are only where ``d`` ties), whose statistic T+ is ``above``
+    (the Walsh averages above theta): scipy's method, by its formula, for all at once."""
+    n, total = len(d), len(d) * (len(d) + 1) / 2
+    groups = np.unique(d, return_counts=True)[1]
+    if n <= 50 and groups.max() == 1:  # scipy's exact null distribution
+        null = _signed_rank_null(n)
+        cdf = np.cumsum(null)
+        p = 2 * np.minimum(cdf[above], (1 - cdf + null)[above])
+    elif n <= 13:  # scipy's permutation test: all 2^n signs of the midranks
+        shifted = d[None, :] - probes[:, None]
+        ranks = scipy.stats.rankdata(np.abs(shifted), axis=1)
+        t = (ranks * (shifted > 0)).sum(axis=1)
+        null = (np.arange(2**n)[:, None] >> np.arange(n) & 1) @ ranks.T
+        tol = 1e-14 * np.abs(t)  # scipy's relative tolerance of a tie with the observed value
+        p = 2 * np.minimum((null >= t - tol).mean(axis=0), (null <= t + tol).mean(axis=0))
+    else:  # the normal approximation, ties corrected
+        se = math.sqrt(n * (n + 1) * (2 * n + 1) / 24 - (groups**3 - groups).sum() / 48)
+        p = 2 * scipy.stats.norm.sf(np.abs(above - total / 2) / se)
+    return np.minimum(p, 1.0)
+
+
+def signed_rank_ci(d: np.ndarray, confidence: float) -> tuple[float, float]:
+    """The shifts theta that the Wilcoxon test of ``d - theta`` (:func:`wilcoxon_p`'s) does not
+    reject at ``1 - confidence``: the Hodges-Lehmann interval, between two Walsh averages. At
+    a theta that is no Walsh average it holds theta exactly when the test's p >= 1 -
+    confidence; a side is infinite where no shift is rejected (too few pairs); the point
+    ``(shift, shift)`` where ties leave only the Hodges-Lehmann shift unrejected (equal values)
+    and NaN where they leave none, or with no value."""
+    d = np.asarray(d, dtype=float)
+    d = d[np.isfinite(d)]
+    if len(d) == 0:
+        return math.nan, math.nan
+    w = walsh_averages(d)
+    u = np.unique(w)
+    spread = max(float(u[-1] - u[0]), float(np.abs(u).max()), 1.0)
+    # probe k is a theta inside (u[k-1], u[k]), the ends below and above every average
+    probes = np.concatenate([[u[0] - spread], (u[:-1] + u[1:]) / 2, [u[-1] + spread]])
+    above = len(w) - np.searchsorted(w, probes, side="right")
+    kept = np.flatnonzero(_probe_p(d, probes, above) >= 1 - confidence)
+    if len(kept) == 0:
+        shift = float(np.median(w))
+        return (shift, shift) if wilcoxon_p(d - shift) >= 1 - confidence else (math.nan, math.nan)
+    a, b = kept[0], kept[-1]
+    return float(u[a - 1]) if a else -math.inf, float(u[b]) if b < len(u) else math.inf
+
+
 @dataclass(frozen=True)
 class Effect:
-    """A paired effect of a variant over its reference on one metric: the mean of the per-seed
-    differences (variant - reference), its bootstrap CI at ``confidence``, the Wilcoxon p and
-    the side the signed ranks favour (True: the variant's, None: neither)."""
+    """A paired effect of a variant over its reference on one metric, from the per-seed
+    differences (variant - reference): their Hodges-Lehmann ``shift`` with the signed-rank CI
+    at ``confidence`` (:func:`signed_rank_ci`: the test's own interval), their ``mean``, the
+    Wilcoxon p and the side the signed ranks favour (True: the variant's, None: neither)."""
 
     metric: str
     n: int
+    shift: float
     mean: float
     ci_low: float
     ci_high: float
@@ -226,15 +314,14 @@ class Effect:
     favours_variant: bool | None
 
 
-def paired_effect(
-    d: np.ndarray, metric: str, confidence: float, resamples: int, seed: int
-) -> Effect:
-    """The :class:`Effect` of per-seed differences ``d`` (in seed order) on ``metric``."""
+def paired_effect(d: np.ndarray, metric: str, confidence: float) -> Effect:
+    """The :class:`Effect` of per-seed differences ``d`` on ``metric``."""
     d = np.asarray(d, dtype=float)
-    low, high = bootstrap_ci(d, resamples, confidence, seed)
+    low, high = signed_rank_ci(d, confidence)
     return Effect(
         metric,
         len(d),
+        hodges_lehmann(d),
         float(d.mean()) if len(d) else math.nan,
         low,
         high,
@@ -294,15 +381,12 @@ def decide_family(
     metrics: Sequence[str],
     margins: Sequence[float],
     alpha: float,
-    resamples: int,
-    seed: int,
 ) -> list[Decision]:
     """The verdicts of one claim's m primary tests (per-seed differences, metric and margin
-    each): Holm over the m Wilcoxon p-values, bootstrap CIs at :func:`family_confidence`."""
+    each): Holm over the m Wilcoxon p-values, signed-rank CIs at :func:`family_confidence`."""
     confidence = family_confidence(alpha, len(differences))
     effects = [
-        paired_effect(d, metric, confidence, resamples, seed)
-        for d, metric in zip(differences, metrics, strict=True)
+        paired_effect(d, metric, confidence) for d, metric in zip(differences, metrics, strict=True)
     ]
     adjusted = holm([e.p_value for e in effects])
     return [
