@@ -6,7 +6,7 @@
 Each ``LABEL=DIR`` names a sitting (a processor, or a dispatch level lowered with
 ``NPY_DISABLE_CPU_FEATURES`` and ``ATEN_CPU_CAPABILITY``) and a directory whose reports'
 ``claims.json`` files (one per figure, or one for all) the report wrote. Every primary test is a
-row: its effect, CI and Holm-adjusted p at each label, the verdicts, and whether they agree.
+row: its shift, CI and Holm-adjusted p at each label, the verdicts, and whether they agree.
 """
 
 from __future__ import annotations
@@ -88,7 +88,8 @@ def render(sittings: dict[str, tuple[dict, list[str]]]) -> str:
         f"({platform.machine()}), from the reports' `claims.json`; runs at commits {commits}.",
         f"{len(keys)} primary tests, {compared} of them run at every level, "
         f"{compared - disagree} of those with the same verdict at every level.",
-        "How a verdict is reached: [statistics.md](statistics.md).",
+        "Each effect is the paired differences' shift (their Hodges-Lehmann estimate) with the "
+        "signed-rank test's own CI; how a verdict is reached: [statistics.md](statistics.md).",
         "",
     ]
     return "\n".join([*intro, *lines]) + "\n"

@@ -110,8 +110,8 @@ def test_row(test: dict[str, Any]) -> str:
 
 
 TABLE_HEAD = (
-    "| pair | env | seeds | iterations | criterion | metric | margin | effect (variant - "
-    "reference) [CI] | Holm p | verdict | claim verdict |\n|" + "---|" * 11
+    "| pair | env | seeds | iterations | criterion | metric | margin | shift (variant - "
+    "reference) [signed-rank CI] | Holm p | verdict | claim verdict |\n|" + "---|" * 11
 )
 
 
