@@ -45,6 +45,7 @@ bench: setup
 	$(PY) benchmarks/bench_iteration.py
 	$(PY) benchmarks/bench_knn.py
 	$(PY) benchmarks/bench_sampling.py
+	$(PY) benchmarks/bench_one_env.py
 	$(PY) benchmarks/bench_groups.py
 	$(PY) benchmarks/bench_sweep.py
 	$(PY) benchmarks/bench_log.py
