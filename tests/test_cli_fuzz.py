@@ -9,18 +9,16 @@ subprocess per example: an interpreter's start-up would cost more than the tiny 
 from __future__ import annotations
 
 import dataclasses
-import sys
 import typing
 from pathlib import Path
 
 import pytest
-import torch
-from hydra.core.global_hydra import GlobalHydra
 from hypothesis import HealthCheck, event, given, settings
 from hypothesis import strategies as st
 
 from hrl_trpo.app.cli import main
 from hrl_trpo.config import ALGO_SCHEMAS, Config, EnvConfig, PolicyConfig
+from tests.helpers import in_process
 
 pytestmark = pytest.mark.slow  # forty tiny runs through Hydra
 
@@ -99,26 +97,6 @@ def command(draw: st.DrawFn) -> list[str]:
     return [f"algo={algo}", *tiny, *fuzzed]
 
 
-def cli_in_process(
-    argv: list[str], monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
-) -> tuple[int, str]:
-    """``python -m hrl_trpo *argv`` in this process: its exit status and its stderr."""
-    monkeypatch.setattr(sys, "argv", ["hrl_trpo", *argv])
-    monkeypatch.delenv("HYDRA_FULL_ERROR", raising=False)  # the CLI sets it for itself
-    GlobalHydra.instance().clear()
-    capsys.readouterr()
-    threads = torch.get_num_threads()
-    try:
-        main()
-        status = 0
-    except SystemExit as e:
-        status = e.code if isinstance(e.code, int) else 1
-    finally:
-        torch.set_num_threads(threads)
-        GlobalHydra.instance().clear()
-    return status, capsys.readouterr().err
-
-
 @settings(
     max_examples=40,
     deadline=None,
@@ -136,7 +114,8 @@ def test_a_hostile_command_runs_or_is_refused_in_one_line_writing_nothing(
     run_dir = tmp_path / f"run_{abs(hash(tuple(argv)))}"
     if run_dir.exists():  # hypothesis replays an example: its first run is there
         return
-    status, err = cli_in_process([*argv, f"hydra.run.dir={run_dir}"], monkeypatch, capsys)
+    status, _, err = in_process(main, "hrl_trpo", [*argv, f"hydra.run.dir={run_dir}"],
+                                monkeypatch, capsys)  # fmt: skip
     lines = [line for line in err.splitlines() if line.strip()]
     if status == 0:
         assert (run_dir / "done.json").is_file(), (argv, err)

@@ -17,7 +17,6 @@ import uuid
 from collections.abc import Callable, Iterator
 from pathlib import Path
 
-import pandas as pd
 import pytest
 from hydra import compose, initialize_config_dir
 
@@ -28,10 +27,8 @@ from hrl_trpo.config import CONF_DIR
 from hrl_trpo.logs import DONE_FILE, METRICS_FILE
 from hrl_trpo.logs.checkpoint import CHECKPOINT_FILE, inspect_run
 from hrl_trpo.logs.files import WriteError
-from hrl_trpo.logs.mcaplog import read_run
-from hrl_trpo.shared import RESUME
+from tests.helpers import assert_same_records, cli, cli_env
 
-TIMING = ("wall_time", "sample_seconds", "update_seconds")
 ARGS = ("iterations=8", "checkpoint_interval_s=0", "algo.batch_steps=300")
 WITHIN_S = 20.0
 """What "within seconds" means here: generous, for a loaded machine."""
@@ -40,24 +37,6 @@ WITHIN_S = 20.0
 def make_cfg(*overrides: str):
     with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
         return compose("config", overrides=list(overrides))
-
-
-def records(directory: Path) -> dict[str, pd.DataFrame]:
-    """Every topic of a finished run but ``/resume``, without the timing columns."""
-    data = read_run(directory / METRICS_FILE)
-    assert not data.salvaged, data.problem
-    return {
-        topic: df.drop(columns=[c for c in TIMING if c in df])
-        for topic, df in data.tables.items()
-        if topic != RESUME
-    }
-
-
-def assert_same_records(a: Path, b: Path) -> None:
-    ra, rb = records(a), records(b)
-    assert ra.keys() == rb.keys()
-    for topic in ra:
-        pd.testing.assert_frame_equal(ra[topic], rb[topic], obj=topic)
 
 
 def at_iteration(monkeypatch: pytest.MonkeyPatch, iteration: int, act: Callable) -> list[int]:
@@ -74,12 +53,6 @@ def at_iteration(monkeypatch: pytest.MonkeyPatch, iteration: int, act: Callable)
 
     monkeypatch.setattr(recorder.Recorder, "record", record)
     return seen
-
-
-def cli(*args: str, timeout: float = 300) -> subprocess.CompletedProcess:
-    env = {k: v for k, v in os.environ.items() if k != "HYDRA_FULL_ERROR"}
-    return subprocess.run([sys.executable, "-m", "hrl_trpo", *args], capture_output=True,
-                          text=True, env=env, timeout=timeout)  # fmt: skip
 
 
 # --- a log deleted mid-run --------------------------------------------------------------------
@@ -335,9 +308,8 @@ def test_killing_a_sweeps_main_process_stops_its_workers_and_the_sweep_resumes(
     args = ("iterations=60", "checkpoint_interval_s=0", "algo.batch_steps=500")
     sweep = tmp_path / f"sweep-{uuid.uuid4().hex[:6]}"
     command = ["-m", "seed=0,1", *args, "hydra.launcher.n_jobs=2"]
-    env = {k: v for k, v in os.environ.items() if k != "HYDRA_FULL_ERROR"}
     main = subprocess.Popen([sys.executable, "-m", "hrl_trpo", *command,
-                             f"hydra.sweep.dir={sweep}"], env=env,
+                             f"hydra.sweep.dir={sweep}"], env=cli_env(),
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)  # fmt: skip
     try:
         wait_for(lambda: any(sweep.glob(f"*/{CHECKPOINT_FILE}")), 240, "a group mid-run")
@@ -377,9 +349,8 @@ def test_a_killed_resource_tracker_is_one_line_and_the_sweep_finishes(tmp_path: 
     starts again knew none of the resources the main process then tells it to forget)."""
     args = ("iterations=20", "checkpoint_interval_s=0", "algo.batch_steps=500")
     sweep = tmp_path / "sweep"
-    env = {k: v for k, v in os.environ.items() if k != "HYDRA_FULL_ERROR"}
     main = subprocess.Popen([sys.executable, "-m", "hrl_trpo", "-m", "seed=0,1,2,3", *args,
-                             "hydra.launcher.n_jobs=2", f"hydra.sweep.dir={sweep}"], env=env,
+                             "hydra.launcher.n_jobs=2", f"hydra.sweep.dir={sweep}"], env=cli_env(),
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)  # fmt: skip
     try:
         trackers: list[int] = []

@@ -10,21 +10,18 @@ case per kind also runs as a subprocess, the user's view of its exit and output.
 
 from __future__ import annotations
 
-import os
 import shutil
-import signal
 import subprocess
 import sys
 from collections.abc import Callable
 from pathlib import Path
 
 import pytest
-import torch
-from hydra.core.global_hydra import GlobalHydra
 
 from hrl_trpo.app import cli
-from hrl_trpo.app.errors import SWEEP_DIR_ENV, TRACEBACK_ENV
 from hrl_trpo.report import __main__ as report_cli
+from tests import helpers
+from tests.helpers import cli_env, in_process, tree
 
 pytestmark = pytest.mark.slow  # the CLIs through Hydra, and a few tiny runs
 
@@ -34,52 +31,6 @@ SEARCH = ["-m", "experiment=tune_wgppi", "hydra.sweeper.n_trials=1", "hydra.swee
 """A search of one trial of one seed, no fresh seeds: with :data:`TINY`, a few seconds."""
 
 
-def tree(root: Path) -> dict[str, object]:
-    """Every path under ``root`` (not following symlinks): a file's bytes, a directory, a
-    symlink's target."""
-    found: dict[str, object] = {}
-    for top, dirs, files in os.walk(root, followlinks=False):
-        for name in dirs + files:
-            path = Path(top) / name
-            key = str(path.relative_to(root))
-            if path.is_symlink():
-                found[key] = ("symlink", os.readlink(path))
-            elif path.is_dir():
-                found[key] = "dir"
-            else:
-                found[key] = path.read_bytes()
-    return found
-
-
-def in_process(
-    main: Callable[[], None],
-    prog: str,
-    argv: list[str],
-    monkeypatch: pytest.MonkeyPatch,
-    capsys: pytest.CaptureFixture[str],
-) -> tuple[int, str, str]:
-    """``python -m <prog> *argv`` in this process: its exit status, stdout and stderr. What the
-    CLI sets for itself (environment variables, the SIGTERM handler) is put back after."""
-    monkeypatch.setattr(sys, "argv", [prog, *argv])
-    for name in ("HYDRA_FULL_ERROR", TRACEBACK_ENV, SWEEP_DIR_ENV):
-        monkeypatch.delenv(name, raising=False)
-    monkeypatch.setenv("PYTHONWARNINGS", os.environ.get("PYTHONWARNINGS", ""))
-    sigterm, threads = signal.getsignal(signal.SIGTERM), torch.get_num_threads()
-    GlobalHydra.instance().clear()
-    capsys.readouterr()
-    try:
-        main()
-        status = 0
-    except SystemExit as e:
-        status = e.code if isinstance(e.code, int) else 1
-    finally:
-        signal.signal(signal.SIGTERM, sigterm)
-        torch.set_num_threads(threads)
-        GlobalHydra.instance().clear()
-    out, err = capsys.readouterr()
-    return status, out, err
-
-
 def assert_refused(status: int, out: str, err: str, prog: str, needle: str) -> None:
     """Exit status 2, stderr's last line one error line naming ``needle``, no traceback."""
     lines = [line for line in err.splitlines() if line.strip()]
@@ -87,6 +38,24 @@ def assert_refused(status: int, out: str, err: str, prog: str, needle: str) -> N
     assert lines and lines[-1].startswith(f"{prog}: error: "), err[-2000:]
     assert needle in lines[-1], lines[-1]
     assert "Traceback" not in out + err, err[-2000:]
+
+
+def assert_refused_writes_nothing(
+    root: Path,
+    main: Callable[[], None],
+    prog: str,
+    argv: list[str],
+    needle: str,
+    monkeypatch: pytest.MonkeyPatch,
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    """``prog *argv``, run in process from ``root``, is refused (:func:`assert_refused`) and
+    leaves every path under ``root`` as it was."""
+    monkeypatch.chdir(root)
+    before = tree(root)
+    status, out, err = in_process(main, prog, argv, monkeypatch, capsys)
+    assert_refused(status, out, err, prog, needle)
+    assert tree(root) == before
 
 
 def params(space: str) -> str:
@@ -176,12 +145,8 @@ def test_a_refused_command_writes_nothing(
     capsys: pytest.CaptureFixture[str],
 ) -> None:
     directory = target(tmp_path)
-    monkeypatch.chdir(tmp_path)
-    before = tree(tmp_path)
-    status, out, err = in_process(cli.main, "hrl_trpo", argv_of(argv, directory),
-                                  monkeypatch, capsys)  # fmt: skip
-    assert_refused(status, out, err, "hrl_trpo", needle)
-    assert tree(tmp_path) == before
+    assert_refused_writes_nothing(tmp_path, cli.main, "hrl_trpo", argv_of(argv, directory),
+                                  needle, monkeypatch, capsys)  # fmt: skip
 
 
 CORRECTED = [
@@ -222,9 +187,7 @@ def test_the_corrected_command_then_runs_into_the_same_directory(
 def tiny_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """One finished run of one iteration: what the reports below report."""
     run_dir = tmp_path_factory.mktemp("tiny") / "run"
-    env = {k: v for k, v in os.environ.items() if k != "HYDRA_FULL_ERROR"}
-    proc = subprocess.run([sys.executable, "-m", "hrl_trpo", *TINY, f"hydra.run.dir={run_dir}"],
-                          capture_output=True, text=True, env=env, timeout=240)  # fmt: skip
+    proc = helpers.cli(*TINY, f"hydra.run.dir={run_dir}", timeout=240)
     assert proc.returncode == 0, proc.stderr[-3000:]
     return run_dir
 
@@ -264,12 +227,9 @@ def test_a_refused_report_writes_nothing(
     monkeypatch: pytest.MonkeyPatch,
     capsys: pytest.CaptureFixture[str],
 ) -> None:
-    monkeypatch.chdir(reports)
-    before = tree(reports)
     argv = ["sweep", *(a.replace("{cwd}", str(reports)) for a in args)]
-    status, out, err = in_process(report_cli.main, "hrl_trpo.report", argv, monkeypatch, capsys)
-    assert_refused(status, out, err, "hrl_trpo.report", needle)
-    assert tree(reports) == before
+    assert_refused_writes_nothing(reports, report_cli.main, "hrl_trpo.report", argv, needle,
+                                  monkeypatch, capsys)  # fmt: skip
 
 
 def test_a_report_under_reports_and_a_named_out_dir_still_write(
@@ -290,7 +250,6 @@ def test_refusals_as_a_user_sees_them(tmp_path: Path) -> None:
     """As subprocesses: a sweep, a search and a report refused, each in one line of stderr
     (and nothing on stdout), exit status 2, nothing written."""
     directory = target(tmp_path)
-    env = {k: v for k, v in os.environ.items() if k != "HYDRA_FULL_ERROR"}
     before = tree(tmp_path)
     for module, argv, needle in [
         ("hrl_trpo", ["-m", "seed=a,b", f"hydra.sweep.dir={directory}", *TINY], "seed=a"),
@@ -299,7 +258,7 @@ def test_refusals_as_a_user_sees_them(tmp_path: Path) -> None:
         ("hrl_trpo.report", [str(directory), "threshold=nan"], "threshold=nan"),
     ]:  # fmt: skip
         proc = subprocess.run([sys.executable, "-m", module, *argv], capture_output=True,
-                              text=True, env=env, cwd=tmp_path, timeout=240)  # fmt: skip
+                              text=True, env=cli_env(), cwd=tmp_path, timeout=240)  # fmt: skip
         assert proc.returncode == 2, proc.stderr[-2000:]
         (line,) = proc.stderr.strip().splitlines()
         assert line.startswith(f"{module}: error: ") and needle in line, line

@@ -42,8 +42,8 @@ from hrl_trpo.logs.recorder import RunSummary
 from hrl_trpo.shared import RESUME, RunFault, UserError
 from hrl_trpo.sweeps.objective import OBJECTIVE_FILE
 from hrl_trpo.sweeps.search import _mean_objective
-
-TIMING = ("wall_time", "sample_seconds", "update_seconds")
+from tests import helpers
+from tests.helpers import TIMING
 
 ALGOS = {
     "vanilla": ("algo=vanilla", "algo.batch_steps=300"),
@@ -83,24 +83,10 @@ def stop_at(monkeypatch: pytest.MonkeyPatch, iteration: int) -> None:
     monkeypatch.setattr(recorder.Recorder, "record", record)
 
 
-def records(directory: Path) -> dict[str, pd.DataFrame]:
-    """Every topic of a finished run but ``/resume``, without the timing columns."""
-    data = read_run(directory / METRICS_FILE)
-    assert not data.salvaged, data.problem
-    return {
-        topic: df.drop(columns=[c for c in TIMING if c in df])
-        for topic, df in data.tables.items()
-        if topic != RESUME
-    }
-
-
 def assert_same_records(a: Path, b: Path) -> None:
     """Runs ``a`` and ``b`` logged the same records (timings aside) and wrote the same
     ``objective.json`` (what a search ranks a trial by)."""
-    ra, rb = records(a), records(b)
-    assert ra.keys() == rb.keys()
-    for topic in ra:
-        pd.testing.assert_frame_equal(ra[topic], rb[topic], obj=topic)
+    helpers.assert_same_records(a, b)
     objectives = [json.loads((d / OBJECTIVE_FILE).read_text()) for d in (a, b)]
     assert objectives[0] == objectives[1], OBJECTIVE_FILE
 

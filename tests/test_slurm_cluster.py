@@ -9,7 +9,6 @@ Skipped where no cluster answers ``sinfo``.
 from __future__ import annotations
 
 import json
-import os
 import shutil
 import subprocess
 import sys
@@ -23,6 +22,8 @@ import yaml
 
 from hrl_trpo.logs.mcaplog import read_run
 from hrl_trpo.shared import RESUME
+from tests import helpers
+from tests.helpers import cli_env
 
 
 def _default_partition() -> str | None:
@@ -59,16 +60,11 @@ SLURM = [
     "hydra.launcher.cpus_per_task=1",
     "hydra.launcher.timeout_min=60",  # long: a preempted task is not taken for a timed-out one
 ]
-TIMING = ("wall_time", "sample_seconds", "update_seconds")
 
 
-def cli(*args: str, timeout: float = 600) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "hrl_trpo", *args], capture_output=True,
-                          text=True, env=cli_env(), timeout=timeout)  # fmt: skip
-
-
-def cli_env() -> dict[str, str]:
-    return {k: v for k, v in os.environ.items() if k != "HYDRA_FULL_ERROR"}
+def cli(*args: str) -> subprocess.CompletedProcess:
+    """``python -m hrl_trpo *args``, given ten minutes: a queued task waits for a node."""
+    return helpers.cli(*args, timeout=600)
 
 
 def runs(sweep: Path) -> dict[int, Path]:
@@ -78,24 +74,13 @@ def runs(sweep: Path) -> dict[int, Path]:
     }
 
 
-def records(run: Path) -> dict[str, pd.DataFrame]:
-    """Every topic of a finished run's log but ``/resume``, without the timing columns."""
-    data = read_run(run / "metrics.mcap")
-    assert not data.salvaged, data.problem
-    return {
-        topic: df.drop(columns=[c for c in TIMING if c in df])
-        for topic, df in data.tables.items()
-        if topic != RESUME
-    }
-
-
 def assert_same_runs(sweep: Path, reference: Path) -> None:
     """Every job of ``sweep`` logged, to the last bit, what the same job of ``reference`` did
     (timings aside), and wrote the same objective."""
     ours, theirs = runs(sweep), runs(reference)
     assert ours.keys() == theirs.keys()
     for num in ours:
-        a, b = records(ours[num]), records(theirs[num])
+        a, b = helpers.records(ours[num]), helpers.records(theirs[num])
         assert a.keys() == b.keys()
         for topic in a:
             pd.testing.assert_frame_equal(a[topic], b[topic], check_exact=True, obj=topic)

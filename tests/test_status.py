@@ -3,7 +3,6 @@ log's end is damaged."""
 
 from __future__ import annotations
 
-import os
 import shutil
 import subprocess
 import sys
@@ -17,6 +16,7 @@ from hrl_trpo.logs import DONE_FILE, METRICS_FILE
 from hrl_trpo.sweeps import status
 from hrl_trpo.sweeps.search import STUDY_FILE, search_space
 from hrl_trpo.sweeps.status import job_dirs
+from tests.helpers import cli
 
 
 def test_help_shows_the_whole_description(capsys: pytest.CaptureFixture[str]) -> None:
@@ -39,9 +39,7 @@ def search(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """A finished tiny search: trials 0 and 1 of 2 seeds each (jobs 0-3), the baseline and the
     best on fresh seed 1000 (jobs 900000 and 1000000 + ...)."""
     sweep = tmp_path_factory.mktemp("status") / "search"
-    env = {k: v for k, v in os.environ.items() if k != "HYDRA_FULL_ERROR"}
-    proc = subprocess.run([sys.executable, "-m", "hrl_trpo", *SEARCH, f"hydra.sweep.dir={sweep}"],
-                          capture_output=True, text=True, env=env, timeout=600)  # fmt: skip
+    proc = cli(*SEARCH, f"hydra.sweep.dir={sweep}", timeout=600)
     assert proc.returncode == 0, proc.stderr[-3000:]
     return sweep
 
