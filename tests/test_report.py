@@ -1072,10 +1072,11 @@ def test_a_claim_is_supported_not_supported_or_undecided_against_its_margin(
 
 
 def test_the_arms_of_a_split_method_get_the_paired_comparison(tmp_path: Path) -> None:
-    """Fig. 2.3's vanilla at algo.gamma 0.99 and 0.9999, 8 seeds each (no reference, no claim):
-    the 0.9999 arm against the 0.99 arm, paired by seed, on each metric, as a variant against
-    its reference: its per-seed differences (the offsets, one negative) give the mean, the
-    shift, its signed-rank CI and the Wilcoxon p; the table shows them."""
+    """Fig. 2.3's vanilla at algo.gamma 0.99 and 0.9999, 8 seeds each (no reference): the
+    0.9999 arm against the 0.99 arm, paired by seed, on each metric, as a variant against its
+    reference: its per-seed differences (the offsets, one negative) give the mean, the shift,
+    its signed-rank CI and the Wilcoxon p; the table shows them. The catalog's split claim on
+    these arms (γ = 0.9999 ends better) is decided in one look at alpha: p = 4/256 < 0.05."""
     offsets = np.array([30.0, 45, -12, 60, 25, 50, 35, 40])
     for seed, offset in enumerate(offsets):
         base = 10 * np.arange(ITERATIONS, dtype=float) + 5 * seed
@@ -1084,7 +1085,16 @@ def test_the_arms_of_a_split_method_get_the_paired_comparison(tmp_path: Path) ->
                       experiment="fig2_3", extra={"gamma": gamma})  # fmt: skip
     report = make_report(options(tmp_path / "runs"), tmp_path / "out")
     (result,) = report.results
-    assert result.claims == []
+    (claim,) = result.claims
+    assert claim.text == "γ = 0.9999 ends better than the preset's γ = 0.99"
+    assert (claim.variant, claim.reference) == (
+        "vanilla [algo.gamma=0.9999]",
+        "vanilla [algo.gamma=0.99]",
+    )
+    (test,) = claim.tests
+    assert test.criterion == "ends better" and test.decision.effect.metric == "final"
+    assert test.decision.p_holm == pytest.approx(4 / 256) and claim.look.looks == ()
+    assert claim.overall == "supported"
     low, high = stats.signed_rank_ci(offsets, 0.95)
     (panel,) = result.panels
     for metric in ("final", "auc"):
@@ -1102,6 +1112,22 @@ def test_the_arms_of_a_split_method_get_the_paired_comparison(tmp_path: Path) ->
     text = report.markdown.read_text()
     row = "| vanilla [algo.gamma=0.9999] vs vanilla [algo.gamma=0.99] | final return | 8 | 34.12 |"
     assert row in text and "shift [95% CI]" in text
+
+
+def test_a_split_claim_needs_both_of_its_arms(tmp_path: Path) -> None:
+    """Fig. 2.3 split by another key (algo.delta), or with γ = 0.9999 against 0.999: the
+    comparison is made, but the catalog's γ claim names other arms, so no claim is decided."""
+    for key, values in (("delta", (0.01, 0.02)), ("gamma", (0.999, 0.9999))):
+        runs = tmp_path / key / "runs"
+        for seed in range(6):
+            for value in values:
+                curve = 10 * np.arange(ITERATIONS, dtype=float) + seed + 1000 * value
+                write_run(runs / f"{value}_{seed}", "vanilla", seed, curve,
+                          experiment="fig2_3", extra={key: value})  # fmt: skip
+        report = make_report(options(runs), tmp_path / key / "out")
+        (result,) = report.results
+        assert result.claims == []
+        assert {c.metric for c in result.panels[0].comparisons} >= {"final", "auc"}
 
 
 def test_a_claim_over_three_envs_is_one_holm_family(tmp_path: Path) -> None:

@@ -17,7 +17,7 @@ from typing import Any
 import pandas as pd
 
 from hrl_trpo.report import figures, grid, stats
-from hrl_trpo.report.catalog import CRITERIA, FIGURES, PRIMARY, FigureSpec, figure_spec
+from hrl_trpo.report.catalog import CRITERIA, FIGURES, PRIMARY, Claim, FigureSpec, figure_spec
 from hrl_trpo.report.config import Band, Export, ReportConfig, ReportError, checked
 from hrl_trpo.report.load import Sweep, config_value, load
 from hrl_trpo.report.markdown import claims_table, render
@@ -128,23 +128,20 @@ def _panel(
 
 def _claims(
     spec: FigureSpec,
-    pairs: Sequence[tuple[str, str]],
+    claimed: Sequence[tuple[str, str, Claim, bool]],
     panels: Sequence[Panel],
     cfg: ReportConfig,
 ) -> list[ClaimResult]:
-    """Each pair's verdict on the figure's claim: its primary tests (every criterion in every
-    env) as one Holm family, the criteria per env, then all envs together; and the secondary
-    metrics' effects at the report's confidence, unadjusted."""
-    if spec.claim is None:
-        return []
-    plan = None
+    """Each pair's verdict on its claim (:func:`_claimed`): its primary tests (every criterion
+    in every env) as one Holm family, the criteria per env, then all envs together; and the
+    secondary metrics' effects at the report's confidence, unadjusted. The figure's claim
+    follows the sequential rule from the thesis's seeds; a split claim has one look."""
+    figure_plan = None
     if cfg.sequential and spec.thesis_seeds:
-        plan = stats.SequentialPlan.starting_at(spec.thesis_seeds, cfg.alpha)
+        figure_plan = stats.SequentialPlan.starting_at(spec.thesis_seeds, cfg.alpha)
     out = []
-    for variant, reference in pairs:
-        claim = spec.claim
-        if spec.control_claim is not None and base_method(reference) == spec.control:
-            claim = spec.control_claim
+    for variant, reference, claim, split in claimed:
+        plan = None if split else figure_plan
         family = [(panel, name) for panel in panels for name in claim.criteria]
         differences = [
             stats.paired_differences(panel.per_run, variant, reference, PRIMARY[name])
@@ -194,6 +191,25 @@ def _claims(
     return out
 
 
+def _claimed(
+    spec: FigureSpec, pairs: Sequence[tuple[str, str]], methods: Sequence[str]
+) -> list[tuple[str, str, Claim, bool]]:
+    """``(variant, reference, claim, split)``: each pair on the figure's claim (its control
+    claim against the control arm), then each split claim whose two arms were run."""
+    out = []
+    if spec.claim is not None:
+        for variant, reference in pairs:
+            claim = spec.claim
+            if spec.control_claim is not None and base_method(reference) == spec.control:
+                claim = spec.control_claim
+            out.append((variant, reference, claim, False))
+    for split in spec.split_claims:
+        variant, reference = split.labels()
+        if variant in methods and reference in methods:
+            out.append((variant, reference, split.claim, True))
+    return out
+
+
 def _effects(
     panel: Panel, variant: str, reference: str, metrics: Iterable[str], cfg: ReportConfig
 ) -> list[stats.Effect]:
@@ -233,7 +249,7 @@ def figure_result(sweep: Sweep, key: str, curves: pd.DataFrame, cfg: ReportConfi
         parameters=_parameters(spec, run_dirs, sweep.configs),
         seeds=runs.groupby("method")["run_dir"].nunique().to_dict(),
         panels=panels,
-        claims=_claims(spec, pairs, panels, cfg),
+        claims=_claims(spec, _claimed(spec, pairs, methods), panels, cfg),
         best_100_episode=best,
     )
     shown = [f"{label} {value}" for label, value, _ in result.parameters if value != "–"]

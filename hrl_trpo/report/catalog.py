@@ -68,6 +68,24 @@ class Claim:
 
 
 @dataclass(frozen=True)
+class SplitClaim:
+    """A claim between two arms of one method that differ in one key (one of our readings
+    against its alternative, docs/readings.md): ``method [key=variant]`` against
+    ``method [key=reference]``, paired by seed, decided at the report's ``alpha`` in one look."""
+
+    method: str
+    key: str
+    variant: str
+    reference: str
+    claim: Claim
+
+    def labels(self) -> tuple[str, str]:
+        """The two arms' method labels, as the report names runs split by a key."""
+        arm = f"{self.method} [{self.key}={{}}]"
+        return arm.format(self.variant), arm.format(self.reference)
+
+
+@dataclass(frozen=True)
 class FigureSpec:
     key: str
     title: str
@@ -84,6 +102,7 @@ class FigureSpec:
     control: str | None = None  # a variant's control arm: the other variants are also
     # compared with it, on ``control_claim``
     control_claim: Claim | None = None
+    split_claims: tuple[SplitClaim, ...] = ()
 
 
 _WGPPI_PARAMETERS = (
@@ -193,6 +212,15 @@ FIGURES: dict[str, FigureSpec] = {
             methods=("vanilla",),
             thesis_seeds=10,
             thesis_best_100_episode=211.06,
+            split_claims=(
+                SplitClaim(
+                    "vanilla",
+                    "algo.gamma",
+                    "0.9999",
+                    "0.99",
+                    Claim("γ = 0.9999 ends better than the preset's γ = 0.99", (ENDS_BETTER,)),
+                ),
+            ),
             notes=(
                 "The thesis ran gym's Swimmer-v1; this is gymnasium's Swimmer-v5. The thesis "
                 "reports one run's best 100-episode average reward, 211.06 ± 0.62.",
