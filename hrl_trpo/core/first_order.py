@@ -46,6 +46,15 @@ class FirstOrderSettings:
     kl_target: float | None = None
 
 
+def ratio_terms(r: Tensor, adv: Tensor, settings: FirstOrderSettings) -> Tensor:
+    """Each sample's ``min(r A, clip(r, 1 - eps, 1 + eps) A)`` (eq. 2.15) for the clipped
+    objective, else ``r A`` (eq. 2.14's first term, eq. 2.11's surrogate)."""
+    if settings.objective != "clip":
+        return r * adv
+    assert settings.clip is not None, "the clipped objective needs its epsilon"
+    return torch.minimum(r * adv, torch.clamp(r, 1.0 - settings.clip, 1.0 + settings.clip) * adv)
+
+
 def objective(
     policy: Policy,
     theta: Tensor,
@@ -63,12 +72,9 @@ def objective(
         value = (policy.log_prob(dist, batch.actions[rows]) * adv).mean()
     else:
         r = torch.exp(policy.log_prob(dist, batch.actions[rows]) - batch.logp_old[rows])
-        if settings.objective == "clip":
-            assert settings.clip is not None, "the clipped objective needs its epsilon"
-            clipped = torch.clamp(r, 1.0 - settings.clip, 1.0 + settings.clip)
-            value = torch.minimum(r * adv, clipped * adv).mean()
-        else:
-            value = (r * adv).mean() - kl_coef * policy.kl(batch.dist_old[rows], dist).mean()
+        value = ratio_terms(r, adv, settings).mean()
+        if settings.objective == "kl_penalty":
+            value = value - kl_coef * policy.kl(batch.dist_old[rows], dist).mean()
     if settings.entropy_coef:
         value = value + settings.entropy_coef * policy.entropy(dist).mean()
     return value
@@ -102,16 +108,9 @@ def pooled_objective(
     gradient at ``pi_old`` is the batch's REINFORCE gradient) less ``kl_coef KL`` (eq. 2.14)."""
     dist = policy.dist(theta, pooled.obs)
     r = torch.exp(policy.log_prob(dist, pooled.actions) - pooled.logp_old)
-    adv = pooled.advantages
-    if settings.objective == "clip":
-        assert settings.clip is not None, "the clipped objective needs its epsilon"
-        term = torch.minimum(
-            r * adv, torch.clamp(r, 1.0 - settings.clip, 1.0 + settings.clip) * adv
-        )
-    else:
-        term = r * adv
-        if settings.objective == "kl_penalty":
-            term = term - kl_coef * policy.kl(pooled.dist_old, dist)
+    term = ratio_terms(r, pooled.advantages, settings)
+    if settings.objective == "kl_penalty":
+        term = term - kl_coef * policy.kl(pooled.dist_old, dist)
     return (coef * term).sum()
 
 

@@ -19,6 +19,7 @@ from hrl_trpo.core.first_order import (
     FirstOrderSettings,
     FirstOrderStep,
     Optimiser,
+    PastBatches,
     adapt_kl_coef,
     first_order_step,
     objective_grad,
@@ -110,7 +111,11 @@ class FirstOrderLearner:
 
     def step(self, samples: PolicyBatch) -> tuple[FirstOrderStep, dict[str, float | int]]:
         """The batch's first-order step, and the log fields of any weighting (none here)."""
-        step = first_order_step(
+        return self.take_step(samples), {}
+
+    def take_step(self, samples: PolicyBatch, past: PastBatches | None = None) -> FirstOrderStep:
+        """:func:`first_order_step` from this learner's parameters, optimiser and shuffle."""
+        return first_order_step(
             self.policy,
             self.theta,
             samples,
@@ -118,8 +123,8 @@ class FirstOrderLearner:
             self.optimiser,
             self.shuffle_rng,
             self.kl_coef,
+            past,
         )
-        return step, {}
 
 
 class FirstOrderWGPPILearner(FirstOrderLearner):
@@ -144,7 +149,7 @@ class FirstOrderWGPPILearner(FirstOrderLearner):
         with the earlier batches; a non-finite raw gradient is never stored (the plain step)."""
         grad = objective_grad(self.policy, self.theta, samples, self.settings, self.kl_coef)
         if not bool(torch.isfinite(grad).all()):
-            return super().step(samples)[0], no_weighting(len(self.memory))
+            return self.take_step(samples), no_weighting(len(self.memory))
         self.memory.append(self.theta, grad, samples.obs)
         self.batches.append(samples)
         weighted = wgppi_gradient(self.policy, self.memory, self.algo.beta, self.divergence)
@@ -152,14 +157,4 @@ class FirstOrderWGPPILearner(FirstOrderLearner):
         past = past_batches(
             weighted.weights.numpy(), list(self.batches), grads, self.algo.wgppi_reading
         )
-        step = first_order_step(
-            self.policy,
-            self.theta,
-            samples,
-            self.settings,
-            self.optimiser,
-            self.shuffle_rng,
-            self.kl_coef,
-            past,
-        )
-        return step, weighted.metrics()
+        return self.take_step(samples, past), weighted.metrics()
