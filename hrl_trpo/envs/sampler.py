@@ -186,6 +186,7 @@ class Sampler:
         self.steps = _strategy(venv, acts, self.counts, fused)
         self.tape = Tape(venv.num_envs, venv.observation_space.shape, self.steps.action_dtype)
         self._rows: Rows | None = None  # None: re-read who plays
+        self._freed: list[int] = []  # sub-envs whose episode ended well since the last stretch
         self._run_numbers = np.arange(n_runs + 1)
 
     def stop(self, run: int) -> None:
@@ -195,7 +196,7 @@ class Sampler:
 
     def __iter__(self) -> Iterator[tuple[int, Episodes]]:
         while (self.kept < self.quotas).any():
-            rows = self._rows = self._rows or self._start()
+            rows = self._rows = self._start() if self._rows is None else self._restart(self._rows)
             taken, terminated, truncated = self.steps.play(rows, self._limit(rows), self.tape)
             self.played += rows.step_counts * taken
             ended = np.flatnonzero(terminated | truncated)
@@ -215,18 +216,38 @@ class Sampler:
         running, owner = self.running, self.owner
         running[(running >= 0) & (self.quotas[owner] == 0)] = -1  # stopped runs
         free = (running < 0) & (self.paused < 0)  # a paused episode's sub-env waits for it
-        for i in np.flatnonzero(free & (self.played[owner] < self.quotas[owner])):
-            b = self.batches[owner[i]]
-            self.tape.obs_now[i], self.tape.pos[i] = self.venv.reset(int(i)), 0
-            running[i] = len(b.lengths)
-            b.lengths.append(0)
-            self.played[owner[i]] += self.counts[owner[i]]  # an episode counted as it starts
+        self._freed = []
+        for i in np.flatnonzero(free & (self.played[owner] < self.quotas[owner])).tolist():
+            self._begin(i)
         idx = np.flatnonzero(running >= 0)
         runs = owner[idx]
         bounds = np.searchsorted(runs, self._run_numbers)
         per_run = bounds[1:] - bounds[:-1]
         several = per_run > 1
         return Rows(idx, runs, bounds, per_run * self.per_step, several, bool(several.any()))
+
+    def _restart(self, rows: Rows) -> Rows:
+        """:meth:`_start` after a stretch that only ended good episodes (no fault, pause or
+        stop): the same rows if every freed sub-env's run needs more, so each starts again."""
+        freed, owner = self._freed, self.owner
+        if not freed:
+            return rows
+        runs = owner[freed]
+        if (self.played[runs] >= self.quotas[runs]).any():
+            return self._start()
+        self._freed = []
+        for i in freed:
+            self._begin(i)
+        return rows
+
+    def _begin(self, i: int) -> None:
+        """Start the next episode of sub-env ``i``'s run on it."""
+        m = int(self.owner[i])
+        b = self.batches[m]
+        self.tape.obs_now[i], self.tape.pos[i] = self.venv.reset(i), 0
+        self.running[i] = len(b.lengths)
+        b.lengths.append(0)
+        self.played[m] += self.counts[m]  # an episode counted as it starts
 
     def _limit(self, rows: Rows) -> int:
         """The most steps the next stretch may take: while the tape has room, and up to the
@@ -250,12 +271,13 @@ class Sampler:
             b.finished[e] = episode
             if fault(episode) is None:
                 b.lengths[e] = episode.steps
+                self._freed.append(i)
             else:  # it fills no part of the batch: another one is played in its place
                 b.faulty.add(e)
                 self.played[m] -= 1 if self.counts[m] else episode.steps
                 faulted.add(m)
+                self._rows = None
             self.running[i] = -1
-            self._rows = None
         return faulted
 
     def _settle(self, rows: Rows, m: int, faulted: set[int]) -> None:
