@@ -33,6 +33,7 @@ WGPPI_READINGS = ("gradient", "surrogate")  # algo.wgppi_reading of WGPPI's firs
 DISTANCES = ("symmetric_kl", "jensen_shannon", "total_variation", "wasserstein2")
 OPTION_CHOICES = ("first_episode", "every_episode")
 M_COUNTS = ("episodes", "steps")  # algo.m_counts of Alg. 3
+SCHEDULES = ("constant", "linear")  # algo.lr_schedule, algo.clip_schedule of ppo_rollout
 ON_FAULT = ("fail", "drop")  # env.on_fault (hrl_trpo.learners.loop)
 RECORD_FREE = ("progress_interval_s", "checkpoint_interval_s", "resume", "objective")
 """Top-level keys that never change a run's records: a resumed run may differ from its start in
@@ -317,6 +318,43 @@ class WGPPIPPOConfig(PPOConfig, FirstOrderWGPPIKeys):
     wgppi_reading: str = "surrogate"  # [reading] PPO's objective is its clipped surrogate
 
 
+@dataclass
+class PPORolloutConfig(AlgoConfig):
+    """PPO as Stable-Baselines3 runs it (beyond the thesis: issue 29's external anchor): each
+    iteration ``n_steps`` steps of every one of ``env.num_envs`` sub-envs, episodes carried
+    across iterations (a sub-env restarts when its episode ends), a truncated episode's last
+    reward plus ``gamma V(s_T)``; GAE(``gae_lambda``) with a value net; then ``epochs`` passes
+    of one Adam (eps 1e-5) over both networks in shuffled minibatches of ``minibatch_size``,
+    loss ``-clipped surrogate (eq. 2.15) - ent_coef H + vf_coef MSE(R, V)``, the gradient's norm
+    clipped to ``max_grad_norm`` (0: off). ``lr`` and ``clip`` follow ``lr_schedule`` and
+    ``clip_schedule`` (linear: to 0 over the run's ``iterations``). sb3's ``MlpPolicy``:
+    separate tanh MLPs of ``net_arch`` for the policy and the value (``policy.*`` unused).
+    ``normalize_obs`` / ``normalize_reward``: sb3's ``VecNormalize``. ``advantage_norm``:
+    ``standardize`` per minibatch (sb3's), or ``none``. Defaults: sb3's PPO."""
+
+    name: str = "ppo_rollout"
+    advantage_norm: str = "standardize"  # per minibatch, sample std + 1e-8: sb3's
+    n_steps: int = 2048
+    minibatch_size: int = 64
+    epochs: int = 10
+    gae_lambda: float = 0.95
+    lr: float = 3e-4
+    lr_schedule: str = "constant"  # constant | linear (to 0 over the run)
+    clip: float = 0.2
+    clip_schedule: str = "constant"  # constant | linear (to 0 over the run)
+    ent_coef: float = 0.0
+    vf_coef: float = 0.5
+    max_grad_norm: float = 0.5
+    net_arch: list[int] = field(default_factory=lambda: [64, 64])
+    normalize_obs: bool = False
+    normalize_reward: bool = False
+
+
+ROLLOUT_SCHEMAS: dict[str, type[AlgoConfig]] = {PPORolloutConfig.name: PPORolloutConfig}
+"""Algorithms on fixed-length rollouts (:mod:`hrl_trpo.learners.rollout`), outside the episode
+loop: registered as ``algo/<name>_schema`` like :data:`ALGO_SCHEMAS`, run by their own loop."""
+
+
 ALGO_SCHEMAS: dict[str, type[AlgoConfig]] = {
     schema.name: schema
     for schema in (
@@ -365,7 +403,7 @@ def register_configs() -> None:
 
     cs = ConfigStore.instance()
     cs.store(name="base_config", node=Config)
-    for name, schema in ALGO_SCHEMAS.items():
+    for name, schema in {**ALGO_SCHEMAS, **ROLLOUT_SCHEMAS}.items():
         cs.store(group="algo", name=f"{name}_schema", node=schema)
     cs.store(group="env", name="env_schema", node=EnvConfig)
 
@@ -489,6 +527,24 @@ def _check_first_order(a: DictConfig) -> None:
         _check(0 <= a.kl_coef < math.inf, "algo.kl_coef", a.kl_coef, "must be finite, >= 0")
 
 
+def _check_rollout(a: DictConfig) -> None:
+    """PPO on fixed-length rollouts (:class:`PPORolloutConfig`)."""
+    for key in ("n_steps", "minibatch_size", "epochs"):
+        _positive_int(a, key)
+    for key in ("lr", "clip"):
+        _finite_positive(a, key)
+    for key in ("lr_schedule", "clip_schedule"):
+        _check_choice(a[key], f"algo.{key}", SCHEDULES)
+    _check(0 <= a.gae_lambda <= 1, "algo.gae_lambda", a.gae_lambda, "must be in [0, 1]")
+    for key in ("ent_coef", "vf_coef", "max_grad_norm"):
+        _check(0 <= a[key] < math.inf, f"algo.{key}", a[key], "must be finite, >= 0")
+    _check(
+        all(units >= 1 for units in a.net_arch), "algo.net_arch", list(a.net_arch),
+        "every layer needs >= 1 unit",
+    )  # fmt: skip
+    _check_choice(a.advantage_norm, "algo.advantage_norm", ("none", "standardize"))
+
+
 def _check_algo(a: DictConfig) -> None:
     """The algorithm's name is its schema's, and every value is one the algorithm can use."""
     schema = OmegaConf.get_type(a)
@@ -503,6 +559,8 @@ def _check_algo(a: DictConfig) -> None:
         _check_step(a)
     if issubclass(schema, FirstOrderConfig):
         _check_first_order(a)
+    if issubclass(schema, PPORolloutConfig):
+        _check_rollout(a)
     _check_choice(a.advantage_norm, "algo.advantage_norm", ADVANTAGE_NORMS)
     for key in ("batch_steps", "record_steps", "outer_steps", "sub_buffer", "gate_buffer"):
         if key in a:
