@@ -6,6 +6,7 @@ that learns."""
 from __future__ import annotations
 
 from collections.abc import Sequence
+from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
@@ -23,6 +24,7 @@ from hrl_trpo.learners.rollout import (
     sample,
     train,
 )
+from hrl_trpo.logs.mcaplog import RunLog, read_run
 from hrl_trpo.shared import EPISODE, ITERATION
 
 ZOO_CARTPOLE = PPORolloutConfig(
@@ -186,3 +188,14 @@ def test_a_short_zoo_cartpole_run_learns() -> None:
     assert run.iterations[0]["return_mean"] < 40
     assert run.iterations[-1]["return_mean"] > 75
     assert run.env_steps == 60 * 8 * 32
+
+
+def test_the_records_go_into_a_run_log_as_a_runs_do(tmp_path: Path) -> None:
+    path = tmp_path / "metrics.mcap"
+    with RunLog(path, {"algo": "ppo_rollout"}, "algo: {name: ppo_rollout}\n") as log:
+        run = train(ppo(Counting(2, limit=3, terminate=True), iterations=3), 3, log.write)
+    data = read_run(path)
+    assert data.iterations["env_steps"].tolist() == [10, 20, 30]
+    assert data.iterations["return_mean"].tolist() == [3.0, 3.0, 3.0]
+    assert data.episodes["env_steps"].tolist() == run.episodes.env_steps
+    assert len(data.episodes) == 2 * 15 // 3  # 15 steps of each sub-env, episodes of 3
