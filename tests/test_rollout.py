@@ -1,13 +1,14 @@
 """hrl_trpo.core.rollout: GAE with bootstrapping against a hand computation, the schedules, the
 running statistics and the normaliser against sb3's formulas, the actor-critic's initial
 weights and its numpy twin, and the PPO loss on a batch worked by hand. Where the optional
-``bench`` extra is installed, GAE and the running statistics are also checked against
-Stable-Baselines3's own code."""
+``bench`` extra is installed, GAE, the running statistics and the normaliser are also checked
+against Stable-Baselines3's own code."""
 
 from __future__ import annotations
 
 import math
 
+import gymnasium as gym
 import numpy as np
 import pytest
 import torch
@@ -62,8 +63,6 @@ def test_gae_at_lambda_1_is_the_discounted_return_plus_the_bootstrap() -> None:
 
 def test_gae_matches_sb3s_rollout_buffer() -> None:
     buffers = pytest.importorskip("stable_baselines3.common.buffers")
-    import gymnasium as gym
-
     case = two_envs()
     buf = buffers.RolloutBuffer(
         3, gym.spaces.Box(-1, 1, (1,)), gym.spaces.Discrete(2), gamma=G, gae_lambda=LAM, n_envs=2
@@ -220,4 +219,40 @@ def test_the_entropy_bonus_enters_the_loss_only_when_weighted() -> None:
     plain, terms = ppo_loss(model, batch, 0.2, 0.0, 0.5, normalise=False)
     bonus, _ = ppo_loss(model, batch, 0.2, 0.1, 0.5, normalise=False)
     assert terms[2].item() == pytest.approx(math.log(3), rel=1e-3)  # near-uniform at the start
-    assert float(plain - bonus) == pytest.approx(0.1 * terms[2].item(), rel=1e-5)
+    assert (plain - bonus).item() == pytest.approx(0.1 * terms[2].item(), rel=1e-5)
+
+
+class _Noisy(gym.Env):
+    """Random observations and rewards (scaled far from 0 and 1), episodes of 3 steps."""
+
+    observation_space = gym.spaces.Box(-np.inf, np.inf, (2,))
+    action_space = gym.spaces.Discrete(2)
+
+    def __init__(self, seed: int) -> None:
+        self.rng, self.t = np.random.default_rng(seed), 0
+
+    def _obs(self) -> np.ndarray:
+        return (self.rng.normal(size=2) * [5.0, 0.1] + [3.0, -1.0]).astype(np.float32)
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None) -> tuple:
+        self.t = 0
+        return self._obs(), {}
+
+    def step(self, action: int) -> tuple:
+        self.t += 1
+        return self._obs(), float(self.rng.normal(2.0, 3.0)), self.t == 3, False, {}
+
+
+def test_the_normaliser_matches_sb3s_vec_normalize() -> None:
+    vec_env = pytest.importorskip("stable_baselines3.common.vec_env")
+    venv = vec_env.VecNormalize(
+        vec_env.DummyVecEnv([lambda s=s: _Noisy(s) for s in range(3)]), gamma=0.9
+    )
+    ours = Normaliser(2, 3, gamma=0.9, obs=True, reward=True)
+    first = venv.reset()
+    np.testing.assert_allclose(ours.observe(venv.get_original_obs()), first, rtol=1e-5)
+    for _ in range(10):
+        obs, reward, done, _ = venv.step(np.zeros(3, dtype=np.int64))
+        np.testing.assert_allclose(ours.reward(venv.get_original_reward(), done), reward,
+                                   rtol=1e-5)  # fmt: skip
+        np.testing.assert_allclose(ours.observe(venv.get_original_obs()), obs, rtol=1e-5)
