@@ -27,6 +27,7 @@ from hrl_trpo.core.first_order import (
 )
 from hrl_trpo.core.policies import BatchActor
 from hrl_trpo.core.returns import discounted_returns, gae, normalize
+from hrl_trpo.core.softmax_first_order import applies, closed_form_step
 from hrl_trpo.core.trust_region import PolicyBatch
 from hrl_trpo.core.update import policy_batch
 from hrl_trpo.core.wgppi import GradientMemory, no_weighting, wgppi_gradient
@@ -114,7 +115,12 @@ class FirstOrderLearner:
         return self.take_step(samples), {}
 
     def take_step(self, samples: PolicyBatch, past: PastBatches | None = None) -> FirstOrderStep:
-        """:func:`first_order_step` from this learner's parameters, optimiser and shuffle."""
+        """:func:`first_order_step` from this learner's parameters, optimiser and shuffle; in
+        closed form where it serves (:func:`hrl_trpo.core.softmax_first_order.applies`), the one
+        place a first-order step's backend is chosen."""
+        if applies(self.policy, self.settings):
+            return closed_form_step(self.theta, samples, self.settings, self.optimiser,
+                                    self.shuffle_rng, self.kl_coef, past)  # fmt: skip
         return first_order_step(
             self.policy,
             self.theta,
