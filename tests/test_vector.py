@@ -262,26 +262,29 @@ def test_swimmer_backend_steps_like_gymnasium() -> None:
 
 def test_swimmer_backend_plays_seeded_episodes_like_gymnasium() -> None:
     """Seeded sub-envs reset and truncate (a 150-step limit) like ``gym.make`` envs seeded the
-    same way, for 1000 steps under the same random actions, solver warm starts carried along."""
+    same way, for 1000 steps under the same random actions, solver warm starts carried along;
+    then 300 steps of random subsets of them (each step's rows stepped, the others left as
+    they are)."""
     cfg = EnvConfig(id="Swimmer-v5", max_episode_steps=150)
     seeds = [11, 12, 13]
     ours, gym_envs = make_vector_env(cfg, seeds), GymVector.make(cfg, seeds)
     assert isinstance(ours, SwimmerVector)
     rng = np.random.default_rng(2)
-    idx = np.arange(len(seeds))
+    every = np.arange(len(seeds))
     assert np.array_equal(
-        np.stack([ours.reset(i) for i in idx]), np.stack([gym_envs.reset(i) for i in idx])
+        np.stack([ours.reset(i) for i in every]), np.stack([gym_envs.reset(i) for i in every])
     )
     resets = 0
-    for _ in range(1000):
-        actions = rng.uniform(-1.0, 1.0, size=(len(seeds), 2))
+    for t in range(1300):
+        idx = every if t < 1000 else np.flatnonzero(rng.random(3) < 0.5)
+        actions = rng.uniform(-1.0, 1.0, size=(len(idx), 2))
         got, want = ours.step(idx, actions), gym_envs.step(idx, actions)
         for g, w in zip(got, want, strict=True):
             assert np.array_equal(g, w)
-        for i in np.flatnonzero(got[3]):
+        for i in idx[got[3]]:
             resets += 1
             assert np.array_equal(ours.reset(i), gym_envs.reset(i))
-    assert resets == 3 * (1000 // 150)
+    assert resets > 3 * (1000 // 150)
 
 
 def test_swimmer_first_observations_are_gymnasiums() -> None:

@@ -1,4 +1,5 @@
-"""The steps of CartPole, Acrobot and the puddle world as compiled loops over sub-envs (numba).
+"""The steps of CartPole, Acrobot, the puddle world and Swimmer as compiled loops over sub-envs
+(numba; Swimmer's calls MuJoCo's own ``mj_step`` at its C address, :func:`swimmer_step`).
 
 Each env's step is defined once, for one sub-env: CartPole's and Acrobot's here (dynamics,
 observation, reward), the puddle world's in :mod:`hrl_trpo.envs.puddle` (plain Python that
@@ -25,7 +26,9 @@ from collections.abc import Callable
 
 import numba
 import numpy as np
-from numba.extending import register_jitable
+from llvmlite import ir
+from numba import types
+from numba.extending import intrinsic, register_jitable
 
 from hrl_trpo.envs import puddle
 
@@ -277,3 +280,88 @@ def play_steps(
         if ended:
             return t + 1
     return steps
+
+
+# Swimmer: MuJoCo's own mj_step, called from compiled code at its C address (no Python per
+# sub-env), on each sub-env's MjData through the addresses of its arrays.
+
+
+def mj_step_address() -> int:
+    """The C address of MuJoCo's ``mj_step``, in the library the ``mujoco`` package loaded
+    (the same one: a library is loaded once per process)."""
+    import ctypes
+    from pathlib import Path
+
+    import mujoco
+
+    (path,) = Path(mujoco.__file__).parent.glob("libmujoco.so*")
+    return ctypes.cast(ctypes.CDLL(str(path)).mj_step, ctypes.c_void_p).value
+
+
+@intrinsic
+def _call_with_two_pointers(typingctx, fn, a, b):
+    """``fn(a, b)`` for the address ``fn`` of a C function ``void (void *, void *)`` and two
+    addresses ``a`` and ``b``."""
+
+    def codegen(context, builder, signature, args):
+        pointer = ir.IntType(8).as_pointer()
+        function = ir.FunctionType(ir.VoidType(), [pointer, pointer])
+        callee = builder.inttoptr(args[0], function.as_pointer())
+        builder.call(
+            callee, [builder.inttoptr(args[1], pointer), builder.inttoptr(args[2], pointer)]
+        )
+        return context.get_dummy_value()
+
+    return types.void(types.uint64, types.uint64, types.uint64), codegen
+
+
+@intrinsic
+def _doubles_at(typingctx, address):
+    """The float64 array that starts at ``address`` (for :func:`numba.carray`)."""
+
+    def codegen(context, builder, signature, args):
+        return builder.inttoptr(args[0], ir.DoubleType().as_pointer())
+
+    return types.CPointer(types.float64)(types.uint64), codegen
+
+
+@_compiled
+def swimmer_step(sim: tuple, datas: np.ndarray, idx: np.ndarray, actions: np.ndarray,
+                 reward_weights: tuple, elapsed: np.ndarray, out: tuple) -> None:  # fmt: skip
+    """Sub-envs ``idx`` of :class:`hrl_trpo.envs.vector.SwimmerVector` one step each under
+    ``actions``: gymnasium's Swimmer-v5 step without its Python, what its ``step`` computes in
+    the same order. Per sub-env: its control set, ``frame_skip`` calls of ``mj_step`` on its
+    MjData, its observation (the positions but the first two, then the velocities) and reward
+    ``forward_weight * (x after - x before) / dt - ctrl_weight * |a|^2`` (the squares added in
+    order, as numpy's sum of fewer than 8 terms adds them), one more step against its time
+    limit.
+
+    - ``sim``: ``mj_step, model, frame_skip, nq, nv, max_steps``: ``mj_step``'s address
+      (:func:`mj_step_address`), the MjModel's, the substeps, sizes and the time limit;
+    - ``datas``: per sub-env the addresses of its MjData, its ``qpos``, ``qvel`` and ``ctrl``;
+    - ``reward_weights``: ``forward_weight, dt, ctrl_weight``;
+    - ``out``: ``obs, reward, truncated``, row ``j`` for sub-env ``idx[j]``."""
+    mj_step, model, frame_skip, nq, nv, max_steps = sim
+    forward_weight, dt, ctrl_weight = reward_weights
+    obs, reward, truncated = out
+    nu = actions.shape[1]
+    for j in range(idx.shape[0]):
+        i = idx[j]
+        qpos = numba.carray(_doubles_at(datas[i, 1]), (nq,))
+        qvel = numba.carray(_doubles_at(datas[i, 2]), (nv,))
+        ctrl = numba.carray(_doubles_at(datas[i, 3]), (nu,))
+        x_before = qpos[0]
+        for k in range(nu):
+            ctrl[k] = actions[j, k]
+        for _ in range(frame_skip):
+            _call_with_two_pointers(mj_step, model, datas[i, 0])
+        for k in range(2, nq):
+            obs[j, k - 2] = qpos[k]
+        for k in range(nv):
+            obs[j, nq - 2 + k] = qvel[k]
+        cost = actions[j, 0] * actions[j, 0]
+        for k in range(1, nu):
+            cost = cost + actions[j, k] * actions[j, k]
+        reward[j] = forward_weight * ((qpos[0] - x_before) / dt) - ctrl_weight * cost
+        elapsed[i] += 1
+        truncated[j] = elapsed[i] >= max_steps

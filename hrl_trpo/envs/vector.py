@@ -9,7 +9,8 @@ episode there, and steps only the sub-envs it names. The backends:
   for bit like ``gym.make(id)`` (tests/test_vector.py compares them on thousands of states and
   actions).
 - :class:`SwimmerVector`: gymnasium's Swimmer-v5 over MuJoCo itself, one ``MjData`` per sub-env
-  advanced by the calls gymnasium makes, without its per-step Python (bit for bit too).
+  advanced by the calls gymnasium makes, all stepped sub-envs in one compiled call without
+  Python per sub-env (bit for bit too).
 - :class:`GymVector`: a list of ``gym.make`` envs, stepped one by one (any env).
 
 :func:`make_vector_env` picks the array backend when one has the env's exact dynamics, for one
@@ -317,10 +318,12 @@ class PuddleVector(_ArrayVector):
 class SwimmerVector(_SeededEnvs):
     """gymnasium's ``SwimmerEnv`` (v5, default arguments): per sub-env the ``mj_step`` of
     ``frame_skip`` substeps gymnasium calls, its reset noise from a generator seeded like
-    gymnasium's, and its reward ``x velocity - 1e-4 |a|^2`` computed for all stepped sub-envs at
-    once. What it leaves out of gymnasium's step (the info dict, ``mj_rnePostConstraint``, the
-    wrappers) never feeds back into the state. MuJoCo's physics dominates a step: this saves
-    gymnasium's Python around it."""
+    gymnasium's, and its reward ``x velocity - 1e-4 |a|^2``. A step is one compiled call over
+    the stepped sub-envs (:func:`hrl_trpo.envs.kernels.swimmer_step`) that calls MuJoCo's C
+    ``mj_step`` on each one's ``MjData`` and assembles the observations and rewards. What it
+    leaves out of gymnasium's step (the info dict, ``mj_rnePostConstraint``, the wrappers)
+    never feeds back into the state. MuJoCo's physics dominates a step: this saves gymnasium's
+    Python around it."""
 
     frame_skip, reset_bound = 4, 0.1
     forward_reward_weight, ctrl_cost_weight = 1.0, 1e-4
@@ -328,20 +331,24 @@ class SwimmerVector(_SeededEnvs):
     def __init__(self, template: gym.Env, seeds: Sequence[int]) -> None:
         import mujoco  # only Swimmer runs pay its import
 
-        self._mj_step, self._mj_forward, self._mj_reset = (
-            mujoco.mj_step,
-            mujoco.mj_forward,
-            mujoco.mj_resetData,
-        )
+        self._mj_forward, self._mj_reset = mujoco.mj_forward, mujoco.mj_resetData
+        self._kernel = _kernel("swimmer_step")
         super().__init__(template, seeds)
         env = template.unwrapped
         self.model = env.model
         self.dt = self.model.opt.timestep * self.frame_skip  # gymnasium's MujocoEnv.dt
         self.init_qpos, self.init_qvel = env.init_qpos.copy(), env.init_qvel.copy()
         self.datas = [mujoco.MjData(self.model) for _ in seeds]
-        self._views = [(d, d.qpos, d.qvel, d.ctrl) for d in self.datas]  # each access costs
+        self._addresses = np.array(  # fixed while the MjData live: they never reallocate
+            [[d._address, d.qpos.ctypes.data, d.qvel.ctypes.data, d.ctrl.ctypes.data]
+             for d in self.datas], dtype=np.uint64).reshape(-1, 4)  # fmt: skip
+        m = self.model
+        mj_step = _kernel("mj_step_address")()
+        self._sim = (mj_step, m._address, self.frame_skip, m.nq, m.nv, self.max_episode_steps)
+        self._weights = (self.forward_reward_weight, self.dt, self.ctrl_cost_weight)
         for i in range(self.num_envs):  # the discarded first reset of a seeded gymnasium env
             self.reset(i)
+        self.step(self.elapsed[:0], np.zeros((0, m.nu)))  # load the kernel: see kernels
 
     def reset(self, i: int) -> np.ndarray:
         data, rng, b = self.datas[i], self.rngs[i], self.reset_bound
@@ -350,29 +357,16 @@ class SwimmerVector(_SeededEnvs):
         data.qvel[:] = self.init_qvel + rng.uniform(low=-b, high=b, size=self.model.nv)
         self._mj_forward(self.model, data)
         self.elapsed[i] = 0
-        return self._observe(data.qpos, data.qvel)
-
-    @staticmethod
-    def _observe(qpos: np.ndarray, qvel: np.ndarray) -> np.ndarray:
-        """gymnasium's observation of positions and velocities (one sub-env's, or rows of
-        several): the positions but the first two (the x and y of the front tip), then the
-        velocities."""
-        return np.concatenate([qpos[..., 2:], qvel], axis=-1)
+        return np.concatenate([data.qpos[2:], data.qvel])  # gymnasium's observation
 
     def step(self, idx: np.ndarray, actions: np.ndarray) -> Step:
-        actions = np.asarray(actions, dtype=np.float64)
-        n, model = len(idx), self.model
-        x_before, qpos, qvel = np.empty(n), np.empty((n, model.nq)), np.empty((n, model.nv))
-        step, frame_skip = self._mj_step, self.frame_skip
-        for j, i in enumerate(np.asarray(idx).tolist()):
-            data, data_qpos, data_qvel, ctrl = self._views[i]
-            x_before[j] = data_qpos[0]
-            ctrl[:] = actions[j]
-            step(model, data, frame_skip)
-            qpos[j], qvel[j] = data_qpos, data_qvel
-        forward = self.forward_reward_weight * ((qpos[:, 0] - x_before) / self.dt)
-        reward = forward - self.ctrl_cost_weight * np.sum(np.square(actions), axis=1)
-        return self._observe(qpos, qvel), reward, np.zeros(n, bool), self._count(idx)
+        idx = np.asarray(idx, dtype=np.int64)
+        actions = np.ascontiguousarray(actions, dtype=np.float64)
+        n = len(idx)
+        out = np.empty((n, self.observation_space.shape[0])), np.empty(n), np.empty(n, bool)
+        self._kernel(self._sim, self._addresses, idx, actions, self._weights, self.elapsed, out)
+        obs, reward, truncated = out
+        return obs, reward, np.zeros(n, bool), truncated
 
 
 ARRAY_BACKENDS: dict[str, type[_ArrayVector] | type[SwimmerVector]] = {
