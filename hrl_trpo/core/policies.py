@@ -29,15 +29,16 @@ BatchActor = Callable[[np.ndarray], np.ndarray]
 """``obs (n, obs_dim) -> actions (n, ...)``: one row per sub-env, stepped together."""
 
 
-def weighted_sum(x: np.ndarray, w: np.ndarray) -> np.ndarray:
+def weighted_sum(x: np.ndarray, w: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
     """``x @ w`` for ``x (n, d)`` and ``w (d, m)``, or each row with its own ``w (n, d, m)``;
-    each row on its own, its products added feature by feature in order.
+    each row on its own, its products added feature by feature in order (into ``out`` if
+    given, an ``(n, m)`` array).
 
     BLAS's result for a row depends on how many rows come with it (its kernels block rows);
     numpy's own einsum loop (no BLAS) does not, so a state's action is the same whether it is
     sampled alone or with other sub-envs and seeds (tests/test_policies.py checks it).
     """
-    return np.einsum("nd,dm->nm" if w.ndim == 2 else "nd,ndm->nm", x, w)
+    return np.einsum("nd,dm->nm" if w.ndim == 2 else "nd,ndm->nm", x, w, out=out)
 
 
 def gumbel_max(obs: np.ndarray, w: np.ndarray, b: np.ndarray, noise: np.ndarray) -> np.ndarray:
@@ -310,20 +311,56 @@ class GaussianMLP:
         return OneByOne(self.batch_actor(theta, rng))
 
 
-@dataclass
 class GaussianActor:
-    """:meth:`GaussianMLP.batch_actor`'s actor: the mean network in numpy plus Gaussian noise."""
+    """:meth:`GaussianMLP.batch_actor`'s actor: ``tanh(s w1 + b1) w2 + b2 + std * z``, ``z`` the
+    generator's next standard normals. Several rows at once (a vector env's sub-envs) take the
+    compiled layers of :mod:`hrl_trpo.core.mlp_kernels` around numpy's ``tanh``, one row
+    :func:`weighted_sum`'s einsum, both on work arrays kept per batch size (a sampler calls it
+    with as many rows each step): the same operations in the same order either way, so the same
+    numbers (tests/test_policies.py)."""
 
-    w1: np.ndarray
-    b1: np.ndarray
-    w2: np.ndarray
-    b2: np.ndarray
-    std: np.ndarray
-    rng: np.random.Generator
+    def __init__(
+        self,
+        w1: np.ndarray,
+        b1: np.ndarray,
+        w2: np.ndarray,
+        b2: np.ndarray,
+        std: np.ndarray,
+        rng: np.random.Generator,
+    ) -> None:
+        self.w1, self.b1, self.w2, self.b2, self.std, self.rng = w1, b1, w2, b2, std, rng
+        self._hidden: dict[int, np.ndarray] = {}
+        self._kernels = None  # mlp_kernels, imported on the first call it serves
+        self._compiled = min(len(b1), len(b2)) >= 2  # einsum's order: see mlp_kernels
 
     def __call__(self, obs: np.ndarray) -> np.ndarray:
-        mean = weighted_sum(np.tanh(weighted_sum(obs, self.w1) + self.b1), self.w2) + self.b2
-        return mean + self.std * self.rng.standard_normal(mean.shape)
+        obs = np.asarray(obs, dtype=np.float64)
+        n = len(obs)
+        if n not in self._hidden:
+            self._hidden[n] = np.empty((n, len(self.b1)))
+        hidden = self._hidden[n]
+        if n < 2 or not self._compiled:
+            return self._numpy(obs, hidden)
+        if self._kernels is None:
+            from hrl_trpo.core import mlp_kernels
+
+            self._kernels = mlp_kernels
+        self._kernels.affine(obs, self.w1, self.b1, hidden)
+        np.tanh(hidden, out=hidden)
+        action = self.rng.standard_normal((n, len(self.b2)))  # a new array: callers keep it
+        self._kernels.affine_plus_noise(hidden, self.w2, self.b2, self.std, action)
+        return action
+
+    def _numpy(self, obs: np.ndarray, hidden: np.ndarray) -> np.ndarray:
+        """The actions by numpy's einsum, in place on ``hidden`` and the noise."""
+        weighted_sum(obs, self.w1, out=hidden)
+        hidden += self.b1
+        np.tanh(hidden, out=hidden)
+        mean = weighted_sum(hidden, self.w2) + self.b2
+        action = self.rng.standard_normal(mean.shape)
+        action *= self.std
+        action += mean  # mean + std * noise: addition is commutative, bit for bit
+        return action
 
 
 Policy = LinearSoftmax | GaussianMLP
