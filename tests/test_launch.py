@@ -3,16 +3,29 @@ launchers themselves run through the CLI in tests/test_cli.py)."""
 
 from __future__ import annotations
 
+import gc
+import os
 import shutil
+import time
 from pathlib import Path
 
+import joblib
 import pytest
 from hydra.errors import ConfigCompositionException
 from omegaconf import OmegaConf, open_dict
 
+from hrl_trpo.app.cli import pool_workers
 from hrl_trpo.app.hydra_adapter import Callbacks, start_job
 from hrl_trpo.config import CONF_DIR, ConfigError
-from hrl_trpo.sweeps.launch import SweepComposer, check_launcher, seed_groups, task_config
+from hrl_trpo.sweeps.launch import (
+    SweepComposer,
+    check_launcher,
+    seed_groups,
+    start_worker_pool,
+    stop_worker_pool,
+    task_config,
+    worker_pool,
+)
 
 
 def sweep(algos: list[str], seeds: int) -> list[list[str]]:
@@ -99,6 +112,54 @@ def test_the_launchers_settings_that_run(settings) -> None:
     check_launcher(OmegaConf.create(settings))  # no n_jobs: a submitit launcher's settings
 
 
+@pytest.mark.parametrize(
+    ("argv", "started"),
+    [
+        (["-m", "seed=range(50)"], True),
+        (["algo=wgppi", "--multirun", "experiment=fig3_2"], True),
+        (["seed=0"], False),  # a single run
+        (["-m", "seed=range(5)", "hydra/launcher=joblib"], False),
+        (["-m", "seed=range(5)", "hydra.launcher.n_jobs=1"], False),
+        (["-m", "hydra/sweeper=search"], False),
+        (["-m", "seed=range(5)", "--cfg", "job"], False),
+        (["-m", "seed=range(5)", "--config-dir=elsewhere"], False),
+    ],
+)
+def test_a_sweeps_workers_start_first_only_where_the_command_line_says_their_number(
+    argv: list[str], started: bool
+) -> None:
+    workers = joblib.cpu_count()
+    assert pool_workers(argv) == (workers if started and workers > 1 else None)
+
+
+def _gone(pid: int) -> bool:
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().split(") ", 1)[1].startswith("Z")  # exited, not yet reaped
+    except FileNotFoundError:
+        return True
+
+
+def test_a_started_pool_is_the_launchs_with_training_loaded_and_stopping_kills_it() -> None:
+    """The pool started before a sweep is composed is the one its launch takes (the same
+    settings); each worker imported the training and froze what it loaded as it started; once
+    stopped, its workers are gone."""
+    start_worker_pool(2)
+    pool = worker_pool(2)
+    try:
+        assert worker_pool(2) is pool
+        pids = {pool.submit(os.getpid).result() for _ in range(8)}  # the workers that ran them
+        assert pids and os.getpid() not in pids
+        frozen = [pool.submit(gc.get_freeze_count).result() for _ in range(4)]
+        assert min(frozen) > 10_000  # torch's and the learners' objects, frozen
+    finally:
+        stop_worker_pool()
+    deadline = time.monotonic() + 60
+    while not all(_gone(pid) for pid in pids) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert all(_gone(pid) for pid in pids)
+
+
 def test_the_failure_summary_names_every_failed_job() -> None:
     from hydra.core.utils import JobReturn, JobStatus
 
@@ -161,7 +222,9 @@ def test_a_family_composed_once_gives_every_job_hydras_own_config(
 ) -> None:
     """Jobs of two families, their seeds in any order: the composer's config of each job, every
     key of it (hydra's node too: task overrides, override_dirname, choices), equals Hydra's
-    ``load_sweep_config``, and the sweep's directory resolves to the master's (its cache)."""
+    ``load_sweep_config``, and the sweep's directory resolves to the master's (its cache); its
+    task (made from the family's first) equals :func:`task_config` of Hydra's, schema and
+    struct flag too."""
     loader, master = loader_and_master
     compose = SweepComposer(loader, master)
     for algo in ("vanilla", "wgppi"):
@@ -173,8 +236,13 @@ def test_a_family_composed_once_gives_every_job_hydras_own_config(
                 hydras.hydra.job.override_dirname
             )
             assert ours.hydra.sweep.dir == hydras.hydra.sweep.dir == master.hydra.sweep.dir
+            task, hydras_task = compose.task(ours, overrides), task_config(hydras)
+            assert OmegaConf.to_container(task) == OmegaConf.to_container(hydras_task)
+            assert OmegaConf.get_type(task) is OmegaConf.get_type(hydras_task)
+            assert OmegaConf.is_struct(task) and task.seed == seed and "hydra" not in task
             OmegaConf.set_readonly(ours, True)  # as Hydra's run_job leaves a job's config
-    assert len(compose._first) == 2  # one composition per family
+            OmegaConf.set_readonly(task, True)  # a job's task is its own, not its family's
+    assert len(compose._first) == len(compose._tasks) == 2  # one composition per family
 
 
 def test_a_bad_seed_of_a_family_fails_as_hydra_fails_it(loader_and_master) -> None:

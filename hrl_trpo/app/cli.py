@@ -31,6 +31,7 @@ from hrl_trpo.app import hydra_adapter
 from hrl_trpo.app.errors import fail, run_app, traceback_requested
 from hrl_trpo.config import CONF_DIR, ConfigError
 from hrl_trpo.shared import RunFault, UserError
+from hrl_trpo.sweeps.launch import start_worker_pool, stop_worker_pool
 
 log = logging.getLogger("hrl_trpo")
 PROG = "hrl_trpo"
@@ -280,9 +281,39 @@ def with_key_hints(app_function: Callable[[], Any]) -> Callable[[], Any]:
     return hinted
 
 
+_NOT_A_SWEEP = ("-c", "--cfg", "-i", "--info", "-h", "--help", "--hydra-help", "-p", "--package",
+                "-sc", "--shell-completion", "--experimental-rerun")  # fmt: skip
+"""Hydra's flags that print or rerun rather than sweep."""
+_OTHER_LAUNCH = ("hydra/launcher", "hydra.launcher", "hydra/sweeper", "hydra.sweeper")
+
+
+def pool_workers(argv: Sequence[str]) -> int | None:
+    """How many worker processes a sweep's seed groups will run on, when the command line
+    ``argv`` alone says it (then :func:`hrl_trpo.sweeps.launch.start_worker_pool` starts them
+    before the sweep is composed): ``-m`` with the default launcher, sweeper and configs, one
+    worker per core. None for anything else, or on one core (the groups run in this process)."""
+    keys = [a.split("=", 1)[0].lstrip("+~") for a in argv if not a.startswith("-")]
+    if not {"-m", "--multirun"} & set(argv) or any(a.startswith(_OTHER_CONFIGS) for a in argv):
+        return None
+    if set(_NOT_A_SWEEP) & set(argv) or any(k.startswith(_OTHER_LAUNCH) for k in keys):
+        return None
+    import joblib  # a sweep's only: a single run never needs it
+
+    workers = joblib.cpu_count()
+    return workers if workers > 1 else None
+
+
 def main() -> None:
+    """``python -m hrl_trpo``: a sweep's worker processes started first (:func:`pool_workers`),
+    then the app; the workers are killed once it ends (every group's results are back)."""
     logging.raiseExceptions = False  # hrl_trpo.log on a full disk: the run's one line, no traceback
     hydra_adapter.compose_mode_only_if(mode_needs_composing)
     hydra_adapter.check_composed_runs(refuse_bad_run)
     hydra_adapter.check_composed_sweeps(refuse_bad_sweep)
-    run_app(with_key_hints(app), PROG, user_errors=(OSError, RunFault))
+    workers = pool_workers(sys.argv[1:])
+    if workers is not None:
+        start_worker_pool(workers)
+    try:
+        run_app(with_key_hints(app), PROG, user_errors=(OSError, RunFault))
+    finally:
+        stop_worker_pool()

@@ -10,6 +10,7 @@ each private name and signature used here: a Hydra upgrade is checked against th
 from __future__ import annotations
 
 import argparse
+import functools
 import os
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -60,10 +61,18 @@ def flag_actions() -> dict[str, argparse.Action]:
     return {s: a for a in get_args_parser()._actions for s in a.option_strings}
 
 
+@functools.cache
+def _parser() -> OverridesParser:
+    """Hydra's override parser without a config loader, made once a process: making one
+    registers its grammar's functions anew (a few ms), and a seed group parses a job's
+    ``seed=...`` thrice (:func:`apply_overrides` twice, :func:`overrides_dirname`)."""
+    return OverridesParser.create()
+
+
 def expand_sweep(arguments: Sequence[str]) -> list[list[str]]:
     """Every job's overrides, in job-number order, as Hydra's basic sweeper expands the sweep
     arguments ``arguments`` (one batch: no ``max_batch_size``)."""
-    parsed = OverridesParser.create().parse_overrides(list(arguments))
+    parsed = _parser().parse_overrides(list(arguments))
     batches = basic_sweeper.BasicSweeper.split_arguments(parsed, None)
     return [job for batch in batches for job in batch]
 
@@ -71,7 +80,7 @@ def expand_sweep(arguments: Sequence[str]) -> list[list[str]]:
 def apply_overrides(cfg: DictConfig, overrides: Sequence[str]) -> None:
     """Apply ``overrides`` (``key=value`` lines) to a composed ``cfg`` in place, the way Hydra's
     config loader applies the command line's: the same type checks and error messages."""
-    parsed = OverridesParser.create().parse_overrides(list(overrides))
+    parsed = _parser().parse_overrides(list(overrides))
     ConfigLoaderImpl._apply_overrides_to_config(parsed, cfg)
 
 
@@ -79,7 +88,7 @@ def overrides_dirname(overrides: Sequence[str], dirname: DictConfig) -> str:
     """``hydra.job.override_dirname`` of a job with these task overrides, as Hydra makes it
     from ``hydra.job.config.override_dirname`` (``dirname``: its separators, excluded keys)."""
     return get_overrides_dirname(
-        overrides=OverridesParser.create().parse_overrides(list(overrides)),
+        overrides=_parser().parse_overrides(list(overrides)),
         kv_sep=dirname.kv_sep,
         item_sep=dirname.item_sep,
         exclude_keys=dirname.exclude_keys,

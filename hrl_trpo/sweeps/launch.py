@@ -12,12 +12,15 @@ line (:func:`quiet_tracker_restart`).
 from __future__ import annotations
 
 import copy
+import dataclasses
+import gc
 import itertools
 import logging
 import math
 import os
 import shlex
 import signal
+import sys
 import threading
 import time
 import traceback
@@ -159,6 +162,7 @@ class SweepComposer:
         self.loader, self.master = loader, master
         self._first: dict[tuple[str, ...], tuple[DictConfig, str]] = {}
         self._scratch: dict[tuple[str, ...], DictConfig] = {}
+        self._tasks: dict[tuple[str, ...], DictConfig] = {}  # each family's first task
 
     def __call__(self, overrides: Sequence[str]) -> DictConfig:
         overrides = list(overrides)
@@ -170,6 +174,21 @@ class SweepComposer:
             return cfg
         first, first_seed = self._first[family]
         return self._with_seed(first, first_seed, seeds[0])
+
+    def task(self, sweep_config: DictConfig, overrides: Sequence[str]) -> DictConfig:
+        """:func:`task_config` of ``sweep_config``, this composer's config of ``overrides``: a
+        family's other seeds copy its first seed's task and apply their ``seed=...``, rather than
+        copying the whole sweep config (its hydra node is most of it) to drop the hydra node."""
+        seeds, family = _seed_and_family(overrides)
+        first = self._tasks.get(family) if len(seeds) == 1 else None
+        if first is None:
+            task = task_config(sweep_config)
+            if len(seeds) == 1:  # a copy: the caller's task is its own
+                self._tasks[family] = copy.deepcopy(task)
+            return task
+        task = copy.deepcopy(first)
+        apply_overrides(task, seeds)
+        return task
 
     def check(self, overrides: Sequence[str]) -> None:
         """Raises what composing the job raises (a bad value, an unknown key), without making
@@ -302,7 +321,7 @@ def run_jobs_together(
         with open_dict(sweep_config):
             sweep_config.hydra.job.id = job_id or f"{sweep_config.hydra.job.name}_{num}"
             sweep_config.hydra.job.num = num
-        task = task_config(sweep_config)
+        task = compose.task(sweep_config, overrides)
         if task.resume:
             reuse_job_dir(sweep_config)
         hydra = sweep_config.hydra  # its directory: read for resume=true only, as start_job does
@@ -359,11 +378,127 @@ def run_jobs_together(
 
 
 def run_in_worker(parent: int, *args: Any, **kwargs: Any) -> list[JobReturn]:
-    """:func:`run_jobs_together` in a joblib worker of the sweep's main process ``parent``,
-    which it does not outlive (:func:`follow_parent`)."""
+    """:func:`run_jobs_together` in a worker process of the sweep's main process ``parent``,
+    which it does not outlive (:func:`worker_start`), or in ``parent`` itself (one worker)."""
+    worker_start(parent)
+    returns = run_jobs_together(*args, **kwargs)
+    return returns if os.getpid() == parent else [_for_main(ret) for ret in returns]
+
+
+def worker_start(parent: int) -> None:
+    """What a worker process of the sweep's main process ``parent`` runs as it starts (the
+    pool's initializer) and before each group: it dies with ``parent`` (:func:`follow_parent`)
+    and imports what a group trains with (:func:`load_training`). Nothing in ``parent``."""
+    if os.getpid() == parent:
+        return
     follow_parent(parent)
     quiet_tracker_restart()
-    return run_jobs_together(*args, **kwargs)
+    load_training()
+
+
+def load_training() -> None:
+    """Import what a group trains with (torch, gymnasium, the learners) with the cyclic garbage
+    collector paused, then move every object alive into its permanent generation
+    (:func:`gc.freeze`): torch's import alone sets off several full collections, each walking
+    every object loaded so far, and the training's full collections, and the one loky makes
+    after a task, would walk those hundreds of thousands of module objects again. What a
+    process imports lives as long as it does, so nothing collectable is kept. Once a process."""
+    if "hrl_trpo.app.run" in sys.modules:
+        return
+    gc.disable()
+    try:
+        import hrl_trpo.app.run  # noqa: F401
+    finally:
+        gc.freeze()
+        gc.enable()
+
+
+def _for_main(ret: JobReturn) -> JobReturn:
+    """A job's return as the sweep's main process reads it (status, value, overrides: Hydra's
+    sweeper, the search and the closing line read nothing else), without its task and hydra
+    configs, which the worker would pickle and the main process unpickle for nothing."""
+    return dataclasses.replace(ret, cfg=None, hydra_cfg=None)
+
+
+WORKER_TIMEOUT_S = 300
+"""How long a worker of the pool waits idle for another group before it exits (joblib's)."""
+
+_pool: list[tuple[int, Any]] = []  # the pool this process started, and its size
+
+
+def worker_env(workers: int) -> dict[str, str]:
+    """The environment joblib's loky backend gives ``workers`` workers: each BLAS, OpenMP and
+    numba thread count ``cpu_count() // workers`` unless this process sets it (one worker per
+    core: one thread each), as Hydra's joblib launcher's workers have it."""
+    from joblib._parallel_backends import LokyBackend
+
+    return LokyBackend()._prepare_worker_env(n_jobs=workers)
+
+
+def worker_pool(workers: int) -> Any:
+    """The sweep's pool of ``workers`` loky worker processes (joblib's process pool), each of
+    which runs :func:`worker_start` as it starts: the one :func:`start_worker_pool` started if
+    it has as many workers, else a new one."""
+    from joblib.externals.loky import get_reusable_executor
+
+    if _pool and _pool[0][0] != workers:
+        stop_worker_pool()
+    pool = get_reusable_executor(
+        max_workers=workers,
+        timeout=WORKER_TIMEOUT_S,
+        initializer=worker_start,
+        initargs=(os.getpid(),),
+        env=worker_env(workers),
+        reuse="auto",  # the same settings: the same pool
+    )
+    _pool[:] = [(workers, pool)]
+    return pool
+
+
+def start_worker_pool(workers: int) -> None:
+    """Start the pool's ``workers`` workers now, before the sweep is composed and checked: each
+    imports what a group trains with (torch, gymnasium; about 1.5 s of CPU) while this process
+    composes, rather than after it has launched. :func:`stop_worker_pool` ends them if no
+    launch uses them (a refused sweep, another launcher)."""
+    from hrl_trpo.app.errors import quiet_worker_cleanup
+
+    quiet_worker_cleanup()  # before the pool starts its resource tracker
+    worker_pool(workers).submit(os.getpid)  # a first task starts every worker
+
+
+def stop_worker_pool() -> None:
+    """Kill the pool's workers (a sweep's main process, once every group's results are back, or
+    when no launch used them): idle, they would otherwise be sent their stop and joined as
+    this process exits, or, still importing, keep it waiting."""
+    if _pool:
+        _pool.pop()[1].shutdown(wait=False, kill_workers=True)
+
+
+def run_groups(
+    workers: int,
+    groups: Sequence[Sequence[Job]],
+    hydra_context: HydraContext,
+    task_function: TaskFunction,
+    config: DictConfig,
+    singleton_state: dict[Any, Any],
+) -> list[list[JobReturn]]:
+    """Each group's :func:`run_jobs_together` through :func:`run_in_worker`, on a pool of
+    ``min(workers, len(groups))`` worker processes (:func:`worker_pool`), or in this process
+    when that is one, as joblib runs a single worker's tasks; the groups' returns in group
+    order. A group that raises, or an interrupt, kills the pool's workers, as joblib's
+    ``Parallel`` aborts, and is raised."""
+    main, n = os.getpid(), min(workers, len(groups))
+    calls = [(main, hydra_context, task_function, config, g, singleton_state) for g in groups]
+    if n == 1:
+        stop_worker_pool()
+        return [run_in_worker(*c, label=f"group {k}") for k, c in enumerate(calls)]
+    pool = worker_pool(n)
+    futures = [pool.submit(run_in_worker, *c, label=f"group {k}") for k, c in enumerate(calls)]
+    try:
+        return [future.result() for future in futures]
+    except BaseException:
+        stop_worker_pool()
+        raise
 
 
 def quiet_tracker_restart() -> None:

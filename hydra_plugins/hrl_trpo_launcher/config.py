@@ -12,7 +12,7 @@ _LAUNCHERS = "hydra_plugins.hrl_trpo_launcher.groups_launcher"
 
 @dataclass
 class GroupsLauncherConf:
-    """``hydra/launcher=groups`` (the default of ``-m``): seed groups as joblib tasks."""
+    """``hydra/launcher=groups`` (the default of ``-m``): seed groups on joblib's loky pool."""
 
     _target_: str = f"{_LAUNCHERS}.GroupsLauncher"
     n_jobs: int = -1  # worker processes; -1: one per core

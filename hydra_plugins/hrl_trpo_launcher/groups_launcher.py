@@ -1,8 +1,8 @@
 """Seed-group launchers: a sweep's jobs that differ only in ``seed`` and ``algo`` are trained
-together in one process (``hrl_trpo.app.run.run_group``), the groups handed to joblib
-(``hydra/launcher=groups``, the default of ``-m``) or to submitit, one array task per group
-(``groups_submitit_local``, ``groups_slurm``). Every job keeps its own directory, ``.hydra/``
-files and ``metrics.mcap``.
+together in one process (``hrl_trpo.app.run.run_group``), the groups handed to joblib's loky
+process pool (``hydra/launcher=groups``, the default of ``-m``) or to submitit, one array task
+per group (``groups_submitit_local``, ``groups_slurm``). Every job keeps its own directory,
+``.hydra/`` files and ``metrics.mcap``.
 Their config schemas are this plugin's ``config`` module's (``GroupsLauncherConf``, ...).
 
 Imports of hrl_trpo, joblib and submitit are deferred: Hydra imports every plugin module at
@@ -10,7 +10,6 @@ start-up.
 """
 
 import logging
-import os
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -34,9 +33,9 @@ def _announce(config: DictConfig, groups: Sequence[Sequence[tuple[int, list[str]
 
 
 class GroupsLauncher(Launcher):
-    """Seed groups as joblib tasks, one process per core (loky, as Hydra's joblib launcher),
-    each of which dies with the sweep's main process
-    (:func:`hrl_trpo.sweeps.launch.follow_parent`)."""
+    """Seed groups as tasks of joblib's loky process pool, one worker per core, as Hydra's joblib
+    launcher has them (:func:`hrl_trpo.sweeps.launch.run_groups`); each worker dies with the
+    sweep's main process (:func:`hrl_trpo.sweeps.launch.follow_parent`)."""
 
     def __init__(self, n_jobs: int = -1, group_size: int | None = None) -> None:
         self.n_jobs, self.group_size = n_jobs, group_size
@@ -57,7 +56,7 @@ class GroupsLauncher(Launcher):
         from hrl_trpo.sweeps.launch import (
             check_launcher,
             quiet_tracker_restart,
-            run_in_worker,
+            run_groups,
             seed_groups,
         )
 
@@ -70,19 +69,9 @@ class GroupsLauncher(Launcher):
         Path(str(self.config.hydra.sweep.dir)).mkdir(parents=True, exist_ok=True)
         _announce(self.config, groups)
         state = Singleton.get_state()
-        main = os.getpid()  # each worker dies with this process, even killed by kill -9
         quiet_tracker_restart()
-        done = joblib.Parallel(n_jobs=min(workers, len(groups)), backend="loky")(
-            joblib.delayed(run_in_worker)(
-                main,
-                self.hydra_context,
-                self.task_function,
-                self.config,
-                g,
-                state,
-                label=f"group {k}",
-            )
-            for k, g in enumerate(groups)
+        done = run_groups(
+            workers, groups, self.hydra_context, self.task_function, self.config, state
         )
         return _in_sweep_order(groups, done)
 
