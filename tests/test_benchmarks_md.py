@@ -162,7 +162,10 @@ def test_the_reproduction_page_is_what_its_generator_writes() -> None:
 def test_the_levels_section_says_when_none_is_recorded(tmp_path) -> None:
     assert "No comparison across dispatch levels" in reproduction_md.levels(tmp_path)
     (tmp_path / "claims_levels.md").write_text("# Title\n\nbody | agree |\n")
-    assert reproduction_md.levels(tmp_path) == "body | agree |"
+    section = reproduction_md.levels(tmp_path)
+    assert section.startswith("body | agree |\n\nTo rerun it")
+    assert section.count("./reproduce.sh full") == 2 and "tools/claims_levels.py X86_V3=" in section
+    assert 'ATEN_CPU_CAPABILITY="default"' in section  # X86_V2's pins, as the golden records'
 
 
 def test_the_readmes_claims_table_is_the_generators() -> None:

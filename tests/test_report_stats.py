@@ -569,18 +569,17 @@ NULL_CLAIMS = 300
 
 def test_under_the_null_false_supported_verdicts_stay_below_alpha_and_the_old_rule_not() -> None:
     """300 claims of 3 envs x 25 seeds, both arms one distribution. The family-wise rate of a
-    false *supported* (any of a claim's tests) stays <= alpha + 3 binomial standard errors
-    (0.088), and so does the rate of any significant verdict in either direction (what Holm
-    bounds). The old any-one-metric rule without Holm, on the same data, exceeds alpha by
-    more than 2 of its own standard errors."""
+    false *supported* (any of a claim's tests) stays <= alpha, and so does the rate of any
+    significant verdict in either direction (what Holm bounds). An any-one-metric rule without
+    Holm, on the same data, exceeds alpha by more than 2 of its own standard errors."""
     final, auc = simulated(seed=1, claims=NULL_CLAIMS, seeds=25)
     decisions = new_decisions(final)
     new = [[d.verdict for d in claim] for claim in decisions]
     old = old_verdicts(final, auc)
     new_rate, old_rate = rate(new), rate(old)
     significant = np.mean([any(d.p_holm < ALPHA for d in claim) for claim in decisions])
-    assert new_rate <= upper(ALPHA, NULL_CLAIMS), new_rate
-    assert significant <= upper(ALPHA, NULL_CLAIMS), significant
+    assert new_rate <= ALPHA, new_rate
+    assert significant <= ALPHA, significant
     se = math.sqrt(old_rate * (1 - old_rate) / NULL_CLAIMS)
     assert old_rate - 2 * se > ALPHA, old_rate
     assert new_rate < old_rate

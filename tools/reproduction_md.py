@@ -12,7 +12,6 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import re
 import subprocess
 import sys
 from collections.abc import Sequence
@@ -148,13 +147,35 @@ def with_headline(readme: str, table: str) -> str:
     return f"{head}{start}\n{table}\n{end}{tail}"
 
 
+COMPARED_LEVELS = ("X86_V3", "X86_V2")
+"""The dispatch levels the comparison runs at: an AVX2 machine's own and the one below."""
+
+
+def rerun_levels() -> str:
+    """The commands that rerun the comparison: the reproduction at each level (its variables
+    as the golden records pin them, ``tests/test_golden.py``), then the table."""
+    from tests.test_golden import LEVELS
+
+    lines = []
+    for level in COMPARED_LEVELS:
+        pins = " ".join(f'{k}="{v}"' for k, v in LEVELS[level].items())
+        dirs = f"RUNS=runs/{level} REPORTS=reports/{level}"
+        lines.append(f"{pins} \\\n    {dirs} ./reproduce.sh full")
+    reports = " ".join(f"{level}=reports/{level}/full" for level in COMPARED_LEVELS)
+    lines.append(f"python tools/claims_levels.py {reports} --out docs/claims_levels.md")
+    return (
+        "To rerun it, the reproduction at each level into its own directories, then the table:"
+        "\n\n```bash\n" + "\n".join(lines) + "\n```"
+    )
+
+
 def levels(docs: Path) -> str:
     """``claims_levels.md``'s comparison (written by ``tools/claims_levels.py``) without its
-    title, its links made relative to this page's folder (the same)."""
+    title, its links made relative to this page's folder (the same), and how to rerun it."""
     page = docs / "claims_levels.md"
     if not page.is_file():
         return "No comparison across dispatch levels is recorded (`tools/claims_levels.py`)."
-    return page.read_text().split("\n", 1)[1].strip()
+    return page.read_text().split("\n", 1)[1].strip() + "\n\n" + rerun_levels()
 
 
 def figures(data: dict[str, Any], docs: Path) -> str:
@@ -210,8 +231,19 @@ def _comment(path: Path) -> str:
             break
         text.append(line.lstrip("#").strip())
     joined = " ".join(text)
-    match = re.match(r"(.+?)(?<!Fig)(?<!Alg)[.:;](\s|$)", joined)
-    return (match.group(1) if match else joined).replace("|", "\\|")
+    return _first_clause(joined).replace("|", "\\|")
+
+
+def _first_clause(text: str) -> str:
+    """``text`` up to its first ``.``, ``:`` or ``;`` that ends a clause: outside brackets,
+    followed by a space or the end, and not the stop of "Fig." or "Alg."."""
+    depth = 0
+    for i, c in enumerate(text):
+        depth += (c == "(") - (c == ")")
+        ends = i + 1 == len(text) or text[i + 1].isspace()
+        if c in ".:;" and depth == 0 and ends and not text[:i].endswith(("Fig", "Alg")):
+            return text[:i]
+    return text
 
 
 def usage() -> str:

@@ -1,8 +1,9 @@
 # @package _global_
-# Beyond the thesis (chapter 3: its variance reduction "equally applicable to ... REINFORCE,
-# TRPO or PPO"): the KNN baseline (k = 50, alpha = 10) against plain REINFORCE (thesis 2.2.1) on Fig. 3.1's
-# setting: CartPole-v0, CartPole-v1 and Acrobot-v1, batches of 5000 steps, 100 iterations, 50
-# paired seeds. The step's own settings are algo=reinforce's defaults (hrl_trpo/config.py).
+# The KNN baseline with REINFORCE, beyond the thesis. Chapter 3 calls its variance reduction
+# "equally applicable to ... REINFORCE, TRPO or PPO" and tests it with TRPO only. The KNN baseline
+# (k = 50, alpha = 10) against plain REINFORCE (thesis 2.2.1) on Fig. 3.1's setting: CartPole-v0,
+# CartPole-v1 and Acrobot-v1, batches of 5000 steps, 100 iterations, 50 paired seeds. The step's own
+# settings are algo=reinforce's defaults (hrl_trpo/config.py).
 #   python -m hrl_trpo -m experiment=beyond_reinforce_knn
 defaults:
   - override /algo: reinforce
