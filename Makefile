@@ -1,7 +1,7 @@
 # Two commands do everything on a fresh machine (both idempotent):
 #   make demo   set up .venv, run the default 3-seed experiment, write its report
 #   make test   set up .venv, lint, run the whole test suite
-#   make test-fast   everyday work: the tests not marked slow (1-2 min on 2 cores)
+#   make test-fast   everyday work: the tests not marked slow
 #   make docs   build the docs/ site with mkdocs --strict into build/site (what CI checks)
 # On demand:
 #   make mutate [MODULES="hrl_trpo/core/wgppi.py ..."]   mutation testing (mutmut) of the core

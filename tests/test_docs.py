@@ -15,7 +15,7 @@ import yaml
 ROOT = Path(__file__).resolve().parent.parent
 DOCS = ROOT / "docs"
 README = ROOT / "README.md"
-README_MAX_LINES = 290
+README_MAX_LINES = 250
 
 FENCE = re.compile(r"^(```|~~~).*?^\1[ \t]*$", re.MULTILINE | re.DOTALL)
 CODE_SPAN = re.compile(r"`[^`\n]*`")
@@ -89,6 +89,22 @@ def test_no_page_names_a_commit() -> None:
     for page in pages():
         found = commit_ids(page.read_text())
         assert not found, f"{page.relative_to(ROOT)} names commits: {found[:5]}"
+
+
+CODE_DIRS = ("hrl_trpo", "hydra_plugins", "tools", "benchmarks", "conf")
+
+
+def test_no_docstring_or_comment_names_a_commit() -> None:
+    """The code speaks for itself as the pages do: no commit id in its text (a record of one
+    belongs in the generated files, which carry their provenance)."""
+    for folder in CODE_DIRS:
+        for path in sorted((ROOT / folder).rglob("*")):
+            if path.suffix not in (".py", ".yaml", ".sh"):
+                continue
+            found = commit_ids(path.read_text())
+            assert not found, f"{path.relative_to(ROOT)} names commits: {found[:5]}"
+    found = commit_ids((ROOT / "reproduce.sh").read_text())
+    assert not found, f"reproduce.sh names commits: {found[:5]}"
 
 
 def test_commit_ids_are_found_and_lookalikes_are_not() -> None:

@@ -72,7 +72,9 @@ def test_figures_of_a_real_sweep(real_sweep: Path, tmp_path: Path) -> None:
     ("override", "message"),
     [
         ("sweep_dirs=[/no/such/dir]", "sweep_dirs='/no/such/dir' is invalid: no such directory"),
-        ("sweep_dir=x", "sweep_dir"),
+        ("sweep_dir=x", "'sweep_dir' is not a key of the report: did you mean sweep_dirs"),
+        ("nmae=x", "did you mean name?"),
+        ("thresholds.MyEnv-v0=400", "thresholds has no entry 'MyEnv-v0': add one with +thresholds"),
     ],
 )
 def test_cli_user_mistakes_give_one_line(override: str, message: str, tmp_path: Path) -> None:

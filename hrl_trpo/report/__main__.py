@@ -8,6 +8,7 @@ line and exit status 2; set ``HYDRA_FULL_ERROR=1`` for the full traceback.
 from __future__ import annotations
 
 import dataclasses
+import difflib
 import logging
 import re
 import shlex
@@ -135,10 +136,31 @@ def with_sweep_dirs(argv: list[str]) -> list[str]:
     return [*out, f"sweep_dirs=[{','.join(_quoted(d) for d in dirs)}]"]
 
 
+def check_keys(argv: list[str]) -> None:
+    """Refuse, in one line naming the nearest keys, an override of a key the report lacks, and
+    tell a new entry of a mapping key (``thresholds.MyEnv-v0=400``) that it takes a ``+``."""
+    fields = {f.name: _default(f) for f in dataclasses.fields(ReportConfig)}
+    for is_flag, tokens in hydra_units(argv):
+        token = tokens[0]
+        skip = is_flag or "=" not in token or token.startswith(("+", "~", "-", "hydra."))
+        if skip or Path(token).is_dir():  # a job directory's name holds "="
+            continue
+        key = token.split("=", 1)[0]
+        head, _, entry = key.partition(".")
+        if head not in fields:
+            close = difflib.get_close_matches(head, list(fields), n=3, cutoff=0.6)
+            hint = f"did you mean {' or '.join(close)}? " if close else ""
+            fail(PROG, f"{key!r} is not a key of the report: {hint}(hrl-trpo-report --help)")
+        default = fields[head]
+        if entry and isinstance(default, dict) and entry.split(".")[0] not in default:
+            fail(PROG, f"{head} has no entry {entry!r}: add one with +{token}")
+
+
 def main() -> None:
     if any(a in ("-h", "--help") for a in sys.argv[1:]):
         print(usage())
         return
+    check_keys(sys.argv[1:])
     sys.argv[1:] = with_sweep_dirs(sys.argv[1:])
     run_app(app, PROG)
 

@@ -201,10 +201,8 @@ def _expand_lists(df: pd.DataFrame) -> pd.DataFrame:
 
 
 def read_all(run_dirs: Sequence[Path], figure: str = "auto", workers: int = 1) -> list[RunFile]:
-    """:func:`read_one` for every run, in ``workers`` processes (0: one per core).
-
-    One process reads 50 runs x 1000 iterations in about 2 s, so more pay only for big sweeps.
-    """
+    """:func:`read_one` for every run, in ``workers`` processes (0: one per core). Starting
+    them costs about what one process takes to read a figure's sweep: they pay for big ones."""
     if workers == 0:
         workers = len(os.sched_getaffinity(0))
     workers = min(workers, len(run_dirs))
