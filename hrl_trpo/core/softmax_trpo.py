@@ -15,15 +15,23 @@ element alone. So a run logs the same bits alone as in a group.
 from __future__ import annotations
 
 import math
+import sys
 from collections.abc import Sequence
 from dataclasses import dataclass
 from functools import cached_property
+from types import ModuleType
 
 import numpy as np
 import torch
 
 from hrl_trpo.core import step
-from hrl_trpo.core.step import StepResult, TrustRegion, conjugate_gradient, ordered_sum
+from hrl_trpo.core.step import (
+    RESIDUAL_TOL,
+    StepResult,
+    TrustRegion,
+    conjugate_gradient,
+    ordered_sum,
+)
 from hrl_trpo.core.wgppi import (
     GradientMemory,
     MemoryEntry,
@@ -208,15 +216,29 @@ def conjugate_gradients(b: SoftmaxBatches, g: np.ndarray, iters: int, damping: f
     return conjugate_gradient(lambda v, rows: maths.fvp(v, damping, rows), maths.dot, g, iters)
 
 
+def _compiled() -> ModuleType | None:
+    """:mod:`hrl_trpo.core.softmax_cg` where numba is loaded already (by the array backends),
+    else ``None``: a run of one gymnasium env keeps to numpy rather than pay numba's import."""
+    if "numba" not in sys.modules:
+        return None
+    from hrl_trpo.core import softmax_cg
+
+    return softmax_cg
+
+
 class ClosedFormMaths:
     """The closed-form backend of :func:`hrl_trpo.core.step.trpo_steps` for linear-softmax runs:
     every run's maths in one numpy call, its sums added in order. The line search evaluates the
-    full step first, then all backtracks of the runs it fails."""
+    full step first, then all backtracks of the runs it fails. The Fisher products and the
+    conjugate gradient are compiled (:mod:`hrl_trpo.core.softmax_cg`, the same operations in
+    the same order) where numba is loaded."""
 
     phases = (slice(0, 1), slice(1, None))
 
     def __init__(self, b: SoftmaxBatches, thetas: np.ndarray) -> None:
         self.b, self.thetas = b, thetas
+        dims, runs = b.feats.shape[:2]
+        self._padded = dims * b.prob_old.shape[0] * runs >= BLOCKED_FROM  # as _outer_mean sums
 
     def dot(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:
         return ordered_sum(a * b)
@@ -225,7 +247,26 @@ class ClosedFormMaths:
         return np.sqrt(ordered_sum(g * g))
 
     def fvp(self, v: np.ndarray, damping: float, rows: np.ndarray) -> np.ndarray:
-        return fisher_vector_products(self.b, v, damping)  # every run: one call
+        compiled, b = _compiled(), self.b
+        if compiled is None:
+            return fisher_vector_products(b, v, damping)  # every run: one call
+        v = np.ascontiguousarray(v, dtype=np.float64)
+        return compiled.fisher_vector_products(
+            b.feats, b.prob_old, b.lengths, v, float(damping), self._padded
+        )
+
+    def solve(
+        self, g: np.ndarray, iters: int, damping: float, active: np.ndarray
+    ) -> np.ndarray | None:
+        """:func:`hrl_trpo.core.step.conjugate_gradient` with :meth:`fvp` in one compiled call,
+        or ``None`` where numba is not loaded (the caller then runs it)."""
+        compiled, b = _compiled(), self.b
+        if compiled is None:
+            return None
+        g = np.ascontiguousarray(g, dtype=np.float64)
+        return compiled.conjugate_gradients(b.feats, b.prob_old, b.lengths, g, int(iters),
+                                            float(damping), np.asarray(active, dtype=np.bool_),
+                                            RESIDUAL_TOL, self._padded)  # fmt: skip
 
     def surrogate_before(self) -> np.ndarray:
         return _prefix_mean(self.b.advantages, self.b.lengths)  # the ratio is exactly 1 at pi_old

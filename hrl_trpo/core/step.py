@@ -200,7 +200,10 @@ def trpo_steps(
         def avp(v: np.ndarray, rows: np.ndarray) -> np.ndarray:
             return maths.fvp(v, damping, rows)
 
-        s = conjugate_gradient(avp, maths.dot, g, tr.cg_iters, live)
+        solve = getattr(maths, "solve", None)  # a backend's own CG, if it has one
+        s = None if solve is None else solve(g, tr.cg_iters, damping, live)
+        if s is None:
+            s = conjugate_gradient(avp, maths.dot, g, tr.cg_iters, live)
         sfs = maths.dot(s, maths.fvp(s, damping, live))
         curved = np.isfinite(s).all(axis=1) & np.isfinite(sfs) & (sfs > 0)
         reason[live & ~curved] = "nonpositive_curvature"

@@ -1,0 +1,129 @@
+"""The closed-form conjugate gradient of :mod:`hrl_trpo.core.softmax_trpo` compiled (numba): every
+run's ``(F + damping I)^-1 g`` in one call, with the operations of the numpy code in the same
+order, so the same bits (tests/test_softmax_trpo.py holds it to the numpy code).
+
+The numpy code's Fisher-vector product is ``mean_s s~ (p * dz - p (p . dz))`` with ``dz`` added
+feature by feature, the action sums plane by plane and the state means in state order; its CG
+is :func:`hrl_trpo.core.step.conjugate_gradient`. Only products, sums, quotients and square roots
+enter (no exp or log, whose numpy and compiled versions differ), and numba fuses no multiply
+into an add, so each operation rounds as numpy's does. For 4 runs or more numpy's state sums run
+over the padding too (``_outer_mean``'s blocks), adding its zero products to numpy's reduce, which
+starts from 0.0 rather than a cumsum's first term: ``padded`` does as well (so a sum whose terms
+are all -0.0 comes out 0.0 there, -0.0 in a cumsum, as numpy's).
+
+Imported only where numba is loaded already (the array backends load it): a short run of one
+gymnasium env never pays numba's import.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any
+
+import numba
+import numpy as np
+
+Array = np.ndarray
+
+
+def _njit(fn: Callable[..., Any]) -> Callable[..., Any]:
+    """``numba.njit`` with its on-disk cache and numpy's float errors (inf and NaN, no raise)."""
+    try:
+        return numba.njit(cache=True, error_model="numpy")(fn)
+    except RuntimeError:  # no writable cache directory
+        return numba.njit(error_model="numpy")(fn)
+
+
+@_njit
+def _fvp(
+    feats: Array, prob: Array, r: int, n: int, padded: bool, v: Array, damping: float,
+    out: Array, z: Array, u: Array, acc: Array,
+) -> None:  # fmt: skip
+    """Run ``r``'s ``(F + damping I) v`` into ``out`` (P,): its ``n`` states, summed as numpy
+    sums them (``padded``: over every padded state, padding's features taken as 0)."""
+    dims, actions = feats.shape[0], prob.shape[0]
+    states = feats.shape[2] if padded else n
+    for s in range(states):
+        for a in range(actions):
+            dz = feats[0, r, s] * v[a]
+            for d in range(1, dims):
+                dz += feats[d, r, s] * v[d * actions + a]
+            z[a] = prob[a, r, s] * dz
+        total = z[0]
+        for a in range(1, actions):
+            total += z[a]
+        for a in range(actions):
+            u[a] = z[a] - prob[a, r, s] * total
+        for d in range(dims):
+            f = feats[d, r, s] if s < n else 0.0
+            for a in range(actions):
+                if s > 0:
+                    acc[d, a] += f * u[a]
+                elif padded:  # numpy's reduce starts from its identity, 0.0
+                    acc[d, a] = 0.0 + f * u[a]
+                else:  # a cumsum starts from its first term (which may be -0.0)
+                    acc[d, a] = f * u[a]
+    for d in range(dims):
+        for a in range(actions):
+            k = d * actions + a
+            out[k] = acc[d, a] / n + damping * v[k]
+
+
+@_njit
+def _dot(a: Array, b: Array) -> float:
+    """``a . b`` added in order (:func:`hrl_trpo.core.step.ordered_sum` of ``a * b``)."""
+    total = a[0] * b[0]
+    for i in range(1, len(a)):
+        total += a[i] * b[i]
+    return total
+
+
+@_njit
+def fisher_vector_products(
+    feats: Array, prob: Array, lengths: Array, v: Array, damping: float, padded: bool
+) -> Array:
+    """:func:`hrl_trpo.core.softmax_trpo.fisher_vector_products` of every run, ``v (R, P)``."""
+    runs, params = v.shape
+    dims, actions = feats.shape[0], prob.shape[0]
+    out = np.empty((runs, params))
+    z, u, acc = np.empty(actions), np.empty(actions), np.empty((dims, actions))
+    for r in range(runs):
+        _fvp(feats, prob, r, lengths[r], padded, v[r], damping, out[r], z, u, acc)
+    return out
+
+
+@_njit
+def conjugate_gradients(
+    feats: Array, prob: Array, lengths: Array, g: Array, iters: int, damping: float,
+    active: Array, tol: float, padded: bool,
+) -> Array:  # fmt: skip
+    """:func:`hrl_trpo.core.step.conjugate_gradient` of every run with the closed-form product:
+    each run stops on its own (residual at most ``tol``, or a curvature that is not positive and
+    finite); runs not ``active`` stay 0."""
+    runs, params = g.shape
+    dims, actions = feats.shape[0], prob.shape[0]
+    x = np.zeros((runs, params))
+    z, u, acc = np.empty(actions), np.empty(actions), np.empty((dims, actions))
+    q = np.empty(params)
+    for r in range(runs):
+        if not active[r]:
+            continue
+        res, p = g[r].copy(), g[r].copy()
+        rdotr = _dot(res, res)
+        for _ in range(iters):
+            if rdotr <= tol:
+                break
+            _fvp(feats, prob, r, lengths[r], padded, p, damping, q, z, u, acc)
+            pz = _dot(p, q)
+            if not (np.isfinite(pz) and pz > 0):
+                break
+            alpha = rdotr / pz
+            for k in range(params):
+                x[r, k] = x[r, k] + alpha * p[k]
+                res[k] = res[k] - alpha * q[k]
+            new_rdotr = _dot(res, res)
+            ratio = new_rdotr / rdotr
+            for k in range(params):
+                p[k] = res[k] + ratio * p[k]
+            rdotr = new_rdotr
+    return x
