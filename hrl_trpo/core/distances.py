@@ -32,7 +32,15 @@ LOG2 = math.log(2.0)
 
 
 def kl(policy: Policy, p: Tensor, q: Tensor) -> Tensor:
-    """Per-state ``KL(p || q)``, the summand of eq. 3.8 (``policy.kl``; exact for both kinds)."""
+    """Per-state ``KL(p || q)``, the summand of eq. 3.8 (``policy.kl``; exact for both kinds).
+
+    Over two actions, ``policy.kl``'s sum of the two terms is one addition after torch's start
+    from 0.0 (which turns a -0.0 total into 0.0): written so, it gives the same bits without
+    torch's reduction over a pair, which costs more than the rest of the KL (WGPPI's distances
+    take it for every state of every batch in the memory)."""
+    if policy.discrete and p.shape[-1] == 2 == q.shape[-1]:
+        terms = p.exp() * (p - q)
+        return terms[..., 0] + terms[..., 1] + 0.0
     return policy.kl(p, q)
 
 

@@ -81,7 +81,7 @@ def step_maths(
 
 
 def policy_updates(
-    policy: Policy,
+    policy: Policy | Sequence[Policy],
     thetas: Sequence[Tensor],
     samples: RunSamples,
     tr: TrustRegion,
@@ -91,11 +91,14 @@ def policy_updates(
     """One trust-region step per run on ``L = mean[pi/pi_old * A]`` (eq. 2.11), all runs by one
     backend (:func:`step_maths`); each run's numbers are those it gets alone. With ``wgppi`` (one
     per run) it is Alg. 2: each raw gradient joins its run's memory and the step follows
-    ``g_WGPPI`` (eq. 3.9); ``grad_mask`` zeroes the coordinates of pruned options."""
-    maths, entropy = step_maths(policy, thetas, samples, tr)
+    ``g_WGPPI`` (eq. 3.9); ``grad_mask`` zeroes the coordinates of pruned options. ``policy``
+    may be one per run: policies of one kind and shape (a gating network with every option
+    alive and sub-policies of as many actions), each weighing with its own."""
+    policies = [policy] * len(thetas) if isinstance(policy, Policy) else list(policy)
+    maths, entropy = step_maths(policies[0], thetas, samples, tr)
     grads, stats = None, [{} for _ in thetas]
     if wgppi is not None:
-        grads, stats = _weigh(policy, maths, thetas, samples, wgppi, grad_mask)
+        grads, stats = _weigh(policies, maths, thetas, samples, wgppi, grad_mask)
     steps = trpo_steps(maths, np.stack([t.detach().numpy() for t in thetas]), tr, grads)
     return [
         PolicyUpdate(step, float(h), s) for step, h, s in zip(steps, entropy, stats, strict=True)
@@ -103,7 +106,7 @@ def policy_updates(
 
 
 def _weigh(
-    policy: Policy,
+    policies: Sequence[Policy],
     maths: StepMaths,
     thetas: Sequence[Tensor],
     samples: RunSamples,
@@ -119,7 +122,7 @@ def _weigh(
         )
         return grads, stats
     grads, stats = [], []
-    for r, (theta, w) in enumerate(zip(thetas, wgppi, strict=True)):
+    for r, (policy, theta, w) in enumerate(zip(policies, thetas, wgppi, strict=True)):
         if isinstance(maths, AutogradMaths):
             batch = maths.batches[r]
         else:
@@ -147,3 +150,51 @@ def policy_update(
     samples = RunSamples([obs], [actions], [advantages])
     settings = None if wgppi is None else [wgppi]
     return policy_updates(policy, [theta], samples, tr, settings, grad_mask)[0]
+
+
+@dataclass(frozen=True)
+class UpdateRequest:
+    """One policy's update, as :func:`policy_update` takes it."""
+
+    policy: Policy
+    theta: Tensor
+    obs: np.ndarray
+    actions: np.ndarray
+    advantages: np.ndarray
+    tr: TrustRegion
+    wgppi: WGPPISettings | None = None
+    grad_mask: Tensor | None = None
+
+
+def _together_key(request: UpdateRequest) -> tuple[Any, ...] | None:
+    """Requests with one key step in one closed-form call (:func:`policy_updates`): linear
+    softmax policies of one shape, no mask, one trust region, WGPPI or not alike, weighed by
+    the same backend. ``None``: the request steps alone."""
+    policy, w = request.policy, request.wgppi
+    if not policy.closed_form or request.grad_mask is not None:
+        return None
+    shape = (policy.obs_dim, policy.n_actions, request.obs.shape[1:])
+    weighing = None if w is None else (w.closed_form, w.beta)
+    return shape, request.tr, weighing
+
+
+def take_updates(requests: Sequence[UpdateRequest]) -> list[PolicyUpdate]:
+    """Every request's :func:`policy_update`, in order: those that can step together
+    (:func:`_together_key`) in one call per key, the others one by one. Each gets the numbers
+    it gets alone (the closed form computes each run on its own data)."""
+    groups: dict[Any, list[int]] = {}
+    for i, request in enumerate(requests):
+        key = _together_key(request)
+        groups.setdefault(("alone", i) if key is None else key, []).append(i)
+    done: dict[int, PolicyUpdate] = {}
+    for members in groups.values():
+        runs = [requests[i] for i in members]
+        first = runs[0]
+        samples = RunSamples([r.obs for r in runs], [r.actions for r in runs],
+                             [r.advantages for r in runs])  # fmt: skip
+        wgppi = None if first.wgppi is None else [r.wgppi for r in runs]
+        policies = [r.policy for r in runs]
+        thetas = [r.theta for r in runs]
+        results = policy_updates(policies, thetas, samples, first.tr, wgppi, first.grad_mask)
+        done.update(zip(members, results, strict=True))
+    return [done[i] for i in range(len(requests))]

@@ -232,8 +232,14 @@ def wgppi_gradient(
     theta_n = mem.thetas[current]
     obs_n = mem.obs[current, : mem.lengths[current]]
     with torch.no_grad():
-        d = policy_distances(policy, divergence, theta_n, obs_n, mem.thetas, mem.obs, mem.lengths)
-        d = proximity(d, (mem.thetas == theta_n).all(-1))
+        same = (mem.thetas == theta_n).all(-1)
+        if bool(same.all()):  # every entry at the current parameters (a memory of 1): d = 0
+            d = torch.zeros(len(same), dtype=mem.thetas.dtype)
+        else:
+            d = policy_distances(
+                policy, divergence, theta_n, obs_n, mem.thetas, mem.obs, mem.lengths
+            )
+        d = proximity(d, same)
         w = proximity_weights(d, beta)
         grad = weighted_gradient(w, mem.grads)
     return WeightedGradient(grad, w, d)

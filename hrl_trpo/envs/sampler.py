@@ -196,20 +196,34 @@ class Sampler:
 
     def __iter__(self) -> Iterator[tuple[int, Episodes]]:
         while (self.kept < self.quotas).any():
-            rows = self._rows = self._start() if self._rows is None else self._restart(self._rows)
-            taken, terminated, truncated = self.steps.play(rows, self._limit(rows), self.tape)
-            self.played += rows.step_counts * taken
-            ended = np.flatnonzero(terminated | truncated)
-            faulted = self._finish(rows, ended, terminated)
-            if rows.drops:
-                full = rows.several[rows.runs] & (self.played[rows.runs] >= self.quotas[rows.runs])
-                done = rows.runs[full]
-            else:
-                done = rows.runs[:0]
-            if len(ended) or len(done):  # as Python ints: cheaper than np.unique of so few
-                for m in sorted({*rows.runs[ended].tolist(), *done.tolist()}):
-                    self._settle(rows, m, faulted)
-                    yield from self._ready(m)
+            yield from self._stretch()
+
+    def stretches(self) -> Iterator[list[tuple[int, Episodes]]]:
+        """The episodes as iterating yields them, in one list per stretch of steps: all that
+        are ready after a stretch, before the next one is played, so a caller can handle
+        together what they trigger (Alg. 4's updates). A run stopped (:meth:`stop`) while its
+        list is handled may have later episodes in that list: the caller skips them."""
+        while (self.kept < self.quotas).any():
+            ready = list(self._stretch())
+            if ready:
+                yield ready
+
+    def _stretch(self) -> Iterator[tuple[int, Episodes]]:
+        """One stretch of steps, then the episodes it made ready, run by run."""
+        rows = self._rows = self._start() if self._rows is None else self._restart(self._rows)
+        taken, terminated, truncated = self.steps.play(rows, self._limit(rows), self.tape)
+        self.played += rows.step_counts * taken
+        ended = np.flatnonzero(terminated | truncated)
+        faulted = self._finish(rows, ended, terminated)
+        if rows.drops:
+            full = rows.several[rows.runs] & (self.played[rows.runs] >= self.quotas[rows.runs])
+            done = rows.runs[full]
+        else:
+            done = rows.runs[:0]
+        if len(ended) or len(done):  # as Python ints: cheaper than np.unique of so few
+            for m in sorted({*rows.runs[ended].tolist(), *done.tolist()}):
+                self._settle(rows, m, faulted)
+                yield from self._ready(m)
 
     def _start(self) -> Rows:
         """Start an episode on every free sub-env whose run needs more, and read who plays."""

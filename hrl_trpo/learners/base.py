@@ -9,7 +9,7 @@ from dataclasses import dataclass, field
 from typing import Any, Protocol
 
 import gymnasium as gym
-from omegaconf import DictConfig
+from omegaconf import DictConfig, OmegaConf
 
 from hrl_trpo.config import StepConfig, VanillaConfig
 from hrl_trpo.core.policies import BatchActor, Policy, PolicySpec, make_policy
@@ -53,7 +53,12 @@ class Learner(Protocol):
         ...
 
     def observe(self, episode: Episodes, progress: Progress) -> list[Record]:
-        """A finished episode, before the next one is played (Alg. 4 updates here)."""
+        """A finished episode, before the next one is played (Alg. 4 updates here).
+
+        A learner class may also offer ``observe_together(learners, episodes, progress) ->
+        list[list[Record]]``: one episode each of several runs, ended in the same stretch of
+        steps, in one call, each giving what its ``observe`` would
+        (:class:`hrl_trpo.learners.hier_wgppi.HierWGPPILearner` does)."""
         ...
 
     # A learner whose actor keeps state across episodes may also offer ``discard(episode)``: an
@@ -66,6 +71,19 @@ class Learner(Protocol):
         list[Update]``: the updates of a seed group's runs in one call, each giving what its
         ``update`` would (:class:`hrl_trpo.learners.flat.TRPOLearner` does)."""
         ...
+
+
+class Plain:
+    """A config node's values, resolved, as plain attributes (:func:`plain`)."""
+
+    def __init__(self, values: dict[str, Any]) -> None:
+        self.__dict__.update(values)
+
+
+def plain(algo: DictConfig) -> Plain:
+    """``algo``'s values as plain attributes: for what is read at every episode end, where an
+    OmegaConf lookup costs more than the step's own bookkeeping."""
+    return Plain(OmegaConf.to_container(algo, resolve=True))
 
 
 def trust_region(algo: DictConfig | StepConfig, delta: float | None = None) -> TrustRegion:

@@ -8,6 +8,8 @@ option is left (then ``pi_phi`` is constant). ``A = Q`` as in vanilla TRPO.
 
 from __future__ import annotations
 
+from collections.abc import Iterator, Sequence
+
 import gymnasium as gym
 import numpy as np
 import torch
@@ -24,8 +26,8 @@ from hrl_trpo.core.hierarchy import (
 )
 from hrl_trpo.core.policies import BatchActor, SingleEnv
 from hrl_trpo.core.returns import discounted_returns, normalize
-from hrl_trpo.core.update import policy_update
-from hrl_trpo.learners.base import Progress, Record, Update, env_policy, trust_region
+from hrl_trpo.core.update import PolicyUpdate, UpdateRequest, take_updates
+from hrl_trpo.learners.base import Progress, Record, Update, env_policy, plain, trust_region
 from hrl_trpo.shared import Episodes
 
 
@@ -37,6 +39,7 @@ class HierLearner:
         self, cfg: DictConfig, env: gym.Env, rng: np.random.Generator, generator: torch.Generator
     ) -> None:
         algo = self.algo = cfg.algo
+        self.settings = plain(algo)
         self.batch_steps = algo.batch_steps
         self.batch_episodes = algo.batch_episodes if algo.m_counts == "episodes" else None
         sub = env_policy(cfg, env)
@@ -67,25 +70,66 @@ class HierLearner:
             self._actor.option = self._actor.state = None
 
     def update(self, batch: Episodes, progress: Progress) -> Update:
-        algo, h, log = self.algo, self.h, self.log
-        it, env_steps = progress.iteration, progress.env_steps
+        return self.update_together([self], [batch], [progress])[0]
+
+    @staticmethod
+    def update_together(
+        learners: Sequence[HierLearner], batches: Sequence[Episodes], progress: Sequence[Progress]
+    ) -> list[Update]:
+        """Every run's outer step of its own batch, the updates of all runs taken together
+        (:func:`hrl_trpo.core.update.take_updates`), each as it would be alone."""
+        plans = [
+            learner._due(b, p) for learner, b, p in zip(learners, batches, progress, strict=True)
+        ]
+        done = iter(take_updates([request for plan in plans for request in plan[1]]))
+        return [
+            learner._apply(b, p, plan, done)
+            for learner, b, p, plan in zip(learners, batches, progress, plans, strict=True)
+        ]
+
+    def _due(
+        self, batch: Episodes, progress: Progress
+    ) -> tuple[int, list[UpdateRequest], np.ndarray | None]:
+        """The outer step's option, its updates (the option's sub-policy, then the gating network
+        every N outer steps unless one option is left) and the gating batch's states."""
+        algo, h = self.settings, self.h
         k = int(self._actor.option)
         q = discounted_returns(batch.rewards, batch.lengths, algo.gamma)
         adv = normalize(q, algo.advantage_norm)
-        done = policy_update(h.sub, h.thetas[k], batch.obs, batch.actions, adv, self.sub_tr)
-        h.thetas[k] = done.step.theta
-        log.add(it, env_steps, k, done, batch.steps)
+        requests = [UpdateRequest(h.sub, h.thetas[k], batch.obs, batch.actions, adv, self.sub_tr)]
         self.choices.append(option_choices(batch, k, q, algo.option_choice))
-        if (it + 1) % algo.outer_steps == 0:
+        gate_obs = None
+        if (progress.iteration + 1) % algo.outer_steps == 0:
             obs, opts, ret = (np.concatenate(c) for c in zip(*self.choices, strict=True))
             self.choices = []
             if h.gating.n_alive > 1:
                 adv = normalize(ret, algo.advantage_norm)
-                done = policy_update(h.gating, h.phi, obs, opts, adv, self.gate_tr)
-                h.phi = done.step.theta
-                log.add(it, env_steps, h.n_options, done, len(opts))
-                pruned = prune(h, obs, algo.prune_threshold, algo.prune_min_updates, log.counts[-1])
-                log.pruned(it, env_steps, pruned, h.gating.n_alive)
-                self.choose = h.gating.actor(h.phi, self.option_rng)
+                requests.append(UpdateRequest(h.gating, h.phi, obs, opts, adv, self.gate_tr))
+                gate_obs = obs
+        return k, requests, gate_obs
+
+    def _apply(
+        self,
+        batch: Episodes,
+        progress: Progress,
+        plan: tuple[int, list[UpdateRequest], np.ndarray | None],
+        done: Iterator[PolicyUpdate],
+    ) -> Update:
+        """The updates of :meth:`_due`'s plan, taken (``done``, in order): new parameters, the
+        log, pruning after a gating update, and the iteration's fields."""
+        algo, h, log = self.settings, self.h, self.log
+        it, env_steps = progress.iteration, progress.env_steps
+        k, requests, gate_obs = plan
+        sub = next(done)
+        h.thetas[k] = sub.step.theta
+        log.add(it, env_steps, k, sub, batch.steps)
+        if gate_obs is not None:
+            gate = next(done)
+            h.phi = gate.step.theta
+            log.add(it, env_steps, h.n_options, gate, len(requests[1].advantages))
+            pruned = prune(h, gate_obs, algo.prune_threshold, algo.prune_min_updates,
+                           log.counts[-1])  # fmt: skip
+            log.pruned(it, env_steps, pruned, h.gating.n_alive)
+            self.choose = h.gating.actor(h.phi, self.option_rng)
         options = np.full(batch.steps, k, dtype=np.int64)
         return Update({**log.take(NO_UPDATE), **hier_metrics(h, batch, options)}, log.records())

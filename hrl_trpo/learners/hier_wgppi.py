@@ -10,6 +10,8 @@ cadence of ``/iteration`` records, since updates happen at episode ends.
 
 from __future__ import annotations
 
+from collections.abc import Iterator, Sequence
+
 import gymnasium as gym
 import numpy as np
 import torch
@@ -29,8 +31,8 @@ from hrl_trpo.core.hierarchy import (
 )
 from hrl_trpo.core.policies import BatchActor, SingleEnv
 from hrl_trpo.core.returns import discounted_returns, normalize
-from hrl_trpo.core.update import WGPPISettings, policy_update
-from hrl_trpo.learners.base import Progress, Record, Update, env_policy, trust_region
+from hrl_trpo.core.update import PolicyUpdate, UpdateRequest, WGPPISettings, take_updates
+from hrl_trpo.learners.base import Progress, Record, Update, env_policy, plain, trust_region
 from hrl_trpo.shared import Episodes
 
 
@@ -41,6 +43,7 @@ class HierWGPPILearner:
         self, cfg: DictConfig, env: gym.Env, rng: np.random.Generator, generator: torch.Generator
     ) -> None:
         algo = self.algo = cfg.algo
+        self.settings = plain(algo)
         self.batch_steps = algo.record_steps
         sub = env_policy(cfg, env)
         h = self.h = make_hierarchy(sub, algo.options, generator)
@@ -67,10 +70,32 @@ class HierWGPPILearner:
         return SingleEnv(self._actor)
 
     def observe(self, episode: Episodes, progress: Progress) -> list[Record]:
-        algo, h, log, actor = self.algo, self.h, self.log, self._actor
+        return self.observe_together([self], [episode], [progress])[0]
+
+    @staticmethod
+    def observe_together(
+        learners: Sequence[HierWGPPILearner],
+        episodes: Sequence[Episodes],
+        progress: Sequence[Progress],
+    ) -> list[list[Record]]:
+        """Several runs' :meth:`observe` of one episode each (distinct runs), their due updates
+        taken together (:func:`hrl_trpo.core.update.take_updates`), each as it would be alone:
+        a run's updates of one episode are independent of each other and of other runs'."""
+        plans = [learner._due(episode) for learner, episode in zip(learners, episodes, strict=True)]
+        done = iter(take_updates([request for plan in plans for _, _, request in plan]))
+        return [
+            learner._apply(plan, done, p)
+            for learner, plan, p in zip(learners, plans, progress, strict=True)
+        ]
+
+    def _due(self, episode: Episodes) -> list[tuple[int, np.ndarray, UpdateRequest]]:
+        """Alg. 4 line 7 for ``episode``: its samples into the buffers, and the update of each
+        policy whose buffer is due (sub-policies first), as ``(policy, states, request)``."""
+        algo, h = self.settings, self.h
         k_gate = h.n_options
-        self.options.append(actor.take())
+        self.options.append(self._actor.take())
         q = discounted_returns(episode.rewards, episode.lengths, algo.gamma)
+        plan = []
         for i in fill_buffers(self.buffers, episode.obs, episode.actions, self.options[-1], q):
             obs, actions, qs = self.buffers[i].take()
             if i == k_gate and h.gating.n_alive == 1:
@@ -78,11 +103,26 @@ class HierWGPPILearner:
             policy, theta = h.policy(i)
             mask = h.gating.param_mask() if i == k_gate and h.gating.n_alive < k_gate else None
             adv = normalize(qs, algo.advantage_norm)
-            done = policy_update(
+            request = UpdateRequest(
                 policy, theta, obs, actions, adv, self.regions[i], self.wgppi[i], mask
             )
-            h.set_params(i, done.step.theta)
-            log.add(progress.iteration, progress.env_steps, i, done, len(qs))
+            plan.append((i, obs, request))
+        return plan
+
+    def _apply(
+        self,
+        plan: list[tuple[int, np.ndarray, UpdateRequest]],
+        done: Iterator[PolicyUpdate],
+        progress: Progress,
+    ) -> list[Record]:
+        """The updates of :meth:`_due`'s plan, taken (``done``, in the plan's order): new
+        parameters and actors, the log, and pruning after a gating update."""
+        algo, h, log, actor = self.settings, self.h, self.log, self._actor
+        k_gate = h.n_options
+        for i, obs, request in plan:
+            update = next(done)
+            h.set_params(i, update.step.theta)
+            log.add(progress.iteration, progress.env_steps, i, update, len(request.advantages))
             if i < k_gate:
                 actor.subs[i] = h.sub.actor(h.thetas[i], self.rng)
                 continue

@@ -115,30 +115,64 @@ def _observe(
     failed: dict[int, RunFault],
 ) -> _Played:
     """The sampler's episodes, each given to its run's learner; a faulty one logged and
-    dropped (the learner may ``discard`` it), or its run failed (into ``failed``) and stopped."""
+    dropped (the learner may ``discard`` it), or its run failed (into ``failed``) and stopped.
+    The good episodes of one stretch of steps are observed together (:func:`_observe_all`),
+    each run's in the order they came."""
     n = len(learners)
     played = _Played([[] for _ in learners], np.zeros(n, np.int64), np.zeros(n, np.int64),
                      np.zeros(n))  # fmt: skip
-    for r, episode in sampler:
-        why = fault(episode)
-        if why is not None:
-            played.dropped[r] += 1
-            progress = recorders[r].env_steps + int(played.steps[r])
-            error = _fault(recorders[r], it, progress, episode, why, on_fault, played.dropped[r])
-            if error is not None:
-                failed[r] = error
-                sampler.stop(r)
-            elif (discard := getattr(learners[r], "discard", None)) is not None:
-                discard(episode)
-            continue
-        played.parts[r].append(episode)
-        played.steps[r] += episode.steps
-        t = time.perf_counter()
-        progress = Progress(it, recorders[r].env_steps + int(played.steps[r]))
-        for topic, record in learners[r].observe(episode, progress):
-            recorders[r].runlog.write(topic, record)
-        played.seconds[r] += time.perf_counter() - t
+    for ready in sampler.stretches():
+        pending: dict[int, tuple[Episodes, Progress]] = {}
+        for r, episode in ready:
+            if r in failed:  # stopped earlier in this stretch
+                continue
+            if r in pending:  # its earlier episode first
+                _observe_all(learners, recorders, pending, played)
+            why = fault(episode)
+            if why is not None:
+                played.dropped[r] += 1
+                progress = recorders[r].env_steps + int(played.steps[r])
+                error = _fault(recorders[r], it, progress, episode, why, on_fault,
+                               played.dropped[r])  # fmt: skip
+                if error is not None:
+                    failed[r] = error
+                    sampler.stop(r)
+                elif (discard := getattr(learners[r], "discard", None)) is not None:
+                    discard(episode)
+                continue
+            played.parts[r].append(episode)
+            played.steps[r] += episode.steps
+            pending[r] = episode, Progress(it, recorders[r].env_steps + int(played.steps[r]))
+        _observe_all(learners, recorders, pending, played)
     return played
+
+
+def _observe_all(
+    learners: Sequence[Learner],
+    recorders: Sequence[Recorder],
+    pending: dict[int, tuple[Episodes, Progress]],
+    played: _Played,
+) -> None:
+    """Each pending run's ``observe`` of its episode (then none is pending), writing what it
+    returns: the runs of a class that observes together (``observe_together``, as
+    :class:`hrl_trpo.learners.hier_wgppi.HierWGPPILearner`) in one call, whose time they
+    share equally."""
+    by_class: dict[type, list[int]] = {}
+    for r in pending:
+        by_class.setdefault(type(learners[r]), []).append(r)
+    for kind, runs in by_class.items():
+        t = time.perf_counter()
+        together = getattr(kind, "observe_together", None)
+        if together is not None and len(runs) > 1:
+            episodes, progress = zip(*(pending[r] for r in runs), strict=True)
+            done = together([learners[r] for r in runs], episodes, progress)
+        else:
+            done = [learners[r].observe(*pending[r]) for r in runs]
+        for r, records in zip(runs, done, strict=True):
+            for topic, record in records:
+                recorders[r].runlog.write(topic, record)
+        played.seconds[runs] += (time.perf_counter() - t) / len(runs)
+    pending.clear()
 
 
 def _fault(
