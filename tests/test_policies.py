@@ -274,21 +274,27 @@ def test_gaussian_actor_adds_independent_scaled_noise_to_the_mean() -> None:
     assert abs(np.corrcoef(draws.T)[0, 1]) < 5 / math.sqrt(4000)
 
 
+@pytest.mark.parametrize("compiled", [False, True])
 @pytest.mark.parametrize(
     ("obs_dim", "hidden", "act_dim"), [(8, 10, 2), (3, 7, 3), (5, 1, 2), (4, 6, 1)]
 )
 def test_gaussian_batch_actor_is_the_out_of_place_formula_bit_for_bit(
-    obs_dim: int, hidden: int, act_dim: int
+    obs_dim: int, hidden: int, act_dim: int, compiled: bool
 ) -> None:
-    """Calls of 1 to 17 rows, sizes repeated (the actor keeps work arrays per size; several rows
-    take the compiled layers, one row or a layer one unit wide numpy's einsum): each gives
-    ``weighted_sum(tanh(weighted_sum(s, w1) + b1), w2) + b2 + std * z`` computed out of place,
-    ``z`` the generator's next normals, bit for bit; what a call returned stays as it was."""
+    """Calls of 1 to 17 rows, sizes repeated (the actor keeps work arrays per size), by numpy's
+    einsum or, numba loaded, by the compiled layers (a layer one unit wide keeps einsum): each
+    gives ``weighted_sum(tanh(weighted_sum(s, w1) + b1), w2) + b2 + std * z`` computed out of
+    place, ``z`` the generator's next normals, bit for bit; what a call returned stays as it
+    was."""
+    from hrl_trpo.core import mlp_kernels
+
     policy = GaussianMLP(obs_dim, act_dim, hidden_units=hidden, init_log_std=-0.3)
     g = torch.Generator().manual_seed(4)
     theta = torch.randn(policy.num_params, generator=g, dtype=DTYPE)
     w1, b1, w2, b2, log_std = (t.numpy() for t in policy._unflatten(theta))
     act, reference = policy.batch_actor(theta, np.random.default_rng(1)), np.random.default_rng(1)
+    if not compiled:
+        act._decided = True  # numpy's einsum throughout
     rng = np.random.default_rng(2)
     returned, expected = [], []
     for n in rng.integers(1, 18, size=60):
@@ -298,6 +304,7 @@ def test_gaussian_batch_actor_is_the_out_of_place_formula_bit_for_bit(
         returned.append(act(obs))
         assert returned[-1].tobytes() == expected[-1].tobytes(), n
     assert all(a.tobytes() == b.tobytes() for a, b in zip(returned, expected, strict=True))
+    assert act._kernels is (mlp_kernels if compiled and min(hidden, act_dim) > 1 else None)
 
 
 def test_softmax_actor_takes_one_row_of_gumbel_noise_per_step_in_blocks() -> None:

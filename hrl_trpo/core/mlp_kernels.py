@@ -1,13 +1,13 @@
 """The Gaussian MLP actor's two affine layers as compiled loops (numba), for
-:class:`hrl_trpo.core.policies.GaussianActor` on several rows at once.
+:class:`hrl_trpo.core.policies.GaussianActor`.
 
 Each output is ``sum_d x[i, d] w[d, m]`` added feature by feature in order from zero, then its
 bias: what numpy's einsum computes for ``nd,dm->nm`` when ``m >= 2`` (with one output column it
 adds with several accumulators instead, so the actor keeps einsum there;
 tests/test_policies.py holds the two to the same bits). The hidden layer's ``tanh`` stays
 numpy's between the two calls: numpy's own vectorised ``tanh`` and the C library's differ in
-the last bit. Imported on the first call with several rows only: a one-env run never imports
-numba.
+the last bit. Imported only where numba is loaded already or an actor's first call has several
+rows (:meth:`hrl_trpo.core.policies.GaussianActor._layers`).
 """
 
 from __future__ import annotations

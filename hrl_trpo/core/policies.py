@@ -9,8 +9,10 @@ the trust-region step never needs to know which policy it optimises.
 from __future__ import annotations
 
 import math
+import sys
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from types import ModuleType
 
 import gymnasium as gym
 import numpy as np
@@ -313,11 +315,10 @@ class GaussianMLP:
 
 class GaussianActor:
     """:meth:`GaussianMLP.batch_actor`'s actor: ``tanh(s w1 + b1) w2 + b2 + std * z``, ``z`` the
-    generator's next standard normals. Several rows at once (a vector env's sub-envs) take the
-    compiled layers of :mod:`hrl_trpo.core.mlp_kernels` around numpy's ``tanh``, one row
-    :func:`weighted_sum`'s einsum, both on work arrays kept per batch size (a sampler calls it
-    with as many rows each step): the same operations in the same order either way, so the same
-    numbers (tests/test_policies.py)."""
+    generator's next standard normals: the compiled layers of :mod:`hrl_trpo.core.mlp_kernels`
+    around numpy's ``tanh`` or :func:`weighted_sum`'s einsum (:meth:`_layers` decides), on work
+    arrays kept per batch size (a sampler calls it with as many rows each step). The same
+    operations in the same order either way, so the same numbers (tests/test_policies.py)."""
 
     def __init__(
         self,
@@ -330,25 +331,35 @@ class GaussianActor:
     ) -> None:
         self.w1, self.b1, self.w2, self.b2, self.std, self.rng = w1, b1, w2, b2, std, rng
         self._hidden: dict[int, np.ndarray] = {}
-        self._kernels = None  # mlp_kernels, imported on the first call it serves
-        self._compiled = min(len(b1), len(b2)) >= 2  # einsum's order: see mlp_kernels
+        self._kernels: ModuleType | None = None
+        self._decided = False
+
+    def _layers(self, n: int) -> ModuleType | None:
+        """:mod:`hrl_trpo.core.mlp_kernels` where its order is einsum's (both layers at least two
+        wide) and numba is loaded already (the array backends load it) or the first call has
+        several rows; else ``None``, numpy: a one-env run of gymnasium's env never imports
+        numba. Decided at the first call."""
+        if not self._decided:
+            self._decided = True
+            wide = min(len(self.b1), len(self.b2)) >= 2
+            if wide and (n > 1 or "numba" in sys.modules):
+                from hrl_trpo.core import mlp_kernels
+
+                self._kernels = mlp_kernels
+        return self._kernels
 
     def __call__(self, obs: np.ndarray) -> np.ndarray:
         obs = np.asarray(obs, dtype=np.float64)
         n = len(obs)
         if n not in self._hidden:
             self._hidden[n] = np.empty((n, len(self.b1)))
-        hidden = self._hidden[n]
-        if n < 2 or not self._compiled:
+        hidden, kernels = self._hidden[n], self._layers(n)
+        if kernels is None:
             return self._numpy(obs, hidden)
-        if self._kernels is None:
-            from hrl_trpo.core import mlp_kernels
-
-            self._kernels = mlp_kernels
-        self._kernels.affine(obs, self.w1, self.b1, hidden)
+        kernels.affine(obs, self.w1, self.b1, hidden)
         np.tanh(hidden, out=hidden)
         action = self.rng.standard_normal((n, len(self.b2)))  # a new array: callers keep it
-        self._kernels.affine_plus_noise(hidden, self.w2, self.b2, self.std, action)
+        kernels.affine_plus_noise(hidden, self.w2, self.b2, self.std, action)
         return action
 
     def _numpy(self, obs: np.ndarray, hidden: np.ndarray) -> np.ndarray:
