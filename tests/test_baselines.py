@@ -6,6 +6,8 @@ from __future__ import annotations
 
 import copy
 import re
+import subprocess
+import sys
 
 import gymnasium as gym
 import numpy as np
@@ -112,32 +114,86 @@ def test_knn_ties_on_a_lattice(k, leave_one_out):
         assert lo - 1e-12 <= b[i] <= hi + 1e-12
 
 
-@pytest.mark.parametrize("leave_one_out", [False, True])
-@pytest.mark.parametrize(
-    ("states", "k"),
-    [("random", 50), ("lattice", 7), ("lattice", 30), ("duplicates", 5), ("duplicates", 199)],
-)
-def test_knn_neighbours_are_scipys_tree_bit_for_bit_ties_included(states, k, leave_one_out):
-    """The records so far were made with scipy's cKDTree: the faster tree must give its
-    neighbours, in its order, at its distances, also where ties leave a choice (lattice and
-    repeated states: there it defers to scipy's tree)."""
-    rng = np.random.default_rng(k)
-    obs = {
+def tied_states(states: str, seed: int) -> np.ndarray:
+    """States without ties (random), with many equal distances (a lattice), and with every
+    state repeated 4 times in shuffled order (duplicates)."""
+    rng = np.random.default_rng(seed)
+    return {
         "random": lambda: rng.normal(size=(300, 4)),
         "lattice": lambda: rng.integers(0, 4, size=(150, 2)).astype(float),
         "duplicates": lambda: rng.normal(size=(50, 3))[rng.permutation(np.repeat(range(50), 4))],
     }[states]()
+
+
+@pytest.mark.parametrize("leave_one_out", [False, True])
+@pytest.mark.parametrize(
+    ("states", "k"),
+    [
+        ("random", 50),
+        ("lattice", 7),
+        ("lattice", 30),
+        ("duplicates", 2),
+        ("duplicates", 5),
+        ("duplicates", 199),
+    ],
+)
+def test_knn_neighbours_are_scipys_tree_bit_for_bit_ties_included(states, k, leave_one_out):
+    """The records are made with scipy's cKDTree built with its defaults: its neighbours, in its
+    order, at its distances, also where ties leave a choice (lattice and repeated states). With
+    leave-one-out, the tree's ``m + 1`` neighbours less the sample itself, or less the last one
+    where the tree returned only other copies of it (duplicates, k = 2: 3 of 4 copies)."""
+    obs = tied_states(states, k)
     n = len(obs)
     m = min(k, n - 1 if leave_one_out else n)
     queried = m + 1 if leave_one_out else m
-    want_d, want_i = (a.reshape(n, queried) for a in cKDTree(obs).query(obs, k=queried))
+    want_d, want_i = (a.reshape(n, queried).tolist() for a in cKDTree(obs).query(obs, k=queried))
     if leave_one_out:
-        drop = want_i == np.arange(n)[:, None]
-        drop[~drop.any(axis=1), -1] = True
-        want_d, want_i = want_d[~drop].reshape(n, m), want_i[~drop].reshape(n, m)
+        for i, (row_d, row_i) in enumerate(zip(want_d, want_i, strict=True)):
+            at = row_i.index(i) if i in row_i else queried - 1
+            del row_d[at], row_i[at]
     dist, idx = knn_neighbours(obs, k, leave_one_out)
-    np.testing.assert_array_equal(dist, want_d)
-    np.testing.assert_array_equal(idx, want_i)
+    assert idx.dtype == np.int64
+    np.testing.assert_array_equal(dist, np.array(want_d).reshape(n, m))
+    np.testing.assert_array_equal(idx, np.array(want_i).reshape(n, m))
+
+
+@pytest.mark.parametrize(
+    "build",
+    [{"leafsize": 8}, {"leafsize": 32}, {"balanced_tree": False}, {"compact_nodes": False}],
+)
+@pytest.mark.parametrize(("states", "k"), [("lattice", 30), ("duplicates", 5)])
+def test_tied_neighbours_depend_on_the_trees_build(states, k, build):
+    """Why rows with ties go to scipy's tree as built by default: a tree built otherwise finds
+    the same distances but keeps other tied neighbours, or orders them otherwise, on a quarter
+    of the rows or more (measured: 35-100%), so the test above tells the builds apart."""
+    obs = tied_states(states, k)
+    dist, idx = knn_neighbours(obs, k)
+    other_d, other_i = cKDTree(obs, **build).query(obs, k=k)
+    np.testing.assert_array_equal(other_d, dist)
+    assert (other_i != idx).any(axis=1).mean() > 0.25
+
+
+def test_the_search_loads_without_scikit_learn_and_pynanoflann_imports_after_it():
+    """The KNN search takes nanoflann's compiled tree without pynanoflann's scikit-learn
+    interface (1.5 s of imports), and ``import pynanoflann`` afterwards reuses that module (a
+    second load of it aborts the process) and finds the same neighbours."""
+    script = """
+import sys
+import numpy as np
+from hrl_trpo.core.baselines import knn_neighbours
+obs = np.random.default_rng(0).normal(size=(400, 4))
+dist, idx = knn_neighbours(obs, 20)
+assert "sklearn" not in sys.modules and "pynanoflann" not in sys.modules
+from pynanoflann import KDTree
+tree = KDTree(n_neighbors=20, metric="l2")
+tree.fit(obs)
+d, i = tree.kneighbors(obs)
+assert np.array_equal(d, dist) and np.array_equal(i, idx), "other neighbours"
+print("ok")
+"""
+    done = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr
+    assert done.stdout == "ok\n"
 
 
 def test_knn_edge_cases():

@@ -8,10 +8,14 @@ small value network).
 
 from __future__ import annotations
 
+import importlib.machinery
+import importlib.util
 import itertools
 import math
+import sys
 from collections.abc import Sequence
 from dataclasses import dataclass
+from types import ModuleType
 from typing import Protocol
 
 import numpy as np
@@ -66,13 +70,32 @@ def knn_neighbours(
 
 
 def _nanoflann(obs: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
-    """Each row's ``k`` nearest rows of ``obs`` and their distances, sorted, by nanoflann."""
-    from pynanoflann import KDTree  # 1-2 s to import (scikit-learn): only KNN runs pay it
+    """Each row's ``k`` nearest rows of ``obs`` and their distances, sorted, by nanoflann: what
+    pynanoflann's ``KDTree.kneighbors`` returns, with the square root taken in place and the
+    indices (``uint64``, all below ``n``) viewed as ``int64``, so no (n, k) array is copied."""
+    tree = nanoflann_module().KDTree64(k, LEAF_SIZE, "l2", 1.0)  # radius 1: unused by kneighbors
+    tree.fit(obs, "")
+    squared, idx = tree.kneighbors(obs, k)
+    dist = np.sqrt(squared, out=squared)
+    return dist.reshape(len(obs), k), idx.reshape(len(obs), k).view(np.int64)
 
-    tree = KDTree(n_neighbors=k, metric="l2", leaf_size=LEAF_SIZE)
-    tree.fit(obs)
-    dist, idx = tree.kneighbors(obs, n_jobs=1)
-    return dist.reshape(len(obs), k), idx.reshape(len(obs), k).astype(np.int64, copy=False)
+
+def nanoflann_module() -> ModuleType:
+    """pynanoflann's compiled k-d tree, loaded without the package's scikit-learn interface
+    (1.5 s of imports that the search does not use). It is registered under its package's name,
+    so a later ``import pynanoflann`` takes this module rather than loading it a second time."""
+    package = importlib.util.find_spec("pynanoflann")  # found, not imported
+    if package is None:
+        raise ModuleNotFoundError("No module named 'pynanoflann'")
+    name = "pynanoflann.nanoflann_ext"
+    if name not in sys.modules:
+        spec = importlib.machinery.PathFinder.find_spec(name, package.submodule_search_locations)
+        if spec is None or spec.loader is None:
+            raise ModuleNotFoundError(f"No module named {name!r}")
+        module = importlib.util.module_from_spec(spec)
+        spec.loader.exec_module(module)
+        sys.modules[name] = module
+    return sys.modules[name]
 
 
 def knn_baseline(

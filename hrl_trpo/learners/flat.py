@@ -14,7 +14,13 @@ import numpy as np
 import torch
 from omegaconf import DictConfig
 
-from hrl_trpo.core.baselines import Baseline, KNNBaseline, explained_variance, make_baseline
+from hrl_trpo.core.baselines import (
+    Baseline,
+    KNNBaseline,
+    explained_variance,
+    make_baseline,
+    nanoflann_module,
+)
 from hrl_trpo.core.distances import get_divergence
 from hrl_trpo.core.policies import BatchActor
 from hrl_trpo.core.returns import discounted_returns, normalize
@@ -47,7 +53,7 @@ def _knn_baseline(algo: DictConfig) -> KNNBaseline:
     """The KNN baseline of ``algo``, its search library imported now: a venv made before the
     project needed it fails here, in one line, rather than after its first batch."""
     try:
-        import pynanoflann  # noqa: F401  # the search itself imports it (hrl_trpo.core.baselines)
+        nanoflann_module()
     except ImportError as e:
         raise UserError(
             f"algo.baseline=knn needs the package pynanoflann, which this Python cannot import "
