@@ -193,7 +193,10 @@ def test_a_short_zoo_cartpole_run_learns() -> None:
 def test_the_records_go_into_a_run_log_as_a_runs_do(tmp_path: Path) -> None:
     path = tmp_path / "metrics.mcap"
     with RunLog(path, {"algo": "ppo_rollout"}, "algo: {name: ppo_rollout}\n") as log:
-        run = train(ppo(Counting(2, limit=3, terminate=True), iterations=3), 3, log.write)
+        learner = ppo(Counting(2, limit=3, terminate=True), iterations=3)
+        flushed: list[int] = []
+        run = train(learner, 3, log.write, lambda it: (log.flush(), flushed.append(it)))
+    assert flushed == [0, 1, 2]
     data = read_run(path)
     assert data.iterations["env_steps"].tolist() == [10, 20, 30]
     assert data.iterations["return_mean"].tolist() == [3.0, 3.0, 3.0]

@@ -207,9 +207,15 @@ class RolloutRun:
         return self.env_steps / self.wall_time if self.wall_time > 0 else float("nan")
 
 
-def train(ppo: RolloutPPO, iterations: int, write: Write | None = None) -> RolloutRun:
+def train(
+    ppo: RolloutPPO,
+    iterations: int,
+    write: Write | None = None,
+    after_iteration: Callable[[int], None] | None = None,
+) -> RolloutRun:
     """``iterations`` rollouts and updates of ``ppo``; each ended episode and each iteration as
-    the runs' ``/episode`` and ``/iteration`` records, to ``write`` if given."""
+    the runs' ``/episode`` and ``/iteration`` records, to ``write`` if given; then
+    ``after_iteration(it)`` (where a caller flushes its log, say)."""
     finished, records = Finished(), []
     window: deque[float] = deque(maxlen=RETURN_WINDOW)
     wall, cpu = time.perf_counter(), time.process_time()
@@ -236,6 +242,8 @@ def train(ppo: RolloutPPO, iterations: int, write: Write | None = None) -> Rollo
                                 "return": finished.returns[j], "length": finished.lengths[j],
                                 "terminated": finished.terminated[j]})  # fmt: skip
             write(ITERATION, record)
+        if after_iteration is not None:
+            after_iteration(it)
     wall, cpu = time.perf_counter() - wall, time.process_time() - cpu
     return RolloutRun(finished, records, ppo.steps, wall, cpu)
 
