@@ -39,7 +39,7 @@ demo: setup
 	./reproduce.sh demo
 
 bench: setup
-	$(PY) -m pip install --quiet --disable-pip-version-check $(EDITABLE) -e ".[dev,bench]"
+	$(PY) -m pip install --progress-bar off --disable-pip-version-check $(EDITABLE) -e ".[dev,bench]"
 	$(PY) benchmarks/targets.py
 	$(PY) benchmarks/bench_peer.py
 	$(PY) benchmarks/bench_iteration.py
@@ -58,7 +58,7 @@ MUTATE_STAMP := $(VENV)/.installed-mutate
 MUTANT_GLOBS := $(foreach m,$(MODULES),'$(subst /,.,$(m:.py=)).*')
 
 $(MUTATE_STAMP): $(STAMP)
-	$(PY) -m pip install --quiet --disable-pip-version-check $(EDITABLE) -e ".[dev,mutate]"
+	$(PY) -m pip install --progress-bar off --disable-pip-version-check $(EDITABLE) -e ".[dev,mutate]"
 	touch $(MUTATE_STAMP)
 
 mutate: setup $(MUTATE_STAMP)

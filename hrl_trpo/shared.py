@@ -89,3 +89,8 @@ FAULT = "/fault"
 """One record per episode with a non-finite or overflowing value (:mod:`hrl_trpo.learners.loop`)."""
 RESUME = "/resume"
 """One record per resume: the iteration the run went on from, and the code's commit."""
+
+
+def plural(n: int, word: str) -> str:
+    """``1 iteration``, ``2 iterations``."""
+    return f"{n} {word}" if n == 1 else f"{n} {word}s"

@@ -58,9 +58,13 @@ def test_cli_writes_the_report_of_a_real_sweep(real_sweep: Path, tmp_path: Path)
     assert not (tmp_path / "runs").exists() and not (out / ".hydra").exists()
 
 
-def test_figures_of_a_real_sweep(real_sweep: Path, tmp_path: Path) -> None:
-    report = make_report(ReportConfig(sweep_dirs=str(real_sweep)), tmp_path)
+def test_figures_of_a_real_sweep(real_sweep: Path, tmp_path: Path, caplog) -> None:
+    with caplog.at_level("INFO", logger="hrl_trpo.report"):
+        report = make_report(ReportConfig(sweep_dirs=str(real_sweep)), tmp_path)
+    said = [r.getMessage() for r in caplog.records]  # a long report shows its stages as it goes
+    assert said[0] == f"reading the runs under {real_sweep}"
     (result,) = report.results
+    assert f"{result.spec.key}: statistics and figures" in said
     assert result.seeds == {"vanilla": 2} and result.envs == ["CartPole-v0"]
     for fig in result.figures.values():
         assert [len(ax.get_lines()) for ax in fig.axes] == [1]

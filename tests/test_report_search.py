@@ -57,3 +57,14 @@ def test_a_study_without_a_complete_trial_says_so(tmp_path) -> None:
     text = path.read_text()
     assert text.rstrip().endswith("No trial completed.") and "2 trials, 0 complete" in text
     assert not (tmp_path / "history.png").exists()
+
+
+def test_its_help_says_what_it_writes_and_every_option(capsys) -> None:
+    from hrl_trpo.report.search import main
+
+    with pytest.raises(SystemExit) as done:
+        main(["--help"])
+    out = capsys.readouterr().out
+    assert done.value.code == 0
+    assert "Write a search's report (search.md and its plots) again" in out and "``" not in out
+    assert "the study's name in its SQLite file (default: search)" in out

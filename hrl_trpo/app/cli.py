@@ -30,7 +30,7 @@ from omegaconf.errors import ConfigAttributeError, ConfigKeyError
 from hrl_trpo.app import hydra_adapter
 from hrl_trpo.app.errors import fail, run_app, traceback_requested
 from hrl_trpo.config import CONF_DIR, ConfigError
-from hrl_trpo.shared import RunFault, UserError
+from hrl_trpo.shared import RunFault, UserError, plural
 from hrl_trpo.sweeps.launch import start_worker_pool, stop_worker_pool
 
 log = logging.getLogger("hrl_trpo")
@@ -67,9 +67,9 @@ def app(cfg: DictConfig) -> float:
         log.info("%s", skipped_line(label, summary, hc.runtime.output_dir))
         return summary.objective
     log.info(
-        "done %s: %d iterations, %d steps, final return %.2f, %.1fs (%.0f steps/s) -> %s",
+        "done %s: %s, %d steps, final return %.2f, %.1fs (%.0f steps/s) -> %s",
         label,
-        summary.iterations,
+        plural(summary.iterations, "iteration"),
         summary.env_steps,
         summary.final_return_mean,
         summary.wall_time,

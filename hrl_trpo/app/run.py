@@ -425,7 +425,7 @@ def _record_end(out_dir: Path, recorder: Recorder, fault: RunFault | None) -> No
 
 @functools.cache
 def _report_settings() -> ReportSettings:
-    """``conf/report.yaml``, read once a process, not once a run (10 ms each)."""
+    """``conf/report.yaml``, read once a process, not once a run (a group's runs share it)."""
     return ReportSettings.load(CONF_DIR)
 
 

@@ -55,7 +55,8 @@ def app(cfg: DictConfig) -> None:
         report = make_report(options, Path(cfg.out_dir), command)
     except (ReportError, OmegaConfBaseException) as ex:
         fail(PROG, one_line(ex))  # exit here: past this point Hydra adds an "Error executing" line
-    from hrl_trpo.report.markdown import plural, shown_path
+    from hrl_trpo.report.markdown import shown_path
+    from hrl_trpo.shared import plural
 
     runs = report.sweep.runs
     log.info(

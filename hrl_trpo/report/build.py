@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import contextlib
 import json
+import logging
 import math
 import os
 import re
@@ -38,6 +39,8 @@ OWNED = (
 )  # fmt: skip
 """The files a report writes into its directory (glob patterns): what a new report of the same
 name removes before it moves its own in; anything else there is kept."""
+
+log = logging.getLogger("hrl_trpo.report")
 
 
 @dataclass
@@ -301,6 +304,7 @@ def make_report(cfg: ReportConfig, out_dir: Path, command: str = "") -> Report:
     a report that fails leaves ``out_dir`` as it was, and one that replaces an earlier report of
     the same name leaves none of the earlier one's files (:data:`OWNED`) behind."""
     cfg = checked(cfg)
+    log.info("reading the runs under %s", ", ".join(map(str, cfg.sweep_dirs)))
     sweep = load(cfg.sweep_dirs, cfg.figure, cfg.incomplete, cfg.workers)
     curves = sweep.curves()
     if curves.empty:
@@ -339,6 +343,7 @@ def _write(
     a figure has a claim."""
     results = []
     for key in sorted(curves["figure"].unique(), key=lambda k: (k not in FIGURES, k)):
+        log.info("%s: statistics and figures", key)
         result = figure_result(sweep, key, curves[curves["figure"] == key], cfg)
         for x, fig in result.figures.items():
             result.files[x] = figures.save(fig, out_dir / f"{key}_return_vs_{x}")

@@ -15,6 +15,7 @@ import yaml
 from hrl_trpo.report import stats
 from hrl_trpo.report.catalog import CRITERIA, PRIMARY, SESOI_FRACTION
 from hrl_trpo.report.load import OK, Sweep
+from hrl_trpo.shared import plural
 
 if TYPE_CHECKING:
     from hrl_trpo.report.config import ReportConfig
@@ -38,11 +39,6 @@ def ci(low: float, high: float) -> str:
     """``[low, high]``, an unbounded side as ``∞`` (a signed-rank CI of too few pairs)."""
     bound = [("-∞" if x < 0 else "∞") if math.isinf(x) else num(x) for x in (low, high)]
     return f"[{bound[0]}, {bound[1]}]"
-
-
-def plural(n: int, word: str) -> str:
-    """``1 iteration``, ``2 iterations``."""
-    return f"{n} {word}" if n == 1 else f"{n} {word}s"
 
 
 def shown_path(path: str | Path) -> str:

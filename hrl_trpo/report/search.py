@@ -225,10 +225,17 @@ def main(argv: list[str] | None = None) -> None:
     from hrl_trpo.sweeps.objective import STUDY_FILE
 
     parser = argparse.ArgumentParser(
-        prog="hrl_trpo.report.search", description=__doc__.split("\n")[0]
+        prog="hrl_trpo.report.search",
+        description="Write a search's report (search.md and its plots) again, from the study "
+        "and the runs in its sweep directory: the best configuration and the preset's baseline "
+        "re-evaluated on fresh seeds, the optimisation history and the parameter importances.",
     )
     parser.add_argument("directory", type=Path, help="the search's sweep directory")
-    parser.add_argument("--study-name", default="search")
+    parser.add_argument(
+        "--study-name",
+        default="search",
+        help="the study's name in its SQLite file (default: %(default)s)",
+    )
     args = parser.parse_args(argv)
     db = args.directory / STUDY_FILE
     if not db.is_file():

@@ -40,7 +40,7 @@ from hrl_trpo.app.hydra_adapter import apply_overrides, overrides_dirname, start
 from hrl_trpo.config import ConfigError
 from hrl_trpo.logs import ERROR_FILE
 from hrl_trpo.logs.files import write_atomic
-from hrl_trpo.shared import UserError
+from hrl_trpo.shared import UserError, plural
 
 if TYPE_CHECKING:
     from hrl_trpo.logs.recorder import RunSummary
@@ -151,7 +151,8 @@ def _seed_and_family(overrides: Sequence[str]) -> tuple[list[str], tuple[str, ..
 
 
 class SweepComposer:
-    """Each job's config as Hydra's ``load_sweep_config`` composes it (~70 ms a job), but
+    """Each job's config as Hydra's ``load_sweep_config`` composes it (the most a job's start
+    costs), but
     composed once per family of jobs that differ only in ``seed``: another seed's config is the
     family's first with its ``seed=...`` applied the way Hydra applies an override, and its
     ``hydra.overrides.task`` and ``hydra.job.override_dirname`` made as Hydra makes them
@@ -263,8 +264,9 @@ def skipped_line(label: str, summary: RunSummary, out_dir: Path | str) -> str:
     """What a job or run that ``resume=true`` found finished says in place of its ``done``
     line: that it was not re-run (a ``done`` line would read as if it had trained again), and
     what its log holds."""
+    iterations = plural(summary.iterations, "iteration")
     return (
-        f"skipped {label}: finished already, not re-run ({summary.iterations} iterations, "
+        f"skipped {label}: finished already, not re-run ({iterations}, "
         f"{summary.env_steps} steps, final return {summary.final_return_mean:.2f} on record) "
         f"-> {out_dir}"
     )
@@ -364,9 +366,9 @@ def run_jobs_together(
         else:
             ret.return_value = result.objective
             log.info(
-                "done %s: %d iterations, %d steps, final return %.2f, %.1fs -> %s",
+                "done %s: %s, %d steps, final return %.2f, %.1fs -> %s",
                 label,
-                result.iterations,
+                plural(result.iterations, "iteration"),
                 result.env_steps,
                 result.final_return_mean,
                 result.wall_time,
@@ -457,7 +459,7 @@ def worker_pool(workers: int) -> Any:
 
 def start_worker_pool(workers: int) -> None:
     """Start the pool's ``workers`` workers now, before the sweep is composed and checked: each
-    imports what a group trains with (torch, gymnasium; about 1.5 s of CPU) while this process
+    imports what a group trains with (torch, gymnasium: most of its start) while this process
     composes, rather than after it has launched. :func:`stop_worker_pool` ends them if no
     launch uses them (a refused sweep, another launcher)."""
     from hrl_trpo.app.errors import quiet_worker_cleanup
