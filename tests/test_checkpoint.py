@@ -377,3 +377,16 @@ def test_a_pickle_where_a_checkpoint_of_this_format_is_runs_nothing(tmp_path: Pa
             load(tmp_path)
         assert inspect_run(tmp_path).kind in ("new", "damaged")
     assert not marker.exists()
+
+
+def test_a_pickle_checkpoint_beside_no_log_is_refused_not_deleted(tmp_path: Path) -> None:
+    """A run directory holding only a ``checkpoint.pkl`` (its log gone, or never written):
+    resume=true refuses it in one line and leaves it, rather than starting over without it."""
+    directory = tmp_path / "r"
+    directory.mkdir()
+    legacy = directory / "checkpoint.pkl"
+    legacy.write_bytes(pickle_checkpoint(pickle.dumps({"theta": [0.0]})))
+    with pytest.raises(UserError) as refused:
+        run(make_cfg(*TINY, "resume=true"), directory, progress=False)
+    assert str(legacy) in str(refused.value) and "\n" not in str(refused.value)
+    assert legacy.is_file() and not (directory / "metrics.mcap").exists()

@@ -18,7 +18,7 @@ from hypothesis import strategies as st
 
 from hrl_trpo.app.cli import main
 from hrl_trpo.config import ALGO_SCHEMAS, Config, EnvConfig, PolicyConfig
-from tests.helpers import in_process
+from tests.helpers import in_process, tree
 
 pytestmark = pytest.mark.slow  # forty tiny runs through Hydra
 
@@ -114,6 +114,8 @@ def test_a_hostile_command_runs_or_is_refused_in_one_line_writing_nothing(
     run_dir = tmp_path / f"run_{abs(hash(tuple(argv)))}"
     if run_dir.exists():  # hypothesis replays an example: its first run is there
         return
+    monkeypatch.chdir(tmp_path)  # a refusal that writes into the working directory shows
+    before = tree(tmp_path)
     status, _, err = in_process(main, "hrl_trpo", [*argv, f"hydra.run.dir={run_dir}"],
                                 monkeypatch, capsys)  # fmt: skip
     lines = [line for line in err.splitlines() if line.strip()]
@@ -124,4 +126,5 @@ def test_a_hostile_command_runs_or_is_refused_in_one_line_writing_nothing(
     assert status == 2, (argv, status, err)
     assert len(lines) == 1 and lines[0].startswith("hrl_trpo: error: "), (argv, err)
     assert not run_dir.exists(), (argv, sorted(p.name for p in run_dir.rglob("*")))
+    assert tree(tmp_path) == before, (argv, "a refusal wrote into the working directory")
     event("refused")

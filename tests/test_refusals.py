@@ -264,3 +264,21 @@ def test_refusals_as_a_user_sees_them(tmp_path: Path) -> None:
         assert line.startswith(f"{module}: error: ") and needle in line, line
         assert proc.stdout == ""
     assert tree(tmp_path) == before
+
+
+@pytest.mark.parametrize("name", [".hydra/config.yaml", ".hydra/overrides.yaml", "hrl_trpo.log"])
+def test_resume_refuses_a_symlink_where_the_run_writes(tmp_path: Path, tiny_run: Path, name: str):
+    """A finished run's directory with a file Hydra or the run writes replaced by a symbolic
+    link to someone else's file: ``resume=true`` refuses in one line naming it, and the file
+    the link points to is left as it was."""
+    run_dir = tmp_path / "run"
+    shutil.copytree(tiny_run, run_dir)
+    victim = tmp_path / "victim.txt"
+    victim.write_text("precious\n")
+    (run_dir / name).unlink()
+    (run_dir / name).symlink_to(victim)
+    proc = helpers.cli(*TINY, f"hydra.run.dir={run_dir}", "resume=true", timeout=240)
+    lines = proc.stderr.strip().splitlines()
+    assert proc.returncode == 2 and len(lines) == 1, proc.stderr[-2000:]
+    assert "symbolic link" in lines[0] and name in lines[0]
+    assert victim.read_text() == "precious\n"

@@ -31,6 +31,10 @@ if TYPE_CHECKING:
 PROG = "hrl_trpo"
 
 CLAIM = ".hrl_trpo-claimed"
+WRITTEN = (CLAIM, ".hydra", ".hydra/config.yaml", ".hydra/hydra.yaml", ".hydra/overrides.yaml",
+           "hrl_trpo.log", "multirun.yaml")  # fmt: skip
+"""What Hydra and the claim write into a run's or sweep's directory by name: a symbolic link
+under one of them would have the write land in a file of someone else's."""
 """Created exclusively in a run or sweep directory by the first process to use it."""
 
 _CHECKED: dict[Path, Checked] = {}
@@ -57,9 +61,15 @@ def claim(directory: Path, key: str, what: str, resume: bool = False) -> int:
             f"{key}={str(directory)!r} already holds a {what}: pick a new {key}, or add "
             f"resume=true to continue it; nothing in it was touched"
         )
+    linked = [name for name in WRITTEN if (directory / name).is_symlink()]
+    if linked:
+        raise ConfigError(
+            f"{key}={str(directory)!r} holds a symbolic link, {linked[0]}, where a {what} "
+            "writes: remove it, or pick a new directory; nothing in it was touched"
+        )
     try:
         directory.mkdir(parents=True, exist_ok=True)
-        flags = os.O_CREAT | os.O_WRONLY | (0 if resume else os.O_EXCL)
+        flags = os.O_CREAT | os.O_WRONLY | os.O_NOFOLLOW | (0 if resume else os.O_EXCL)
         fd = os.open(directory / CLAIM, flags, 0o644)
     except FileExistsError:
         raise ConfigError(

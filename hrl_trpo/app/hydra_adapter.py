@@ -28,6 +28,8 @@ from hydra.core.utils import JobReturn, JobRuntime, JobStatus, env_override
 from hydra.types import HydraContext, TaskFunction
 from omegaconf import DictConfig, OmegaConf, open_dict, read_write
 
+from hrl_trpo.logs.files import refuse_symlink
+
 __all__ = [
     "HYDRA_VERSION",
     "Callbacks",
@@ -223,4 +225,5 @@ def _save_job_files(files: Path, task: DictConfig, hydra_cfg: DictConfig, overri
         ("hydra.yaml", hydra_cfg),
         ("overrides.yaml", overrides),
     ):
+        refuse_symlink(files / name)  # a planted link is refused, never written through
         (files / name).write_text(OmegaConf.to_yaml(cfg), encoding="utf-8")

@@ -43,6 +43,7 @@ from hrl_trpo.logs.checkpoint import (
     RunState,
     check_resume,
     load,
+    pickle_refusal,
     save,
 )
 from hrl_trpo.logs.done import write_done
@@ -167,7 +168,10 @@ def _resume_point(member: _Member, state: RunState | None) -> RunSummary | RunFa
     start, its log set aside as ``metrics.mcap.replaced-<n>``)."""
     out_dir = member.out_dir
     if state is None:  # never started, or failed before its log
-        for name in (CHECKPOINT_FILE, PICKLE_FILE, ERROR_FILE):
+        pickled = out_dir / PICKLE_FILE
+        if pickled.exists() or pickled.is_symlink():  # not ours to delete: the user decides
+            raise UserError(f"resume=true: {pickle_refusal(pickled)}")
+        for name in (CHECKPOINT_FILE, ERROR_FILE):
             (out_dir / name).unlink(missing_ok=True)
         return None
     if state.closed:

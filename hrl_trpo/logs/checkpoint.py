@@ -85,7 +85,8 @@ class PickleCheckpointError(CheckpointError):
     code it names."""
 
 
-def _pickle_refusal(path: Path) -> PickleCheckpointError:
+def pickle_refusal(path: Path) -> PickleCheckpointError:
+    """Why the pickle checkpoint at ``path`` is not loaded, and what to do."""
     return PickleCheckpointError(
         f"{path}: a checkpoint of an earlier hrl_trpo, a pickle, which can run code as it "
         "loads: it is not loaded. Delete it to start the run over (resume=true then sets its "
@@ -144,12 +145,12 @@ def _verified(directory: Path) -> tuple[int, int, bytes] | None:
         data = path.read_bytes()
     except FileNotFoundError:
         if (directory / PICKLE_FILE).exists() or (directory / PICKLE_FILE).is_symlink():
-            raise _pickle_refusal(directory / PICKLE_FILE) from None
+            raise pickle_refusal(directory / PICKLE_FILE) from None
         return None
     except OSError as e:
         raise CheckpointError(f"{path}: cannot read ({e.strerror})") from None
     if data.startswith(PICKLE_MAGIC):
-        raise _pickle_refusal(path)
+        raise pickle_refusal(path)
     n = len(MAGIC) + _HEAD.size
     if not data.startswith(MAGIC) or len(data) < n:
         raise CheckpointError(f"{path}: not a checkpoint of this version (bad magic bytes)")
