@@ -99,4 +99,4 @@ def assert_same_records(a: Path, b: Path) -> None:
     ra, rb = records(a), records(b)
     assert ra.keys() == rb.keys()
     for topic in ra:
-        pd.testing.assert_frame_equal(ra[topic], rb[topic], obj=topic)
+        pd.testing.assert_frame_equal(ra[topic], rb[topic], obj=topic, check_exact=True)

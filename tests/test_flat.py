@@ -59,7 +59,7 @@ def test_wgppi_in_its_limits_is_exactly_vanilla_trpo(tmp_path, limit: str) -> No
     """beta -> inf or a memory of one batch gives the vanilla gradient, hence the same run."""
     vanilla = records(tmp_path, "v", "algo=vanilla", *SMALL)
     wgppi = records(tmp_path, "w", "algo=wgppi", limit, *SMALL)
-    pd.testing.assert_frame_equal(vanilla[CORE], wgppi[CORE])
+    pd.testing.assert_frame_equal(vanilla[CORE], wgppi[CORE], check_exact=True)
     assert (wgppi["wgppi_current_weight"] == 1.0).all()
 
 

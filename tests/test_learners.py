@@ -28,7 +28,7 @@ def iterations(tmp_path, name: str, *overrides: str) -> pd.DataFrame:
 def test_centred_learner_is_vanilla_trpo_with_centred_advantages(tmp_path) -> None:
     centred = iterations(tmp_path, "c", "algo=centred", "seed=3")
     reference = iterations(tmp_path, "v", "algo=vanilla", "algo.advantage_norm=center", "seed=3")
-    pd.testing.assert_frame_equal(centred[SAME], reference[SAME])
+    pd.testing.assert_frame_equal(centred[SAME], reference[SAME], check_exact=True)
     plain = iterations(tmp_path, "p", "algo=vanilla", "seed=3")
     assert not plain["surrogate_after"].equals(centred["surrogate_after"])
 
@@ -72,8 +72,9 @@ def test_first_order_learners_draw_trpos_first_batch_then_step_their_own_way(
     stream); the step then differs, and the records of a step are there."""
     ours = iterations(tmp_path, name, *FIRST_ORDER[name], "seed=2")
     trpo = iterations(tmp_path, "v", "algo=vanilla", "seed=2")
-    first = ["return_mean", "env_steps", "entropy"]
-    pd.testing.assert_frame_equal(ours[first].iloc[:1], trpo[first].iloc[:1])
+    first = ["return_mean", "env_steps"]  # the same episodes; the entropy by another backend
+    pd.testing.assert_frame_equal(ours[first].iloc[:1], trpo[first].iloc[:1], check_exact=True)
+    assert ours["entropy"].iloc[0] == pytest.approx(trpo["entropy"].iloc[0], rel=1e-12)
     assert not ours["return_mean"].iloc[1:].equals(trpo["return_mean"].iloc[1:])
     assert (ours["gradient_steps"] >= 1).all() and (ours["kl"] > 0).all()
     assert ours["surrogate_before"].notna().all() and ours["grad_norm"].gt(0).all()
