@@ -264,6 +264,30 @@ def test_a_run_on_a_full_disk_ends_in_one_line_and_resumes_once_there_is_room(
     assert_same_records(tmp_path / "whole", out)
 
 
+@pytest.mark.slow
+def test_a_sweep_on_a_full_disk_ends_in_one_error_line_and_resumes_once_there_is_room(
+    tmp_path: Path, small_disk: Path
+) -> None:
+    """Two jobs fill the disk: each fails naming the file it could not write, the sweep ends in
+    one ``hrl_trpo: error:`` line (no traceback), and with room ``resume=true`` finishes both
+    jobs with the records of the same sweep run on a disk with room."""
+    args = ("-m", "iterations=60", "checkpoint_interval_s=0", "algo.batch_steps=500", "seed=0,1")
+    out = small_disk / "s"
+    proc = cli(*args, f"hydra.sweep.dir={out}")
+    assert proc.returncode != 0 and "Traceback" not in proc.stderr, proc.stderr
+    last = proc.stderr.strip().splitlines()[-1]
+    assert last.startswith("hrl_trpo: error: cannot write ") and str(out) in last, last
+    assert "No space left on device" in last and "resume=true" in last
+    assert not list(out.rglob(DONE_FILE))
+    made = subprocess.run(["mount", "-o", "remount,size=8m", str(small_disk)], capture_output=True)
+    assert made.returncode == 0, made.stderr
+    proc = cli(*args, "resume=true", f"hydra.sweep.dir={out}")
+    assert proc.returncode == 0, proc.stderr
+    assert cli(*args, f"hydra.sweep.dir={tmp_path / 'room'}").returncode == 0
+    for job in sorted(p.name for p in out.iterdir() if p.is_dir()):
+        assert_same_records(tmp_path / "room" / job, out / job)
+
+
 # --- the sweep's main process killed ----------------------------------------------------------
 
 
