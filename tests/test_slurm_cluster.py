@@ -13,6 +13,7 @@ import shutil
 import subprocess
 import sys
 import time
+from collections import Counter
 from collections.abc import Callable, Iterator
 from pathlib import Path
 
@@ -139,6 +140,27 @@ def test_a_sweep_runs_as_slurm_tasks_and_logs_what_it_logs_locally(
         # its result read, the task ends as its process exits
         wait_for(f"{task} COMPLETED", lambda t=task: scontrol(t)["JobState"] == "COMPLETED", 60)
     assert cli("-m", *TINY, "seed=0,1", f"hydra.sweep.dir={local}").returncode == 0
+    assert_same_runs(sweep, local)
+
+
+def test_a_slurm_task_trains_a_seed_group_of_two_as_the_seeds_train_locally(
+    tmp_path: Path, cancel_left_over: list[Path]
+) -> None:
+    """Four seeds in groups of two: two array tasks, each training its two seeds together in
+    one process (their hydra.job.id the task's), every record as the same sweep's locally."""
+    sweep, local = tmp_path / "slurm", tmp_path / "local"
+    cancel_left_over.append(sweep)
+    seeds = ["seed=0,1,2,3", "hydra.launcher.group_size=2"]
+    proc = cli("-m", *TINY, *seeds, *SLURM, f"hydra.sweep.dir={sweep}")
+    assert proc.returncode == 0, proc.stderr
+    job = slurm_job(sweep)
+    ids = {}
+    for num, run in runs(sweep).items():
+        assert (run / "done.json").is_file()
+        ids[num] = yaml.safe_load((run / ".hydra" / "hydra.yaml").read_text())["hydra"]["job"]["id"]
+    assert sorted(Counter(ids.values()).values()) == [2, 2], ids  # two tasks of two runs each
+    assert all(i.startswith(f"{job}_") for i in ids.values()), ids
+    assert cli("-m", *TINY, *seeds, f"hydra.sweep.dir={local}").returncode == 0
     assert_same_runs(sweep, local)
 
 
