@@ -6,8 +6,8 @@ For ``pi = softmax(z)``, ``z = s~ W`` with ``s~ = [s, 1]``, a sample's term ``l(
 the logit gradient ``g - pi (1 . g)`` with ``g = dl / d log pi``, and the parameter gradient is
 ``s~^T`` times it. The clipped term's ``dl / dr`` follows torch's subgradients (``minimum``
 splits a tie, ``clamp`` passes its closed interval), so the step is the autograd reference's
-(:func:`hrl_trpo.core.first_order.first_order_step`) to rounding; ``tests/test_softmax_first
-_order.py`` holds it there."""
+(:func:`hrl_trpo.core.first_order.first_order_step`) to rounding, as
+``tests/test_softmax_first_order.py`` holds it."""
 
 from __future__ import annotations
 
