@@ -81,9 +81,10 @@ def _nanoflann(obs: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
 
 
 def nanoflann_module() -> ModuleType:
-    """pynanoflann's compiled k-d tree, loaded without the package's scikit-learn interface
-    (1.5 s of imports that the search does not use). It is registered under its package's name,
-    so a later ``import pynanoflann`` takes this module rather than loading it a second time."""
+    """pynanoflann's compiled k-d tree, loaded without the package's scikit-learn interface,
+    whose imports are most of a KNN run's start and which the search does not use. It is
+    registered under its package's name, so a later ``import pynanoflann`` takes this module
+    rather than loading it a second time."""
     package = importlib.util.find_spec("pynanoflann")  # found, not imported
     if package is None:
         raise ModuleNotFoundError("No module named 'pynanoflann'")
