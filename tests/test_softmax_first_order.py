@@ -19,13 +19,15 @@ from hrl_trpo.core.first_order import (
 from hrl_trpo.core.policies import GaussianMLP, LinearSoftmax
 from hrl_trpo.core.softmax_first_order import applies, closed_form_step
 from hrl_trpo.core.trust_region import make_policy_batch
+from tests.test_first_order import settings as first_order_settings
 from tests.test_trust_region import synthetic_case
 
 
 def settings(objective: str, **kw) -> FirstOrderSettings:
-    base = dict(optimiser="adam", lr=0.01, epochs=3, minibatch_size=48, max_grad_norm=0.0,
-                entropy_coef=0.0, clip=0.2, kl_target=0.01)  # fmt: skip
-    return FirstOrderSettings(objective=objective, **{**base, **kw})
+    """test_first_order's settings with Adam and several minibatch passes by default."""
+    return first_order_settings(
+        objective, **{"optimiser": "adam", "lr": 0.01, "epochs": 3, "minibatch_size": 48, **kw}
+    )
 
 
 CASES = [
@@ -112,4 +114,18 @@ def test_tied_ratios_split_the_gradient_as_torch_does() -> None:
     s = settings("clip", optimiser="sgd", lr=0.1, epochs=1, minibatch_size=0)
     ref = first_order_step(policy, theta, batch, s, Optimiser("sgd", 0.1), np.random.default_rng(0))
     cf = closed_form_step(theta, batch, s, Optimiser("sgd", 0.1), np.random.default_rng(0))
+    assert_same_step(cf, ref)
+
+
+def test_adams_state_from_an_autograd_step_carries_into_the_closed_form() -> None:
+    """A run checkpointed with torch's Adam state (the autograd step) resumes in closed form:
+    its second step is the autograd run's second step."""
+    s = settings("clip")
+    (policy, theta, first), (_, _, second) = batches((1, 2))
+    opt_ref, opt_cf = Optimiser("adam", 0.01), Optimiser("adam", 0.01)
+    rng_ref, rng_cf = np.random.default_rng(3), np.random.default_rng(3)
+    one = first_order_step(policy, theta, first, s, opt_ref, rng_ref)
+    first_order_step(policy, theta, first, s, opt_cf, rng_cf)  # torch's state in opt_cf
+    ref = first_order_step(policy, one.theta, second, s, opt_ref, rng_ref)
+    cf = closed_form_step(one.theta, second, s, opt_cf, rng_cf)
     assert_same_step(cf, ref)

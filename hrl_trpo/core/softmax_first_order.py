@@ -159,6 +159,8 @@ class NumpyOptimiser:
         self.kind, self.lr = optimiser.kind, optimiser.lr
         state = optimiser.state or {"step": 0, "exp_avg": np.zeros(size),
                                     "exp_avg_sq": np.zeros(size)}  # fmt: skip
+        if "state" in state:  # torch's own state_dict (a run checkpointed by the autograd step)
+            state = _from_torch(state, size)
         self.t, self.m, self.v = state["step"], state["exp_avg"].copy(), state["exp_avg_sq"].copy()
 
     def step(self, theta: np.ndarray, grad: np.ndarray) -> np.ndarray:
@@ -174,6 +176,14 @@ class NumpyOptimiser:
     def keep(self, optimiser: Optimiser) -> None:
         if self.kind == "adam":
             optimiser.state = {"step": self.t, "exp_avg": self.m, "exp_avg_sq": self.v}
+
+
+def _from_torch(state_dict: dict, size: int) -> dict:
+    """torch Adam's ``state_dict`` of one parameter as :class:`NumpyOptimiser` keeps it."""
+    kept = state_dict["state"].get(0, {})
+    zeros = torch.zeros(size, dtype=DTYPE)
+    return {"step": int(kept.get("step", 0)), "exp_avg": kept.get("exp_avg", zeros).numpy(),
+            "exp_avg_sq": kept.get("exp_avg_sq", zeros).numpy()}  # fmt: skip
 
 
 def closed_form_step(
