@@ -85,6 +85,15 @@ def test_the_benchmarks_page_shows_each_record_and_says_what_is_missing(tmp_path
     assert f"commit {COMMIT} with local changes" in dirty
     page = benchmarks_md.render(["benchmarks/targets.py"], {}, "benchmarks/results")
     assert "from `benchmarks/results/*.json` (0 of 1 scripts recorded)" in page
+    assert "## Long measurements" not in page
+
+
+def test_a_record_of_a_script_make_bench_does_not_run_is_a_long_measurement() -> None:
+    long = {"benchmarks/reproduction_ab.py": _record("benchmarks/reproduction_ab.py", "all 0.4x")}
+    page = benchmarks_md.render(["benchmarks/targets.py"], long, "benchmarks/results")
+    head, tail = page.split("## Long measurements\n", 1)
+    assert "reproduction_ab" not in head
+    assert tail.count("### `reproduction_ab.py`") == 1 and "```text\nall 0.4x\n```" in tail
 
 
 def test_the_benchmarks_page_is_what_its_generator_writes() -> None:

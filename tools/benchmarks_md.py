@@ -1,8 +1,9 @@
 """Write ``docs/benchmarks.md`` from the benchmarks' records (``benchmarks/results/*.json``,
 written by ``tools/bench_record.py``): one section per script ``make bench`` runs, in its order,
-with what the script measures (its docstring), where and when it ran, and its output as it
-printed it. A script without a record says how to make one. The README's performance table is
-``benchmarks/targets.py``'s record as a Markdown table, between the lines :data:`README_MARKS`.
+then any other script's record under "Long measurements", with what the script measures (its
+docstring), where and when it ran, and its output as it printed it. A script without a record
+says how to make one. The README's performance table is ``benchmarks/targets.py``'s record as a
+Markdown table, between the lines :data:`README_MARKS`.
 No number in either is typed by hand.
 
     python tools/benchmarks_md.py [--results benchmarks/results] [--out docs/benchmarks.md]
@@ -37,6 +38,12 @@ the same scripts and records each one's output with its machine, commit and date
 measures its peer in the same invocation, so compare ratios within one record: a machine's
 pace moves between sittings, and not evenly across measures. Results about the thesis's claims
 are in [reproduction.md](reproduction.md)."""
+
+LONG = """\
+## Long measurements
+
+Scripts too long for `make bench` (tens of minutes to hours), each recorded on its own with
+`tools/bench_record.py`; their records, as for the scripts above."""
 
 OTHER = """\
 ## Mutation score (`make mutate`)
@@ -105,6 +112,8 @@ def render(scripts: list[str], found: dict[str, dict[str, Any]], results: str) -
         INTRO,
     ]
     body = [section(s, found.get(s)) for s in scripts]
+    long = [section(s, found[s]) for s in sorted(found) if s not in scripts]
+    body += [LONG, *(f"#{part}" for part in long)] if long else []
     return "\n\n".join(["\n".join(head), *body, OTHER]) + "\n"
 
 
