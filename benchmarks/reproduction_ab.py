@@ -9,7 +9,7 @@ The table gives each figure's wall and CPU seconds (the children's user + system
 sides and their ratio; the last line says whether every record matched. About 40 minutes on 2
 cores; not part of ``make bench`` (record it with ``tools/bench_record.py``).
 
-Usage: python benchmarks/reproduction_ab.py [--reference COMMIT] [--figures FIG ...] [--keep DIR]
+Usage: python benchmarks/reproduction_ab.py --reference COMMIT [--figures FIG ...] [--keep DIR]
 """
 
 from __future__ import annotations
@@ -33,7 +33,6 @@ from hrl_trpo.logs.mcaplog import read_run  # noqa: E402
 from hrl_trpo.shared import RESUME  # noqa: E402
 
 FIGURES = ("fig3_1", "fig3_2", "fig3_3", "fig3_4", "fig4_2", "puddle")
-REFERENCE = "bdb5659"
 TIMING = ("wall_time", "sample_seconds", "update_seconds")
 
 
@@ -98,14 +97,17 @@ def differing(ref: Path, ours: Path) -> list[str]:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--reference", default=REFERENCE)
+    parser.add_argument("--reference", required=True, help="the commit to measure against")
     parser.add_argument("--figures", nargs="+", default=list(FIGURES))
     parser.add_argument("--keep", type=Path, help="keep both sides' runs here")
     args = parser.parse_args()
+    parse = ["git", "rev-parse", "--verify", f"{args.reference}^{{commit}}"]
+    found = subprocess.run(parse, cwd=ROOT, check=True, capture_output=True, text=True)
+    reference = found.stdout.strip()
     with tempfile.TemporaryDirectory() as tmp_name:
         tmp = Path(args.keep or tmp_name)
         python, ref = bare_python(Path(tmp_name)), Path(tmp_name) / "reference"
-        subprocess.run(["git", "worktree", "add", "--detach", str(ref), args.reference],
+        subprocess.run(["git", "worktree", "add", "--detach", str(ref), reference],
                        cwd=ROOT, check=True, capture_output=True)  # fmt: skip
         try:
             rows, bad = [], []
@@ -119,7 +121,7 @@ def main() -> None:
         finally:
             remove = ["git", "worktree", "remove", "--force", str(ref)]
             subprocess.run(remove, cwd=ROOT, check=False)
-    print(f"reference {args.reference}: ./reproduce.sh full FIG on each side in turn")
+    print(f"reference {reference}: ./reproduce.sh full FIG on each side in turn")
     print(f"{'figure':<8}  {'ref wall':>9}  {'ref CPU':>8}  {'our wall':>9}  {'our CPU':>8}  "
           f"{'wall':>6}  {'CPU':>6}")  # fmt: skip
     total = [sum(r[k] for r in rows) for k in range(1, 5)]
