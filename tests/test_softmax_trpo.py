@@ -235,6 +235,26 @@ def test_wgppi_gradients_are_the_same_bits_alone_and_grouped() -> None:
         assert all(s1[k] == s2[k] or (math.isnan(s1[k]) and math.isnan(s2[k])) for k in s1)
 
 
+def test_a_memory_s_kept_arrays_weigh_as_its_entries_copied_afresh() -> None:
+    """The arrays a memory keeps between weightings (entries evicted, slots reused by longer
+    and shorter batches, the ring widened) give the bits of a memory holding the same entries
+    that is weighed for the first time."""
+    kept = GradientMemory(3)
+    theta = case(0, 10)[1]
+    for i, n in enumerate([5, 40, 9, 120, 3, 64, 7]):
+        theta = theta + 0.05 * (i % 2)
+        data = case(200 + i, n)
+        thetas, b = batches([(None, theta, *data[2:])])
+        raw = closed_form.raw_gradients(b)
+        fresh = GradientMemory(3)
+        for e in kept.entries:
+            fresh.append(e.theta, e.grad, e.obs, e.own)
+        got = closed_form.wgppi_gradients(thetas, b, raw, [kept], 50.0)
+        expect = closed_form.wgppi_gradients(thetas, b, raw, [fresh], 50.0)
+        assert np.array_equal(got[0], expect[0]) and got[1] == expect[1], i
+        assert np.array_equal(got[2][0], expect[2][0]) and len(kept) == min(i + 1, 3)
+
+
 def test_a_non_finite_raw_gradient_is_never_stored() -> None:
     """Its run gets the raw gradient back (so its step is rejected) and NaN statistics; the
     other run, and the same run's later weightings, are what they are without that batch."""

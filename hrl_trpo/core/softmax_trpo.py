@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import math
 import sys
+import weakref
 from collections.abc import Sequence
 from dataclasses import dataclass
 from functools import cached_property
@@ -90,14 +91,23 @@ def _logits(weights: np.ndarray, feats: np.ndarray) -> np.ndarray:
 
 
 def _log_softmax(z: np.ndarray) -> np.ndarray:
-    """Normalised log-probabilities of logit planes ``(A, ...)``, computed over ``z``."""
+    """Normalised log-probabilities of logit planes ``(A, ...)``, computed over ``z``.
+
+    With two actions the larger shifted plane is 0 wherever the logits are finite, and
+    ``exp(0) = 1`` exactly, so the sum of exponentials is ``1 + exp(smaller)``: the same bits
+    from one exponential a state instead of two (an infinite or NaN logit makes the smaller
+    plane NaN, and the sum NaN, as the two exponentials do)."""
     top = z[0].copy()
     for plane in z[1:]:
         np.maximum(top, plane, out=top)
     z -= top
-    total = np.exp(z[0])
-    for plane in z[1:]:
-        total += np.exp(plane)
+    if len(z) == 2:
+        total = np.exp(np.minimum(z[0], z[1], out=top), out=top)
+        total += 1.0
+    else:
+        total = np.exp(z[0])
+        for plane in z[1:]:
+            total += np.exp(plane)
     z -= np.log(total, out=total)
     return z
 
@@ -334,7 +344,7 @@ def wgppi_gradients(
     if not stored.any():
         return grads, [no_weighting(len(m)) for m in memories], unweighted
     with np.errstate(all="ignore"):
-        grad, w, d, first = _wgppi_gradients(thetas, b, [m.entries for m in memories], beta)
+        grad, w, d, first = _wgppi_gradients(thetas, b, memories, beta)
     stats, ws = [], []
     for r, m in enumerate(memories):
         if stored[r]:
@@ -348,28 +358,31 @@ def wgppi_gradients(
 
 
 def _wgppi_gradients(
-    thetas: np.ndarray, b: SoftmaxBatches, stores: list[tuple[MemoryEntry, ...]], beta: float
+    thetas: np.ndarray, b: SoftmaxBatches, memories: Sequence[GradientMemory], beta: float
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[int]]:
     """The weighted gradients (R, P), weights and distances (R, M) of every run's memory
     padded to the longest at its oldest side, and the slot of each run's oldest entry."""
-    runs, size = len(stores), max(len(s) for s in stores)
-    first = [size - len(s) for s in stores]
+    rings = [_ring(m) for m in memories]
+    runs, size = len(rings), max(r.count for r in rings)
+    first = [size - r.count for r in rings]
     valid = np.arange(size) >= np.array(first)[:, None]  # (R, M)
     lengths = np.ones((runs, size), dtype=np.int64)  # padding: one zero state
-    for r, store in enumerate(stores):
-        lengths[r, first[r] :] = [len(e.obs) for e in store]
+    for r, ring in enumerate(rings):
+        lengths[r, first[r] :] = ring.lengths[ring.order()] if ring.count else []
     n, dims, actions = int(lengths.max()), b.feats.shape[0], b.dist_old.shape[0]
     feats = np.zeros((dims, runs, size, n))
     own = np.zeros((actions, runs, size, n))
     own_prob = np.zeros((actions, runs, size, n))
     mem_thetas = np.zeros((runs, size, thetas.shape[1]))
     mem_grads = np.zeros((runs, size, thetas.shape[1]))
-    for r, store in enumerate(stores):
-        for j, e in enumerate(store, start=first[r]):
-            k = len(e.obs)
-            feats[: dims - 1, r, j, :k], feats[dims - 1, r, j, :k] = e.obs.T, 1.0
-            own[:, r, j, :k], own_prob[:, r, j, :k] = e.own
-            mem_thetas[r, j], mem_grads[r, j] = e.theta, e.grad
+    for r, ring in enumerate(rings):  # one copy per array and run, oldest entry first
+        if not ring.count:
+            continue
+        order, w = ring.order(), min(n, ring.width)
+        feats[:, r, first[r] :, :w] = ring.feats[:, order, :w]
+        own[:, r, first[r] :, :w] = ring.own[:, order, :w]
+        own_prob[:, r, first[r] :, :w] = ring.own_prob[:, order, :w]
+        mem_thetas[r, first[r] :], mem_grads[r, first[r] :] = ring.thetas[order], ring.grads[order]
 
     w_all = weights(mem_thetas, dims - 1)[:, :, None]  # (R, M, 1, D+1, A)
     j_on_n = _log_softmax(_logits(w_all, b.feats[:, :, None]))  # (A, R, M, N)
@@ -380,3 +393,70 @@ def _wgppi_gradients(
     d = proximity(0.5 * (term_n + term_j), (mem_thetas == thetas[:, None]).all(-1))
     w = proximity_weights(d, beta, valid)
     return weighted_gradient(w, mem_grads), w, np.where(valid, d, 0.0), first
+
+
+class _Ring:
+    """One memory's entries as the arrays :func:`_wgppi_gradients` reads, kept from one
+    weighting to the next: each entry written once, into slot ``appends mod capacity``, its
+    states zero-padded to the ring's width. The values are the entries' own, so a weighting
+    reads the same numbers as from the entries themselves."""
+
+    def __init__(self, capacity: int) -> None:
+        self.capacity, self.width, self.appends, self.count = capacity, 0, 0, 0
+        self.last: MemoryEntry | None = None
+
+    def _allocate(self, e: MemoryEntry) -> None:
+        cap, dims, actions, params = self.capacity, e.obs.shape[1] + 1, len(e.own[0]), len(e.theta)
+        self.feats = np.zeros((dims, cap, 0))
+        self.own, self.own_prob = np.zeros((actions, cap, 0)), np.zeros((actions, cap, 0))
+        self.thetas, self.grads = np.zeros((cap, params)), np.zeros((cap, params))
+        self.lengths, self.width = np.zeros(cap, dtype=np.int64), 0
+
+    def order(self) -> np.ndarray:
+        """The slots of the entries, oldest first."""
+        return (self.appends - self.count + np.arange(self.count)) % self.capacity
+
+    def sync(self, entries: tuple[MemoryEntry, ...]) -> None:
+        """Write the entries appended since the last sync (all of them if it is not found)."""
+        seen = next((i for i in range(len(entries) - 1, -1, -1) if entries[i] is self.last), -1)
+        if seen < 0:
+            self.appends = self.count = 0
+        for entry in entries[seen + 1 :]:
+            self._write(entry)
+        self.last = entries[-1] if entries else None
+
+    def _write(self, e: MemoryEntry) -> None:
+        if not self.appends:
+            self._allocate(e)
+        k, slot = len(e.obs), self.appends % self.capacity
+        if k > self.width:
+            self._widen(k)
+        self.feats[:-1, slot, :k], self.feats[-1, slot, :k] = e.obs.T, 1.0
+        self.own[:, slot, :k], self.own_prob[:, slot, :k] = e.own
+        for planes in (self.feats, self.own, self.own_prob):
+            planes[:, slot, k:] = 0.0
+        self.thetas[slot], self.grads[slot], self.lengths[slot] = e.theta, e.grad, k
+        self.appends, self.count = self.appends + 1, min(self.count + 1, self.capacity)
+
+    def _widen(self, k: int) -> None:
+        width = max(k, 2 * self.width)
+        for name in ("feats", "own", "own_prob"):
+            old = getattr(self, name)
+            wide = np.zeros((*old.shape[:2], width))
+            wide[..., : self.width] = old
+            setattr(self, name, wide)
+        self.width = width
+
+
+_RINGS: weakref.WeakKeyDictionary[GradientMemory, _Ring] = weakref.WeakKeyDictionary()
+"""Each memory's ring, alive as long as the memory is."""
+
+
+def _ring(memory: GradientMemory) -> _Ring:
+    """``memory``'s ring, synced with its entries."""
+    entries = memory.entries
+    ring = _RINGS.get(memory)
+    if ring is None:
+        ring = _RINGS[memory] = _Ring(memory.capacity)
+    ring.sync(entries)
+    return ring
