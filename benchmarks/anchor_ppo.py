@@ -14,8 +14,11 @@ statistics (:mod:`hrl_trpo.report.stats`): the Hodges-Lehmann shift, the signed-
 Needs the optional ``bench`` extra for sb3 (``pip install -e '.[bench]'``); without it only our
 side runs.
 
+With ``--jobs N`` the seeds run in N processes, each seed's two sides in turn in one of them
+(each side's speed is its own process's).
+
 Usage: python benchmarks/anchor_ppo.py [--env CartPole-v1|Acrobot-v1] [--seeds 10] [--bins 100]
-       [--iterations N]
+       [--iterations N] [--jobs 1]
 """
 
 from __future__ import annotations
@@ -24,6 +27,7 @@ import argparse
 import importlib.util
 import math
 import time
+from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 
 import numpy as np
@@ -150,6 +154,7 @@ def main() -> None:
     parser.add_argument("--seeds", type=int, default=10)
     parser.add_argument("--bins", type=int, default=100)
     parser.add_argument("--iterations", type=int, help="fewer than the zoo's: a quick check")
+    parser.add_argument("--jobs", type=int, default=1, help="processes the seeds run in")
     args = parser.parse_args()
     torch.set_num_threads(1)
     zoo = ZOO[args.env]
@@ -160,18 +165,26 @@ def main() -> None:
     shape = f"{zoo.envs} envs x {zoo.algo.n_steps} steps x {zoo.iterations} iterations"
     print(f"{args.env}: rl-baselines3-zoo's PPO, {shape} = {total:,} steps a run, "
           f"seeds 0..{args.seeds - 1}")  # fmt: skip
-    rows = {"ours": [], "sb3": []}
-    for seed in range(args.seeds):  # the two sides in turn, so load falls on both alike
-        sides = {"ours": ours(args.env, zoo, seed)}
-        if have_sb3:
-            sides["sb3"] = sb3(args.env, zoo, seed)
-        for name, side in sides.items():
-            auc, final = curve_metrics(side, total, args.bins)
-            rows[name].append((auc, final, side.wall, side.cpu))
-        print(f"seed {seed}: " + "; ".join(
-            f"{n} AUC {r[-1][0]:.1f} final {r[-1][1]:.1f} ({total / r[-1][3]:,.0f} steps/CPU s)"
-            for n, r in rows.items() if r))  # fmt: skip
+    rows: dict[str, list[tuple[float, ...]]] = {"ours": [], "sb3": []}
+    jobs = [(args.env, zoo, seed, have_sb3) for seed in range(args.seeds)]
+    with ProcessPoolExecutor(args.jobs) as pool:
+        for seed, sides in enumerate(pool.map(both_sides, *zip(*jobs, strict=True))):
+            for name, side in sides.items():
+                auc, final = curve_metrics(side, total, args.bins)
+                rows[name].append((auc, final, side.wall, side.cpu))
+            print(f"seed {seed}: " + "; ".join(
+                f"{n} AUC {r[-1][0]:.1f} final {r[-1][1]:.1f} ({total / r[-1][3]:,.0f} steps/CPU s)"
+                for n, r in rows.items() if r), flush=True)  # fmt: skip
     report(rows, total, have_sb3)
+
+
+def both_sides(env_id: str, zoo: Zoo, seed: int, have_sb3: bool) -> dict[str, Side]:
+    """One seed's run of ours and then of sb3's, in turn, so load falls on both alike."""
+    torch.set_num_threads(1)
+    sides = {"ours": ours(env_id, zoo, seed)}
+    if have_sb3:
+        sides["sb3"] = sb3(env_id, zoo, seed)
+    return sides
 
 
 def report(rows: dict[str, list[tuple[float, ...]]], total: int, have_sb3: bool) -> None:

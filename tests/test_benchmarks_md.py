@@ -62,6 +62,10 @@ def test_a_record_holds_the_output_machine_commit_and_date(tmp_path, capsys) -> 
     with pytest.raises(SystemExit, match="exit status 3"):
         bench_record.record(str(failing), [], tmp_path / "results")
     assert not (tmp_path / "results" / "bench_fail.json").exists()
+    named = bench_record.record(str(script), ["--n", "4"], tmp_path / "results", "bench_x_four")
+    assert named.name == "bench_x_four.json" and path.exists()  # beside the script's own
+    found = benchmarks_md.records(tmp_path / "results")
+    assert found[str(script)]["args"] == ["--n", "3"] and found["bench_x_four"]["args"][1] == "4"
 
 
 def test_the_benchmarks_page_shows_each_record_and_says_what_is_missing(tmp_path) -> None:

@@ -3,8 +3,10 @@
 
     python tools/bench_record.py benchmarks/bench_log.py [ARGS...]   # one script
     python tools/bench_record.py --all                               # what `make bench` runs
+    python tools/bench_record.py --name anchor_ppo_acrobot benchmarks/anchor_ppo.py --env ...
 
-Each script writes ``benchmarks/results/<script>.json``: the command, its printed output, the
+Each script writes ``benchmarks/results/<script>.json`` (``<name>.json`` with ``--name``: one
+script's records of different arguments side by side): the command, its printed output, the
 machine (CPU, cores, memory, the load average as it started), the commit (and whether the code
 had local changes), the date and the numerics packages' versions.
 """
@@ -89,9 +91,10 @@ def versions() -> dict[str, str]:
     return found
 
 
-def record(script: str, args: list[str], out_dir: Path = RESULTS) -> Path:
+def record(script: str, args: list[str], out_dir: Path = RESULTS, name: str | None = None) -> Path:
     """Run ``python SCRIPT ARGS`` from the repository's root (its output echoed) and write its
-    record; a script that fails writes nothing and exits with its status."""
+    record as ``NAME.json`` (the script's name by default); a script that fails writes nothing
+    and exits with its status."""
     started, load = time.perf_counter(), machine()
     head, dirty = commit()
     date = datetime.datetime.now(datetime.UTC).replace(microsecond=0).isoformat()
@@ -118,7 +121,7 @@ def record(script: str, args: list[str], out_dir: Path = RESULTS) -> Path:
         "versions": versions(),
     }
     out_dir.mkdir(parents=True, exist_ok=True)
-    path = out_dir / f"{Path(script).stem}.json"
+    path = out_dir / f"{name or Path(script).stem}.json"
     path.write_text(json.dumps(entry, indent=1) + "\n")
     return path
 
@@ -129,6 +132,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("args", nargs=argparse.REMAINDER, help="the script's arguments")
     parser.add_argument("--all", action="store_true", help="every script `make bench` runs")
     parser.add_argument("--out", type=Path, default=RESULTS, help="where the records go")
+    parser.add_argument("--name", help="the record's file name (default: the script's)")
     ns = parser.parse_args(argv)
     if ns.all == (ns.script is not None):
         parser.error("give one script, or --all")
@@ -136,7 +140,7 @@ def main(argv: list[str] | None = None) -> None:
     for script in scripts:
         if not (ROOT / script).is_file():
             parser.error(f"no script {script!r} (give its path from the repository's root)")
-        print(f"recorded {record(script, ns.args, ns.out)}")
+        print(f"recorded {record(script, ns.args, ns.out, ns.name)}")
 
 
 if __name__ == "__main__":

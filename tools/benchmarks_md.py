@@ -79,9 +79,15 @@ def provenance(rec: dict[str, Any]) -> str:
     )
 
 
-def section(script: str, rec: dict[str, Any] | None, root: Path = ROOT) -> str:
-    """One script's section: its title, what it measures, and its record or how to make it."""
-    lines = [f"## `{Path(script).name}`", "", description(root / script), ""]
+def section(
+    script: str, rec: dict[str, Any] | None, root: Path = ROOT, name: str | None = None
+) -> str:
+    """One script's section: its title (and its record's name, where that is not the
+    script's), what it measures, and its record or how to make it."""
+    title = f"`{Path(script).name}`"
+    if name and name not in (script, Path(script).stem):
+        title += f", as `{name}`"
+    lines = [f"## {title}", "", description(root / script), ""]
     if rec is None:
         lines.append(
             f"Not recorded: `python tools/bench_record.py {script}` runs it and records its output."
@@ -92,11 +98,13 @@ def section(script: str, rec: dict[str, Any] | None, root: Path = ROOT) -> str:
 
 
 def records(results: Path) -> dict[str, dict[str, Any]]:
-    """Every record under ``results``, by the script it ran."""
+    """Every record under ``results``, by the script it ran, or by its file's name where that
+    is not the script's (``tools/bench_record.py --name``)."""
     found = {}
     for path in sorted(results.glob("*.json")):
         rec = json.loads(path.read_text())
-        found[rec["script"]] = rec
+        named = path.stem != Path(rec["script"]).stem
+        found[path.stem if named else rec["script"]] = rec
     return found
 
 
@@ -112,7 +120,9 @@ def render(scripts: list[str], found: dict[str, dict[str, Any]], results: str) -
         INTRO,
     ]
     body = [section(s, found.get(s)) for s in scripts]
-    long = [section(s, found[s]) for s in sorted(found) if s not in scripts]
+    long = [
+        section(found[k]["script"], found[k], name=k) for k in sorted(found) if k not in scripts
+    ]
     body += [LONG, *(f"#{part}" for part in long)] if long else []
     return "\n\n".join(["\n".join(head), *body, OTHER]) + "\n"
 
