@@ -189,11 +189,12 @@ def test_the_readmes_claims_table_is_the_generators() -> None:
         "README.md's claims table is stale: run python tools/reproduction_md.py"
     )
     pairs = {(t["figure"], t["claim"], t["variant"]) for t in claims["tests"]}
-    assert table.count("\n| Fig. ") == len(pairs) >= 5  # one row per claim and pair
+    assert table.count("\n| ") == len(pairs) >= 5  # one row per claim and pair
 
 
 def test_the_headline_has_one_row_per_claim_and_pair_with_its_verdict() -> None:
     tests = [
+        _test("beyond_reinforce_wgppi", "W helps R", "wgppi_reinforce", "supported", 9.5),
         _test("fig3_2", "WGPPI is faster", "wgppi", "supported", 24.25),
         _test("fig4_2", "A helps", "hier_wgppi", "undecided", -3.5),
         _test("fig4_2", "A helps", "hier_wgppi", "undecided", -1.0),  # another env or metric
@@ -206,7 +207,8 @@ def test_the_headline_has_one_row_per_claim_and_pair_with_its_verdict() -> None:
         "| Fig. 4.2 | A helps | hier_wgppi vs vanilla | 7 | undecided |",
         "| Fig. 4.2 | A helps | hier_wgppi_control vs vanilla | 7 | **not supported** |",
         "| Fig. 4.2 | B helps | hier_wgppi_control vs vanilla | 7 | **not supported** |",
-    ]
+        "| Beyond the thesis | W helps R | wgppi_reinforce vs vanilla | 7 | **supported** |",
+    ]  # the thesis's figures first, in the catalog's order, whatever the file's
     start, end = reproduction_md.README_MARKS
     assert (
         reproduction_md.with_headline(f"a\n{start}\nold\n{end}\nb", "T")

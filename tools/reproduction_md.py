@@ -39,11 +39,14 @@ Each figure runs as one Hydra sweep through the seed-group launcher and is then 
 (`report.md`, and `claims.md` and `claims.json` for a figure with a claim); the script prints
 each command, one line per finished job, and after each figure its time and an estimate of
 what remains. With `RESUME=1` a killed reproduction goes on, its finished jobs kept byte for
-byte (`tests/test_reproduce.py`). The claims of all full-scale figures in one report:
+byte (`tests/test_reproduce.py`). The claims of all full-scale figures in one report, each
+figure's sweep with the seed blocks the sequential rule added (`FIG.seedsLO-HI`), the thesis's
+figures and those beyond it that have run:
 
 ```bash
-hrl-trpo-report runs/reproduce/full/fig3_1 runs/reproduce/full/fig3_2 runs/reproduce/full/fig3_3 \\
-    runs/reproduce/full/fig3_4 runs/reproduce/full/fig4_2 name=full_claims
+cd runs/reproduce/full
+hrl-trpo-report fig3_1* fig3_2* fig3_3* fig3_4* fig4_2* beyond_reinforce_knn* \\
+    beyond_reinforce_wgppi* name=full_claims
 ```
 
 Its `claims.md` is kept as [claims_full.md](claims_full.md) and its `claims.json` as
@@ -123,11 +126,20 @@ def claims_table(tests: Sequence[dict[str, Any]]) -> str:
     return "\n".join(lines).rstrip()
 
 
+def in_figure_order(tests: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
+    """``tests`` ordered by their figure as the catalog lists them (the thesis's first, then
+    ours beyond it), each figure's in the claims file's order."""
+    order = {key: i for i, key in enumerate(FIGURES)}
+    return sorted(tests, key=lambda t: order.get(t["figure"], len(order)))
+
+
 def headline(tests: Sequence[dict[str, Any]]) -> str:
-    """One row per claim and pair, in the claims file's order: its figure, words, pair, seeds
-    and verdict (the README's table; the tests behind each are in ``docs/reproduction.md``)."""
+    """One row per claim and pair, in the catalog's order of figures: its figure, words, pair,
+    seeds and verdict (the README's table; the tests behind each are in
+    ``docs/reproduction.md``)."""
     rows = ["| figure | claim | pair | seeds | verdict |", "|---|---|---|---|---|"]
     key = lambda t: (t["figure"], t["claim"], t["variant"], t["reference"])  # noqa: E731
+    tests = in_figure_order(tests)
     for claim in dict.fromkeys(map(key, tests)):
         first = next(t for t in tests if key(t) == claim)
         figure = figure_spec(first["figure"]).title.split(":")[0]
@@ -182,7 +194,7 @@ def figures(data: dict[str, Any], docs: Path) -> str:
     """One section per figure of a claims file: its title, its regenerated figure if the
     docs hold one, and its claims' tests."""
     by_figure: dict[str, list[dict[str, Any]]] = {}
-    for test in data["tests"]:
+    for test in in_figure_order(data["tests"]):
         by_figure.setdefault(test["figure"], []).append(test)
     for key in FIGURES:  # a regenerated figure with no claim (Fig. 2.3, the puddle world)
         if (docs / f"{key}_full.png").is_file():
