@@ -101,8 +101,13 @@ def main() -> None:
     parser.add_argument("--figures", nargs="+", default=list(FIGURES))
     parser.add_argument("--keep", type=Path, help="keep both sides' runs here")
     args = parser.parse_args()
+    unknown = [fig for fig in args.figures if fig not in FIGURES]
+    if unknown:
+        parser.error(f"--figures {' '.join(unknown)}: not one of {' '.join(FIGURES)}")
     parse = ["git", "rev-parse", "--verify", f"{args.reference}^{{commit}}"]
-    found = subprocess.run(parse, cwd=ROOT, check=True, capture_output=True, text=True)
+    found = subprocess.run(parse, cwd=ROOT, capture_output=True, text=True)
+    if found.returncode:
+        parser.error(f"--reference {args.reference!r}: no such commit in this checkout")
     reference = found.stdout.strip()
     with tempfile.TemporaryDirectory() as tmp_name:
         tmp = Path(args.keep or tmp_name)
