@@ -66,6 +66,10 @@ def test_a_record_holds_the_output_machine_commit_and_date(tmp_path, capsys) -> 
     assert named.name == "bench_x_four.json" and path.exists()  # beside the script's own
     found = benchmarks_md.records(tmp_path / "results")
     assert found[str(script)]["args"] == ["--n", "3"] and found["bench_x_four"]["args"][1] == "4"
+    for bad in (["--name", "../x", "benchmarks/targets.py"], ["--all", "--name", "x"]):
+        with pytest.raises(SystemExit):
+            bench_record.main(bad)
+    assert "--name" in capsys.readouterr().err
 
 
 def test_the_benchmarks_page_shows_each_record_and_says_what_is_missing(tmp_path) -> None:

@@ -136,6 +136,8 @@ def main(argv: list[str] | None = None) -> None:
     ns = parser.parse_args(argv)
     if ns.all == (ns.script is not None):
         parser.error("give one script, or --all")
+    if ns.name is not None and (ns.all or not ns.name or Path(ns.name).name != ns.name):
+        parser.error(f"--name {ns.name!r}: one record's file name, with one script")
     scripts = make_bench_scripts() if ns.all else [ns.script]
     for script in scripts:
         if not (ROOT / script).is_file():
