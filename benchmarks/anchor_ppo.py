@@ -156,6 +156,8 @@ def main() -> None:
     parser.add_argument("--iterations", type=int, help="fewer than the zoo's: a quick check")
     parser.add_argument("--jobs", type=int, default=1, help="processes the seeds run in")
     args = parser.parse_args()
+    if args.jobs < 1 or args.seeds < 2:
+        parser.error(f"--jobs {args.jobs} --seeds {args.seeds}: give at least 1 job and 2 seeds")
     torch.set_num_threads(1)
     zoo = ZOO[args.env]
     if args.iterations:

@@ -6,8 +6,9 @@ Each side runs from its own tree (the reference checked out by ``git worktree``)
 environment's packages and nothing else on its path, so neither side imports the other's code.
 This tree runs with ``SEQUENTIAL=0``: the thesis's seed counts, as the reference runs them.
 The table gives each figure's wall and CPU seconds (the children's user + system) on both
-sides and their ratio; the last line says whether every record matched. About 40 minutes on 2
-cores; not part of ``make bench`` (record it with ``tools/bench_record.py``).
+sides and their ratio; the last line says whether every record matched. It runs the
+reproduction twice, so it is not part of ``make bench`` (record it with
+``tools/bench_record.py``).
 
 Usage: python benchmarks/reproduction_ab.py --reference COMMIT [--figures FIG ...] [--keep DIR]
 """
@@ -30,10 +31,9 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 from hrl_trpo.logs import METRICS_FILE  # noqa: E402
 from hrl_trpo.logs.mcaplog import read_run  # noqa: E402
-from hrl_trpo.shared import RESUME  # noqa: E402
+from hrl_trpo.shared import RESUME, TIMING  # noqa: E402
 
 FIGURES = ("fig3_1", "fig3_2", "fig3_3", "fig3_4", "fig4_2", "puddle")
-TIMING = ("wall_time", "sample_seconds", "update_seconds")
 
 
 def bare_python(tmp: Path) -> Path:

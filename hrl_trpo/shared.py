@@ -89,6 +89,8 @@ FAULT = "/fault"
 """One record per episode with a non-finite or overflowing value (:mod:`hrl_trpo.learners.loop`)."""
 RESUME = "/resume"
 """One record per resume: the iteration the run went on from, and the code's commit."""
+TIMING = ("wall_time", "sample_seconds", "update_seconds")
+"""The fields of a run's log that time it: the only ones two equal runs may differ in."""
 
 
 def plural(n: int, word: str) -> str:

@@ -18,10 +18,7 @@ from hydra.core.global_hydra import GlobalHydra
 from hrl_trpo.app.errors import SWEEP_DIR_ENV, TRACEBACK_ENV
 from hrl_trpo.logs import METRICS_FILE
 from hrl_trpo.logs.mcaplog import read_run
-from hrl_trpo.shared import RESUME
-
-TIMING = ("wall_time", "sample_seconds", "update_seconds")
-"""The columns of a run's log that time it: the only ones two equal runs may differ in."""
+from hrl_trpo.shared import RESUME, TIMING
 
 
 def cli_env() -> dict[str, str]:

@@ -15,10 +15,10 @@ import pytest
 import hrl_trpo
 from hrl_trpo.api import _override
 from hrl_trpo.logs.mcaplog import read_run
+from hrl_trpo.shared import TIMING
 
 ROOT = Path(__file__).resolve().parent.parent
 TINY = ["iterations=2", "algo.batch_steps=60", "torch_threads=1"]
-TIMING = ["wall_time", "sample_seconds", "update_seconds"]
 
 
 def test_import_loads_no_heavy_package_until_the_api_is_used() -> None:
@@ -164,7 +164,9 @@ def test_train_logs_what_the_command_line_logs(tmp_path) -> None:
     assert cli.returncode == 0, cli.stderr
     theirs = read_run(tmp_path / "cli" / "metrics.mcap")
     assert ours.config == theirs.config and ours.overrides == theirs.overrides == args
-    assert ours.iterations.drop(columns=TIMING).equals(theirs.iterations.drop(columns=TIMING))
+    assert ours.iterations.drop(columns=list(TIMING)).equals(
+        theirs.iterations.drop(columns=list(TIMING))
+    )
     assert ours.episodes.equals(theirs.episodes)
 
 

@@ -21,9 +21,8 @@ from hrl_trpo.app.run import METRICS_FILE, env_seeds, run, run_group
 from hrl_trpo.core.policies import LinearSoftmax
 from hrl_trpo.envs.sampler import sample_episodes
 from hrl_trpo.logs.mcaplog import read_run
-from hrl_trpo.shared import RunFault, UserError
+from hrl_trpo.shared import TIMING, RunFault, UserError
 
-TIMING = ("wall_time", "sample_seconds", "update_seconds")
 ITERATION_FIELDS = {
     "iteration",
     "env_steps",
