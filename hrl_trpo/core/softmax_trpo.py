@@ -402,7 +402,7 @@ class _Ring:
     reads the same numbers as from the entries themselves."""
 
     def __init__(self, capacity: int) -> None:
-        self.capacity, self.width, self.appends, self.count = capacity, 0, 0, 0
+        self.capacity, self.width, self.appends = capacity, 0, 0
         self.last: MemoryEntry | None = None
 
     def _allocate(self, e: MemoryEntry) -> None:
@@ -412,6 +412,11 @@ class _Ring:
         self.thetas, self.grads = np.zeros((cap, params)), np.zeros((cap, params))
         self.lengths, self.width = np.zeros(cap, dtype=np.int64), 0
 
+    @property
+    def count(self) -> int:
+        """The entries held: every one appended, up to the capacity."""
+        return min(self.appends, self.capacity)
+
     def order(self) -> np.ndarray:
         """The slots of the entries, oldest first."""
         return (self.appends - self.count + np.arange(self.count)) % self.capacity
@@ -420,7 +425,7 @@ class _Ring:
         """Write the entries appended since the last sync (all of them if it is not found)."""
         seen = next((i for i in range(len(entries) - 1, -1, -1) if entries[i] is self.last), -1)
         if seen < 0:
-            self.appends = self.count = 0
+            self.appends = 0
         for entry in entries[seen + 1 :]:
             self._write(entry)
         self.last = entries[-1] if entries else None
@@ -436,7 +441,7 @@ class _Ring:
         for planes in (self.feats, self.own, self.own_prob):
             planes[:, slot, k:] = 0.0
         self.thetas[slot], self.grads[slot], self.lengths[slot] = e.theta, e.grad, k
-        self.appends, self.count = self.appends + 1, min(self.count + 1, self.capacity)
+        self.appends += 1
 
     def _widen(self, k: int) -> None:
         width = max(k, 2 * self.width)
