@@ -28,8 +28,9 @@ from hrl_trpo.app.errors import one_line
 from hrl_trpo.app.run import run_group
 from hrl_trpo.config import CONF_DIR
 
-SAMPLER = ("sampler.py", "__iter__")
-"""The sampler's file, and its one entry (iterating a ``Sampler``)."""
+SAMPLER = ("sampler.py", {"__iter__", "stretches"})
+"""The sampler's file, and its entries (iterating a ``Sampler``, episode by episode or stretch by
+stretch: the loop's way)."""
 ENV_CALLS = {"step", "reset"}
 """The sampler's calls into its sub-envs."""
 ACTOR_CALLS = {"__call__", "<lambda>"}
@@ -66,7 +67,7 @@ def sampler_split(stats: pstats.Stats) -> dict[str, float]:
     sub-envs' ``step``/``reset``, the actors' calls, and the rest (numpy, the episodes' records,
     dropping unneeded episodes) as its own bookkeeping."""
     table = stats.stats  # type: ignore[attr-defined]  # (file, line, name) -> (.., tt, ct, callers)
-    keys = [k for k in table if k[0].endswith(SAMPLER[0]) and k[2] == SAMPLER[1]]
+    keys = [k for k in table if k[0].endswith(SAMPLER[0]) and k[2] in SAMPLER[1]]
     if not keys:
         raise SystemExit("profile_group: the sampler never ran")
     total = sum(table[k][3] for k in keys)

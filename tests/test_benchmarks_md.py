@@ -316,3 +316,16 @@ def test_the_swimmer_ceiling_replays_the_sampled_steps() -> None:
     assert targets.bare_mj_steps(replayed, [e.actions for e in episodes]) > 0
     for ours, bare in zip(played.datas, replayed.datas, strict=True):
         assert np.array_equal(ours.qpos, bare.qpos) and np.array_equal(ours.qvel, bare.qvel)
+
+
+def test_the_group_profile_finds_the_loops_sampler_and_splits_its_time() -> None:
+    """profile_group reads the sampler's time where the loop enters it (stretch by stretch), and
+    its parts (play loop, actors, sub-envs, bookkeeping) add up to it."""
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    import profile_group
+
+    stats = profile_group.profile("fig3_2", ["vanilla"], seeds=2, iterations=2)
+    split = profile_group.sampler_split(stats)
+    assert 0 < split["sampler"] < stats.total_tt  # type: ignore[attr-defined]
+    parts = split["play"] + split["actors"] + split["envs"] + split["own"]
+    assert split["play"] > 0 and parts == pytest.approx(split["sampler"])
