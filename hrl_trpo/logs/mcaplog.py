@@ -82,6 +82,11 @@ def _json_type(value: Any) -> str | list[str]:
     raise TypeError(f"cannot log value {value!r} of type {type(value).__name__}")
 
 
+_STRICT_JSON = json.JSONEncoder(allow_nan=False)
+"""``json.dumps(..., allow_nan=False)``'s encoder, made once: a record of finite numbers is
+encoded as it is; one with a NaN or infinity raises ``ValueError`` and is :func:`_clean`-ed."""
+
+
 def _clean(value: Any) -> Any:
     """JSON has no NaN/inf: non-finite floats become null (NaN again when read back)."""
     if isinstance(value, float) and not math.isfinite(value):
@@ -311,9 +316,12 @@ class RunLog:
     def write(self, topic: str, record: Mapping[str, Any]) -> None:
         with self._writing():  # a full chunk goes to the file here
             channel = self._channel(topic, record)
-            clean = {k: _clean(v) for k, v in record.items()}
-            data = json.dumps(clean, allow_nan=False).encode()
-            self._add(topic, channel, data, clean, time.time_ns())
+            try:
+                data = _STRICT_JSON.encode(record)  # most records: every number finite
+            except ValueError:
+                record = {k: _clean(v) for k, v in record.items()}
+                data = _STRICT_JSON.encode(record)
+            self._add(topic, channel, data.encode(), record, time.time_ns())
 
     @contextlib.contextmanager
     def _writing(self) -> Iterator[None]:
