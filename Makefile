@@ -23,7 +23,10 @@ $(STAMP): pyproject.toml
 	$(PY) -m pip install --progress-bar off --disable-pip-version-check $(EDITABLE) -e ".[dev]"
 	touch $(STAMP)
 
+# Byte-compiled as pip compiles an installed package (an editable one is not, and where
+# PYTHONDONTWRITEBYTECODE is set every process would compile it afresh): only stale files.
 setup: $(STAMP)
+	$(PY) -m compileall -q hrl_trpo hydra_plugins
 
 lint: setup
 	$(VENV)/bin/ruff check .

@@ -18,12 +18,17 @@ Rows (the other scripts in this folder break each one down):
 - the KNN baseline's time on a 5000-step batch, and the start-up of a one-iteration run;
 - the peak memory of a 50-seed WGPPI group (``bench_groups.py``; no target).
 
+The project's modules are byte-compiled first, as pip compiles an installed package's: where
+``PYTHONDONTWRITEBYTECODE`` is set, each process would otherwise compile them afresh while
+torch's and the other dependencies' come compiled.
+
 Usage: python benchmarks/targets.py [--iterations 100] [--peer-iterations 3] [--reps 3]
 """
 
 from __future__ import annotations
 
 import argparse
+import compileall
 import json
 import os
 import statistics
@@ -247,6 +252,8 @@ def main() -> None:
     parser.add_argument("--card-runs", type=int, default=2)
     parser.add_argument("--startup-runs", type=int, default=7)
     args = parser.parse_args()
+    for package in ("hrl_trpo", "hydra_plugins"):  # only the stale files
+        compileall.compile_dir(bench_sampling.ROOT / package, quiet=1)
     torch.set_num_threads(1)
     rows = against_sb3(args.iterations, args.peer_iterations, args.reps)
 
