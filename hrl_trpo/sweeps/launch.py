@@ -43,6 +43,7 @@ from hrl_trpo.logs.files import write_atomic
 from hrl_trpo.shared import UserError, plural
 
 if TYPE_CHECKING:
+    from hrl_trpo.app.run import Checked
     from hrl_trpo.logs.recorder import RunSummary
 
 log = logging.getLogger("hrl_trpo")
@@ -308,15 +309,51 @@ def run_jobs_together(
     invalid value, or a directory ``resume=true`` may not continue, fails before anything of it
     is written (:func:`hrl_trpo.app.run.preflight`, once a job: the group trusts its checks).
     ``label`` names the group in its progress lines."""
-    from hrl_trpo.app.run import Checked, preflight, run_group
+    from hrl_trpo.app.run import run_group
 
     setup_globals()
     Singleton.set_state(singleton_state)
     configure_log(config.hydra.hydra_logging, config.hydra.verbose)  # the group's progress lines
     logging.raiseExceptions = False  # a job's .log on a full disk: no traceback per line
-    # each job's return, sweep config and checks (with what resume=true found in its directory)
-    prepared: list[tuple[JobReturn, DictConfig, Checked]] = []
-    refused: dict[int, JobReturn] = {}  # position in jobs -> the failed return of an invalid job
+    prepared, refused = _prepare_jobs(hydra_context, task_function, config, jobs, job_id)
+    if prepared:
+        rets = [job.ret for job in prepared]
+        dirs = [job.out_dir for job in prepared]
+        try:
+            results = run_group([r.cfg for r in rets], dirs, overrides=[r.overrides for r in rets],
+                                checked=[job.checked for job in prepared], label=label)  # fmt: skip
+        except Exception as e:  # the group's training failed: every job of it did
+            results = [e] * len(prepared)
+        for job, result in zip(prepared, results, strict=True):
+            _end_job(hydra_context, job, result)
+    done = iter(job.ret for job in prepared)
+    return [refused[i] if i in refused else next(done) for i in range(len(jobs))]
+
+
+@dataclasses.dataclass
+class _Prepared:
+    """A job started as Hydra's ``run_job`` starts one: its return, its sweep config, its
+    preflight checks (with what ``resume=true`` found in its directory) and its directory."""
+
+    ret: JobReturn
+    sweep_config: DictConfig
+    checked: Checked
+    out_dir: Path
+
+
+def _prepare_jobs(
+    hydra_context: HydraContext,
+    task_function: TaskFunction,
+    config: DictConfig,
+    jobs: Sequence[Job],
+    job_id: str | None,
+) -> tuple[list[_Prepared], dict[int, JobReturn]]:
+    """Each job composed, checked (:func:`hrl_trpo.app.run.preflight`) and started, in order;
+    a job refused by its checks is a failed return by its position, nothing of it written."""
+    from hrl_trpo.app.run import preflight
+
+    prepared: list[_Prepared] = []
+    refused: dict[int, JobReturn] = {}
     compose = SweepComposer(hydra_context.config_loader, config)
     for position, (num, overrides) in enumerate(jobs):
         sweep_config = compose(overrides)
@@ -337,46 +374,40 @@ def run_jobs_together(
             log.error("failed %s: %s", ",".join(overrides), e)
             continue
         ret = start_job(hydra_context, task_function, sweep_config, task)
-        prepared.append((ret, sweep_config, checked))
-    if not prepared:
-        return [refused[i] for i in range(len(jobs))]
-    rets = [ret for ret, _, _ in prepared]
-    dirs = [Path(ret.hydra_cfg.hydra.runtime.output_dir) for ret in rets]  # type: ignore[union-attr]
-    try:
-        lines = [r.overrides for r in rets]
-        checks = [checked for _, _, checked in prepared]
-        results = run_group(
-            [r.cfg for r in rets], dirs, overrides=lines, checked=checks, label=label
+        out_dir = Path(ret.hydra_cfg.hydra.runtime.output_dir)  # type: ignore[union-attr]
+        prepared.append(_Prepared(ret, sweep_config, checked, out_dir))
+    return prepared, refused
+
+
+def _end_job(
+    hydra_context: HydraContext, job: _Prepared, result: RunSummary | BaseException
+) -> None:
+    """A trained job's return, its line in its own log (failed, skipped as finished, or done)
+    and its ``on_job_end`` callbacks, as Hydra's ``run_job`` ends one."""
+    ret, hydra, cfg = job.ret, job.sweep_config.hydra, job.ret.cfg
+    HydraConfig.instance().cfg = ret.hydra_cfg  # type: ignore[assignment]  # as run_job did
+    assert cfg is not None
+    configure_log(hydra.job_logging, hydra.verbose)  # console and the job's own .log file
+    label = hydra.job.override_dirname or f"{cfg.algo.name} {cfg.env.id} seed={cfg.seed}"
+    if isinstance(result, BaseException):
+        ret.status, ret.return_value = JobStatus.FAILED, result
+        log.error("failed %s: %s", label, result)
+        _record_failure(job.out_dir, result)
+    elif job.checked.finished:  # run_group read its summary from its log: say so, not "done"
+        ret.return_value = result.objective
+        log.info("%s", skipped_line(label, result, job.out_dir))
+    else:
+        ret.return_value = result.objective
+        log.info(
+            "done %s: %s, %d steps, final return %.2f, %.1fs -> %s",
+            label,
+            plural(result.iterations, "iteration"),
+            result.env_steps,
+            result.final_return_mean,
+            result.wall_time,
+            job.out_dir,
         )
-    except Exception as e:  # the group's training failed: every job of it did
-        results = [e] * len(prepared)
-    for (ret, sweep_config, checked), out_dir, result in zip(prepared, dirs, results, strict=True):
-        HydraConfig.instance().cfg = ret.hydra_cfg  # type: ignore[assignment]  # as run_job did
-        hydra, cfg = sweep_config.hydra, ret.cfg
-        assert cfg is not None
-        configure_log(hydra.job_logging, hydra.verbose)  # console and the job's own .log file
-        label = hydra.job.override_dirname or f"{cfg.algo.name} {cfg.env.id} seed={cfg.seed}"
-        if isinstance(result, BaseException):
-            ret.status, ret.return_value = JobStatus.FAILED, result
-            log.error("failed %s: %s", label, result)
-            _record_failure(out_dir, result)
-        elif checked.finished:  # run_group read its summary from its log: say so, not "done"
-            ret.return_value = result.objective
-            log.info("%s", skipped_line(label, result, out_dir))
-        else:
-            ret.return_value = result.objective
-            log.info(
-                "done %s: %s, %d steps, final return %.2f, %.1fs -> %s",
-                label,
-                plural(result.iterations, "iteration"),
-                result.env_steps,
-                result.final_return_mean,
-                result.wall_time,
-                out_dir,
-            )
-        hydra_context.callbacks.on_job_end(config=sweep_config, job_return=ret)
-    done = iter(rets)
-    return [refused[i] if i in refused else next(done) for i in range(len(jobs))]
+    hydra_context.callbacks.on_job_end(config=job.sweep_config, job_return=ret)
 
 
 def run_in_worker(parent: int, *args: Any, **kwargs: Any) -> list[JobReturn]:
