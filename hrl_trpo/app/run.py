@@ -394,15 +394,27 @@ def _train_members(
         venv.close()
         for recorder in recorders:
             (recorder.runlog.abandon if stopped else recorder.runlog.close)()
+    _end_members(started, recorders, failed, results, cfg0.iterations)
+
+
+def _end_members(
+    started: Sequence[_Member],
+    recorders: Sequence[Recorder],
+    failed: dict[int, RunFault],
+    results: list[RunSummary | BaseException | None],
+    iterations: int,
+) -> None:
+    """Each trained run's ``done.json`` written and its checkpoint removed (it ended: nothing
+    to resume), and its result: its fault, or its summary of ``iterations`` (the group's) with
+    its objective."""
     for k, (m, recorder) in enumerate(zip(started, recorders, strict=True)):
         _record_end(m.out_dir, recorder, failed.get(k))
-        (m.out_dir / CHECKPOINT_FILE).unlink(missing_ok=True)  # the run ended: nothing to resume
+        (m.out_dir / CHECKPOINT_FILE).unlink(missing_ok=True)
         if k in failed:
             results[m.index] = failed[k]
             continue
         returns, steps = (np.array(c, dtype=float) for c in zip(*recorder.curve, strict=True))
-        objective = _objective(m, returns, steps)
-        results[m.index] = recorder.summary(cfg0.iterations, objective)
+        results[m.index] = recorder.summary(iterations, _objective(m, returns, steps))
 
 
 def _gumbel_steps(member: _Member) -> int:
