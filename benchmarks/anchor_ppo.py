@@ -1,4 +1,4 @@
-"""The external anchor of our PPO (issue 29): ``algo=ppo_rollout`` and Stable-Baselines3's PPO at
+"""The external anchor of our PPO: ``algo=ppo_rollout`` and Stable-Baselines3's PPO at
 rl-baselines3-zoo's tuned hyperparameters (``hyperparams/ppo.yml``), the same seeds, settings
 and steps, compared paired by seed on AUC and final return with an equivalence margin of +-5%
 of sb3's mean; and each side's in-run speed (env steps over the training's wall and CPU time).

@@ -320,7 +320,7 @@ class WGPPIPPOConfig(PPOConfig, FirstOrderWGPPIKeys):
 
 @dataclass
 class PPORolloutConfig(AlgoConfig):
-    """PPO as Stable-Baselines3 runs it (beyond the thesis: issue 29's external anchor): each
+    """PPO as Stable-Baselines3 runs it (beyond the thesis: our PPO's external anchor): each
     iteration ``n_steps`` steps of every one of ``env.num_envs`` sub-envs, episodes carried
     across iterations (a sub-env restarts when its episode ends), a truncated episode's last
     reward plus ``gamma V(s_T)``; GAE(``gae_lambda``) with a value net; then ``epochs`` passes

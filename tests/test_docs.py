@@ -25,6 +25,8 @@ EXTERNAL = re.compile(r"^[a-z][a-z0-9+.-]*:", re.IGNORECASE)  # http:, https:, m
 # digit and one letter (so neither a plain number nor a word like "defaced"); not part of a
 # longer word, path, hex colour (#a1b2c3d4) or version.
 HEX_WORD = re.compile(r"(?<![\w#./+-])[0-9a-f]{7,12}(?![\w/-])")
+# A reference to the project's tracker, outside the repository: the word issue then a number.
+TRACKER = re.compile(r"\bissues? #?\d+", re.IGNORECASE)
 
 
 def pages() -> list[Path]:
@@ -89,6 +91,17 @@ def test_no_page_names_a_commit() -> None:
     for page in pages():
         found = commit_ids(page.read_text())
         assert not found, f"{page.relative_to(ROOT)} names commits: {found[:5]}"
+
+
+def test_nothing_points_to_the_tracker() -> None:
+    """The project speaks for itself: no page, code, test or script refers to an issue."""
+    files = [*pages(), ROOT / "reproduce.sh", ROOT / "Makefile"]
+    for folder in (*CODE_DIRS, "tests"):
+        files += [p for p in sorted((ROOT / folder).rglob("*")) if p.suffix in (".py", ".yaml")]
+    for path in (p for p in files if p != Path(__file__)):  # this file's own examples
+        found = TRACKER.findall(path.read_text())
+        assert not found, f"{path.relative_to(ROOT)} refers to the tracker: {found[:5]}"
+    assert TRACKER.findall("as in issue 29, Issues #3 and tissue 4") == ["issue 29", "Issues #3"]
 
 
 CODE_DIRS = ("hrl_trpo", "hydra_plugins", "tools", "benchmarks", "conf")

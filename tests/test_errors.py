@@ -86,8 +86,8 @@ def test_the_resource_tracker_filter_silences_only_the_trackers_warnings(tracker
     ],
 )
 def test_the_probes_mistakes_end_in_one_line_and_write_nothing(tmp_path, override, needle):
-    """Each of issue 30's tracebacks and silently accepted values: exit status 2, one line
-    naming the value, and no run directory."""
+    """Each mistake a probe found ending in a traceback or silently accepted: exit status 2,
+    one line naming the value, and no run directory."""
     if override.startswith("+env.kwargs.render") and _has("pygame"):
         pytest.skip("pygame is installed: render_mode=human would open a window")
     algo = ["algo=knn"] if "leave_one_out" in override else []

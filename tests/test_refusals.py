@@ -1,4 +1,4 @@
-"""A refusal writes nothing (issue 30): a refused command of ``python -m hrl_trpo`` or of the
+"""A refusal writes nothing: a refused command of ``python -m hrl_trpo`` or of the
 report ends in one ``<prog>: error: ...`` line naming the bad value, exits non-zero, prints no
 traceback and leaves the directory it would have written exactly as it was, byte for byte, so
 that the corrected command then runs there.

@@ -139,7 +139,7 @@ def test_bad_values_fail_before_anything_is_written(tmp_path) -> None:
 
 @pytest.mark.slow
 def test_vanilla_trpo_learns_cartpole_v0(tmp_path) -> None:
-    """Issue 2: batch 5000, delta 0.01 reaches a mean batch return >= 190 within 30 iterations.
+    """Batch 5000, delta 0.01 reaches a mean batch return >= 190 within 30 iterations.
 
     Measured: seeds 0-2 reach 190 at iterations 19-23 (of 30) and all end at 200.
     """

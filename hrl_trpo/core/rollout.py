@@ -1,5 +1,5 @@
 """The maths of PPO on fixed-length rollouts, as Stable-Baselines3 computes it (beyond the thesis:
-the external anchor of issue 29): GAE(lambda) over a ``(steps, envs)`` rollout with the value
+our PPO's external anchor): GAE(lambda) over a ``(steps, envs)`` rollout with the value
 of the last state bootstrapped, the linear schedules, the running mean and variance that
 normalise observations and rewards (sb3's ``VecNormalize``), sb3's ``MlpPolicy`` actor-critic
 for a discrete action space, and its loss.

@@ -1,5 +1,5 @@
 """PPO on fixed-length rollouts, the loop Stable-Baselines3 runs (``algo=ppo_rollout``, beyond
-the thesis: issue 29's external anchor). Each iteration plays ``n_steps`` steps of every
+the thesis: our PPO's external anchor). Each iteration plays ``n_steps`` steps of every
 sub-env of a :class:`hrl_trpo.envs.vector.VectorEnv`, restarting a sub-env whose episode ends
 (so episodes run across iterations), then takes ``epochs`` of minibatch Adam steps on the
 clipped objective with a value loss (:func:`hrl_trpo.core.rollout.ppo_loss`).
