@@ -15,10 +15,13 @@ Needs the optional ``bench`` extra for sb3 (``pip install -e '.[bench]'``); with
 side runs.
 
 With ``--jobs N`` the seeds run in N processes, each seed's two sides in turn in one of them
-(each side's speed is its own process's).
+(each side's speed is its own process's). With ``--keep DIR`` each seed's two sides are kept in
+``DIR`` as they end, and a seed kept there for the same env and iterations is read back rather
+than run again: a measurement stopped part way goes on from its last whole seed (its line says
+which seeds were read back; their speeds are from the sitting that ran them).
 
 Usage: python benchmarks/anchor_ppo.py [--env CartPole-v1|Acrobot-v1] [--seeds 10] [--bins 100]
-       [--iterations N] [--jobs 1]
+       [--iterations N] [--jobs 1] [--keep DIR]
 """
 
 from __future__ import annotations
@@ -29,6 +32,7 @@ import math
 import time
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 import torch
@@ -155,9 +159,12 @@ def main() -> None:
     parser.add_argument("--bins", type=int, default=100)
     parser.add_argument("--iterations", type=int, help="fewer than the zoo's: a quick check")
     parser.add_argument("--jobs", type=int, default=1, help="processes the seeds run in")
+    parser.add_argument("--keep", type=Path, help="a folder keeping each seed's sides")
     args = parser.parse_args()
     if args.jobs < 1 or args.seeds < 2:
         parser.error(f"--jobs {args.jobs} --seeds {args.seeds}: give at least 1 job and 2 seeds")
+    if args.keep is not None and args.keep.exists() and not args.keep.is_dir():
+        parser.error(f"--keep {args.keep}: not a folder")
     torch.set_num_threads(1)
     zoo = ZOO[args.env]
     if args.iterations:
@@ -168,25 +175,44 @@ def main() -> None:
     print(f"{args.env}: rl-baselines3-zoo's PPO, {shape} = {total:,} steps a run, "
           f"seeds 0..{args.seeds - 1}")  # fmt: skip
     rows: dict[str, list[tuple[float, ...]]] = {"ours": [], "sb3": []}
-    jobs = [(args.env, zoo, seed, have_sb3) for seed in range(args.seeds)]
+    jobs = [(args.env, zoo, seed, have_sb3, args.keep) for seed in range(args.seeds)]
     with ProcessPoolExecutor(args.jobs) as pool:
-        for seed, sides in enumerate(pool.map(both_sides, *zip(*jobs, strict=True))):
+        for seed, (sides, read) in enumerate(pool.map(both_sides, *zip(*jobs, strict=True))):
             for name, side in sides.items():
                 auc, final = curve_metrics(side, total, args.bins)
                 rows[name].append((auc, final, side.wall, side.cpu))
-            print(f"seed {seed}: " + "; ".join(
+            print(f"seed {seed}{' (read back)' if read else ''}: " + "; ".join(
                 f"{n} AUC {r[-1][0]:.1f} final {r[-1][1]:.1f} ({total / r[-1][3]:,.0f} steps/CPU s)"
                 for n, r in rows.items() if r), flush=True)  # fmt: skip
     report(rows, total, have_sb3)
 
 
-def both_sides(env_id: str, zoo: Zoo, seed: int, have_sb3: bool) -> dict[str, Side]:
-    """One seed's run of ours and then of sb3's, in turn, so load falls on both alike."""
+def both_sides(
+    env_id: str, zoo: Zoo, seed: int, have_sb3: bool, keep: Path | None = None
+) -> tuple[dict[str, Side], bool]:
+    """One seed's run of ours and then of sb3's, in turn, so load falls on both alike, and
+    whether it was read back from ``keep`` (which holds this seed's sides: kept once run)."""
+    wanted = ["ours", "sb3"] if have_sb3 else ["ours"]
+    kept = None if keep is None else keep / f"{env_id}_{zoo.iterations}_seed{seed}.npz"
+    if kept is not None and kept.exists():
+        with np.load(kept) as f:
+            if [str(n) for n in f["sides"]] == wanted:
+                return {n: Side(f[f"{n}_ended"], f[f"{n}_returns"], *f[f"{n}_times"])
+                        for n in wanted}, True  # fmt: skip
     torch.set_num_threads(1)
     sides = {"ours": ours(env_id, zoo, seed)}
     if have_sb3:
         sides["sb3"] = sb3(env_id, zoo, seed)
-    return sides
+    if kept is not None:
+        kept.parent.mkdir(parents=True, exist_ok=True)
+        arrays = {}
+        for n, side in sides.items():
+            arrays |= {f"{n}_ended": side.ended, f"{n}_returns": side.returns,
+                       f"{n}_times": np.array([side.wall, side.cpu])}  # fmt: skip
+        partial = kept.with_name(kept.stem + ".partial.npz")
+        np.savez(partial, sides=np.array(wanted), **arrays)
+        partial.replace(kept)  # whole or absent: a kill while writing keeps no half seed
+    return sides, False
 
 
 def report(rows: dict[str, list[tuple[float, ...]]], total: int, have_sb3: bool) -> None:

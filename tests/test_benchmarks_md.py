@@ -329,3 +329,26 @@ def test_the_group_profile_finds_the_loops_sampler_and_splits_its_time() -> None
     assert 0 < split["sampler"] < stats.total_tt  # type: ignore[attr-defined]
     parts = split["play"] + split["actors"] + split["envs"] + split["own"]
     assert split["play"] > 0 and parts == pytest.approx(split["sampler"])
+
+
+def test_the_anchor_keeps_each_seed_and_reads_it_back_for_the_same_sides(tmp_path, monkeypatch):
+    """anchor_ppo --keep: a seed's sides are kept once run and read back unchanged rather than
+    run again; a kept seed without a side this run needs (sb3's) is run again."""
+    import numpy as np
+
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    import anchor_ppo
+
+    zoo = anchor_ppo.Zoo(2, 1, anchor_ppo.ZOO["CartPole-v1"].algo)
+    sides, read = anchor_ppo.both_sides("CartPole-v1", zoo, 3, False, tmp_path)
+    assert not read and list(sides) == ["ours"] and len(sides["ours"].ended) > 0
+    monkeypatch.setattr(anchor_ppo, "ours", lambda *a: pytest.fail("a kept seed ran again"))
+    again, read = anchor_ppo.both_sides("CartPole-v1", zoo, 3, False, tmp_path)
+    assert read and np.array_equal(again["ours"].returns, sides["ours"].returns)
+    assert again["ours"].cpu == sides["ours"].cpu
+    ran = []
+    monkeypatch.setattr(anchor_ppo, "ours", lambda *a: ran.append(a) or sides["ours"])
+    monkeypatch.setattr(anchor_ppo, "sb3", lambda *a: sides["ours"])
+    both, read = anchor_ppo.both_sides("CartPole-v1", zoo, 3, True, tmp_path)
+    assert not read and ran and list(both) == ["ours", "sb3"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["CartPole-v1_1_seed3.npz"]
