@@ -316,6 +316,7 @@ class RunLog:
     def write(self, topic: str, record: Mapping[str, Any]) -> None:
         with self._writing():  # a full chunk goes to the file here
             channel = self._channel(topic, record)
+            record = record if isinstance(record, dict) else dict(record)
             try:
                 data = _STRICT_JSON.encode(record)  # most records: every number finite
             except ValueError:
