@@ -16,6 +16,8 @@ Rows (the other scripts in this folder break each one down):
   any backend with its exact dynamics on one core (``bench_sampling.py`` breaks sampling down);
 - a Fig. 2.3 run against stepping its env alone for as many steps (random actions);
 - the KNN baseline's time on a 5000-step batch, and the start-up of a one-iteration run;
+- our PPO against Stable-Baselines3's on rl-baselines3-zoo's CartPole-v1 settings
+  (``anchor_ppo.py``; the ``bench`` extra), ``--ppo-iterations`` rollouts, in-run, in turn;
 - the peak memory of a 50-seed WGPPI group (``bench_groups.py``; no target).
 
 The project's modules are byte-compiled first, as pip compiles an installed package's: where
@@ -23,6 +25,7 @@ The project's modules are byte-compiled first, as pip compiles an installed pack
 torch's and the other dependencies' come compiled.
 
 Usage: python benchmarks/targets.py [--iterations 100] [--peer-iterations 3] [--reps 3]
+       [--ppo-iterations 40]
 """
 
 from __future__ import annotations
@@ -45,6 +48,7 @@ import torch
 from hydra import compose, initialize_config_dir
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
+import anchor_ppo
 import bench_groups
 import bench_iteration
 import bench_knn
@@ -90,10 +94,11 @@ def compared(name: str, ours: float, peer: float, target: float, unit: str, rate
     )
 
 
-def has_sb3() -> bool:
-    """Whether sb3-contrib (the optional ``bench`` extra) can be imported."""
+def has_sb3(module: str = "sb3_contrib") -> bool:
+    """Whether ``module`` of the optional ``bench`` extra (sb3-contrib, stable-baselines3) can
+    be imported."""
     try:
-        import sb3_contrib  # noqa: F401
+        __import__(module)
     except ImportError:
         return False
     return True
@@ -147,6 +152,24 @@ def against_sb3(iterations: int, peer_iterations: int, reps: int) -> list[Row]:
         compared(names[0], in_run, pace, 100, "/s", rate=True),
         compared(names[1], whole, steps / (start + steps / pace), 30, "/s", rate=True),
     ]
+
+
+def ppo_against_sb3(iterations: int, reps: int) -> Row:
+    """Our PPO on fixed-length rollouts against Stable-Baselines3's PPO on the same work:
+    rl-baselines3-zoo's CartPole-v1 settings (``anchor_ppo.py``) for ``iterations`` rollouts of
+    seed 0, in-run steps/s (over the training's wall time), each the best of ``reps``, in turn.
+    Without stable-baselines3: ours alone, the peer's cells skipped."""
+    env, base = "CartPole-v1", anchor_ppo.ZOO["CartPole-v1"]
+    zoo = anchor_ppo.Zoo(base.envs, iterations, base.algo)
+    steps = zoo.envs * zoo.algo.n_steps * iterations
+    peer, ours, theirs = has_sb3("stable_baselines3"), [], []
+    for _ in range(reps):
+        ours.append(steps / anchor_ppo.ours(env, zoo, 0).wall)
+        theirs += [steps / anchor_ppo.sb3(env, zoo, 0).wall] if peer else []
+    name = "PPO (the zoo's CartPole-v1) vs sb3's PPO, in-run"
+    if not peer:
+        return (name, f"{max(ours):,.0f} /s", "-", "-", ">= 20x", SKIPPED)
+    return compared(name, max(ours), max(theirs), 20, "/s", rate=True)
 
 
 def fig2_3_against_env(iterations: int) -> tuple[float, float]:
@@ -251,9 +274,10 @@ def main() -> None:
     parser.add_argument("--reps", type=int, default=3)
     parser.add_argument("--card-runs", type=int, default=2)
     parser.add_argument("--startup-runs", type=int, default=7)
+    parser.add_argument("--ppo-iterations", type=int, default=40, help="the PPO row's rollouts")
     args = parser.parse_args()
     for package in ("hrl_trpo", "hydra_plugins"):  # only the stale files
-        compileall.compile_dir(bench_sampling.ROOT / package, quiet=1)
+        compileall.compile_dir(ROOT / package, quiet=1)
     torch.set_num_threads(1)
     rows = against_sb3(args.iterations, args.peer_iterations, args.reps)
 
@@ -280,6 +304,8 @@ def main() -> None:
         imports = [sys.executable, "-c", "import torch, gymnasium"]
         ours_s, peer_s = paired(cmd, imports, args.startup_runs, bench_sampling.ROOT, warm=True)
     rows.append(compared("start-up vs importing torch", ours_s, peer_s, 1.5, "s", rate=False))
+
+    rows.append(ppo_against_sb3(args.ppo_iterations, args.reps))
 
     memory = bench_groups.measure("fig3_2", "wgppi", 50, 20)["peak_mb"]
     rows.append(("peak memory, 50-seed WGPPI group", f"{memory:,.0f} MB", "-", "-", "-", "-"))

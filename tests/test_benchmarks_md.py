@@ -352,3 +352,13 @@ def test_the_anchor_keeps_each_seed_and_reads_it_back_for_the_same_sides(tmp_pat
     both, read = anchor_ppo.both_sides("CartPole-v1", zoo, 3, True, tmp_path)
     assert not read and ran and list(both) == ["ours", "sb3"]
     assert sorted(p.name for p in tmp_path.iterdir()) == ["CartPole-v1_1_seed3.npz"]
+
+
+def test_without_sb3_the_ppo_row_measures_ours_and_says_how_to_install_it(monkeypatch) -> None:
+    """The PPO row without stable-baselines3: our in-run rate (a real one-rollout run), the
+    peer's cells skipped with the install line."""
+    targets = _targets()
+    monkeypatch.setitem(sys.modules, "stable_baselines3", None)  # its import fails
+    name, ours, peer, ratio, target, met = targets.ppo_against_sb3(iterations=1, reps=1)
+    assert (peer, ratio, target, met) == ("-", "-", ">= 20x", targets.SKIPPED)
+    assert name.startswith("PPO") and float(ours.split()[0].replace(",", "")) > 0
