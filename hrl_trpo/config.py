@@ -565,19 +565,7 @@ def _check_algo(a: DictConfig) -> None:
     for key in ("batch_steps", "record_steps", "outer_steps", "sub_buffer", "gate_buffer"):
         if key in a:
             _positive_int(a, key)
-    if issubclass(schema, KNNKeys):
-        _positive_int(a, "k")
-        _check(0 <= a.alpha < math.inf, "algo.alpha", a.alpha, "must be finite, >= 0")
-    if "baseline" in a:
-        _check_choice(a.baseline, "algo.baseline", BASELINES)
-        if a.baseline != "knn":
-            for f in dataclasses.fields(KNNKeys):
-                _check(
-                    a[f.name] == f.default,
-                    f"algo.{f.name}",
-                    a[f.name],
-                    f"applies to algo.baseline=knn only (algo.baseline={a.baseline})",
-                )
+    _check_baseline(a, schema)
     if issubclass(schema, WGPPIKeys):
         _positive_int(a, "memory")
         plain = "the plain method" if issubclass(schema, FirstOrderConfig) else "vanilla TRPO"
@@ -586,23 +574,46 @@ def _check_algo(a: DictConfig) -> None:
     if issubclass(schema, FirstOrderWGPPIKeys):
         _check_choice(a.wgppi_reading, "algo.wgppi_reading", WGPPI_READINGS)
     if issubclass(schema, HierKeys):
-        _positive_int(a, "options")
-        _finite_positive(a, "delta_sub")
-        _finite_positive(a, "delta_option")
-        _check(
-            0 <= a.prune_threshold < 1,
-            "algo.prune_threshold",
-            a.prune_threshold,
-            "must be in [0, 1) (0 turns pruning off)",
-        )
-        _positive_int(a, "prune_min_updates", 0)
-        if issubclass(schema, WGPPIKeys):
+        _check_hier(a, schema)
+
+
+def _check_baseline(a: DictConfig, schema: type) -> None:
+    """The baseline is one we have, and the KNN keys are set only for the KNN baseline."""
+    if issubclass(schema, KNNKeys):
+        _positive_int(a, "k")
+        _check(0 <= a.alpha < math.inf, "algo.alpha", a.alpha, "must be finite, >= 0")
+    if "baseline" not in a:
+        return
+    _check_choice(a.baseline, "algo.baseline", BASELINES)
+    if a.baseline != "knn":
+        for f in dataclasses.fields(KNNKeys):
             _check(
-                a.distance != "wasserstein2",
-                "algo.distance",
-                a.distance,
-                "undefined for the categorical gating network",
+                a[f.name] == f.default,
+                f"algo.{f.name}",
+                a[f.name],
+                f"applies to algo.baseline=knn only (algo.baseline={a.baseline})",
             )
+
+
+def _check_hier(a: DictConfig, schema: type) -> None:
+    """Algs. 3 and 4: their options, step sizes, pruning, option choice and M count."""
+    _positive_int(a, "options")
+    _finite_positive(a, "delta_sub")
+    _finite_positive(a, "delta_option")
+    _check(
+        0 <= a.prune_threshold < 1,
+        "algo.prune_threshold",
+        a.prune_threshold,
+        "must be in [0, 1) (0 turns pruning off)",
+    )
+    _positive_int(a, "prune_min_updates", 0)
+    if issubclass(schema, WGPPIKeys):
+        _check(
+            a.distance != "wasserstein2",
+            "algo.distance",
+            a.distance,
+            "undefined for the categorical gating network",
+        )
     if "option_choice" in a:
         _check_choice(a.option_choice, "algo.option_choice", OPTION_CHOICES)
     if "m_counts" in a:
