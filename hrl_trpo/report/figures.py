@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import seaborn as sns
+from matplotlib.axes import Axes
 from matplotlib.backends.backend_agg import RendererAgg
 from matplotlib.figure import Figure
 from matplotlib.font_manager import FontProperties
@@ -141,39 +142,60 @@ def plot_curves(
         panel = curves[curves["env"] == env]
         for method in methods:
             runs = panel[panel["method"] == method]
-            if runs.empty:
-                continue
-            b = band(runs)
-            n = runs["run_dir"].nunique()
-            low, high = b["mean"] - b["sd"], b["mean"] + b["sd"]
-            if kind in ("sd", "clipped") and env in bounds:
-                low, high = (np.clip(v, *bounds[env]) for v in (low, high))
-            elif kind == "ci":
-                low, high = ci_band(matrix(runs, x), confidence)
-            label = f"{method} (n={n})"
-            if len(b) == 1:  # one point: a marker, its band an error bar
-                mean = b["mean"].to_numpy()
-                spread = np.nan_to_num([mean - np.asarray(low), np.asarray(high) - mean])
-                ax.errorbar(b["x"], mean, yerr=spread, fmt="o", capsize=4,
-                            color=colors[method], label=label)  # fmt: skip
-                continue
-            ax.plot(b["x"], b["mean"], color=colors[method], label=label)
-            ax.fill_between(b["x"], low, high, color=colors[method], alpha=0.2)
-        ax.set_title(env)
-        ax.set_xlabel(X_LABELS[x])
-        if x == "env_steps":
-            ax.xaxis.set_major_formatter(EngFormatter(sep=""))
-        else:
-            ax.xaxis.set_major_locator(MaxNLocator(integer=True))
-        if panel[x].nunique() == 1:  # runs of one iteration: one tick, at their point
-            ax.set_xticks(panel[x].unique()[:1])
-        ax.set_ylabel("batch mean return")
-        ax.grid(alpha=0.3)
-        ax.legend(loc="best", fontsize="small")
+            if not runs.empty:
+                label = f"{method} (n={runs['run_dir'].nunique()})"
+                limits = bounds.get(env) if kind in ("sd", "clipped") else None
+                _draw_method(ax, runs, band(runs), x, colors[method], label, kind, limits,
+                             confidence)  # fmt: skip
+        _label_panel(ax, panel, env, x)
     text = f"{title}\n{subtitle}" if subtitle else title
     width = fig.get_figwidth() * TITLE_WIDTH
     fig.suptitle(wrap_to_width(text, width, fig.dpi), fontsize=TITLE_SIZE)
     return fig
+
+
+def _draw_method(
+    ax: Axes,
+    runs: pd.DataFrame,
+    b: pd.DataFrame,
+    x: str,
+    color: object,
+    label: str,
+    kind: str,
+    limits: Sequence[float] | None,
+    confidence: float,
+) -> None:
+    """One method's mean line of ``runs`` (their band ``b``) and its band, ± 1 sd clipped to
+    ``limits`` when given, or the bootstrap CI (``kind`` ``ci``); a single point is a marker
+    with an error bar."""
+    low, high = b["mean"] - b["sd"], b["mean"] + b["sd"]
+    if limits is not None:
+        low, high = (np.clip(v, *limits) for v in (low, high))
+    elif kind == "ci":
+        low, high = ci_band(matrix(runs, x), confidence)
+    if len(b) == 1:
+        mean = b["mean"].to_numpy()
+        spread = np.nan_to_num([mean - np.asarray(low), np.asarray(high) - mean])
+        ax.errorbar(b["x"], mean, yerr=spread, fmt="o", capsize=4, color=color, label=label)
+        return
+    ax.plot(b["x"], b["mean"], color=color, label=label)
+    ax.fill_between(b["x"], low, high, color=color, alpha=0.2)
+
+
+def _label_panel(ax: Axes, panel: pd.DataFrame, env: str, x: str) -> None:
+    """An env's panel titled and labelled, its x ticks whole iterations or engineering steps
+    (one tick where its runs have one point), with a grid and a legend."""
+    ax.set_title(env)
+    ax.set_xlabel(X_LABELS[x])
+    if x == "env_steps":
+        ax.xaxis.set_major_formatter(EngFormatter(sep=""))
+    else:
+        ax.xaxis.set_major_locator(MaxNLocator(integer=True))
+    if panel[x].nunique() == 1:  # runs of one iteration: one tick, at their point
+        ax.set_xticks(panel[x].unique()[:1])
+    ax.set_ylabel("batch mean return")
+    ax.grid(alpha=0.3)
+    ax.legend(loc="best", fontsize="small")
 
 
 def save(fig: Figure, stem: Path) -> list[Path]:
