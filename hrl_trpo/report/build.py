@@ -135,63 +135,65 @@ def _claims(
     panels: Sequence[Panel],
     cfg: ReportConfig,
 ) -> list[ClaimResult]:
-    """Each pair's verdict on its claim (:func:`_claimed`): its primary tests (every criterion
-    in every env) as one Holm family, the criteria per env, then all envs together; and the
-    secondary metrics' effects at the report's confidence, unadjusted. The figure's claim
-    follows the sequential rule from the thesis's seeds; a split claim has one look."""
+    """Each pair's verdict on its claim (:func:`_claimed`, :func:`_claim_result`). The figure's
+    claim follows the sequential rule from the thesis's seeds; a split claim has one look."""
     figure_plan = None
     if cfg.sequential and spec.thesis_seeds:
         figure_plan = stats.SequentialPlan.starting_at(spec.thesis_seeds, cfg.alpha)
-    out = []
-    for variant, reference, claim, split in claimed:
-        plan = None if split else figure_plan
-        family = [(panel, name) for panel in panels for name in claim.criteria]
-        differences = [
-            stats.paired_differences(panel.per_run, variant, reference, PRIMARY[name])
-            .sort_index()
-            .to_numpy()
-            for panel, name in family
-        ]
-        seeds = min(len(d) for d in differences)
-        alpha, look = plan.level(seeds) if plan else (cfg.alpha, None)
-        decisions = stats.decide_family(
-            differences,
-            [PRIMARY[name] for _, name in family],
-            [claim.margin(panel.env, _bounds(cfg, panel.env)) for panel, _ in family],
-            alpha,
-        )
-        tests = [
-            ClaimTest(panel.env, name, decision)
-            for (panel, name), decision in zip(family, decisions, strict=True)
-        ]
-        criteria = {panel.env: {} for panel in panels}
-        for test in tests:
-            criteria[test.env][test.criterion] = test.decision.verdict
-        per_env = {env: stats.all_of(list(v.values())) for env, v in criteria.items()}
-        primary = {PRIMARY[name] for name in claim.criteria}
-        secondary = [m for name in claim.criteria for m in CRITERIA[name] if m not in primary]
-        effects = {
-            panel.env: _effects(panel, variant, reference, dict.fromkeys(secondary), cfg)
-            for panel in panels
-        }
-        overall = stats.all_of(list(per_env.values()))
-        at = Look(alpha)
-        if plan is not None:
-            at = Look(alpha, look, plan.looks, plan.next_seeds(overall, seeds))
-        out.append(
-            ClaimResult(
-                claim.text,
-                variant,
-                reference,
-                criteria,
-                per_env,
-                overall,
-                tests,
-                effects,
-                at,
-            )
-        )
-    return out
+    return [
+        _claim_result(variant, reference, claim, None if split else figure_plan, panels, cfg)
+        for variant, reference, claim, split in claimed
+    ]
+
+
+def _claim_result(
+    variant: str,
+    reference: str,
+    claim: Claim,
+    plan: stats.SequentialPlan | None,
+    panels: Sequence[Panel],
+    cfg: ReportConfig,
+) -> ClaimResult:
+    """One pair's verdict on ``claim``: its primary tests (every criterion in every env) as one
+    Holm family at ``plan``'s level for its seeds (the report's ``alpha`` without a plan), the
+    criteria per env, then all envs together; and the secondary metrics' effects at the
+    report's confidence, unadjusted."""
+    family = [(panel, name) for panel in panels for name in claim.criteria]
+    differences = [
+        stats.paired_differences(panel.per_run, variant, reference, PRIMARY[name])
+        .sort_index()
+        .to_numpy()
+        for panel, name in family
+    ]
+    seeds = min(len(d) for d in differences)
+    alpha, look = plan.level(seeds) if plan else (cfg.alpha, None)
+    decisions = stats.decide_family(
+        differences,
+        [PRIMARY[name] for _, name in family],
+        [claim.margin(panel.env, _bounds(cfg, panel.env)) for panel, _ in family],
+        alpha,
+    )
+    tests = [
+        ClaimTest(panel.env, name, decision)
+        for (panel, name), decision in zip(family, decisions, strict=True)
+    ]
+    criteria = {panel.env: {} for panel in panels}
+    for test in tests:
+        criteria[test.env][test.criterion] = test.decision.verdict
+    per_env = {env: stats.all_of(list(v.values())) for env, v in criteria.items()}
+    primary = {PRIMARY[name] for name in claim.criteria}
+    secondary = [m for name in claim.criteria for m in CRITERIA[name] if m not in primary]
+    effects = {
+        panel.env: _effects(panel, variant, reference, dict.fromkeys(secondary), cfg)
+        for panel in panels
+    }
+    overall = stats.all_of(list(per_env.values()))
+    at = Look(alpha)
+    if plan is not None:
+        at = Look(alpha, look, plan.looks, plan.next_seeds(overall, seeds))
+    return ClaimResult(
+        claim.text, variant, reference, criteria, per_env, overall, tests, effects, at
+    )
 
 
 def _claimed(
