@@ -362,3 +362,14 @@ def test_without_sb3_the_ppo_row_measures_ours_and_says_how_to_install_it(monkey
     name, ours, peer, ratio, target, met = targets.ppo_against_sb3(iterations=1, reps=1)
     assert (peer, ratio, target, met) == ("-", "-", ">= 20x", targets.SKIPPED)
     assert name.startswith("PPO") and float(ours.split()[0].replace(",", "")) > 0
+
+
+def test_the_combined_reports_command_names_the_claims_files_figures_in_the_catalogs_order():
+    """The reproduction page's command reports every figure the claims file holds, each by the
+    glob of its key, thesis figures first, wrapped into continued lines."""
+    tests = [{"figure": f} for f in ("beyond_ppo_knn", "fig3_4", "fig2_3", "fig3_4", "fig3_1")]
+    command = reproduction_md.combined_report(tests, width=40)
+    assert command.replace(" \\\n    ", " ").split() == [
+        "hrl-trpo-report", "fig2_3*", "fig3_1*", "fig3_4*", "beyond_ppo_knn*", "name=full_claims"
+    ]  # fmt: skip
+    assert all(len(line) <= 40 for line in command.splitlines())

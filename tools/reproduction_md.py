@@ -41,17 +41,34 @@ each command, one line per finished job, and after each figure its time and an e
 what remains. With `RESUME=1` a killed reproduction goes on, its finished jobs kept byte for
 byte (`tests/test_reproduce.py`). The claims of all full-scale figures in one report, each
 figure's sweep with the seed blocks the sequential rule added (`FIG.seedsLO-HI`), the thesis's
-figures and those beyond it that have run:
+figures and those beyond it that have run (the figures of `docs/claims_full.json`):
 
 ```bash
 cd runs/reproduce/full
-hrl-trpo-report fig3_1* fig3_2* fig3_3* fig3_4* fig4_2* beyond_reinforce_knn* \\
-    beyond_reinforce_wgppi* name=full_claims
+{command}
 ```
 
 Its `claims.md` is kept as [claims_full.md](claims_full.md) and its `claims.json` as
 `docs/claims_full.json`, from which the tables below are generated; the same claims at two
 dispatch levels: [claims_levels.md](claims_levels.md)."""
+
+
+def combined_report(tests: Sequence[dict[str, Any]], width: int = 92) -> str:
+    """The command that reports the figures of ``tests`` together: each figure's sweeps by the
+    glob of its key (its sweep, its seed blocks, a reading's sweep named after it), in the
+    catalog's order, wrapped at ``width``."""
+    words = ["hrl-trpo-report"]
+    words += [f"{key}*" for key in dict.fromkeys(t["figure"] for t in in_figure_order(tests))]
+    words.append("name=full_claims")
+    lines = [words[0]]
+    for word in words[1:]:
+        if len(lines[-1]) + 1 + len(word) + 2 > width:
+            lines[-1] += " \\"
+            lines.append("    " + word)
+        else:
+            lines[-1] += " " + word
+    return "\n".join(lines)
+
 
 EXTRAS = """\
 Each reading of ours ([readings.md](readings.md)) against its alternative is a paired sweep of
@@ -284,7 +301,7 @@ def render(
         preset_table,
         "## `./reproduce.sh`",
         f"```text\n{help_text}\n```",
-        SCRIPT,
+        SCRIPT.format(command=combined_report(claims["tests"])),
         "## Results",
         provenance(claims, source),
         figures(claims, docs),
