@@ -145,20 +145,47 @@ def sweep_jobs(preset: str) -> list[list[str]]:
     ]
 
 
-def job_records(
-    preset: str, job: list[str], out_dir: Path, extra: list[str]
-) -> dict[str, list[dict[str, Any]]]:
-    """Run one job at tiny scale; its messages by topic, in the order they were written."""
+def tiny_config(preset: str, job: list[str], extra: list[str]) -> Any:
+    """``preset``'s job ``job`` composed at the records' scale: ``ITERATIONS`` iterations and
+    batches capped at ``MAX_BATCH`` steps, the caps applied as Hydra applies an override."""
     from hydra import compose, initialize_config_dir
-    from mcap.reader import make_reader
 
-    from hrl_trpo.app.run import METRICS_FILE, run
+    from hrl_trpo.app.hydra_adapter import apply_overrides
 
     overrides = [f"experiment={preset}", *job, f"iterations={ITERATIONS}", *extra]
     with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
         cfg = compose("config", overrides=overrides)
-        caps = [f"algo.{k}={MAX_BATCH}" for k in BATCH_KEYS if cfg.algo.get(k, 0) > MAX_BATCH]
-        cfg = compose("config", overrides=[*overrides, *caps])
+    apply_overrides(cfg, [f"algo.{k}={MAX_BATCH}" for k in BATCH_KEYS
+                          if cfg.algo.get(k, 0) > MAX_BATCH])  # fmt: skip
+    return cfg
+
+
+def job_records(
+    preset: str,
+    job: list[str],
+    out_dir: Path,
+    extra: list[str],
+    families: dict[tuple[str, ...], Any] | None = None,
+) -> dict[str, list[dict[str, Any]]]:
+    """Run one job at tiny scale; its messages by topic, in the order they were written. With
+    ``families``, a job whose family (its overrides but ``seed``) is there is that config with
+    its seed applied, and a new family's config is kept there."""
+    import copy
+
+    from mcap.reader import make_reader
+
+    from hrl_trpo.app.hydra_adapter import apply_overrides
+    from hrl_trpo.app.run import METRICS_FILE, run
+
+    seeds = [o for o in job if o.split("=", 1)[0] == "seed"]
+    family = tuple(o for o in job if o not in seeds)
+    if families is not None and family in families and len(seeds) == 1:
+        cfg = copy.deepcopy(families[family])
+        apply_overrides(cfg, seeds)
+    else:
+        cfg = tiny_config(preset, job, extra)
+        if families is not None:
+            families[family] = copy.deepcopy(cfg)
     run(cfg, out_dir, progress=False)
     topics: dict[str, list[dict[str, Any]]] = {}
     with open(out_dir / METRICS_FILE, "rb") as f:
@@ -171,9 +198,12 @@ def job_records(
 def preset_records(
     preset: str, tmp: Path, extra: list[str] = ()
 ) -> dict[str, dict[str, list[dict[str, Any]]]]:
-    """Every job of ``preset``'s tiny sweep: ``job -> topic -> records``."""
+    """Every job of ``preset``'s tiny sweep: ``job -> topic -> records``. The jobs of a family
+    that differ only in ``seed`` are composed once, each other seed applied to the family's
+    config as the seed-group launcher applies it (``SweepComposer``)."""
+    families: dict[tuple[str, ...], Any] = {}
     return {
-        ",".join(job): job_records(preset, job, tmp / str(i), list(extra))
+        ",".join(job): job_records(preset, job, tmp / str(i), list(extra), families)
         for i, job in enumerate(sweep_jobs(preset))
     }
 
