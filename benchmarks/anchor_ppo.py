@@ -163,8 +163,13 @@ def main() -> None:
     args = parser.parse_args()
     if args.jobs < 1 or args.seeds < 2:
         parser.error(f"--jobs {args.jobs} --seeds {args.seeds}: give at least 1 job and 2 seeds")
-    if args.keep is not None and args.keep.exists() and not args.keep.is_dir():
-        parser.error(f"--keep {args.keep}: not a folder")
+    if args.keep is not None:
+        try:  # here, not when the first seed ends
+            args.keep.mkdir(parents=True, exist_ok=True)
+            (args.keep / ".writable").touch()
+            (args.keep / ".writable").unlink()
+        except OSError as e:
+            parser.error(f"--keep {args.keep}: not a folder this can write in ({e.strerror})")
     torch.set_num_threads(1)
     zoo = ZOO[args.env]
     if args.iterations:

@@ -276,6 +276,8 @@ def main() -> None:
     parser.add_argument("--startup-runs", type=int, default=7)
     parser.add_argument("--ppo-iterations", type=int, default=40, help="the PPO row's rollouts")
     args = parser.parse_args()
+    if args.ppo_iterations < 1 or args.reps < 1:
+        parser.error(f"--ppo-iterations {args.ppo_iterations} --reps {args.reps}: give at least 1")
     for package in ("hrl_trpo", "hydra_plugins"):  # only the stale files
         compileall.compile_dir(ROOT / package, quiet=1)
     torch.set_num_threads(1)

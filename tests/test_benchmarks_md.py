@@ -373,3 +373,16 @@ def test_the_combined_reports_command_names_the_claims_files_figures_in_the_cata
         "hrl-trpo-report", "fig2_3*", "fig3_1*", "fig3_4*", "beyond_ppo_knn*", "name=full_claims"
     ]  # fmt: skip
     assert all(len(line) <= 40 for line in command.splitlines())
+
+
+def test_the_anchor_refuses_a_keep_it_cannot_write_in_before_it_runs(tmp_path) -> None:
+    """--keep naming a file: one line, exit 2, before any seed runs; the file as it was."""
+    import subprocess
+
+    taken = tmp_path / "taken"
+    taken.write_text("mine")
+    cmd = [sys.executable, str(ROOT / "benchmarks" / "anchor_ppo.py"), "--keep", str(taken)]
+    out = subprocess.run(cmd, capture_output=True, text=True)
+    assert out.returncode == 2 and "Traceback" not in out.stderr
+    assert f"--keep {taken}: not a folder" in out.stderr.strip().splitlines()[-1]
+    assert taken.read_text() == "mine"
