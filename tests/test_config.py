@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import re
 
+import gymnasium as gym
 import numpy as np
 import pytest
 import torch
@@ -16,7 +17,7 @@ from omegaconf import OmegaConf
 from omegaconf.errors import ConfigAttributeError, ValidationError
 
 from hrl_trpo.app.cli import CONF_DIR
-from hrl_trpo.config import ALGO_SCHEMAS, ConfigError, validate
+from hrl_trpo.config import ALGO_SCHEMAS, ROLLOUT_SCHEMAS, ConfigError, validate
 from hrl_trpo.envs.make import make_env
 from hrl_trpo.learners import LEARNERS
 from hrl_trpo.shared import UserError
@@ -157,7 +158,7 @@ def test_resolved_config_round_trips_as_yaml() -> None:
 # -- one schema per algorithm: explicit choices, every default once --------------------------
 
 
-@pytest.mark.parametrize("algo", options("algo"))
+@pytest.mark.parametrize("algo", sorted(ALGO_SCHEMAS))
 @pytest.mark.parametrize("env", options("env"))
 def test_every_algo_composes_with_every_env(algo: str, env: str) -> None:
     """Each pair composes, validates and builds its learner (Wasserstein-free defaults)."""
@@ -170,8 +171,30 @@ def test_every_algo_composes_with_every_env(algo: str, env: str) -> None:
     assert learner.batch_steps >= 1
 
 
+@pytest.mark.parametrize("env", options("env"))
+def test_the_rollout_algo_composes_with_every_env_and_refuses_continuous_actions(env: str) -> None:
+    """``algo=ppo_rollout`` builds its run on every discrete-action env and refuses the others
+    in one line (its actor is categorical)."""
+    from hrl_trpo.learners.rollout import start_run
+
+    cfg = compose("config", overrides=["algo=ppo_rollout", f"env={env}"])
+    validate(cfg)
+    assert OmegaConf.get_type(cfg.algo) is ROLLOUT_SCHEMAS["ppo_rollout"]
+    made = make_env(cfg.env)
+    discrete = isinstance(made.action_space, gym.spaces.Discrete)
+    made.close()
+    if not discrete:
+        with pytest.raises(UserError, match=r"^algo=ppo_rollout takes discrete actions"):
+            start_run(cfg.algo, cfg.env, 1, 0, 1)
+        return
+    ppo = start_run(cfg.algo, cfg.env, 2, 0, 1)
+    ppo.venv.close()
+    assert ppo.total_steps == 2 * cfg.algo.n_steps
+
+
 def test_every_algo_option_is_a_schema_and_a_learner() -> None:
-    assert options("algo") == sorted(ALGO_SCHEMAS) == sorted(LEARNERS)
+    assert options("algo") == sorted({**ALGO_SCHEMAS, **ROLLOUT_SCHEMAS})
+    assert sorted(ALGO_SCHEMAS) == sorted(LEARNERS)
 
 
 @pytest.mark.parametrize(

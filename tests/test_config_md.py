@@ -79,12 +79,15 @@ def test_each_family_has_its_section() -> None:
     assert found[reinforce] == {}  # REINFORCE: the first-order keys, none of its own
 
 
-@pytest.mark.parametrize("name", sorted(config.ALGO_SCHEMAS))
+SCHEMAS = {**config.ALGO_SCHEMAS, **config.ROLLOUT_SCHEMAS}
+
+
+@pytest.mark.parametrize("name", sorted(SCHEMAS))
 def test_every_algorithms_keys_are_its_section_and_its_bases(name: str) -> None:
     """An algorithm's section and those of the schemas it extends hold each of its fields, the
     nearest at the schema's own default (``algo.name`` is the ``algo=`` choice itself)."""
     found = sections()
-    schema = chain = config.ALGO_SCHEMAS[name]
+    schema = chain = SCHEMAS[name]
     keys: dict[str, str] = {}
     while True:
         for key, default in section_of(found, chain).items():

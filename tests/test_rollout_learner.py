@@ -195,7 +195,9 @@ def test_the_records_go_into_a_run_log_as_a_runs_do(tmp_path: Path) -> None:
     with RunLog(path, {"algo": "ppo_rollout"}, "algo: {name: ppo_rollout}\n") as log:
         learner = ppo(Counting(2, limit=3, terminate=True), iterations=3)
         flushed: list[int] = []
-        run = train(learner, 3, log.write, lambda it: (log.flush(), flushed.append(it)))
+        run = train(
+            learner, 3, log.write, lambda rec: (log.flush(), flushed.append(rec["iteration"]))
+        )
     assert flushed == [0, 1, 2]
     data = read_run(path)
     assert data.iterations["env_steps"].tolist() == [10, 20, 30]

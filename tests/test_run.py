@@ -22,6 +22,7 @@ from hrl_trpo.core.policies import LinearSoftmax
 from hrl_trpo.envs.sampler import sample_episodes
 from hrl_trpo.logs.mcaplog import read_run
 from hrl_trpo.shared import TIMING, RunFault, UserError
+from tests.helpers import assert_same_records
 
 ITERATION_FIELDS = {
     "iteration",
@@ -582,3 +583,77 @@ def test_a_group_refuses_a_run_whose_command_line_gave_a_bool_key_a_number(tmp_p
     results = run_group(cfgs, [tmp_path / "a", tmp_path / "b"], overrides=[bad, good])
     assert isinstance(results[0], UserError) and "leave_one_out=7" in str(results[0])
     assert not (tmp_path / "a").exists() and (tmp_path / "b" / METRICS_FILE).exists()
+
+
+ROLLOUT = ("algo=ppo_rollout", "env=cartpole_v1", "env.num_envs=4", "algo.n_steps=32",
+           "iterations=4")  # fmt: skip
+
+
+def test_a_rollout_run_logs_what_its_learner_trains_and_ends_as_a_run_does(tmp_path) -> None:
+    """``algo=ppo_rollout`` from the command line: the same episodes and records, bit for bit,
+    as :func:`hrl_trpo.learners.rollout.run_seed` (the anchor's) on the same seed, then the
+    ``done.json`` and objective every finished run gets; ``resume=true`` does not re-run it."""
+    from hrl_trpo.learners.rollout import run_seed
+    from hrl_trpo.logs.done import read_done
+
+    cfg = make_cfg(*ROLLOUT, "seed=3")
+    summary = run(cfg, tmp_path / "r", progress=False)
+    data = read_run(tmp_path / "r" / METRICS_FILE)
+    alone = run_seed(cfg.algo, cfg.env, 4, 3, 4)
+    assert not data.salvaged and data.metadata["run"]["algo"] == "ppo_rollout"
+    assert data.episodes["return"].tolist() == alone.episodes.returns
+    assert data.episodes["env_steps"].tolist() == alone.episodes.env_steps
+    expected = pd.DataFrame(alone.iterations).drop(columns=list(TIMING))
+    pd.testing.assert_frame_equal(data.iterations.drop(columns=list(TIMING)), expected,
+                                  check_exact=True, check_dtype=False)  # fmt: skip
+    done = read_done(tmp_path / "r")
+    assert done.ended == "finished" and done.iterations == 4
+    assert summary.env_steps == 4 * 4 * 32 == done.summary["env_steps"]
+    assert summary.final_return_mean == alone.iterations[-1]["return_mean"]
+    assert (tmp_path / "r" / "objective.json").exists()
+    before = (tmp_path / "r" / METRICS_FILE).read_bytes()
+    again = run(make_cfg(*ROLLOUT, "seed=3", "resume=true"), tmp_path / "r", progress=False)
+    assert (tmp_path / "r" / METRICS_FILE).read_bytes() == before
+    assert again.final_return_mean == summary.final_return_mean
+
+
+def test_a_rollout_run_refuses_continuous_actions_and_a_used_directory_writing_nothing(
+    tmp_path,
+) -> None:
+    with pytest.raises(UserError, match=r"^algo=ppo_rollout takes discrete actions; this env's"):
+        run(make_cfg("algo=ppo_rollout", "env=swimmer", "iterations=1"), tmp_path / "s")
+    assert not (tmp_path / "s").exists()
+    (tmp_path / "u").mkdir()
+    (tmp_path / "u" / METRICS_FILE).write_bytes(b"kept")
+    with pytest.raises(UserError, match=r"already exists: pick a new hydra\.run\.dir"):
+        run(make_cfg(*ROLLOUT), tmp_path / "u", progress=False)
+    assert (tmp_path / "u" / METRICS_FILE).read_bytes() == b"kept"
+    assert sorted(p.name for p in (tmp_path / "u").iterdir()) == [METRICS_FILE]
+
+
+def test_an_interrupted_rollout_run_is_left_killed_and_resume_starts_it_over(
+    tmp_path, monkeypatch
+) -> None:
+    """It keeps no checkpoint: Ctrl-C leaves its finished iterations as a killed run's log, and
+    ``resume=true`` sets that log aside and runs it from the start, to the records of a run
+    never stopped."""
+    from hrl_trpo.learners.rollout import RolloutPPO
+
+    real, calls = RolloutPPO.update, []
+
+    def update_then_stop(self, rollout):
+        calls.append(1)
+        if len(calls) == 3:
+            raise KeyboardInterrupt
+        return real(self, rollout)
+
+    monkeypatch.setattr(RolloutPPO, "update", update_then_stop)
+    with pytest.raises(KeyboardInterrupt):
+        run(make_cfg(*ROLLOUT), tmp_path / "r", progress=False)
+    with pytest.warns(UserWarning, match="salvaged 2 iterations"):
+        assert read_run(tmp_path / "r" / METRICS_FILE).salvaged
+    monkeypatch.setattr(RolloutPPO, "update", real)
+    run(make_cfg(*ROLLOUT, "resume=true"), tmp_path / "r", progress=False)
+    run(make_cfg(*ROLLOUT), tmp_path / "fresh", progress=False)
+    assert_same_records(tmp_path / "r", tmp_path / "fresh")
+    assert any(p.name.startswith(f"{METRICS_FILE}.replaced") for p in (tmp_path / "r").iterdir())

@@ -247,7 +247,7 @@ def algo_sections(ref: Reference) -> list[str]:
             + _table(ref, family, "algo.", _differs(family, base))
         )
     groups: dict[tuple[Any, ...], list[type]] = {}
-    for schema in config.ALGO_SCHEMAS.values():
+    for schema in {**config.ALGO_SCHEMAS, **config.ROLLOUT_SCHEMAS}.values():
         shape = tuple(
             (f.name, repr(_default(f))) for f in dataclasses.fields(schema) if f.name != "name"
         )

@@ -27,11 +27,18 @@ from hrl_trpo.app.room import (
     env_memory,
     have_text,
 )
-from hrl_trpo.config import CONF_DIR, EPISODEWISE, ConfigError, check_overrides, validate
+from hrl_trpo.config import (
+    CONF_DIR,
+    EPISODEWISE,
+    ROLLOUT_SCHEMAS,
+    ConfigError,
+    check_overrides,
+    validate,
+)
 from hrl_trpo.core.policies import Policy
 from hrl_trpo.envs.make import check_first_step, make_env
 from hrl_trpo.envs.vector import VectorEnv, make_vector_env
-from hrl_trpo.learners import LEARNERS
+from hrl_trpo.learners import LEARNERS, rollout
 from hrl_trpo.learners.base import Learner, env_policy
 from hrl_trpo.learners.loop import train_group
 from hrl_trpo.logs import DONE_FILE, ERROR_FILE, METRICS_FILE
@@ -122,7 +129,7 @@ def run_group(
     results: list[RunSummary | BaseException | None] = [None] * len(cfgs)
     given = overrides or [None] * len(cfgs)
     checks = checked or [None] * len(cfgs)
-    members: list[_Member] = []
+    members, rollouts = [], []
     for r, cfg in enumerate(cfgs):
         member = _Member(r, cfg, Path(out_dirs[r]), given[r], checks[r] is not None)
         try:
@@ -135,7 +142,10 @@ def run_group(
         except UserError as e:
             results[r] = e
         if results[r] is None:
-            members.append(member)
+            (rollouts if cfg.algo.name in ROLLOUT_SCHEMAS else members).append(member)
+    group = _group_progress(rollouts, label)
+    for k, m in enumerate(rollouts):  # each on its own loop, in the order they come
+        results[m.index] = _train_rollout(m, progress, (group, k) if group else None)
     together: dict[tuple[str, int], list[_Member]] = {}
     for m in members:
         together.setdefault((_shared(m.cfg), m.start), []).append(m)
@@ -245,6 +255,8 @@ def preflight(
         check_resources(cfg, env, env_policy(cfg, env))
         check_first_step(env, cfg.env)
         check_distance(cfg.algo, cfg.env.id, env.action_space)
+        if cfg.algo.name in ROLLOUT_SCHEMAS:
+            rollout.check_action_space(env.action_space)
     finally:
         env.close()
     resume = cfg.resume and out_dir is not None
@@ -338,11 +350,7 @@ def _train_members(
 ) -> None:
     """Train runs that start at the same iteration together, each from its checkpoint if it
     has one."""
-    group = None
-    if label is not None and members[0].cfg.progress_interval_s is not None:
-        totals = [m.cfg.iterations for m in members]
-        group = GroupProgress(label, totals, [m.start for m in members],
-                              members[0].cfg.progress_interval_s)  # fmt: skip
+    group = _group_progress(members, label)
     cfg0, per_run = members[0].cfg, members[0].cfg.env.num_envs
     streams = {m.index: np.random.SeedSequence(m.cfg.seed).spawn(3) for m in members}
 
@@ -395,6 +403,14 @@ def _train_members(
         for recorder in recorders:
             (recorder.runlog.abandon if stopped else recorder.runlog.close)()
     _end_members(started, recorders, failed, results, cfg0.iterations)
+
+
+def _group_progress(members: Sequence[_Member], label: str | None) -> GroupProgress | None:
+    """The sweep's progress line for the runs of its group ``label`` (none: not in a sweep)."""
+    if not members or label is None or members[0].cfg.progress_interval_s is None:
+        return None
+    totals, starts = [m.cfg.iterations for m in members], [m.start for m in members]
+    return GroupProgress(label, totals, starts, members[0].cfg.progress_interval_s)
 
 
 def _end_members(
@@ -529,7 +545,13 @@ def _start(
              "git_commit": git_commit()},
         )  # fmt: skip
         return learner, runlog
-    path = _prepare_out_dir(out_dir)
+    return learner, _new_log(member)
+
+
+def _new_log(member: _Member) -> RunLog:
+    """A new run's log in its directory, with its metadata, resolved config and command line."""
+    cfg = member.cfg
+    path = _prepare_out_dir(member.out_dir)
     metadata = {
         "algo": cfg.algo.name,
         "env": cfg.env.id,
@@ -539,7 +561,86 @@ def _start(
     }
     config = OmegaConf.to_yaml(cfg, resolve=True)
     listed = None if member.overrides is None else list(member.overrides)
-    return learner, RunLog(path, metadata, config, overrides=listed)
+    return RunLog(path, metadata, config, overrides=listed)
+
+
+def _train_rollout(
+    member: _Member, progress: bool, group: tuple[GroupProgress, int] | None
+) -> RunSummary | BaseException:
+    """A run of a fixed-length-rollout algorithm (``ROLLOUT_SCHEMAS``) on its own loop
+    (:func:`hrl_trpo.learners.rollout.train`), logging what the episode loop's runs log: its
+    ``/episode`` and ``/iteration`` records, flushed each iteration, ``done.json`` and its
+    objective. It keeps no checkpoint, so ``resume=true`` starts a killed one over. Its result:
+    its summary, or the error that kept it from starting or stopped it."""
+    cfg = member.cfg
+    torch.set_num_threads(cfg.torch_threads)
+    try:
+        ppo = rollout.start_run(cfg.algo, cfg.env, cfg.env.num_envs, cfg.seed, cfg.iterations)
+    except UserError as e:
+        return e
+    try:
+        try:
+            runlog = _new_log(member)
+        except UserError as e:
+            return e
+        stopped, after = True, _RolloutProgress(member, runlog, progress, group)
+        try:
+            run = rollout.train(ppo, cfg.iterations, runlog.write, after)
+            stopped = False
+        except RunFault as fault:
+            stopped = False
+            write_done(member.out_dir, "failed", after.done, {}, str(fault))
+            return fault
+        finally:
+            (runlog.abandon if stopped else runlog.close)()
+    finally:
+        ppo.venv.close()
+    return _rollout_end(member, run)
+
+
+def _rollout_end(member: _Member, run: rollout.RolloutRun) -> RunSummary:
+    """A rollout run's ``done.json`` and objective, and its summary."""
+    returns = np.array([r["return_mean"] for r in run.iterations], dtype=float)
+    steps = np.array([r["env_steps"] for r in run.iterations], dtype=float)
+    episodes, last = len(run.episodes.returns), float(returns[-1])
+    summary = {"env_steps": run.env_steps, "episodes": episodes, "return_mean": last,
+               "wall_time": run.wall_time}  # fmt: skip
+    write_done(member.out_dir, "finished", len(returns), summary, "")
+    objective = _objective(member, returns, steps)
+    return RunSummary(len(returns), run.env_steps, episodes, last, run.wall_time, objective)
+
+
+class _RolloutProgress:
+    """After each iteration of a rollout run: its log flushed, its progress line at most every
+    ``progress_interval_s`` (``progress``: a single run), and its place in its sweep group's
+    line (``group``) told."""
+
+    def __init__(
+        self,
+        member: _Member,
+        runlog: RunLog,
+        progress: bool,
+        group: tuple[GroupProgress, int] | None,
+    ) -> None:
+        cfg = member.cfg
+        self.runlog, self.iterations, self.group = runlog, cfg.iterations, group
+        self.interval = cfg.progress_interval_s if progress else None
+        self.last, self.done = -math.inf, 0  # the iterations it has finished
+
+    def __call__(self, record: dict[str, Any]) -> None:
+        self.runlog.flush()
+        it, wall = record["iteration"], record["wall_time"]
+        self.done = it + 1
+        if self.group is not None:
+            self.group[0].tick(self.group[1], it)
+        due = it in (0, self.iterations - 1) or wall - self.last >= (self.interval or 0)
+        if self.interval is None or not due:
+            return
+        self.last = wall
+        log.info("iter %d/%d  steps %d  return %.1f (last %d episodes)  %.0f steps/s",
+                 it + 1, self.iterations, record["env_steps"], record["return_mean"],
+                 min(record["episodes"], rollout.RETURN_WINDOW),
+                 record["env_steps"] / wall if wall > 0 else math.nan)  # fmt: skip
 
 
 WATCHED = 3

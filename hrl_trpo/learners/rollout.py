@@ -80,6 +80,12 @@ def sample(log_probs: np.ndarray, rng: np.random.Generator) -> np.ndarray:
     return np.minimum((cdf <= u).sum(axis=1), cdf.shape[1] - 1)
 
 
+def check_action_space(space: gym.Space) -> None:
+    """Refuse, in one line, an env whose actions are not discrete (the actor is categorical)."""
+    if not isinstance(space, gym.spaces.Discrete):
+        raise UserError(f"algo=ppo_rollout takes discrete actions; this env's are {space}")
+
+
 class RolloutPPO:
     """The run's state: the actor-critic and its Adam, the normaliser, each sub-env's current
     (normalised) observation and episode so far, and the steps played."""
@@ -92,10 +98,7 @@ class RolloutPPO:
         rng: np.random.Generator,
         generator: torch.Generator,
     ) -> None:
-        if not isinstance(venv.action_space, gym.spaces.Discrete):
-            raise UserError(
-                f"algo=ppo_rollout takes discrete actions; this env's are {venv.action_space}"
-            )
+        check_action_space(venv.action_space)
         self.algo, self.venv, self.rng = algo, venv, rng
         n, dim = venv.num_envs, venv.observation_space.shape[0]
         self.total_steps = iterations * n * algo.n_steps  # the schedules' horizon
@@ -211,11 +214,11 @@ def train(
     ppo: RolloutPPO,
     iterations: int,
     write: Write | None = None,
-    after_iteration: Callable[[int], None] | None = None,
+    after_iteration: Callable[[dict[str, Any]], None] | None = None,
 ) -> RolloutRun:
     """``iterations`` rollouts and updates of ``ppo``; each ended episode and each iteration as
     the runs' ``/episode`` and ``/iteration`` records, to ``write`` if given; then
-    ``after_iteration(it)`` (where a caller flushes its log, say)."""
+    ``after_iteration(record)`` with the iteration's record (where a caller flushes its log)."""
     finished, records = Finished(), []
     window: deque[float] = deque(maxlen=RETURN_WINDOW)
     wall, cpu = time.perf_counter(), time.process_time()
@@ -232,8 +235,9 @@ def train(
             "batch_steps": rollout.actions.size, "batch_episodes": len(new),
             "return_mean": float(ended.mean()), "return_std": float(ended.std()),
             "return_min": float(ended.min()), "return_max": float(ended.max()),
-            **metrics, "sample_time": sampled - begun,
-            "update_time": time.perf_counter() - sampled, "wall_time": time.perf_counter() - wall,
+            **metrics, "sample_seconds": sampled - begun,
+            "update_seconds": time.perf_counter() - sampled,
+            "wall_time": time.perf_counter() - wall,
         }  # fmt: skip
         records.append(record)
         if write is not None:
@@ -243,9 +247,26 @@ def train(
                                 "terminated": finished.terminated[j]})  # fmt: skip
             write(ITERATION, record)
         if after_iteration is not None:
-            after_iteration(it)
+            after_iteration(record)
     wall, cpu = time.perf_counter() - wall, time.process_time() - cpu
     return RolloutRun(finished, records, ppo.steps, wall, cpu)
+
+
+def start_run(
+    algo: PPORolloutConfig, env: EnvSettings, num_envs: int, seed: int, iterations: int
+) -> RolloutPPO:
+    """A run of ``algo`` on ``num_envs`` sub-envs of ``env``, before its first step (the caller
+    closes ``ppo.venv``): ``SeedSequence(seed)`` spawns the sub-envs' seeds, the sampler's
+    stream and torch's (the networks' initial weights)."""
+    env_ss, act_ss, torch_ss = np.random.SeedSequence(seed).spawn(3)
+    seeds = [int(s.generate_state(1)[0]) for s in env_ss.spawn(num_envs)]
+    venv = make_vector_env(env, seeds, one_env="array")
+    try:
+        generator = torch.Generator().manual_seed(int(torch_ss.generate_state(1)[0]))
+        return RolloutPPO(algo, venv, iterations, np.random.default_rng(act_ss), generator)
+    except BaseException:
+        venv.close()
+        raise
 
 
 def run_seed(
@@ -256,14 +277,9 @@ def run_seed(
     iterations: int,
     write: Write | None = None,
 ) -> RolloutRun:
-    """One run of ``algo`` on ``num_envs`` sub-envs of ``env``: ``SeedSequence(seed)`` spawns
-    the sub-envs' seeds, the sampler's stream and torch's (the networks' initial weights)."""
-    env_ss, act_ss, torch_ss = np.random.SeedSequence(seed).spawn(3)
-    seeds = [int(s.generate_state(1)[0]) for s in env_ss.spawn(num_envs)]
-    venv = make_vector_env(env, seeds, one_env="array")
+    """One run of ``algo`` (:func:`start_run`), trained for ``iterations``."""
+    ppo = start_run(algo, env, num_envs, seed, iterations)
     try:
-        generator = torch.Generator().manual_seed(int(torch_ss.generate_state(1)[0]))
-        ppo = RolloutPPO(algo, venv, iterations, np.random.default_rng(act_ss), generator)
         return train(ppo, iterations, write)
     finally:
-        venv.close()
+        ppo.venv.close()

@@ -28,7 +28,8 @@ template: |
     algo:            vanilla, knn, linear, mlp, wgppi, centred, hier, hier_wgppi,
                      hier_wgppi_control (Fig. 4.2's control: Alg. 4 with plain TRPO steps),
                      reinforce, ppo, ppo_kl, wgppi_reinforce, wgppi_ppo
-                     (beyond the thesis: first-order steps)
+                     (beyond the thesis: first-order steps),
+                     ppo_rollout (PPO on fixed-length rollouts, as Stable-Baselines3 runs it)
     env:             cartpole, cartpole_v1, acrobot, swimmer, puddle
     experiment:      demo, fig2_3, fig3_1, fig3_2, fig3_3, fig3_4, fig4_2, puddle,
                      beyond_ppo_knn, beyond_ppo_wgppi, beyond_reinforce_knn,
