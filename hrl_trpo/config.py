@@ -657,6 +657,13 @@ def validate(cfg: DictConfig, overrides: Sequence[str] = ()) -> None:
     _check(cfg.env.num_envs >= 1, "env.num_envs", cfg.env.num_envs, "must be >= 1")
     _check_choice(cfg.env.on_fault, "env.on_fault", ON_FAULT)
     _check(
+        cfg.env.on_fault == "fail" or cfg.algo.name not in ROLLOUT_SCHEMAS,
+        "env.on_fault",
+        cfg.env.on_fault,
+        f"must be fail for algo={cfg.algo.name} (its episodes run across iterations: "
+        "a bad value fails the run)",
+    )
+    _check(
         cfg.env.num_envs == 1 or cfg.algo.name not in EPISODEWISE,
         "env.num_envs",
         cfg.env.num_envs,

@@ -5,6 +5,7 @@ that learns."""
 
 from __future__ import annotations
 
+import re
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -20,12 +21,13 @@ from hrl_trpo.learners.rollout import (
     RETURN_WINDOW,
     Finished,
     RolloutPPO,
+    check_values,
     run_seed,
     sample,
     train,
 )
 from hrl_trpo.logs.mcaplog import RunLog, read_run
-from hrl_trpo.shared import EPISODE, ITERATION
+from hrl_trpo.shared import EPISODE, ITERATION, RunFault
 
 ZOO_CARTPOLE = PPORolloutConfig(
     n_steps=32, minibatch_size=256, gae_lambda=0.8, gamma=0.98, epochs=20, lr=1e-3,
@@ -204,3 +206,18 @@ def test_the_records_go_into_a_run_log_as_a_runs_do(tmp_path: Path) -> None:
     assert data.iterations["return_mean"].tolist() == [3.0, 3.0, 3.0]
     assert data.episodes["env_steps"].tolist() == run.episodes.env_steps
     assert len(data.episodes) == 2 * 15 // 3  # 15 steps of each sub-env, episodes of 3
+
+
+@pytest.mark.parametrize(
+    ("obs", "rewards", "says"),
+    [
+        ([[0.0, 1.0], [2.0, 3.0]], [1.0, np.nan], "sub-env 1: reward nan"),
+        ([[0.0, np.inf], [2.0, 3.0]], [1.0, 1.0], "sub-env 0: observation inf"),
+        ([[0.0, 1.0], [2.0, -1e101]], [1.0, 1.0], "sub-env 1: observation -1e+101"),
+        ([[0.0, 1.0], [2.0, 3.0]], [1e101, 1.0], "sub-env 0: reward 1e+101"),
+    ],
+)
+def test_a_step_with_a_bad_value_fails_the_run_naming_it(obs, rewards, says) -> None:
+    check_values(np.array([[0.0, 1e100], [-1e100, 5.0]]), np.array([1e100, -1e100]), 7)
+    with pytest.raises(RunFault, match=f"^env step 7: bad value in {re.escape(says)}"):
+        check_values(np.array(obs), np.array(rewards), 7)

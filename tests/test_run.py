@@ -657,3 +657,22 @@ def test_an_interrupted_rollout_run_is_left_killed_and_resume_starts_it_over(
     run(make_cfg(*ROLLOUT), tmp_path / "fresh", progress=False)
     assert_same_records(tmp_path / "r", tmp_path / "fresh")
     assert any(p.name.startswith(f"{METRICS_FILE}.replaced") for p in (tmp_path / "r").iterdir())
+
+
+def test_a_rollout_run_fails_in_one_line_on_a_bad_value_and_keeps_its_records(tmp_path) -> None:
+    """A NaN reward would make every later loss and weight NaN: the run fails at that step,
+    naming it, its iterations before it kept and its ``done.json`` saying so; ``env.on_fault=
+    drop``, which cannot apply to episodes that run across iterations, is refused."""
+    from hrl_trpo.logs.done import read_done
+
+    faulty = ("algo=ppo_rollout", "env.id=FaultyCartPole-v1", "+env.kwargs.at=25",
+              "+env.kwargs.p=1.0", "algo.n_steps=8", "iterations=20")  # fmt: skip
+    with pytest.raises(RunFault, match=r"^env step 25: bad value in sub-env 0: reward nan"):
+        run(make_cfg(*faulty), tmp_path / "f", progress=False)
+    done = read_done(tmp_path / "f")
+    assert done.ended == "failed" and done.iterations == 3 and "reward nan" in done.detail
+    data = read_run(tmp_path / "f" / METRICS_FILE)
+    assert data.iterations["env_steps"].tolist() == [8, 16, 24]
+    with pytest.raises(UserError, match=r"env\.on_fault='drop' is invalid: must be fail"):
+        run(make_cfg(*ROLLOUT, "env.on_fault=drop"), tmp_path / "d")
+    assert not (tmp_path / "d").exists()

@@ -33,8 +33,9 @@ from hrl_trpo.core.rollout import (
     ppo_loss,
     scheduled,
 )
+from hrl_trpo.envs.sampler import VALUE_LIMIT
 from hrl_trpo.envs.vector import VectorEnv, make_vector_env
-from hrl_trpo.shared import EPISODE, ITERATION, EnvSettings, UserError
+from hrl_trpo.shared import EPISODE, ITERATION, EnvSettings, RunFault, UserError
 
 RETURN_WINDOW = 100
 """Episodes in an iteration's ``return_mean``: sb3's ``stats_window_size``."""
@@ -86,6 +87,23 @@ def check_action_space(space: gym.Space) -> None:
         raise UserError(f"algo=ppo_rollout takes discrete actions; this env's are {space}")
 
 
+def check_values(obs: np.ndarray, rewards: np.ndarray, steps: int) -> None:
+    """Fail the run, in one line, on a step whose reward or observation is not finite or beyond
+    :data:`hrl_trpo.envs.sampler.VALUE_LIMIT` (``env.on_fault=fail``; an episode that runs on
+    across iterations cannot be dropped)."""
+    if np.abs(rewards).max() <= VALUE_LIMIT and np.abs(obs).max() <= VALUE_LIMIT:
+        return  # NaN's max is NaN: not <=
+    for name, values in (("reward", rewards), ("observation", obs)):
+        bad = ~(np.abs(values) <= VALUE_LIMIT)
+        if bad.any():
+            env = int(np.flatnonzero(bad.reshape(len(values), -1).any(axis=1))[0])
+            value = float(values[bad][0])
+            raise RunFault(
+                f"env step {steps}: bad value in sub-env {env}: {name} {value!r} (algo=ppo_rollout "
+                "fails on it: its episodes run across iterations, so none can be dropped)"
+            )
+
+
 class RolloutPPO:
     """The run's state: the actor-critic and its Adam, the normaliser, each sub-env's current
     (normalised) observation and episode so far, and the steps played."""
@@ -129,6 +147,7 @@ class RolloutPPO:
             a = sample(logp, self.rng)
             raw, r, term, trunc = self.venv.step(every, a)
             self.steps += n
+            check_values(raw, r, self.steps)
             done = term | trunc
             ended = self._end_episodes(raw, r, term, done, finished)
             reward = self.norm.reward(r, done)
