@@ -386,3 +386,27 @@ def test_the_anchor_refuses_a_keep_it_cannot_write_in_before_it_runs(tmp_path) -
     assert out.returncode == 2 and "Traceback" not in out.stderr
     assert f"--keep {taken}: not a folder" in out.stderr.strip().splitlines()[-1]
     assert taken.read_text() == "mine"
+
+
+def test_the_guides_zoo_command_is_the_anchors_cartpole_setting() -> None:
+    """docs/algorithms.md's ``algo=ppo_rollout`` command composes to the settings the anchor
+    compares with sb3's PPO (``anchor_ppo.ZOO``): what the guide tells a user to run is what
+    was matched."""
+    import re
+
+    from hydra import compose, initialize_config_dir
+    from omegaconf import OmegaConf
+
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    import anchor_ppo
+
+    text = (ROOT / "docs" / "algorithms.md").read_text()
+    found = re.search(r"```bash\n(python -m hrl_trpo algo=ppo_rollout .*?)```", text, re.S)
+    assert found, "docs/algorithms.md lost its algo=ppo_rollout command"
+    args = found.group(1).replace("\\\n", " ").split()[3:]
+    with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base="1.3"):
+        cfg = compose("config", overrides=args)
+    zoo = anchor_ppo.ZOO["CartPole-v1"]
+    assert (cfg.env.id, cfg.env.num_envs) == ("CartPole-v1", zoo.envs)
+    assert cfg.iterations == zoo.iterations
+    assert OmegaConf.to_object(cfg.algo) == zoo.algo
