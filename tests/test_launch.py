@@ -333,3 +333,22 @@ def test_starting_a_job_writes_and_returns_what_hydras_run_job_does(
         assert OmegaConf.get_type(a) is OmegaConf.get_type(b), field
         assert OmegaConf.is_struct(a) == OmegaConf.is_struct(b), field
     assert ours.hydra_cfg.hydra.runtime.output_dir == str(sweep / cfg.hydra.sweep.subdir)
+
+
+def test_the_queue_watcher_never_reads_a_task_that_has_not_ended_as_done() -> None:
+    """``squeue``'s states of a task still alive (starting again after a requeue, suspended,
+    signalled) read as not done, as submitit's own states do; ended ones and a task ``squeue``
+    no longer lists read as done."""
+    from hydra_plugins.hrl_trpo_launcher._slurm_queue import GONE, NOT_ENDED, QueueWatcher
+
+    watcher = QueueWatcher(delay_s=60)
+    alive = ["PENDING", "RUNNING", "REQUEUED", "COMPLETING", "PREEMPTED", *NOT_ENDED]
+    ended = ["COMPLETED", "CANCELLED", "FAILED", "TIMEOUT", "OUT_OF_MEMORY", "NODE_FAIL"]
+    lines = [f"7_{k}|{state}" for k, state in enumerate(alive + ended)]
+    watcher._registered = {f"7_{k}" for k in range(len(lines) + 1)}
+    watcher._info_dict = watcher.read_info("\n".join(lines))
+    watcher._last_status_check = float("inf")  # read what is set, call nothing
+    done = {k: watcher.is_done(f"7_{k}", mode="cache") for k in range(len(lines) + 1)}
+    assert [done[k] for k in range(len(alive))] == [False] * len(alive)
+    assert all(done[k] for k in range(len(alive), len(lines)))
+    assert watcher.get_state(f"7_{len(lines)}", mode="cache") == GONE and done[len(lines)]

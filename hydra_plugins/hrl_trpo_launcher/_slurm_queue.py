@@ -12,6 +12,21 @@ import subprocess
 
 from submitit.slurm.slurm import SlurmInfoWatcher, SlurmJob
 
+NOT_ENDED = {
+    "CONFIGURING": "RUNNING",
+    "REQUEUE_FED": "REQUEUED",
+    "REQUEUE_HOLD": "REQUEUED",
+    "RESIZING": "RUNNING",
+    "RESV_DEL_HOLD": "PENDING",
+    "SIGNALING": "RUNNING",
+    "STAGE_OUT": "COMPLETING",
+    "STOPPED": "RUNNING",
+    "SUSPENDED": "RUNNING",
+}
+"""Slurm's states of a job that has not ended which submitit's ``is_done`` does not list as
+incomplete, each as the one of its list it stands for: a requeued task starting again
+(``CONFIGURING``, seen on a loaded node) would otherwise read as ended without a result."""
+
 GONE = "GONE"
 """The state of a job ``squeue`` no longer lists: it ended more than ``MinJobAge`` ago (submitit
 reads the result it wrote, or reports that it wrote none)."""
@@ -51,7 +66,7 @@ class QueueWatcher(SlurmInfoWatcher):
         for line in text.splitlines():
             job_id, _, state = line.strip().partition("|")
             if job_id:
-                info[job_id] = {"JobID": job_id, "State": state}
+                info[job_id] = {"JobID": job_id, "State": NOT_ENDED.get(state, state)}
         for job_id in self._registered - self._finished - info.keys():
             info[job_id] = {"JobID": job_id, "State": GONE}
         return info
