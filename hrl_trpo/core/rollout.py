@@ -18,6 +18,8 @@ import numpy as np
 import torch
 from torch import Tensor, nn
 
+from hrl_trpo.core.softmax import log_softmax
+
 SCHEDULES = ("constant", "linear")
 """How a learning rate or a clip range moves over a run: fixed, or linearly to 0 (the zoo's
 ``lin_<value>``)."""
@@ -191,9 +193,7 @@ def act(weights: list[np.ndarray], depth: int, obs: np.ndarray) -> tuple[np.ndar
             h = np.tanh(h @ w[2][k] + w[3][k])
         pi, vf = h[0], h[1]
     logits = pi @ w[-4] + w[-3]
-    top = logits.max(axis=1, keepdims=True)
-    logp = logits - top - np.log(np.exp(logits - top).sum(axis=1, keepdims=True))
-    return logp, (vf @ w[-2] + w[-1])[:, 0]
+    return log_softmax(logits.T).T, (vf @ w[-2] + w[-1])[:, 0]
 
 
 LOSS_TERMS = ("policy_loss", "value_loss", "entropy", "approx_kl", "clip_fraction")

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 import torch
@@ -26,6 +27,7 @@ from hrl_trpo.core.first_order import (
     minibatches,
 )
 from hrl_trpo.core.policies import DTYPE, LinearSoftmax, Policy
+from hrl_trpo.core.softmax import kl, log_softmax, plane_sum
 from hrl_trpo.core.trust_region import PolicyBatch
 
 CLOSED_FORM_OBJECTIVES = ("clip", "kl_penalty")
@@ -44,7 +46,7 @@ def applies(policy: Policy, settings: FirstOrderSettings) -> bool:
 class _Samples:
     """A batch as arrays: features ``s~`` (n, d + 1), actions, advantages, ``log pi_old`` of
     every action (n, A) and of the taken one, and each sample's weight in the sum (``None``:
-    the mean)."""
+    the mean). ``taken``: each sample's taken action as an index into a flat (n, A) array."""
 
     x: np.ndarray
     actions: np.ndarray
@@ -60,14 +62,19 @@ class _Samples:
         return cls(x, batch.actions.numpy(), batch.advantages.numpy(), batch.dist_old.numpy(),
                    batch.logp_old.numpy(), None if coef is None else coef.numpy())  # fmt: skip
 
+    @cached_property
+    def taken(self) -> np.ndarray:
+        return np.arange(len(self.actions)) * self.dist_old.shape[1] + self.actions
+
     def rows(self, rows: np.ndarray) -> _Samples:
         return _Samples(self.x[rows], self.actions[rows], self.adv[rows], self.dist_old[rows],
                         self.logp_old[rows])  # fmt: skip
 
 
-def _log_softmax(z: np.ndarray) -> np.ndarray:
-    shifted = z - z.max(axis=1, keepdims=True)
-    return shifted - np.log(np.exp(shifted).sum(axis=1, keepdims=True))
+def _log_probs(theta: np.ndarray, x: np.ndarray, actions: int) -> np.ndarray:
+    """``log softmax(s~ W)`` of every sample (n, A), C-ordered: computed as action planes."""
+    d = x.shape[1] - 1
+    return log_softmax((x @ _weights(theta, d, actions)).T).T
 
 
 def _weights(theta: np.ndarray, d: int, k: int) -> np.ndarray:
@@ -80,10 +87,9 @@ def _terms(
 ) -> tuple[np.ndarray, np.ndarray]:
     """Each sample's ratio term (eq. 2.15's clipped one, or ``r A`` less ``kl_coef KL``:
     eq. 2.14) and its gradient in ``log pi`` (n, A)."""
-    n = len(s.adv)
-    taken = logp[np.arange(n), s.actions]
-    r = np.exp(taken - s.logp_old)
+    r = np.exp(logp.reshape(-1)[s.taken] - s.logp_old)
     grad = np.zeros_like(logp)
+    taken = grad.reshape(-1)  # a view: grad is C-ordered
     if settings.objective == "clip":
         eps = settings.clip
         assert eps is not None, "the clipped objective needs its epsilon"
@@ -93,12 +99,12 @@ def _terms(
         share = np.where(
             plain < clipped, 1.0, np.where(plain > clipped, inside, 0.5 * (1 + inside))
         )
-        grad[np.arange(n), s.actions] = share * s.adv * r
+        taken[s.taken] = share * s.adv * r
         return term, grad
     term = r * s.adv
-    grad[np.arange(n), s.actions] = term
+    taken[s.taken] = term
     if kl_coef:
-        term = term - kl_coef * (np.exp(s.dist_old) * (s.dist_old - logp)).sum(axis=1)
+        term = term - kl_coef * kl(s.dist_old.T, logp.T, np.exp(s.dist_old).T)
         grad += kl_coef * np.exp(s.dist_old)
     return term, grad
 
@@ -108,17 +114,17 @@ def _value_grad(
 ) -> tuple[float, np.ndarray]:
     """The samples' objective (their mean, or with ``coef`` the weighted sum) plus ``entropy``
     times the mean entropy, and its gradient in ``theta``."""
-    d, k = s.x.shape[1] - 1, s.dist_old.shape[1]
-    logp = _log_softmax(s.x @ _weights(theta, d, k))
+    d = s.x.shape[1] - 1
+    logp = _log_probs(theta, s.x, s.dist_old.shape[1])
     term, grad = _terms(logp, s, settings, kl_coef)
     weight = np.full(len(term), 1.0 / len(term)) if s.coef is None else s.coef
     value = float(term.mean()) if s.coef is None else float((s.coef * term).sum())
     grad *= weight[:, None]
     if entropy:
         p = np.exp(logp)
-        value += entropy * float(-(p * logp).sum(axis=1).mean())
+        value += entropy * float(-plane_sum((p * logp).T).mean())
         grad -= (entropy / len(term)) * p * (logp + 1.0)
-    dz = grad - np.exp(logp) * grad.sum(axis=1, keepdims=True)
+    dz = grad - np.exp(logp) * plane_sum(grad.T)[:, None]
     gw = s.x.T @ dz
     return value, np.concatenate([gw[:d].ravel(), gw[d]])
 
@@ -144,9 +150,8 @@ def _step_value_grad(
 
 
 def _mean_kl(theta: np.ndarray, s: _Samples) -> float:
-    d, k = s.x.shape[1] - 1, s.dist_old.shape[1]
-    logp = _log_softmax(s.x @ _weights(theta, d, k))
-    return float((np.exp(s.dist_old) * (s.dist_old - logp)).sum(axis=1).mean())
+    logp = _log_probs(theta, s.x, s.dist_old.shape[1])
+    return float(kl(s.dist_old.T, logp.T, np.exp(s.dist_old).T).mean())
 
 
 class NumpyOptimiser:

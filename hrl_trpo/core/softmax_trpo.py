@@ -26,6 +26,7 @@ import numpy as np
 import torch
 
 from hrl_trpo.core import step
+from hrl_trpo.core.softmax import kl, log_softmax, plane_sum
 from hrl_trpo.core.step import (
     RESIDUAL_TOL,
     StepResult,
@@ -50,14 +51,6 @@ they stay in the cache rather than fill a (features, actions, runs, states) arra
 BLOCKED_FROM = 32
 """Rows of at least this many (feature, action, run) sums are added in blocks; shorter ones
 (a run alone) by one cumsum per sum, which is faster for them. Both add in the same order."""
-
-
-def _plane_sum(planes: np.ndarray) -> np.ndarray:
-    """The sum over the leading axis (actions), added plane by plane in order."""
-    total = planes[0].copy()
-    for plane in planes[1:]:
-        total += plane
-    return total
 
 
 def _prefix_mean(x: np.ndarray, lengths: np.ndarray) -> np.ndarray:
@@ -88,36 +81,6 @@ def _logits(weights: np.ndarray, feats: np.ndarray) -> np.ndarray:
             np.multiply(feats[d], weights[..., d, a], out=term)
             z[a] += term
     return z
-
-
-def _log_softmax(z: np.ndarray) -> np.ndarray:
-    """Normalised log-probabilities of logit planes ``(A, ...)``, computed over ``z``.
-
-    With two actions the larger shifted plane is 0 wherever the logits are finite, and
-    ``exp(0) = 1`` exactly, so the sum of exponentials is ``1 + exp(smaller)``: the same bits
-    from one exponential a state instead of two (an infinite or NaN logit makes the smaller
-    plane NaN, and the sum NaN, as the two exponentials do)."""
-    top = z[0].copy()
-    for plane in z[1:]:
-        np.maximum(top, plane, out=top)
-    z -= top
-    if len(z) == 2:
-        total = np.exp(np.minimum(z[0], z[1], out=top), out=top)
-        total += 1.0
-    else:
-        total = np.exp(z[0])
-        for plane in z[1:]:
-            total += np.exp(plane)
-    z -= np.log(total, out=total)
-    return z
-
-
-def _kl(p: np.ndarray, q: np.ndarray, p_prob: np.ndarray) -> np.ndarray:
-    """Per-state ``KL(p || q)`` of log-probability planes ``(A, ...)``, ``p_prob = exp(p)``."""
-    total = p_prob[0] * (p[0] - q[0])
-    for a in range(1, len(q)):
-        total += p_prob[a] * (p[a] - q[a])
-    return total
 
 
 @dataclass(frozen=True)
@@ -154,7 +117,7 @@ class SoftmaxBatches:
             feats[:dim, r, :length] = obs[r].T
             acts[r, :length] = actions[r]
             adv[r, :length] = advantages[r]
-        dist = _log_softmax(_logits(weights(thetas, dim)[:, None], feats))
+        dist = log_softmax(_logits(weights(thetas, dim)[:, None], feats))
         logp = np.take_along_axis(dist, acts[None], axis=0)[0]
         return cls(feats, acts, adv, lengths, dist, np.exp(dist), logp)
 
@@ -217,7 +180,7 @@ def fisher_vector_products(b: SoftmaxBatches, v: np.ndarray, damping: float) -> 
     form: ``mean_s s~ (p * dz - p (p . dz))``, ``dz = s~ V`` (v (R, P))."""
     p = b.prob_old
     pdz = p * _logits(weights(v, b.obs_dim)[:, None], b.feats)
-    return _outer_mean(b, pdz - p * _plane_sum(pdz)) + damping * v
+    return _outer_mean(b, pdz - p * plane_sum(pdz)) + damping * v
 
 
 def conjugate_gradients(b: SoftmaxBatches, g: np.ndarray, iters: int, damping: float) -> np.ndarray:
@@ -303,20 +266,20 @@ def _surrogate_and_kl(
 ) -> tuple[np.ndarray, np.ndarray]:
     """The surrogate and mean KL of candidate parameters ``(len(rows), K, P)`` of the runs
     ``rows``, on those runs' batches: each ``(len(rows), K)``."""
-    dist = _log_softmax(
+    dist = log_softmax(
         _logits(weights(candidates, b.obs_dim)[..., None, :, :], b.feats[:, rows, None])
     )
     actions, old = b.actions[rows], b.dist_old[:, rows, None]
     logp = np.take_along_axis(dist, actions[None, :, None], axis=0)[0]  # (rows, K, N)
     gain = np.exp(logp - b.logp_old[rows, None]) * b.advantages[rows, None]
     lengths = b.lengths[rows, None]
-    kl = _kl(old, dist, b.prob_old[:, rows, None])
-    return _prefix_mean(gain, lengths), _prefix_mean(kl, lengths)
+    divergence = kl(old, dist, b.prob_old[:, rows, None])
+    return _prefix_mean(gain, lengths), _prefix_mean(divergence, lengths)
 
 
 def entropies(b: SoftmaxBatches) -> np.ndarray:
     """Mean entropy of ``pi_old`` on each run's states, (R,)."""
-    return _prefix_mean(-_plane_sum(b.prob_old * b.dist_old), b.lengths)
+    return _prefix_mean(-plane_sum(b.prob_old * b.dist_old), b.lengths)
 
 
 def wgppi_gradients(
@@ -385,11 +348,11 @@ def _wgppi_gradients(
         mem_thetas[r, first[r] :], mem_grads[r, first[r] :] = ring.thetas[order], ring.grads[order]
 
     w_all = weights(mem_thetas, dims - 1)[:, :, None]  # (R, M, 1, D+1, A)
-    j_on_n = _log_softmax(_logits(w_all, b.feats[:, :, None]))  # (A, R, M, N)
+    j_on_n = log_softmax(_logits(w_all, b.feats[:, :, None]))  # (A, R, M, N)
     on_n = b.dist_old[:, :, None]
-    term_n = _prefix_mean(_kl(on_n, j_on_n, b.prob_old[:, :, None]), b.lengths[:, None])
-    n_on_j = _log_softmax(_logits(weights(thetas, dims - 1)[:, None, None], feats))
-    term_j = _prefix_mean(_kl(own, n_on_j, own_prob), lengths)  # (R, M)
+    term_n = _prefix_mean(kl(on_n, j_on_n, b.prob_old[:, :, None]), b.lengths[:, None])
+    n_on_j = log_softmax(_logits(weights(thetas, dims - 1)[:, None, None], feats))
+    term_j = _prefix_mean(kl(own, n_on_j, own_prob), lengths)  # (R, M)
     d = proximity(0.5 * (term_n + term_j), (mem_thetas == thetas[:, None]).all(-1))
     w = proximity_weights(d, beta, valid)
     return weighted_gradient(w, mem_grads), w, np.where(valid, d, 0.0), first
