@@ -27,16 +27,22 @@ VALUE_LIMIT = 1e100
 products and the squares in variances and KL terms come too near float64's overflow."""
 
 
+def first_bad(values: np.ndarray) -> tuple[int, float] | None:
+    """The first row (leading axis) of ``values`` holding a value that is not finite or is
+    beyond :data:`VALUE_LIMIT`, and its first such value; ``None`` if there is none."""
+    if not values.size or np.abs(values).max() <= VALUE_LIMIT:  # NaN's max is NaN: not <=
+        return None
+    bad = ~(np.abs(values) <= VALUE_LIMIT)
+    row = int(np.flatnonzero(bad.reshape(len(values), -1).any(axis=1))[0])
+    return row, float(values[bad][0])
+
+
 def fault(episode: Episodes) -> str | None:
     """Why an episode cannot be learned from: its first non-finite or overflowing (beyond
     :data:`VALUE_LIMIT`) reward or observation, or ``None`` if it has none."""
     for name, values in (("reward", episode.rewards), ("observation", episode.obs)):
-        if not values.size or np.abs(values).max() <= VALUE_LIMIT:  # NaN's max is NaN: False
-            continue
-        bad = ~(np.abs(values) <= VALUE_LIMIT)
-        flat = np.flatnonzero(bad.reshape(len(values), -1).any(axis=1))[0]
-        value = values[flat] if values.ndim == 1 else values[flat][bad[flat]][0]
-        return f"{name} {float(value)!r} at step {int(flat)}"
+        if (found := first_bad(values)) is not None:
+            return f"{name} {found[1]!r} at step {found[0]}"
     return None
 
 

@@ -33,7 +33,7 @@ from hrl_trpo.core.rollout import (
     ppo_loss,
     scheduled,
 )
-from hrl_trpo.envs.sampler import VALUE_LIMIT
+from hrl_trpo.envs.sampler import first_bad
 from hrl_trpo.envs.vector import VectorEnv, make_vector_env
 from hrl_trpo.shared import EPISODE, ITERATION, EnvSettings, RunFault, UserError
 
@@ -91,16 +91,12 @@ def check_values(obs: np.ndarray, rewards: np.ndarray, steps: int) -> None:
     """Fail the run, in one line, on a step whose reward or observation is not finite or beyond
     :data:`hrl_trpo.envs.sampler.VALUE_LIMIT` (``env.on_fault=fail``; an episode that runs on
     across iterations cannot be dropped)."""
-    if np.abs(rewards).max() <= VALUE_LIMIT and np.abs(obs).max() <= VALUE_LIMIT:
-        return  # NaN's max is NaN: not <=
     for name, values in (("reward", rewards), ("observation", obs)):
-        bad = ~(np.abs(values) <= VALUE_LIMIT)
-        if bad.any():
-            env = int(np.flatnonzero(bad.reshape(len(values), -1).any(axis=1))[0])
-            value = float(values[bad][0])
+        if (found := first_bad(values)) is not None:
             raise RunFault(
-                f"env step {steps}: bad value in sub-env {env}: {name} {value!r} (algo=ppo_rollout "
-                "fails on it: its episodes run across iterations, so none can be dropped)"
+                f"env step {steps}: bad value in sub-env {found[0]}: {name} {found[1]!r} "
+                "(algo=ppo_rollout fails on it: its episodes run across iterations, so none "
+                "can be dropped)"
             )
 
 
