@@ -50,7 +50,14 @@ cd runs/reproduce/full
 
 Its `claims.md` is kept as [claims_full.md](claims_full.md) and its `claims.json` as
 `docs/claims_full.json`, from which the tables below are generated; the same claims at two
-dispatch levels: [claims_levels.md](claims_levels.md)."""
+dispatch levels: [claims_levels.md](claims_levels.md). A claim's Holm family and its looks are
+its figure's own, so figures reproduced in different sittings are reported apart and their
+tables merged into the same one, each figure from the last table that has it:
+
+```bash
+python -m hrl_trpo.report.merge docs/claims_full.json docs/claims_full.json \
+    reports/full/FIG/claims.json
+```"""
 
 
 def combined_report(tests: Sequence[dict[str, Any]], width: int = 92) -> str:
