@@ -17,7 +17,8 @@ Rows (the other scripts in this folder break each one down):
 - a Fig. 2.3 run against stepping its env alone for as many steps (random actions);
 - the KNN baseline's time on a 5000-step batch, and the start-up of a one-iteration run;
 - our PPO against Stable-Baselines3's on rl-baselines3-zoo's CartPole-v1 settings
-  (``anchor_ppo.py``; the ``bench`` extra), ``--ppo-iterations`` rollouts, in-run, in turn;
+  (``anchor_ppo.py``; the ``bench`` extra), ``--ppo-iterations`` rollouts, in-run, in turn,
+  and the floor of that work (its update's matrix products alone) against the same peer;
 - the peak memory of a 50-seed WGPPI group (``bench_groups.py``; no target).
 
 The project's modules are byte-compiled first, as pip compiles an installed package's: where
@@ -32,6 +33,7 @@ from __future__ import annotations
 
 import argparse
 import compileall
+import itertools
 import json
 import os
 import statistics
@@ -154,11 +156,13 @@ def against_sb3(iterations: int, peer_iterations: int, reps: int) -> list[Row]:
     ]
 
 
-def ppo_against_sb3(iterations: int, reps: int) -> Row:
+def ppo_against_sb3(iterations: int, reps: int) -> list[Row]:
     """Our PPO on fixed-length rollouts against Stable-Baselines3's PPO on the same work:
     rl-baselines3-zoo's CartPole-v1 settings (``anchor_ppo.py``) for ``iterations`` rollouts of
-    seed 0, in-run steps/s (over the training's wall time), each the best of ``reps``, in turn.
-    Without stable-baselines3: ours alone, the peer's cells skipped."""
+    seed 0, in-run steps/s (over the training's wall time), each the best of ``reps``, in turn;
+    and the same work's floor (:func:`ppo_products_seconds`) against the peer: the most any PPO
+    doing its matrix products could reach. Without stable-baselines3: ours and the floor alone,
+    the peer's cells skipped."""
     env, base = "CartPole-v1", anchor_ppo.ZOO["CartPole-v1"]
     zoo = anchor_ppo.Zoo(base.envs, iterations, base.algo)
     steps = zoo.envs * zoo.algo.n_steps * iterations
@@ -166,10 +170,48 @@ def ppo_against_sb3(iterations: int, reps: int) -> Row:
     for _ in range(reps):
         ours.append(steps / anchor_ppo.ours(env, zoo, 0).wall)
         theirs += [steps / anchor_ppo.sb3(env, zoo, 0).wall] if peer else []
-    name = "PPO (the zoo's CartPole-v1) vs sb3's PPO, in-run"
+    floor = steps / ppo_products_seconds(zoo, 4, reps)
+    names = ("PPO (the zoo's CartPole-v1) vs sb3's PPO, in-run",
+             "  its floor: the update's matrix products alone")  # fmt: skip
     if not peer:
-        return (name, f"{max(ours):,.0f} /s", "-", "-", ">= 20x", SKIPPED)
-    return compared(name, max(ours), max(theirs), 20, "/s", rate=True)
+        return [(name, f"{rate:,.0f} /s", "-", "-", ">= 20x", SKIPPED)
+                for name, rate in zip(names, (max(ours), floor), strict=True)]  # fmt: skip
+    return [compared(name, rate, max(theirs), 20, "/s", rate=True)
+            for name, rate in zip(names, (max(ours), floor), strict=True)]  # fmt: skip
+
+
+def ppo_products(zoo: anchor_ppo.Zoo, obs_dim: int, actions: int) -> list[tuple[int, int, int]]:
+    """The matrix products ``(m, k, n)`` (an ``(m, k) @ (k, n)``) of one rollout of ``zoo``'s PPO
+    and its update. Per minibatch step each of the two MLPs (actor, critic: ``net_arch`` and a
+    head of ``actions`` or 1) takes a product per layer forward, and backward one per layer's
+    weight gradient and one per hidden input's gradient; acting, a product per layer for each
+    env step's states."""
+    a = zoo.algo
+    rollout = zoo.envs * a.n_steps
+    rows = [min(a.minibatch_size, rollout - k) for k in range(0, rollout, a.minibatch_size)]
+    shapes = []
+    for head in (actions, 1):
+        layers = list(itertools.pairwise([obs_dim, *a.net_arch, head]))
+        for m in rows * a.epochs:
+            shapes += [(m, k, n) for k, n in layers]  # forward
+            shapes += [(k, m, n) for k, n in layers]  # each weight's gradient
+            shapes += [(m, n, k) for k, n in layers[1:]]  # each hidden input's gradient
+        shapes += [(zoo.envs, k, n) for k, n in layers] * a.n_steps  # acting
+    return shapes
+
+
+def ppo_products_seconds(zoo: anchor_ppo.Zoo, obs_dim: int, reps: int) -> float:
+    """Seconds of :func:`ppo_products` alone for ``zoo.iterations`` rollouts of CartPole-v1
+    (float32, one thread, into preallocated outputs; the best of ``reps``): a floor under any
+    PPO that computes the same update."""
+    products = [(torch.randn(m, k), torch.randn(k, n), torch.empty(m, n))
+                for m, k, n in ppo_products(zoo, obs_dim, 2)]  # fmt: skip
+
+    def rollout_products() -> None:
+        for x, w, out in products:
+            torch.mm(x, w, out=out)
+
+    return zoo.iterations * bench_iteration.best_of(rollout_products, reps)
 
 
 def fig2_3_against_env(iterations: int) -> tuple[float, float]:
@@ -307,7 +349,7 @@ def main() -> None:
         ours_s, peer_s = paired(cmd, imports, args.startup_runs, bench_sampling.ROOT, warm=True)
     rows.append(compared("start-up vs importing torch", ours_s, peer_s, 1.5, "s", rate=False))
 
-    rows.append(ppo_against_sb3(args.ppo_iterations, args.reps))
+    rows += ppo_against_sb3(args.ppo_iterations, args.reps)
 
     memory = bench_groups.measure("fig3_2", "wgppi", 50, 20)["peak_mb"]
     rows.append(("peak memory, 50-seed WGPPI group", f"{memory:,.0f} MB", "-", "-", "-", "-"))

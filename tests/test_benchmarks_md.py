@@ -292,6 +292,22 @@ def test_without_sb3_the_default_run_rows_say_how_to_install_it(monkeypatch) -> 
     assert all(float(r[1].split()[0].replace(",", "")) > 0 for r in rows)
 
 
+def test_the_ppo_floor_counts_each_product_of_a_rollout_and_its_update() -> None:
+    """The zoo's CartPole-v1 PPO: 8 envs x 32 steps, one minibatch of 256, 20 epochs, two
+    64-64 MLPs. Per minibatch step and MLP 3 forward, 3 weight-gradient and 2 input-gradient
+    products; acting, 3 per MLP and env step."""
+    targets = _targets()
+    zoo = targets.anchor_ppo.ZOO["CartPole-v1"]
+    shapes = targets.ppo_products(zoo, 4, 2)
+    assert len(shapes) == 2 * 20 * 8 + 2 * 3 * 32
+    assert (
+        shapes.count((256, 64, 64)) == 2 * 20 * 2
+    )  # the hidden layer forward, its input's gradient
+    assert shapes.count((64, 256, 64)) == 2 * 20  # the hidden layer's weight gradient
+    assert shapes.count((256, 2, 64)) == shapes.count((256, 1, 64)) == 20  # the heads' inputs'
+    assert shapes.count((8, 4, 64)) == 2 * 32  # acting: the first layer of each MLP
+
+
 def test_the_swimmer_ceiling_replays_the_sampled_steps() -> None:
     """The Swimmer row's ceiling steps the sampler's own states and actions: replayed on sub-envs
     seeded alike, every sub-env ends where the sampler's did."""
@@ -355,13 +371,17 @@ def test_the_anchor_keeps_each_seed_and_reads_it_back_for_the_same_sides(tmp_pat
 
 
 def test_without_sb3_the_ppo_row_measures_ours_and_says_how_to_install_it(monkeypatch) -> None:
-    """The PPO row without stable-baselines3: our in-run rate (a real one-rollout run), the
-    peer's cells skipped with the install line."""
+    """The PPO rows without stable-baselines3: our in-run rate (a real one-rollout run) and the
+    floor's, the peer's cells skipped with the install line."""
     targets = _targets()
     monkeypatch.setitem(sys.modules, "stable_baselines3", None)  # its import fails
-    name, ours, peer, ratio, target, met = targets.ppo_against_sb3(iterations=1, reps=1)
-    assert (peer, ratio, target, met) == ("-", "-", ">= 20x", targets.SKIPPED)
-    assert name.startswith("PPO") and float(ours.split()[0].replace(",", "")) > 0
+    rows = targets.ppo_against_sb3(iterations=1, reps=1)
+    assert [r[0].split()[0] for r in rows] == ["PPO", "its"]
+    for _, ours, peer, ratio, target, met in rows:
+        assert (peer, ratio, target, met) == ("-", "-", ">= 20x", targets.SKIPPED)
+        assert float(ours.split()[0].replace(",", "")) > 0
+    ours, floor = (float(r[1].split()[0].replace(",", "")) for r in rows)
+    assert floor > ours  # the products alone are a part of what our run computes
 
 
 def test_the_combined_reports_command_names_the_claims_files_figures_in_the_catalogs_order():
