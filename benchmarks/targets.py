@@ -10,7 +10,8 @@ Rows (the other scripts in this folder break each one down):
   (steps over the process's; the peer's on our steps is its start-up plus them at its pace,
   measured over ``--peer-iterations`` batches);
 - the card's command as typed, ``python -m hrl_trpo algo=wgppi env=cartpole -m
-  'seed=range(50)'``, against ``python -c "import torch, gymnasium"``, in turn;
+  'seed=range(50)'``, against ``python -c "import torch, gymnasium"``, in turn, and its floor:
+  that import, then its seed groups' training alone (their wall time, run side by side);
 - Swimmer-v5 sampling (Fig. 2.3's batch, 10 sub-envs, the policy in the loop) against MuJoCo's
   ``mj_step`` of the same steps (the same states and actions) in a bare loop, the ceiling of
   any backend with its exact dynamics on one core (``bench_sampling.py`` breaks sampling down);
@@ -231,6 +232,16 @@ def fig2_3_against_env(iterations: int) -> tuple[float, float]:
     return summary.wall_time, time.perf_counter() - start
 
 
+def card_training_seconds(cwd: Path) -> float:
+    """The median over the card's sweeps under ``cwd`` of their training's wall time: the
+    longest seed group's (each seed's ``done.json`` gives its group's)."""
+    sweeps = sorted({p.parent.parent for p in cwd.glob("runs/multirun/*/*/*/done.json")})
+    return statistics.median(
+        max(json.loads(p.read_text())["summary"]["wall_time"] for p in d.glob("*/done.json"))
+        for d in sweeps
+    )
+
+
 def knn_ms(reps: int) -> float:
     """Milliseconds of the KNN baseline (the schema's k and alpha) on a 5000-step CartPole-v1
     batch of the zero-initialised policy (``bench_knn.batch_states``)."""
@@ -329,8 +340,11 @@ def main() -> None:
         card_s, imports_s = paired([sys.executable, *CARD],
                                    [sys.executable, "-c", "import torch, gymnasium"],
                                    args.card_runs, Path(tmp), warm=False)  # fmt: skip
+        floor_s = imports_s + card_training_seconds(Path(tmp))
     rows.append(compared("card's command, 50 seeds, vs importing torch", card_s, imports_s, 3, "s",
                          rate=False))  # fmt: skip
+    rows.append(compared("  its floor: the import, then its groups' training alone", floor_s,
+                         imports_s, 3, "s", rate=False))  # fmt: skip
 
     ours, ceiling = swimmer_against_ceiling(args.reps)
     name = "Swimmer-v5 sampling vs its mj_steps alone"

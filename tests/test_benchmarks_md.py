@@ -308,6 +308,20 @@ def test_the_ppo_floor_counts_each_product_of_a_rollout_and_its_update() -> None
     assert shapes.count((8, 4, 64)) == 2 * 32  # acting: the first layer of each MLP
 
 
+def test_the_card_floor_takes_each_sweeps_slowest_group(tmp_path) -> None:
+    """Three card sweeps (two groups each, every seed's done.json giving its group's wall
+    time): the floor's training is the median over the sweeps of each one's slowest group."""
+    import json
+
+    for k, walls in enumerate([(2.0, 3.0), (1.0, 5.0), (4.0, 4.5)]):
+        for seed, wall in enumerate(walls):
+            run = tmp_path / "runs" / "multirun" / "2030-01-01" / f"0{k}-00-00" / f"{seed}_seed"
+            run.mkdir(parents=True)
+            summary = {"env_steps": 1, "episodes": 1, "return_mean": 0.0, "wall_time": wall}
+            (run / "done.json").write_text(json.dumps({"summary": summary}))
+    assert _targets().card_training_seconds(tmp_path) == 4.5
+
+
 def test_the_swimmer_ceiling_replays_the_sampled_steps() -> None:
     """The Swimmer row's ceiling steps the sampler's own states and actions: replayed on sub-envs
     seeded alike, every sub-env ends where the sampler's did."""
