@@ -49,7 +49,7 @@ def _fvp(
             for d in range(1, dims):
                 dz += feats[d, r, s] * v[d * actions + a]
             z[a] = prob[a, r, s] * dz
-        total = z[0]
+        total = z[0] + 0.0  # softmax.plane_sum: from 0
         for a in range(1, actions):
             total += z[a]
         for a in range(actions):
