@@ -324,38 +324,43 @@ def _wgppi_gradients(
     thetas: np.ndarray, b: SoftmaxBatches, memories: Sequence[GradientMemory], beta: float
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[int]]:
     """The weighted gradients (R, P), weights and distances (R, M) of every run's memory
-    padded to the longest at its oldest side, and the slot of each run's oldest entry."""
+    padded to the longest at its oldest side, and the slot of each run's oldest entry.
+
+    The distances are computed run by run on each ring's arrays as they lie, in slot order,
+    then put oldest first: each is a run's own sums, so a group changes none of them, and
+    gathering every run's memory into one padded array would copy more than the maths reads."""
     rings = [_ring(m) for m in memories]
     runs, size = len(rings), max(r.count for r in rings)
     first = [size - r.count for r in rings]
     valid = np.arange(size) >= np.array(first)[:, None]  # (R, M)
-    lengths = np.ones((runs, size), dtype=np.int64)  # padding: one zero state
-    for r, ring in enumerate(rings):
-        lengths[r, first[r] :] = ring.lengths[ring.order()] if ring.count else []
-    n, dims, actions = int(lengths.max()), b.feats.shape[0], b.dist_old.shape[0]
-    feats = np.zeros((dims, runs, size, n))
-    own = np.zeros((actions, runs, size, n))
-    own_prob = np.zeros((actions, runs, size, n))
-    mem_thetas = np.zeros((runs, size, thetas.shape[1]))
+    half = np.zeros((runs, size))  # the mean of eq. 3.8's two KL terms
+    same = np.zeros((runs, size), dtype=bool)
     mem_grads = np.zeros((runs, size, thetas.shape[1]))
-    for r, ring in enumerate(rings):  # one copy per array and run, oldest entry first
-        if not ring.count:
-            continue
-        order, w = ring.order(), min(n, ring.width)
-        feats[:, r, first[r] :, :w] = ring.feats[:, order, :w]
-        own[:, r, first[r] :, :w] = ring.own[:, order, :w]
-        own_prob[:, r, first[r] :, :w] = ring.own_prob[:, order, :w]
-        mem_thetas[r, first[r] :], mem_grads[r, first[r] :] = ring.thetas[order], ring.grads[order]
-
-    w_all = weights(mem_thetas, dims - 1)[:, :, None]  # (R, M, 1, D+1, A)
-    j_on_n = log_softmax(_logits(w_all, b.feats[:, :, None]))  # (A, R, M, N)
-    on_n = b.dist_old[:, :, None]
-    term_n = _prefix_mean(kl(on_n, j_on_n, b.prob_old[:, :, None]), b.lengths[:, None])
-    n_on_j = log_softmax(_logits(weights(thetas, dims - 1)[:, None, None], feats))
-    term_j = _prefix_mean(kl(own, n_on_j, own_prob), lengths)  # (R, M)
-    d = proximity(0.5 * (term_n + term_j), (mem_thetas == thetas[:, None]).all(-1))
+    for r, ring in enumerate(rings):
+        if ring.count:
+            order = ring.order()
+            half[r, first[r] :] = _symmetric_kl(thetas[r], b, r, ring)[order]
+            same[r, first[r] :] = (ring.thetas[order] == thetas[r]).all(-1)
+            mem_grads[r, first[r] :] = ring.grads[order]
+    d = proximity(half, same)
     w = proximity_weights(d, beta, valid)
     return weighted_gradient(w, mem_grads), w, np.where(valid, d, 0.0), first
+
+
+def _symmetric_kl(theta: np.ndarray, b: SoftmaxBatches, r: int, ring: _Ring) -> np.ndarray:
+    """Eq. 3.8's ``d(n, j)`` between run ``r``'s ``pi_n`` (``theta``, batch ``b``) and each
+    entry ``j`` of its ring, in slot order: half of KL(pi_n || pi_j) on n's states plus
+    KL(pi_j || pi_n) on j's, each a mean over its batch's states."""
+    count, dim, n = ring.count, b.obs_dim, b.lengths[r]
+    feats_n, dist_n, prob_n = (a[:, r, None, :n] for a in (b.feats, b.dist_old, b.prob_old))
+    j_on_n = log_softmax(_logits(weights(ring.thetas[:count], dim)[:, None], feats_n))
+    term_n = _prefix_mean(kl(dist_n, j_on_n, prob_n), n)
+    lengths = ring.lengths[:count]
+    width = int(lengths.max())
+    feats_j, dist_j, prob_j = (a[:, :count, :width] for a in (ring.feats, ring.own, ring.own_prob))
+    n_on_j = log_softmax(_logits(weights(theta, dim), feats_j))
+    term_j = _prefix_mean(kl(dist_j, n_on_j, prob_j), lengths)
+    return 0.5 * (term_n + term_j)
 
 
 class _Ring:
