@@ -2,7 +2,8 @@
 eq. 2.11; WGPPI's eq. 3.7-3.9 for Alg. 2): the lean path a seed group takes.
 
 A seed group's runs update together: their batches are padded to the longest, and one numpy
-call does each piece of maths for every run. The Fisher-vector product is closed form, ``F v =
+call does each piece of maths for every run (WGPPI's distances excepted: they are taken run by
+run, on each memory's arrays as it keeps them). The Fisher-vector product is closed form, ``F v =
 mean_s s~ (p * dz - p (p . dz))`` with ``s~ = [s, 1]`` and ``dz`` the logit change along ``v``,
 the line search's candidates are evaluated together and each run accepts its own. What a run
 computes depends on its own data only, whoever it is grouped with and however much padding it
