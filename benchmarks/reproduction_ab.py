@@ -133,8 +133,11 @@ def main() -> None:
     for name, rw, rc, ow, oc in [*rows, ("all", *total)]:
         print(f"{name:<8}  {rw:>8.0f}s  {rc:>7.0f}s  {ow:>8.0f}s  {oc:>7.0f}s  "
               f"{ow / rw:>5.2f}x  {oc / rc:>5.2f}x")  # fmt: skip
-    met = "met" if total[2] <= 0.5 * total[0] else "not met"
-    print(f"target: ours <= 0.5x the reference's wall time: {total[2] / total[0]:.2f}x, {met}")
+    if sorted(args.figures) == sorted(FIGURES):
+        met = "met" if total[2] <= 0.5 * total[0] else "not met"
+        print(f"target: ours <= 0.5x the reference's wall time: {total[2] / total[0]:.2f}x, {met}")
+    else:  # the target is the whole reproduction's
+        print(f"target: not judged on {len(args.figures)} of the {len(FIGURES)} figures")
     print("records: identical in every job" if not bad else f"records differ: {', '.join(bad)}")
 
 
