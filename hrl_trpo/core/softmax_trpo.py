@@ -350,8 +350,8 @@ def _wgppi_gradients(
 
 def _symmetric_kl(theta: np.ndarray, b: SoftmaxBatches, r: int, ring: _Ring) -> np.ndarray:
     """Eq. 3.8's ``d(n, j)`` between run ``r``'s ``pi_n`` (``theta``, batch ``b``) and each
-    entry ``j`` of its ring, in slot order: half of KL(pi_n || pi_j) on n's states plus
-    KL(pi_j || pi_n) on j's, each a mean over its batch's states."""
+    entry ``j`` of its ring, in slot order: the mean of KL(pi_n || pi_j) over n's states and
+    KL(pi_j || pi_n) over j's."""
     count, dim, n = ring.count, b.obs_dim, b.lengths[r]
     feats_n, dist_n, prob_n = (a[:, r, None, :n] for a in (b.feats, b.dist_old, b.prob_old))
     j_on_n = log_softmax(_logits(weights(ring.thetas[:count], dim)[:, None], feats_n))
