@@ -8,7 +8,8 @@ Rows (the other scripts in this folder break each one down):
   (``bench_peer.py``; needs the optional ``bench`` extra), each a process of its own, in turn,
   the best of ``--reps`` each: in-run (steps over the training's wall time) and whole process
   (steps over the process's; the peer's on our steps is its start-up plus them at its pace,
-  measured over ``--peer-iterations`` batches);
+  measured over ``--peer-iterations`` batches), and the whole process's bound: the peer's whole
+  process against our start-up and exit alone (our training taking no time);
 - the card's command as typed, ``python -m hrl_trpo algo=wgppi env=cartpole -m
   'seed=range(50)'``, against ``python -c "import torch, gymnasium"``, in turn, and its floor:
   that import, then its seed groups' training alone (their wall time, run side by side);
@@ -16,7 +17,9 @@ Rows (the other scripts in this folder break each one down):
   ``mj_step`` of the same steps (the same states and actions) in a bare loop, the ceiling of
   any backend with its exact dynamics on one core (``bench_sampling.py`` breaks sampling down);
 - a Fig. 2.3 run against stepping its env alone for as many steps (random actions);
-- the KNN baseline's time on a 5000-step batch, and the start-up of a one-iteration run;
+- the KNN baseline on a 5000-step batch against the same baseline as :data:`REFERENCE` has it
+  (its ``hrl_trpo/core/baselines.py``, read from git), in turn ("no slower than today");
+- the start-up of a one-iteration run;
 - our PPO against Stable-Baselines3's on rl-baselines3-zoo's CartPole-v1 settings
   (``anchor_ppo.py``; the ``bench`` extra), ``--ppo-iterations`` rollouts, in-run, in turn,
   and the floor of that work (its update's matrix products alone) against the same peer;
@@ -27,13 +30,14 @@ The project's modules are byte-compiled first, as pip compiles an installed pack
 torch's and the other dependencies' come compiled.
 
 Usage: python benchmarks/targets.py [--iterations 100] [--peer-iterations 3] [--reps 3]
-       [--ppo-iterations 40]
+       [--ppo-iterations 40] [--knn-rounds 15]
 """
 
 from __future__ import annotations
 
 import argparse
 import compileall
+import importlib.util
 import itertools
 import json
 import os
@@ -43,6 +47,7 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+from types import ModuleType
 
 import gymnasium as gym
 import mujoco
@@ -70,6 +75,9 @@ HERE = Path(__file__).resolve().parent
 ROOT = HERE.parent
 DEFAULT_RUN = ["-m", "hrl_trpo", "algo=vanilla", "env=cartpole_v1", "algo.batch_steps=5000"]
 CARD = ["-m", "hrl_trpo", "algo=wgppi", "env=cartpole", "-m", "seed=range(50)"]
+REFERENCE = "bdb56597288a0a2914f22108488a671ef8d2891c"
+"""The commit the speed issue measured its "today" against (the reproduction's A/B and the KNN
+row take it as the reference)."""
 PEER = """\
 import sys, time
 start = time.perf_counter()
@@ -151,9 +159,13 @@ def against_sb3(iterations: int, peer_iterations: int, reps: int) -> list[Row]:
             for name, rate, target in zip(names, (in_run, whole), (100, 30), strict=True)
         ]
     pace, start = max(p[0] for p in peers), min(p[1] for p in peers)
+    peer_whole = steps / (start + steps / pace)
+    ours_start = min(o[2] / o[1] - o[2] / o[0] for o in ours)  # a process less its training
+    bound = "  its bound: our start-up and exit alone, no training"
     return [
         compared(names[0], in_run, pace, 100, "/s", rate=True),
-        compared(names[1], whole, steps / (start + steps / pace), 30, "/s", rate=True),
+        compared(names[1], whole, peer_whole, 30, "/s", rate=True),
+        compared(bound, steps / ours_start, peer_whole, 30, "/s", rate=True),
     ]
 
 
@@ -242,15 +254,52 @@ def card_training_seconds(cwd: Path) -> float:
     )
 
 
-def knn_ms(reps: int) -> float:
-    """Milliseconds of the KNN baseline (the schema's k and alpha) on a 5000-step CartPole-v1
-    batch of the zero-initialised policy (``bench_knn.batch_states``)."""
-    obs = bench_knn.batch_states("CartPole-v1", 5000)
-    q = np.ones(len(obs))
-    k, alpha, leave_one_out = KNNConfig.k, KNNConfig.alpha, KNNConfig.leave_one_out
-    return 1e3 * bench_iteration.best_of(
-        lambda: knn_baseline(obs, q, k, alpha, leave_one_out), reps
+def reference_baselines() -> ModuleType | None:
+    """:data:`REFERENCE`'s ``hrl_trpo.core.baselines``, read from git and loaded as a module of
+    its own, or None where this clone does not have that commit (a shallow clone)."""
+    shown = subprocess.run(
+        ["git", "-C", str(ROOT), "show", f"{REFERENCE}:hrl_trpo/core/baselines.py"],
+        capture_output=True,
+        text=True,
     )
+    if shown.returncode != 0:
+        return None
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / "reference_baselines.py"
+        path.write_text(shown.stdout)
+        spec = importlib.util.spec_from_file_location("reference_baselines", path)
+        assert spec is not None and spec.loader is not None
+        module = importlib.util.module_from_spec(spec)
+        sys.modules[spec.name] = module  # its dataclasses look their module up
+        spec.loader.exec_module(module)
+    return module
+
+
+def knn_against_reference(rounds: int) -> Row:
+    """The KNN baseline (the schema's k and alpha) on a 5000-step CartPole-v1 batch of the
+    zero-initialised policy (``bench_knn.batch_states``) against :func:`reference_baselines`'
+    on the same batch, each called once a round in turn over ``rounds`` rounds: the median of
+    each side's milliseconds. Both must find the same baseline, bit for bit."""
+    name = "KNN baseline, 5000-step batch, vs the reference's"
+    reference = reference_baselines()
+    obs = bench_knn.batch_states("CartPole-v1", 5000)
+    q = np.linspace(0.0, 1.0, len(obs))
+    k, alpha, leave_one_out = KNNConfig.k, KNNConfig.alpha, KNNConfig.leave_one_out
+    sides = [lambda: knn_baseline(obs, q, k, alpha, leave_one_out)]
+    if reference is not None:
+        sides.append(lambda: reference.knn_baseline(obs, q, k, alpha, leave_one_out))
+        if not np.array_equal(sides[0](), sides[1]()):
+            raise SystemExit("targets: the KNN baseline differs from the reference's")
+    times: list[list[float]] = [[] for _ in sides]
+    for _ in range(rounds):
+        for side, fn in zip(times, sides, strict=True):
+            start = time.perf_counter()
+            fn()
+            side.append(1e3 * (time.perf_counter() - start))
+    ours, *peer = (statistics.median(t) for t in times)
+    if not peer:
+        return (name, f"{ours:.1f} ms", "-", "-", "<= 1x", "skipped: no reference in this clone")
+    return compared(name, ours, peer[0], 1.0, "ms", rate=False)
 
 
 def paired(
@@ -327,10 +376,12 @@ def main() -> None:
     parser.add_argument("--reps", type=int, default=3)
     parser.add_argument("--card-runs", type=int, default=2)
     parser.add_argument("--startup-runs", type=int, default=7)
+    parser.add_argument("--knn-rounds", type=int, default=15)
     parser.add_argument("--ppo-iterations", type=int, default=40, help="the PPO row's rollouts")
     args = parser.parse_args()
-    if args.ppo_iterations < 1 or args.reps < 1:
-        parser.error(f"--ppo-iterations {args.ppo_iterations} --reps {args.reps}: give at least 1")
+    if min(args.ppo_iterations, args.reps, args.knn_rounds) < 1:
+        parser.error(f"--ppo-iterations {args.ppo_iterations} --reps {args.reps} --knn-rounds "
+                     f"{args.knn_rounds}: give at least 1")  # fmt: skip
     for package in ("hrl_trpo", "hydra_plugins"):  # only the stale files
         compileall.compile_dir(ROOT / package, quiet=1)
     torch.set_num_threads(1)
@@ -353,9 +404,7 @@ def main() -> None:
     run_s, env_s = fig2_3_against_env(3)
     rows.append(compared("Fig. 2.3 run vs its env alone", run_s, env_s, 1.1, "s", rate=False))
 
-    knn = knn_ms(args.reps)
-    rows.append(("KNN baseline, 5000-step batch", f"{knn:.1f} ms", "-", "-", "<= 25 ms",
-                 "yes" if knn <= 25 else "no"))  # fmt: skip
+    rows.append(knn_against_reference(args.knn_rounds))
 
     with tempfile.TemporaryDirectory() as tmp:
         cmd = [sys.executable, "-m", "hrl_trpo", "iterations=1", f"hydra.run.dir={tmp}/${{now:%f}}"]

@@ -444,3 +444,21 @@ def test_the_guides_zoo_command_is_the_anchors_cartpole_setting() -> None:
     assert (cfg.env.id, cfg.env.num_envs) == ("CartPole-v1", zoo.envs)
     assert cfg.iterations == zoo.iterations
     assert OmegaConf.to_object(cfg.algo) == zoo.algo
+
+
+def test_the_knn_row_times_the_reference_commits_baseline_and_refuses_other_bits(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """targets.py's KNN row times the reference commit's own ``knn_baseline`` (read from git)
+    beside ours on one batch, and stops rather than compare a baseline that finds other bits."""
+    targets = _targets()
+    reference = targets.reference_baselines()
+    if reference is None:
+        pytest.skip("the reference commit is not in this clone (a shallow clone)")
+    assert reference.__name__ == "reference_baselines" and reference.knn_baseline is not None
+    row = targets.knn_against_reference(1)
+    assert row[0].startswith("KNN baseline") and row[4] == "<= 1x" and row[5] in ("yes", "no")
+    assert row[1].endswith(" ms") and row[2].endswith(" ms") and row[3].endswith("x")
+    monkeypatch.setattr(targets, "knn_baseline", lambda obs, q, *settings: q + 1e-12)
+    with pytest.raises(SystemExit, match="differs from the reference's"):
+        targets.knn_against_reference(1)
