@@ -16,7 +16,7 @@ Rows (the other scripts in this folder break each one down):
 - Swimmer-v5 sampling (Fig. 2.3's batch, 10 sub-envs, the policy in the loop) against MuJoCo's
   ``mj_step`` of the same steps (the same states and actions) in a bare loop, the ceiling of
   any backend with its exact dynamics on one core (``bench_sampling.py`` breaks sampling down);
-- a Fig. 2.3 run against stepping its env alone for as many steps (random actions);
+- a Fig. 2.3 run against stepping its env alone for as many steps (random actions), in turn;
 - the KNN baseline on a 5000-step batch against the same baseline as :data:`REFERENCE` has it
   (its ``hrl_trpo/core/baselines.py``, read from git), in turn ("no slower than today");
 - the start-up of a one-iteration run;
@@ -227,21 +227,26 @@ def ppo_products_seconds(zoo: anchor_ppo.Zoo, obs_dim: int, reps: int) -> float:
     return zoo.iterations * bench_iteration.best_of(rollout_products, reps)
 
 
-def fig2_3_against_env(iterations: int) -> tuple[float, float]:
-    """Seconds of a Fig. 2.3 run (``iterations`` batches of 10000 steps) and of stepping its env
-    alone with random actions for as many steps."""
+def fig2_3_against_env(iterations: int, rounds: int) -> tuple[float, float]:
+    """Median seconds of a Fig. 2.3 run (``iterations`` batches of 10000 steps) and of stepping
+    its env alone with random actions for as many steps, the two in turn over ``rounds``
+    rounds, so a drift of the machine's speed hits both alike."""
     with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
         cfg = compose("config", overrides=["experiment=fig2_3", f"iterations={iterations}"])
-    with tempfile.TemporaryDirectory() as tmp:
-        (summary,) = run_group([cfg], [Path(tmp) / "run"])
     env = gym.make("Swimmer-v5", disable_env_checker=True)
     env.reset(seed=0)
     env.action_space.seed(0)
-    start = time.perf_counter()
-    for _ in range(summary.env_steps):
-        if env.step(env.action_space.sample())[3]:
-            env.reset()
-    return summary.wall_time, time.perf_counter() - start
+    runs, envs = [], []
+    for r in range(rounds):
+        with tempfile.TemporaryDirectory() as tmp:
+            (summary,) = run_group([cfg], [Path(tmp) / str(r)])
+        runs.append(summary.wall_time)
+        start = time.perf_counter()
+        for _ in range(summary.env_steps):
+            if env.step(env.action_space.sample())[3]:
+                env.reset()
+        envs.append(time.perf_counter() - start)
+    return statistics.median(runs), statistics.median(envs)
 
 
 def card_training_seconds(cwd: Path) -> float:
@@ -401,7 +406,7 @@ def main() -> None:
     name = "Swimmer-v5 sampling vs its mj_steps alone"
     rows.append(compared(name, ours, ceiling, 0.9, "/s", rate=True))
 
-    run_s, env_s = fig2_3_against_env(3)
+    run_s, env_s = fig2_3_against_env(3, args.reps)
     rows.append(compared("Fig. 2.3 run vs its env alone", run_s, env_s, 1.1, "s", rate=False))
 
     rows.append(knn_against_reference(args.knn_rounds))
