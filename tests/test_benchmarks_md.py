@@ -457,7 +457,7 @@ def test_the_knn_row_times_the_reference_commits_baseline_and_refuses_other_bits
         pytest.skip("the reference commit is not in this clone (a shallow clone)")
     assert reference.__name__ == "reference_baselines" and reference.knn_baseline is not None
     row = targets.knn_against_reference(1)
-    assert row[0].startswith("KNN baseline") and row[4] == "<= 1x" and row[5] in ("yes", "no")
+    assert row[0].startswith("KNN baseline") and row[4] == "<= 1.02x" and row[5] in ("yes", "no")
     assert row[1].endswith(" ms") and row[2].endswith(" ms") and row[3].endswith("x")
     monkeypatch.setattr(targets, "knn_baseline", lambda obs, q, *settings: q + 1e-12)
     with pytest.raises(SystemExit, match="differs from the reference's"):
