@@ -76,8 +76,8 @@ ROOT = HERE.parent
 DEFAULT_RUN = ["-m", "hrl_trpo", "algo=vanilla", "env=cartpole_v1", "algo.batch_steps=5000"]
 CARD = ["-m", "hrl_trpo", "algo=wgppi", "env=cartpole", "-m", "seed=range(50)"]
 REFERENCE = "bdb56597288a0a2914f22108488a671ef8d2891c"
-"""The commit the speed issue measured its "today" against (the reproduction's A/B and the KNN
-row take it as the reference)."""
+"""The commit the targets' "no slower than today" is measured against (the KNN row), the one
+``reproduction_ab.py --reference`` is given in the recorded A/B."""
 PEER = """\
 import sys, time
 start = time.perf_counter()
