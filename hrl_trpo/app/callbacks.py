@@ -23,7 +23,7 @@ from hrl_trpo.app.errors import SWEEP_DIR_ENV, fail, quiet_worker_cleanup, trace
 from hrl_trpo.config import ConfigError
 from hrl_trpo.logs import METRICS_FILE
 from hrl_trpo.shared import UserError
-from hrl_trpo.sweeps.launch import check_group_size, task_config
+from hrl_trpo.sweeps.launch import check_group_size, load_training, task_config
 
 if TYPE_CHECKING:
     from hrl_trpo.app.run import Checked
@@ -164,6 +164,7 @@ class RunGuard(Callback):
         self.claims: list[int] = []  # held open (and locked) until the process exits
 
     def on_run_start(self, config: DictConfig, **kwargs: Any) -> None:
+        load_training()  # torch and the learners, imported as a sweep's workers import them
         from hrl_trpo.app.run import preflight
 
         task = task_config(config)  # typed: a key forced in with + is refused

@@ -6,6 +6,8 @@ Kept free of torch and pandas so that both apps can import it before their heavy
 
 from __future__ import annotations
 
+import atexit
+import gc
 import os
 import re
 import sys
@@ -82,11 +84,22 @@ def flags_first(argv: list[str]) -> list[str]:
     return flags + overrides
 
 
+def exit_uncollected() -> None:
+    """Freeze every object alive (:func:`gc.freeze`) as the process exits, in an exit handler
+    registered once a process: the interpreter's shutdown collection would otherwise walk all
+    that torch, pandas and the learners loaded, most of an app's exit. Its files are closed by
+    then, and its logs' handlers by logging's own exit handler, which needs no collection."""
+    atexit.unregister(gc.freeze)
+    atexit.register(gc.freeze)
+
+
 def run_app(
     app: Callable[[], object], prog: str, user_errors: tuple[type[BaseException], ...] = ()
 ) -> None:
     """Run a ``@hydra.main`` app; composition errors, :class:`hrl_trpo.shared.UserError` and
-    ``user_errors`` become one line."""
+    ``user_errors`` become one line. The process exits past the shutdown collection
+    (:func:`exit_uncollected`)."""
+    exit_uncollected()
     full_error = os.environ.get("HYDRA_FULL_ERROR") == "1"
     os.environ[TRACEBACK_ENV] = "1" if full_error else "0"
     os.environ["HYDRA_FULL_ERROR"] = "1"  # let errors reach us instead of Hydra's report

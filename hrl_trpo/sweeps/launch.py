@@ -435,7 +435,8 @@ def load_training() -> None:
     (:func:`gc.freeze`): torch's import alone sets off several full collections, each walking
     every object loaded so far, and the training's full collections, and the one loky makes
     after a task, would walk those hundreds of thousands of module objects again. What a
-    process imports lives as long as it does, so nothing collectable is kept. Once a process."""
+    process imports lives as long as it does, so nothing collectable is kept. Once a process:
+    a sweep's worker, or a single run's (:class:`hrl_trpo.app.callbacks.RunGuard`)."""
     if "hrl_trpo.app.run" in sys.modules:
         return
     gc.disable()
