@@ -261,12 +261,16 @@ def card_training_seconds(cwd: Path) -> float:
 
 def reference_baselines() -> ModuleType | None:
     """:data:`REFERENCE`'s ``hrl_trpo.core.baselines``, read from git and loaded as a module of
-    its own, or None where this clone does not have that commit (a shallow clone)."""
-    shown = subprocess.run(
-        ["git", "-C", str(ROOT), "show", f"{REFERENCE}:hrl_trpo/core/baselines.py"],
-        capture_output=True,
-        text=True,
-    )
+    its own, or None where this clone does not have that commit (a shallow clone, a copy
+    without git)."""
+    try:
+        shown = subprocess.run(
+            ["git", "-C", str(ROOT), "show", f"{REFERENCE}:hrl_trpo/core/baselines.py"],
+            capture_output=True,
+            text=True,
+        )
+    except OSError:  # no git on this machine
+        return None
     if shown.returncode != 0:
         return None
     with tempfile.TemporaryDirectory() as tmp:
@@ -310,8 +314,8 @@ def knn_against_reference(rounds: int) -> Row:
             side.append(1e3 * (time.perf_counter() - start))
     ours, *peer = (statistics.median(t) for t in times)
     if not peer:
-        target = f"<= {KNN_SAME_SPEED:g}x"
-        return (name, f"{ours:.1f} ms", "-", "-", target, "skipped: no reference in this clone")
+        skipped = "skipped: the reference is not in git here"
+        return (name, f"{ours:.1f} ms", "-", "-", f"<= {KNN_SAME_SPEED:g}x", skipped)
     return compared(name, ours, peer[0], KNN_SAME_SPEED, "ms", rate=False)
 
 

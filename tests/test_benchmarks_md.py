@@ -462,3 +462,14 @@ def test_the_knn_row_times_the_reference_commits_baseline_and_refuses_other_bits
     monkeypatch.setattr(targets, "knn_baseline", lambda obs, q, *settings: q + 1e-12)
     with pytest.raises(SystemExit, match="differs from the reference's"):
         targets.knn_against_reference(1)
+
+
+def test_the_knn_row_says_it_is_skipped_where_git_has_no_reference(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    targets = _targets()
+    monkeypatch.setattr(targets, "REFERENCE", "0" * 40)  # a commit no clone has
+    assert targets.reference_baselines() is None
+    row = targets.knn_against_reference(1)
+    assert row[1].endswith(" ms") and row[2:4] == ("-", "-")
+    assert row[5] == "skipped: the reference is not in git here"
