@@ -31,7 +31,7 @@ from hrl_trpo.core.baselines import (
     linear_features,
     make_baseline,
 )
-from hrl_trpo.core.policies import DTYPE, make_policy
+from hrl_trpo.core.policies import make_policy
 from hrl_trpo.core.returns import discounted_returns
 from hrl_trpo.core.trust_region import make_policy_batch, surrogate_grad
 from hrl_trpo.envs.sampler import sample_episodes
@@ -442,7 +442,7 @@ def test_knn_baseline_reduces_gradient_variance_on_cartpole():
     policy = make_policy(env.observation_space, env.action_space)
     rng = np.random.default_rng(0)
     thetas = [
-        torch.zeros(policy.num_params, dtype=DTYPE),
+        torch.zeros(policy.num_params, dtype=torch.float64),
         torch.as_tensor(rng.normal(size=policy.num_params) * 0.5),
     ]
     for theta in thetas:

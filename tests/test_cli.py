@@ -76,10 +76,11 @@ def test_single_run_writes_log_and_hydra_config(tmp_path) -> None:
 FROZEN_RUN = """\
 import atexit, gc, sys
 import hrl_trpo.app.callbacks as callbacks
+import hrl_trpo.lazy as lazy
 
 def loaded(real=callbacks.load_training):
     real()
-    print("imported", gc.get_freeze_count(), "torch" in sys.modules, flush=True)
+    print("imported", gc.get_freeze_count(), lazy.torch_loaded(), flush=True)
 
 callbacks.load_training = loaded
 atexit.register(lambda: print("exiting", gc.get_freeze_count(), len(gc.get_objects()), flush=True))
@@ -92,16 +93,17 @@ main()
 def test_a_single_runs_process_freezes_its_imports_and_exits_past_the_collection(
     tmp_path: Path,
 ) -> None:
-    """A single run imports torch and the learners with the collector paused, then frozen (as a
-    sweep's worker does), and exits with every object frozen, so the interpreter's shutdown
-    collection walks none: and its log and files are whole all the same."""
+    """A single run imports the learners with the collector paused, then frozen (as a sweep's
+    worker does), and exits with every object frozen, so the interpreter's shutdown collection
+    walks none: and its log and files are whole all the same. The default run's linear softmax
+    steps in closed form, so torch is not imported at all (:mod:`hrl_trpo.lazy`)."""
     proc = subprocess.run([sys.executable, "-c", FROZEN_RUN, *TINY, f"hydra.run.dir={tmp_path}"],
                           capture_output=True, text=True, env=cli_env(), timeout=240)  # fmt: skip
     assert proc.returncode == 0, proc.stderr[-2000:]
-    imported = re.search(r"^imported (\d+) True$", proc.stdout, re.M)
+    imported = re.search(r"^imported (\d+) False$", proc.stdout, re.M)
     exiting = re.search(r"^exiting (\d+) (\d+)$", proc.stdout, re.M)
     assert imported and exiting, proc.stdout
-    assert int(imported[1]) > 100_000  # torch's modules, functions and types, frozen
+    assert int(imported[1]) > 50_000  # numpy's, numba's, gymnasium's and Hydra's, frozen
     assert int(exiting[1]) > int(imported[1]) and int(exiting[2]) < 1000  # nothing left to walk
     assert len(read_run(tmp_path / "metrics.mcap").iterations) == 2
     done = json.loads((tmp_path / "done.json").read_text())

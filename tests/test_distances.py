@@ -11,7 +11,7 @@ from scipy.special import rel_entr, xlogy
 from hrl_trpo.config import DISTANCES
 from hrl_trpo.core import distances as D
 from hrl_trpo.core.hier_policy import GatingSoftmax
-from hrl_trpo.core.policies import DTYPE, GaussianMLP, LinearSoftmax
+from hrl_trpo.core.policies import GaussianMLP, LinearSoftmax
 
 SOFTMAX = LinearSoftmax(3, 4)
 GAUSS = GaussianMLP(3, 2)
@@ -34,12 +34,14 @@ def ids(case):
 
 def random_thetas(policy, n, scale, seed):
     g = torch.Generator().manual_seed(seed)
-    return [scale * torch.randn(policy.num_params, generator=g, dtype=DTYPE) for _ in range(n)]
+    return [
+        scale * torch.randn(policy.num_params, generator=g, dtype=torch.float64) for _ in range(n)
+    ]
 
 
 def random_obs(policy, n, seed):
     g = torch.Generator().manual_seed(seed)
-    return torch.randn(n, policy.obs_dim, generator=g, dtype=DTYPE)
+    return torch.randn(n, policy.obs_dim, generator=g, dtype=torch.float64)
 
 
 def dist_pair(policy, scale, seed, n_states=64):
@@ -56,8 +58,8 @@ def extreme_categorical():
     logits_q = [[ninf, 0.0, ninf, ninf], [ninf, 0.0, ninf, ninf], [-3.0, -0.1, -2.0, ninf]]
     logits_p.append([0.0, 0.0, 0.0, 0.0])
     logits_q.append([800.0, -800.0, 0.0, 1.0])
-    p = torch.log_softmax(torch.tensor(logits_p, dtype=DTYPE), -1)
-    return p, torch.log_softmax(torch.tensor(logits_q, dtype=DTYPE), -1)
+    p = torch.log_softmax(torch.tensor(logits_p, dtype=torch.float64), -1)
+    return p, torch.log_softmax(torch.tensor(logits_q, dtype=torch.float64), -1)
 
 
 @pytest.mark.parametrize("case", VALID, ids=ids)
@@ -66,7 +68,7 @@ def test_identical_distributions_are_at_distance_zero(case):
     div = D.get_divergence(name, policy)
     for scale in (0.0, 0.3, 3.0):
         p, _ = dist_pair(policy, scale, seed=1)
-        assert torch.equal(div(policy, p, p), torch.zeros(p.shape[0], dtype=DTYPE))
+        assert torch.equal(div(policy, p, p), torch.zeros(p.shape[0], dtype=torch.float64))
 
 
 @pytest.mark.parametrize("case", SYMMETRIC, ids=ids)
@@ -117,8 +119,8 @@ def test_categorical_js_equals_scipy_at_every_scale(scale):
 
 
 def test_categorical_js_of_nearly_disjoint_distributions_is_near_log_2():
-    p = torch.log(torch.tensor([[1.0, 1e-30]], dtype=DTYPE))
-    q = torch.log(torch.tensor([[1e-30, 1.0]], dtype=DTYPE))
+    p = torch.log(torch.tensor([[1.0, 1e-30]], dtype=torch.float64))
+    q = torch.log(torch.tensor([[1e-30, 1.0]], dtype=torch.float64))
     assert float(D.jensen_shannon(SOFTMAX, p, q)) == pytest.approx(math.log(2), rel=1e-12)
 
 
@@ -148,8 +150,8 @@ def test_equal_spread_gaussians_have_the_one_dimensional_js_and_tv(delta):
     policy = GaussianMLP(1, 2)
     log_std = np.array([0.4, -0.7])
     direction = np.array([0.6, 0.8]) * delta * np.exp(log_std)  # |direction / std| = delta
-    p = torch.tensor([[0.2, -0.1, *log_std]], dtype=DTYPE)
-    q = torch.tensor([[0.2 + direction[0], -0.1 + direction[1], *log_std]], dtype=DTYPE)
+    p = torch.tensor([[0.2, -0.1, *log_std]], dtype=torch.float64)
+    q = torch.tensor([[0.2 + direction[0], -0.1 + direction[1], *log_std]], dtype=torch.float64)
     tv_ref = 2 * stats.norm.cdf(delta / 2) - 1
     _, js_ref, _ = gaussian_1d_reference(0.0, 1.0, delta, 1.0)
     assert float(D.total_variation(policy, p, q)[0]) == pytest.approx(tv_ref, rel=1e-2)
@@ -171,8 +173,8 @@ def test_categorical_exact_values_inside_and_at_the_bounds():
         ([1, 0, 0, 0], [0, 1, 0, 0], 1.0, math.log(2)),
         ([0, 1, 0, 0], [0, 1, 0, 0], 0.0, 0.0),
     ]
-    p = torch.log(torch.tensor([r[0] for r in rows], dtype=DTYPE))
-    q = torch.log(torch.tensor([r[1] for r in rows], dtype=DTYPE))
+    p = torch.log(torch.tensor([r[0] for r in rows], dtype=torch.float64))
+    q = torch.log(torch.tensor([r[1] for r in rows], dtype=torch.float64))
     tv = D.total_variation(SOFTMAX, p, q).tolist()
     js = D.jensen_shannon(SOFTMAX, p, q).tolist()
     assert tv == pytest.approx([r[2] for r in rows], abs=1e-15)
@@ -181,7 +183,7 @@ def test_categorical_exact_values_inside_and_at_the_bounds():
     expected = [r[3] if r[3] is not None else js_row3 for r in rows]
     assert js == pytest.approx(expected, rel=1e-12, abs=1e-15)
     # the one-hot q of softmax([800, -800, 0, 1]) (exp(-800) underflows to 0): row 3 again
-    near = torch.log_softmax(torch.tensor([[800.0, -800.0, 0.0, 1.0]], dtype=DTYPE), -1)
+    near = torch.log_softmax(torch.tensor([[800.0, -800.0, 0.0, 1.0]], dtype=torch.float64), -1)
     assert float(D.total_variation(SOFTMAX, p[2:3], near)) == pytest.approx(0.75, abs=1e-15)
     assert float(D.jensen_shannon(SOFTMAX, p[2:3], near)) == pytest.approx(expected[2], rel=1e-12)
 
@@ -229,8 +231,8 @@ GAUSS_1D_PAIRS = [  # (mean, log_std) pairs, from close to far apart
 
 
 def test_gaussian_divergences_match_scipy_quadrature():
-    p = torch.tensor([a for a, _ in GAUSS_1D_PAIRS], dtype=DTYPE)
-    q = torch.tensor([b for _, b in GAUSS_1D_PAIRS], dtype=DTYPE)
+    p = torch.tensor([a for a, _ in GAUSS_1D_PAIRS], dtype=torch.float64)
+    q = torch.tensor([b for _, b in GAUSS_1D_PAIRS], dtype=torch.float64)
     refs = np.array(
         [
             gaussian_1d_reference(m1, math.exp(l1), m2, math.exp(l2))
@@ -245,8 +247,8 @@ def test_gaussian_divergences_match_scipy_quadrature():
 def test_gaussian_js_is_second_order_exact_for_close_policies():
     """The moment-matched rule makes JS of nearby Gaussians (the WGPPI regime) near exact."""
     pairs = GAUSS_1D_PAIRS[:2]
-    p = torch.tensor([a for a, _ in pairs], dtype=DTYPE)
-    q = torch.tensor([b for _, b in pairs], dtype=DTYPE)
+    p = torch.tensor([a for a, _ in pairs], dtype=torch.float64)
+    q = torch.tensor([b for _, b in pairs], dtype=torch.float64)
     refs = [
         gaussian_1d_reference(m1, math.exp(l1), m2, math.exp(l2))[1] for (m1, l1), (m2, l2) in pairs
     ]
@@ -255,8 +257,8 @@ def test_gaussian_js_is_second_order_exact_for_close_policies():
 
 def test_diagonal_gaussian_js_and_tv_match_a_2d_grid():
     policy = GaussianMLP(1, 2)
-    p = torch.tensor([[0.1, -0.2, 0.05, -0.1], [0.0, 1.0, 0.0, 0.3]], dtype=DTYPE)
-    q = torch.tensor([[0.2, -0.1, 0.0, 0.1], [1.5, -0.5, -0.4, -0.2]], dtype=DTYPE)
+    p = torch.tensor([[0.1, -0.2, 0.05, -0.1], [0.0, 1.0, 0.0, 0.3]], dtype=torch.float64)
+    q = torch.tensor([[0.2, -0.1, 0.0, 0.1], [1.5, -0.5, -0.4, -0.2]], dtype=torch.float64)
     for row in range(2):
         mp, lp, mq, lq = (t.numpy() for t in (*policy.split(p[row]), *policy.split(q[row])))
         sp, sq = np.exp(lp), np.exp(lq)
@@ -295,8 +297,8 @@ def rule_reference(z, w, m1, s1, m2, s2):
 @pytest.mark.parametrize("n_points", [64, 256])
 def test_the_number_of_nodes_is_passed_through(n_points):
     pairs = GAUSS_1D_PAIRS[2:]
-    p = torch.tensor([a for a, _ in pairs], dtype=DTYPE)
-    q = torch.tensor([b for _, b in pairs], dtype=DTYPE)
+    p = torch.tensor([a for a, _ in pairs], dtype=torch.float64)
+    q = torch.tensor([b for _, b in pairs], dtype=torch.float64)
     z, w = D.gaussian_rule(1, n_points)
     z, w = z.numpy()[:, 0], w.numpy()
     ref = np.array(
@@ -315,8 +317,8 @@ def test_many_states_are_evaluated_in_chunks_that_agree():
     as computing each state alone."""
     n = (1 << 22) // D.QMC_POINTS + 1  # the last chunk holds one state
     g = torch.Generator().manual_seed(21)
-    p = 0.5 * torch.randn(n, 2, generator=g, dtype=DTYPE)
-    q = p + 0.3 * torch.randn(n, 2, generator=g, dtype=DTYPE)
+    p = 0.5 * torch.randn(n, 2, generator=g, dtype=torch.float64)
+    q = p + 0.3 * torch.randn(n, 2, generator=g, dtype=torch.float64)
     picks = [0, 1, 4095, 4096]
     whole = D.jensen_shannon(GAUSS_1D, p, q)  # TV shares the chunked path
     alone = torch.stack([D.jensen_shannon(GAUSS_1D, p[i], q[i]) for i in picks])
@@ -468,7 +470,7 @@ def disjoint_categorical(n, actions, seed):
     g = torch.Generator().manual_seed(seed)
     on_p = torch.rand(n, actions, generator=g) < 0.5
     on_p[:, 0], on_p[:, 1] = True, False
-    logits = 2 * torch.randn(2, n, actions, generator=g, dtype=DTYPE)
+    logits = 2 * torch.randn(2, n, actions, generator=g, dtype=torch.float64)
     p = torch.log_softmax(logits[0].masked_fill(~on_p, -math.inf), -1)
     return p, torch.log_softmax(logits[1].masked_fill(on_p, -math.inf), -1)
 
@@ -480,8 +482,8 @@ def test_divergences_stay_inside_their_bounds_where_rounding_would_leave_them():
     log 2) and a small
     rule whose corrected weights are negative (TV above 1 by ~1e-1)."""
     g = torch.Generator().manual_seed(30)
-    p = torch.log_softmax(3 * torch.randn(500, 4, generator=g, dtype=DTYPE), -1)
-    q = torch.log_softmax(p + 1e-9 * torch.randn(500, 4, generator=g, dtype=DTYPE), -1)
+    p = torch.log_softmax(3 * torch.randn(500, 4, generator=g, dtype=torch.float64), -1)
+    q = torch.log_softmax(p + 1e-9 * torch.randn(500, 4, generator=g, dtype=torch.float64), -1)
     js = D.jensen_shannon(SOFTMAX, p, q)
     assert (js >= 0).all() and (js < 1e-15).all()
 
@@ -491,9 +493,9 @@ def test_divergences_stay_inside_their_bounds_where_rounding_would_leave_them():
     np.testing.assert_allclose(js.numpy(), math.log(2), rtol=1e-15)
     np.testing.assert_allclose(tv.numpy(), 1.0, rtol=1e-15)
 
-    p = torch.randn(2000, 2, generator=g, dtype=DTYPE)
+    p = torch.randn(2000, 2, generator=g, dtype=torch.float64)
     near = p.clone()
-    near[:, 0] += 1e-9 * torch.randn(2000, generator=g, dtype=DTYPE)
+    near[:, 0] += 1e-9 * torch.randn(2000, generator=g, dtype=torch.float64)
     js = D.jensen_shannon(GAUSS_1D, p, near)
     assert (js >= 0).all() and (js < 1e-15).all()
     far = p.clone()
@@ -506,15 +508,15 @@ def test_divergences_stay_inside_their_bounds_where_rounding_would_leave_them():
     policy = GaussianMLP(1, 2)
     _, w = D.gaussian_rule(2, 28)
     assert float(w.min()) < 0
-    p = torch.zeros(5000, 4, dtype=DTYPE)
+    p = torch.zeros(5000, 4, dtype=torch.float64)
     q = torch.cat(
         [
             3
-            * torch.rand(5000, 1, generator=g, dtype=DTYPE)
-            * torch.randn(5000, 2, generator=g, dtype=DTYPE),
+            * torch.rand(5000, 1, generator=g, dtype=torch.float64)
+            * torch.randn(5000, 2, generator=g, dtype=torch.float64),
             4
-            * torch.rand(5000, 1, generator=g, dtype=DTYPE)
-            * torch.randn(5000, 2, generator=g, dtype=DTYPE),
+            * torch.rand(5000, 1, generator=g, dtype=torch.float64)
+            * torch.randn(5000, 2, generator=g, dtype=torch.float64),
         ],
         dim=1,
     )

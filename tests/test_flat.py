@@ -16,7 +16,7 @@ from hrl_trpo.app.cli import CONF_DIR
 from hrl_trpo.app.run import METRICS_FILE, run
 from hrl_trpo.core.baselines import KNNBaseline
 from hrl_trpo.core.distances import get_divergence, policy_distance
-from hrl_trpo.core.policies import DTYPE, LinearSoftmax
+from hrl_trpo.core.policies import LinearSoftmax
 from hrl_trpo.core.returns import discounted_returns
 from hrl_trpo.core.step import StepResult
 from hrl_trpo.core.trust_region import make_policy_batch, surrogate_grad, trpo_step
@@ -145,7 +145,7 @@ def reference_steps(
     """Alg. 1 (and Alg. 2 with ``beta``) written out from the primitives, on the loop's batches:
     Q, ``A = Q - b``, the (weighted, eq. 3.9) gradient and the step, theta carried over."""
     policy = LinearSoftmax(4, 2)
-    theta = torch.zeros(policy.num_params, dtype=DTYPE)
+    theta = torch.zeros(policy.num_params, dtype=torch.float64)
     divergence = get_divergence(distance, policy)
     memory: list[tuple[torch.Tensor, torch.Tensor, torch.Tensor]] = []
     steps = []
@@ -156,7 +156,7 @@ def reference_steps(
             adv = adv - adv.mean()
         if advantage_norm == "standardize":
             adv = adv / (adv.std() + 1e-8)
-        obs = torch.as_tensor(batch.obs, dtype=DTYPE)
+        obs = torch.as_tensor(batch.obs, dtype=torch.float64)
         pb = make_policy_batch(
             policy, theta, obs, torch.as_tensor(batch.actions), torch.as_tensor(adv)
         )
@@ -286,7 +286,9 @@ def test_policy_settings_reach_the_policy() -> None:
     learner = learner_for("env=swimmer", "policy.hidden_units=3", "policy.init_log_std=-0.5")
     obs_dim, act_dim = 8, 2
     assert learner.theta.numel() == obs_dim * 3 + 3 + 3 * act_dim + act_dim + act_dim
-    torch.testing.assert_close(learner.theta[-act_dim:], torch.full((act_dim,), -0.5, dtype=DTYPE))
+    torch.testing.assert_close(
+        learner.theta[-act_dim:], torch.full((act_dim,), -0.5, dtype=torch.float64)
+    )
 
 
 @pytest.mark.parametrize("overrides", [["algo=knn"], ["algo=wgppi", "algo.baseline=knn"]])

@@ -3,6 +3,7 @@ option-choice records, the K = 1 reduction to vanilla TRPO, pruning, and end-to-
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 
 import numpy as np
@@ -30,7 +31,7 @@ from hrl_trpo.core.hierarchy import (
     options_to_prune,
     prune,
 )
-from hrl_trpo.core.policies import DTYPE, LinearSoftmax
+from hrl_trpo.core.policies import LinearSoftmax
 from hrl_trpo.core.returns import discounted_returns, normalize
 from hrl_trpo.core.trust_region import surrogate_grad
 from hrl_trpo.core.update import WGPPISettings, policy_batch, policy_update
@@ -95,7 +96,7 @@ def blocks(h: Hierarchy) -> list[torch.Tensor]:
 
 
 def mean_kl(policy, old: torch.Tensor, new: torch.Tensor, obs: np.ndarray) -> float:
-    x = torch.as_tensor(obs, dtype=DTYPE)
+    x = torch.as_tensor(obs, dtype=torch.float64)
     return float(policy.kl(policy.dist(old, x), policy.dist(new, x)).mean())
 
 
@@ -158,7 +159,7 @@ def test_sub_policies_start_from_successive_draws_of_the_generator() -> None:
     expected = [h.sub.init_params(flat) for _ in range(3)]
     assert all(a.equal(b) for a, b in zip(h.thetas, expected, strict=True))
     assert not h.thetas[0].equal(h.thetas[1]) and not h.thetas[1].equal(h.thetas[2])
-    assert h.phi.equal(torch.zeros(h.gating.num_params, dtype=DTYPE)) and h.n_options == 3
+    assert h.phi.equal(torch.zeros(h.gating.num_params, dtype=torch.float64)) and h.n_options == 3
 
 
 # -- Alg. 3 -------------------------------------------------------------------------------------
@@ -391,7 +392,7 @@ def test_hier_wgppi_statistics_follow_the_configured_distance_and_beta(
                 )
                 for e in entries[:n]
             ]
-            d = torch.stack([*d, torch.zeros((), dtype=DTYPE)]).clamp(min=0)
+            d = torch.stack([*d, torch.zeros((), dtype=torch.float64)]).clamp(min=0)
             w = torch.softmax(-beta * d, 0)
             assert u["wgppi_memory"] == n + 1 and u["samples"] == len(now.obs)
             assert u["wgppi_current_weight"] == pytest.approx(float(w[-1]), rel=1e-9)
@@ -519,16 +520,17 @@ def test_wgppi_policy_update_steps_along_the_weighted_memory_gradient(distance: 
     settings = WGPPISettings(GradientMemory(5), beta, divergence)
 
     def samples(n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        obs = torch.randn(n, 4, generator=g, dtype=DTYPE).numpy()
+        obs = torch.randn(n, 4, generator=g, dtype=torch.float64).numpy()
         return obs, (obs[:, 0] + obs[:, 1] > 0).astype(np.int64), 1 + obs[:, 2] ** 2
 
     def closed_form_step(theta, obs, actions, adv, grad=None):
         thetas = theta.numpy()[None]
         b = softmax_trpo.SoftmaxBatches.of(thetas, [obs], [actions], [adv])
         grads = None if grad is None else grad.numpy()[None]
-        return softmax_trpo.trpo_steps(thetas, b, tr, grads)[0]
+        step = softmax_trpo.trpo_steps(thetas, b, tr, grads)[0]
+        return dataclasses.replace(step, theta=torch.from_numpy(step.theta))  # as theta came
 
-    theta0 = torch.zeros(policy.num_params, dtype=DTYPE)
+    theta0 = torch.zeros(policy.num_params, dtype=torch.float64)
     data0, data1 = samples(50), samples(60)
     batch0 = policy_batch(policy, theta0, *data0)
     step0, _, stats0 = update(policy, theta0, *data0, tr, settings)
@@ -539,7 +541,7 @@ def test_wgppi_policy_update_steps_along_the_weighted_memory_gradient(distance: 
     batch1 = policy_batch(policy, theta1, *data1)
     step1, entropy, stats = update(policy, theta1, *data1, tr, settings)
     d = policy_distance(policy, divergence, theta1, batch1.obs, theta0, batch0.obs)
-    w = torch.softmax(torch.stack([-beta * d, torch.zeros((), dtype=DTYPE)]), 0)
+    w = torch.softmax(torch.stack([-beta * d, torch.zeros((), dtype=torch.float64)]), 0)
     weighted = w[0] * surrogate_grad(policy, theta0, batch0) + w[1] * surrogate_grad(
         policy, theta1, batch1
     )
@@ -585,7 +587,7 @@ def test_stacked_memory_weighs_as_the_memory_does(distance: str) -> None:
     divergence = get_divergence(distance, policy)
     runs = []
     for memory in (GradientMemory(4), StackedGradientMemory(4)):
-        rng, theta, seen = np.random.default_rng(1), torch.zeros(10, dtype=DTYPE), []
+        rng, theta, seen = np.random.default_rng(1), torch.zeros(10, dtype=torch.float64), []
         for n in rng.integers(1, 40, size=12):
             obs = rng.normal(size=(n, 4))
             actions, adv = rng.integers(0, 2, size=n), rng.normal(size=n)
@@ -617,9 +619,9 @@ def test_options_to_prune_never_takes_the_last_option() -> None:
 
 def test_prune_waits_for_the_minimum_number_of_gating_updates() -> None:
     gating = GatingSoftmax(2, 3)
-    phi = torch.zeros(gating.num_params, dtype=DTYPE)
-    phi[-3:] = torch.tensor([3.0, 0.0, -3.0], dtype=DTYPE)  # biases: option 2 starves
-    h = Hierarchy(gating, LinearSoftmax(2, 2), phi, [torch.zeros(6, dtype=DTYPE)] * 3)
+    phi = torch.zeros(gating.num_params, dtype=torch.float64)
+    phi[-3:] = torch.tensor([3.0, 0.0, -3.0], dtype=torch.float64)  # biases: option 2 starves
+    h = Hierarchy(gating, LinearSoftmax(2, 2), phi, [torch.zeros(6, dtype=torch.float64)] * 3)
     states = np.random.default_rng(0).normal(size=(20, 2))
     assert prune(h, states, 0.0, 0, 99) == {}  # threshold 0: off
     assert prune(h, states, 0.01, 5, 4) == {}
@@ -662,8 +664,8 @@ def test_a_starved_option_is_pruned_after_the_minimum_gating_updates(tmp_path, a
 def test_prune_takes_raw_float32_states() -> None:
     """Env observations are float32: ``prune`` casts them to the parameters' float64."""
     gating = GatingSoftmax(2, 3)
-    phi = torch.zeros(gating.num_params, dtype=DTYPE)
-    phi[-3:] = torch.tensor([3.0, 0.0, -3.0], dtype=DTYPE)
+    phi = torch.zeros(gating.num_params, dtype=torch.float64)
+    phi[-3:] = torch.tensor([3.0, 0.0, -3.0], dtype=torch.float64)
     states = np.random.default_rng(1).normal(size=(10, 2))
     got = prune(
         Hierarchy(gating, LinearSoftmax(2, 2), phi, []), states.astype(np.float32), 0.01, 1, 1
@@ -675,7 +677,7 @@ def test_hier_metrics_of_a_one_step_batch_of_float32_states() -> None:
     """Usage is the fraction of the batch's steps per option (here 1 of 1); the gating entropy
     is that of ``softmax(phi^T s + b)`` at the (float32) state."""
     gating = GatingSoftmax(2, 3)
-    phi = torch.tensor([0.5, -1.0, 0.0, 0.2, 0.3, -0.4, 1.0, 0.0, -1.0], dtype=DTYPE)
+    phi = torch.tensor([0.5, -1.0, 0.0, 0.2, 0.3, -0.4, 1.0, 0.0, -1.0], dtype=torch.float64)
     h = Hierarchy(gating, LinearSoftmax(2, 2), phi, [])
     state = np.array([[0.7, -1.3]], dtype=np.float32)
     batch = Episodes(state, np.zeros(1, np.int64), np.ones(1), np.array([1]), np.array([True]))
@@ -688,7 +690,7 @@ def test_hier_metrics_of_a_one_step_batch_of_float32_states() -> None:
 
 def test_update_log_makes_one_prune_event_per_option() -> None:
     gating = GatingSoftmax(2, 3)
-    phi = torch.zeros(gating.num_params, dtype=DTYPE)
+    phi = torch.zeros(gating.num_params, dtype=torch.float64)
     obs = np.random.default_rng(0).normal(size=(12, 2))
     done = policy_update(gating, phi, obs, np.arange(12) % 3, 1.0 + obs[:, 0], region(0.01))
     log = UpdateLog(3)
@@ -713,9 +715,9 @@ def test_gating_wgppi_step_after_pruning_leaves_the_dead_option_alone() -> None:
     memory = GradientMemory(5)
     settings = WGPPISettings(memory, 50.0, get_divergence("symmetric_kl", gating))
     tr = region(0.01)
-    phi = torch.zeros(gating.num_params, dtype=DTYPE)
-    obs = torch.randn(40, 3, generator=g, dtype=DTYPE).numpy()
-    q = torch.rand(40, generator=g, dtype=DTYPE).numpy()
+    phi = torch.zeros(gating.num_params, dtype=torch.float64)
+    obs = torch.randn(40, 3, generator=g, dtype=torch.float64).numpy()
+    q = torch.rand(40, generator=g, dtype=torch.float64).numpy()
     opts = np.arange(40) % 3
     step, _, _ = update(gating, phi, obs, opts, q, tr, settings)
     pruned = gating.without([1])

@@ -16,7 +16,7 @@ from hrl_trpo.core.hier_policy import (
     StepOption,
     mixture_log_prob,
 )
-from hrl_trpo.core.policies import DTYPE, GaussianMLP, LinearSoftmax, SingleEnv
+from hrl_trpo.core.policies import GaussianMLP, LinearSoftmax, SingleEnv
 from hrl_trpo.core.trust_region import fisher_vector_product, make_policy_batch, surrogate_grad
 
 
@@ -25,9 +25,9 @@ def random_case(alive=None, n: int = 64, seed: int = 0):
     g = torch.Generator().manual_seed(seed)
     gating = GatingSoftmax(obs_dim=4, n_options=3, alive=alive)
     sub = LinearSoftmax(obs_dim=4, n_actions=3)
-    phi = torch.randn(gating.num_params, generator=g, dtype=DTYPE)
-    thetas = [torch.randn(sub.num_params, generator=g, dtype=DTYPE) for _ in range(3)]
-    obs = torch.randn(n, 4, generator=g, dtype=DTYPE)
+    phi = torch.randn(gating.num_params, generator=g, dtype=torch.float64)
+    thetas = [torch.randn(sub.num_params, generator=g, dtype=torch.float64) for _ in range(3)]
+    obs = torch.randn(n, 4, generator=g, dtype=torch.float64)
     return gating, sub, phi, thetas, obs
 
 
@@ -58,12 +58,12 @@ def test_mixture_matches_brute_force_and_sums_to_one(alive) -> None:
 def test_gaussian_mixture_density_integrates_to_one() -> None:
     g = torch.Generator().manual_seed(1)
     gating, sub = GatingSoftmax(2, 2), GaussianMLP(2, 1, hidden_units=3)
-    phi = torch.randn(gating.num_params, generator=g, dtype=DTYPE)
+    phi = torch.randn(gating.num_params, generator=g, dtype=torch.float64)
     thetas = [sub.init_params(g) for _ in range(2)]
-    obs = torch.tensor([[0.3, -0.7]], dtype=DTYPE)
+    obs = torch.tensor([[0.3, -0.7]], dtype=torch.float64)
 
     def density(a: float) -> float:
-        act = torch.tensor([[a]], dtype=DTYPE)
+        act = torch.tensor([[a]], dtype=torch.float64)
         return float(mixture_log_prob(gating, sub, phi, thetas, obs, act).exp())
 
     assert quad(density, -12, 12, limit=200)[0] == pytest.approx(1.0, abs=1e-8)
@@ -85,9 +85,9 @@ def test_dead_option_has_no_probability_gradient_or_curvature() -> None:
     gating, _, phi, _, obs = random_case([True, False, True])
     dist = gating.dist(phi, obs)
     assert torch.isfinite(dist).all() and (dist[:, 1].exp() == 0).all()
-    assert torch.allclose(dist.exp().sum(1), torch.ones(len(obs), dtype=DTYPE))
+    assert torch.allclose(dist.exp().sum(1), torch.ones(len(obs), dtype=torch.float64))
     options = torch.tensor([0, 2] * (len(obs) // 2))
-    batch = make_policy_batch(gating, phi, obs, options, torch.randn(len(obs), dtype=DTYPE))
+    batch = make_policy_batch(gating, phi, obs, options, torch.randn(len(obs), dtype=torch.float64))
     dead = gating.param_mask() == 0
     assert int(dead.sum()) == 4 + 1  # one weight per state dimension and one bias
     g = surrogate_grad(gating, phi, batch)

@@ -14,7 +14,6 @@ from torch.distributions import Categorical, Normal, kl_divergence
 
 from hrl_trpo.config import PolicyConfig
 from hrl_trpo.core.policies import (
-    DTYPE,
     GaussianMLP,
     LinearSoftmax,
     PolicySpec,
@@ -23,6 +22,7 @@ from hrl_trpo.core.policies import (
     make_policy,
     weighted_sum,
 )
+from hrl_trpo.lazy import SeededGenerator
 
 N_STATES = 20
 MC_DRAWS = 4000
@@ -37,9 +37,9 @@ def softmax_pair(seed: int) -> tuple[LinearSoftmax, torch.Tensor, torch.Tensor, 
     """A 3-action softmax, two random parameter vectors and random states."""
     g = torch.Generator().manual_seed(seed)
     policy = LinearSoftmax(obs_dim=4, n_actions=3)
-    theta_p = torch.randn(policy.num_params, generator=g, dtype=DTYPE)
-    theta_q = torch.randn(policy.num_params, generator=g, dtype=DTYPE)
-    obs = torch.randn(N_STATES, 4, generator=g, dtype=DTYPE)
+    theta_p = torch.randn(policy.num_params, generator=g, dtype=torch.float64)
+    theta_q = torch.randn(policy.num_params, generator=g, dtype=torch.float64)
+    obs = torch.randn(N_STATES, 4, generator=g, dtype=torch.float64)
     return policy, theta_p, theta_q, obs
 
 
@@ -47,9 +47,9 @@ def gaussian_pair(seed: int) -> tuple[GaussianMLP, torch.Tensor, torch.Tensor, t
     """A 2-d Gaussian MLP, two random parameter vectors (log-std too) and random states."""
     g = torch.Generator().manual_seed(seed)
     policy = GaussianMLP(obs_dim=3, act_dim=2, hidden_units=5)
-    theta_p = 0.7 * torch.randn(policy.num_params, generator=g, dtype=DTYPE)
-    theta_q = 0.7 * torch.randn(policy.num_params, generator=g, dtype=DTYPE)
-    obs = torch.randn(N_STATES, 3, generator=g, dtype=DTYPE)
+    theta_p = 0.7 * torch.randn(policy.num_params, generator=g, dtype=torch.float64)
+    theta_q = 0.7 * torch.randn(policy.num_params, generator=g, dtype=torch.float64)
+    obs = torch.randn(N_STATES, 3, generator=g, dtype=torch.float64)
     return policy, theta_p, theta_q, obs
 
 
@@ -78,7 +78,7 @@ def test_gaussian_kl_matches_monte_carlo_and_torch() -> None:
     (mp, lp), (mq, lq) = policy.split(p), policy.split(q)
     normal_p, normal_q = Normal(mp, lp.exp()), Normal(mq, lq.exp())
     g = torch.Generator().manual_seed(1)
-    a = mp + lp.exp() * torch.randn((MC_DRAWS, *mp.shape), generator=g, dtype=DTYPE)
+    a = mp + lp.exp() * torch.randn((MC_DRAWS, *mp.shape), generator=g, dtype=torch.float64)
     log_ratio = (normal_p.log_prob(a) - normal_q.log_prob(a)).sum(-1)
     analytic = policy.kl(p, q)
     assert_mc_agrees(analytic, log_ratio)
@@ -89,7 +89,7 @@ def test_gaussian_kl_matches_monte_carlo_and_torch() -> None:
 def test_kl_is_zero_on_itself_and_asymmetric(pair) -> None:
     policy, theta_p, theta_q, obs = pair(2)
     p, q = policy.dist(theta_p, obs), policy.dist(theta_q, obs)
-    torch.testing.assert_close(policy.kl(p, p), torch.zeros(N_STATES, dtype=DTYPE))
+    torch.testing.assert_close(policy.kl(p, p), torch.zeros(N_STATES, dtype=torch.float64))
     assert bool((policy.kl(p, q) > 0).all())
     assert not torch.allclose(policy.kl(p, q), policy.kl(q, p))
 
@@ -97,7 +97,7 @@ def test_kl_is_zero_on_itself_and_asymmetric(pair) -> None:
 def test_softmax_log_prob_and_entropy_match_categorical() -> None:
     policy, theta, _, obs = softmax_pair(3)
     dist = policy.dist(theta, obs)
-    torch.testing.assert_close(dist.logsumexp(-1), torch.zeros(N_STATES, dtype=DTYPE))
+    torch.testing.assert_close(dist.logsumexp(-1), torch.zeros(N_STATES, dtype=torch.float64))
     reference = Categorical(logits=dist)
     actions = torch.arange(N_STATES) % 3
     torch.testing.assert_close(policy.log_prob(dist, actions), reference.log_prob(actions))
@@ -110,7 +110,7 @@ def test_gaussian_log_prob_and_entropy_match_normal() -> None:
     mean, log_std = policy.split(dist)
     reference = Normal(mean, log_std.exp())
     g = torch.Generator().manual_seed(4)
-    actions = torch.randn(N_STATES, 2, generator=g, dtype=DTYPE) * 2.0
+    actions = torch.randn(N_STATES, 2, generator=g, dtype=torch.float64) * 2.0
     torch.testing.assert_close(policy.log_prob(dist, actions), reference.log_prob(actions).sum(-1))
     torch.testing.assert_close(policy.entropy(dist), reference.entropy().sum(-1))
     torch.testing.assert_close(log_std, theta[-2:].expand(N_STATES, 2))
@@ -118,7 +118,7 @@ def test_gaussian_log_prob_and_entropy_match_normal() -> None:
 
 def test_softmax_actor_samples_the_policy_distribution() -> None:
     policy = LinearSoftmax(obs_dim=2, n_actions=3)
-    theta = torch.tensor([1.0, -0.5, 0.0, 0.3, 0.2, -1.0, 0.1, 0.0, -0.4], dtype=DTYPE)
+    theta = torch.tensor([1.0, -0.5, 0.0, 0.3, 0.2, -1.0, 0.1, 0.0, -0.4], dtype=torch.float64)
     obs = np.array([0.8, -1.2])
     probs = policy.dist(theta, torch.as_tensor(obs)[None]).exp()[0].numpy()
     assert probs.min() > 0.05 and probs.max() < 0.8
@@ -133,7 +133,7 @@ def test_softmax_actor_samples_the_policy_distribution() -> None:
 
 def test_softmax_actor_is_stable_for_huge_logits() -> None:
     policy = LinearSoftmax(obs_dim=1, n_actions=3)
-    theta = torch.tensor([1000.0, 0.0, -1000.0, 0.0, 0.0, 0.0], dtype=DTYPE)
+    theta = torch.tensor([1000.0, 0.0, -1000.0, 0.0, 0.0, 0.0], dtype=torch.float64)
     act = policy.actor(theta, np.random.default_rng(0))
     assert {int(act(np.array([1.0]))) for _ in range(200)} == {0}
     assert {int(act(np.array([-1.0]))) for _ in range(200)} == {2}
@@ -170,11 +170,11 @@ def test_softmax_init_is_zero_and_uniform() -> None:
     policy = LinearSoftmax(obs_dim=4, n_actions=3)
     theta = policy.init_params(torch.Generator().manual_seed(0))
     assert policy.num_params == 4 * 3 + 3
-    assert theta.dtype == DTYPE
-    assert torch.equal(theta, torch.zeros(15, dtype=DTYPE))
-    obs = torch.randn(5, 4, dtype=DTYPE)
+    assert isinstance(theta, np.ndarray) and theta.dtype == np.float64  # closed form's kind
+    assert np.array_equal(theta, np.zeros(15))
+    obs = torch.randn(5, 4, dtype=torch.float64)
     torch.testing.assert_close(
-        policy.dist(theta, obs), torch.full((5, 3), -math.log(3), dtype=DTYPE)
+        policy.dist(theta, obs), torch.full((5, 3), -math.log(3), dtype=torch.float64)
     )
 
 
@@ -187,10 +187,10 @@ def test_gaussian_init_is_glorot_with_zero_biases_and_the_given_log_std() -> Non
     assert policy.num_params == 3 * 10 + 10 + 10 * 2 + 2 + 2 == theta.numel()
     assert float(w1.abs().max()) <= math.sqrt(6 / 13) and float(w2.abs().max()) <= math.sqrt(6 / 12)
     assert float(w1.std()) > 0.1
-    assert torch.equal(b1, torch.zeros(10, dtype=DTYPE)) and torch.equal(
-        b2, torch.zeros(2, dtype=DTYPE)
+    assert torch.equal(b1, torch.zeros(10, dtype=torch.float64)) and torch.equal(
+        b2, torch.zeros(2, dtype=torch.float64)
     )
-    assert torch.equal(log_std, torch.full((2,), -0.5, dtype=DTYPE))
+    assert torch.equal(log_std, torch.full((2,), -0.5, dtype=torch.float64))
 
 
 def test_make_policy_picks_the_kind_from_the_action_space() -> None:
@@ -228,7 +228,7 @@ def test_gaussian_init_params_are_float64_glorot_draws_in_layer_order() -> None:
     b1, b2 = math.sqrt(6 / (3 + 4)), math.sqrt(6 / (4 + 2))
     w1 = torch.rand((3, 4), generator=g, dtype=torch.float64) * 2 * b1 - b1
     w2 = torch.rand((4, 2), generator=g, dtype=torch.float64) * 2 * b2 - b2
-    zero_b1, zero_b2 = torch.zeros(4, dtype=DTYPE), torch.zeros(2, dtype=DTYPE)
+    zero_b1, zero_b2 = torch.zeros(4, dtype=torch.float64), torch.zeros(2, dtype=torch.float64)
     log_std = torch.tensor([0.1, 0.1], dtype=torch.float64)
     expected = torch.cat([w1.flatten(), zero_b1, w2.flatten(), zero_b2, log_std])
     torch.testing.assert_close(theta, expected, rtol=0, atol=0)
@@ -290,7 +290,7 @@ def test_gaussian_batch_actor_is_the_out_of_place_formula_bit_for_bit(
 
     policy = GaussianMLP(obs_dim, act_dim, hidden_units=hidden, init_log_std=-0.3)
     g = torch.Generator().manual_seed(4)
-    theta = torch.randn(policy.num_params, generator=g, dtype=DTYPE)
+    theta = torch.randn(policy.num_params, generator=g, dtype=torch.float64)
     w1, b1, w2, b2, log_std = (t.numpy() for t in policy._unflatten(theta))
     act, reference = policy.batch_actor(theta, np.random.default_rng(1)), np.random.default_rng(1)
     if not compiled:
@@ -399,14 +399,17 @@ def test_one_env_actor_refuses_several_states() -> None:
 def test_linear_softmax_init_is_zero_or_a_seeded_normal_draw() -> None:
     zero = LinearSoftmax(4, 2)
     g = torch.Generator().manual_seed(3)
-    assert torch.equal(zero.init_params(g), torch.zeros(10, dtype=torch.float64))
+    assert np.array_equal(zero.init_params(g), np.zeros(10))
     assert torch.equal(g.get_state(), torch.Generator().manual_seed(3).get_state())  # no draw
+    lazy = SeededGenerator(3)
+    zero.init_params(lazy)
+    assert lazy._made is None  # nothing drawn, so no torch generator made
     small = LinearSoftmax(4, 2, init_scale=0.01)
     a = small.init_params(torch.Generator().manual_seed(3))
-    b = small.init_params(torch.Generator().manual_seed(3))
-    assert torch.equal(a, b) and 0.001 < a.abs().mean() < 0.05
-    expected = 0.01 * torch.randn(10, generator=torch.Generator().manual_seed(3), dtype=a.dtype)
-    assert torch.equal(a, expected)
+    b = small.init_params(SeededGenerator(3))
+    assert np.array_equal(a, b) and 0.001 < np.abs(a).mean() < 0.05
+    draw = torch.randn(10, generator=torch.Generator().manual_seed(3), dtype=torch.float64)
+    assert np.array_equal(a, (0.01 * draw).numpy())
 
 
 def test_random_init_gives_distinct_sub_policies_and_a_uniform_gate() -> None:

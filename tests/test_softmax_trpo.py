@@ -112,7 +112,7 @@ def test_steps_equal_the_autograd_step(delta: float) -> None:
             ref.reason,
             ref.backtracks,
         ), r
-        np.testing.assert_allclose(step.theta.numpy(), ref.theta.numpy(), rtol=1e-6)
+        np.testing.assert_allclose(np.asarray(step.theta), np.asarray(ref.theta), rtol=1e-6)
         for name, value in step.metrics().items():
             other = ref.metrics()[name]
             if isinstance(value, float):
@@ -143,7 +143,7 @@ def test_rejections_match_the_autograd_step() -> None:
     ]
     for step in steps:
         assert not step.accepted
-        assert np.array_equal(step.theta.numpy(), theta)
+        assert np.array_equal(np.asarray(step.theta), theta)
     tb = torch_batch(policy, theta, obs, actions, adv)
     ref = trpo_step(policy, torch.as_tensor(theta), tb, tr, grad=torch.full((15,), math.nan))
     assert ref.reason == "nonfinite_gradient"
@@ -166,7 +166,7 @@ def test_a_failed_line_search_keeps_theta_and_counts_every_backtrack(max_backtra
         max_backtracks,
         ref.reason,
     )
-    assert np.array_equal(step.theta.numpy(), theta)
+    assert np.array_equal(np.asarray(step.theta), theta)
     assert math.isclose(step.expected_improvement, ref.expected_improvement, rel_tol=1e-9)
 
 
@@ -181,7 +181,7 @@ def test_a_run_computes_the_same_bits_alone_and_in_any_group() -> None:
             k = next(i for i, g in enumerate(group) if g is c)
             alone = closed_form.trpo_steps(th, bb, tr)[k]
             assert alone.metrics() == together[r].metrics()
-            assert np.array_equal(alone.theta.numpy(), together[r].theta.numpy())
+            assert np.array_equal(np.asarray(alone.theta), np.asarray(together[r].theta))
             assert closed_form.entropies(bb)[k] == closed_form.entropies(b)[r]
 
 
@@ -324,7 +324,7 @@ def test_a_step_whose_curvature_overflows_is_refused_as_the_autograd_step_refuse
         policy, torch.as_tensor(theta), torch_batch(policy, theta, obs, actions, adv), tr
     )
     assert step.reason == ref.reason == "nonpositive_curvature"
-    assert np.array_equal(step.theta.numpy(), theta)
+    assert np.array_equal(np.asarray(step.theta), theta)
 
 
 def test_prefix_mean_picks_the_in_order_sums_whatever_the_lengths() -> None:

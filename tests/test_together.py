@@ -19,7 +19,7 @@ from hrl_trpo.core import update as update_module
 from hrl_trpo.core.distances import get_divergence, policy_distances
 from hrl_trpo.core.hier_policy import GatingSoftmax
 from hrl_trpo.core.hierarchy import StackedGradientMemory
-from hrl_trpo.core.policies import DTYPE, LinearSoftmax
+from hrl_trpo.core.policies import LinearSoftmax
 from hrl_trpo.core.update import UpdateRequest, WGPPISettings, policy_update, take_updates
 from hrl_trpo.core.wgppi import proximity, proximity_weights, weighted_gradient, wgppi_gradient
 from hrl_trpo.envs.sampler import Sampler
@@ -127,9 +127,9 @@ def test_a_memory_at_the_current_parameters_weighs_as_its_distances_say() -> Non
         w = proximity_weights(d, 50.0)
         for a, b in ((got.distances, d), (got.weights, w),
                      (got.grad, weighted_gradient(w, mem.grads))):  # fmt: skip
-            assert a.dtype == b.dtype == DTYPE and torch.equal(a, b)
+            assert a.dtype == b.dtype == torch.float64 and torch.equal(a, b)
             assert not torch.signbit(a).any() or torch.equal(torch.signbit(a), torch.signbit(b))
-        assert torch.equal(got.weights, torch.full((size,), 1.0 / size, dtype=DTYPE))
+        assert torch.equal(got.weights, torch.full((size,), 1.0 / size, dtype=torch.float64))
 
 
 def test_stretches_hand_over_the_episodes_iterating_yields(make_cartpole) -> None:
@@ -140,7 +140,7 @@ def test_stretches_hand_over_the_episodes_iterating_yields(make_cartpole) -> Non
         venv = GymVector([make_cartpole(s) for s in range(6)])
         policy = LinearSoftmax(4, 2)
         acts = [
-            policy.batch_actor(torch.zeros(10, dtype=DTYPE), np.random.default_rng(s))
+            policy.batch_actor(torch.zeros(10, dtype=torch.float64), np.random.default_rng(s))
             for s in range(6)
         ]
         sampler = Sampler(venv, acts, 400, np.arange(6))

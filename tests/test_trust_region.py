@@ -9,7 +9,7 @@ import pytest
 import torch
 from torch.autograd.functional import hessian, jacobian
 
-from hrl_trpo.core.policies import DTYPE, GaussianMLP, LinearSoftmax, Policy
+from hrl_trpo.core.policies import GaussianMLP, LinearSoftmax, Policy
 from hrl_trpo.core.returns import discounted_returns
 from hrl_trpo.core.step import TrustRegion
 from hrl_trpo.core.step import conjugate_gradient as batch_cg
@@ -38,15 +38,15 @@ def synthetic_case(
         policy = LinearSoftmax(obs_dim=4, n_actions=3)
     else:
         policy = GaussianMLP(obs_dim=3, act_dim=2, hidden_units=4)
-    theta = 0.5 * torch.randn(policy.num_params, generator=g, dtype=DTYPE)
-    obs = torch.randn(n, policy.obs_dim, generator=g, dtype=DTYPE)
+    theta = 0.5 * torch.randn(policy.num_params, generator=g, dtype=torch.float64)
+    obs = torch.randn(n, policy.obs_dim, generator=g, dtype=torch.float64)
     dist = policy.dist(theta, obs)
     if kind == "softmax":
         actions = torch.multinomial(dist.exp(), 1, generator=g).squeeze(-1)
     else:
         mean, log_std = policy.split(dist)
-        actions = mean + log_std.exp() * torch.randn(mean.shape, generator=g, dtype=DTYPE)
-    advantages = torch.randn(n, generator=g, dtype=DTYPE)
+        actions = mean + log_std.exp() * torch.randn(mean.shape, generator=g, dtype=torch.float64)
+    advantages = torch.randn(n, generator=g, dtype=torch.float64)
     return policy, theta, make_policy_batch(policy, theta, obs, actions, advantages)
 
 
@@ -54,7 +54,7 @@ def cartpole_case(make_cartpole, min_steps: int = 1000) -> tuple[Policy, torch.T
     """A real first batch: zero-init softmax on CartPole-v0, A = Q (gamma 0.99), as in Alg. 1."""
     env = make_cartpole(0)
     policy = LinearSoftmax(obs_dim=4, n_actions=2)
-    theta = policy.init_params(torch.Generator().manual_seed(0))
+    theta = torch.as_tensor(policy.init_params(torch.Generator().manual_seed(0)))  # autograd's
     episodes = sample_episodes(env, policy.actor(theta, np.random.default_rng(0)), min_steps)
     q = discounted_returns(episodes.rewards, episodes.lengths, 0.99)
     obs, actions = torch.as_tensor(episodes.obs), torch.as_tensor(episodes.actions)
@@ -69,8 +69,8 @@ def exact_kl_hessian(policy: Policy, theta: torch.Tensor, batch: PolicyBatch) ->
 def test_fisher_vector_product_is_the_exact_kl_hessian_times_v(kind: str) -> None:
     policy, theta_old, batch = synthetic_case(kind)
     g = torch.Generator().manual_seed(1)
-    theta_other = theta_old + 0.3 * torch.randn(theta_old.shape, generator=g, dtype=DTYPE)
-    v = torch.randn(theta_old.shape, generator=g, dtype=DTYPE)
+    theta_other = theta_old + 0.3 * torch.randn(theta_old.shape, generator=g, dtype=torch.float64)
+    v = torch.randn(theta_old.shape, generator=g, dtype=torch.float64)
     for theta in (theta_old, theta_other):
         h = exact_kl_hessian(policy, theta, batch)
         fvp = fisher_vector_product(policy, theta, batch)
@@ -82,7 +82,7 @@ def test_fisher_vector_product_is_the_exact_kl_hessian_times_v(kind: str) -> Non
 @pytest.mark.parametrize("kind", KINDS)
 def test_damping_adds_damping_times_v(kind: str) -> None:
     policy, theta, batch = synthetic_case(kind)
-    v = torch.randn(theta.shape, generator=torch.Generator().manual_seed(2), dtype=DTYPE)
+    v = torch.randn(theta.shape, generator=torch.Generator().manual_seed(2), dtype=torch.float64)
     plain = fisher_vector_product(policy, theta, batch)(v)
     damped = fisher_vector_product(policy, theta, batch, damping=0.3)(v)
     torch.testing.assert_close(damped - plain, 0.3 * v, rtol=1e-12, atol=1e-12)
@@ -127,13 +127,13 @@ def conjugate_gradient(
 def spd_matrix(n: int, seed: int) -> torch.Tensor:
     """``Q diag(1..10) Q^T``: condition number 10, distinct eigenvalues."""
     g = torch.Generator().manual_seed(seed)
-    q, _ = torch.linalg.qr(torch.randn(n, n, generator=g, dtype=DTYPE))
-    return q @ torch.diag(torch.linspace(1.0, 10.0, n, dtype=DTYPE)) @ q.T
+    q, _ = torch.linalg.qr(torch.randn(n, n, generator=g, dtype=torch.float64))
+    return q @ torch.diag(torch.linspace(1.0, 10.0, n, dtype=torch.float64)) @ q.T
 
 
 def test_conjugate_gradient_matches_a_dense_solve() -> None:
     a = spd_matrix(8, 0)
-    b = torch.randn(8, generator=torch.Generator().manual_seed(1), dtype=DTYPE)
+    b = torch.randn(8, generator=torch.Generator().manual_seed(1), dtype=torch.float64)
     exact = torch.linalg.solve(a, b)
     x = conjugate_gradient(lambda v: a @ v, b, iters=10)
     torch.testing.assert_close(x, exact, rtol=1e-5, atol=1e-6)
@@ -141,7 +141,7 @@ def test_conjugate_gradient_matches_a_dense_solve() -> None:
 
 def test_conjugate_gradient_is_exact_after_n_iterations() -> None:
     a = spd_matrix(8, 2)
-    b = torch.randn(8, generator=torch.Generator().manual_seed(3), dtype=DTYPE)
+    b = torch.randn(8, generator=torch.Generator().manual_seed(3), dtype=torch.float64)
     exact = torch.linalg.solve(a, b)
     calls: list[torch.Tensor] = []
 
@@ -160,7 +160,7 @@ def test_conjugate_gradient_stops_at_a_residual_at_the_tolerance() -> None:
     """``r.r <= residual_tol`` stops CG before any product: a residual exactly at the tolerance
     leaves x = 0; just above it, CG takes its steps."""
     a = spd_matrix(4, 5)
-    b = torch.tensor([3e-6, 4e-6, 0.0, 0.0], dtype=DTYPE)
+    b = torch.tensor([3e-6, 4e-6, 0.0, 0.0], dtype=torch.float64)
     at = float(b @ b)
     calls: list[torch.Tensor] = []
 
@@ -175,15 +175,15 @@ def test_conjugate_gradient_stops_at_a_residual_at_the_tolerance() -> None:
 
 
 def test_conjugate_gradient_stops_on_nonpositive_curvature() -> None:
-    b = torch.ones(4, dtype=DTYPE)
+    b = torch.ones(4, dtype=torch.float64)
     x = conjugate_gradient(lambda v: -v, b, 10)
-    assert torch.equal(x, torch.zeros(4, dtype=DTYPE))
+    assert torch.equal(x, torch.zeros(4, dtype=torch.float64))
     assert torch.equal(
-        conjugate_gradient(lambda v: v, torch.zeros(4, dtype=DTYPE), 10),
-        torch.zeros(4, dtype=DTYPE),
+        conjugate_gradient(lambda v: v, torch.zeros(4, dtype=torch.float64), 10),
+        torch.zeros(4, dtype=torch.float64),
     )
     flat = conjugate_gradient(torch.zeros_like, b, 10)  # zero curvature: stop, never divide by 0
-    assert torch.equal(flat, torch.zeros(4, dtype=DTYPE))
+    assert torch.equal(flat, torch.zeros(4, dtype=torch.float64))
 
 
 def test_float32_gradients_and_advantages_are_taken_in_float64() -> None:
@@ -196,7 +196,7 @@ def test_float32_gradients_and_advantages_are_taken_in_float64() -> None:
     assert single.accepted and single.grad_norm == pytest.approx(reference.grad_norm, rel=1e-6)
     torch.testing.assert_close(single.theta, reference.theta, rtol=1e-5, atol=1e-7)
     low = make_policy_batch(policy, theta, batch.obs, batch.actions, batch.advantages.float())
-    assert low.advantages.dtype == DTYPE
+    assert low.advantages.dtype == torch.float64
 
 
 def accepted_case(make_cartpole, name: str) -> tuple[Policy, torch.Tensor, PolicyBatch]:
@@ -239,7 +239,7 @@ def test_maximal_step_has_quadratic_kl_delta(make_cartpole, case: str) -> None:
     assert result.accepted
     full_step = (result.theta - theta) / tr.backtrack_ratio**result.backtracks
     f = exact_kl_hessian(policy, theta, batch) + tr.cg_damping * torch.eye(
-        theta.numel(), dtype=DTYPE
+        theta.numel(), dtype=torch.float64
     )
     assert float(0.5 * full_step @ f @ full_step) == pytest.approx(tr.delta, rel=1e-9)
     s = conjugate_gradient(lambda v: f @ v, surrogate_grad(policy, theta, batch), tr.cg_iters)
@@ -253,7 +253,7 @@ def test_cartpole_step_follows_the_natural_gradient(make_cartpole) -> None:
     policy, theta, batch = cartpole_case(make_cartpole)
     tr = region(0.01)
     result = trpo_step(policy, theta, batch, tr)
-    f = exact_kl_hessian(policy, theta, batch) + tr.cg_damping * torch.eye(10, dtype=DTYPE)
+    f = exact_kl_hessian(policy, theta, batch) + tr.cg_damping * torch.eye(10, dtype=torch.float64)
     natural = torch.linalg.solve(f, surrogate_grad(policy, theta, batch))
     step = result.theta - theta
     cosine = float(
@@ -268,10 +268,10 @@ def shrink_std_case() -> tuple[GaussianMLP, torch.Tensor, PolicyBatch]:
     the full step leaves the trust region."""
     g = torch.Generator().manual_seed(4)
     policy = GaussianMLP(obs_dim=3, act_dim=2, hidden_units=4)
-    theta = 0.5 * torch.randn(policy.num_params, generator=g, dtype=DTYPE)
-    obs = torch.randn(512, 3, generator=g, dtype=DTYPE)
+    theta = 0.5 * torch.randn(policy.num_params, generator=g, dtype=torch.float64)
+    obs = torch.randn(512, 3, generator=g, dtype=torch.float64)
     mean, log_std = policy.split(policy.dist(theta, obs))
-    z = torch.randn(mean.shape, generator=g, dtype=DTYPE)
+    z = torch.randn(mean.shape, generator=g, dtype=torch.float64)
     actions = mean + log_std.exp() * z
     advantages = 1.0 - (z**2).mean(-1)
     return policy, theta, make_policy_batch(policy, theta, obs, actions, advantages)
@@ -421,7 +421,7 @@ def test_mean_kl_is_old_to_new_as_in_eq_2_11(kind: str) -> None:
     """The trust region bounds KL(pi_old || pi_theta), not the reverse (they differ here)."""
     policy, theta, batch = synthetic_case(kind)
     new = theta + 0.3 * torch.randn(
-        theta.shape, generator=torch.Generator().manual_seed(1), dtype=DTYPE
+        theta.shape, generator=torch.Generator().manual_seed(1), dtype=torch.float64
     )
     new_dist = policy.dist(new, batch.obs)
     if kind == "softmax":

@@ -66,7 +66,7 @@ def test_closed_form_steps_equal_the_autograd_reference(seed, delta, sign) -> No
     auto = step.trpo_steps(maths, thetas, tr, sign * maths.gradients())
     for r, (c, a) in enumerate(zip(closed, auto, strict=True)):
         assert (c.accepted, c.reason, c.backtracks) == (a.accepted, a.reason, a.backtracks), r
-        np.testing.assert_allclose(c.theta.numpy(), a.theta.numpy(), rtol=1e-6, atol=1e-12)
+        np.testing.assert_allclose(np.asarray(c.theta), np.asarray(a.theta), rtol=1e-6, atol=1e-12)
         assert math.isclose(c.kl, a.kl, rel_tol=1e-6, abs_tol=1e-15), r
         assert math.isclose(c.surrogate_after, a.surrogate_after, rel_tol=1e-9, abs_tol=1e-12)
         if c.accepted:
@@ -97,7 +97,7 @@ def test_the_autograd_backend_steps_each_run_as_alone() -> None:
         batch = policy_batch(policy, t, samples.obs[r], samples.actions[r], samples.advantages[r])
         alone = trpo_step(policy, t, batch, tr)
         assert alone.metrics() == s.metrics()
-        assert torch.equal(alone.theta, s.theta)
+        assert np.array_equal(alone.theta.numpy(), s.theta)  # a tensor alone, as it was given
 
 
 @pytest.mark.parametrize("beta", [0.0, 5.0, 500.0, math.inf])

@@ -9,7 +9,7 @@ import torch
 
 from hrl_trpo.core.distances import get_divergence, policy_distance
 from hrl_trpo.core.hier_policy import GatingSoftmax
-from hrl_trpo.core.policies import DTYPE, GaussianMLP, LinearSoftmax
+from hrl_trpo.core.policies import GaussianMLP, LinearSoftmax
 from hrl_trpo.core.trust_region import surrogate_grad, trpo_step
 from hrl_trpo.core.update import WGPPISettings, policy_batch, policy_update
 from hrl_trpo.core.wgppi import GradientMemory
@@ -20,15 +20,15 @@ def test_samples_become_float64_states_and_typed_actions() -> None:
     rng = np.random.default_rng(0)
     obs = rng.normal(size=(20, 3)).astype(np.float32)
     softmax = LinearSoftmax(3, 2)
-    theta = torch.zeros(softmax.num_params, dtype=DTYPE)
+    theta = torch.zeros(softmax.num_params, dtype=torch.float64)
     batch = policy_batch(softmax, theta, obs, rng.integers(2, size=20).astype(np.int32), obs[:, 0])
-    assert batch.obs.dtype == DTYPE and batch.actions.dtype == torch.long
-    assert batch.advantages.dtype == DTYPE
+    assert batch.obs.dtype == torch.float64 and batch.actions.dtype == torch.long
+    assert batch.advantages.dtype == torch.float64
     gauss = GaussianMLP(3, 2, 4)
     phi = gauss.init_params(torch.Generator().manual_seed(0))
     actions = rng.normal(size=(20, 2)).astype(np.float32)
     batch = policy_batch(gauss, phi, obs, actions, obs[:, 0])
-    assert batch.actions.dtype == DTYPE
+    assert batch.actions.dtype == torch.float64
     np.testing.assert_allclose(batch.actions.numpy(), actions, rtol=1e-7)
 
 
@@ -40,8 +40,8 @@ def test_a_masked_wgppi_step_follows_the_masked_weighted_gradient() -> None:
     divergence = get_divergence("symmetric_kl", gating)
     settings = WGPPISettings(GradientMemory(5), 5.0, divergence)
     tr = region(0.01)
-    phi0 = torch.zeros(gating.num_params, dtype=DTYPE)
-    obs = torch.randn(60, 3, generator=g, dtype=DTYPE).numpy()
+    phi0 = torch.zeros(gating.num_params, dtype=torch.float64)
+    obs = torch.randn(60, 3, generator=g, dtype=torch.float64).numpy()
     q = (1 + obs[:, 0] ** 2) * (1 + np.arange(60) % 3)
     opts = np.arange(60) % 3
     first = policy_update(gating, phi0, obs, opts, q, tr, settings)
@@ -52,7 +52,7 @@ def test_a_masked_wgppi_step_follows_the_masked_weighted_gradient() -> None:
     b0 = policy_batch(gating, phi0, obs, opts, q)
     b1 = policy_batch(pruned, phi1, obs[live], opts[live], q[live])
     d = policy_distance(pruned, divergence, phi1, b1.obs, phi0, b0.obs)
-    w = torch.softmax(torch.stack([-5.0 * d, torch.zeros((), dtype=DTYPE)]), 0)
+    w = torch.softmax(torch.stack([-5.0 * d, torch.zeros((), dtype=torch.float64)]), 0)
     weighted = mask * (
         w[0] * surrogate_grad(gating, phi0, b0) + w[1] * surrogate_grad(pruned, phi1, b1)
     )

@@ -5,7 +5,7 @@ import pytest
 import torch
 
 from hrl_trpo.core import distances as D
-from hrl_trpo.core.policies import DTYPE, GaussianMLP, LinearSoftmax
+from hrl_trpo.core.policies import GaussianMLP, LinearSoftmax
 from hrl_trpo.core.trust_region import make_policy_batch, surrogate_grad, trpo_step
 from hrl_trpo.core.wgppi import (
     GradientMemory,
@@ -24,7 +24,7 @@ def pid(policy):
 
 
 def randn(*shape, seed):
-    return torch.randn(*shape, generator=torch.Generator().manual_seed(seed), dtype=DTYPE)
+    return torch.randn(*shape, generator=torch.Generator().manual_seed(seed), dtype=torch.float64)
 
 
 def tensors(entry):
@@ -55,7 +55,7 @@ def test_fifo_keeps_exactly_capacity_entries_in_order():
     assert stacked.thetas[:, 0].tolist() == [2.0, 3.0, 4.0]
     assert stacked.lengths.tolist() == [3, 4, 5]
     assert stacked.obs.shape == (3, 5, 4)
-    assert torch.equal(stacked.obs[0, 3:], torch.zeros(2, 4, dtype=DTYPE))
+    assert torch.equal(stacked.obs[0, 3:], torch.zeros(2, 4, dtype=torch.float64))
 
 
 def test_memory_rejects_bad_capacity_and_shapes():
@@ -78,7 +78,7 @@ def test_infinite_beta_gives_exactly_the_current_gradient(policy):
     memory = filled_memory(policy, 12)
     result = wgppi_gradient(policy, memory, math.inf)
     assert torch.equal(result.grad, tensors(memory.entries[-1])[1])
-    assert torch.equal(result.weights, torch.eye(12, dtype=DTYPE)[-1])
+    assert torch.equal(result.weights, torch.eye(12, dtype=torch.float64)[-1])
 
 
 @pytest.mark.parametrize("policy", POLICIES, ids=pid)
@@ -134,7 +134,7 @@ def test_entries_at_the_current_parameters_share_its_weight(policy):
         memory.append(theta.clone(), randn(policy.num_params, seed=50 + i), obs)
     for beta in (500.0, math.inf):
         result = wgppi_gradient(policy, memory, beta)
-        assert torch.equal(result.distances[2:], torch.zeros(3, dtype=DTYPE))
+        assert torch.equal(result.distances[2:], torch.zeros(3, dtype=torch.float64))
         assert torch.equal(result.weights[2:], result.weights[-1].expand(3))
     result = wgppi_gradient(policy, memory, math.inf)
     assert result.weights[:2].tolist() == [0.0, 0.0]
@@ -153,7 +153,7 @@ def test_weights_sum_to_one_and_gradient_is_their_combination(policy, beta):
     expected = sum(float(w) * g for w, g in zip(result.weights, grads, strict=True))
     torch.testing.assert_close(result.grad, expected, rtol=1e-12, atol=1e-14)
     if beta == 0.0:
-        torch.testing.assert_close(result.weights, torch.full((7,), 1 / 7, dtype=DTYPE))
+        torch.testing.assert_close(result.weights, torch.full((7,), 1 / 7, dtype=torch.float64))
 
 
 @pytest.mark.parametrize(
@@ -179,12 +179,12 @@ def test_distances_are_the_pairwise_policy_distances(policy, name):
 
 
 def test_weights_and_stats_on_a_hand_computed_example():
-    d = torch.tensor([0.002, 0.001, 0.0], dtype=DTYPE)
+    d = torch.tensor([0.002, 0.001, 0.0], dtype=torch.float64)
     w = proximity_weights(d, 500.0)
     z = math.exp(-1.0) + math.exp(-0.5) + 1.0
     expected = [math.exp(-1.0) / z, math.exp(-0.5) / z, 1.0 / z]
     np.testing.assert_allclose(w.numpy(), expected, rtol=1e-15)
-    grads = torch.tensor([[1.0, 0.0], [0.0, 1.0], [2.0, 2.0]], dtype=DTYPE)
+    grads = torch.tensor([[1.0, 0.0], [0.0, 1.0], [2.0, 2.0]], dtype=torch.float64)
     result = WeightedGradient(w @ grads, w, d)
     stats = result.metrics()
     assert stats["wgppi_ess"] == pytest.approx(1.0 / sum(x * x for x in expected), rel=1e-14)
@@ -204,7 +204,7 @@ def test_stats_of_a_single_entry():
 
 
 def test_infinite_beta_and_zero_distances_never_give_nan():
-    d = torch.tensor([0.0, 0.3, 0.0, math.inf, math.nan], dtype=DTYPE)
+    d = torch.tensor([0.0, 0.3, 0.0, math.inf, math.nan], dtype=torch.float64)
     for beta in (0.0, 500.0, math.inf):
         w = proximity_weights(d, beta)
         assert torch.isfinite(w).all()
@@ -227,7 +227,7 @@ def test_a_diverged_entry_gets_no_weight():
 @pytest.mark.parametrize("beta", [-1.0, math.nan])
 def test_bad_beta_is_rejected(beta):
     with pytest.raises(ValueError, match="beta"):
-        proximity_weights(torch.zeros(2, dtype=DTYPE), beta)
+        proximity_weights(torch.zeros(2, dtype=torch.float64), beta)
 
 
 def test_memory_stores_float64_whatever_it_is_given():
@@ -238,9 +238,9 @@ def test_memory_stores_float64_whatever_it_is_given():
     memory.append(theta32, grad32, torch.tensor([[0.3], [0.9]]))
     entry = memory.entries[-1]
     theta, grad, obs = tensors(entry)
-    assert theta.dtype == grad.dtype == obs.dtype == DTYPE
+    assert theta.dtype == grad.dtype == obs.dtype == torch.float64
     assert torch.equal(grad, grad32.double()) and torch.equal(theta, theta32.double())
-    assert memory.stacked().grads.dtype == DTYPE
+    assert memory.stacked().grads.dtype == torch.float64
 
 
 def test_empty_memory_error_wording():

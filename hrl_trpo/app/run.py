@@ -13,11 +13,10 @@ import warnings
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import gymnasium as gym
 import numpy as np
-import torch
 from omegaconf import DictConfig, OmegaConf
 
 from hrl_trpo.app.room import (
@@ -38,7 +37,8 @@ from hrl_trpo.config import (
 from hrl_trpo.core.policies import Policy
 from hrl_trpo.envs.make import check_first_step, make_env
 from hrl_trpo.envs.vector import VectorEnv, make_vector_env
-from hrl_trpo.learners import LEARNERS, rollout
+from hrl_trpo.lazy import SeededGenerator, set_threads
+from hrl_trpo.learners import LEARNERS
 from hrl_trpo.learners.base import Learner, env_policy
 from hrl_trpo.learners.loop import train_group
 from hrl_trpo.logs import DONE_FILE, ERROR_FILE, METRICS_FILE
@@ -59,6 +59,10 @@ from hrl_trpo.logs.mcaplog import McapLogError, RunLog, read_run
 from hrl_trpo.logs.provenance import git_commit, package_versions
 from hrl_trpo.logs.recorder import GroupProgress, Recorder, RunSummary
 from hrl_trpo.shared import RESUME, Episodes, RunFault, UserError
+
+if TYPE_CHECKING:
+    from hrl_trpo.learners.rollout import RolloutRun
+
 from hrl_trpo.sweeps.objective import OBJECTIVE_FILE, OBJECTIVES, ReportSettings, run_objective
 
 log = logging.getLogger("hrl_trpo")
@@ -256,6 +260,8 @@ def preflight(
         check_first_step(env, cfg.env)
         check_distance(cfg.algo, cfg.env.id, env.action_space)
         if cfg.algo.name in ROLLOUT_SCHEMAS:
+            from hrl_trpo.learners import rollout  # its network is a torch module: on demand
+
             rollout.check_action_space(env.action_space)
     finally:
         env.close()
@@ -526,11 +532,11 @@ def _start(
     checkpoint's state (:meth:`hrl_trpo.logs.checkpoint.SavedState.restore`), and its log is cut
     back to the checkpoint."""
     cfg, out_dir = member.cfg, member.out_dir
-    torch.set_num_threads(cfg.torch_threads)
+    set_threads(cfg.torch_threads)
     if not member.checked:
         check_distance(cfg.algo, cfg.env.id, env.action_space)
     rng = np.random.default_rng(act_ss)
-    generator = torch.Generator().manual_seed(int(torch_ss.generate_state(1)[0]))
+    generator = SeededGenerator(int(torch_ss.generate_state(1)[0]))  # made if a draw needs it
     learner = LEARNERS[cfg.algo.name](cfg, env, rng, generator)
     if member.checkpoint is not None:
         try:
@@ -572,8 +578,10 @@ def _train_rollout(
     ``/episode`` and ``/iteration`` records, flushed each iteration, ``done.json`` and its
     objective. It keeps no checkpoint, so ``resume=true`` starts a killed one over. Its result:
     its summary, or the error that kept it from starting or stopped it."""
+    from hrl_trpo.learners import rollout  # its network is a torch module: on demand
+
     cfg = member.cfg
-    torch.set_num_threads(cfg.torch_threads)
+    set_threads(cfg.torch_threads)
     try:
         ppo = rollout.start_run(cfg.algo, cfg.env, cfg.env.num_envs, cfg.seed, cfg.iterations)
     except UserError as e:
@@ -598,7 +606,7 @@ def _train_rollout(
     return _rollout_end(member, run)
 
 
-def _rollout_end(member: _Member, run: rollout.RolloutRun) -> RunSummary:
+def _rollout_end(member: _Member, run: RolloutRun) -> RunSummary:
     """A rollout run's ``done.json`` and objective, and its summary."""
     returns = np.array([r["return_mean"] for r in run.iterations], dtype=float)
     steps = np.array([r["env_steps"] for r in run.iterations], dtype=float)
@@ -637,9 +645,11 @@ class _RolloutProgress:
         if self.interval is None or not due:
             return
         self.last = wall
+        from hrl_trpo.learners.rollout import RETURN_WINDOW  # imported by this run already
+
         log.info("iter %d/%d  steps %d  return %.1f (last %d episodes)  %.0f steps/s",
                  it + 1, self.iterations, record["env_steps"], record["return_mean"],
-                 min(record["episodes"], rollout.RETURN_WINDOW),
+                 min(record["episodes"], RETURN_WINDOW),
                  record["env_steps"] / wall if wall > 0 else math.nan)  # fmt: skip
 
 

@@ -19,7 +19,10 @@ from types import ModuleType
 from typing import Protocol
 
 import numpy as np
-import torch
+
+from hrl_trpo.lazy import SeededGenerator, generator_of, lazy_torch
+
+torch = lazy_torch()
 
 LEAF_SIZE = 32
 """Points per leaf of the KNN baseline's k-d tree: the fastest of 8-64 on 5000-step CartPole and
@@ -189,7 +192,7 @@ class MLPBaseline:
     def __init__(
         self,
         obs_dim: int,
-        generator: torch.Generator,
+        generator: torch.Generator | SeededGenerator,
         hidden: Sequence[int] = (32, 32),
         iterations: int = 25,
     ) -> None:
@@ -200,7 +203,7 @@ class MLPBaseline:
             linear = torch.nn.Linear(fan_in, fan_out)
             bound = math.sqrt(6.0 / (fan_in + fan_out))
             with torch.no_grad():
-                linear.weight.uniform_(-bound, bound, generator=generator)
+                linear.weight.uniform_(-bound, bound, generator=generator_of(generator))
                 linear.bias.zero_()
             layers += [linear, torch.nn.Tanh()]
         self.net = torch.nn.Sequential(*layers[:-1])
@@ -244,7 +247,7 @@ def make_baseline(
     obs_dim: int,
     *,
     knn: KNNBaseline | None = None,
-    generator: torch.Generator | None = None,
+    generator: torch.Generator | SeededGenerator | None = None,
 ) -> Baseline | None:
     """The baseline named by ``algo.baseline`` (none|knn|linear|mlp); ``none`` gives ``None``.
     ``knn`` is the configured KNN baseline (``name="knn"`` needs it)."""

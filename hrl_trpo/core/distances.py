@@ -13,14 +13,17 @@ from __future__ import annotations
 import functools
 import math
 from collections.abc import Callable
+from typing import TYPE_CHECKING
 
-import torch
-from torch import Tensor
-from torch.quasirandom import SobolEngine
+from hrl_trpo.core.policies import GaussianMLP, Policy
+from hrl_trpo.lazy import lazy_torch
 
-from hrl_trpo.core.policies import DTYPE, GaussianMLP, Policy
+if TYPE_CHECKING:
+    from torch import Tensor
 
-Divergence = Callable[[Policy, Tensor, Tensor], Tensor]
+torch = lazy_torch()
+
+Divergence = Callable[[Policy, "Tensor", "Tensor"], "Tensor"]
 
 QMC_POINTS = 1024
 """Default nodes of the Gaussian rule for the Jensen-Shannon and total variation of Gaussians."""
@@ -59,20 +62,28 @@ def gaussian_rule(dim: int, n_points: int = QMC_POINTS) -> tuple[Tensor, Tensor]
         raise ValueError(
             f"n_points={n_points!r} must be even and >= {4 * n_moments} for dimension {dim}"
         )
-    u = SobolEngine(dim, scramble=True, seed=0).draw(n_points // 2, dtype=DTYPE)
+    u = torch.quasirandom.SobolEngine(dim, scramble=True, seed=0).draw(
+        n_points // 2, dtype=torch.float64
+    )
     z = torch.special.ndtri(u.clamp(1e-15, 1.0 - 1e-15))
     z = torch.cat([z, -z])
     n = z.shape[0]
     i, j = torch.triu_indices(dim, dim, offset=1)
     cross = z[:, i] * z[:, j]
-    features = torch.cat([torch.ones(n, 1, dtype=DTYPE), z**2, z**4, cross, cross**2], dim=1)
-    n_pairs = cross.shape[1]
-    ones = torch.ones(1 + dim, dtype=DTYPE)
-    target = torch.cat(
-        [ones, torch.full((dim,), 3.0, dtype=DTYPE), torch.zeros(n_pairs, dtype=DTYPE)]
+    features = torch.cat(
+        [torch.ones(n, 1, dtype=torch.float64), z**2, z**4, cross, cross**2], dim=1
     )
-    target = torch.cat([target, torch.ones(n_pairs, dtype=DTYPE)])
-    uniform = torch.full((n,), 1.0 / n, dtype=DTYPE)
+    n_pairs = cross.shape[1]
+    ones = torch.ones(1 + dim, dtype=torch.float64)
+    target = torch.cat(
+        [
+            ones,
+            torch.full((dim,), 3.0, dtype=torch.float64),
+            torch.zeros(n_pairs, dtype=torch.float64),
+        ]
+    )
+    target = torch.cat([target, torch.ones(n_pairs, dtype=torch.float64)])
+    uniform = torch.full((n,), 1.0 / n, dtype=torch.float64)
     w = uniform + torch.linalg.pinv(features.T) @ (target - features.T @ uniform)
     return z, w
 

@@ -13,14 +13,18 @@ from __future__ import annotations
 import dataclasses
 import math
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
-import torch
-from torch import Tensor
 
-from hrl_trpo.core.policies import DTYPE, Policy
+from hrl_trpo.core.policies import Policy
 from hrl_trpo.core.trust_region import PolicyBatch
+from hrl_trpo.lazy import lazy_torch
+
+if TYPE_CHECKING:
+    from torch import Tensor
+
+torch = lazy_torch()
 
 OBJECTIVES = ("reinforce", "kl_penalty", "clip")
 """What a first-order step maximises: ``mean[log pi * A]``, eq. 2.14, eq. 2.15."""
@@ -86,7 +90,7 @@ def objective_grad(
     """The gradient of the whole batch's :func:`objective` at ``theta``, without the entropy
     bonus: at the batch's own policy it is eq. 2.7's estimate (the raw gradient ``g_j`` WGPPI
     stores, Alg. 2 line 6)."""
-    param = theta.detach().clone().requires_grad_(True)
+    param = torch.as_tensor(theta).detach().clone().requires_grad_(True)
     raw = dataclasses.replace(settings, entropy_coef=0.0)
     with torch.enable_grad():
         value = objective(policy, param, batch, torch.arange(batch.size), raw, kl_coef)
@@ -146,7 +150,7 @@ def past_batches(
     current, earlier = float(weights[-1]), np.flatnonzero(weights[:-1] > 0)
     if current == 1.0 and len(earlier) == 0:
         return None
-    w = torch.as_tensor(weights[earlier], dtype=DTYPE)
+    w = torch.as_tensor(weights[earlier], dtype=torch.float64)
     if reading == "gradient":
         return PastBatches(current, grad=(w[:, None] * grads[earlier]).sum(0))
     chosen = [batches[j] for j in earlier]
@@ -253,7 +257,7 @@ def first_order_step(
     everything = torch.arange(batch.size)
     with torch.no_grad():
         before = float(objective(policy, theta, batch, everything, settings, kl_coef))
-    param = theta.detach().clone().requires_grad_(True)
+    param = torch.as_tensor(theta).detach().clone().requires_grad_(True)
     opt, first_norm, steps = optimiser.bind(param), math.nan, 0
     for _ in range(settings.epochs):
         for rows in minibatches(batch.size, settings.minibatch_size, rng):

@@ -11,10 +11,9 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from operator import is_not
+from typing import TYPE_CHECKING
 
 import numpy as np
-import torch
-from torch import Tensor
 
 from hrl_trpo.core.policies import (
     Actor,
@@ -25,6 +24,12 @@ from hrl_trpo.core.policies import (
     SingleEnv,
     gumbel_max,
 )
+from hrl_trpo.lazy import lazy_torch
+
+if TYPE_CHECKING:
+    from torch import Tensor
+
+torch = lazy_torch()
 
 DEAD_LOGIT = -1e30
 """Logit of a pruned option: its probability underflows to exactly 0, its log-prob stays finite,

@@ -6,18 +6,22 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
-import torch
-from torch import Tensor
 
 from hrl_trpo.core.hier_policy import GatingSoftmax
-from hrl_trpo.core.policies import DTYPE, Policy
+from hrl_trpo.core.policies import Policy
 from hrl_trpo.core.step import STEP_METRICS
 from hrl_trpo.core.update import PolicyUpdate
 from hrl_trpo.core.wgppi import WGPPI_METRICS, GradientMemory, MemoryEntry, StackedMemory
+from hrl_trpo.lazy import SeededGenerator, lazy_torch
 from hrl_trpo.shared import EVENT, UPDATE, Episodes
+
+if TYPE_CHECKING:
+    from torch import Tensor
+
+torch = lazy_torch()
 
 GATE = "gate"
 NO_UPDATE: dict[str, Any] = {
@@ -59,12 +63,14 @@ class Hierarchy:
             self.thetas[index] = theta
 
 
-def make_hierarchy(sub: Policy, n_options: int, generator: torch.Generator) -> Hierarchy:
+def make_hierarchy(
+    sub: Policy, n_options: int, generator: torch.Generator | SeededGenerator
+) -> Hierarchy:
     """Sub-policies 0..K-1 are initialised in order from ``generator`` (so sub-policy 0 starts
     where a flat policy of the same seed would); the gating network starts uniform (zeros)."""
-    thetas = [sub.init_params(generator) for _ in range(n_options)]
+    thetas = [torch.as_tensor(sub.init_params(generator)) for _ in range(n_options)]
     gating = GatingSoftmax(sub.obs_dim, n_options)
-    return Hierarchy(gating, sub, gating.init_params(generator), thetas)
+    return Hierarchy(gating, sub, torch.as_tensor(gating.init_params(generator)), thetas)
 
 
 def policy_name(index: int, n_options: int) -> str:
@@ -179,7 +185,9 @@ def prune(
     if threshold <= 0 or gate_updates < min_updates or h.gating.n_alive == 1:
         return {}
     with torch.no_grad():
-        probs = h.gating.dist(h.phi, torch.as_tensor(states, dtype=DTYPE)).exp().mean(0).numpy()
+        probs = (
+            h.gating.dist(h.phi, torch.as_tensor(states, dtype=torch.float64)).exp().mean(0).numpy()
+        )
     pruned = options_to_prune(probs, h.gating.alive, threshold)
     if pruned:
         h.gating = h.gating.without(pruned)
@@ -235,7 +243,7 @@ def hier_metrics(h: Hierarchy, batch: Episodes, options: np.ndarray) -> dict[str
     iteration's updates)."""
     usage = np.bincount(options, minlength=h.n_options) / max(len(options), 1)
     with torch.no_grad():
-        dist = h.gating.dist(h.phi, torch.as_tensor(batch.obs, dtype=DTYPE))
+        dist = h.gating.dist(h.phi, torch.as_tensor(batch.obs, dtype=torch.float64))
         entropy = float(h.gating.entropy(dist).mean())
     return {
         "option_usage": [float(u) for u in usage],

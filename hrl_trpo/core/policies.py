@@ -3,7 +3,8 @@
 A policy maps ``(theta, obs)`` to a tensor of distribution parameters (``dist``): normalised
 log-probabilities for the linear softmax (thesis 3.2), ``[mean, log_std]`` for the diagonal
 Gaussian (thesis 2.2.2). Log-probabilities, KL and entropy are functions of those tensors, so
-the trust-region step never needs to know which policy it optimises.
+the trust-region step never needs to know which policy it optimises. All of it runs in float64:
+the models are tiny and CG is then well-behaved.
 """
 
 from __future__ import annotations
@@ -13,16 +14,18 @@ import sys
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from types import ModuleType
+from typing import TYPE_CHECKING
 
 import gymnasium as gym
 import numpy as np
-import torch
-from torch import Tensor
 
 from hrl_trpo.core.spaces import policy_kind
+from hrl_trpo.lazy import SeededGenerator, as_array, generator_of, lazy_torch
 
-DTYPE = torch.float64
-"""All optimisation maths runs in float64: the models are tiny and CG is then well-behaved."""
+if TYPE_CHECKING:
+    from torch import Tensor
+
+torch = lazy_torch()
 
 Actor = Callable[[np.ndarray], np.ndarray]
 """``obs -> action`` for one state (a hierarchical policy's sub-policies, Alg. 3 and 4)."""
@@ -89,12 +92,14 @@ class LinearSoftmax:
         self.num_params = obs_dim * n_actions + n_actions
         self.init_scale = init_scale
 
-    def init_params(self, generator: torch.Generator) -> Tensor:
-        """Zeros (no draw from ``generator``), or a draw of ``N(0, init_scale^2)`` from it."""
+    def init_params(self, generator: torch.Generator | SeededGenerator) -> np.ndarray:
+        """A numpy array, as its closed-form steps take it (so a run of it needs no torch):
+        zeros (no draw from ``generator``), or a draw of ``N(0, init_scale^2)`` from it. Its torch
+        methods take the array, or a tensor, as their ``theta``."""
         if self.init_scale == 0:
-            return torch.zeros(self.num_params, dtype=DTYPE)
-        noise = torch.randn(self.num_params, generator=generator, dtype=DTYPE)
-        return self.init_scale * noise
+            return np.zeros(self.num_params)
+        noise = torch.randn(self.num_params, generator=generator_of(generator), dtype=torch.float64)
+        return (self.init_scale * noise).numpy()
 
     def _unflatten(self, theta: Tensor) -> tuple[Tensor, Tensor]:
         """Weights ``(..., obs_dim, n_actions)`` and biases ``(..., n_actions)`` of ``theta
@@ -102,9 +107,10 @@ class LinearSoftmax:
         k = self.obs_dim * self.n_actions
         return theta[..., :k].unflatten(-1, (self.obs_dim, self.n_actions)), theta[..., k:]
 
-    def logits(self, theta: Tensor, obs: Tensor) -> Tensor:
+    def logits(self, theta: Tensor | np.ndarray, obs: Tensor) -> Tensor:
         """``obs @ w + b``; stacked ``theta (M, P)`` give policy ``m`` on batch ``m`` of ``obs
         (M, N, obs_dim)``, or every policy on one batch ``obs (N, obs_dim)``: ``(M, N, A)``."""
+        theta = torch.as_tensor(theta)
         w, b = self._unflatten(theta)
         return obs @ w + (b.unsqueeze(-2) if theta.dim() > 1 else b)
 
@@ -129,7 +135,9 @@ class LinearSoftmax:
         ``G`` is drawn in blocks of ``block`` rows and used row by row, one per state, so the
         actions do not depend on how the states are split into calls.
         """
-        w, b = (t.detach().numpy().copy() for t in self._unflatten(theta))
+        theta = as_array(theta)
+        k = self.obs_dim * self.n_actions
+        w, b = theta[:k].reshape(self.obs_dim, self.n_actions).copy(), theta[k:].copy()
         return GumbelActor(w, b, rng, block)
 
     def actor(self, theta: Tensor, rng: np.random.Generator, block: int = 1024) -> Actor:
@@ -262,17 +270,18 @@ class GaussianMLP:
         self._sizes = [math.prod(s) for s in self._shapes]
         self.num_params = sum(self._sizes)
 
-    def init_params(self, generator: torch.Generator) -> Tensor:
+    def init_params(self, generator: torch.Generator | SeededGenerator) -> Tensor:
         """Glorot-uniform weights and zero biases (rllab's init), log-std = ``init_log_std``."""
         parts = []
         for shape in self._shapes:
             if len(shape) == 2:
                 bound = math.sqrt(6.0 / (shape[0] + shape[1]))
-                w = torch.rand(shape, generator=generator, dtype=DTYPE) * 2 * bound - bound
+                w = torch.rand(shape, generator=generator_of(generator), dtype=torch.float64)
+                w = w * 2 * bound - bound
                 parts.append(w.flatten())
             else:
-                parts.append(torch.zeros(shape, dtype=DTYPE))
-        parts[-1] = torch.full((self.act_dim,), self.init_log_std, dtype=DTYPE)
+                parts.append(torch.zeros(shape, dtype=torch.float64))
+        parts[-1] = torch.full((self.act_dim,), self.init_log_std, dtype=torch.float64)
         return torch.cat(parts)
 
     def _unflatten(self, theta: Tensor) -> list[Tensor]:

@@ -13,12 +13,17 @@ The networks are float32, as sb3's are.
 from __future__ import annotations
 
 import math
+from typing import TYPE_CHECKING
 
 import numpy as np
-import torch
-from torch import Tensor, nn
 
 from hrl_trpo.core.softmax import log_softmax
+from hrl_trpo.lazy import lazy_torch
+
+if TYPE_CHECKING:
+    from torch import Tensor
+
+torch = lazy_torch()
 
 SCHEDULES = ("constant", "linear")
 """How a learning rate or a clip range moves over a run: fixed, or linearly to 0 (the zoo's
@@ -128,7 +133,7 @@ class Normaliser:
         return out
 
 
-class ActorCritic(nn.Module):
+class ActorCritic(torch.nn.Module):
     """sb3's ``MlpPolicy`` for ``n_actions`` discrete actions: separate tanh MLPs of ``hidden``
     units for the policy and the value, a linear head on each (logits; ``V``), orthogonal
     weights (gain sqrt 2 in the MLPs, 0.01 on the logits, 1 on ``V``) drawn from ``generator``,
@@ -146,7 +151,7 @@ class ActorCritic(nn.Module):
         self.depth, width = len(hidden), hidden[0] if hidden else obs_dim
 
         def weight(rows: int, cols: int, gain: float) -> Tensor:  # sb3's (out, in), transposed
-            return nn.init.orthogonal_(torch.empty(cols, rows), gain, generator).T
+            return torch.nn.init.orthogonal_(torch.empty(cols, rows), gain, generator).T
 
         root2 = math.sqrt(2)
         params = []
@@ -159,7 +164,7 @@ class ActorCritic(nn.Module):
                        torch.zeros(self.depth - 1, 2, 1, width)]  # fmt: skip
         params += [weight(width, n_actions, 0.01), torch.zeros(n_actions),
                    weight(width, 1, 1.0), torch.zeros(1)]  # fmt: skip
-        self.weights = nn.ParameterList([nn.Parameter(p.contiguous()) for p in params])
+        self.weights = torch.nn.ParameterList([torch.nn.Parameter(p.contiguous()) for p in params])
 
     def forward(self, obs: Tensor) -> tuple[Tensor, Tensor]:
         """Log-probabilities of every action and ``V``, for a batch of observations."""

@@ -14,10 +14,9 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from functools import cached_property
+from typing import TYPE_CHECKING
 
 import numpy as np
-import torch
-from torch import Tensor
 
 from hrl_trpo.core.first_order import (
     FirstOrderSettings,
@@ -26,9 +25,15 @@ from hrl_trpo.core.first_order import (
     PastBatches,
     minibatches,
 )
-from hrl_trpo.core.policies import DTYPE, LinearSoftmax, Policy
+from hrl_trpo.core.policies import LinearSoftmax, Policy
 from hrl_trpo.core.softmax import kl, log_softmax, plane_sum
 from hrl_trpo.core.trust_region import PolicyBatch
+from hrl_trpo.lazy import lazy_torch
+
+if TYPE_CHECKING:
+    from torch import Tensor
+
+torch = lazy_torch()
 
 CLOSED_FORM_OBJECTIVES = ("clip", "kl_penalty")
 """The objectives stepped in closed form: PPO's, which take many minibatch steps per batch.
@@ -186,7 +191,7 @@ class NumpyOptimiser:
 def _from_torch(state_dict: dict, size: int) -> dict:
     """torch Adam's ``state_dict`` of one parameter as :class:`NumpyOptimiser` keeps it."""
     kept = state_dict["state"].get(0, {})
-    zeros = torch.zeros(size, dtype=DTYPE)
+    zeros = torch.zeros(size, dtype=torch.float64)
     return {"step": int(kept.get("step", 0)), "exp_avg": kept.get("exp_avg", zeros).numpy(),
             "exp_avg_sq": kept.get("exp_avg_sq", zeros).numpy()}  # fmt: skip
 
@@ -221,5 +226,5 @@ def closed_form_step(
             steps += 1
     opt.keep(optimiser)
     after, _ = _value_grad(params, s, settings, kl_coef, settings.entropy_coef)
-    new = torch.from_numpy(params).to(DTYPE)
+    new = torch.from_numpy(params).to(torch.float64)
     return FirstOrderStep(new, before, after, _mean_kl(params, s), first_norm, steps)

@@ -24,7 +24,6 @@ from functools import cached_property
 from types import ModuleType
 
 import numpy as np
-import torch
 
 from hrl_trpo.core import step
 from hrl_trpo.core.softmax import kl, log_softmax, plane_sum
@@ -251,8 +250,8 @@ class ClosedFormMaths:
     def evaluate(self, rows: np.ndarray, candidates: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         return _surrogate_and_kl(self.b, rows, candidates)
 
-    def theta(self, run: int) -> torch.Tensor:
-        return torch.from_numpy(self.thetas[run].copy())
+    def theta(self, run: int) -> np.ndarray:
+        return self.thetas[run].copy()
 
 
 def trpo_steps(

@@ -17,7 +17,6 @@ from dataclasses import dataclass
 from typing import Protocol
 
 import numpy as np
-import torch
 
 RESIDUAL_TOL = 1e-10
 """CG stops for a run once its residual's squared norm is at most this."""
@@ -37,9 +36,11 @@ class TrustRegion:
 
 @dataclass(frozen=True)
 class StepResult:
-    """The new parameters and what the step did; when rejected, ``theta`` is the input's."""
+    """The new parameters and what the step did; when rejected, ``theta`` is the input's. An
+    array here; :func:`hrl_trpo.core.update.policy_updates` hands each run its parameters back
+    of the kind it gave, a tensor or an array."""
 
-    theta: torch.Tensor
+    theta: np.ndarray
     accepted: bool
     surrogate_before: float
     surrogate_after: float
@@ -114,7 +115,7 @@ class StepMaths(Protocol):
         """Surrogate and mean KL of candidates ``(len(rows), K, P)`` of runs ``rows``."""
         ...
 
-    def theta(self, run: int) -> torch.Tensor:
+    def theta(self, run: int) -> np.ndarray:
         """Run ``run``'s parameters as given: what a rejected step returns."""
         ...
 
@@ -242,7 +243,7 @@ class _Search:
             k = int(np.argmax(self.ok[r]))
             frac = float(self.fracs[k])
             return StepResult(
-                torch.from_numpy(self.candidates[r, k].copy()),
+                self.candidates[r, k].copy(),
                 True,
                 l0,
                 float(self.after[r, k]),

@@ -9,14 +9,19 @@ The functions are pure: flat parameter vectors and batch tensors in, tensors out
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
+from typing import TYPE_CHECKING
 
 import numpy as np
-import torch
-from torch import Tensor
 
-from hrl_trpo.core.policies import DTYPE, Policy
+from hrl_trpo.core.policies import Policy
 from hrl_trpo.core.step import StepResult, TrustRegion, trpo_steps
+from hrl_trpo.lazy import as_array, lazy_torch, like
+
+if TYPE_CHECKING:
+    from torch import Tensor
+
+torch = lazy_torch()
 
 
 @dataclass(frozen=True)
@@ -41,7 +46,7 @@ def make_policy_batch(
     with torch.no_grad():
         dist_old = policy.dist(theta, obs)
         logp_old = policy.log_prob(dist_old, actions)
-    return PolicyBatch(obs, actions, advantages.to(DTYPE), dist_old, logp_old)
+    return PolicyBatch(obs, actions, advantages.to(torch.float64), dist_old, logp_old)
 
 
 def surrogate(policy: Policy, theta: Tensor, batch: PolicyBatch) -> Tensor:
@@ -102,7 +107,7 @@ class AutogradMaths:
         tr: TrustRegion,
     ) -> None:
         self.policy, self.batches = policy, batches
-        self.thetas = [t.detach() for t in thetas]
+        self.thetas = [torch.as_tensor(t).detach() for t in thetas]
         self.runs = list(zip(self.thetas, batches, strict=True))
         self.phases = tuple(slice(k, k + 1) for k in range(tr.max_backtracks))  # in turn
         self._fvps: dict[tuple[int, float], Callable[[Tensor], Tensor]] = {}
@@ -140,8 +145,8 @@ class AutogradMaths:
                     kl[i, k] = float(mean_kl(self.policy, theta, batch))
         return after, kl
 
-    def theta(self, run: int) -> Tensor:
-        return self.thetas[run]
+    def theta(self, run: int) -> np.ndarray:
+        return self.thetas[run].numpy()  # detached: the input's storage, bit for bit
 
 
 def trpo_step(
@@ -159,6 +164,6 @@ def trpo_step(
     storage, so bit-identical).
     """
     maths = AutogradMaths(policy, [theta], [batch], tr)
-    grads = None if grad is None else grad.detach().to(DTYPE).numpy()[None]
-    (step,) = trpo_steps(maths, theta.detach().numpy()[None], tr, grads)
-    return step
+    grads = None if grad is None else grad.detach().to(torch.float64).numpy()[None]
+    (step,) = trpo_steps(maths, as_array(theta)[None], tr, grads)
+    return replace(step, theta=like(theta, step.theta))

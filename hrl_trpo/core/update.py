@@ -5,19 +5,23 @@ hierarchical policies), and the one place a step's backend is chosen (:func:`ste
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass
-from typing import Any
+from dataclasses import dataclass, replace
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
-import torch
-from torch import Tensor
 
 from hrl_trpo.core.distances import Divergence
-from hrl_trpo.core.policies import DTYPE, Policy
+from hrl_trpo.core.policies import Policy
 from hrl_trpo.core.softmax_trpo import ClosedFormMaths, SoftmaxBatches, entropies, wgppi_gradients
 from hrl_trpo.core.step import StepMaths, StepResult, TrustRegion, trpo_steps
 from hrl_trpo.core.trust_region import AutogradMaths, PolicyBatch, make_policy_batch
 from hrl_trpo.core.wgppi import GradientMemory, observe_and_weight
+from hrl_trpo.lazy import as_array, lazy_torch, like
+
+if TYPE_CHECKING:
+    from torch import Tensor
+
+torch = lazy_torch()
 
 
 @dataclass(frozen=True)
@@ -48,9 +52,10 @@ def policy_batch(
     policy: Policy, theta: Tensor, obs: np.ndarray, actions: np.ndarray, advantages: np.ndarray
 ) -> PolicyBatch:
     """The samples as tensors with ``pi_old`` = the policy at ``theta``."""
-    obs_t = torch.as_tensor(obs, dtype=DTYPE)
-    act_t = torch.as_tensor(actions, dtype=torch.long if policy.discrete else DTYPE)
-    return make_policy_batch(policy, theta, obs_t, act_t, torch.as_tensor(advantages))
+    obs_t = torch.as_tensor(obs, dtype=torch.float64)
+    act_t = torch.as_tensor(actions, dtype=torch.long if policy.discrete else torch.float64)
+    theta_t = torch.as_tensor(theta)
+    return make_policy_batch(policy, theta_t, obs_t, act_t, torch.as_tensor(advantages))
 
 
 @dataclass(frozen=True)
@@ -71,7 +76,7 @@ def step_maths(
     autograd reference of :mod:`hrl_trpo.core.trust_region`. The one place the backend is
     chosen."""
     if policy.closed_form:
-        stacked = np.stack([t.detach().numpy() for t in thetas])
+        stacked = np.stack([as_array(t) for t in thetas])
         b = SoftmaxBatches.of(stacked, samples.obs, samples.actions, samples.advantages)
         return ClosedFormMaths(b, stacked), entropies(b)
     runs = zip(thetas, samples.obs, samples.actions, samples.advantages, strict=True)
@@ -99,7 +104,8 @@ def policy_updates(
     grads, stats = None, [{} for _ in thetas]
     if wgppi is not None:
         grads, stats = _weigh(policies, maths, thetas, samples, wgppi, grad_mask)
-    steps = trpo_steps(maths, np.stack([t.detach().numpy() for t in thetas]), tr, grads)
+    steps = trpo_steps(maths, np.stack([as_array(t) for t in thetas]), tr, grads)
+    steps = [replace(s, theta=like(t, s.theta)) for s, t in zip(steps, thetas, strict=True)]
     return [
         PolicyUpdate(step, float(h), s) for step, h, s in zip(steps, entropy, stats, strict=True)
     ]
@@ -129,9 +135,11 @@ def _weigh(
             batch = policy_batch(
                 policy, theta, samples.obs[r], samples.actions[r], samples.advantages[r]
             )
-        weighted = observe_and_weight(policy, theta, batch, w.memory, w.beta, w.divergence)
+        weighted = observe_and_weight(
+            policy, torch.as_tensor(theta), batch, w.memory, w.beta, w.divergence
+        )
         grad = weighted.grad if grad_mask is None else weighted.grad * grad_mask
-        grads.append(grad.detach().to(DTYPE).numpy())
+        grads.append(grad.detach().to(torch.float64).numpy())
         stats.append(weighted.metrics())
     return np.stack(grads), stats
 

@@ -18,17 +18,20 @@ from __future__ import annotations
 import math
 from collections import deque
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
-import torch
-from torch import Tensor
-from torch.nn.utils.rnn import pad_sequence
 
 from hrl_trpo.core.distances import Divergence, kl, policy_distances
-from hrl_trpo.core.policies import DTYPE, Policy
+from hrl_trpo.core.policies import Policy
 from hrl_trpo.core.step import ordered_sum
 from hrl_trpo.core.trust_region import PolicyBatch, surrogate_grad
+from hrl_trpo.lazy import is_tensor, lazy_torch
+
+if TYPE_CHECKING:
+    from torch import Tensor
+
+torch = lazy_torch()
 
 Array = Any
 """A numpy array or a torch tensor: the weighting takes either, and keeps to its kind."""
@@ -36,8 +39,8 @@ Array = Any
 
 def _float64(x: np.ndarray | Tensor) -> np.ndarray:
     """``x`` as a float64 array (a float64 tensor's own storage, not a copy)."""
-    if isinstance(x, Tensor):
-        return x.detach().to(DTYPE).numpy()
+    if is_tensor(x):
+        return x.detach().to(torch.float64).numpy()
     return np.asarray(x, dtype=np.float64)
 
 
@@ -113,7 +116,9 @@ class GradientMemory:
         return StackedMemory(
             thetas=torch.stack([torch.from_numpy(e.theta) for e in entries]),
             grads=torch.stack([torch.from_numpy(e.grad) for e in entries]),
-            obs=pad_sequence([torch.from_numpy(e.obs) for e in entries], batch_first=True),
+            obs=torch.nn.utils.rnn.pad_sequence(
+                [torch.from_numpy(e.obs) for e in entries], batch_first=True
+            ),
             lengths=torch.tensor([e.obs.shape[0] for e in entries]),
         )
 
@@ -131,13 +136,13 @@ mean distance to the other entries, the memory's size."""
 
 def _xp(x: Array) -> Any:
     """The array library of ``x``: torch for a tensor, else numpy."""
-    return torch if isinstance(x, Tensor) else np
+    return torch if is_tensor(x) else np
 
 
 def proximity(distances: Array, same: Array) -> Array:
     """The distances the weights take (eq. 3.7): exactly 0 for entries at the current
     parameters (``same``), else ``d`` clipped at 0 (a rounding below 0 is no distance)."""
-    if isinstance(distances, Tensor):
+    if is_tensor(distances):
         return torch.where(same, 0.0, distances.clamp(min=0.0))
     return np.where(same, 0.0, np.maximum(distances, 0.0))
 
@@ -168,14 +173,14 @@ def weighted_gradient(weights: Array, grads: Array) -> Array:
     entry of weight 0 adds exactly nothing (a non-finite ``g_j`` included)."""
     w = weights[..., None]
     terms = _xp(w).where(w > 0, w * grads, 0.0)
-    return terms.sum(-2) if isinstance(terms, Tensor) else ordered_sum(terms, axis=-2)
+    return terms.sum(-2) if is_tensor(terms) else ordered_sum(terms, axis=-2)
 
 
 def weighting_metrics(weights: Array, distances: Array) -> dict[str, float | int]:
     """A run's log fields from its weights and distances over its memory (oldest first, the
     last the current batch); min/mean distance exclude the current entry (NaN if alone)."""
     others = distances[:-1]
-    if isinstance(weights, Tensor):
+    if is_tensor(weights):
         ess, mean = 1.0 / (weights**2).sum(), others.mean() if others.numel() else math.nan
     else:
         ess = 1.0 / ordered_sum(weights * weights)
@@ -258,7 +263,7 @@ def observe_and_weight(
     never stored: it comes back as is (its step is then rejected), with NaN weights."""
     grad = surrogate_grad(policy, theta, batch)
     if not bool(torch.isfinite(grad).all()):
-        nan = torch.full((max(len(memory), 1),), math.nan, dtype=DTYPE)
+        nan = torch.full((max(len(memory), 1),), math.nan, dtype=torch.float64)
         return WeightedGradient(grad, nan, nan, stored=False, size=len(memory))
     memory.append(theta, grad, batch.obs)
     return wgppi_gradient(policy, memory, beta, divergence)

@@ -4,10 +4,10 @@ by ``algo.name``."""
 from __future__ import annotations
 
 from collections.abc import Callable
+from typing import TYPE_CHECKING
 
 import gymnasium as gym
 import numpy as np
-import torch
 from omegaconf import DictConfig
 
 from hrl_trpo.learners.base import Learner
@@ -17,7 +17,14 @@ from hrl_trpo.learners.flat import TRPOLearner
 from hrl_trpo.learners.hier import HierLearner
 from hrl_trpo.learners.hier_wgppi import HierWGPPILearner
 
-MakeLearner = Callable[[DictConfig, gym.Env, np.random.Generator, torch.Generator], Learner]
+if TYPE_CHECKING:
+    import torch
+
+    from hrl_trpo.lazy import SeededGenerator
+
+MakeLearner = Callable[
+    [DictConfig, gym.Env, np.random.Generator, "torch.Generator | SeededGenerator"], Learner
+]
 
 LEARNERS: dict[str, MakeLearner] = {
     "vanilla": TRPOLearner,

@@ -4,9 +4,10 @@ update of the batch; everything else (sampling, timing, records, progress) is th
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import gymnasium as gym
 import numpy as np
-import torch
 from omegaconf import DictConfig
 
 from hrl_trpo.core.policies import BatchActor
@@ -15,12 +16,21 @@ from hrl_trpo.core.update import policy_update
 from hrl_trpo.learners.base import Progress, Record, Update, env_policy, trust_region
 from hrl_trpo.shared import Episodes
 
+if TYPE_CHECKING:
+    import torch
+
+    from hrl_trpo.lazy import SeededGenerator
+
 
 class CentredLearner:
     """Alg. 1 with the batch-mean baseline: same step, ``A = Q - mean(Q)``."""
 
     def __init__(
-        self, cfg: DictConfig, env: gym.Env, rng: np.random.Generator, generator: torch.Generator
+        self,
+        cfg: DictConfig,
+        env: gym.Env,
+        rng: np.random.Generator,
+        generator: torch.Generator | SeededGenerator,
     ) -> None:
         self.policy = env_policy(cfg, env)
         self.theta = self.policy.init_params(generator)

@@ -10,7 +10,6 @@ from collections import deque
 
 import gymnasium as gym
 import numpy as np
-import torch
 from omegaconf import DictConfig
 
 from hrl_trpo.core.baselines import explained_variance, make_baseline
@@ -31,9 +30,12 @@ from hrl_trpo.core.softmax_first_order import applies, closed_form_step
 from hrl_trpo.core.trust_region import PolicyBatch
 from hrl_trpo.core.update import policy_batch
 from hrl_trpo.core.wgppi import GradientMemory, no_weighting, wgppi_gradient
+from hrl_trpo.lazy import SeededGenerator, lazy_torch
 from hrl_trpo.learners.base import Progress, Record, Update, env_policy
 from hrl_trpo.learners.flat import _knn_baseline, advantages
 from hrl_trpo.shared import Episodes, UserError
+
+torch = lazy_torch()
 
 OBJECTIVE_OF = {
     "reinforce": "reinforce",
@@ -65,12 +67,16 @@ class FirstOrderLearner:
     from their own stream (``rng.spawn``), so the episodes are drawn as a TRPO run draws them."""
 
     def __init__(
-        self, cfg: DictConfig, env: gym.Env, rng: np.random.Generator, generator: torch.Generator
+        self,
+        cfg: DictConfig,
+        env: gym.Env,
+        rng: np.random.Generator,
+        generator: torch.Generator | SeededGenerator,
     ) -> None:
         algo = self.algo = cfg.algo
         self.batch_steps = algo.batch_steps
         self.policy = env_policy(cfg, env)
-        self.theta = self.policy.init_params(generator)
+        self.theta = torch.as_tensor(self.policy.init_params(generator))  # its steps' kind
         self.rng, self.shuffle_rng = rng, rng.spawn(1)[0]
         knn = _knn_baseline(algo) if algo.baseline == "knn" else None
         self.baseline = make_baseline(
@@ -140,7 +146,11 @@ class FirstOrderWGPPILearner(FirstOrderLearner):
     (:func:`hrl_trpo.core.first_order.past_batches`, docs/readings.md)."""
 
     def __init__(
-        self, cfg: DictConfig, env: gym.Env, rng: np.random.Generator, generator: torch.Generator
+        self,
+        cfg: DictConfig,
+        env: gym.Env,
+        rng: np.random.Generator,
+        generator: torch.Generator | SeededGenerator,
     ) -> None:
         super().__init__(cfg, env, rng, generator)
         try:

@@ -8,10 +8,10 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from typing import TYPE_CHECKING
 
 import gymnasium as gym
 import numpy as np
-import torch
 from omegaconf import DictConfig
 
 from hrl_trpo.core.baselines import (
@@ -28,6 +28,11 @@ from hrl_trpo.core.update import RunSamples, WGPPISettings, policy_updates
 from hrl_trpo.core.wgppi import GradientMemory
 from hrl_trpo.learners.base import Progress, Record, Update, env_policy, trust_region
 from hrl_trpo.shared import Episodes, UserError
+
+if TYPE_CHECKING:
+    import torch
+
+    from hrl_trpo.lazy import SeededGenerator
 
 
 def advantages(
@@ -77,7 +82,7 @@ class TRPOLearner:
         cfg: DictConfig,
         env: gym.Env,
         rng: np.random.Generator,
-        generator: torch.Generator,
+        generator: torch.Generator | SeededGenerator,
     ) -> None:
         algo = cfg.algo
         self.algo, self.rng = algo, rng

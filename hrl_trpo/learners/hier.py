@@ -9,10 +9,10 @@ option is left (then ``pi_phi`` is constant). ``A = Q`` as in vanilla TRPO.
 from __future__ import annotations
 
 from collections.abc import Iterator, Sequence
+from typing import TYPE_CHECKING
 
 import gymnasium as gym
 import numpy as np
-import torch
 from omegaconf import DictConfig
 
 from hrl_trpo.core.hier_policy import EpisodeStartOption
@@ -30,13 +30,22 @@ from hrl_trpo.core.update import PolicyUpdate, UpdateRequest, take_updates
 from hrl_trpo.learners.base import Progress, Record, Update, env_policy, plain, trust_region
 from hrl_trpo.shared import Episodes
 
+if TYPE_CHECKING:
+    import torch
+
+    from hrl_trpo.lazy import SeededGenerator
+
 
 class HierLearner:
     """Alg. 3. Options are drawn from their own stream (``rng.spawn``), so with K = 1 the run is
     vanilla TRPO's update for update."""
 
     def __init__(
-        self, cfg: DictConfig, env: gym.Env, rng: np.random.Generator, generator: torch.Generator
+        self,
+        cfg: DictConfig,
+        env: gym.Env,
+        rng: np.random.Generator,
+        generator: torch.Generator | SeededGenerator,
     ) -> None:
         algo = self.algo = cfg.algo
         self.settings = plain(algo)

@@ -11,10 +11,10 @@ cadence of ``/iteration`` records, since updates happen at episode ends.
 from __future__ import annotations
 
 from collections.abc import Iterator, Sequence
+from typing import TYPE_CHECKING
 
 import gymnasium as gym
 import numpy as np
-import torch
 from omegaconf import DictConfig
 
 from hrl_trpo.core.distances import get_divergence
@@ -35,12 +35,21 @@ from hrl_trpo.core.update import PolicyUpdate, UpdateRequest, WGPPISettings, tak
 from hrl_trpo.learners.base import Progress, Record, Update, env_policy, plain, trust_region
 from hrl_trpo.shared import Episodes
 
+if TYPE_CHECKING:
+    import torch
+
+    from hrl_trpo.lazy import SeededGenerator
+
 
 class HierWGPPILearner:
     """Alg. 4, updating inside :meth:`observe`; :meth:`update` only reports the iteration."""
 
     def __init__(
-        self, cfg: DictConfig, env: gym.Env, rng: np.random.Generator, generator: torch.Generator
+        self,
+        cfg: DictConfig,
+        env: gym.Env,
+        rng: np.random.Generator,
+        generator: torch.Generator | SeededGenerator,
     ) -> None:
         algo = self.algo = cfg.algo
         self.settings = plain(algo)

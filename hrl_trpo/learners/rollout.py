@@ -21,7 +21,6 @@ from typing import Any
 
 import gymnasium as gym
 import numpy as np
-import torch
 
 from hrl_trpo.config import PPORolloutConfig
 from hrl_trpo.core.rollout import (
@@ -35,7 +34,10 @@ from hrl_trpo.core.rollout import (
 )
 from hrl_trpo.envs.sampler import first_bad
 from hrl_trpo.envs.vector import VectorEnv, make_vector_env
+from hrl_trpo.lazy import lazy_torch
 from hrl_trpo.shared import EPISODE, ITERATION, EnvSettings, RunFault, UserError
+
+torch = lazy_torch()
 
 RETURN_WINDOW = 100
 """Episodes in an iteration's ``return_mean``: sb3's ``stats_window_size``."""

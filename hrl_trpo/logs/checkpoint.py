@@ -57,6 +57,7 @@ import numpy as np
 from omegaconf import DictConfig, ListConfig, OmegaConf
 
 from hrl_trpo.config import RECORD_FREE, flatten_config, with_schema_defaults
+from hrl_trpo.lazy import torch_loaded
 from hrl_trpo.logs import DONE_FILE, ERROR_FILE, METRICS_FILE
 from hrl_trpo.logs.files import UnsafePathError, write_atomic
 from hrl_trpo.shared import FAULT, UserError
@@ -243,8 +244,9 @@ def _code_name(value: Any) -> str | None:
 
 def _torch() -> Any:
     """torch if it is imported (no value can be a tensor otherwise): ``python -m
-    hrl_trpo.sweeps.status`` reads checkpoints without importing it."""
-    return sys.modules.get("torch")
+    hrl_trpo.sweeps.status`` reads checkpoints without importing it, and a closed-form run
+    writes them without (:mod:`hrl_trpo.lazy`)."""
+    return sys.modules["torch"] if torch_loaded() else None
 
 
 class _Encoder:

@@ -430,11 +430,12 @@ def worker_start(parent: int) -> None:
 
 
 def load_training() -> None:
-    """Import what a group trains with (torch, gymnasium, the learners) with the cyclic garbage
-    collector paused, then move every object alive into its permanent generation
-    (:func:`gc.freeze`): torch's import alone sets off several full collections, each walking
-    every object loaded so far, and the training's full collections, and the one loky makes
-    after a task, would walk those hundreds of thousands of module objects again. What a
+    """Import what a group trains with (gymnasium, numba, the learners; torch on its first use,
+    :mod:`hrl_trpo.lazy`, likewise) with the cyclic garbage collector paused, then move every
+    object alive into its permanent generation (:func:`gc.freeze`): an import as large as
+    torch's sets off several full collections, each walking every object loaded so far, and the
+    training's full collections, and the one loky makes after a task, would walk those hundreds
+    of thousands of module objects again. What a
     process imports lives as long as it does, so nothing collectable is kept. Once a process:
     a sweep's worker, or a single run's (:class:`hrl_trpo.app.callbacks.RunGuard`)."""
     if "hrl_trpo.app.run" in sys.modules:
