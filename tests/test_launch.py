@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import gc
 import os
+import pickle
 import shutil
 import time
 from pathlib import Path
@@ -20,6 +21,8 @@ from hrl_trpo.config import CONF_DIR, ConfigError
 from hrl_trpo.sweeps.launch import (
     SweepComposer,
     check_launcher,
+    keep_first,
+    kept_firsts,
     seed_groups,
     start_worker_pool,
     stop_worker_pool,
@@ -243,6 +246,35 @@ def test_a_family_composed_once_gives_every_job_hydras_own_config(
             OmegaConf.set_readonly(ours, True)  # as Hydra's run_job leaves a job's config
             OmegaConf.set_readonly(task, True)  # a job's task is its own, not its family's
     assert len(compose._first) == len(compose._tasks) == 2  # one composition per family
+
+
+def test_a_family_the_checks_composed_reaches_its_workers_and_is_not_composed_again(
+    loader_and_master, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The launching process keeps each family's first config as its checks composed it
+    (:func:`keep_first`); a worker given them (pickled, as the pool sends them) composes none of
+    its jobs, and each job's config is every key Hydra's ``load_sweep_config`` gives. They are
+    handed out only for the very master config they were composed from."""
+    loader, master = loader_and_master
+    for algo in ("vanilla", "wgppi"):
+        job = [f"algo={algo}", "iterations=7", "seed=0"]
+        keep_first(master, job, loader.load_sweep_config(master, job))
+    jobs = [(k, ["algo=wgppi", "iterations=7", f"seed={k}"]) for k in (5, 9)]
+    firsts = kept_firsts(master, jobs)
+    assert list(firsts) == [("algo=wgppi", "iterations=7")]  # only the group's own families
+    assert kept_firsts(master.copy(), jobs) == {}  # another master: composed anew
+    hydras = {k: loader.load_sweep_config(master, overrides) for k, overrides in jobs}
+
+    def not_again(*args: object) -> None:
+        raise AssertionError("a kept family was composed again")
+
+    monkeypatch.setattr(loader, "load_sweep_config", not_again)
+    compose = SweepComposer(loader, master, pickle.loads(pickle.dumps(firsts)))
+    for k, overrides in jobs:
+        ours = compose(overrides)
+        assert OmegaConf.to_container(ours) == OmegaConf.to_container(hydras[k])
+        assert OmegaConf.to_yaml(ours) == OmegaConf.to_yaml(hydras[k])  # the .hydra/ files' text
+        assert ours.hydra.sweep.dir == master.hydra.sweep.dir and ours.seed == k
 
 
 def test_a_bad_seed_of_a_family_fails_as_hydra_fails_it(loader_and_master) -> None:

@@ -179,7 +179,7 @@ def check_grid(cfg: DictConfig, loader: ConfigLoader) -> None:
     directory (``resume=true``) are each job's launcher's, made before it writes in the job's
     directory: a sweep's launching process never imports torch."""
     from hrl_trpo.config import validate
-    from hrl_trpo.sweeps.launch import task_config
+    from hrl_trpo.sweeps.launch import keep_first, task_config
 
     size = OmegaConf.select(cfg, "hydra.sweeper.max_batch_size")
     if size is not None and size < 1:
@@ -200,7 +200,9 @@ def check_grid(cfg: DictConfig, loader: ConfigLoader) -> None:
             hydra_adapter.apply_overrides(task, seeds)
             validate(task, seeds)  # the family's other overrides were checked as typed
             continue
-        task = task_config(loader.load_sweep_config(cfg, job))
+        sweep_config = loader.load_sweep_config(cfg, job)
+        keep_first(cfg, job, sweep_config)  # its jobs' workers take it rather than compose it
+        task = task_config(sweep_config)
         if len(seeds) == 1:
             families[family] = task
         validate(task, job)  # job: its overrides as typed (a bool given as 7 is refused)

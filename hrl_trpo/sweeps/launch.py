@@ -151,18 +151,48 @@ def _seed_and_family(overrides: Sequence[str]) -> tuple[list[str], tuple[str, ..
     return [o for o in overrides if o.split("=", 1)[0] == "seed"], _without_seed(overrides)
 
 
+Firsts = dict[tuple[str, ...], tuple[DictConfig, str]]
+"""Families' first configs as composed, each with its ``seed=...`` override, by family."""
+
+_kept: list[tuple[DictConfig, Firsts]] = []  # the last master checked, with its families
+
+
+def keep_first(master: DictConfig, overrides: Sequence[str], sweep_config: DictConfig) -> None:
+    """A job's config as the launching process composed it from ``master`` for its checks
+    (:func:`hrl_trpo.app.cli.check_grid`), kept as its family's first (if it has one plain
+    ``seed=``) for :func:`kept_firsts`; the caller leaves it unchanged."""
+    seeds, family = _seed_and_family(overrides)
+    if len(seeds) != 1:
+        return
+    if not _kept or _kept[0][0] is not master:  # a new sweep's checks: the last one's are done
+        _kept[:] = [(master, {})]
+    _kept[0][1].setdefault(family, (sweep_config, seeds[0]))
+
+
+def kept_firsts(master: DictConfig, jobs: Sequence[Job]) -> Firsts:
+    """The kept first configs of the families of ``jobs``, if composed from ``master`` (this
+    very object): handed to the worker that starts them (:class:`SweepComposer`), so no worker
+    composes again what the launching process composed, Hydra's slowest step of a job's start."""
+    if not _kept or _kept[0][0] is not master:
+        return {}
+    families = {_seed_and_family(overrides)[1] for _, overrides in jobs}
+    return {family: first for family, first in _kept[0][1].items() if family in families}
+
+
 class SweepComposer:
     """Each job's config as Hydra's ``load_sweep_config`` composes it (the most a job's start
-    costs), but
-    composed once per family of jobs that differ only in ``seed``: another seed's config is the
-    family's first with its ``seed=...`` applied the way Hydra applies an override, and its
-    ``hydra.overrides.task`` and ``hydra.job.override_dirname`` made as Hydra makes them
-    (tests/test_launch.py compares every key). A job without exactly one plain ``seed=``
-    override is composed in full."""
+    costs), but composed once per family of jobs that differ only in ``seed``: another seed's
+    config is the family's first with its ``seed=...`` applied the way Hydra applies an
+    override, and its ``hydra.overrides.task`` and ``hydra.job.override_dirname`` made as Hydra
+    makes them (tests/test_launch.py compares every key). A job without exactly one plain
+    ``seed=`` override is composed in full. ``first`` holds families composed already
+    (:func:`kept_firsts`), which are only copied."""
 
-    def __init__(self, loader: ConfigLoader, master: DictConfig) -> None:
+    def __init__(
+        self, loader: ConfigLoader, master: DictConfig, first: Firsts | None = None
+    ) -> None:
         self.loader, self.master = loader, master
-        self._first: dict[tuple[str, ...], tuple[DictConfig, str]] = {}
+        self._first: Firsts = dict(first or {})
         self._scratch: dict[tuple[str, ...], DictConfig] = {}
         self._tasks: dict[tuple[str, ...], DictConfig] = {}  # each family's first task
 
@@ -302,20 +332,22 @@ def run_jobs_together(
     singleton_state: dict[Any, Any],
     job_id: str | None = None,
     label: str | None = None,
+    first: Firsts | None = None,
 ) -> list[JobReturn]:
     """Each job's directory, ``.hydra/`` files and :class:`JobReturn` as Hydra's ``run_job``
     makes them (:func:`hrl_trpo.app.hydra_adapter.start_job`), then the jobs trained together
     and each job's ``on_job_end`` callbacks; a job that fails carries its error. A job with an
     invalid value, or a directory ``resume=true`` may not continue, fails before anything of it
     is written (:func:`hrl_trpo.app.run.preflight`, once a job: the group trusts its checks).
-    ``label`` names the group in its progress lines."""
+    ``label`` names the group in its progress lines; ``first``, its families' configs as the
+    launching process composed them (:func:`kept_firsts`)."""
     from hrl_trpo.app.run import run_group
 
     setup_globals()
     Singleton.set_state(singleton_state)
     configure_log(config.hydra.hydra_logging, config.hydra.verbose)  # the group's progress lines
     logging.raiseExceptions = False  # a job's .log on a full disk: no traceback per line
-    prepared, refused = _prepare_jobs(hydra_context, task_function, config, jobs, job_id)
+    prepared, refused = _prepare_jobs(hydra_context, task_function, config, jobs, job_id, first)
     if prepared:
         rets = [job.ret for job in prepared]
         dirs = [job.out_dir for job in prepared]
@@ -347,6 +379,7 @@ def _prepare_jobs(
     config: DictConfig,
     jobs: Sequence[Job],
     job_id: str | None,
+    first: Firsts | None = None,
 ) -> tuple[list[_Prepared], dict[int, JobReturn]]:
     """Each job composed, checked (:func:`hrl_trpo.app.run.preflight`) and started, in order;
     a job refused by its checks is a failed return by its position, nothing of it written."""
@@ -354,7 +387,7 @@ def _prepare_jobs(
 
     prepared: list[_Prepared] = []
     refused: dict[int, JobReturn] = {}
-    compose = SweepComposer(hydra_context.config_loader, config)
+    compose = SweepComposer(hydra_context.config_loader, config, first)
     for position, (num, overrides) in enumerate(jobs):
         sweep_config = compose(overrides)
         with open_dict(sweep_config):
@@ -435,9 +468,9 @@ def load_training() -> None:
     object alive into its permanent generation (:func:`gc.freeze`): an import as large as
     torch's sets off several full collections, each walking every object loaded so far, and the
     training's full collections, and the one loky makes after a task, would walk those hundreds
-    of thousands of module objects again. What a
-    process imports lives as long as it does, so nothing collectable is kept. Once a process:
-    a sweep's worker, or a single run's (:class:`hrl_trpo.app.callbacks.RunGuard`)."""
+    of thousands of module objects again. What a process imports lives as long as it does, so
+    nothing collectable is kept. Once a process: a sweep's worker, or a single run's
+    (:class:`hrl_trpo.app.callbacks.RunGuard`)."""
     if "hrl_trpo.app.run" in sys.modules:
         return
     gc.disable()
@@ -526,9 +559,15 @@ def run_groups(
     calls = [(main, hydra_context, task_function, config, g, singleton_state) for g in groups]
     if n == 1:
         stop_worker_pool()
-        return [run_in_worker(*c, label=f"group {k}") for k, c in enumerate(calls)]
+        return [
+            run_in_worker(*c, label=f"group {k}", first=kept_firsts(config, c[4]))
+            for k, c in enumerate(calls)
+        ]
     pool = worker_pool(n)
-    futures = [pool.submit(run_in_worker, *c, label=f"group {k}") for k, c in enumerate(calls)]
+    futures = [
+        pool.submit(run_in_worker, *c, label=f"group {k}", first=kept_firsts(config, c[4]))
+        for k, c in enumerate(calls)
+    ]
     try:
         return [future.result() for future in futures]
     except BaseException:

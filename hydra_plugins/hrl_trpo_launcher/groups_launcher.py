@@ -103,7 +103,10 @@ class _GroupsSubmitit(BaseSubmititLauncher):
         self.group_size = group_size
 
     def __call__(  # type: ignore[override]
-        self, jobs: list[tuple[int, list[str]]], singleton_state: dict[Any, Any]
+        self,
+        jobs: list[tuple[int, list[str]]],
+        singleton_state: dict[Any, Any],
+        first: dict[Any, Any] | None = None,
     ) -> list[JobReturn]:
         import submitit
 
@@ -112,9 +115,8 @@ class _GroupsSubmitit(BaseSubmititLauncher):
         assert self.hydra_context is not None and self.config is not None
         assert self.task_function is not None
         job_id = str(submitit.JobEnvironment().job_id)
-        return run_jobs_together(
-            self.hydra_context, self.task_function, self.config, jobs, singleton_state, job_id
-        )
+        return run_jobs_together(self.hydra_context, self.task_function, self.config, jobs,
+                                 singleton_state, job_id, first=first)  # fmt: skip
 
     def launch(
         self, job_overrides: Sequence[Sequence[str]], initial_job_idx: int
@@ -123,7 +125,7 @@ class _GroupsSubmitit(BaseSubmititLauncher):
         from hydra_plugins.hydra_submitit_launcher.config import BaseQueueConf
         from omegaconf import OmegaConf
 
-        from hrl_trpo.sweeps.launch import seed_groups
+        from hrl_trpo.sweeps.launch import kept_firsts, seed_groups
 
         assert self.config is not None
         workers = int(self.params.get("array_parallelism", 1))
@@ -143,7 +145,8 @@ class _GroupsSubmitit(BaseSubmititLauncher):
         Path(str(self.config.hydra.sweep.dir)).mkdir(parents=True, exist_ok=True)
         _announce(self.config, groups)
         state = Singleton.get_state()
-        tasks = executor.map_array(self, groups, [state] * len(groups))
+        firsts = [kept_firsts(self.config, g) for g in groups]  # composed by the checks
+        tasks = executor.map_array(self, groups, [state] * len(groups), firsts)
         return _in_sweep_order(
             groups, [self._returns(t, g) for t, g in zip(tasks, groups, strict=True)]
         )
