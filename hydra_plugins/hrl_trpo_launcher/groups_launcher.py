@@ -151,10 +151,16 @@ class _GroupsSubmitit(BaseSubmititLauncher):
             groups, [self._returns(t, g) for t, g in zip(tasks, groups, strict=True)]
         )
 
-    def checkpoint(self, jobs: list[tuple[int, list[str]]], singleton_state: Any) -> Any:
+    def checkpoint(
+        self,
+        jobs: list[tuple[int, list[str]]],
+        singleton_state: Any,
+        first: dict[Any, Any] | None = None,
+    ) -> Any:
         """What a requeued task runs (Slurm's requeue on preemption, or on a timeout within
-        ``max_num_timeout``): its jobs with ``resume=true``, so each goes on from its last
-        checkpoint (``resume`` is not part of a job's directory name)."""
+        ``max_num_timeout``), given its call's arguments: its jobs with ``resume=true``, so each
+        goes on from its last checkpoint (``resume`` is not part of a job's directory name), and
+        composed anew (``first`` holds the families without ``resume=true``)."""
         import submitit
 
         again = [
