@@ -21,7 +21,7 @@ _made: list[ModuleType] = []  # the lazy module, if this module made one
 _loaded: list[bool] = []  # torch's import, once the lazy module made here has run it
 
 
-class _ThenSetThreads(importlib.abc.Loader):
+class _TorchLoader(importlib.abc.Loader):
     """torch's own loader, run with the collector paused and its objects then frozen (as
     :func:`hrl_trpo.sweeps.launch.load_training` imports), then its intra-op thread count set as
     :func:`set_threads` asked."""
@@ -55,7 +55,7 @@ def lazy_torch() -> ModuleType:
     spec = importlib.util.find_spec("torch")
     if spec is None or spec.loader is None:
         raise ModuleNotFoundError("No module named 'torch'")
-    spec.loader = importlib.util.LazyLoader(_ThenSetThreads(spec.loader))
+    spec.loader = importlib.util.LazyLoader(_TorchLoader(spec.loader))
     module = importlib.util.module_from_spec(spec)
     sys.modules["torch"] = module
     spec.loader.exec_module(module)

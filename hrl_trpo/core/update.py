@@ -6,7 +6,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, TypeAlias
 
 import numpy as np
 
@@ -22,6 +22,10 @@ if TYPE_CHECKING:
     from torch import Tensor
 
 torch = lazy_torch()
+
+Params: TypeAlias = "Tensor | np.ndarray"
+"""A run's parameters: a tensor, or a numpy array (a linear softmax's, :mod:`hrl_trpo.lazy`);
+a step hands them back of the kind given."""
 
 
 @dataclass(frozen=True)
@@ -49,7 +53,7 @@ class PolicyUpdate:
 
 
 def policy_batch(
-    policy: Policy, theta: Tensor, obs: np.ndarray, actions: np.ndarray, advantages: np.ndarray
+    policy: Policy, theta: Params, obs: np.ndarray, actions: np.ndarray, advantages: np.ndarray
 ) -> PolicyBatch:
     """The samples as tensors with ``pi_old`` = the policy at ``theta``."""
     obs_t = torch.as_tensor(obs, dtype=torch.float64)
@@ -68,7 +72,7 @@ class RunSamples:
 
 
 def step_maths(
-    policy: Policy, thetas: Sequence[Tensor], samples: RunSamples, tr: TrustRegion
+    policy: Policy, thetas: Sequence[Params], samples: RunSamples, tr: TrustRegion
 ) -> tuple[StepMaths, np.ndarray]:
     """The step's backend for runs of ``policy`` at ``thetas``, and each run's mean entropy of
     ``pi_old`` on its states: the closed form of :mod:`hrl_trpo.core.softmax_trpo` when the
@@ -87,7 +91,7 @@ def step_maths(
 
 def policy_updates(
     policy: Policy | Sequence[Policy],
-    thetas: Sequence[Tensor],
+    thetas: Sequence[Params],
     samples: RunSamples,
     tr: TrustRegion,
     wgppi: Sequence[WGPPISettings] | None = None,
@@ -114,7 +118,7 @@ def policy_updates(
 def _weigh(
     policies: Sequence[Policy],
     maths: StepMaths,
-    thetas: Sequence[Tensor],
+    thetas: Sequence[Params],
     samples: RunSamples,
     wgppi: Sequence[WGPPISettings],
     grad_mask: Tensor | None,
@@ -146,7 +150,7 @@ def _weigh(
 
 def policy_update(
     policy: Policy,
-    theta: Tensor,
+    theta: Params,
     obs: np.ndarray,
     actions: np.ndarray,
     advantages: np.ndarray,
@@ -165,7 +169,7 @@ class UpdateRequest:
     """One policy's update, as :func:`policy_update` takes it."""
 
     policy: Policy
-    theta: Tensor
+    theta: Params
     obs: np.ndarray
     actions: np.ndarray
     advantages: np.ndarray
