@@ -2,12 +2,15 @@
 closed form (a linear softmax, :mod:`hrl_trpo.core.softmax_trpo`) never uses it, and its import
 is most of a process's start. Every module of the package takes ``torch`` from here
 (``torch = lazy_torch()``), the standard library's :class:`importlib.util.LazyLoader` behind it.
+Also: a package's one compiled module loaded without the package's other imports
+(:func:`extension`).
 """
 
 from __future__ import annotations
 
 import gc
 import importlib.abc
+import importlib.machinery
 import importlib.util
 import sys
 from dataclasses import dataclass, field
@@ -114,3 +117,25 @@ class SeededGenerator:
 def generator_of(generator: Any) -> Any:
     """The ``torch.Generator`` to draw from: ``generator``, or a :class:`SeededGenerator`'s."""
     return generator.get() if isinstance(generator, SeededGenerator) else generator
+
+
+def extension(package: str, name: str) -> ModuleType:
+    """The compiled module ``package.name``, loaded without running ``package``'s
+    ``__init__`` when that is not imported yet, whose own imports can cost far more than the one
+    module used. It is registered under its full name, so a later import of it (or of the
+    package, if the package imports it) takes this module rather than loading it again."""
+    full = f"{package}.{name}"
+    if full in sys.modules:
+        return sys.modules[full]
+    if package in sys.modules:
+        return importlib.import_module(full)
+    found = importlib.util.find_spec(package)  # found, not imported (its parents are)
+    if found is None:
+        raise ModuleNotFoundError(f"No module named {package!r}")
+    spec = importlib.machinery.PathFinder.find_spec(full, found.submodule_search_locations)
+    if spec is None or spec.loader is None:
+        raise ModuleNotFoundError(f"No module named {full!r}")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    sys.modules[full] = module
+    return module

@@ -9,7 +9,6 @@ tests/test_sampler.py holds the compiled play loop to the sampler's own steps.
 from __future__ import annotations
 
 import gymnasium as gym
-import numba
 import numpy as np
 import pytest
 
@@ -42,26 +41,6 @@ def test_acrobot_kernel_squares_like_gymnasiums_pow() -> None:
         assert np.array_equal(obs[i], want_obs) and reward[i] == want_reward, i
         assert terminated[i] == want_terminated, (i, states[i], actions[i])
     assert terminated.any() and not terminated.all()
-
-
-def test_kernels_compile_without_a_cache_directory(monkeypatch: pytest.MonkeyPatch) -> None:
-    """Where numba finds no writable cache directory (it raises at decoration), a kernel is
-    compiled without its cache instead of failing the import."""
-    real_njit = numba.njit
-
-    def njit(*args: object, cache: bool = False, **kwargs: object) -> object:
-        if cache:
-            raise RuntimeError("cannot cache function 'f': no locator available for file 'x'")
-        return real_njit(*args, **kwargs)
-
-    monkeypatch.setattr(numba, "njit", njit)
-
-    def double(x: float) -> float:
-        return 2.0 * x
-
-    compiled = kernels._compiled(double)
-    assert compiled(3.0) == 6.0
-    assert isinstance(compiled, numba.core.registry.CPUDispatcher)
 
 
 @pytest.mark.parametrize(("dims", "actions"), [(2, 4), (4, 2), (6, 3)])

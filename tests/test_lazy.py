@@ -1,6 +1,7 @@
 """hrl_trpo.lazy: torch imported on its first use. A run whose policy steps in closed form (a
 linear softmax) never imports it, alone, in a seed group, or checkpointed and resumed; a run that
-needs it gets its thread count; a run's seeded generator draws what ``torch.Generator`` draws."""
+needs it gets its thread count; a run's seeded generator draws what ``torch.Generator`` draws; a
+package's compiled module loads without the package (extension)."""
 
 from __future__ import annotations
 
@@ -101,3 +102,34 @@ def test_a_step_hands_parameters_back_of_the_kind_given() -> None:
     assert isinstance(back, np.ndarray) and np.array_equal(back, array)
     assert as_array(torch.ones(2, requires_grad=True)).tolist() == [1.0, 1.0]
     assert torch_loaded()  # this process imported torch
+
+
+EXTENSION_PROBE = """\
+import importlib, sys
+import numpy as np
+from hrl_trpo.lazy import extension
+
+blas = extension("scipy.linalg", "cython_blas")
+print("package imported:", "scipy.linalg" in sys.modules)
+print("the same module:", importlib.import_module("scipy.linalg.cython_blas") is blas)
+import scipy.linalg
+print("package works:", scipy.linalg.solve(np.eye(2), np.ones(2)).tolist())
+print("again:", extension("scipy.linalg", "cython_blas") is blas)
+try:
+    extension("scipy.linalg", "no_such_module")
+except ModuleNotFoundError as ex:
+    print("missing:", ex)
+"""
+
+
+def test_an_extension_loads_without_its_package_and_is_the_module_later_imports_take() -> None:
+    proc = subprocess.run([sys.executable, "-c", EXTENSION_PROBE], capture_output=True,
+                          text=True, timeout=120)  # fmt: skip
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert proc.stdout.splitlines() == [
+        "package imported: False",
+        "the same module: True",
+        "package works: [1.0, 1.0]",
+        "again: True",
+        "missing: No module named 'scipy.linalg.no_such_module'",
+    ]

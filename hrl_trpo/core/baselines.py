@@ -8,11 +8,8 @@ small value network).
 
 from __future__ import annotations
 
-import importlib.machinery
-import importlib.util
 import itertools
 import math
-import sys
 from collections.abc import Sequence
 from dataclasses import dataclass
 from types import ModuleType
@@ -20,7 +17,7 @@ from typing import Protocol
 
 import numpy as np
 
-from hrl_trpo.lazy import SeededGenerator, generator_of, lazy_torch
+from hrl_trpo.lazy import SeededGenerator, extension, generator_of, lazy_torch
 
 torch = lazy_torch()
 
@@ -85,21 +82,9 @@ def _nanoflann(obs: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
 
 def nanoflann_module() -> ModuleType:
     """pynanoflann's compiled k-d tree, loaded without the package's scikit-learn interface,
-    whose imports are most of a KNN run's start and which the search does not use. It is
-    registered under its package's name, so a later ``import pynanoflann`` takes this module
-    rather than loading it a second time."""
-    package = importlib.util.find_spec("pynanoflann")  # found, not imported
-    if package is None:
-        raise ModuleNotFoundError("No module named 'pynanoflann'")
-    name = "pynanoflann.nanoflann_ext"
-    if name not in sys.modules:
-        spec = importlib.machinery.PathFinder.find_spec(name, package.submodule_search_locations)
-        if spec is None or spec.loader is None:
-            raise ModuleNotFoundError(f"No module named {name!r}")
-        module = importlib.util.module_from_spec(spec)
-        spec.loader.exec_module(module)
-        sys.modules[name] = module
-    return sys.modules[name]
+    whose imports are most of a KNN run's start and which the search does not use
+    (:func:`hrl_trpo.lazy.extension`)."""
+    return extension("pynanoflann", "nanoflann_ext")
 
 
 def knn_baseline(

@@ -12,22 +12,12 @@ rows (:meth:`hrl_trpo.core.policies.GaussianActor._layers`).
 
 from __future__ import annotations
 
-from collections.abc import Callable
-
-import numba
 import numpy as np
 
-
-def _compiled(fn: Callable) -> Callable:
-    """``numba.njit`` with its on-disk cache, or without one where numba finds no writable
-    cache directory (as :mod:`hrl_trpo.envs.kernels`)."""
-    try:
-        return numba.njit(cache=True)(fn)
-    except RuntimeError:
-        return numba.njit(fn)
+from hrl_trpo.jit import compiled
 
 
-@_compiled
+@compiled
 def affine(x: np.ndarray, w: np.ndarray, b: np.ndarray, out: np.ndarray) -> None:
     """``out = x w + b`` for ``x (n, d)``, ``w (d, m)``, ``b (m,)``, each product added in
     feature order."""
@@ -39,7 +29,7 @@ def affine(x: np.ndarray, w: np.ndarray, b: np.ndarray, out: np.ndarray) -> None
             out[i, m] = acc + b[m]
 
 
-@_compiled
+@compiled
 def affine_plus_noise(
     x: np.ndarray, w: np.ndarray, b: np.ndarray, std: np.ndarray, noise: np.ndarray
 ) -> None:

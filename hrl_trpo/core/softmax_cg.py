@@ -17,24 +17,16 @@ gymnasium env never pays numba's import.
 
 from __future__ import annotations
 
-from collections.abc import Callable
-from typing import Any
-
-import numba
 import numpy as np
+
+from hrl_trpo.jit import compiled
 
 Array = np.ndarray
 
-
-def _njit(fn: Callable[..., Any]) -> Callable[..., Any]:
-    """``numba.njit`` with its on-disk cache and numpy's float errors (inf and NaN, no raise)."""
-    try:
-        return numba.njit(cache=True, error_model="numpy")(fn)
-    except RuntimeError:  # no writable cache directory
-        return numba.njit(error_model="numpy")(fn)
+_compiled = compiled(error_model="numpy")  # numpy's float errors: inf and NaN, no raise
 
 
-@_njit
+@_compiled
 def _fvp(
     feats: Array, prob: Array, r: int, n: int, padded: bool, v: Array, damping: float,
     out: Array, z: Array, u: Array, acc: Array,
@@ -69,7 +61,7 @@ def _fvp(
             out[k] = acc[d, a] / n + damping * v[k]
 
 
-@_njit
+@_compiled
 def _dot(a: Array, b: Array) -> float:
     """``a . b`` added in order (:func:`hrl_trpo.core.step.ordered_sum` of ``a * b``)."""
     total = a[0] * b[0]
@@ -78,7 +70,7 @@ def _dot(a: Array, b: Array) -> float:
     return total
 
 
-@_njit
+@_compiled
 def fisher_vector_products(
     feats: Array, prob: Array, lengths: Array, v: Array, damping: float, padded: bool
 ) -> Array:
@@ -92,7 +84,7 @@ def fisher_vector_products(
     return out
 
 
-@_njit
+@_compiled
 def conjugate_gradients(
     feats: Array, prob: Array, lengths: Array, g: Array, iters: int, damping: float,
     active: Array, tol: float, padded: bool,

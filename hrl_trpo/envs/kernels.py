@@ -23,7 +23,6 @@ file.
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
 
 import numba
 import numpy as np
@@ -32,16 +31,7 @@ from numba import types
 from numba.extending import intrinsic, register_jitable
 
 from hrl_trpo.envs import puddle
-
-
-def _compiled(fn: Callable) -> Callable:
-    """``numba.njit`` with its on-disk cache (the compilation is paid once per machine, not per
-    process), or without one where numba finds no writable cache directory."""
-    try:
-        return numba.njit(cache=True)(fn)
-    except RuntimeError:  # numba's "cannot cache function ...: no locator available"
-        return numba.njit(fn)
-
+from hrl_trpo.jit import compiled
 
 _GRAVITY, _MASSPOLE, _TOTAL_MASS, _LENGTH = 9.8, 0.1, 1.1, 0.5
 _POLEMASS_LENGTH, _FORCE_MAG, _TAU = 0.05, 10.0, 0.02
@@ -57,7 +47,7 @@ CARTPOLE, ACROBOT = 0, 1
 """The envs :func:`step` and :func:`play_steps` step (``kind``)."""
 
 
-@_compiled
+@compiled
 def _cartpole(s: np.ndarray, i: int, a: int) -> bool:
     """gymnasium's ``CartPoleEnv.step`` (Euler integrator) of row ``s[i]`` (``x, x_dot, theta,
     theta_dot``) under action ``a``, in place; gymnasium's ``x < -2.4 or x > 2.4 or theta <
@@ -82,7 +72,7 @@ def _cartpole(s: np.ndarray, i: int, a: int) -> bool:
 # would become x * x, one ulp off pow for about 1 argument in 1000.
 
 
-@_compiled
+@compiled
 def _dsdt(
     theta1: float,
     theta2: float,
@@ -111,7 +101,7 @@ def _dsdt(
     out[2], out[3] = -(d2 * ddtheta2 + phi1) / d1, ddtheta2
 
 
-@_compiled
+@compiled
 def _wrap(x: float) -> float:
     """gymnasium's ``wrap(x, -pi, pi)``."""
     diff = np.pi - -np.pi
@@ -122,7 +112,7 @@ def _wrap(x: float) -> float:
     return x
 
 
-@_compiled
+@compiled
 def _bound(x: float, m: float, big: float) -> float:
     """gymnasium's ``bound``, ``min(max(x, m), big)`` as Python's builtins compare (NaN stays)."""
     if m > x:
@@ -132,7 +122,7 @@ def _bound(x: float, m: float, big: float) -> float:
     return x
 
 
-@_compiled
+@compiled
 def _acrobot(s: np.ndarray, i: int, a: float, two: float, k: np.ndarray) -> bool:
     """Row ``s[i]`` (``theta1, theta2, dtheta1, dtheta2``) under torque ``a``, in place;
     ``_terminal`` of the next state returned. ``k`` is scratch of shape (5, 4); ``two`` must be
@@ -167,7 +157,7 @@ def acrobot_observation(theta1: float, theta2: float, dtheta1: float, dtheta2: f
     return np.cos(theta1), np.sin(theta1), np.cos(theta2), np.sin(theta2), dtheta1, dtheta2
 
 
-@_compiled
+@compiled
 def _observe(kind: int, s: np.ndarray, i: int, obs: np.ndarray, o: int) -> None:
     """Sub-env ``i``'s observation of its state ``s[i]`` into ``obs[o]``: gymnasium's float32
     observation, as float64. CartPole's is its state; Acrobot's :func:`acrobot_observation`."""
@@ -180,7 +170,7 @@ def _observe(kind: int, s: np.ndarray, i: int, obs: np.ndarray, o: int) -> None:
             obs[o, d] = np.float32(ob[d])
 
 
-@_compiled
+@compiled
 def _advance(
     kind: int, s: np.ndarray, i: int, a: int, two: float, k: np.ndarray, obs: np.ndarray, o: int
 ) -> tuple[float, bool]:
@@ -196,7 +186,7 @@ def _advance(
     return reward, terminated
 
 
-@_compiled
+@compiled
 def step(kind: int, s: np.ndarray, idx: np.ndarray, a: np.ndarray, two: float, out: tuple) -> None:
     """Sub-envs ``idx`` of ``kind`` (CartPole or Acrobot) one step each under actions ``a``
     (:func:`_advance`): the array backends' step. Row ``j``'s observation, reward and
@@ -207,7 +197,7 @@ def step(kind: int, s: np.ndarray, idx: np.ndarray, a: np.ndarray, two: float, o
         reward[j], terminated[j] = _advance(kind, s, idx[j], a[j], two, k, obs, j)
 
 
-@_compiled
+@compiled
 def observe(kind: int, s: np.ndarray, i: int, out: np.ndarray) -> None:
     """:func:`_observe` of sub-env ``i`` into ``out[0]`` (a CartPole backend's reset)."""
     _observe(kind, s, i, out, 0)
@@ -216,11 +206,11 @@ def observe(kind: int, s: np.ndarray, i: int, out: np.ndarray) -> None:
 _PUDDLE = (puddle.clip01, puddle.distance, puddle.penalty, puddle.goal, puddle.move)
 for _scalar in (*_PUDDLE, puddle.step_reward, puddle.transition):
     register_jitable(_scalar)  # callable from compiled code, and still plain Python
-puddle_step = _compiled(puddle.step_rows)
+puddle_step = compiled(puddle.step_rows)
 """The puddle world's array step (:func:`hrl_trpo.envs.puddle.step_rows`), compiled."""
 
 
-@_compiled
+@compiled
 def _gumbel_action(
     obs: np.ndarray, i: int, w: np.ndarray, b: np.ndarray, noise: np.ndarray, m: int, row: int
 ) -> int:
@@ -241,7 +231,7 @@ def _gumbel_action(
     return best
 
 
-@_compiled
+@compiled
 def play_steps(
     envs: tuple, rows: tuple, actors: tuple, tape: tuple, steps: int, ends: tuple
 ) -> int:
@@ -326,7 +316,7 @@ def _doubles_at(typingctx, address):
     return types.CPointer(types.float64)(types.uint64), codegen
 
 
-@_compiled
+@compiled
 def swimmer_step(sim: tuple, datas: np.ndarray, idx: np.ndarray, actions: np.ndarray,
                  reward_weights: tuple, elapsed: np.ndarray, out: tuple) -> None:  # fmt: skip
     """Sub-envs ``idx`` of :class:`hrl_trpo.envs.vector.SwimmerVector` one step each under
