@@ -124,14 +124,14 @@ def extension(package: str, name: str) -> ModuleType:
     ``__init__`` when that is not imported yet, whose own imports can cost far more than the one
     module used. It is registered under its full name, so a later import of it (or of the
     package, if the package imports it) takes this module rather than loading it again."""
+    found = importlib.util.find_spec(package)  # found, not imported (its parents are)
+    if found is None:  # not installed, or its import blocked (None in sys.modules)
+        raise ModuleNotFoundError(f"No module named {package!r}")
     full = f"{package}.{name}"
     if full in sys.modules:
         return sys.modules[full]
     if package in sys.modules:
         return importlib.import_module(full)
-    found = importlib.util.find_spec(package)  # found, not imported (its parents are)
-    if found is None:
-        raise ModuleNotFoundError(f"No module named {package!r}")
     spec = importlib.machinery.PathFinder.find_spec(full, found.submodule_search_locations)
     if spec is None or spec.loader is None:
         raise ModuleNotFoundError(f"No module named {full!r}")

@@ -12,12 +12,12 @@ sub-envs. Sines and cosines are the C library's, as numpy's are.
 :func:`play_steps` goes further for linear-softmax (Gumbel) actors on CartPole and Acrobot:
 many lockstep steps, the actions and the sampler's records included, in one call.
 Imported only by the array backends (a short one-env run never imports numba). numba's import
-costs time in every process, and a kernel's first call as much again even when its compiled
-code comes from numba's on-disk cache (more when it is compiled, once per machine;
-benchmarks/bench_one_env.py measures both): the backends make that call on no rows as they
-are built, so it is start-up, not part of the first iteration. numba's cache of a function is
-renewed when its own file changes only, so a compiled function calls only functions of its own
-file.
+costs time in every process, and so does a kernel's first call (numba's target context,
+:mod:`hrl_trpo.jit`) even when its compiled code comes from numba's on-disk cache (more when it
+is compiled, once per machine; benchmarks/bench_one_env.py measures both): the backends make
+that call on no rows as they are built, so it is start-up, not part of the first iteration.
+numba's cache of a function is renewed when its own file changes only, so a compiled function
+calls only functions of its own file.
 """
 
 from __future__ import annotations
