@@ -1,7 +1,8 @@
 """The layers point one way (docs/architecture.md): the maths (``hrl_trpo/core``) imports no env,
 learner, config, Hydra or OmegaConf; the envs no learner, config, Hydra or OmegaConf; the
 learners and the logs nothing of the app, the sweeps or the report; the shared types
-(``hrl_trpo/shared.py``) nothing of the project; and no module imports itself through others."""
+(``hrl_trpo/shared.py``) and the imports of torch and numba (``lazy.py``, ``jit.py``) nothing
+of the project above them; and no module imports itself through others."""
 
 from __future__ import annotations
 
@@ -65,9 +66,13 @@ def test_a_layer_imports_nothing_above_it(layer: str) -> None:
     assert breaches(layer) == []
 
 
-def test_the_shared_types_import_nothing_of_the_project() -> None:
-    names = imported((PACKAGE / "shared.py").read_text(), "hrl_trpo")
-    assert not [n for n in names if n.split(".")[0] == "hrl_trpo"]
+@pytest.mark.parametrize(("module", "allowed"), [("shared", ()), ("lazy", ()),
+                                                 ("jit", ("hrl_trpo.lazy",))])  # fmt: skip
+def test_the_bottom_layer_imports_nothing_of_the_project(module: str, allowed: tuple) -> None:
+    """The shared types, and the imports of torch (lazy) and numba (jit) every layer uses."""
+    names = imported((PACKAGE / f"{module}.py").read_text(), "hrl_trpo")
+    ours = {n for n in names if n.split(".")[0] == "hrl_trpo"}
+    assert not {n for n in ours if not any(n == a or n.startswith(f"{a}.") for a in allowed)}
 
 
 def module_graph() -> dict[str, set[str]]:
