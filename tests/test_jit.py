@@ -36,6 +36,7 @@ def dot(a, b):
 
 
 print("dot:", dot(np.arange(3.0), np.arange(3.0)))
+print("linalg after a BLAS call:", "scipy.linalg" in sys.modules)
 """
 
 
@@ -46,6 +47,7 @@ def test_compiled_envs_step_without_scipy_linalg_and_a_kernel_still_finds_a_blas
     lines = proc.stdout.splitlines()
     assert "linalg after a compiled env's steps: False" in lines
     assert "dot: 5.0" in lines
+    assert "linalg after a BLAS call: False" in lines  # numba took the module loaded alone
 
 
 def test_compiled_without_a_cache_directory(monkeypatch: pytest.MonkeyPatch) -> None:
