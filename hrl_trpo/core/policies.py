@@ -14,7 +14,7 @@ import sys
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from types import ModuleType
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import gymnasium as gym
 import numpy as np
@@ -101,11 +101,12 @@ class LinearSoftmax:
         noise = torch.randn(self.num_params, generator=generator_of(generator), dtype=torch.float64)
         return (self.init_scale * noise).numpy()
 
-    def _unflatten(self, theta: Tensor) -> tuple[Tensor, Tensor]:
+    def _unflatten(self, theta: Any) -> tuple[Any, Any]:
         """Weights ``(..., obs_dim, n_actions)`` and biases ``(..., n_actions)`` of ``theta
-        (..., P)``."""
+        (..., P)``, a tensor or a numpy array alike (views where the layout allows)."""
         k = self.obs_dim * self.n_actions
-        return theta[..., :k].unflatten(-1, (self.obs_dim, self.n_actions)), theta[..., k:]
+        w = theta[..., :k].reshape(*theta.shape[:-1], self.obs_dim, self.n_actions)
+        return w, theta[..., k:]
 
     def logits(self, theta: Tensor | np.ndarray, obs: Tensor) -> Tensor:
         """``obs @ w + b``; stacked ``theta (M, P)`` give policy ``m`` on batch ``m`` of ``obs
@@ -128,16 +129,16 @@ class LinearSoftmax:
     def entropy(self, dist: Tensor) -> Tensor:
         return -(dist.exp() * dist).sum(-1)
 
-    def batch_actor(self, theta: Tensor, rng: np.random.Generator, block: int = 1024) -> BatchActor:
+    def batch_actor(
+        self, theta: Tensor | np.ndarray, rng: np.random.Generator, block: int = 1024
+    ) -> BatchActor:
         """A fast numpy sampler ``obs (n, d) -> actions (n,)`` for rollouts at fixed ``theta``.
 
         Gumbel-max: ``argmax(logits + G)`` with ``G`` standard Gumbel is an exact softmax sample.
         ``G`` is drawn in blocks of ``block`` rows and used row by row, one per state, so the
         actions do not depend on how the states are split into calls.
         """
-        theta = as_array(theta)
-        k = self.obs_dim * self.n_actions
-        w, b = theta[:k].reshape(self.obs_dim, self.n_actions).copy(), theta[k:].copy()
+        w, b = (part.copy() for part in self._unflatten(as_array(theta)))
         return GumbelActor(w, b, rng, block)
 
     def actor(self, theta: Tensor, rng: np.random.Generator, block: int = 1024) -> Actor:
