@@ -14,25 +14,31 @@ import numpy as np
 
 def log_softmax(z: np.ndarray) -> np.ndarray:
     """Normalised log-probabilities ``z - max - log sum exp(z - max)`` of logit planes
-    ``z (A, ...)``, computed over ``z`` (which it returns).
+    ``z (A, ...)``, computed over ``z`` (which it returns)."""
+    top = z[0].copy()
+    for plane in z[1:]:
+        np.maximum(top, plane, out=top)
+    z -= top
+    z -= log_normaliser(z)
+    return z
+
+
+def log_normaliser(z: np.ndarray) -> np.ndarray:
+    """``log sum_a exp(z_a)`` of logit planes ``z (A, ...)`` already shifted by their maximum,
+    a fresh plane.
 
     With two actions the larger shifted plane is 0 wherever the logits are finite, and
     ``exp(0) = 1`` exactly, so the sum of exponentials is ``1 + exp(smaller)``: the same bits
     from one exponential a state instead of two (an infinite or NaN logit makes the smaller
     plane NaN, and the sum NaN, as the two exponentials do)."""
-    top = z[0].copy()
-    for plane in z[1:]:
-        np.maximum(top, plane, out=top)
-    z -= top
     if len(z) == 2:
-        total = np.exp(np.minimum(z[0], z[1], out=top), out=top)
+        total = np.exp(np.minimum(z[0], z[1]))
         total += 1.0
     else:
         total = np.exp(z[0])
         for plane in z[1:]:
             total += np.exp(plane)
-    z -= np.log(total, out=total)
-    return z
+    return np.log(total, out=total)
 
 
 def plane_sum(planes: np.ndarray) -> np.ndarray:

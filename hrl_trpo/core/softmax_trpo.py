@@ -26,7 +26,7 @@ from types import ModuleType
 import numpy as np
 
 from hrl_trpo.core import step
-from hrl_trpo.core.softmax import kl, log_softmax, plane_sum
+from hrl_trpo.core.softmax import kl, log_normaliser, log_softmax, plane_sum
 from hrl_trpo.core.step import (
     RESIDUAL_TOL,
     StepResult,
@@ -117,7 +117,11 @@ class SoftmaxBatches:
             feats[:dim, r, :length] = obs[r].T
             acts[r, :length] = actions[r]
             adv[r, :length] = advantages[r]
-        dist = log_softmax(_logits(weights(thetas, dim)[:, None], feats))
+        kernels, every = _compiled(), np.arange(runs)
+        if kernels is not None:
+            dist = _log_probs(kernels, weights(thetas, dim), every, feats, every, n)
+        else:
+            dist = log_softmax(_logits(weights(thetas, dim)[:, None], feats))
         logp = np.take_along_axis(dist, acts[None], axis=0)[0]
         return cls(feats, acts, adv, lengths, dist, np.exp(dist), logp)
 
@@ -190,20 +194,20 @@ def conjugate_gradients(b: SoftmaxBatches, g: np.ndarray, iters: int, damping: f
 
 
 def _compiled() -> ModuleType | None:
-    """:mod:`hrl_trpo.core.softmax_cg` where numba is loaded already (by the array backends),
+    """:mod:`hrl_trpo.core.softmax_kernels` where numba is loaded already (by the array backends),
     else ``None``: a run of one gymnasium env keeps to numpy rather than pay numba's import."""
     if "numba" not in sys.modules:
         return None
-    from hrl_trpo.core import softmax_cg
+    from hrl_trpo.core import softmax_kernels
 
-    return softmax_cg
+    return softmax_kernels
 
 
 class ClosedFormMaths:
     """The closed-form backend of :func:`hrl_trpo.core.step.trpo_steps` for linear-softmax runs:
     every run's maths in one numpy call, its sums added in order. The line search evaluates the
     full step first, then all backtracks of the runs it fails. The Fisher products and the
-    conjugate gradient are compiled (:mod:`hrl_trpo.core.softmax_cg`, the same operations in
+    conjugate gradient are compiled (:mod:`hrl_trpo.core.softmax_kernels`, the same operations in
     the same order) where numba is loaded."""
 
     phases = (slice(0, 1), slice(1, None))
@@ -266,6 +270,9 @@ def _surrogate_and_kl(
 ) -> tuple[np.ndarray, np.ndarray]:
     """The surrogate and mean KL of candidate parameters ``(len(rows), K, P)`` of the runs
     ``rows``, on those runs' batches: each ``(len(rows), K)``."""
+    kernels = _compiled()
+    if kernels is not None:
+        return _compiled_surrogate_and_kl(kernels, b, rows, candidates)
     dist = log_softmax(
         _logits(weights(candidates, b.obs_dim)[..., None, :, :], b.feats[:, rows, None])
     )
@@ -275,6 +282,23 @@ def _surrogate_and_kl(
     lengths = b.lengths[rows, None]
     divergence = kl(old, dist, b.prob_old[:, rows, None])
     return _prefix_mean(gain, lengths), _prefix_mean(divergence, lengths)
+
+
+def _compiled_surrogate_and_kl(
+    kernels: ModuleType, b: SoftmaxBatches, rows: np.ndarray, candidates: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`_surrogate_and_kl` with its logits and KL means compiled, candidate by candidate
+    (row ``g`` is candidate ``g % K`` of run ``rows[g // K]``), on each run's states only."""
+    shape = candidates.shape[:2]
+    fi = np.repeat(rows, shape[1])
+    lengths = b.lengths[fi]
+    width = int(lengths.max())
+    w = weights(candidates, b.obs_dim).reshape(len(fi), b.obs_dim + 1, -1)
+    dist = _log_probs(kernels, w, np.arange(len(fi)), b.feats, fi, width)
+    logp = np.take_along_axis(dist, b.actions[None, fi, :width], axis=0)[0]
+    gain = np.exp(logp - b.logp_old[fi, :width]) * b.advantages[fi, :width]
+    divergence = kernels.kl_means(b.dist_old, b.prob_old, fi, dist, lengths)
+    return _prefix_mean(gain, lengths).reshape(shape), divergence.reshape(shape)
 
 
 def entropies(b: SoftmaxBatches) -> np.ndarray:
@@ -352,15 +376,51 @@ def _symmetric_kl(theta: np.ndarray, b: SoftmaxBatches, r: int, ring: _Ring) -> 
     entry ``j`` of its ring, in slot order: the mean of KL(pi_n || pi_j) over n's states and
     KL(pi_j || pi_n) over j's."""
     count, dim, n = ring.count, b.obs_dim, b.lengths[r]
+    slots, lengths = np.arange(count), ring.lengths[:count]
+    kernels = _compiled()
+    if kernels is not None:  # the same sums, compiled
+        on_n = (np.full(count, r), np.full(count, n))
+        mem = weights(ring.thetas[:count], dim)
+        term_n = _kl_means(kernels, mem, slots, b.feats, (b.dist_old, b.prob_old), on_n)
+        mine, own = weights(theta, dim)[None], (ring.own, ring.own_prob)
+        term_j = _kl_means(kernels, mine, 0 * slots, ring.feats, own, (slots, lengths))
+        return 0.5 * (term_n + term_j)
     feats_n, dist_n, prob_n = (a[:, r, None, :n] for a in (b.feats, b.dist_old, b.prob_old))
     j_on_n = log_softmax(_logits(weights(ring.thetas[:count], dim)[:, None], feats_n))
     term_n = _prefix_mean(kl(dist_n, j_on_n, prob_n), n)
-    lengths = ring.lengths[:count]
     width = int(lengths.max())
     feats_j, dist_j, prob_j = (a[:, :count, :width] for a in (ring.feats, ring.own, ring.own_prob))
     n_on_j = log_softmax(_logits(weights(theta, dim), feats_j))
     term_j = _prefix_mean(kl(dist_j, n_on_j, prob_j), lengths)
     return 0.5 * (term_n + term_j)
+
+
+def _kl_means(
+    kernels: ModuleType,
+    w: np.ndarray,
+    wi: np.ndarray,
+    feats: np.ndarray,
+    policy: tuple[np.ndarray, np.ndarray],
+    rows: tuple[np.ndarray, np.ndarray],
+) -> np.ndarray:
+    """Per row ``g``, the mean KL from a policy (its log-probability and probability planes) to
+    the policy of weights ``w[wi[g]]``, over the first ``rows[1][g]`` of the states
+    ``feats[:, rows[0][g]]``: the numpy code's ``_prefix_mean(kl(dist, log_softmax(_logits(w,
+    feats)), prob))``, compiled."""
+    (dist, prob), (fi, lengths) = policy, rows
+    q = _log_probs(kernels, w, wi, feats, fi, int(lengths.max()))
+    return kernels.kl_means(dist, prob, fi, q, lengths)
+
+
+def _log_probs(
+    kernels: ModuleType, w: np.ndarray, wi: np.ndarray, feats: np.ndarray, fi: np.ndarray,
+    width: int,
+) -> np.ndarray:  # fmt: skip
+    """``log_softmax(_logits(...))`` of weights ``w[wi[g]]`` on the states ``feats[:, fi[g],
+    :width]``, (A, G, width): the logits and their shift compiled, the normaliser numpy's."""
+    z = kernels.shifted_logits(w, wi, feats, fi, width)
+    z -= log_normaliser(z)
+    return z
 
 
 class _Ring:

@@ -1,12 +1,14 @@
-"""The closed-form conjugate gradient of :mod:`hrl_trpo.core.softmax_trpo` compiled (numba): every
-run's ``(F + damping I)^-1 g`` in one call, with the operations of the numpy code in the same
-order, so the same bits (tests/test_softmax_trpo.py holds it to the numpy code).
+"""The closed-form maths of :mod:`hrl_trpo.core.softmax_trpo` compiled (numba), with the operations
+of the numpy code in the same order, so the same bits (tests/test_softmax_kernels.py holds them
+to the numpy code): every run's conjugate gradient ``(F + damping I)^-1 g`` in one call, and
+WGPPI's distances (eq. 3.8) around numpy's exponentials and logarithms.
 
 The numpy code's Fisher-vector product is ``mean_s s~ (p * dz - p (p . dz))`` with ``dz`` added
 feature by feature, the action sums plane by plane and the state means in state order; its CG
-is :func:`hrl_trpo.core.step.conjugate_gradient`. Only products, sums, quotients and square roots
-enter (no exp or log, whose numpy and compiled versions differ), and numba fuses no multiply
-into an add, so each operation rounds as numpy's does. For 4 runs or more numpy's state sums run
+is :func:`hrl_trpo.core.step.conjugate_gradient`. Only products, sums, differences, comparisons,
+quotients and square roots enter: exp and log, whose numpy and compiled versions differ, stay
+numpy's (a distance's normaliser is taken between its two kernels). numba fuses no multiply into
+an add, so each operation rounds as numpy's does. For 4 runs or more numpy's state sums run
 over the padding too (``_outer_mean``'s blocks), adding its zero products to numpy's reduce, which
 starts from 0.0 rather than a cumsum's first term: ``padded`` does as well (so a sum whose terms
 are all -0.0 comes out 0.0 there, -0.0 in a cumsum, as numpy's).
@@ -119,3 +121,53 @@ def conjugate_gradients(
                 p[k] = res[k] + ratio * p[k]
             rdotr = new_rdotr
     return x
+
+
+@_compiled
+def _larger(a: float, b: float) -> float:
+    """``np.maximum(a, b)`` of two floats: ``a`` on a tie, NaN if either is."""
+    return a if a >= b or a != a else b
+
+
+@_compiled
+def shifted_logits(w: Array, wi: Array, feats: Array, fi: Array, width: int) -> Array:
+    """Logit planes ``(A, G, width)``: row ``g`` is weights ``w[wi[g]] (D+1, A)`` on the feature
+    planes ``feats[:, fi[g], :width]``, added feature by feature (``softmax_trpo._logits``),
+    then shifted by each state's largest (the first half of ``softmax.log_softmax``)."""
+    dims, actions = w.shape[1], w.shape[2]
+    z = np.empty((actions, len(wi), width))
+    for g in range(len(wi)):
+        k, f = wi[g], fi[g]
+        for a in range(actions):  # states innermost, where the loop vectorises
+            c = w[k, 0, a]
+            for s in range(width):
+                z[a, g, s] = feats[0, f, s] * c
+            for d in range(1, dims):
+                c = w[k, d, a]
+                for s in range(width):
+                    z[a, g, s] += feats[d, f, s] * c
+        for s in range(width):
+            top = z[0, g, s]
+            for a in range(1, actions):
+                top = _larger(top, z[a, g, s])
+            for a in range(actions):
+                z[a, g, s] -= top
+    return z
+
+
+@_compiled
+def kl_means(dist: Array, prob: Array, fi: Array, q: Array, lengths: Array) -> Array:
+    """Per row ``g`` of log-probability planes ``q (A, G, N)``, the mean over its first
+    ``lengths[g]`` states of ``KL(p || q)``, ``p`` the planes ``dist[:, fi[g]]`` (``prob =
+    exp(dist)``): ``softmax.kl``, then its in-order sum (``softmax_trpo._prefix_mean``)."""
+    actions = q.shape[0]
+    out = np.empty(len(fi))
+    for g in range(len(fi)):
+        f, acc = fi[g], 0.0
+        for s in range(lengths[g]):
+            t = prob[0, f, s] * (dist[0, f, s] - q[0, g, s]) + 0.0
+            for a in range(1, actions):
+                t += prob[a, f, s] * (dist[a, f, s] - q[a, g, s])
+            acc = t if s == 0 else acc + t
+        out[g] = acc / lengths[g]
+    return out
