@@ -170,6 +170,32 @@ def test_a_failed_line_search_keeps_theta_and_counts_every_backtrack(max_backtra
     assert math.isclose(step.expected_improvement, ref.expected_improvement, rel_tol=1e-9)
 
 
+def test_the_line_search_phases_change_no_step(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Every candidate evaluated at once, or in the backend's phases (the full step, the first
+    backtrack, the rest): the same steps bit for bit. In phases, a run whose step is the full
+    one or the first backtrack has no later candidate evaluated."""
+    tr = region(0.01)
+    thetas, b = batches([case(40 + s, 60 + 17 * s, scale=0.5 + s) for s in range(8)])
+    asked: list[int] = []  # candidates evaluated, per run asked
+    evaluate = closed_form.ClosedFormMaths.evaluate
+
+    def counted(self, rows: np.ndarray, candidates: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        asked.extend(len(rows) * [candidates.shape[1]])
+        return evaluate(self, rows, candidates)
+
+    monkeypatch.setattr(closed_form.ClosedFormMaths, "evaluate", counted)
+    phased = closed_form.trpo_steps(thetas, b, tr)
+    in_phases = sum(asked)
+    monkeypatch.setattr(closed_form.ClosedFormMaths, "phases", (slice(None),))
+    at_once = closed_form.trpo_steps(thetas, b, tr)
+    for p, o in zip(phased, at_once, strict=True):
+        assert np.array_equal(np.asarray(p.theta), np.asarray(o.theta))
+        assert p.metrics() == o.metrics()
+    ks = [s.backtracks for s in phased]  # a failed search counts every backtrack
+    assert {0, 1} <= set(ks)  # both early phases decide some run here
+    assert in_phases == sum(1 + (k >= 1) + (k >= 2) * (tr.max_backtracks - 2) for k in ks)
+
+
 def test_a_run_computes_the_same_bits_alone_and_in_any_group() -> None:
     """Padding and company never enter a run's numbers: step, gradient, entropy."""
     tr = region(0.01)
