@@ -55,7 +55,7 @@ def knn_neighbours(
     queried = m + 1 if leave_one_out else m
     dist, idx = _nanoflann(obs, min(queried + 1, n))  # one more: a tie at the m-th shows
     tied = np.flatnonzero((dist[:, 1:] == dist[:, :-1]).any(axis=1))
-    dist, idx = dist[:, :queried].copy(), idx[:, :queried].copy()
+    dist, idx = dist[:, :queried], idx[:, :queried]  # views: the tree's arrays are ours
     if len(tied):
         from scipy.spatial import cKDTree  # 0.2 s to import: only batches with ties pay it
 
