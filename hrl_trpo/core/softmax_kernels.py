@@ -1,7 +1,8 @@
 """The closed-form maths of :mod:`hrl_trpo.core.softmax_trpo` compiled (numba), with the operations
 of the numpy code in the same order, so the same bits (tests/test_softmax_kernels.py holds them
 to the numpy code): every run's conjugate gradient ``(F + damping I)^-1 g`` in one call, and
-WGPPI's distances (eq. 3.8) around numpy's exponentials and logarithms.
+the logits and in-order KL means of the batches' log-probabilities, the line search's candidates
+and WGPPI's distances (eq. 3.8), around numpy's exponentials and logarithms.
 
 The numpy code's Fisher-vector product is ``mean_s s~ (p * dz - p (p . dz))`` with ``dz`` added
 feature by feature, the action sums plane by plane and the state means in state order; its CG

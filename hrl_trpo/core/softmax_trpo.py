@@ -50,9 +50,9 @@ they stay in the cache rather than fill a (features, actions, runs, states) arra
 
 PHASES = (slice(0, 1), slice(1, 2), slice(2, None))
 """The line search's candidates evaluated together: the full step, the first backtrack, the
-rest. Almost every accepted step is one of the first two (CartPole's and Acrobot's thesis runs:
-none but a handful of thousands needed a second backtrack), and a run's values do not depend on
-which others are evaluated with them."""
+rest. Almost every accepted step is one of the first two (a second backtrack is rare in the
+thesis's CartPole and Acrobot runs), and a run's values do not depend on which others are
+evaluated with them."""
 
 BLOCKED_FROM = 32
 """Rows of at least this many (feature, action, run) sums are added in blocks; shorter ones
@@ -212,10 +212,11 @@ def _compiled() -> ModuleType | None:
 class ClosedFormMaths:
     """The closed-form backend of :func:`hrl_trpo.core.step.trpo_steps` for linear-softmax runs:
     every run's maths in one numpy call, its sums added in order. The line search evaluates the
-    full step first, then the first backtrack of the runs it fails, then all the others of the
-    runs that fails too (:data:`PHASES`). The Fisher products and the
-    conjugate gradient are compiled (:mod:`hrl_trpo.core.softmax_kernels`, the same operations in
-    the same order) where numba is loaded."""
+    full step first, then the first backtrack of the runs that fail it, then the other
+    backtracks of the runs that fail that too (:data:`PHASES`). The Fisher products, the
+    conjugate gradient, the logits and the KL means are compiled
+    (:mod:`hrl_trpo.core.softmax_kernels`, the same operations in the same order) where numba is
+    loaded."""
 
     phases = PHASES
 
