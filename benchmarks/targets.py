@@ -11,8 +11,10 @@ Rows (the other scripts in this folder break each one down):
   measured over ``--peer-iterations`` batches), and the whole process's bound: the peer's whole
   process against our start-up and exit alone (our training taking no time);
 - the card's command as typed, ``python -m hrl_trpo algo=wgppi env=cartpole -m
-  'seed=range(50)'``, against ``python -c "import torch, gymnasium"``, in turn, and its floor:
-  that import, then its seed groups' training alone (their wall time, run side by side);
+  'seed=range(50)'``, against ``python -c "import torch, gymnasium"``, in turn ``--card-runs``
+  times each (the median of each: the import's own time varies widely from run to run on a
+  shared machine, so a pair or two cannot place the ratio), and its floor: that import, then its
+  seed groups' training alone (their wall time, run side by side);
 - Swimmer-v5 sampling (Fig. 2.3's batch, 10 sub-envs, the policy in the loop) against MuJoCo's
   ``mj_step`` of the same steps (the same states and actions) in a bare loop, the ceiling of
   any backend with its exact dynamics on one core (``bench_sampling.py`` breaks sampling down);
@@ -391,7 +393,7 @@ def main() -> None:
     parser.add_argument("--iterations", type=int, default=100, help="the default run's")
     parser.add_argument("--peer-iterations", type=int, default=3)
     parser.add_argument("--reps", type=int, default=3)
-    parser.add_argument("--card-runs", type=int, default=2)
+    parser.add_argument("--card-runs", type=int, default=7)
     parser.add_argument("--startup-runs", type=int, default=7)
     parser.add_argument("--knn-rounds", type=int, default=25)
     parser.add_argument("--ppo-iterations", type=int, default=40, help="the PPO row's rollouts")
