@@ -93,6 +93,9 @@ def test_the_backend_solves_with_the_compiled_cg_once_numba_is_loaded() -> None:
 
 
 def _numpy_only(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The numpy code alone, as where numba is not loaded; unpatched, the kernels run (this
+    file's import loads numba)."""
+    assert softmax_trpo._compiled() is softmax_kernels
     monkeypatch.setattr(softmax_trpo, "_compiled", lambda: None)
 
 
