@@ -372,6 +372,13 @@ def test_faulty_episodes_are_yielded_but_fill_no_part_of_the_batch(num_envs: int
     assert all(fault(ep) is not None for ep in episodes if int(ep.obs[0, 0]) in bad)
     for ep in episodes:
         np.testing.assert_array_equal(ep.obs[:, 1], np.arange(ep.steps))  # whole, in order
+    sampler = Sampler(
+        ScriptedLengths(num_envs, lengths, bad), [lambda obs: np.zeros(len(obs), np.int64)], 700
+    )
+    stretched = [(ep, why) for ready in sampler.stretches() for _, ep, why in ready]
+    assert [int(ep.obs[0, 0]) for ep, _ in stretched] == numbers
+    assert all(why == fault(ep) for ep, why in stretched)  # each with its reason, or None
+    assert sum(why is not None for _, why in stretched) == len(numbers) - len(kept)
 
 
 def test_a_paused_episode_plays_on_when_a_predecessor_turns_out_faulty() -> None:

@@ -22,7 +22,7 @@ from hrl_trpo.core.hierarchy import StackedGradientMemory
 from hrl_trpo.core.policies import LinearSoftmax
 from hrl_trpo.core.update import UpdateRequest, WGPPISettings, policy_update, take_updates
 from hrl_trpo.core.wgppi import proximity, proximity_weights, weighted_gradient, wgppi_gradient
-from hrl_trpo.envs.sampler import Sampler
+from hrl_trpo.envs.sampler import Sampler, fault
 from hrl_trpo.envs.vector import GymVector
 from hrl_trpo.learners import hier_wgppi
 from hrl_trpo.learners.base import default_trust_region as region
@@ -147,11 +147,12 @@ def test_stretches_hand_over_the_episodes_iterating_yields(make_cartpole) -> Non
         return list(sampler.stretches()) if by_stretch else list(sampler)
 
     lists, flat = episodes(True), episodes(False)
-    assert [(r, e.steps) for ready in lists for r, e in ready] == [(r, e.steps) for r, e in flat]
-    for (_, a), (_, b) in zip((x for ready in lists for x in ready), flat, strict=True):
+    assert [(r, e.steps) for ready in lists for r, e, _ in ready] == [(r, e.steps) for r, e in flat]
+    for (_, a, why), (_, b) in zip((x for ready in lists for x in ready), flat, strict=True):
         np.testing.assert_array_equal(a.obs, b.obs)
+        assert why is None and fault(a) is None  # CartPole's episodes are all good
     assert max(len(ready) for ready in lists) > 1
-    assert all(len({r for r, _ in ready}) == len(ready) for ready in lists)
+    assert all(len({r for r, _, _ in ready}) == len(ready) for ready in lists)
 
 
 def _cfg(*overrides: str):

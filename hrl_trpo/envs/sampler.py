@@ -59,12 +59,13 @@ def sample_episodes(env: gym.Env, act: Actor, min_steps: int) -> Episodes:
 @dataclass
 class _Batch:
     """One run's batch in the making: every episode it started (number -> its length once
-    finished, 0 before and if faulty), the finished ones not yet yielded, and the paused ones
-    (stopped as unneeded, their sub-envs kept as they were: number -> sub-env)."""
+    finished, 0 before and if faulty), the finished ones not yet yielded, the faulty ones
+    (number -> :func:`fault`'s reason) and the paused ones (stopped as unneeded, their sub-envs
+    kept as they were: number -> sub-env)."""
 
     lengths: list[int] = field(default_factory=list)
     finished: dict[int, Episodes] = field(default_factory=dict)
-    faulty: set[int] = field(default_factory=set)
+    faulty: dict[int, str] = field(default_factory=dict)
     paused: dict[int, int] = field(default_factory=dict)
     yielded: int = 0
 
@@ -202,19 +203,21 @@ class Sampler:
 
     def __iter__(self) -> Iterator[tuple[int, Episodes]]:
         while (self.kept < self.quotas).any():
-            yield from self._stretch()
+            for m, episode, _ in self._stretch():
+                yield m, episode
 
-    def stretches(self) -> Iterator[list[tuple[int, Episodes]]]:
-        """The episodes as iterating yields them, in one list per stretch of steps: all that
-        are ready after a stretch, before the next one is played, so a caller can handle
-        together what they trigger (Alg. 4's updates). A run stopped (:meth:`stop`) while its
-        list is handled may have later episodes in that list: the caller skips them."""
+    def stretches(self) -> Iterator[list[tuple[int, Episodes, str | None]]]:
+        """The episodes as iterating yields them, each with its :func:`fault` (``None`` for a
+        good one), in one list per stretch of steps: all that are ready after a stretch, before
+        the next one is played, so a caller can handle together what they trigger (Alg. 4's
+        updates). A run stopped (:meth:`stop`) while its list is handled may have later
+        episodes in that list: the caller skips them."""
         while (self.kept < self.quotas).any():
             ready = list(self._stretch())
             if ready:
                 yield ready
 
-    def _stretch(self) -> Iterator[tuple[int, Episodes]]:
+    def _stretch(self) -> Iterator[tuple[int, Episodes, str | None]]:
         """One stretch of steps, then the episodes it made ready, run by run."""
         rows = self._rows = self._start() if self._rows is None else self._restart(self._rows)
         taken, terminated, truncated = self.steps.play(rows, self._limit(rows), self.tape)
@@ -289,11 +292,12 @@ class Sampler:
             m, e = int(self.owner[i]), int(self.running[i])
             b, episode = self.batches[m], self.tape.episode(i, bool(terminated[j]))
             b.finished[e] = episode
-            if fault(episode) is None:
+            why = fault(episode)
+            if why is None:
                 b.lengths[e] = episode.steps
                 self._freed.append(i)
             else:  # it fills no part of the batch: another one is played in its place
-                b.faulty.add(e)
+                b.faulty[e] = why
                 self.played[m] -= 1 if self.counts[m] else episode.steps
                 faulted.add(m)
                 self._rows = None
@@ -309,16 +313,18 @@ class Sampler:
             self.played[m] += self._reconsider(b, envs[self.running[envs] >= 0], quota)
             self._rows = None
 
-    def _ready(self, m: int) -> Iterator[tuple[int, Episodes]]:
-        """Run ``m``'s finished episodes whose predecessors are all yielded, in order, while
-        its quota (read at each, :meth:`stop` may set it) is not reached."""
+    def _ready(self, m: int) -> Iterator[tuple[int, Episodes, str | None]]:
+        """Run ``m``'s finished episodes whose predecessors are all yielded, in order, each
+        with its fault, while its quota (read at each, :meth:`stop` may set it) is not
+        reached."""
         b = self.batches[m]
         while b.yielded in b.finished and self.kept[m] < self.quotas[m]:
             episode = b.finished.pop(b.yielded)
-            if b.yielded not in b.faulty:
+            why = b.faulty.pop(b.yielded, None)
+            if why is None:
                 self.kept[m] += 1 if self.counts[m] else episode.steps
             b.yielded += 1
-            yield m, episode
+            yield m, episode, why
 
     def _reconsider(self, b: _Batch, envs: np.ndarray, quota: int) -> int:
         """Pause the run's running episodes (on ``envs``) whose predecessors already hold

@@ -12,7 +12,7 @@ import numpy as np
 from omegaconf import OmegaConf
 
 from hrl_trpo.config import ON_FAULT
-from hrl_trpo.envs.sampler import Sampler, fault
+from hrl_trpo.envs.sampler import Sampler
 from hrl_trpo.envs.vector import VectorEnv
 from hrl_trpo.learners.base import Learner, Progress, Update
 from hrl_trpo.logs.recorder import Recorder
@@ -50,10 +50,10 @@ def train_group(
     time; the group's sampling time, and the time of updates taken together, are shared equally
     among its runs.
 
-    An episode with a non-finite or overflowing reward or observation (:func:`fault`) never
-    reaches a learner: it is logged to ``/fault`` and, as ``on_fault`` says, fails its run
-    (which stops playing; the others go on) or is dropped, counted in the iteration's
-    ``dropped_episodes``, and replaced. Returns the runs that failed, with why.
+    An episode with a non-finite or overflowing reward or observation (the sampler's
+    :func:`fault`) never reaches a learner: it is logged to ``/fault`` and, as ``on_fault``
+    says, fails its run (which stops playing; the others go on) or is dropped, counted in the
+    iteration's ``dropped_episodes``, and replaced. Returns the runs that failed, with why.
 
     ``after_iteration(it, runs)`` is called once the runs ``runs`` (those still playing) have
     recorded iteration ``it`` (:mod:`hrl_trpo.logs.checkpoint` takes its checkpoints there)."""
@@ -123,13 +123,12 @@ def _observe(
                      np.zeros(n))  # fmt: skip
     for ready in sampler.stretches():
         pending: dict[int, tuple[Episodes, Progress]] = {}
-        for r, episode in ready:
+        for r, episode, why in ready:
             if r in failed:  # stopped earlier in this stretch
                 continue
             if r in pending:  # its earlier episode first
                 _observe_all(learners, recorders, pending, played)
-            why = fault(episode)
-            if why is not None:
+            if why is not None:  # the sampler's fault(episode)
                 played.dropped[r] += 1
                 progress = recorders[r].env_steps + int(played.steps[r])
                 error = _fault(recorders[r], it, progress, episode, why, on_fault,
