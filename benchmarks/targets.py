@@ -398,9 +398,9 @@ def main() -> None:
     parser.add_argument("--knn-rounds", type=int, default=25)
     parser.add_argument("--ppo-iterations", type=int, default=40, help="the PPO row's rollouts")
     args = parser.parse_args()
-    if min(args.ppo_iterations, args.reps, args.knn_rounds) < 1:
-        parser.error(f"--ppo-iterations {args.ppo_iterations} --reps {args.reps} --knn-rounds "
-                     f"{args.knn_rounds}: give at least 1")  # fmt: skip
+    for key, value in vars(args).items():  # every option is a count
+        if value < 1:
+            parser.error(f"--{key.replace('_', '-')} {value}: give at least 1")
     for package in ("hrl_trpo", "hydra_plugins"):  # only the stale files
         compileall.compile_dir(ROOT / package, quiet=1)
     torch.set_num_threads(1)

@@ -473,3 +473,20 @@ def test_the_knn_row_says_it_is_skipped_where_git_has_no_reference(
     row = targets.knn_against_reference(1)
     assert row[1].endswith(" ms") and row[2:4] == ("-", "-")
     assert row[5] == "skipped: the reference is not in git here"
+
+
+@pytest.mark.parametrize("bad", [["--card-runs", "0"], ["--reps", "-2"], ["--knn-rounds", "0"]])
+def test_targets_refuses_a_count_below_one_before_it_measures(
+    bad: list[str], monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """Every option of targets.py is a count: one below 1 is refused in one line naming it,
+    before any row is measured."""
+    targets = _targets()
+    monkeypatch.setattr(sys, "argv", ["targets.py", *bad])
+    monkeypatch.setattr(targets, "against_sb3", lambda *a: pytest.fail("measured a row"))
+    with pytest.raises(SystemExit) as exit_info:
+        targets.main()
+    assert exit_info.value.code == 2
+    assert capsys.readouterr().err.splitlines()[-1] == (
+        f"targets.py: error: {bad[0]} {bad[1]}: give at least 1"
+    )

@@ -391,7 +391,7 @@ def _symmetric_kl(theta: np.ndarray, b: SoftmaxBatches, r: int, ring: _Ring) -> 
         mem = weights(ring.thetas[:count], dim)
         term_n = _kl_means(kernels, mem, slots, b.feats, (b.dist_old, b.prob_old), on_n)
         mine, own = weights(theta, dim)[None], (ring.own, ring.own_prob)
-        term_j = _kl_means(kernels, mine, 0 * slots, ring.feats, own, (slots, lengths))
+        term_j = _kl_means(kernels, mine, np.zeros_like(slots), ring.feats, own, (slots, lengths))
         return 0.5 * (term_n + term_j)
     feats_n, dist_n, prob_n = (a[:, r, None, :n] for a in (b.feats, b.dist_old, b.prob_old))
     j_on_n = log_softmax(_logits(weights(ring.thetas[:count], dim)[:, None], feats_n))
