@@ -27,9 +27,10 @@ from hrl_trpo.jit import compiled
 Array = np.ndarray
 
 _compiled = compiled(error_model="numpy")  # numpy's float errors: inf and NaN, no raise
+_inlined = compiled(error_model="numpy", inline="always")  # a helper, inlined where called
 
 
-@_compiled
+@_inlined
 def _fvp(
     feats: Array, prob: Array, r: int, n: int, padded: bool, v: Array, damping: float,
     out: Array, z: Array, u: Array, acc: Array,
@@ -64,7 +65,7 @@ def _fvp(
             out[k] = acc[d, a] / n + damping * v[k]
 
 
-@_compiled
+@_inlined
 def _dot(a: Array, b: Array) -> float:
     """``a . b`` added in order (:func:`hrl_trpo.core.step.ordered_sum` of ``a * b``)."""
     total = a[0] * b[0]
@@ -124,7 +125,7 @@ def conjugate_gradients(
     return x
 
 
-@_compiled
+@_inlined
 def _larger(a: float, b: float) -> float:
     """``np.maximum(a, b)`` of two floats: ``a`` on a tie, NaN if either is."""
     return a if a >= b or a != a else b

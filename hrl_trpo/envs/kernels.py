@@ -46,8 +46,13 @@ _MAX_VEL_1, _MAX_VEL_2 = 4 * math.pi, 9 * math.pi
 CARTPOLE, ACROBOT = 0, 1
 """The envs :func:`step` and :func:`play_steps` step (``kind``)."""
 
+_inlined = compiled(inline="always")
+"""A helper of the kernels, inlined where it is called (numba's ``inline="always"``): a call
+between compiled functions passes each array field by field, which the play loop would pay
+several times a step."""
 
-@compiled
+
+@_inlined
 def _cartpole(s: np.ndarray, i: int, a: int) -> bool:
     """gymnasium's ``CartPoleEnv.step`` (Euler integrator) of row ``s[i]`` (``x, x_dot, theta,
     theta_dot``) under action ``a``, in place; gymnasium's ``x < -2.4 or x > 2.4 or theta <
@@ -72,7 +77,7 @@ def _cartpole(s: np.ndarray, i: int, a: int) -> bool:
 # would become x * x, one ulp off pow for about 1 argument in 1000.
 
 
-@compiled
+@_inlined
 def _dsdt(
     theta1: float,
     theta2: float,
@@ -101,7 +106,7 @@ def _dsdt(
     out[2], out[3] = -(d2 * ddtheta2 + phi1) / d1, ddtheta2
 
 
-@compiled
+@_inlined
 def _wrap(x: float) -> float:
     """gymnasium's ``wrap(x, -pi, pi)``."""
     diff = np.pi - -np.pi
@@ -112,7 +117,7 @@ def _wrap(x: float) -> float:
     return x
 
 
-@compiled
+@_inlined
 def _bound(x: float, m: float, big: float) -> float:
     """gymnasium's ``bound``, ``min(max(x, m), big)`` as Python's builtins compare (NaN stays)."""
     if m > x:
@@ -122,7 +127,7 @@ def _bound(x: float, m: float, big: float) -> float:
     return x
 
 
-@compiled
+@_inlined
 def _acrobot(s: np.ndarray, i: int, a: float, two: float, k: np.ndarray) -> bool:
     """Row ``s[i]`` (``theta1, theta2, dtheta1, dtheta2``) under torque ``a``, in place;
     ``_terminal`` of the next state returned. ``k`` is scratch of shape (5, 4); ``two`` must be
@@ -157,7 +162,7 @@ def acrobot_observation(theta1: float, theta2: float, dtheta1: float, dtheta2: f
     return np.cos(theta1), np.sin(theta1), np.cos(theta2), np.sin(theta2), dtheta1, dtheta2
 
 
-@compiled
+@_inlined
 def _observe(kind: int, s: np.ndarray, i: int, obs: np.ndarray, o: int) -> None:
     """Sub-env ``i``'s observation of its state ``s[i]`` into ``obs[o]``: gymnasium's float32
     observation, as float64. CartPole's is its state; Acrobot's :func:`acrobot_observation`."""
@@ -170,7 +175,7 @@ def _observe(kind: int, s: np.ndarray, i: int, obs: np.ndarray, o: int) -> None:
             obs[o, d] = np.float32(ob[d])
 
 
-@compiled
+@_inlined
 def _advance(
     kind: int, s: np.ndarray, i: int, a: int, two: float, k: np.ndarray, obs: np.ndarray, o: int
 ) -> tuple[float, bool]:
@@ -210,24 +215,33 @@ puddle_step = compiled(puddle.step_rows)
 """The puddle world's array step (:func:`hrl_trpo.envs.puddle.step_rows`), compiled."""
 
 
-@compiled
+@_inlined
+def _gumbel_value(
+    obs: np.ndarray, i: int, w: np.ndarray, b: np.ndarray, noise: np.ndarray, m: int, row: int,
+    a: int,
+) -> float:  # fmt: skip
+    """Action ``a``'s logit plus its noise, the products added feature by feature in order, as
+    :func:`hrl_trpo.core.policies.gumbel_max`'s einsum adds them."""
+    z = obs[i, 0] * w[m, 0, a]
+    for d in range(1, w.shape[1]):
+        z = z + obs[i, d] * w[m, d, a]
+    return (z + b[m, a]) + noise[m, row, a]
+
+
+@_inlined
 def _gumbel_action(
     obs: np.ndarray, i: int, w: np.ndarray, b: np.ndarray, noise: np.ndarray, m: int, row: int
 ) -> int:
     """Run ``m``'s Gumbel-max action for state ``obs[i]`` with noise row ``noise[m, row]``:
-    :func:`hrl_trpo.core.policies.gumbel_max`, every actor's draw, compiled (the products added
-    feature by feature in order, as its einsum adds them; the first maximum, or the first NaN);
-    tests/test_kernels.py holds it to that one bit for bit."""
-    best, top = 0, 0.0
-    for a in range(w.shape[2]):
-        z = obs[i, 0] * w[m, 0, a]
-        for d in range(1, w.shape[1]):
-            z = z + obs[i, d] * w[m, d, a]
-        v = (z + b[m, a]) + noise[m, row, a]
-        if a == 0 or v > top or np.isnan(v):
-            best, top = a, v
-        if np.isnan(top):
-            break
+    :func:`hrl_trpo.core.policies.gumbel_max`, every actor's draw, compiled (the first maximum,
+    or the first NaN); tests/test_kernels.py holds it to that one bit for bit. Selects rather
+    than branches: the action is a coin flip to the branch predictor."""
+    best, top = 0, _gumbel_value(obs, i, w, b, noise, m, row, 0)
+    for a in range(1, w.shape[2]):
+        v = _gumbel_value(obs, i, w, b, noise, m, row, a)
+        take = (v > top or v != v) and top == top  # once the top is NaN it stays
+        best = a if take else best
+        top = v if take else top
     return best
 
 
