@@ -31,34 +31,76 @@ _inlined = compiled(error_model="numpy", inline="always")  # a helper, inlined w
 
 
 @_inlined
+def _state_terms(feats: Array, prob: Array, r: int, v: Array, states: int, u: Array) -> None:
+    """Run ``r``'s ``p * dz - p (p . dz)`` of each of its first ``states`` states into ``u[:A]``
+    (``u[A]`` holds ``p . dz``): each state's operations in the numpy code's order, states
+    innermost, where the loops vectorise."""
+    dims, actions = feats.shape[0], prob.shape[0]
+    for a in range(actions):
+        c = v[a]
+        for s in range(states):
+            u[a, s] = feats[0, r, s] * c
+        for d in range(1, dims):
+            c = v[d * actions + a]
+            for s in range(states):
+                u[a, s] += feats[d, r, s] * c
+        for s in range(states):
+            u[a, s] = prob[a, r, s] * u[a, s]
+    total = u[actions]
+    for s in range(states):
+        total[s] = u[0, s] + 0.0  # softmax.plane_sum: from 0
+    for a in range(1, actions):
+        for s in range(states):
+            total[s] += u[a, s]
+    for a in range(actions):
+        for s in range(states):
+            u[a, s] = u[a, s] - prob[a, r, s] * total[s]
+
+
+@_inlined
+def _state_sums(
+    feats: Array, r: int, n: int, states: int, padded: bool, u: Array, acc: Array
+) -> None:
+    """``acc[d, a]``: the sum of ``s~_d u_a`` over run ``r``'s first ``states`` states in state
+    order, the features of states from ``n`` on taken as 0; from 0.0 when ``padded`` (numpy's
+    reduce starts from its identity), else from the first term (a cumsum's, which may be -0.0).
+    Two sums at a time, each held in a register."""
+    if states == 0:
+        return
+    dims, actions, real = feats.shape[0], acc.shape[1], min(n, states)
+    for d in range(dims):
+        f = feats[d, r, 0] if n > 0 else 0.0
+        for a in range(actions):
+            acc[d, a] = 0.0 + f * u[a, 0] if padded else f * u[a, 0]
+        for a in range(0, actions - 1, 2):
+            t0, t1 = acc[d, a], acc[d, a + 1]
+            for s in range(1, real):
+                f = feats[d, r, s]
+                t0 += f * u[a, s]
+                t1 += f * u[a + 1, s]
+            acc[d, a], acc[d, a + 1] = t0, t1
+        if actions % 2:
+            t0 = acc[d, actions - 1]
+            for s in range(1, real):
+                t0 += feats[d, r, s] * u[actions - 1, s]
+            acc[d, actions - 1] = t0
+        for s in range(max(n, 1), states):  # the padding
+            for a in range(actions):
+                acc[d, a] += 0.0 * u[a, s]
+
+
+@_inlined
 def _fvp(
     feats: Array, prob: Array, r: int, n: int, padded: bool, v: Array, damping: float,
-    out: Array, z: Array, u: Array, acc: Array,
+    out: Array, u: Array, acc: Array,
 ) -> None:  # fmt: skip
     """Run ``r``'s ``(F + damping I) v`` into ``out`` (P,): its ``n`` states, summed as numpy
-    sums them (``padded``: over every padded state, padding's features taken as 0)."""
+    sums them (``padded``: over every padded state, padding's features taken as 0); ``u``
+    ``(A + 1, width)`` and ``acc`` ``(features, A)`` are scratch."""
     dims, actions = feats.shape[0], prob.shape[0]
     states = feats.shape[2] if padded else n
-    for s in range(states):
-        for a in range(actions):
-            dz = feats[0, r, s] * v[a]
-            for d in range(1, dims):
-                dz += feats[d, r, s] * v[d * actions + a]
-            z[a] = prob[a, r, s] * dz
-        total = z[0] + 0.0  # softmax.plane_sum: from 0
-        for a in range(1, actions):
-            total += z[a]
-        for a in range(actions):
-            u[a] = z[a] - prob[a, r, s] * total
-        for d in range(dims):
-            f = feats[d, r, s] if s < n else 0.0
-            for a in range(actions):
-                if s > 0:
-                    acc[d, a] += f * u[a]
-                elif padded:  # numpy's reduce starts from its identity, 0.0
-                    acc[d, a] = 0.0 + f * u[a]
-                else:  # a cumsum starts from its first term (which may be -0.0)
-                    acc[d, a] = f * u[a]
+    _state_terms(feats, prob, r, v, states, u)
+    _state_sums(feats, r, n, states, padded, u, acc)
     for d in range(dims):
         for a in range(actions):
             k = d * actions + a
@@ -82,9 +124,9 @@ def fisher_vector_products(
     runs, params = v.shape
     dims, actions = feats.shape[0], prob.shape[0]
     out = np.empty((runs, params))
-    z, u, acc = np.empty(actions), np.empty(actions), np.empty((dims, actions))
+    u, acc = np.empty((actions + 1, feats.shape[2])), np.empty((dims, actions))
     for r in range(runs):
-        _fvp(feats, prob, r, lengths[r], padded, v[r], damping, out[r], z, u, acc)
+        _fvp(feats, prob, r, lengths[r], padded, v[r], damping, out[r], u, acc)
     return out
 
 
@@ -99,7 +141,7 @@ def conjugate_gradients(
     runs, params = g.shape
     dims, actions = feats.shape[0], prob.shape[0]
     x = np.zeros((runs, params))
-    z, u, acc = np.empty(actions), np.empty(actions), np.empty((dims, actions))
+    u, acc = np.empty((actions + 1, feats.shape[2])), np.empty((dims, actions))
     q = np.empty(params)
     for r in range(runs):
         if not active[r]:
@@ -109,7 +151,7 @@ def conjugate_gradients(
         for _ in range(iters):
             if rdotr <= tol:
                 break
-            _fvp(feats, prob, r, lengths[r], padded, p, damping, q, z, u, acc)
+            _fvp(feats, prob, r, lengths[r], padded, p, damping, q, u, acc)
             pz = _dot(p, q)
             if not (np.isfinite(pz) and pz > 0):
                 break
