@@ -179,7 +179,7 @@ def shifted_logits(w: Array, wi: Array, feats: Array, fi: Array, width: int) -> 
     planes ``feats[:, fi[g], :width]``, added feature by feature (``softmax_trpo._logits``),
     then shifted by each state's largest (the first half of ``softmax.log_softmax``)."""
     dims, actions = w.shape[1], w.shape[2]
-    z = np.empty((actions, len(wi), width))
+    z, top = np.empty((actions, len(wi), width)), np.empty(width)
     for g in range(len(wi)):
         k, f = wi[g], fi[g]
         for a in range(actions):  # states innermost, where the loop vectorises
@@ -190,12 +190,13 @@ def shifted_logits(w: Array, wi: Array, feats: Array, fi: Array, width: int) -> 
                 c = w[k, d, a]
                 for s in range(width):
                     z[a, g, s] += feats[d, f, s] * c
-        for s in range(width):
-            top = z[0, g, s]
-            for a in range(1, actions):
-                top = _larger(top, z[a, g, s])
-            for a in range(actions):
-                z[a, g, s] -= top
+        top[:] = z[0, g]
+        for a in range(1, actions):
+            for s in range(width):
+                top[s] = _larger(top[s], z[a, g, s])
+        for a in range(actions):
+            for s in range(width):
+                z[a, g, s] -= top[s]
     return z
 
 
@@ -206,12 +207,16 @@ def kl_means(dist: Array, prob: Array, fi: Array, q: Array, lengths: Array) -> A
     exp(dist)``): ``softmax.kl``, then its in-order sum (``softmax_trpo._prefix_mean``)."""
     actions = q.shape[0]
     out = np.empty(len(fi))
+    t = np.empty(q.shape[2])
     for g in range(len(fi)):
-        f, acc = fi[g], 0.0
-        for s in range(lengths[g]):
-            t = prob[0, f, s] * (dist[0, f, s] - q[0, g, s]) + 0.0
-            for a in range(1, actions):
-                t += prob[a, f, s] * (dist[a, f, s] - q[a, g, s])
-            acc = t if s == 0 else acc + t
-        out[g] = acc / lengths[g]
+        f, n = fi[g], lengths[g]
+        for s in range(n):  # each state's KL, states innermost (where the loops vectorise)
+            t[s] = prob[0, f, s] * (dist[0, f, s] - q[0, g, s]) + 0.0
+        for a in range(1, actions):
+            for s in range(n):
+                t[s] += prob[a, f, s] * (dist[a, f, s] - q[a, g, s])
+        acc = t[0] if n > 0 else 0.0
+        for s in range(1, n):
+            acc += t[s]
+        out[g] = acc / n
     return out
