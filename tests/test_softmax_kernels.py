@@ -63,6 +63,23 @@ def test_compiled_fisher_products_and_cg_have_the_numpy_bits(runs: int) -> None:
         assert not compiled[~active].any()
 
 
+def test_the_compiled_product_sums_over_the_padding_as_numpy_does() -> None:
+    """Where numpy's state sums run over the padding (``padded``), its zero features times a
+    non-finite term are NaN there: the compiled product adds them too, so a run whose padding
+    holds an inf probability comes out NaN from both, and the other runs as they were."""
+    rng = np.random.default_rng(5)
+    b, maths = _batches(rng, 7, 3, 3, zero=False)
+    assert maths._padded
+    short = int(np.argmin(b.lengths))
+    b.prob_old[0, short, b.lengths[short] :] = np.inf
+    v = rng.normal(size=(7, 4 * 3))
+    with np.errstate(invalid="ignore"):  # inf - inf and 0 * inf, as intended
+        want = softmax_trpo.fisher_vector_products(b, v, 0.1)
+    got = softmax_kernels.fisher_vector_products(b.feats, b.prob_old, b.lengths, v, 0.1, True)
+    assert _bits(got) == _bits(want)
+    assert np.isnan(got[short]).all() and np.isfinite(np.delete(got, short, axis=0)).all()
+
+
 def test_a_non_finite_gradient_leaves_its_run_where_numpy_does() -> None:
     rng = np.random.default_rng(9)
     b, maths = _batches(rng, 3, 4, 2, zero=False)
