@@ -2,15 +2,15 @@
 the figure's own seed groups at full scale.
 
 Trains one seed group of each of Fig. 3.1's families in this process, as ``./reproduce.sh full
-fig3_1`` runs them (one group per core: seeds 0-24 of ``vanilla`` and ``knn`` on one env), with
-every call of the baseline's nanoflann query timed, and prints each group's seconds, its
-search's seconds and their share. The search is the reference's own call (``targets.py``'s KNN
-row) and finds the exact neighbours the records need; no exact search this project's
-dependencies offer is faster (``bench_knn.py``). So the search's seconds
-are a floor under the figure's time that no change keeping the records goes below: the sum
-over the families is what one core spends searching while the figure runs. Two groups running
-at once (``reproduce.sh``'s two cores) share the machine's caches, so the figure takes longer
-there than its groups do here, one at a time.
+fig3_1`` runs them on two cores (a group per core: seeds 0-24 of ``vanilla`` and ``knn`` on one
+env, by default), with every call of the baseline's nanoflann query timed, and prints each
+group's seconds, its search's seconds and their share. The search is the reference's own call
+(``targets.py``'s KNN row) and finds the exact neighbours the records need; no exact search this
+project's dependencies offer is faster (``bench_knn.py``). So the search's seconds are a floor
+under the figure's time that no change keeping the records goes below: the sum over the
+families is what one core spends searching while the figure runs. Two groups running at once
+(``reproduce.sh``'s two cores) share the machine's caches, so the figure takes longer there than
+its groups do here, one at a time.
 
 Usage: python benchmarks/reproduction_floor.py [--seeds 25] [--iterations 100]
        [--envs cartpole cartpole_v1 acrobot]
