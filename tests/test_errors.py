@@ -8,7 +8,7 @@ import sys
 
 import pytest
 
-from hrl_trpo.app.errors import TRACKER_WARNINGS, flags_first, quiet_worker_cleanup
+from hrl_trpo.app.errors import TRACKER_WARNINGS, check_flags, flags_first, quiet_worker_cleanup
 
 
 @pytest.mark.parametrize(
@@ -31,6 +31,42 @@ from hrl_trpo.app.errors import TRACKER_WARNINGS, flags_first, quiet_worker_clea
 )
 def test_flags_move_before_the_overrides_with_their_values(argv, expected) -> None:
     assert flags_first(argv) == expected
+
+
+@pytest.mark.parametrize(
+    "argv",
+    [
+        ["algo=knn", "--cfg", "job", "seed=1"],
+        ["--cfg=hydra", "--resolve"],
+        ["seed=1", "--info", "x=2"],
+        ["--info", "defaults"],
+        ["-cdconf", "-cn", "report", "a=1", "-p", "algo"],
+        ["--multi", "seed=0,1"],
+        ["-m", "~seed", "+foo=1"],
+    ],
+)
+def test_hydras_flags_pass_the_check_as_its_parser_reads_them(argv) -> None:
+    check_flags("prog", argv)
+
+
+@pytest.mark.parametrize(
+    ("argv", "needle"),
+    [
+        (["a=1", "--nonsense", "b=2"], "unknown option '--nonsense'"),
+        (["-m", "--bogus=3"], "unknown option '--bogus=3'"),
+        (["-bogus"], "unknown option '-bogus'"),
+        (["--cfg", "jobb"], "--cfg 'jobb' is invalid: one of job, hydra, all"),
+        (["--cfg=jobb"], "--cfg 'jobb' is invalid"),
+        (["seed=1", "--info", "bogus"], "--info 'bogus' is invalid: one of all, config"),
+    ],
+)
+def test_an_unknown_option_or_choice_is_one_line(argv, needle, capsys) -> None:
+    """Not argparse's usage text under another program's name: one line, exit status 2."""
+    with pytest.raises(SystemExit) as exit_:
+        check_flags("prog", argv)
+    err = capsys.readouterr().err
+    assert exit_.value.code == 2 and err.count("\n") == 1, err
+    assert err.startswith("prog: error: ") and needle in err, err
 
 
 def test_override_order_is_kept() -> None:

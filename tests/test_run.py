@@ -528,6 +528,39 @@ def test_sub_envs_beyond_the_memory_are_refused_before_any_is_built() -> None:
 @pytest.mark.parametrize(
     ("overrides", "needle"),
     [
+        (["algo.batch_steps=99999999999999999999"], "algo.batch_steps=99999999999999999999"),
+        (["algo=wgppi", "algo.memory=9223372036854775807"],
+         "algo.batch_steps=100 with algo.memory=9223372036854775807"),
+    ],
+)  # fmt: skip
+def test_batches_beyond_the_memory_are_refused_before_any_is_sampled(overrides, needle) -> None:
+    """Past int64 or past the machine, a batch size (and WGPPI's memory of batches) is refused
+    naming the keys that size it, where sampling would raise or never end."""
+    from hrl_trpo.app.run import preflight
+
+    with pytest.raises(UserError, match=rf"{re.escape(needle)} is invalid: its batches may need"):
+        preflight(make_cfg(*overrides))
+
+
+def test_the_thesis_batches_fit_in_a_gibibyte() -> None:
+    """The room check refuses no preset's batches: Fig. 3.2's WGPPI (memory 50, batches of
+    5000) and Fig. 2.3's Swimmer batch each need well under a GiB."""
+    from hrl_trpo.app.room import batch_memory, check_batch_room
+
+    for overrides, env_id in [
+        (["algo=wgppi", "algo.batch_steps=5000", "algo.memory=50"], "CartPole-v0"),
+        (["algo=vanilla", "algo.batch_steps=10000"], "Swimmer-v5"),
+    ]:
+        cfg, env = make_cfg(*overrides), gym.make(env_id)
+        keys, needed = batch_memory(cfg.algo, env)
+        assert keys[0] == "batch_steps" and 0 < needed < 2**30 // 8, (overrides, needed)
+        check_batch_room(cfg.algo, env, available=2**30)
+        env.close()
+
+
+@pytest.mark.parametrize(
+    ("overrides", "needle"),
+    [
         (["env=swimmer", "policy.hidden_units=1000000000"], "policy.hidden_units=1000000000"),
         (["algo=hier", "algo.options=100000000"], "algo.options=100000000"),
     ],

@@ -206,25 +206,34 @@ def check_grid(cfg: DictConfig, loader: ConfigLoader) -> None:
         if len(seeds) == 1:
             families[family] = task
         validate(task, job)  # job: its overrides as typed (a bool given as 7 is refused)
-        env = OmegaConf.to_yaml({"env": task.env, "distance": task.algo.get("distance")})
+        sized = {k: task.algo.get(k) for k in ("distance", "batch_steps", "record_steps", "memory")}
+        env = OmegaConf.to_yaml({"env": task.env, **sized})
         if env not in envs:
             check_env(task.env, task.algo)
             envs.add(env)
 
 
 def check_env(env_cfg: DictConfig, algo: DictConfig) -> None:
-    """The env ``env.*`` describes made, its spaces ones a policy takes, room for its sub-envs,
-    a first step played and ``algo``'s WGPPI distance one its actions have, as a run's preflight
-    checks them (:func:`hrl_trpo.envs.make.make_env`, :mod:`hrl_trpo.core.spaces`,
-    :mod:`hrl_trpo.app.room`, :func:`hrl_trpo.envs.make.check_first_step`)."""
-    from hrl_trpo.app.room import available_memory, check_distance, check_env_room
+    """The env ``env.*`` describes made, its spaces ones a policy takes, room for its sub-envs
+    and ``algo``'s batches, a first step played and ``algo``'s WGPPI distance one its actions
+    have, as a run's preflight checks them (:func:`hrl_trpo.envs.make.make_env`,
+    :mod:`hrl_trpo.core.spaces`, :mod:`hrl_trpo.app.room`,
+    :func:`hrl_trpo.envs.make.check_first_step`)."""
+    from hrl_trpo.app.room import (
+        available_memory,
+        check_batch_room,
+        check_distance,
+        check_env_room,
+    )
     from hrl_trpo.core.spaces import check_learnable
     from hrl_trpo.envs.make import check_first_step, make_env
 
     env = make_env(env_cfg)
     try:
         check_learnable(env_cfg.id, env)
-        check_env_room(env_cfg, env, available_memory())
+        available = available_memory()
+        check_env_room(env_cfg, env, available)
+        check_batch_room(algo, env, available)
         check_first_step(env, env_cfg)
         check_distance(algo, env_cfg.id, env.action_space)
     finally:

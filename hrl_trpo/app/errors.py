@@ -28,11 +28,17 @@ TRACEBACK_ENV = "HRL_TRPO_TRACEBACK"  # "1" when the user asked for HYDRA_FULL_E
 SWEEP_DIR_ENV = "HRL_TRPO_SWEEP_DIR"  # the running sweep's directory, once it is claimed
 
 
+AMBIGUOUS = "Ambiguous value for argument"
+"""How Hydra's error for a sweep's value in a single run (``seed=0,1`` without ``-m``) begins."""
+
+
 def one_line(ex: BaseException) -> str:
     """The first line of a Hydra/OmegaConf error, with its cause and the valid options."""
     text = str(ex).strip().splitlines()[0] if str(ex).strip() else type(ex).__name__
     if isinstance(ex, OverrideParseException):
         text = f"cannot parse override {ex.override!r}: {text}"
+    if text.startswith(AMBIGUOUS):  # Hydra's remedies follow on three more lines
+        text += ": add -m to sweep over it, or write a list as key=[a,b], a string as key='a,b'"
     if isinstance(ex, MissingConfigException) and ex.options:
         options = sorted(o for o in ex.options if not o.endswith("_schema"))
         text += f" (available: {', '.join(options)})"
@@ -74,6 +80,43 @@ def hydra_units(argv: list[str]) -> list[tuple[bool, list[str]]]:
     return units
 
 
+def check_flags(prog: str, argv: list[str]) -> None:
+    """Refuse an option Hydra does not have, or a flag's value outside its choices, in one line
+    (argparse would print Hydra's whole usage under another program's name)."""
+    from hrl_trpo.app.hydra_adapter import flag_actions
+
+    actions, units = flag_actions(), hydra_units(argv)
+    for k, (is_flag, tokens) in enumerate(units):
+        head = tokens[0]
+        if not is_flag:
+            if not head.startswith("-"):
+                continue  # an override
+            head, _, given = head.partition("=")  # --flag=value, or an unknown option
+            if not _is_known(head):
+                fail(prog, f"unknown option {tokens[0]!r} (`{prog} --help` lists the options)")
+            if head not in actions:
+                continue  # a long option's prefix: Hydra's parser reads it
+            tokens = [head, given]
+        value = tokens[1] if len(tokens) == 2 else None
+        if value is None and k + 1 < len(units) and not units[k + 1][0]:
+            word = units[k + 1][1][0]  # an optional value (--info X) no override can be
+            value = word if "=" not in word and word[:1] not in "~+-" else None
+        choices = actions[head].choices
+        if value is not None and choices and value not in choices:
+            fail(prog, f"{head} {value!r} is invalid: one of {', '.join(choices)}")
+
+
+def _is_known(flag: str) -> bool:
+    """One of Hydra's options, as its parser reads them: whole, a long option's unambiguous
+    prefix (``--multi``), or a short option with its value attached (``-cdconf``)."""
+    from hrl_trpo.app.hydra_adapter import flag_actions
+
+    names = flag_actions()
+    if flag.startswith("--"):
+        return flag in names or len([n for n in names if n.startswith(flag)]) == 1
+    return any(flag.startswith(n) for n in names if not n.startswith("--"))
+
+
 def flags_first(argv: list[str]) -> list[str]:
     """``argv`` with Hydra's flags (``-m``, ``--cfg job``, ...) and their values moved before the
     overrides, so they work anywhere on the line: hydra-core 1.3's argparse takes the overrides
@@ -103,6 +146,7 @@ def run_app(
     full_error = os.environ.get("HYDRA_FULL_ERROR") == "1"
     os.environ[TRACEBACK_ENV] = "1" if full_error else "0"
     os.environ["HYDRA_FULL_ERROR"] = "1"  # let errors reach us instead of Hydra's report
+    check_flags(prog, sys.argv[1:])
     sys.argv[1:] = flags_first(sys.argv[1:])
     stop_on_sigterm()
     modes = [

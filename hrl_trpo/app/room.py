@@ -63,6 +63,41 @@ def check_env_room(env_cfg: Any, env: gym.Env, available: int | None) -> None:
         )
 
 
+BATCH_VALUES = 4
+"""Values a batch holds per step besides its observation and action: its reward, return,
+advantage and time index."""
+
+
+def batch_memory(algo: Any, env: gym.Env) -> tuple[list[str], int]:
+    """The keys that size the batches a run holds at once, and the bytes those may take: each
+    step's observation, action and :data:`BATCH_VALUES`, 8 bytes each, twice over for the copies
+    an update makes; WGPPI keeps ``algo.memory`` earlier batches besides the current one. A run
+    whose batches are not sized in steps (Alg. 3 and 4 update at episode ends) holds none:
+    ``([], 0)``."""
+    key = "batch_steps"
+    if key not in algo:
+        return [], 0
+    width = math.prod(env.observation_space.shape or (1,)) + BATCH_VALUES
+    width += math.prod(env.action_space.shape or (1,))
+    keys, batches = [key], 1
+    if "memory" in algo:
+        keys, batches = [key, "memory"], 1 + int(algo.memory)
+    return keys, 2 * 8 * width * int(algo[key]) * batches
+
+
+def check_batch_room(algo: Any, env: gym.Env, available: int | None) -> None:
+    """Refuse batches that would not fit in ``available`` bytes (None: not known, not checked),
+    naming the keys that size them: a batch no machine can hold is a typo, not a run to start."""
+    keys, needed = batch_memory(algo, env)
+    if available is None or needed <= available:
+        return
+    named = " with ".join(f"algo.{k}={algo[k]}" for k in keys)
+    raise ConfigError(
+        f"{named} is invalid: its batches may need about {needed / 2**30:.3g} GiB, "
+        f"{have_text(available)}"
+    )
+
+
 def check_distance(algo: Any, env_id: str, action_space: Space) -> None:
     """WGPPI's ``wasserstein2`` distance is defined for Gaussian policies only."""
     if algo.get("distance") == "wasserstein2" and not isinstance(action_space, Box):

@@ -21,6 +21,7 @@ from omegaconf import DictConfig, OmegaConf
 
 from hrl_trpo.app.room import (
     available_memory,
+    check_batch_room,
     check_distance,
     check_env_room,
     env_memory,
@@ -309,6 +310,7 @@ def check_resources(
     if available is None:
         return
     check_env_room(cfg.env, env, available)
+    check_batch_room(cfg.algo, env, available)
     _, policies = memory_needed(cfg, env, policy)
     if policies > available:
         keys = ["policy.hidden_units"] + (
