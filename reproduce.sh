@@ -21,7 +21,9 @@
 # reports). Seeds run as seed groups (hydra/launcher=groups: the seeds of a configuration trained
 # together, JOBS=N processes, default one per core). EXTRA="key=value ..." adds Hydra overrides
 # to every sweep, REPORT_EXTRA="key=value ..." to every report. RESUME=1 continues the sweeps already there (killed ones go on from their
-# checkpoints, finished jobs are kept) instead of moving them aside. Stops at the first failure.
+# checkpoints, finished jobs are kept) instead of moving them aside. Stops at the first failure
+# (exit 1). A sweep or report refused for a bad EXTRA, REPORT_EXTRA or JOBS exits 2 with its
+# one line; a refused sweep writes nothing (a sweep moved aside for it is moved back).
 #
 # At full scale a figure's claims follow the sequential rule (docs/statistics.md): tested at
 # the thesis's seed count, and while one is undecided, seeds are added up to the next look (50,
@@ -65,7 +67,7 @@ if [[ ${#figures[@]} -eq 0 ]]; then
   if [[ $profile == demo ]]; then figures=(demo); else figures=("${ALL[@]}"); fi
 fi
 for fig in "${figures[@]}"; do
-  if [[ ! -f conf/experiment/$fig.yaml ]]; then
+  if [[ ! $fig =~ ^[a-z0-9_]+$ || ! -f conf/experiment/$fig.yaml ]]; then
     echo "reproduce.sh: unknown figure '$fig' (one of: ${ALL[*]} demo beyond)" >&2
     exit 2
   fi
@@ -110,20 +112,32 @@ start=$(date +%s)
 n=${#figures[@]}
 i=0
 # One sweep into $2 with the extra overrides $3 (resumed with RESUME=1, else moved aside).
+# A refused sweep (exit 2: a bad EXTRA or JOBS) writes nothing: the sweep moved aside for it
+# is moved back, and the script exits 2 too.
 sweep_into() {  # $1 = figure, $2 = sweep dir, $3 = extra overrides
-  local resume=
+  local resume= aside= status=0
   if [[ -d $2 && -n ${RESUME:-} ]]; then
     echo "[$i/$n] $1: $2 exists; resuming it (RESUME=1)"
     resume=resume=true
   elif [[ -d $2 ]]; then
-    echo "[$i/$n] $1: $2 exists; moving it to $2.old.$(date +%s)"
-    mv "$2" "$2.old.$(date +%s)"
+    aside=$2.old.$(date +%s)
+    echo "[$i/$n] $1: $2 exists; moving it to $aside"
+    mv "$2" "$aside"
   fi
   echo "[$i/$n] $1 ($profile): python -m hrl_trpo -m experiment=$1 $(overrides "$1") $3"
   # shellcheck disable=SC2046  # the overrides are words, quoted for Hydra above
   eval "$PY" -m hrl_trpo -m "experiment=$1" $(overrides "$1") "${EXTRA:-}" "$3" $resume \
-    hydra/launcher=groups "hydra.launcher.n_jobs=$JOBS" "hydra.sweep.dir=$2" \
-    || { echo "reproduce.sh: $1 failed (exit $?); its runs so far are in $2" >&2; exit 1; }
+    hydra/launcher=groups "hydra.launcher.n_jobs=$JOBS" "hydra.sweep.dir=$2" || status=$?
+  if [[ $status == 2 && ! -e $2 ]]; then
+    if [[ -n $aside ]]; then
+      mv "$aside" "$2"
+      echo "[$i/$n] $1: the sweep was refused; $2 is back where it was"
+    fi
+    exit 2
+  elif [[ $status != 0 ]]; then
+    echo "reproduce.sh: $1 failed (exit $status); its runs so far are in $2" >&2
+    exit 1
+  fi
 }
 
 # The report of figure $1 over the sweeps $3..., as $REPORTS/$2.
@@ -133,7 +147,8 @@ report() {  # $1 = figure, $2 = name, $3... = sweep dirs
   # shellcheck disable=SC2086  # REPORT_EXTRA is words
   "$PY" -m hrl_trpo.report "sweep_dirs=[$dirs]" "name=$name" "figure=$fig" \
     "out_dir=$REPORTS/$name" ${REPORT_EXTRA:-} \
-    || { echo "reproduce.sh: the report of $fig failed (exit $?)" >&2; exit 1; }
+    || { local status=$?; [[ $status == 2 ]] && exit 2  # refused: its own line says why
+         echo "reproduce.sh: the report of $fig failed (exit $status)" >&2; exit 1; }
 }
 
 for fig in "${figures[@]}"; do

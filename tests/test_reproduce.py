@@ -59,9 +59,10 @@ def test_the_beyond_target_runs_its_presets_and_reports_their_claims(tmp_path: P
         assert "helps PPO" in claims["tests"][0]["claim"]
 
 
-def test_unknown_figure_is_refused_before_anything_runs(tmp_path: Path) -> None:
-    proc = reproduce(tmp_path, "quick", "fig9_9")
-    assert proc.returncode == 2 and "unknown figure 'fig9_9'" in proc.stderr
+@pytest.mark.parametrize("figure", ["fig9_9", "../config", "fig3_1/"])
+def test_unknown_figure_is_refused_before_anything_runs(tmp_path: Path, figure: str) -> None:
+    proc = reproduce(tmp_path, "quick", figure)
+    assert proc.returncode == 2 and f"unknown figure '{figure}'" in proc.stderr
     assert not (tmp_path / "runs").exists()
 
 
@@ -87,11 +88,34 @@ def test_an_unknown_option_is_refused_in_one_line(tmp_path: Path) -> None:
 
 
 @pytest.mark.parametrize("extra", ["algo.delta=-1", "algo.nonsense=1"])
-def test_first_failure_stops_the_script_with_its_message(tmp_path: Path, extra: str) -> None:
+def test_a_refused_sweep_stops_the_script_in_one_line(tmp_path: Path, extra: str) -> None:
+    """A bad ``EXTRA`` is the sweep's refusal, exit status 2: its one line, nothing written."""
     proc = reproduce(tmp_path, "smoke", "fig3_2", "fig4_2", EXTRA=extra)
-    assert proc.returncode == 1
-    assert "fig3_2 failed" in proc.stderr and "hrl_trpo: error:" in proc.stderr
-    assert "fig4_2" not in proc.stdout
+    assert proc.returncode == 2
+    (line,) = proc.stderr.splitlines()
+    assert line.startswith("hrl_trpo: error:") and extra.split("=")[0] in line
+    assert "fig4_2" not in proc.stdout and not (tmp_path / "runs" / "smoke" / "fig3_2").exists()
+
+
+def test_a_refused_sweep_puts_back_the_one_it_moved_aside(tmp_path: Path) -> None:
+    assert reproduce(tmp_path, "smoke", "fig3_2").returncode == 0
+    sweep = tmp_path / "runs" / "smoke" / "fig3_2"
+    logs = {p: p.read_bytes() for p in sweep.glob("*/metrics.mcap")}
+    proc = reproduce(tmp_path, "smoke", "fig3_2", EXTRA="algo.dleta=1")
+    assert proc.returncode == 2 and "algo.dleta" in proc.stderr
+    assert "is back where it was" in proc.stdout
+    assert {p: p.read_bytes() for p in sweep.glob("*/metrics.mcap")} == logs
+    assert not list(sweep.parent.glob("fig3_2.old.*"))
+
+
+def test_a_failing_job_stops_the_script_with_its_message(tmp_path: Path) -> None:
+    """A job that fails as it runs (a bad value in an episode) is not a refusal: exit status
+    1, the sweep's runs kept, the next figure not started."""
+    faulty = "env.id=FaultyCartPole-v1 +env.kwargs={p:0.3} env.on_fault=fail"
+    proc = reproduce(tmp_path, "smoke", "fig3_2", "fig4_2", EXTRA=faulty)
+    assert proc.returncode == 1, proc.stdout[-3000:] + proc.stderr[-3000:]
+    assert "fig3_2 failed" in proc.stderr and "fig4_2" not in proc.stdout
+    assert (tmp_path / "runs" / "smoke" / "fig3_2").is_dir()
 
 
 def test_an_undecided_claim_gets_seeds_up_to_the_next_look_and_stops_at_the_cap(
