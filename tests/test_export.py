@@ -85,10 +85,18 @@ def test_exporting_again_replaces_the_event_files(runs, tmp_path) -> None:
         (["{tmp}/empty"], "holds no run"),
         (["{runs}", "--out", "{runs}/0_seed=0/tb"], "inside the run"),
         (["{runs}", "--out", "{runs}"], "inside the run"),
+        (["{runs}", "--out", "{tmp}/afile"], "is a file, not a directory"),
+        (["{runs}", "--out", "{tmp}/afile/tb"], "cannot be made: "),
+        (["{tmp}/damaged"], "has an /iteration record to export"),
     ],
 )
 def test_bad_input_is_one_line_and_writes_nothing(runs, tmp_path, capsys, args, needle) -> None:
     (tmp_path / "empty").mkdir()
+    (tmp_path / "afile").write_text("a file\n")
+    damaged = tmp_path / "damaged" / "0_seed=0"
+    damaged.mkdir(parents=True)
+    for name in ("metrics.mcap", "done.json"):
+        (damaged / name).write_bytes(b"garbage")
     before = sorted(runs.rglob("*"))
     argv = [a.format(tmp=tmp_path, runs=runs) for a in args]
     out = [] if "--out" in argv else ["--out", str(tmp_path / "tb")]

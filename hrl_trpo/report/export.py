@@ -3,8 +3,9 @@ found under the directories, so runs and sweeps open in ``tensorboard --logdir O
 
 One event-file directory per run, named by the run's path relative to the directories given;
 one scalar per numeric ``/iteration`` column, at x = the run's env steps; the run's config and
-overrides as text and as hparams. It needs the ``[tensorboard]`` extra. Bad input is one line
-and exit status 2, with nothing written.
+overrides as text and as hparams. It needs the ``[tensorboard]`` extra. Bad input (no run,
+an ``--out`` that cannot be written, only runs with nothing to export) is one line and exit
+status 2, with nothing written.
 """
 
 from __future__ import annotations
@@ -61,6 +62,7 @@ def plan(dirs: Sequence[str | Path], out: str | Path) -> list[Export]:
     if base in runs:
         base = base.parent
     out = Path(out).resolve()
+    check_writable(out)
     exports = [Export(r, out / r.relative_to(base)) for r in runs]
     for e in exports:
         for r in runs:
@@ -70,6 +72,18 @@ def plan(dirs: Sequence[str | Path], out: str | Path) -> list[Export]:
                     "choose a directory outside the runs"
                 )
     return exports
+
+
+def check_writable(out: Path) -> None:
+    """Raise :class:`ReportError` unless ``out`` is a directory, or can be made one, that this
+    process may write in: its nearest existing ancestor is a directory it may write."""
+    if out.exists() and not out.is_dir():
+        raise ReportError(f"--out {str(out)!r} is a file, not a directory")
+    existing = next(p for p in (out, *out.parents) if p.exists())
+    if not existing.is_dir():
+        raise ReportError(f"--out {str(out)!r} cannot be made: {str(existing)!r} is a file")
+    if not os.access(existing, os.W_OK | os.X_OK):
+        raise ReportError(f"--out {str(out)!r} cannot be written: {str(existing)!r} is read-only")
 
 
 def _config_text(run: RunFile) -> str:
@@ -165,6 +179,8 @@ def main(argv: Sequence[str] | None = None) -> None:
         fail(PROG, str(e))
     print("\n".join(lines))
     written = sum(1 for line in lines if not line.startswith("skipped "))
+    if not written:
+        fail(PROG, f"no run under {' '.join(args.dirs)} has an /iteration record to export")
     print(f"{written} runs exported -> {args.out}: tensorboard --logdir {args.out}")
 
 
