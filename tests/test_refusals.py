@@ -290,3 +290,25 @@ def test_resume_refuses_a_symlink_where_the_run_writes(tmp_path: Path, tiny_run:
     assert proc.returncode == 2 and len(lines) == 1, proc.stderr[-2000:]
     assert "symbolic link" in lines[0] and name in lines[0]
     assert victim.read_text() == "precious\n"
+
+
+def test_a_search_refuses_a_study_file_that_is_not_a_database(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """Going on with the search in a directory whose ``study.db`` is damaged: refused before the
+    directory is claimed; the search's report refuses it too. Both in one line, nothing written."""
+    from hrl_trpo.report import search as search_report
+
+    directory = target(tmp_path)
+    (directory / "study.db").write_text("garbage\n")
+    argv = [*SEARCH, f"hydra.sweep.dir={directory}", *TINY]
+    assert_refused_writes_nothing(tmp_path, cli.main, "hrl_trpo", argv,
+                                  "study.db cannot be opened: file is not a database",
+                                  monkeypatch, capsys)  # fmt: skip
+    before = tree(tmp_path)
+    with pytest.raises(SystemExit) as stopped:
+        search_report.main([str(directory)])
+    err = capsys.readouterr().err
+    assert stopped.value.code == 2 and err.count("\n") == 1
+    assert "study.db' cannot be read: file is not a database" in err
+    assert tree(tmp_path) == before

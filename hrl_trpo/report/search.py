@@ -240,10 +240,16 @@ def main(argv: list[str] | None = None) -> None:
     db = args.directory / STUDY_FILE
     if not db.is_file():
         fail(PROG, f"{str(args.directory)!r} holds no search ({STUDY_FILE})")
+    import sqlalchemy.exc
+
     try:
         path = write_search_report(args.directory, f"sqlite:///{db.resolve()}", args.study_name)
     except KeyError:
         fail(PROG, f"{str(db)!r} has no study named {args.study_name!r}")
+    except sqlalchemy.exc.SQLAlchemyError as e:
+        from hrl_trpo.sweeps.search import storage_error
+
+        fail(PROG, f"{str(db)!r} cannot be read: {storage_error(e)}")
     print(path)
 
 

@@ -198,6 +198,9 @@ def check_search_config(config: DictConfig, loader: ConfigLoader) -> None:
     settings = search_settings({str(k): v for k, v in sweeper.items()})
     arguments = [str(o) for o in config.hydra.overrides.task]
     check_search(settings, arguments, lambda overrides: job_config(loader, config, overrides))
+    study = Path(str(config.hydra.sweep.dir)) / STUDY_FILE
+    if settings.storage is None and study.is_file():  # an earlier search's, to go on with
+        _check_storage(f"sqlite:///{study.resolve()}", f"hydra.sweep.dir's {STUDY_FILE}")
 
 
 def _overrides(params: dict[str, Any]) -> list[str]:
@@ -319,17 +322,24 @@ def run_search(
     return returns
 
 
-def _check_storage(url: str) -> None:
-    """Open Optuna's storage once, before anything is written: a bad URL or an unreachable
-    database is a one-line error naming it."""
+def _check_storage(url: str, what: str | None = None) -> None:
+    """Open Optuna's storage once, before anything is written: a bad URL, an unreachable
+    database or a file that is not one is a one-line error naming it (``what``, default the
+    ``hydra.sweeper.storage`` setting)."""
     import optuna
     import sqlalchemy.exc
 
     try:
         optuna.storages.get_storage(url)
     except (sqlalchemy.exc.SQLAlchemyError, ValueError, OSError, ImportError) as e:
-        reason = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
-        raise ConfigError(f"hydra.sweeper.storage={url!r} cannot be opened: {reason}") from None
+        what = what or f"hydra.sweeper.storage={url!r}"
+        raise ConfigError(f"{what} cannot be opened: {storage_error(e)}") from None
+
+
+def storage_error(error: BaseException) -> str:
+    """The first line of a storage's error, without SQLAlchemy's ``(sqlite3.X)`` prefix."""
+    text = str(error).strip().splitlines()[0] if str(error).strip() else type(error).__name__
+    return text.split(") ", 1)[1] if text.startswith("(") and ") " in text else text
 
 
 def _trial_count(storage: str, name: str) -> int:
