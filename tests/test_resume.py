@@ -658,6 +658,29 @@ def test_the_command_refuses_a_finished_run_cut_at_its_end_in_one_line(tmp_path)
 
 
 @pytest.mark.slow
+def test_the_command_refuses_a_killed_run_whose_log_lost_what_its_checkpoint_covers(
+    tmp_path,
+) -> None:
+    """A killed run's log cut below its checkpoint cannot go on from it: ``resume=true`` refuses
+    it in one line before Hydra writes in the directory (its ``.hydra`` files and log untouched),
+    and status lists it damaged, with no command to resume it."""
+    args = ("iterations=6", "algo.batch_steps=100", "checkpoint_interval_s=0")
+    run_dir = f"hydra.run.dir={tmp_path / 'r'}"
+    killed(tmp_path, 4, *args, run_dir)
+    log = tmp_path / "r" / METRICS_FILE
+    log.write_bytes(log.read_bytes()[:3000])
+    before = files_of(tmp_path / "r")
+    proc = cli(*args, run_dir, "resume=true")
+    assert proc.returncode == 2, proc.stderr
+    (line,) = proc.stderr.strip().splitlines()
+    assert line.startswith("hrl_trpo: error: resume=true: ") and "its checkpoint covers" in line
+    assert "resuming after" not in proc.stdout + proc.stderr
+    assert files_of(tmp_path / "r") == before
+    row = status(tmp_path / "r")
+    assert row[2].split()[1] == "damaged" and not any("resume it" in r for r in row), row
+
+
+@pytest.mark.slow
 def test_resume_of_a_sweep_with_other_overrides_is_refused(tmp_path) -> None:
     args = ("iterations=2", "algo.batch_steps=100")
     assert cli("-m", "seed=0,1", *args, f"hydra.sweep.dir={tmp_path}").returncode == 0

@@ -728,10 +728,11 @@ def inspect_run(directory: Path) -> RunState:
     """The :class:`RunState` of ``directory``, read from its ``done.json``, log, checkpoint and
     error file. A run whose ``done.json`` says it ended is finished or failed only while its log
     is the bytes it recorded, else damaged; so is a log without one that lost its end after
-    the run closed it (:func:`hrl_trpo.logs.mcaplog.closing_began`)."""
+    the run closed it (:func:`hrl_trpo.logs.mcaplog.closing_began`), or that holds fewer
+    messages than its checkpoint covers (it cannot go on from there)."""
     from hrl_trpo.logs.done import DoneError, log_problem, read_done
     from hrl_trpo.logs.mcaplog import MAGIC as MCAP_MAGIC
-    from hrl_trpo.logs.mcaplog import McapLogError, closing_began, read_run
+    from hrl_trpo.logs.mcaplog import McapLogError, check_continues, closing_began, read_run
 
     path = directory / METRICS_FILE
     error = directory / ERROR_FILE
@@ -778,8 +779,10 @@ def inspect_run(directory: Path) -> RunState:
         why = f"{path} lost its end ({data.problem}) after the run closed it"
         return RunState("damaged", detail=why, closed=True, **state)
     try:
-        found = peek(directory)
-    except CheckpointError as e:
+        found = _verified(directory)
+        if found is not None:  # the log must hold what its checkpoint covers, to go on from it
+            check_continues(path, found[1])
+    except (CheckpointError, McapLogError) as e:
         return RunState("damaged", detail=str(e), **state)
     at = None if found is None else found[0]
     detail = reason or (data.problem or "")

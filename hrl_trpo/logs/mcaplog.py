@@ -216,35 +216,7 @@ class RunLog:
         are dropped. Raises :class:`McapLogError` if the file holds fewer intact
         messages, or has a footer (a finished run is never continued)."""
         path = Path(path)
-        try:
-            data = path.read_bytes()
-        except OSError as e:
-            raise McapLogError(f"{path}: cannot read ({e.strerror})") from e
-        schemas: dict[int, Schema] = {}
-        channels: dict[int, Channel] = {}
-        head: list[Metadata | Attachment] = []  # what precedes the first message
-        kept: list[Message] = []
-        try:
-            for record in StreamReader(io.BytesIO(data), validate_crcs=True).records:
-                if isinstance(record, Footer):
-                    raise McapLogError(f"{path}: the run finished; it cannot be continued")
-                if isinstance(record, Schema):
-                    schemas[record.id] = record
-                elif isinstance(record, Channel):
-                    channels[record.id] = record
-                elif isinstance(record, Metadata | Attachment) and not kept:
-                    head.append(record)
-                elif isinstance(record, Message) and len(kept) < messages:
-                    kept.append(record)
-        except McapLogError:
-            raise
-        except Exception:  # the end of a killed file, or damage: what was read before it counts
-            pass
-        if len(kept) < messages:
-            raise McapLogError(
-                f"{path}: holds {len(kept)} intact messages, its checkpoint covers {messages}: "
-                "the log is damaged"
-            )
+        head, kept, schemas, channels = _continued(path, messages)
         log = cls.__new__(cls)
         temp = path.with_name(path.name + ".resuming")
         temp.unlink(missing_ok=True)  # a resume killed before its rename
@@ -438,6 +410,50 @@ class RunData:
         """The command line's overrides, if the run attached them."""
         raw = self.attachments.get("overrides.yaml")
         return [str(o) for o in json.loads(raw)] if raw else None
+
+
+def _continued(
+    path: Path, messages: int
+) -> tuple[list[Metadata | Attachment], list[Message], dict[int, Schema], dict[int, Channel]]:
+    """What :meth:`RunLog.resume` copies of the killed log at ``path``: the records before its
+    first message, its first ``messages`` intact messages, its schemas and channels. Raises
+    :class:`McapLogError` if it holds fewer, or has a footer (a finished run)."""
+    try:
+        data = path.read_bytes()
+    except OSError as e:
+        raise McapLogError(f"{path}: cannot read ({e.strerror})") from e
+    schemas: dict[int, Schema] = {}
+    channels: dict[int, Channel] = {}
+    head: list[Metadata | Attachment] = []  # what precedes the first message
+    kept: list[Message] = []
+    try:
+        for record in StreamReader(io.BytesIO(data), validate_crcs=True).records:
+            if isinstance(record, Footer):
+                raise McapLogError(f"{path}: the run finished; it cannot be continued")
+            if isinstance(record, Schema):
+                schemas[record.id] = record
+            elif isinstance(record, Channel):
+                channels[record.id] = record
+            elif isinstance(record, Metadata | Attachment) and not kept:
+                head.append(record)
+            elif isinstance(record, Message) and len(kept) < messages:
+                kept.append(record)
+    except McapLogError:
+        raise
+    except Exception:  # the end of a killed file, or damage: what was read before it counts
+        pass
+    if len(kept) < messages:
+        raise McapLogError(
+            f"{path}: holds {len(kept)} intact messages, its checkpoint covers {messages}: "
+            "the log is damaged"
+        )
+    return head, kept, schemas, channels
+
+
+def check_continues(path: str | Path, messages: int) -> None:
+    """Raise :class:`McapLogError` unless :meth:`RunLog.resume` can continue the log at
+    ``path`` from a checkpoint covering ``messages`` messages; reads it, writes nothing."""
+    _continued(Path(path), messages)
 
 
 def read_run(path: str | Path) -> RunData:
