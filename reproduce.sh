@@ -25,6 +25,9 @@
 # (exit 1). A sweep or report refused for a bad EXTRA, REPORT_EXTRA or JOBS exits 2 with its
 # one line; a refused sweep writes nothing (a sweep moved aside for it is moved back).
 #
+# A figure's split claim (Fig. 2.3's: gamma 0.9999 against the preset's 0.99) runs its other
+# arm as a sweep of its own, $RUNS/PROFILE/FIG.KEY-VALUE, reported with the preset's.
+#
 # At full scale a figure's claims follow the sequential rule (docs/statistics.md): tested at
 # the thesis's seed count, and while one is undecided, seeds are added up to the next look (50,
 # then 100, the cap) as a sweep of their own, $RUNS/full/FIG.seedsLO-HI, and the report is
@@ -159,6 +162,12 @@ for fig in "${figures[@]}"; do
   t0=$(date +%s)
   sweep_into "$fig" "$sweep" ""
   dirs=("$sweep")
+  # A split claim's other arm (Fig. 2.3's gamma 0.9999): the preset swept again with it.
+  arms=$("$PY" -m hrl_trpo.report.looks --arms "$fig") || exit 1
+  for arm in $arms; do
+    sweep_into "$fig" "$sweep.${arm//=/-}" "$arm"
+    dirs+=("$sweep.${arm//=/-}")
+  done
   report "$fig" "$name" "${dirs[@]}"
   # The sequential rule (docs/statistics.md): while a claim is undecided at a look, the seeds
   # up to the next look, as their own sweep, then the report over every block.

@@ -47,7 +47,7 @@ def test_the_command_prints_the_block_or_nothing(tmp_path: Path) -> None:
     [(None, ("missing.json",), "'missing.json' is not a report's claims.json (FileNotFoundError"),
      ("{", ("c.json",), "'c.json' is not a report's claims.json (JSONDecodeError"),
      ('{"x": 1}', ("c.json",), "'c.json' is not a report's claims.json (KeyError"),
-     (None, (), "give one claims.json, not 0 arguments")],
+     (None, (), "give one claims.json, or --arms FIGURE, not 0 arguments")],
 )  # fmt: skip
 def test_a_bad_claims_file_is_one_line(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch, content: str | None, args: tuple, message: str
@@ -59,3 +59,11 @@ def test_a_bad_claims_file_is_one_line(
     assert proc.returncode == 2 and proc.stdout == ""
     (line,) = proc.stderr.splitlines()
     assert line.startswith(f"hrl_trpo.report.looks: error: {message}")
+
+
+def test_the_arms_are_the_split_claims_variants() -> None:
+    """Fig. 2.3's split claim needs the preset swept again at gamma 0.9999; Fig. 3.1 has none."""
+    assert (run("--arms", "fig2_3").stdout, run("--arms", "fig3_1").stdout) == (
+        "algo.gamma=0.9999\n",
+        "",
+    )

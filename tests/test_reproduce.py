@@ -44,6 +44,15 @@ def test_smoke_profile_regenerates_every_figure(tmp_path: Path) -> None:
         report = tmp_path / "rep" / "smoke" / fig / "report.md"
         assert report.is_file() and report.read_text().startswith(f"# Report `smoke/{fig}`")
         assert list(report.parent.glob("*.png")) and list(report.parent.glob("*.pdf"))
+    arm = tmp_path / "runs" / "smoke" / "fig2_3.algo.gamma-0.9999"  # its split claim's arm
+    assert len(list(arm.glob("*/metrics.mcap"))) == 2
+    (split,) = json.loads((tmp_path / "rep" / "smoke" / "fig2_3" / "claims.json").read_text())[
+        "tests"
+    ]
+    assert (split["variant"], split["reference"]) == (
+        "vanilla [algo.gamma=0.9999]",
+        "vanilla [algo.gamma=0.99]",
+    )
     assert "remain" in proc.stdout and "smoke finished" in proc.stdout
     assert "beyond" not in proc.stdout  # the beyond target is never part of the default
 

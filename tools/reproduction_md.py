@@ -36,11 +36,13 @@ how a claim is decided: [statistics.md](statistics.md)."""
 
 SCRIPT = """\
 Each figure runs as one Hydra sweep through the seed-group launcher and is then reported
-(`report.md`, and `claims.md` and `claims.json` for a figure with a claim); the script prints
-each command, one line per finished job, and after each figure its time and an estimate of
-what remains. With `RESUME=1` a killed reproduction goes on, its finished jobs kept byte for
-byte (`tests/test_reproduce.py`). The claims of all full-scale figures in one report, each
-figure's sweep with the seed blocks the sequential rule added (`FIG.seedsLO-HI`), the thesis's
+(`report.md`, and `claims.md` and `claims.json` for a figure with a claim); a figure's split
+claim adds a sweep of its other arm (Fig. 2.3's γ = 0.9999: `fig2_3.algo.gamma-0.9999`),
+reported with the preset's. The script prints each command, one line per finished job, and
+after each figure its time and an estimate of what remains. With `RESUME=1` a killed
+reproduction goes on, its finished jobs kept byte for byte (`tests/test_reproduce.py`). The
+claims of all full-scale figures in one report, each figure's sweep with its arm and the seed
+blocks the sequential rule added (`FIG.seedsLO-HI`), the thesis's
 figures and those beyond it that have run (the figures of `docs/claims_full.json`):
 
 ```bash

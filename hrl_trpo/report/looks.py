@@ -1,6 +1,12 @@
-"""``python -m hrl_trpo.report.looks CLAIMS_JSON``: the seeds the sequential rule adds next to a
+"""What ``reproduce.sh`` runs for a figure's claims besides its preset's sweep.
+
+``python -m hrl_trpo.report.looks CLAIMS_JSON``: the seeds the sequential rule adds next to a
 reproduced figure, ``LO HI`` (seeds LO..HI-1) on one line, or nothing when every claim is
-decided or at the cap (docs/statistics.md). ``reproduce.sh`` runs it after each report."""
+decided or at the cap (docs/statistics.md). ``reproduce.sh`` runs it after each report.
+
+``python -m hrl_trpo.report.looks --arms FIGURE``: the override of each of the figure's split
+claims' other arm (``algo.gamma=0.9999`` for Fig. 2.3), one a line: the preset runs the
+reference arm, ``reproduce.sh`` sweeps the preset again with each of these."""
 
 from __future__ import annotations
 
@@ -27,10 +33,21 @@ def next_block(tests: Sequence[Mapping[str, Any]]) -> tuple[int, int] | None:
     return reached, max(t["next_seeds"] for t in planned)
 
 
+def arms(figure: str) -> list[str]:
+    """The overrides of ``figure``'s split claims' variant arms (:class:`SplitClaim`)."""
+    from hrl_trpo.report.catalog import figure_spec
+
+    return [f"{s.key}={s.variant}" for s in figure_spec(figure).split_claims]
+
+
 def main(argv: Sequence[str] | None = None) -> None:
     args = sys.argv[1:] if argv is None else list(argv)
+    if len(args) == 2 and args[0] == "--arms":
+        for arm in arms(args[1]):
+            print(arm)
+        return
     if len(args) != 1:
-        fail(PROG, f"give one claims.json, not {len(args)} arguments", status=2)
+        fail(PROG, f"give one claims.json, or --arms FIGURE, not {len(args)} arguments")
     path = Path(args[0])
     try:
         tests = json.loads(path.read_text())["tests"]
