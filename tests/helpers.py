@@ -15,7 +15,7 @@ import pytest
 import torch
 from hydra.core.global_hydra import GlobalHydra
 
-from hrl_trpo.app.errors import SWEEP_DIR_ENV, TRACEBACK_ENV
+from hrl_trpo.app.errors import RUN_DIR_ENV, SWEEP_DIR_ENV, TRACEBACK_ENV
 from hrl_trpo.logs import METRICS_FILE
 from hrl_trpo.logs.mcaplog import read_run
 from hrl_trpo.shared import RESUME, TIMING
@@ -44,7 +44,7 @@ def in_process(
     CLI sets for itself (environment variables, the SIGTERM handler, torch's threads) is put
     back after."""
     monkeypatch.setattr(sys, "argv", [prog, *argv])
-    for name in ("HYDRA_FULL_ERROR", TRACEBACK_ENV, SWEEP_DIR_ENV):
+    for name in ("HYDRA_FULL_ERROR", TRACEBACK_ENV, SWEEP_DIR_ENV, RUN_DIR_ENV):
         monkeypatch.delenv(name, raising=False)
     monkeypatch.setenv("PYTHONWARNINGS", os.environ.get("PYTHONWARNINGS", ""))
     sigterm, threads = signal.getsignal(signal.SIGTERM), torch.get_num_threads()

@@ -526,7 +526,8 @@ def test_sigterm_stops_a_sweep_and_every_worker_in_one_line(tmp_path) -> None:
     proc.terminate()
     _, err = proc.communicate(timeout=60)
     assert proc.returncode == 130
-    assert err.strip().splitlines()[-1] == (f"hrl_trpo: error: {INTERRUPTED}")
+    named = INTERRUPTED.replace("resume=true", f"hydra.sweep.dir={tmp_path} resume=true")
+    assert err.strip().splitlines()[-1] == f"hrl_trpo: error: {named}"
 
     def session() -> list[str]:  # the sweep's processes: it leads its own session
         ps = subprocess.run(["ps", "-eo", "sid="], capture_output=True, text=True).stdout

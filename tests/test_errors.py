@@ -8,7 +8,16 @@ import sys
 
 import pytest
 
-from hrl_trpo.app.errors import TRACKER_WARNINGS, check_flags, flags_first, quiet_worker_cleanup
+from hrl_trpo.app.errors import (
+    INTERRUPTED,
+    RUN_DIR_ENV,
+    SWEEP_DIR_ENV,
+    TRACKER_WARNINGS,
+    check_flags,
+    flags_first,
+    interrupted,
+    quiet_worker_cleanup,
+)
 
 
 @pytest.mark.parametrize(
@@ -67,6 +76,18 @@ def test_an_unknown_option_or_choice_is_one_line(argv, needle, capsys) -> None:
     err = capsys.readouterr().err
     assert exit_.value.code == 2 and err.count("\n") == 1, err
     assert err.startswith("prog: error: ") and needle in err, err
+
+
+def test_the_interrupt_line_names_the_directory_to_go_on_in(monkeypatch) -> None:
+    """The default directories are named by the time: the same command without one would start
+    anew, so the line names the claimed directory (a sweep's before a run's)."""
+    for name in (SWEEP_DIR_ENV, RUN_DIR_ENV):
+        monkeypatch.delenv(name, raising=False)
+    assert interrupted() == INTERRUPTED
+    monkeypatch.setenv(RUN_DIR_ENV, "runs/r1")
+    assert "the same command with hydra.run.dir=runs/r1 resume=true goes on" in interrupted()
+    monkeypatch.setenv(SWEEP_DIR_ENV, "runs/s1")
+    assert "the same command with hydra.sweep.dir=runs/s1 resume=true goes on" in interrupted()
 
 
 def test_override_order_is_kept() -> None:

@@ -19,7 +19,13 @@ from typing import TYPE_CHECKING, Any
 from hydra.experimental.callback import Callback
 from omegaconf import DictConfig, OmegaConf, open_dict
 
-from hrl_trpo.app.errors import SWEEP_DIR_ENV, fail, quiet_worker_cleanup, traceback_requested
+from hrl_trpo.app.errors import (
+    RUN_DIR_ENV,
+    SWEEP_DIR_ENV,
+    fail,
+    quiet_worker_cleanup,
+    traceback_requested,
+)
 from hrl_trpo.config import ConfigError
 from hrl_trpo.logs import METRICS_FILE
 from hrl_trpo.shared import UserError
@@ -174,6 +180,7 @@ class RunGuard(Callback):
             overrides = OmegaConf.to_container(config.hydra.overrides.task, resolve=False)
             checked = preflight(task, directory, overrides)  # read-only: a refusal claims nothing
             self.claims.append(claim(directory, "hydra.run.dir", "run", bool(task.resume)))
+            os.environ[RUN_DIR_ENV] = str(directory)  # for the line of an interrupt
         except UserError as e:
             _refuse(e)
         _CHECKED[directory.resolve()] = checked
@@ -187,7 +194,7 @@ class RunGuard(Callback):
             if resume:
                 check_sweep_resume(config, directory)
             self.claims.append(claim(directory, "hydra.sweep.dir", "sweep", resume))
-            os.environ[SWEEP_DIR_ENV] = str(directory)  # for the error of a worker that dies
+            os.environ[SWEEP_DIR_ENV] = str(directory)  # the line of a dead worker, an interrupt
             quiet_worker_cleanup()  # before the pool starts its resource tracker
         except UserError as e:
             _refuse(e)

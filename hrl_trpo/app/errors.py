@@ -26,6 +26,7 @@ INTERRUPTED = (
 )
 TRACEBACK_ENV = "HRL_TRPO_TRACEBACK"  # "1" when the user asked for HYDRA_FULL_ERROR=1
 SWEEP_DIR_ENV = "HRL_TRPO_SWEEP_DIR"  # the running sweep's directory, once it is claimed
+RUN_DIR_ENV = "HRL_TRPO_RUN_DIR"  # the running single run's directory, once it is claimed
 
 
 AMBIGUOUS = "Ambiguous value for argument"
@@ -169,7 +170,16 @@ def run_app(
     except KeyboardInterrupt:  # Ctrl-C, or SIGTERM (hrl_trpo.app.errors.stop_on_sigterm)
         if full_error:
             raise
-        fail(prog, INTERRUPTED, 130)
+        fail(prog, interrupted(), 130)
+
+
+def interrupted() -> str:
+    """:data:`INTERRUPTED`, naming the directory to go on in once one is claimed: without it, a
+    command that names none would start a new one, the default's name being the time."""
+    for key, env in (("hydra.sweep.dir", SWEEP_DIR_ENV), ("hydra.run.dir", RUN_DIR_ENV)):
+        if env in os.environ:
+            return INTERRUPTED.replace("resume=true", f"{key}={os.environ[env]} resume=true")
+    return INTERRUPTED
 
 
 def worker_died(error: BaseException) -> str:
