@@ -7,6 +7,8 @@ import gc
 import os
 import pickle
 import shutil
+import subprocess
+import sys
 import time
 from pathlib import Path
 
@@ -29,6 +31,7 @@ from hrl_trpo.sweeps.launch import (
     task_config,
     worker_pool,
 )
+from tests.helpers import cli_env
 
 
 def sweep(algos: list[str], seeds: int) -> list[list[str]]:
@@ -384,3 +387,30 @@ def test_the_queue_watcher_never_reads_a_task_that_has_not_ended_as_done() -> No
     assert [done[k] for k in range(len(alive))] == [False] * len(alive)
     assert all(done[k] for k in range(len(alive), len(lines)))
     assert watcher.get_state(f"7_{len(lines)}", mode="cache") == GONE and done[len(lines)]
+
+
+@pytest.mark.slow
+def test_a_refused_slurm_submission_is_one_line_naming_how_to_submit_again(tmp_path) -> None:
+    """sbatch failing (no controller, here an sbatch that says so) ends the sweep in one line
+    with its reason, nothing run, and the command that submits the sweep again; that command
+    is taken."""
+    fake = tmp_path / "bin"
+    fake.mkdir()
+    (fake / "sbatch").write_text(
+        "#!/bin/sh\necho 'sbatch: error: Batch job submission failed: Unable to contact slurm "
+        "controller (connect failure)' >&2\nexit 1\n"
+    )
+    (fake / "sbatch").chmod(0o755)
+    env = {**cli_env(), "PATH": f"{fake}{os.pathsep}{os.environ['PATH']}"}
+    sweep = tmp_path / "s"
+    args = ["-m", "seed=0", "iterations=1", "algo.batch_steps=60", "hydra/launcher=slurm",
+            "hydra.launcher.partition=cpu", f"hydra.sweep.dir={sweep}"]  # fmt: skip
+    for extra in ([], ["resume=true"]):
+        proc = subprocess.run([sys.executable, "-m", "hrl_trpo", *args, *extra],
+                              capture_output=True, text=True, env=env, timeout=240)  # fmt: skip
+        assert proc.returncode == 2, proc.stderr[-3000:]
+        (line,) = proc.stderr.strip().splitlines()
+        assert line.startswith("hrl_trpo: error: Slurm refused the submission (sbatch: error: ")
+        assert line.endswith(f"the same command with hydra.sweep.dir={sweep} resume=true "
+                             "submits the sweep")  # fmt: skip
+        assert not list(sweep.rglob("metrics.mcap"))

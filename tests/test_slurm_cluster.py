@@ -199,8 +199,8 @@ def test_a_killed_and_a_preempted_task_end_in_the_records_of_an_uninterrupted_sw
     assert proc.returncode == 2, stderr
     assert stderr.strip().splitlines()[-1] == (
         f"hrl_trpo: error: Slurm job {job}_0 stopped (ended without a result: CANCELLED): every "
-        "finished iteration is kept; the same command with resume=true goes on from the last "
-        "checkpoint"
+        f"finished iteration is kept; the same command with hydra.sweep.dir={sweep} resume=true "
+        "goes on from the last checkpoint"
     )
     cut, preempted = runs(sweep)[0], runs(sweep)[1]
     assert not (cut / "done.json").exists(), "task 0 finished before it was killed"

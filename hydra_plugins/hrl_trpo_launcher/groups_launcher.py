@@ -9,6 +9,8 @@ Imports of hrl_trpo, joblib and submitit are deferred: Hydra imports every plugi
 start-up.
 """
 
+import contextlib
+import io
 import logging
 from collections.abc import Sequence
 from pathlib import Path
@@ -124,7 +126,9 @@ class _GroupsSubmitit(BaseSubmititLauncher):
         import submitit
         from hydra_plugins.hydra_submitit_launcher.config import BaseQueueConf
         from omegaconf import OmegaConf
+        from submitit.core.utils import FailedJobError, FailedSubmissionError
 
+        from hrl_trpo.shared import UserError
         from hrl_trpo.sweeps.launch import kept_firsts, seed_groups
 
         assert self.config is not None
@@ -146,9 +150,24 @@ class _GroupsSubmitit(BaseSubmititLauncher):
         _announce(self.config, groups)
         state = Singleton.get_state()
         firsts = [kept_firsts(self.config, g) for g in groups]  # composed by the checks
-        tasks = executor.map_array(self, groups, [state] * len(groups), firsts)
+        try:
+            with contextlib.redirect_stderr(io.StringIO()) as printed:  # submitit prints sbatch's
+                tasks = executor.map_array(self, groups, [state] * len(groups), firsts)
+        except (FailedJobError, FailedSubmissionError, OSError) as e:
+            raise UserError(self._refused(e, printed.getvalue())) from None
         return _in_sweep_order(
             groups, [self._returns(t, g) for t, g in zip(tasks, groups, strict=True)]
+        )
+
+    def _refused(self, error: BaseException, printed: str) -> str:
+        """The line of a submission the queue refused (no controller, a bad partition): its
+        first line, and how to submit the sweep again once that is put right."""
+        assert self.config is not None
+        text = str(error).strip() or printed.strip() or type(error).__name__
+        where = "Slurm" if self._EXECUTOR == "slurm" else "submitit"
+        return (
+            f"{where} refused the submission ({text.splitlines()[0]}): nothing ran; once that "
+            f"is put right, the same command with {_resume_in(self.config)} submits the sweep"
         )
 
     def checkpoint(
@@ -189,11 +208,17 @@ class _GroupsSubmitit(BaseSubmititLauncher):
                 where = "Slurm" if self._EXECUTOR == "slurm" else "submitit"
                 reason = (str(error).strip().splitlines() or ["no result"])[0].rstrip(".")
                 ret._return_value = RunFault(
-                    f"{where} job {task.job_id} stopped ({reason}): every "
-                    "finished iteration is kept; the same command with resume=true goes on "
-                    "from the last checkpoint"
+                    f"{where} job {task.job_id} stopped ({reason}): every finished iteration "
+                    f"is kept; the same command with {_resume_in(self.config)} goes on from "
+                    "the last checkpoint"
                 )
         return returns
+
+
+def _resume_in(config: Any) -> str:
+    """``hydra.sweep.dir=<the sweep's> resume=true``: the default directory is named by the
+    time, so the same command without it would start another sweep."""
+    return f"hydra.sweep.dir={config.hydra.sweep.dir} resume=true"
 
 
 class GroupsLocalLauncher(_GroupsSubmitit):
