@@ -16,7 +16,10 @@ from __future__ import annotations
 
 import argparse
 import cProfile
+import io
 import pstats
+import site
+import sysconfig
 import tempfile
 from pathlib import Path
 
@@ -28,6 +31,7 @@ from hrl_trpo.app.errors import one_line
 from hrl_trpo.app.run import run_group
 from hrl_trpo.config import CONF_DIR
 
+ROOT = Path(__file__).resolve().parent.parent
 SAMPLER = ("sampler.py", {"__iter__", "stretches"})
 """The sampler's file, and its entries (iterating a ``Sampler``, episode by episode or stretch by
 stretch: the loop's way)."""
@@ -118,7 +122,20 @@ def main() -> None:
     for key, label in labels.items():
         print(f"{label:<48}{split[key]:8.2f} s {100 * split[key] / group:6.1f}%")
     print(f"\nthe {args.top} functions with the most time of their own:")
-    stats.sort_stats("tottime").print_stats(args.top)
+    print(own_time_table(stats, args.top))
+
+
+def own_time_table(stats: pstats.Stats, top: int) -> str:
+    """pstats' table of the ``top`` functions by their own time, each file named from its
+    package (this repository, site-packages, the standard library), not this machine's path."""
+    out = io.StringIO()
+    stats.stream = out  # type: ignore[attr-defined]  # where print_stats writes
+    stats.sort_stats("tottime").print_stats(top)
+    text = out.getvalue()
+    roots = [*site.getsitepackages(), sysconfig.get_paths()["stdlib"], str(ROOT)]
+    for root in sorted(roots, key=len, reverse=True):
+        text = text.replace(root.rstrip("/") + "/", "")
+    return text.rstrip()
 
 
 if __name__ == "__main__":
