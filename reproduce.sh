@@ -6,8 +6,9 @@
 #
 # PROFILE  full   the presets as they are: the thesis's seed counts and our iteration counts
 #          quick  6 paired seeds (2 for fig2_3) and fewer iterations, the same code paths:
-#                 the script estimates its time as it goes; 6 pairs is the fewest a Wilcoxon
-#                 test can call p < 0.05
+#                 the script estimates its time as it goes; curves, not verdicts: 6 pairs is
+#                 the fewest one Wilcoxon test can call p < 0.05, and a figure's Holm family
+#                 of tests needs more, so its claims stay undecided
 #          smoke  2 seeds, 2 iterations, tiny batches: checks the pipeline end to end (CI)
 #          demo   the small default experiment only (what `make demo` runs)
 # FIGURE   fig2_3 fig3_1 fig3_2 fig3_3 fig3_4 fig4_2 puddle (default: all of them)

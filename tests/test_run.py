@@ -284,8 +284,8 @@ def test_output_directory_errors_name_the_directory(tmp_path) -> None:
     with pytest.raises(UserError) as exists:
         run(cfg, nested, progress=False)
     assert str(exists.value) == (
-        f"{str(nested / METRICS_FILE)!r} already exists: pick a new hydra.run.dir, nothing was "
-        "overwritten"
+        f"{str(nested / METRICS_FILE)!r} already exists: pick a new hydra.run.dir (the API's "
+        "out_dir), nothing was overwritten"
     )
     (tmp_path / "file").write_text("x")
     with pytest.raises(UserError) as through_file:

@@ -79,7 +79,8 @@ def _prepare_out_dir(out_dir: Path) -> Path:
     path = out_dir / METRICS_FILE
     if path.exists():
         raise UserError(
-            f"{str(path)!r} already exists: pick a new hydra.run.dir, nothing was overwritten"
+            f"{str(path)!r} already exists: pick a new hydra.run.dir (the API's out_dir), "
+            "nothing was overwritten"
         )
     if not os.access(out_dir, os.W_OK):
         raise UserError(f"output directory {str(out_dir)!r} is not writable")
