@@ -85,6 +85,10 @@ RUNS = [
     ("unknown_option", ["--bogus", *TINY, "hydra.run.dir={D}"], "unknown option '--bogus'"),
     ("sweep_without_m", ["seed=0,1", *TINY, "hydra.run.dir={D}"],
      "Ambiguous value for argument 'seed=0,1': add -m to sweep over it"),
+    ("run_dir_is_a_file", [*TINY, "hydra.run.dir={D}/notes.txt"],
+     "notes.txt' is a file, not a directory"),
+    ("sweep_dir_is_a_file", ["-m", "seed=0,1", *TINY, "hydra.sweep.dir={D}/notes.txt"],
+     "notes.txt' is a file, not a directory"),
     ("huge_batch", ["iterations=1", "algo.batch_steps=1000000000000", "hydra.run.dir={D}"],
      "algo.batch_steps=1000000000000 is invalid: its batches may need"),
     ("sweep_huge_batch", ["-m", "seed=0,1", "iterations=1",
@@ -237,6 +241,15 @@ def test_a_refused_report_writes_nothing(
 ) -> None:
     argv = ["sweep", *(a.replace("{cwd}", str(reports)) for a in args)]
     assert_refused_writes_nothing(reports, report_cli.main, "hrl_trpo.report", argv, needle,
+                                  monkeypatch, capsys)  # fmt: skip
+
+
+def test_a_report_of_a_file_is_refused_as_one(
+    reports: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    assert_refused_writes_nothing(reports, report_cli.main, "hrl_trpo.report",
+                                  ["outside/precious.txt"],
+                                  "sweep_dirs='outside/precious.txt' is invalid: a file, not a",
                                   monkeypatch, capsys)  # fmt: skip
 
 

@@ -61,10 +61,15 @@ def claim(directory: Path, key: str, what: str, resume: bool = False) -> int:
     a directory whose run or sweep is no longer running may be taken over. Returns the claim's
     file descriptor: its lock (``flock``) is this process's until it exits, however it exits,
     so a resume can tell a killed run from a running one."""
-    used = (directory / METRICS_FILE).exists() or (directory / "multirun.yaml").exists()
-    if used and not resume:
+    if directory.exists() and not directory.is_dir():
         raise ConfigError(
-            f"{key}={str(directory)!r} already holds a {what}: pick a new {key}, or add "
+            f"{key}={str(directory)!r} is a file, not a directory: pick a new {key}; nothing "
+            "was touched"
+        )
+    found = "run" if (directory / METRICS_FILE).exists() else "sweep"
+    if (found == "run" or (directory / "multirun.yaml").exists()) and not resume:
+        raise ConfigError(
+            f"{key}={str(directory)!r} already holds a {found}: pick a new {key}, or add "
             f"resume=true to continue it; nothing in it was touched"
         )
     linked = [name for name in WRITTEN if (directory / name).is_symlink()]
@@ -83,7 +88,8 @@ def claim(directory: Path, key: str, what: str, resume: bool = False) -> int:
             "nothing in it was touched"
         ) from None
     except OSError as e:
-        raise ConfigError(f"{key}={str(directory)!r} cannot be created: {e.strerror}") from None
+        verb = "written" if directory.is_dir() else "created"
+        raise ConfigError(f"{key}={str(directory)!r} cannot be {verb}: {e.strerror}") from None
     try:
         fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
     except OSError:

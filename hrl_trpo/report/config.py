@@ -140,7 +140,8 @@ def checked(cfg: ReportConfig) -> ReportConfig:
         "give one path or a list of paths, e.g. sweep_dirs=[runs/multirun/...]",
     )
     for d in dirs:
-        _check(Path(d).is_dir(), "sweep_dirs", str(d), "no such directory")
+        found = "a file, not a directory" if Path(d).exists() else "no such directory"
+        _check(Path(d).is_dir(), "sweep_dirs", str(d), found)
     name = Path(cfg.name)
     _check(
         bool(cfg.name) and not name.is_absolute() and ".." not in name.parts,
