@@ -206,7 +206,7 @@ def check_grid(cfg: DictConfig, loader: ConfigLoader) -> None:
         if len(seeds) == 1:
             families[family] = task
         validate(task, job)  # job: its overrides as typed (a bool given as 7 is refused)
-        sized = {k: task.algo.get(k) for k in ("distance", "batch_steps", "record_steps", "memory")}
+        sized = {k: task.algo.get(k) for k in ("distance", "batch_steps", "memory")}
         env = OmegaConf.to_yaml({"env": task.env, **sized})
         if env not in envs:
             check_env(task.env, task.algo)

@@ -30,7 +30,8 @@ RUN_DIR_ENV = "HRL_TRPO_RUN_DIR"  # the running single run's directory, once it 
 
 
 AMBIGUOUS = "Ambiguous value for argument"
-"""How Hydra's error for a sweep's value in a single run (``seed=0,1`` without ``-m``) begins."""
+"""How Hydra's error for a sweep's value in a single run (``seed=0,1`` without ``-m``) begins:
+the command line's remedy is ``-m`` (the API's, its own ``sweep``)."""
 
 
 def one_line(ex: BaseException) -> str:
@@ -38,8 +39,6 @@ def one_line(ex: BaseException) -> str:
     text = str(ex).strip().splitlines()[0] if str(ex).strip() else type(ex).__name__
     if isinstance(ex, OverrideParseException):
         text = f"cannot parse override {ex.override!r}: {text}"
-    if text.startswith(AMBIGUOUS):  # Hydra's remedies follow on three more lines
-        text += ": add -m to sweep over it, or write a list as key=[a,b], a string as key='a,b'"
     if isinstance(ex, MissingConfigException) and ex.options:
         options = sorted(o for o in ex.options if not o.endswith("_schema"))
         text += f" (available: {', '.join(options)})"
@@ -166,7 +165,10 @@ def run_app(
     except (HydraException, OmegaConfBaseException, UserError, *user_errors) as ex:
         if full_error:
             raise
-        fail(prog, one_line(ex))
+        text = one_line(ex)
+        if text.startswith(AMBIGUOUS):  # Hydra's remedies follow on three more lines
+            text += ": add -m to sweep over it, or write a list as key=[a,b], a string as key='a,b'"
+        fail(prog, text)
     except KeyboardInterrupt:  # Ctrl-C, or SIGTERM (hrl_trpo.app.errors.stop_on_sigterm)
         if full_error:
             raise

@@ -221,6 +221,12 @@ def _importances(study: Any, complete: int) -> dict[str, float]:
         return {}
 
 
+def storage_error(error: BaseException) -> str:
+    """The first line of a study storage's error, without SQLAlchemy's ``(sqlite3.X)`` prefix."""
+    text = str(error).strip().splitlines()[0] if str(error).strip() else type(error).__name__
+    return text.split(") ", 1)[1] if text.startswith("(") and ") " in text else text
+
+
 def main(argv: list[str] | None = None) -> None:
     from hrl_trpo.sweeps.objective import STUDY_FILE
 
@@ -247,8 +253,6 @@ def main(argv: list[str] | None = None) -> None:
     except KeyError:
         fail(PROG, f"{str(db)!r} has no study named {args.study_name!r}")
     except sqlalchemy.exc.SQLAlchemyError as e:
-        from hrl_trpo.sweeps.search import storage_error
-
         fail(PROG, f"{str(db)!r} cannot be read: {storage_error(e)}")
     print(path)
 

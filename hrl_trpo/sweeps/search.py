@@ -329,17 +329,13 @@ def _check_storage(url: str, what: str | None = None) -> None:
     import optuna
     import sqlalchemy.exc
 
+    from hrl_trpo.report.search import storage_error
+
     try:
         optuna.storages.get_storage(url)
     except (sqlalchemy.exc.SQLAlchemyError, ValueError, OSError, ImportError) as e:
         what = what or f"hydra.sweeper.storage={url!r}"
         raise ConfigError(f"{what} cannot be opened: {storage_error(e)}") from None
-
-
-def storage_error(error: BaseException) -> str:
-    """The first line of a storage's error, without SQLAlchemy's ``(sqlite3.X)`` prefix."""
-    text = str(error).strip().splitlines()[0] if str(error).strip() else type(error).__name__
-    return text.split(") ", 1)[1] if text.startswith("(") and ") " in text else text
 
 
 def _trial_count(storage: str, name: str) -> int:
