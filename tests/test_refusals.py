@@ -127,6 +127,13 @@ RUNS = [
                          "hydra.sweep.dir={D}", *TINY], "a log scale needs low > 0"),
     ("search_seed_space", [*SEARCH, "+hydra.sweeper.params.seed='range(0,3)'",
                            "hydra.sweep.dir={D}", *TINY], "hydra.sweeper.params.seed="),
+    ("search_dotted_entry", [*SEARCH, "hydra.sweeper.params.algo.delta=interval(0.1,0.2)",
+                             "hydra.sweep.dir={D}", *TINY],
+     "give it as a dict, merged into the preset's space: "
+     "'hydra.sweeper.params={algo.delta: \"interval(0.1,0.2)\"}'"),
+    ("search_dotted_entry_quoted", [*SEARCH, "hydra.sweeper.params.algo.beta='choice(5,50)'",
+                                    "hydra.sweep.dir={D}", *TINY],
+     "'hydra.sweeper.params={algo.beta: \"choice(5,50)\"}'"),
     ("search_study_name", [*SEARCH, "hydra.sweeper.study_name=", "hydra.sweep.dir={D}", *TINY],
      "hydra.sweeper.study_name='' is invalid"),
 ]  # fmt: skip

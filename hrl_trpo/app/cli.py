@@ -314,9 +314,30 @@ def pool_workers(argv: Sequence[str]) -> int | None:
     return workers if workers > 1 else None
 
 
+SPACE = "hydra.sweeper.params."
+"""Where a search's space is: a dict keyed by whole keys (``algo.k``)."""
+
+
+def refuse_dotted_space_entry(argv: Sequence[str]) -> None:
+    """A search space's entry set by its path (``hydra.sweeper.params.algo.k=...``) reaches Hydra
+    as a path into the dict, or as a sweep of Hydra's own config: refused in one line giving the
+    form that works, a dict merged into the preset's space."""
+    for arg in argv:
+        key, sep, value = arg.partition("=")
+        entry = key.lstrip("+~")[len(SPACE) :]
+        if sep and key.lstrip("+~").startswith(SPACE) and "." in entry:
+            fail(
+                PROG,
+                f"{arg!r}: a search space's entry is keyed by its whole key; give it as a dict, "
+                f"merged into the preset's space: 'hydra.sweeper.params={{{entry}: "
+                f'"{value.strip(chr(39) + chr(34))}"}}\'',
+            )
+
+
 def main() -> None:
     """``python -m hrl_trpo``: a sweep's worker processes started first (:func:`pool_workers`),
     then the app; the workers are killed once it ends (every group's results are back)."""
+    refuse_dotted_space_entry(sys.argv[1:])
     logging.raiseExceptions = False  # hrl_trpo.log on a full disk: the run's one line, no traceback
     hydra_adapter.compose_mode_only_if(mode_needs_composing)
     hydra_adapter.check_composed_runs(refuse_bad_run)
