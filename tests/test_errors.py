@@ -90,6 +90,25 @@ def test_the_interrupt_line_names_the_directory_to_go_on_in(monkeypatch) -> None
     assert "the same command with hydra.sweep.dir=runs/s1 resume=true goes on" in interrupted()
 
 
+@pytest.mark.parametrize(
+    ("module", "args", "prog"),
+    [
+        ("hrl_trpo.sweeps.status", ["runs", "--bogus"], "hrl-trpo-status"),
+        ("hrl_trpo.report.export", ["tensorboard", "runs", "--bogus"], "hrl-trpo-export"),
+        ("hrl_trpo.report.search", ["runs", "--bogus"], "hrl_trpo.report.search"),
+    ],
+)
+def test_a_small_tools_usage_mistake_is_one_line(module: str, args: list, prog: str) -> None:
+    """An unknown option to the argparse tools: one line naming it and where the usage is,
+    exit status 2, not the usage and then the error."""
+    proc = subprocess.run([sys.executable, "-m", module, *args], capture_output=True,
+                          text=True, timeout=120)  # fmt: skip
+    assert proc.returncode == 2 and proc.stdout == ""
+    (line,) = proc.stderr.splitlines()
+    assert line.startswith(f"{prog}: error: ") and "--bogus" in line, line
+    assert line.endswith(f"(`{prog} --help` gives the usage)"), line
+
+
 def test_override_order_is_kept() -> None:
     """Later overrides win in Hydra, so their relative order must not change."""
     argv = ["seed=1", "-m", "seed=2", "algo=knn", "seed=3"]

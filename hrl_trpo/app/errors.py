@@ -6,6 +6,7 @@ Kept free of torch and pandas so that both apps can import it before their heavy
 
 from __future__ import annotations
 
+import argparse
 import atexit
 import gc
 import os
@@ -51,6 +52,14 @@ def one_line(ex: BaseException) -> str:
 def fail(prog: str, message: str, status: int = 2) -> NoReturn:
     print(f"{prog}: error: {message}", file=sys.stderr)
     sys.exit(status)
+
+
+class OneLineParser(argparse.ArgumentParser):
+    """argparse for the project's small tools: a usage mistake is one ``<prog>: error:`` line
+    naming where the usage is, exit status 2, rather than the usage and then the error."""
+
+    def error(self, message: str) -> NoReturn:
+        fail(self.prog, f"{message} (`{self.prog} --help` gives the usage)")
 
 
 def traceback_requested() -> bool:

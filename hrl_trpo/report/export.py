@@ -19,7 +19,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from hrl_trpo.app.errors import fail
+from hrl_trpo.app.errors import OneLineParser, fail
 from hrl_trpo.report.config import ReportError
 from hrl_trpo.report.load import RunFile, discover, read_one
 
@@ -147,7 +147,7 @@ def export_tensorboard(dirs: Sequence[str | Path], out: str | Path) -> list[str]
 
 
 def _parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = OneLineParser(
         prog=PROG,
         description="Export runs' logs (metrics.mcap) to other tools' formats.",
     )

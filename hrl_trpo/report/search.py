@@ -8,7 +8,6 @@ history and the parameter importances (Optuna's fANOVA), and their plots.
 
 from __future__ import annotations
 
-import argparse
 import json
 import math
 from pathlib import Path
@@ -16,7 +15,7 @@ from typing import Any
 
 import numpy as np
 
-from hrl_trpo.app.errors import fail
+from hrl_trpo.app.errors import OneLineParser, fail
 from hrl_trpo.sweeps.objective import OBJECTIVE_FILE, OBJECTIVES
 
 PROG = "hrl_trpo.report.search"
@@ -230,7 +229,7 @@ def storage_error(error: BaseException) -> str:
 def main(argv: list[str] | None = None) -> None:
     from hrl_trpo.sweeps.objective import STUDY_FILE
 
-    parser = argparse.ArgumentParser(
+    parser = OneLineParser(
         prog="hrl_trpo.report.search",
         description="Write a search's report (search.md and its plots) again, from the study "
         "and the runs in its sweep directory: the best configuration and the preset's baseline "

@@ -27,7 +27,7 @@ from hydra.errors import HydraException
 from omegaconf import DictConfig, OmegaConf
 from omegaconf.errors import OmegaConfBaseException
 
-from hrl_trpo.app.errors import fail, one_line
+from hrl_trpo.app.errors import OneLineParser, fail, one_line
 from hrl_trpo.logs.checkpoint import RunState, inspect_run
 
 PROG = "hrl-trpo-status"
@@ -304,7 +304,7 @@ def _load_multirun(path: Path) -> DictConfig:
 def main(argv: list[str] | None = None) -> None:
     """Print the status of the directory on the command line; a directory that is neither a run
     nor a sweep is one error line and exit status 2."""
-    parser = argparse.ArgumentParser(
+    parser = OneLineParser(
         prog=PROG,
         description=(__doc__ or "").replace("``", ""),
         formatter_class=argparse.RawDescriptionHelpFormatter,  # the paragraphs as written
