@@ -324,13 +324,14 @@ def refuse_dotted_space_entry(argv: Sequence[str]) -> None:
     form that works, a dict merged into the preset's space."""
     for arg in argv:
         key, sep, value = arg.partition("=")
-        entry = key.lstrip("+~")[len(SPACE) :]
-        if sep and key.lstrip("+~").startswith(SPACE) and "." in entry:
+        key = key.lstrip("+~")
+        entry, bare = key[len(SPACE) :], value.strip("'\"")
+        if sep and key.startswith(SPACE) and "." in entry:
+            dict_form = f"""'hydra.sweeper.params={{{entry}: "{bare}"}}'"""
             fail(
                 PROG,
                 f"{arg!r}: a search space's entry is keyed by its whole key; give it as a dict, "
-                f"merged into the preset's space: 'hydra.sweeper.params={{{entry}: "
-                f'"{value.strip(chr(39) + chr(34))}"}}\'',
+                f"merged into the preset's space: {dict_form}",
             )
 
 
