@@ -12,7 +12,7 @@ import gc
 import os
 import re
 import sys
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from concurrent.futures.process import BrokenProcessPool
 from typing import NoReturn
 
@@ -101,7 +101,7 @@ def check_flags(prog: str, argv: list[str]) -> None:
             if not head.startswith("-"):
                 continue  # an override
             head, _, given = head.partition("=")  # --flag=value, or an unknown option
-            if not _is_known(head):
+            if not _is_known(head, actions):
                 fail(prog, f"unknown option {tokens[0]!r} (`{prog} --help` lists the options)")
             if head not in actions:
                 continue  # a long option's prefix: Hydra's parser reads it
@@ -115,12 +115,9 @@ def check_flags(prog: str, argv: list[str]) -> None:
             fail(prog, f"{head} {value!r} is invalid: one of {', '.join(choices)}")
 
 
-def _is_known(flag: str) -> bool:
-    """One of Hydra's options, as its parser reads them: whole, a long option's unambiguous
-    prefix (``--multi``), or a short option with its value attached (``-cdconf``)."""
-    from hrl_trpo.app.hydra_adapter import flag_actions
-
-    names = flag_actions()
+def _is_known(flag: str, names: Mapping[str, object]) -> bool:
+    """One of Hydra's options (``names``), as its parser reads them: whole, a long option's
+    unambiguous prefix (``--multi``), or a short option with its value attached (``-cdconf``)."""
     if flag.startswith("--"):
         return flag in names or len([n for n in names if n.startswith(flag)]) == 1
     return any(flag.startswith(n) for n in names if not n.startswith("--"))
